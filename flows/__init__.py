@@ -1,0 +1,1 @@
+"""Prefect flows (wiring, task runner, schedules) and the command line above them."""

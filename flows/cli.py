@@ -1,0 +1,214 @@
+"""The ``viewplan`` command line: the top floor, above the flows.
+
+    viewplan plan PART [--config F] [--out DIR] [--units mm|m|cm|in] [--repair]
+    viewplan demo [--out DIR]
+    viewplan config --defaults
+    viewplan bench [...]
+
+Errors in the input (a missing, empty, corrupt or open mesh, impossible
+parameters) print one line naming the problem and exit with status 2, leaving
+no run folder behind.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+__all__ = ["main", "configure_environment", "format_summary"]
+
+EXIT_INPUT = 2
+EXIT_FAILED = 1
+
+
+def configure_environment(out_dir: str | Path) -> None:
+    """Point Prefect's state and results into the output folder and keep it offline.
+
+    Must run before Prefect is imported.  Values the user set are kept.
+    """
+    out = Path(out_dir).expanduser().resolve()
+    cache = out / ".viewplan"
+    os.environ.setdefault("PREFECT_HOME", str(cache / "prefect-home"))
+    os.environ.setdefault("PREFECT_LOCAL_STORAGE_PATH", str(cache / "results"))
+    os.environ.setdefault("PREFECT_RESULTS_PERSIST_BY_DEFAULT", "true")
+    os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
+    os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "180")
+    os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
+    os.environ.setdefault("PREFECT_UI_ENABLED", "false")
+    os.environ.setdefault("DO_NOT_TRACK", "1")
+    os.environ.setdefault("NUMBA_CACHE_DIR", str(cache / "numba"))
+
+
+def _load_config(args: argparse.Namespace):
+    from viewplan.config import load_config
+
+    overrides: dict[str, Any] = {}
+    mesh: dict[str, Any] = {}
+    if getattr(args, "units", None):
+        mesh["units"] = args.units
+    if getattr(args, "repair", False):
+        mesh["repair"] = True
+    if getattr(args, "max_edge_mm", None) is not None:
+        mesh["max_edge_mm"] = args.max_edge_mm
+    if mesh:
+        overrides["mesh"] = mesh
+    if getattr(args, "dov_mode", None):
+        overrides["camera"] = {"dov_mode": args.dov_mode}
+    if getattr(args, "seed", None) is not None:
+        overrides["seed"] = args.seed
+    return load_config(getattr(args, "config", None), **overrides)
+
+
+def _fmt_s(x: float) -> str:
+    return f"{x:8.2f} s"
+
+
+def format_summary(summary: dict) -> str:
+    """The human table printed at the end of ``viewplan plan``."""
+    lines = []
+    add = lines.append
+    add("")
+    add("viewplan summary")
+    add("-" * 60)
+    add(f"{'part':34s} {Path(summary['part']).name}")
+    add(f"{'faces':34s} {summary['faces']:,}")
+    add(f"{'surface area':34s} {summary['area_mm2']:,.1f} mm^2")
+    add(f"{'seed faces (candidate poses)':34s} {summary['seed_faces']:,}")
+    add(f"{'valid viewpoints':34s} {summary['valid_viewpoints']:,}")
+    for reason, n in summary.get("dropped", {}).items():
+        add(f"{'  dropped: ' + reason:34s} {n:,}")
+    add(f"{'measurable area':34s} {100 * summary['measurable_area_fraction']:.2f} %")
+    add(f"{'Method 1 (greedy area)':34s} {summary['method1_count']:,} viewpoints "
+        f"({100 * summary['method1_reduction']:.2f} % reduction)")
+    for key, label in (("selection_method", "selection used"), ("selected_count", "selected viewpoints"),
+                       ("tour_length_mm", "tour length"), ("detour_legs", "legs with a detour"),
+                       ("masks", "masks")):
+        if key in summary and summary[key] is not None:
+            v = summary[key]
+            v = f"{v:,.1f} mm" if key == "tour_length_mm" else f"{v:,}" if isinstance(v, int) else str(v)
+            add(f"{label:34s} {v}")
+    report = summary.get("load_report", {})
+    for w in report.get("warnings", []):
+        add(f"{'warning':34s} {w}")
+    add("time per stage")
+    for stage, sec in summary.get("stage_seconds", {}).items():
+        add(f"  {stage:32s} {_fmt_s(sec)}")
+    if "wall_seconds" in summary:
+        add(f"{'wall time (incl. orchestration)':34s} {_fmt_s(summary['wall_seconds'])}")
+    add(f"{'run folder':34s} {summary['run_dir']}")
+    add(f"{'recording':34s} {summary.get('recording')}")
+    return "\n".join(lines)
+
+
+def _run_plan(part: str, args: argparse.Namespace) -> int:
+    from viewplan.config import ConfigError
+
+    try:
+        config = _load_config(args)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    configure_environment(args.out)
+    t0 = time.perf_counter()
+    from flows.plan import plan_part
+    from viewplan.mesh import PartError
+
+    try:
+        summary = plan_part(part=part, config=config, out_dir=args.out)
+    except (PartError, FileNotFoundError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    summary["wall_seconds"] = time.perf_counter() - t0
+    print(format_summary(summary))
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    return 0
+
+
+def _cmd_plan(args: argparse.Namespace) -> int:
+    return _run_plan(args.part, args)
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from viewplan.demo import write_demo_part
+
+    out = Path(args.out).expanduser().resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    part = out / "demo_part.stl"
+    write_demo_part(part)
+    print(f"demo part written to {part}")
+    return _run_plan(str(part), args)
+
+
+def _cmd_config(args: argparse.Namespace) -> int:
+    from viewplan.config import ConfigError, PlanConfig, dump_toml, load_config
+
+    if args.defaults:
+        sys.stdout.write(dump_toml(PlanConfig()))
+        return 0
+    if args.check:
+        try:
+            cfg = load_config(args.check)
+        except ConfigError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return EXIT_INPUT
+        sys.stdout.write(dump_toml(cfg))
+        return 0
+    print("use --defaults or --check FILE", file=sys.stderr)
+    return EXIT_INPUT
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from bench.run import main as bench_main
+
+    return bench_main(args.rest)
+
+
+def _add_plan_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", help="TOML configuration file (see `viewplan config --defaults`)")
+    p.add_argument("--out", default="runs", help="folder for run folders (default: ./runs)")
+    p.add_argument("--units", choices=["mm", "m", "cm", "in"], help="units of the part file (default mm)")
+    p.add_argument("--repair", action="store_true", help="fill the holes of an open mesh instead of refusing it")
+    p.add_argument("--max-edge-mm", type=float, dest="max_edge_mm", help="refine faces to this edge length first")
+    p.add_argument("--dov-mode", choices=["axial", "radial"], help="depth of view along the axis or from the camera")
+    p.add_argument("--seed", type=int, help="random seed (overrides the configuration)")
+    p.add_argument("--json", action="store_true", help="also print summary.json")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="viewplan", description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("plan", help="plan the inspection of a part file")
+    p.add_argument("part", help="mesh (STL, OBJ, PLY, ...) or STEP file")
+    _add_plan_options(p)
+    p.set_defaults(func=_cmd_plan)
+
+    p = sub.add_parser("demo", help="generate the embedded demo part and plan it")
+    _add_plan_options(p)
+    p.set_defaults(func=_cmd_demo)
+
+    p = sub.add_parser("config", help="print or check a configuration")
+    p.add_argument("--defaults", action="store_true", help="print the default configuration as TOML")
+    p.add_argument("--check", metavar="FILE", help="validate a TOML file and print it resolved")
+    p.set_defaults(func=_cmd_config)
+
+    p = sub.add_parser("bench", help="run the benchmark (see bench/README)")
+    p.add_argument("rest", nargs=argparse.REMAINDER)
+    p.set_defaults(func=_cmd_bench)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``viewplan`` console script."""
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

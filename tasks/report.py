@@ -1,0 +1,139 @@
+"""Tasks at the edges of a run: resolve the run folder, write summary and lineage."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import time
+import uuid
+from pathlib import Path
+
+from prefect import task
+
+from tasks import store
+from viewplan.config import PlanConfig, dump_toml
+
+__all__ = ["prepare_run", "build_summary", "write_run_files", "atomic_write_text", "stage_seconds"]
+
+SUPPORTED_SUFFIXES = {".stl", ".obj", ".ply", ".off", ".glb", ".gltf", ".step", ".stp", ".3mf", ".dae"}
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write beside, then rename: a reader sees the old file or the new one, never half."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def _safe_stem(name: str) -> str:
+    stem = re.sub(r"[^A-Za-z0-9._-]+", "_", Path(name).stem).strip("._") or "part"
+    return stem[:60]
+
+
+@task(name="prepare_run", cache_policy=None, persist_result=False)
+def prepare_run(part: str, out_dir: str) -> dict:
+    """Identify the part by content and name its run folder (nothing is written yet).
+
+    Raises
+    ------
+    FileNotFoundError, ValueError
+        Missing, empty or unsupported file.
+    """
+    path = Path(part).expanduser().resolve()
+    if not path.is_file():
+        raise FileNotFoundError(f"part file not found: {part}")
+    if path.stat().st_size == 0:
+        raise ValueError(f"part file is empty: {part}")
+    if path.suffix.lower() not in SUPPORTED_SUFFIXES:
+        raise ValueError(f"unsupported part format {path.suffix!r} ({part}); use one of {sorted(SUPPORTED_SUFFIXES)}")
+    file_hash = store.hash_file(path)
+    run_dir = Path(out_dir).expanduser().resolve() / f"{_safe_stem(path.name)}-{file_hash[:12]}"
+    return {"part_path": str(path), "file_hash": file_hash, "run_dir": str(run_dir), "started": time.time()}
+
+
+def stage_seconds(refs: dict[str, dict | list[dict]]) -> dict[str, float]:
+    """Stage name -> compute seconds, from the artifacts (mapped stages: wall span of their chunks)."""
+    out: dict[str, float] = {}
+    for name, ref in refs.items():
+        items = ref if isinstance(ref, list) else [ref]
+        attrs = [store.read_attrs(r)["attrs"] for r in items]
+        if len(attrs) == 1:
+            out[name] = float(attrs[0].get("seconds", 0.0))
+        else:
+            out[name] = float(max(a["finished"] for a in attrs) - min(a["started"] for a in attrs))
+    return out
+
+
+def build_summary(run: dict, refs: dict, recording: str | None) -> dict:
+    """The run's figures for people (CLI table) and scripts (``summary.json``)."""
+    part = store.read_attrs(refs["part"])["attrs"]
+    seeds = store.read_attrs(refs["seeds"])["attrs"]
+    validity = store.read_attrs(refs["validity"])["attrs"]
+    vis = store.read_attrs(refs["visibility"])["attrs"]
+    greedy = store.read_attrs(refs["select_greedy"])["attrs"]
+    p = int(vis["viewpoints"])
+    summary = {
+        "part": run["part_path"],
+        "part_sha256": run["file_hash"],
+        "run_dir": run["run_dir"],
+        "faces": int(part["faces"]),
+        "area_mm2": float(vis["area_mm2"]),
+        "load_report": part["report"],
+        "seed_faces": int(seeds["count"]),
+        "candidates": int(sum(validity["counts"].values())),
+        "valid_viewpoints": p,
+        "dropped": {k: v for k, v in validity["counts"].items() if k != "valid"},
+        "measurable_area_fraction": float(vis["measurable_area_mm2"] / vis["area_mm2"]) if vis["area_mm2"] else 0.0,
+        "rays_cast": int(vis["rays_cast"]),
+        "method1_count": int(greedy["count"]),
+        "method1_reduction": float(1.0 - greedy["count"] / p) if p else 0.0,
+        "stage_seconds": stage_seconds(refs),
+        "recording": recording,
+        "code_version": store.code_version(),
+    }
+    return summary
+
+
+@task(name="write_run_files", cache_policy=None, persist_result=False)
+def write_run_files(run: dict, config: PlanConfig, refs: dict, recording: str | None, extra: dict | None = None) -> dict:
+    """Write ``config.toml``, ``part.json``, ``lineage.json`` and ``summary.json`` into the run folder.
+
+    Returns the summary.
+    """
+    run_dir = Path(run["run_dir"])
+    summary = build_summary(run, refs, recording)
+    summary.update(extra or {})
+    atomic_write_text(run_dir / "config.toml", dump_toml(config))
+    atomic_write_text(
+        run_dir / "part.json",
+        json.dumps({"source": run["part_path"], "sha256": run["file_hash"]}, indent=2) + "\n",
+    )
+    lineage = []
+    for name, ref in refs.items():
+        for r in ref if isinstance(ref, list) else [ref]:
+            attrs = store.read_attrs(r)
+            lin = attrs["lineage"]
+            lineage.append(
+                {
+                    "artifact": name,
+                    "path": str(Path(r["path"]).relative_to(run_dir)),
+                    "task": lin["stage"],
+                    "key": lin["key"],
+                    "content_hash": lin["content_hash"],
+                    "params": lin["params"],
+                    "inputs": lin["inputs"],
+                    "code_version": lin["code_version"],
+                    "created": lin["created"],
+                    "started": attrs["attrs"].get("started"),
+                    "finished": attrs["attrs"].get("finished"),
+                }
+            )
+    atomic_write_text(
+        run_dir / "lineage.json",
+        json.dumps({"part_sha256": run["file_hash"], "code_version": store.code_version(), "artifacts": lineage}, indent=2) + "\n",
+    )
+    atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
+    return summary

@@ -1,0 +1,228 @@
+"""The run folder's Zarr store: atomic, input-addressed artifacts with lineage.
+
+Every intermediate is one Zarr group ``artifacts/<stage>-<key>.zarr`` where
+``key`` hashes everything the stage depends on (stage name, its parameters, the
+content hashes of its inputs, the code version).  A group is written beside its
+final place (``.tmp-*``), its content hash and lineage are stored in its
+attributes, a completion marker is written last, and only then is it renamed
+into place: a reader never sees half an artifact, and two runs computing the
+same artifact at once both end with one identical copy.
+
+An `ArtifactRef` (a small JSON-able dict) is what tasks pass to each other and
+what Prefect persists; the arrays stay in Zarr.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import time
+import uuid
+from functools import lru_cache
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import zarr
+
+import viewplan
+
+__all__ = [
+    "ArtifactRef",
+    "code_version",
+    "stage_key",
+    "artifact_path",
+    "write_artifact",
+    "read_artifact",
+    "read_attrs",
+    "verify_artifact",
+    "content_hash",
+    "hash_bytes",
+    "hash_file",
+]
+
+ArtifactRef = dict  # {"stage", "key", "path", "hash"}
+
+_MARKER = "viewplan_complete"
+_ROOT = Path(__file__).resolve().parents[1]
+
+
+@lru_cache(maxsize=1)
+def code_version() -> str:
+    """viewplan's version plus a hash of the core and task sources.
+
+    Any change to the code that computes or stores artifacts invalidates the cache.
+    """
+    h = hashlib.sha256(viewplan.__version__.encode())
+    for folder in ("viewplan", "tasks"):
+        for path in sorted((_ROOT / folder).rglob("*.py")):
+            h.update(path.relative_to(_ROOT).as_posix().encode())
+            h.update(path.read_bytes())
+    return f"{viewplan.__version__}+{h.hexdigest()[:12]}"
+
+
+def hash_bytes(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def hash_file(path: str | Path) -> str:
+    """sha256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _canonical(obj: Any) -> str:
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str)
+
+
+def stage_key(stage: str, params: Mapping[str, Any], inputs: Mapping[str, str]) -> str:
+    """Input address of an artifact: hash of stage, parameters, input hashes, code version."""
+    payload = _canonical({"stage": stage, "params": params, "inputs": dict(inputs), "code": code_version()})
+    return hashlib.sha256(payload.encode()).hexdigest()[:20]
+
+
+def content_hash(arrays: Mapping[str, np.ndarray]) -> str:
+    """Hash of the arrays' names, dtypes, shapes and bytes (order independent)."""
+    h = hashlib.sha256()
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        h.update(name.encode())
+        h.update(str(a.dtype).encode())
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def artifact_path(run_dir: str | Path, stage: str, key: str) -> Path:
+    return Path(run_dir) / "artifacts" / f"{stage}-{key}.zarr"
+
+
+def _chunks_for(a: np.ndarray, chunks: tuple[int, ...] | None) -> tuple[int, ...]:
+    if chunks is not None:
+        return tuple(min(max(1, c), max(1, s)) for c, s in zip(chunks, a.shape))
+    if a.ndim == 0:
+        return ()
+    # about 4 MB per chunk along the first axis
+    row = max(1, a.itemsize * int(np.prod(a.shape[1:], dtype=np.int64)))
+    return (max(1, min(a.shape[0], (4 << 20) // row)),) + tuple(max(1, s) for s in a.shape[1:])
+
+
+def write_artifact(
+    run_dir: str | Path,
+    stage: str,
+    key: str,
+    arrays: Mapping[str, np.ndarray],
+    *,
+    params: Mapping[str, Any],
+    inputs: Mapping[str, str],
+    attrs: Mapping[str, Any] | None = None,
+    chunks: Mapping[str, tuple[int, ...]] | None = None,
+) -> ArtifactRef:
+    """Write one artifact atomically and return its reference.
+
+    Parameters
+    ----------
+    run_dir : path of the run folder
+    stage : producing stage name
+    key : `stage_key` of the stage call
+    arrays : name -> array
+    params : the stage's parameters (JSON-able), stored as lineage
+    inputs : input name -> content hash, stored as lineage
+    attrs : further JSON-able attributes (small results, reports)
+    chunks : optional name -> chunk shape
+
+    Returns
+    -------
+    ArtifactRef
+    """
+    final = artifact_path(run_dir, stage, key)
+    digest = content_hash(arrays)
+    ref = {"stage": stage, "key": key, "path": str(final), "hash": digest}
+    if final.exists() and verify_artifact(ref, deep=False):
+        return ref
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = final.with_name(f".tmp-{final.name}-{uuid.uuid4().hex[:8]}")
+    try:
+        group = zarr.open_group(str(tmp), mode="w")
+        for name, a in arrays.items():
+            a = np.ascontiguousarray(a)
+            arr = group.create_array(name, shape=a.shape, dtype=a.dtype, chunks=_chunks_for(a, (chunks or {}).get(name)))
+            if a.size:
+                arr[...] = a
+        group.attrs.update(
+            {
+                "lineage": {
+                    "stage": stage,
+                    "key": key,
+                    "params": json.loads(_canonical(params)),
+                    "inputs": dict(inputs),
+                    "code_version": code_version(),
+                    "content_hash": digest,
+                    "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                },
+                "attrs": json.loads(_canonical(attrs or {})),
+            }
+        )
+        group.attrs[_MARKER] = True
+        try:
+            os.rename(tmp, final)
+        except OSError:
+            # another writer finished first: keep theirs if it is whole, else replace it
+            if verify_artifact(ref, deep=False):
+                shutil.rmtree(tmp, ignore_errors=True)
+            else:
+                shutil.rmtree(final, ignore_errors=True)
+                os.rename(tmp, final)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return ref
+
+
+def read_attrs(ref: ArtifactRef) -> dict:
+    """The artifact's attributes: ``lineage`` and ``attrs``."""
+    group = zarr.open_group(ref["path"], mode="r")
+    return dict(group.attrs)
+
+
+def read_artifact(ref: ArtifactRef, names: list[str] | None = None) -> dict[str, np.ndarray]:
+    """Read arrays of an artifact into memory.
+
+    Raises
+    ------
+    FileNotFoundError
+        The artifact is missing or was never completed.
+    """
+    path = Path(ref["path"])
+    if not path.exists():
+        raise FileNotFoundError(f"artifact {ref['stage']} missing: {path}")
+    group = zarr.open_group(str(path), mode="r")
+    if not group.attrs.get(_MARKER):
+        raise FileNotFoundError(f"artifact {ref['stage']} is incomplete: {path}")
+    keys = names if names is not None else sorted(group.array_keys())
+    return {k: np.asarray(group[k][...]) for k in keys}
+
+
+def verify_artifact(ref: ArtifactRef, *, deep: bool = True) -> bool:
+    """Whether the artifact exists, is complete and (if deep) its bytes match its hash."""
+    path = Path(ref["path"])
+    if not path.is_dir():
+        return False
+    try:
+        group = zarr.open_group(str(path), mode="r")
+        if not group.attrs.get(_MARKER):
+            return False
+        lineage = group.attrs.get("lineage", {})
+        if lineage.get("content_hash") != ref["hash"]:
+            return False
+        if deep:
+            arrays = {k: np.asarray(group[k][...]) for k in group.array_keys()}
+            return content_hash(arrays) == ref["hash"]
+        return True
+    except Exception:  # a truncated or edited file: treat as absent
+        return False
