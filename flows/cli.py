@@ -33,6 +33,7 @@ def configure_environment(out_dir: str | Path) -> None:
     """
     out = Path(out_dir).expanduser().resolve()
     cache = out / ".viewplan"
+    cache.mkdir(parents=True, exist_ok=True)
     os.environ.setdefault("PREFECT_HOME", str(cache / "prefect-home"))
     os.environ.setdefault("PREFECT_LOCAL_STORAGE_PATH", str(cache / "results"))
     os.environ.setdefault("PREFECT_RESULTS_PERSIST_BY_DEFAULT", "true")
@@ -42,6 +43,9 @@ def configure_environment(out_dir: str | Path) -> None:
     os.environ.setdefault("PREFECT_UI_ENABLED", "false")
     os.environ.setdefault("DO_NOT_TRACK", "1")
     os.environ.setdefault("NUMBA_CACHE_DIR", str(cache / "numba"))
+    # Prefect creates its home without parents, and its SQLite database fails without a folder
+    for var in ("PREFECT_HOME", "PREFECT_LOCAL_STORAGE_PATH", "NUMBA_CACHE_DIR"):
+        Path(os.environ[var]).expanduser().mkdir(parents=True, exist_ok=True)
 
 
 def _load_config(args: argparse.Namespace):

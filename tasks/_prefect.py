@@ -11,10 +11,13 @@ Results are references, persisted as JSON (never pickles).
 
 from __future__ import annotations
 
+import ast
 import contextvars
 import functools
+import hashlib
 import inspect
 import uuid
+from pathlib import Path
 from typing import Any, Callable, Mapping
 
 from prefect import task
@@ -22,7 +25,7 @@ from prefect.cache_policies import CachePolicy
 
 from tasks import store
 
-__all__ = ["split_arguments", "call_key", "current_key", "stage_task", "ArtifactCachePolicy"]
+__all__ = ["split_arguments", "call_key", "current_key", "current_code", "stage_code_version", "stage_task", "ArtifactCachePolicy"]
 
 _KEY: contextvars.ContextVar[str] = contextvars.ContextVar("viewplan_stage_key")
 
@@ -51,21 +54,87 @@ def split_arguments(arguments: Mapping[str, Any]) -> tuple[dict[str, Any], dict[
     return params, inputs
 
 
-def call_key(stage: str, arguments: Mapping[str, Any]) -> str:
+_CODE: contextvars.ContextVar[str] = contextvars.ContextVar("viewplan_stage_code")
+_PROJECT_PACKAGES = ("viewplan", "tasks")
+_ALWAYS = ("tasks.store", "tasks._prefect", "tasks._io")
+
+
+_ROOT = Path(__file__).resolve().parents[1]
+
+
+def _module_file(name: str) -> Path | None:
+    base = _ROOT.joinpath(*name.split("."))
+    for candidate in (base.with_suffix(".py"), base / "__init__.py"):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def _project_imports(name: str, path: Path) -> set[str]:
+    """Project modules imported anywhere in a module's source (static, so independent of run state)."""
+    out: set[str] = set()
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            mod = node.module or ""
+            if node.level:
+                parts = package.split(".")
+                parts = parts[: len(parts) - (node.level - 1)] if node.level > 1 else parts
+                mod = ".".join(p for p in [*parts, mod] if p)
+            names = [mod] + [f"{mod}.{a.name}" for a in node.names]
+        else:
+            continue
+        for n in names:
+            if n.split(".")[0] in _PROJECT_PACKAGES and _module_file(n) is not None:
+                out.add(n)
+    return out
+
+
+@functools.lru_cache(maxsize=None)
+def stage_code_version(module_name: str) -> str:
+    """Version of the code one stage runs: its task module and every project module it imports.
+
+    Found by reading the sources' import statements (transitively), so it does
+    not depend on what happens to be imported at run time.  A change in one
+    stage's algorithm invalidates that stage (and, through the content hashes of
+    its outputs, what they feed), not the whole cache.
+    """
+    import viewplan
+
+    seen: dict[str, Path] = {}
+    todo = [module_name, *_ALWAYS]
+    while todo:
+        name = todo.pop()
+        path = _module_file(name)
+        if name in seen or path is None:
+            continue
+        seen[name] = path
+        todo.extend(_project_imports(name, path) - seen.keys())
+    h = hashlib.sha256(viewplan.__version__.encode())
+    for name in sorted(seen):
+        h.update(name.encode())
+        h.update(seen[name].read_bytes())
+    return f"{viewplan.__version__}+{h.hexdigest()[:12]}"
+
+
+def call_key(stage: str, arguments: Mapping[str, Any], code: str | None = None) -> str:
     """The artifact key of one stage call."""
     params, inputs = split_arguments(arguments)
-    return store.stage_key(stage, params, inputs)
+    return store.stage_key(stage, params, inputs, code)
 
 
 class ArtifactCachePolicy(CachePolicy):
     """Cache key = artifact key, valid only while that artifact is intact."""
 
-    def __init__(self, stage: str) -> None:
+    def __init__(self, stage: str, module: str) -> None:
         super().__init__()
         self.stage = stage
+        self.module = module
 
     def compute_key(self, task_ctx, inputs: dict[str, Any], flow_parameters: dict[str, Any], **kwargs: Any) -> str | None:
-        key = call_key(self.stage, inputs)
+        key = call_key(self.stage, inputs, stage_code_version(self.module))
         run_dir = inputs.get("run_dir")
         if run_dir is None:
             return None
@@ -80,10 +149,18 @@ class ArtifactCachePolicy(CachePolicy):
                 )
             except Exception:
                 lineage_ok = False
+        base = f"{self.stage}-{key}"
         if lineage_ok:
-            return f"{self.stage}-{key}"
-        # missing or damaged: a key nobody has cached forces a recompute
-        return f"{self.stage}-{key}-redo-{uuid.uuid4().hex}"
+            return base
+        # artifact missing or damaged: if a cached reference to it exists, a key nobody has
+        # cached forces a recompute (which rewrites the same artifact); otherwise compute
+        # under the base key so that the next run finds it
+        store_ = getattr(task_ctx, "result_store", None)
+        try:
+            recorded = bool(store_ is not None and store_.exists(base))
+        except Exception:
+            recorded = True
+        return f"{base}-redo-{uuid.uuid4().hex}" if recorded else base
 
 
 def stage_task(stage: str, *, retries: int = 0, **task_kwargs: Any) -> Callable:
@@ -96,16 +173,19 @@ def stage_task(stage: str, *, retries: int = 0, **task_kwargs: Any) -> Callable:
         def body(*args: Any, **kwargs: Any) -> Any:
             bound = signature.bind(*args, **kwargs)
             bound.apply_defaults()
-            token = _KEY.set(call_key(stage, bound.arguments))
+            code = stage_code_version(fn.__module__)
+            token = _KEY.set(call_key(stage, bound.arguments, code))
+            token_code = _CODE.set(code)
             try:
                 return fn(*args, **kwargs)
             finally:
                 _KEY.reset(token)
+                _CODE.reset(token_code)
 
         return task(
             body,
             name=stage,
-            cache_policy=ArtifactCachePolicy(stage),
+            cache_policy=ArtifactCachePolicy(stage, fn.__module__),
             persist_result=True,
             result_serializer="json",
             retries=retries,
@@ -119,3 +199,8 @@ def stage_task(stage: str, *, retries: int = 0, **task_kwargs: Any) -> Callable:
 def current_key() -> str:
     """The artifact key of the stage call being executed (set by `stage_task`)."""
     return _KEY.get()
+
+
+def current_code() -> str:
+    """The code version of the stage call being executed (set by `stage_task`)."""
+    return _CODE.get()

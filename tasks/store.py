@@ -63,6 +63,15 @@ def code_version() -> str:
     return f"{viewplan.__version__}+{h.hexdigest()[:12]}"
 
 
+def _current_code() -> str | None:
+    try:
+        from tasks._prefect import current_code
+
+        return current_code()
+    except (ImportError, LookupError):
+        return None
+
+
 def hash_bytes(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
@@ -80,9 +89,13 @@ def _canonical(obj: Any) -> str:
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str)
 
 
-def stage_key(stage: str, params: Mapping[str, Any], inputs: Mapping[str, str]) -> str:
-    """Input address of an artifact: hash of stage, parameters, input hashes, code version."""
-    payload = _canonical({"stage": stage, "params": params, "inputs": dict(inputs), "code": code_version()})
+def stage_key(stage: str, params: Mapping[str, Any], inputs: Mapping[str, str], code: str | None = None) -> str:
+    """Input address of an artifact: hash of stage, parameters, input hashes, code version.
+
+    ``code`` is the stage's own code version (`tasks._prefect.stage_code_version`);
+    None uses the whole code base's.
+    """
+    payload = _canonical({"stage": stage, "params": params, "inputs": dict(inputs), "code": code or code_version()})
     return hashlib.sha256(payload.encode()).hexdigest()[:20]
 
 
@@ -122,6 +135,7 @@ def write_artifact(
     inputs: Mapping[str, str],
     attrs: Mapping[str, Any] | None = None,
     chunks: Mapping[str, tuple[int, ...]] | None = None,
+    code: str | None = None,
 ) -> ArtifactRef:
     """Write one artifact atomically and return its reference.
 
@@ -135,11 +149,14 @@ def write_artifact(
     inputs : input name -> content hash, stored as lineage
     attrs : further JSON-able attributes (small results, reports)
     chunks : optional name -> chunk shape
+    code : the producing stage's code version (default: the current stage's, else the whole code base's)
 
     Returns
     -------
     ArtifactRef
     """
+    if code is None:
+        code = _current_code()
     final = artifact_path(run_dir, stage, key)
     digest = content_hash(arrays)
     ref = {"stage": stage, "key": key, "path": str(final), "hash": digest}
@@ -161,7 +178,7 @@ def write_artifact(
                     "key": key,
                     "params": json.loads(_canonical(params)),
                     "inputs": dict(inputs),
-                    "code_version": code_version(),
+                    "code_version": code or code_version(),
                     "content_hash": digest,
                     "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                 },

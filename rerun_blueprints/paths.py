@@ -1,0 +1,141 @@
+"""The recording's entity-path hierarchy and timeline names, in one place.
+
+Both the loggers (`tasks.recording`) and the layouts (`rerun_blueprints.plan`)
+name entities through this module, so a path changes here or nowhere.  It
+imports nothing, so the blueprint layer stays free of the task layer.
+
+Hierarchy::
+
+    world/                              3D, part frame, mm
+      part                              Mesh3D, the cleaned part (static)
+      samples                           Points3D, surface samples (static)
+      seeds                             Points3D, seed-face centroids (static)
+      candidates/valid                  Arrows3D, origin -> optical axis (static)
+      candidates/rejected/<reason>      Arrows3D per rejection reason (static)
+      selected/<method>/poses           Arrows3D, the pose chosen at each selection_step
+      selected/<method>/faces_added     Points3D, centroids of the faces that step adds
+      selected/<method>/camera          Transform3D of the chosen pose (selection_step)
+      selected/<method>/camera/image    Pinhole frustum (static)
+      coverage/<method>                 Mesh3D, faces coloured by times seen (static)
+      grid/occupied                     Points3D, boundary of the occupied cells (subsampled)
+      grid/bounds                       Boxes3D, the grid's box
+      tour/path                         LineStrips3D through every waypoint (static)
+      tour/stops                        Points3D, stop positions, labelled (static)
+      tour/leg                          LineStrips3D, the leg into the current stop (tour_step)
+      camera                            Transform3D of the current stop (tour_step)
+      camera/image                      Pinhole with the masks' intrinsics (static)
+      camera/image/mask                 SegmentationImage, that stop's mask (tour_step)
+      diagnosis/<reason>                Mesh3D, uncovered faces per reason (static)
+    plots/                              time series and bar charts
+      <method>/<trace>                  Scalars (selection_step, or <method>_iteration)
+      <method>/times_seen               BarChart, faces per times seen (static)
+      tour/<trace>                      Scalars (tour_iteration), tour/leg_length (tour_step)
+      diagnosis/area_by_reason          BarChart, mm^2 per reason (static)
+    images/distance_matrix              Image, colour-mapped distance matrix (static)
+"""
+
+from __future__ import annotations
+
+__all__ = ["Paths", "Timelines", "METHODS"]
+
+#: selection methods, in the order the study presents them
+METHODS: tuple[str, ...] = ("greedy", "pso", "sa", "exact")
+
+
+class Timelines:
+    """Timeline names."""
+
+    #: one tick per viewpoint added by a selection method
+    SELECTION_STEP = "selection_step"
+    #: one tick per stop of the tour, in tour order
+    TOUR_STEP = "tour_step"
+    #: one tick per iteration of the tour solver
+    TOUR_ITERATION = "tour_iteration"
+
+    @staticmethod
+    def iteration(method: str) -> str:
+        """Per-iteration (or per-evaluation) timeline of one selection method's solver."""
+        return f"{method}_iteration"
+
+
+class Paths:
+    """Entity paths of a viewplan recording (see the module docstring for the tree)."""
+
+    WORLD = "world"
+    PART = "world/part"
+    SAMPLES = "world/samples"
+    SEEDS = "world/seeds"
+    CANDIDATES = "world/candidates"
+    CANDIDATES_VALID = "world/candidates/valid"
+    CANDIDATES_REJECTED = "world/candidates/rejected"
+    SELECTED = "world/selected"
+    COVERAGE = "world/coverage"
+    GRID = "world/grid"
+    GRID_OCCUPIED = "world/grid/occupied"
+    GRID_BOUNDS = "world/grid/bounds"
+    TOUR = "world/tour"
+    TOUR_PATH = "world/tour/path"
+    TOUR_STOPS = "world/tour/stops"
+    TOUR_LEG = "world/tour/leg"
+    CAMERA = "world/camera"
+    CAMERA_IMAGE = "world/camera/image"
+    CAMERA_MASK = "world/camera/image/mask"
+    DIAGNOSIS = "world/diagnosis"
+    PLOTS = "plots"
+    TOUR_PLOTS = "plots/tour"
+    DIAGNOSIS_PLOT = "plots/diagnosis/area_by_reason"
+    IMAGES = "images"
+    DISTANCE_MATRIX = "images/distance_matrix"
+
+    @staticmethod
+    def rejected(reason: str) -> str:
+        """Candidates dropped for one reason (a slug such as ``collision``)."""
+        return f"{Paths.CANDIDATES_REJECTED}/{reason}"
+
+    @staticmethod
+    def selected(method: str) -> str:
+        return f"{Paths.SELECTED}/{method}"
+
+    @staticmethod
+    def selected_poses(method: str) -> str:
+        return f"{Paths.SELECTED}/{method}/poses"
+
+    @staticmethod
+    def faces_added(method: str) -> str:
+        return f"{Paths.SELECTED}/{method}/faces_added"
+
+    @staticmethod
+    def selected_camera(method: str) -> str:
+        return f"{Paths.SELECTED}/{method}/camera"
+
+    @staticmethod
+    def selected_image(method: str) -> str:
+        return f"{Paths.SELECTED}/{method}/camera/image"
+
+    @staticmethod
+    def coverage(method: str) -> str:
+        return f"{Paths.COVERAGE}/{method}"
+
+    @staticmethod
+    def plots(method: str) -> str:
+        """Folder of one method's plots."""
+        return f"{Paths.PLOTS}/{method}"
+
+    @staticmethod
+    def plot(method: str, series: str) -> str:
+        """One series of a method (``area_added``, ``missing_area``, ``cost``, ...)."""
+        return f"{Paths.PLOTS}/{method}/{series}"
+
+    @staticmethod
+    def times_seen(method: str) -> str:
+        return f"{Paths.PLOTS}/{method}/times_seen"
+
+    @staticmethod
+    def tour_plot(series: str) -> str:
+        """One series of the tour (``best_length``, ``leg_length``, ...)."""
+        return f"{Paths.TOUR_PLOTS}/{series}"
+
+    @staticmethod
+    def diagnosis(reason: str) -> str:
+        """Uncovered faces for one reason (a slug such as ``occluded``)."""
+        return f"{Paths.DIAGNOSIS}/{reason}"

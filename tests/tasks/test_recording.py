@@ -1,0 +1,347 @@
+"""The run's Rerun recording, written from synthetic artifacts and read back from the .rrd."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rerun.blueprint as rrb
+import trimesh
+from rerun.chunk import RrdReader
+
+from rerun_blueprints import DEFAULT_RBL, METHODS, Paths, Timelines, plan_blueprint, save_plan_blueprint
+from tasks import recording, store
+
+SCAN_MM = 20.0
+K_SA_TRACE = 50_000  # longer than the decimation limit
+
+
+def _write(run_dir: Path, stage: str, arrays: dict, *, params: dict | None = None, attrs: dict | None = None,
+           inputs: dict | None = None) -> dict:
+    key = store.stage_key(stage, params or {}, inputs or {})
+    return store.write_artifact(run_dir, stage, key, arrays, params=params or {}, inputs=inputs or {}, attrs=attrs)
+
+
+def compute_poses(mesh: trimesh.Trimesh, seed_index: np.ndarray, *, scan_distance_mm: float) -> np.ndarray:
+    """Poses as the pipeline makes them (origin on the normal, +Z = -normal), without the ray-cast import."""
+    z = -np.asarray(mesh.face_normals)[seed_index]
+    helper = np.where(np.abs(z[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    poses = np.zeros((seed_index.size, 4, 4))
+    poses[:, :3, 0], poses[:, :3, 1], poses[:, :3, 2] = x, np.cross(z, x), z
+    poses[:, :3, 3] = np.asarray(mesh.triangles_center)[seed_index] - scan_distance_mm * z
+    poses[:, 3, 3] = 1.0
+    return poses
+
+
+def _greedy(m_faces: list[np.ndarray], area: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    covered = np.zeros(area.size, dtype=bool)
+    order, added, missing = [], [], []
+    total = area[np.unique(np.concatenate(m_faces))].sum()
+    while True:
+        gain = np.array([area[f[~covered[f]]].sum() for f in m_faces])
+        j = int(gain.argmax())
+        if gain[j] <= 0:
+            break
+        covered[m_faces[j]] = True
+        order.append(j)
+        added.append(gain[j])
+        missing.append(total - area[covered].sum())
+    return np.array(order, dtype=np.int64), np.array(added), np.array(missing)
+
+
+def build_run(run_dir: Path, *, with_later: bool = True) -> dict:
+    """Small artifacts with the pipeline's layout: an icosphere part and everything after it."""
+    rng = np.random.default_rng(7)
+    mesh = trimesh.creation.icosphere(subdivisions=2, radius=10.0)
+    f = len(mesh.faces)
+    refs: dict = {}
+    refs["part"] = _write(run_dir, "part", {
+        "vertices": np.asarray(mesh.vertices, dtype=np.float64), "faces": np.asarray(mesh.faces, dtype=np.int64),
+        "face_area": np.asarray(mesh.area_faces), "face_normal": np.asarray(mesh.face_normals),
+        "face_centroid": np.asarray(mesh.triangles_center),
+    }, attrs={"faces": f})
+    points, face_index = trimesh.sample.sample_surface(mesh, 60, seed=1)
+    refs["samples"] = _write(run_dir, "samples", {"points": np.asarray(points), "face_index": np.asarray(face_index)})
+    seed_index = np.sort(rng.choice(f, 40, replace=False)).astype(np.int64)
+    refs["seeds"] = _write(run_dir, "seeds", {"seed_index": seed_index})
+    poses = compute_poses(mesh, seed_index, scan_distance_mm=SCAN_MM)
+    refs["poses"] = _write(run_dir, "poses", {"poses": poses}, params={"scan_distance_mm": SCAN_MM})
+    reason = np.zeros(seed_index.size, dtype=np.uint8)
+    reason[[1, 5, 9]] = 1
+    reason[[2]] = 2
+    reason[[3, 7]] = 3
+    valid_index = np.flatnonzero(reason == 0).astype(np.int64)
+    refs["validity"] = _write(run_dir, "validity", {"reason": reason, "valid_index": valid_index})
+    # a face is measurable from a pose when it faces the camera within 50 degrees
+    axis = poses[valid_index, :3, 2]
+    cosines = -np.asarray(mesh.face_normals) @ axis.T  # (f, p)
+    cols = [np.flatnonzero(cosines[:, j] > np.cos(np.radians(50))).astype(np.int32) for j in range(valid_index.size)]
+    indptr = np.concatenate([[0], np.cumsum([c.size for c in cols])]).astype(np.int64)
+    measurable = np.zeros(f, dtype=bool)
+    measurable[np.concatenate(cols)] = True
+    refs["visibility"] = _write(run_dir, "visibility", {
+        "indptr": indptr, "indices": np.concatenate(cols), "viewpoint_candidate": valid_index,
+        "measurable_face": measurable,
+    }, attrs={"faces": f, "viewpoints": int(valid_index.size)})
+    refs["visibility_chunk"] = [_write(run_dir, "visibility_chunk", {"indptr": indptr, "indices": np.concatenate(cols)},
+                                       params={"span": [0, int(valid_index.size)],
+                                               "criteria": {"fov_h_deg": 90.0, "fov_v_deg": 70.0}})]
+    area = np.asarray(mesh.area_faces)
+    order, added, missing = _greedy(cols, area)
+    counts = np.zeros(f, dtype=np.int32)
+    for j in order:
+        counts[cols[j]] += 1
+    refs["select_greedy"] = _write(run_dir, "select_greedy", {
+        "selected_index": order, "coverage_count": counts, "trace_area_added": added, "trace_missing_area": missing,
+    }, attrs={"count": int(order.size)})
+    sa_order = rng.permutation(order)
+    refs["select_sa"] = _write(run_dir, "select_sa", {
+        "selected_index": sa_order, "coverage_count": counts,
+        "trace_cost": rng.random(K_SA_TRACE), "trace_temperature": 10 * np.exp(-5e-5 * np.arange(K_SA_TRACE)),
+    }, attrs={"count": int(order.size)})
+    if not with_later:
+        return refs
+    n = order.size
+    # occupancy grid: a sphere of radius 10 in a 24^3 grid
+    g = np.linspace(-12.0, 12.0, 24)
+    xx, yy, zz = np.meshgrid(g, g, g, indexing="ij")
+    refs["grid"] = _write(run_dir, "grid", {"occupied": xx**2 + yy**2 + zz**2 <= 100.0},
+                          attrs={"origin_mm": [-12.0, -12.0, -12.0], "spacing_mm": float(g[1] - g[0])})
+    stops = poses[valid_index[order], :3, 3]
+    refs["distances"] = _write(run_dir, "distances",
+                               {"matrix": np.linalg.norm(stops[:, None] - stops[None], axis=-1)},
+                               inputs={"selection": refs["select_greedy"]["hash"]})
+    tour_order = rng.permutation(n).astype(np.int64)
+    refs["tour"] = _write(run_dir, "tour", {"order": tour_order, "trace_best_length": np.linspace(900, 500, 200)},
+                          inputs={"selection": refs["select_greedy"]["hash"], "distances": refs["distances"]["hash"]})
+    h, w = 32, 48
+    yy2, xx2 = np.mgrid[:h, :w]
+    masks = np.stack([(yy2 - 16) ** 2 + (xx2 - 24 - i % 5) ** 2 < 100 for i in range(n)])
+    refs["masks"] = _write(run_dir, "masks", {"masks": masks},
+                           attrs={"intrinsics": {"fx": 20.0, "fy": 20.0, "cx": 24.0, "cy": 16.0,
+                                                 "width": w, "height": h}})
+    refs["diagnosis"] = _write(run_dir, "diagnosis", {"reason": (rng.integers(0, 6, f) * ~measurable).astype(np.uint8)})
+    refs["toolpath"] = [np.linspace(stops[tour_order[i - 1]] if i else stops[tour_order[0]], stops[tour_order[i]], 4)
+                        for i in range(n)]
+    return refs
+
+
+def read_back(path: str | Path) -> tuple[dict[str, set[str]], dict[str, int]]:
+    """Entity path -> timelines, and entity path -> rows, of a recording."""
+    timelines: dict[str, set[str]] = defaultdict(set)
+    rows: dict[str, int] = defaultdict(int)
+    for chunk in RrdReader(path).stream():
+        entity = chunk.entity_path
+        timelines[entity] |= set(chunk.timeline_names)
+        rows[entity] += chunk.num_rows
+    return dict(timelines), dict(rows)
+
+
+def blueprint_views(path: str | Path) -> list[tuple[str, str, str]]:
+    """(kind, name, origin) of every view of the first blueprint in a .rbl or .rrd file."""
+    reader = RrdReader(path)
+    (bp,) = reader.blueprints()
+    views = []
+    for chunk in reader.stream(store=bp):
+        if not chunk.entity_path.startswith("/view/"):
+            continue
+        for row in chunk.to_record_batch().to_pylist():
+            if row.get("ViewBlueprint:class_identifier"):
+                views.append((row["ViewBlueprint:class_identifier"][0], row["ViewBlueprint:display_name"][0],
+                              row["ViewBlueprint:space_origin"][0]))
+    return sorted(views)
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory) -> tuple[Path, dict, str]:
+    run_dir = tmp_path_factory.mktemp("run")
+    refs = build_run(run_dir)
+    return run_dir, refs, recording.record_run(str(run_dir), refs)
+
+
+def _e(path: str) -> str:
+    return "/" + path
+
+
+def test_record_run_writes_recording_atomically(recorded):
+    run_dir, _, path = recorded
+    assert Path(path) == run_dir / "recording.rrd"
+    assert Path(path).stat().st_size > 0
+    assert not list(run_dir.glob(".recording-*"))
+
+
+def test_recording_has_expected_entities_and_timelines(recorded):
+    _, refs, path = recorded
+    timelines, rows = read_back(path)
+    static = [Paths.PART, Paths.SAMPLES, Paths.SEEDS, Paths.CANDIDATES_VALID, Paths.rejected("collision"),
+              Paths.rejected("inside"), Paths.rejected("occluded"), Paths.coverage("greedy"), Paths.coverage("sa"),
+              Paths.times_seen("greedy"), Paths.GRID_OCCUPIED, Paths.GRID_BOUNDS, Paths.TOUR_PATH, Paths.TOUR_STOPS,
+              Paths.CAMERA_IMAGE, Paths.DISTANCE_MATRIX, Paths.DIAGNOSIS_PLOT]
+    for p in static:
+        assert _e(p) in timelines, p
+    k = store.read_artifact(refs["select_greedy"], ["selected_index"])["selected_index"].size
+    for method in ("greedy", "sa"):
+        for p in (Paths.faces_added(method), Paths.selected_poses(method), Paths.selected_camera(method)):
+            assert Timelines.SELECTION_STEP in timelines[_e(p)], p
+    # one row per selection step (plus the static styling row)
+    assert rows[_e(Paths.faces_added("greedy"))] == k + 1
+    for series in ("area_added", "missing_area"):
+        assert Timelines.SELECTION_STEP in timelines[_e(Paths.plot("greedy", series))]
+    # traces that are not per step get the method's own timeline, decimated
+    for series in ("cost", "temperature"):
+        entity = _e(Paths.plot("sa", series))
+        assert Timelines.iteration("sa") in timelines[entity]
+        assert 2 <= rows[entity] - 1 <= 20_002 < K_SA_TRACE
+    n = store.read_artifact(refs["tour"], ["order"])["order"].size
+    for p in (Paths.CAMERA, Paths.CAMERA_MASK, Paths.TOUR_LEG):
+        assert Timelines.TOUR_STEP in timelines[_e(p)], p
+    assert rows[_e(Paths.CAMERA_MASK)] == n + 1  # masks + the static annotation context
+    assert Timelines.TOUR_ITERATION in timelines[_e(Paths.tour_plot("best_length"))]
+    # diagnosis: a layer for every reason present
+    reason = store.read_artifact(refs["diagnosis"], ["reason"])["reason"]
+    for code in np.unique(reason):
+        assert _e(Paths.diagnosis(recording.DIAGNOSIS_SLUGS[int(code)])) in timelines
+    # methods never run leave nothing behind
+    assert not any(e.startswith(_e(Paths.selected("pso"))) for e in timelines)
+
+
+def test_recording_carries_the_default_blueprint(recorded):
+    _, refs, path = recorded
+    reader = RrdReader(path)
+    (store_entry,) = reader.recordings()
+    assert store_entry.application_id == "viewplan"
+    assert store_entry.recording_id == recording.recording_id(refs)
+    assert reader.blueprints(), "no blueprint in the recording"
+    views = blueprint_views(path)
+    names = {name for _, name, _ in views}
+    assert {"Candidates", "Tour", "Mask at this stop", "Distance matrix (tour order)"} <= names
+    assert any(name.startswith("Method 1 (greedy)") for name in names)
+    assert any(name.startswith("Method 3 (SA)") for name in names)
+    assert not any(name.startswith("Method 2 (PSO)") for name in names)  # not run
+    assert ("TimeSeries", "Method 1 (greedy): traces", Paths.plots("greedy")) in views
+    assert ("2D", "Mask at this stop", Paths.CAMERA_IMAGE) in views
+
+
+def test_recording_id_is_stable_and_tracks_the_artifacts(recorded):
+    _, refs, _ = recorded
+    assert recording.recording_id(refs) == recording.recording_id(dict(refs))
+    other = dict(refs, select_greedy=dict(refs["select_greedy"], hash="0" * 64))
+    assert recording.recording_id(other) != recording.recording_id(refs)
+    assert recording.recording_id(refs).startswith(refs["part"]["hash"][:12])
+
+
+def test_missing_keys_are_skipped(tmp_path):
+    refs = build_run(tmp_path, with_later=False)
+    path = recording.record_run(str(tmp_path), {"part": refs["part"], "unknown": 3})
+    timelines, _ = read_back(path)
+    assert _e(Paths.PART) in timelines
+    assert not any(e.startswith(_e(Paths.CANDIDATES)) or e.startswith(_e(Paths.SELECTED)) for e in timelines)
+
+
+def test_a_failed_recording_keeps_the_previous_one(tmp_path):
+    refs = build_run(tmp_path, with_later=False)
+    good = recording.record_run(str(tmp_path), refs)
+    before = Path(good).read_bytes()
+    broken = dict(refs, select_greedy=dict(refs["select_greedy"], path=str(tmp_path / "gone.zarr")))
+    with pytest.raises(FileNotFoundError):
+        recording.record_run(str(tmp_path), broken)
+    assert Path(good).read_bytes() == before
+    assert not list(tmp_path.glob(".recording-*"))
+
+
+def test_tour_without_masks_or_legs_draws_straight_legs(tmp_path):
+    refs = build_run(tmp_path)
+    refs = {k: v for k, v in refs.items() if k not in ("masks", "toolpath")}
+    timelines, rows = read_back(recording.record_run(str(tmp_path), refs))
+    n = store.read_artifact(refs["tour"], ["order"])["order"].size
+    assert rows[_e(Paths.TOUR_LEG)] == n + 1
+    assert _e(Paths.CAMERA_MASK) not in timelines
+    assert _e(Paths.CAMERA_IMAGE) in timelines
+
+
+def test_quaternions_match_rotation_matrices():
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(500, 3, 3))
+    q_, _ = np.linalg.qr(a)
+    rot = q_ * np.sign(np.linalg.det(q_))[:, None, None]  # proper rotations
+    rot = np.concatenate([rot, np.eye(3)[None], np.diag([1.0, -1, -1])[None], np.diag([-1.0, 1, -1])[None],
+                          np.diag([-1.0, -1, 1])[None]])
+    q = recording._quaternions_xyzw(rot)
+    x, y, z, w = q.T
+    back = np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+    ], 1)
+    np.testing.assert_allclose(back, rot, atol=1e-9)
+
+
+def test_decimation_keeps_extremes():
+    values = np.zeros(100_000)
+    values[12_345] = 7.0
+    values[77_777] = -3.0
+    idx, vals = recording._decimate(values, max_points=1000)
+    assert idx.size <= 1002 and np.all(np.diff(idx) > 0)
+    assert 12_345 in idx and 77_777 in idx and vals.max() == 7.0 and vals.min() == -3.0
+    short_idx, short = recording._decimate(np.arange(10.0), max_points=1000)
+    np.testing.assert_array_equal(short, np.arange(10.0))
+
+
+def test_blueprint_saves_and_loads(tmp_path):
+    path = save_plan_blueprint(tmp_path / "plan.rbl")
+    views = blueprint_views(path)
+    assert len(views) == 1 + 4 * len(METHODS) + 1 + 4 + 2
+    assert {origin for _, _, origin in views} >= {Paths.WORLD, Paths.CAMERA_IMAGE, Paths.DISTANCE_MATRIX,
+                                                 Paths.TOUR_PLOTS, Paths.DIAGNOSIS_PLOT}
+    assert isinstance(plan_blueprint(["greedy"], active="Tour"), rrb.Blueprint)
+    with pytest.raises(ValueError, match="no tab named"):
+        plan_blueprint(active="no such tab")
+
+
+def test_committed_blueprint_file_is_current(tmp_path):
+    # after changing the layout, regenerate it: python -m rerun_blueprints
+    assert DEFAULT_RBL.is_file(), "rerun_blueprints/plan.rbl missing"
+    (bp,) = RrdReader(DEFAULT_RBL).blueprints()
+    assert bp.application_id == "viewplan"
+    assert blueprint_views(DEFAULT_RBL) == blueprint_views(save_plan_blueprint(tmp_path / "fresh.rbl"))
+
+
+def _positions(path: str | Path, entity: str) -> np.ndarray:
+    for chunk in RrdReader(path).stream():
+        if chunk.entity_path == _e(entity):
+            for row in chunk.to_record_batch().to_pylist():
+                if row.get("Points3D:positions"):
+                    return np.asarray(row["Points3D:positions"], dtype=np.float64)
+    raise AssertionError(f"no positions at {entity}")
+
+
+def test_grid_shows_the_boundary_of_the_occupied_cells(tmp_path):
+    occupied = np.zeros((7, 7, 7), dtype=bool)
+    occupied[1:6, 1:6, 1:6] = True  # a 5^3 block: 98 boundary cells around a 3^3 core
+    grid = _write(tmp_path, "grid", {"occupied": occupied}, attrs={"origin_mm": [10.0, 0.0, 0.0], "spacing_mm": 2.0})
+    path = recording.record_run(str(tmp_path), {"grid": grid})
+    pts = _positions(path, Paths.GRID_OCCUPIED)
+    assert pts.shape == (98, 3)
+    assert pts.min(axis=0).tolist() == [12.0, 2.0, 2.0] and pts.max(axis=0).tolist() == [20.0, 10.0, 10.0]
+    core = (np.abs(pts - [16.0, 6.0, 6.0]) < 2.5).all(axis=1)
+    assert not core.any()
+
+
+def test_grid_without_its_placement_is_refused(tmp_path):
+    grid = _write(tmp_path, "grid", {"occupied": np.ones((3, 3, 3), dtype=bool)})
+    with pytest.raises(KeyError, match="origin_mm"):
+        recording.record_run(str(tmp_path), {"grid": grid})
+    assert not (tmp_path / "recording.rrd").exists() and not list(tmp_path.glob(".recording-*"))
+
+
+def test_masks_that_disagree_with_their_intrinsics_are_refused(tmp_path):
+    refs = build_run(tmp_path)
+    masks = store.read_artifact(refs["masks"], ["masks"])["masks"]
+    refs["masks"] = _write(tmp_path, "masks", {"masks": masks}, params={"other": 1},
+                           attrs={"intrinsics": {"fx": 1.0, "fy": 1.0, "cx": 0.0, "cy": 0.0, "width": 640, "height": 480}})
+    with pytest.raises(ValueError, match="intrinsics"):
+        recording.record_run(str(tmp_path), refs)

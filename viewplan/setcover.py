@@ -1,0 +1,525 @@
+"""Exact minimum set cover of the measurable faces, with a proven lower bound.
+
+The minimum number of viewpoints that together measure every face some candidate
+measures (rows with no viewpoint are ignored) is an integer program::
+
+    min sum_j x_j   s.t.   sum_{j measures i} x_j >= 1 for every row i,   x binary.
+
+Before solving, the instance is reduced by rules that never change the optimum
+(each is *sound*: an optimal cover of the reduced instance plus the fixed
+columns is an optimal cover of the original):
+
+* identical rows (faces with the same viewpoint set) are merged;
+* a row whose viewpoint set strictly contains another row's set is dropped
+  (covering the smaller row covers it); found exactly, by checking every row
+  against the candidates in its rarest column;
+* a column whose row set is contained in another column's is dropped (swap it for
+  the larger one in any cover; identical columns keep the lowest index);
+* a row with a single column forces that column into the cover.
+
+These repeat until nothing changes.  HiGHS (``highspy``) then solves the LP
+relaxation (its ceiling plus the forced columns is a valid lower bound on the
+integer count) and the MIP, warm-started from the best heuristic solution given
+(``setSolution``), single-threaded with a fixed random seed so that, up to the
+time limit, a run is reproducible.
+
+Glossary: f faces, p candidate viewpoints, r reduced rows, c reduced columns.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numba
+import numpy as np
+import scipy.sparse as sp
+
+from viewplan.selection import SelectionResult, _check, as_measurable
+
+__all__ = [
+    "SetCoverReduction",
+    "reduce_set_cover",
+    "lower_bound",
+    "select_set_cover",
+]
+
+#: an LP optimum within this of an integer still rounds down to it when taking the ceiling
+_LP_INTEGRAL_TOL = 1e-6
+
+
+@numba.njit(cache=True, nogil=True)
+def _superset_rows(a_ptr, a_idx, b_ptr, b_idx):
+    """Rows whose column set strictly contains another row's set.
+
+    ``a`` is the matrix as CSR (row -> columns), ``b`` its transpose (column ->
+    rows); rows are distinct.  Every row s is checked against the rows of its
+    rarest column (any superset of s must be there).  Returns (r,) bool.
+    """
+    n = a_ptr.shape[0] - 1
+    m = b_ptr.shape[0] - 1
+    superset = np.zeros(n, dtype=np.bool_)
+    stamp = np.full(m, -1, dtype=np.int64)
+    for s in range(n):
+        ls = a_ptr[s + 1] - a_ptr[s]
+        if ls == 0:
+            continue
+        rare = -1
+        rare_len = 1 << 62
+        for t in range(a_ptr[s], a_ptr[s + 1]):
+            e = a_idx[t]
+            stamp[e] = s
+            le = b_ptr[e + 1] - b_ptr[e]
+            if le < rare_len:
+                rare_len = le
+                rare = e
+        for u in range(b_ptr[rare], b_ptr[rare + 1]):
+            r = b_idx[u]
+            if r == s or superset[r] or a_ptr[r + 1] - a_ptr[r] <= ls:
+                continue
+            hit = 0
+            for t in range(a_ptr[r], a_ptr[r + 1]):
+                if stamp[a_idx[t]] == s:
+                    hit += 1
+            if hit == ls:
+                superset[r] = True
+    return superset
+
+
+@numba.njit(cache=True, nogil=True)
+def _dominated_columns(a_ptr, a_idx, b_ptr, b_idx):
+    """For each column, a column whose row set contains its own, else -1.
+
+    ``a`` is the transpose as CSR (column -> rows), ``b`` the matrix as CSR (row ->
+    columns).  Column s is dominated by r when rows(s) <= rows(r) and either r has
+    more rows or the sets are equal and r < s (identical columns keep the lowest
+    index), so following dominators always ends at a kept column.  Returns (c,) int64.
+    """
+    n = a_ptr.shape[0] - 1
+    m = b_ptr.shape[0] - 1
+    dominator = np.full(n, -1, dtype=np.int64)
+    stamp = np.full(m, -1, dtype=np.int64)
+    for s in range(n):
+        ls = a_ptr[s + 1] - a_ptr[s]
+        if ls == 0:
+            continue
+        rare = -1
+        rare_len = 1 << 62
+        for t in range(a_ptr[s], a_ptr[s + 1]):
+            e = a_idx[t]
+            stamp[e] = s
+            le = b_ptr[e + 1] - b_ptr[e]
+            if le < rare_len:
+                rare_len = le
+                rare = e
+        for u in range(b_ptr[rare], b_ptr[rare + 1]):
+            r = b_idx[u]
+            lr = a_ptr[r + 1] - a_ptr[r]
+            if r == s or lr < ls or (lr == ls and r > s):
+                continue
+            hit = 0
+            for t in range(a_ptr[r], a_ptr[r + 1]):
+                if stamp[a_idx[t]] == s:
+                    hit += 1
+            if hit == ls:
+                dominator[s] = r
+                break
+    return dominator
+
+
+def _unique_rows(a: sp.csr_array) -> np.ndarray:
+    """Index of the first row of each group of identical rows (ascending)."""
+    seen: dict[bytes, int] = {}
+    keep = []
+    ptr, idx = a.indptr, a.indices
+    for i in range(a.shape[0]):
+        key = idx[ptr[i] : ptr[i + 1]].tobytes()
+        if key not in seen:
+            seen[key] = i
+            keep.append(i)
+    return np.asarray(keep, dtype=np.int64)
+
+
+@dataclass
+class SetCoverReduction:
+    """A set-cover instance after sound reductions.
+
+    Attributes
+    ----------
+    matrix : (r, c) sparse bool CSC
+        Reduced rows x kept columns.
+    column_index : (c,) int64
+        Original viewpoint index of each reduced column.
+    fixed_index : (q,) int64
+        Viewpoints forced into every minimum cover (rows with a single column).
+    dominator : (p,) int64
+        For a dropped column, a column whose row set contains its (-1 for kept,
+        fixed or unused columns); follow it to map any cover into the kept columns.
+    stats : dict
+        Sizes before and after each step (``rows_measurable``, ``rows_unique``,
+        ``rows``, ``columns``, ``fixed``, ``rounds``, ``seconds``).
+    """
+
+    matrix: sp.csc_array
+    column_index: np.ndarray
+    fixed_index: np.ndarray
+    dominator: np.ndarray
+    stats: dict = field(default_factory=dict)
+
+    def map_cover(self, selected_index: np.ndarray) -> np.ndarray:
+        """Reduced-column positions (c-space) of a selection, dropped columns replaced by dominators."""
+        pos = np.full(self.dominator.size, -1, dtype=np.int64)
+        pos[self.column_index] = np.arange(self.column_index.size)
+        out = set()
+        for j in np.asarray(selected_index, dtype=np.int64):
+            while pos[j] < 0 and self.dominator[j] >= 0:
+                j = self.dominator[j]
+            if pos[j] >= 0:
+                out.add(int(pos[j]))
+        return np.asarray(sorted(out), dtype=np.int64)
+
+
+def reduce_set_cover(measurable: sp.sparray, *, max_rounds: int = 20) -> SetCoverReduction:
+    """Reduce the cover instance of a measurability matrix (see the module docstring).
+
+    Parameters
+    ----------
+    measurable : (f, p) sparse bool
+    max_rounds : int
+        Upper bound on the rounds of (rows, columns, forced columns) reductions.
+
+    Returns
+    -------
+    SetCoverReduction
+    """
+    t0 = time.perf_counter()
+    m = as_measurable(measurable)
+    f, p = m.shape
+    a = sp.csr_array(m)
+    a.sort_indices()
+    rows = np.flatnonzero(np.diff(a.indptr) > 0)
+    stats = {"rows_measurable": int(rows.size), "columns_used": 0}
+    a = a[rows]
+    a = sp.csr_array(a[_unique_rows(a)])
+    stats["rows_unique"] = int(a.shape[0])
+    cols = np.arange(p, dtype=np.int64)
+    used = np.diff(sp.csc_array(a).indptr) > 0
+    a = sp.csr_array(a[:, used])
+    cols = cols[used]
+    stats["columns_used"] = int(cols.size)
+    dominator = np.full(p, -1, dtype=np.int64)
+    fixed: list[int] = []
+    rounds = 0
+    for rounds in range(1, max_rounds + 1):
+        before = a.shape
+        # forced columns: rows with exactly one column
+        single = np.diff(a.indptr) == 1
+        if single.any():
+            forced = np.unique(a.indices[a.indptr[:-1][single]])
+            fixed.extend(int(c) for c in cols[forced])
+            hit = np.asarray(a[:, forced].sum(axis=1)).ravel() > 0
+            keep_c = np.ones(a.shape[1], dtype=bool)
+            keep_c[forced] = False
+            a = sp.csr_array(a[~hit][:, keep_c])
+            cols = cols[keep_c]
+        if a.shape[0] == 0:
+            break
+        a.sort_indices()
+        # identical rows (column removal can create new duplicates)
+        a = sp.csr_array(a[_unique_rows(a)])
+        # dominated rows
+        at = sp.csr_array(a.T)
+        at.sort_indices()
+        dom_r = _superset_rows(a.indptr.astype(np.int64), a.indices.astype(np.int64), at.indptr.astype(np.int64), at.indices.astype(np.int64))
+        a = sp.csr_array(a[~dom_r])
+        a.sort_indices()
+        # dominated columns (identical ones: keep the lowest index)
+        at = sp.csr_array(a.T)
+        at.sort_indices()
+        dom_by = _dominated_columns(at.indptr.astype(np.int64), at.indices.astype(np.int64), a.indptr.astype(np.int64), a.indices.astype(np.int64))
+        dom_c = dom_by >= 0
+        if dom_c.any():
+            dominator[cols[dom_c]] = cols[dom_by[dom_c]]
+            a = sp.csr_array(a[:, ~dom_c])
+            cols = cols[~dom_c]
+            empty_c = np.diff(sp.csc_array(a).indptr) == 0
+            if empty_c.any():  # columns that lost all their rows to forced columns
+                a = sp.csr_array(a[:, ~empty_c])
+                cols = cols[~empty_c]
+        if a.shape == before:
+            break
+    stats.update(rows=int(a.shape[0]), columns=int(cols.size), fixed=len(fixed), rounds=rounds, seconds=time.perf_counter() - t0)
+    return SetCoverReduction(
+        matrix=sp.csc_array(a, dtype=bool),
+        column_index=cols.astype(np.int64),
+        fixed_index=np.asarray(sorted(fixed), dtype=np.int64),
+        dominator=dominator,
+        stats=stats,
+    )
+
+
+def _greedy_cover(a: sp.csc_array) -> np.ndarray:
+    """Unweighted greedy cover of the reduced rows (column positions, pick order)."""
+    r, c = a.shape
+    csr = sp.csr_array(a)
+    uncovered = np.ones(r, dtype=bool)
+    gain = np.diff(a.indptr).astype(np.int64)
+    chosen = []
+    while uncovered.any():
+        j = int(np.argmax(gain))
+        if gain[j] <= 0:
+            break
+        chosen.append(j)
+        rows = a.indices[a.indptr[j] : a.indptr[j + 1]]
+        fresh = rows[uncovered[rows]]
+        uncovered[fresh] = False
+        for i in fresh:
+            gain[csr.indices[csr.indptr[i] : csr.indptr[i + 1]]] -= 1
+    return np.asarray(chosen, dtype=np.int64)
+
+
+def _repair(a: sp.csc_array, chosen: np.ndarray) -> np.ndarray:
+    """Add columns (greedily) until ``chosen`` covers every reduced row; then drop redundant ones."""
+    r, c = a.shape
+    chosen = list(np.unique(chosen))
+    cover = np.zeros(r, dtype=np.int64)
+    for j in chosen:
+        cover[a.indices[a.indptr[j] : a.indptr[j + 1]]] += 1
+    if (cover == 0).any():
+        sub = a[cover == 0]
+        extra = _greedy_cover(sp.csc_array(sub))
+        for j in extra:
+            chosen.append(int(j))
+            cover[a.indices[a.indptr[j] : a.indptr[j + 1]]] += 1
+    # drop columns all of whose rows are covered twice (last chosen first)
+    for j in sorted(chosen, reverse=True):
+        rows = a.indices[a.indptr[j] : a.indptr[j + 1]]
+        if np.all(cover[rows] >= 2):
+            cover[rows] -= 1
+            chosen.remove(j)
+    return np.asarray(sorted(chosen), dtype=np.int64)
+
+
+def _highs(a: sp.csc_array, *, integer: bool, time_limit_s: float, node_limit: int | None, mip_rel_gap: float, seed: int):
+    import highspy
+
+    h = highspy.Highs()
+    h.setOptionValue("output_flag", False)
+    h.setOptionValue("threads", 1)
+    h.setOptionValue("random_seed", int(seed) % (2**31 - 1))
+    h.setOptionValue("time_limit", float(time_limit_s))
+    if integer:
+        h.setOptionValue("mip_rel_gap", float(mip_rel_gap))
+        if node_limit is not None:
+            h.setOptionValue("mip_max_nodes", int(node_limit))
+    r, c = a.shape
+    lp = highspy.HighsLp()
+    lp.num_col_ = c
+    lp.num_row_ = r
+    lp.col_cost_ = np.ones(c)
+    lp.col_lower_ = np.zeros(c)
+    lp.col_upper_ = np.ones(c)
+    lp.row_lower_ = np.ones(r)
+    lp.row_upper_ = np.full(r, highspy.kHighsInf)
+    lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+    lp.a_matrix_.start_ = a.indptr.astype(np.int32)
+    lp.a_matrix_.index_ = a.indices.astype(np.int32)
+    lp.a_matrix_.value_ = np.ones(a.nnz)
+    if integer:
+        lp.integrality_ = [highspy.HighsVarType.kInteger] * c
+    h.passModel(lp)
+    return h
+
+
+def _solve_lp(red: SetCoverReduction, *, time_limit_s: float, seed: int = 0) -> tuple[float, bool, float]:
+    """LP relaxation of the reduced instance: (objective incl. fixed, optimal?, seconds)."""
+    import highspy
+
+    t0 = time.perf_counter()
+    a = red.matrix
+    if a.shape[0] == 0:
+        return float(red.fixed_index.size), True, 0.0
+    h = _highs(a, integer=False, time_limit_s=time_limit_s, node_limit=None, mip_rel_gap=0.0, seed=seed)
+    # interior point (IPX, with crossover): on the bunny's reduced LP (30k x 4k) about 60 s,
+    # where dual simplex did not finish in 300 s
+    h.setOptionValue("solver", "ipm")
+    h.run()
+    status = h.getModelStatus()
+    optimal = status == highspy.HighsModelStatus.kOptimal
+    value = float(h.getInfo().objective_function_value) if optimal else float("nan")
+    return value + red.fixed_index.size, optimal, time.perf_counter() - t0
+
+
+def _ceil_bound(value: float) -> int:
+    return int(math.ceil(value - _LP_INTEGRAL_TOL))
+
+
+def lower_bound(
+    measurable: sp.sparray,
+    face_area: np.ndarray | None = None,
+    *,
+    time_limit_s: float = 120.0,
+    reduction: SetCoverReduction | None = None,
+) -> int:
+    """A proven lower bound on the number of viewpoints covering every measurable face.
+
+    ``ceil`` of the LP relaxation of the reduced instance, plus the forced
+    viewpoints.  If the LP does not finish within ``time_limit_s`` the bound falls
+    back to the forced viewpoints (still valid, weaker).
+
+    Parameters
+    ----------
+    measurable : (f, p) sparse bool
+    face_area : ignored; accepted so it reads like the selection methods
+    time_limit_s : float
+        Wall-clock limit of the LP solve.
+    reduction : SetCoverReduction, optional
+        Reuse an existing reduction of the same matrix.
+
+    Returns
+    -------
+    int
+    """
+    red = reduction if reduction is not None else reduce_set_cover(measurable)
+    value, optimal, _ = _solve_lp(red, time_limit_s=time_limit_s)
+    if not optimal:
+        return int(red.fixed_index.size) + (1 if red.matrix.shape[0] > 0 else 0)
+    return _ceil_bound(value)
+
+
+def select_set_cover(
+    measurable: sp.sparray,
+    face_area: np.ndarray,
+    *,
+    time_limit_s: float = 300.0,
+    node_limit: int | None = None,
+    mip_rel_gap: float = 0.0,
+    warm_start: np.ndarray | Sequence[np.ndarray] | None = None,
+    reduction: SetCoverReduction | None = None,
+    seed: int | None = None,
+    on_iteration: Callable[[int, dict], None] | None = None,
+) -> SelectionResult:
+    """Minimum set cover of the measurable faces by integer programming (HiGHS).
+
+    Parameters
+    ----------
+    measurable : (f, p) sparse bool
+    face_area : (f,) float, mm^2 (only checked; every measurable face counts)
+    time_limit_s : float
+        Wall-clock limit of the MIP solve; when it is hit the result may depend on
+        machine speed (``info["time_limited"]``).
+    node_limit : int, optional
+        Deterministic branch-and-bound node limit.
+    mip_rel_gap : float
+        Stop when the relative gap is at most this (0: prove optimality).
+    warm_start : (k,) int or sequence of them, optional
+        Heuristic selections (viewpoint indices); the best one, after mapping to the
+        reduced columns and repairing to a full cover, is the MIP's starting incumbent.
+        An unweighted greedy on the reduced instance is always among the candidates.
+    reduction : SetCoverReduction, optional
+        Reuse an existing reduction of the same matrix.
+    seed : int, optional
+        HiGHS ``random_seed`` (default 0).
+    on_iteration : callable(step, values), optional
+        Called once per phase (``"reduce"``, ``"lp"``, ``"mip"``) with its numbers.
+
+    Returns
+    -------
+    SelectionResult
+        ``selected_index`` ascending, a cover of every measurable face.
+        ``info``: ``count``, ``valid`` (covers every measurable face), ``lower_bound``
+        (max of the LP bound and the MIP's dual bound), ``lp_value``, ``gap`` =
+        (count - lower_bound) / count, ``optimal``, ``status``, ``time_limited``,
+        ``nodes``, ``warm_start_count``, reduction sizes, ``seconds``.
+        ``trace``: ``phase_seconds`` (3,) for reduce, LP and MIP.
+    """
+    import highspy
+
+    t0 = time.perf_counter()
+    m = as_measurable(measurable)
+    _check(m, face_area)
+    seed = 0 if seed is None else int(seed)
+    red = reduction if reduction is not None else reduce_set_cover(m)
+    t_red = time.perf_counter() - t0
+    if on_iteration is not None:
+        on_iteration(0, {"phase": "reduce", **red.stats})
+    a = red.matrix
+    c = a.shape[1]
+
+    # LP bound
+    lp_value, lp_optimal, t_lp = _solve_lp(red, time_limit_s=time_limit_s, seed=seed)
+    lp_bound = _ceil_bound(lp_value) if lp_optimal else int(red.fixed_index.size)
+    if on_iteration is not None:
+        on_iteration(1, {"phase": "lp", "lp_value": lp_value, "lower_bound": lp_bound, "seconds": t_lp})
+
+    # warm start: best of the given selections and a greedy, as full covers of the reduced rows
+    starts = []
+    if warm_start is not None:
+        ws = [warm_start] if isinstance(warm_start, np.ndarray) and warm_start.ndim == 1 else list(warm_start)
+        starts = [_repair(a, red.map_cover(np.asarray(s, dtype=np.int64))) for s in ws]
+    if a.shape[0] > 0:
+        starts.append(_repair(a, _greedy_cover(a)))
+    start = min(starts, key=len) if starts else np.zeros(0, dtype=np.int64)
+    chosen = start
+    status_name = "optimal"
+    nodes = 0
+    dual_bound = float(lp_bound)
+    time_limited = False
+    t_mip0 = time.perf_counter()
+    if a.shape[0] > 0 and len(start) + red.fixed_index.size > lp_bound:
+        remaining = max(1.0, time_limit_s - (time.perf_counter() - t0))
+        h = _highs(a, integer=True, time_limit_s=remaining, node_limit=node_limit, mip_rel_gap=mip_rel_gap, seed=seed)
+        sol = highspy.HighsSolution()
+        x0 = np.zeros(c)
+        x0[start] = 1.0
+        sol.col_value = x0
+        sol.value_valid = True
+        h.setSolution(sol)
+        h.run()
+        status = h.getModelStatus()
+        status_name = h.modelStatusToString(status)
+        info = h.getInfo()
+        nodes = int(info.mip_node_count)
+        if info.mip_dual_bound == info.mip_dual_bound:  # not NaN
+            dual_bound = max(dual_bound, float(info.mip_dual_bound) + red.fixed_index.size)
+        x = np.asarray(h.getSolution().col_value)
+        if x.size == c:
+            cand = np.flatnonzero(x > 0.5)
+            cover = np.asarray(a[:, cand].sum(axis=1)).ravel() if cand.size else np.zeros(a.shape[0])
+            if np.all(cover > 0) and cand.size <= len(start):
+                chosen = cand
+        time_limited = status == highspy.HighsModelStatus.kTimeLimit
+    elif a.shape[0] > 0:
+        status_name = "optimal (warm start meets the LP bound)"
+    t_mip = time.perf_counter() - t_mip0
+
+    selected = np.sort(np.concatenate([red.fixed_index, red.column_index[chosen]])).astype(np.int64)
+    bound = max(lp_bound, _ceil_bound(dual_bound))
+    count = int(selected.size)
+    bound = min(bound, count)
+    counts = np.asarray(m[:, selected].sum(axis=1)).ravel() if count else np.zeros(m.shape[0])
+    measurable_rows = np.diff(sp.csr_array(m).indptr) > 0
+    valid = bool(np.all(counts[measurable_rows] > 0))
+    gap = (count - bound) / count if count else 0.0
+    if on_iteration is not None:
+        on_iteration(2, {"phase": "mip", "count": count, "lower_bound": bound, "gap": gap, "seconds": t_mip})
+    return SelectionResult(
+        selected_index=selected,
+        trace={"phase_seconds": np.asarray([t_red, t_lp, t_mip])},
+        info={
+            "count": count,
+            "valid": valid,
+            "lower_bound": int(bound),
+            "lp_value": float(lp_value),
+            "gap": float(gap),
+            "optimal": bool(count == bound),
+            "status": status_name,
+            "time_limited": bool(time_limited),
+            "nodes": nodes,
+            "warm_start_count": int(len(start) + red.fixed_index.size),
+            "reduction": dict(red.stats),
+            "seconds": time.perf_counter() - t0,
+        },
+    )
