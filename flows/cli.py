@@ -42,9 +42,8 @@ def configure_environment(out_dir: str | Path) -> None:
     os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
     os.environ.setdefault("PREFECT_UI_ENABLED", "false")
     os.environ.setdefault("DO_NOT_TRACK", "1")
-    os.environ.setdefault("NUMBA_CACHE_DIR", str(cache / "numba"))
     # Prefect creates its home without parents, and its SQLite database fails without a folder
-    for var in ("PREFECT_HOME", "PREFECT_LOCAL_STORAGE_PATH", "NUMBA_CACHE_DIR"):
+    for var in ("PREFECT_HOME", "PREFECT_LOCAL_STORAGE_PATH"):
         Path(os.environ[var]).expanduser().mkdir(parents=True, exist_ok=True)
 
 
@@ -65,7 +64,18 @@ def _load_config(args: argparse.Namespace):
         overrides["camera"] = {"dov_mode": args.dov_mode}
     if getattr(args, "seed", None) is not None:
         overrides["seed"] = args.seed
+    if getattr(args, "dask_address", None):
+        overrides["execution"] = {"dask_address": args.dask_address}
     return load_config(getattr(args, "config", None), **overrides)
+
+
+def _edge_arg(text: str) -> float | str:
+    if text in ("auto", "off"):
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a length in mm, 'auto' or 'off', got {text!r}") from None
 
 
 def _fmt_s(x: float) -> str:
@@ -119,11 +129,11 @@ def _run_plan(part: str, args: argparse.Namespace) -> int:
         return EXIT_INPUT
     configure_environment(args.out)
     t0 = time.perf_counter()
-    from flows.plan import plan_part
+    from flows.plan import plan_part_for
     from viewplan.mesh import PartError
 
     try:
-        summary = plan_part(part=part, config=config, out_dir=args.out)
+        summary = plan_part_for(config)(part=part, config=config, out_dir=args.out)
     except (PartError, FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_INPUT
@@ -178,9 +188,11 @@ def _add_plan_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="runs", help="folder for run folders (default: ./runs)")
     p.add_argument("--units", choices=["mm", "m", "cm", "in"], help="units of the part file (default mm)")
     p.add_argument("--repair", action="store_true", help="fill the holes of an open mesh instead of refusing it")
-    p.add_argument("--max-edge-mm", type=float, dest="max_edge_mm", help="refine faces to this edge length first")
+    p.add_argument("--max-edge-mm", type=_edge_arg, dest="max_edge_mm",
+                   help="refine faces to this edge length (mm) first; 'auto' (default: from the camera) or 'off'")
     p.add_argument("--dov-mode", choices=["axial", "radial"], help="depth of view along the axis or from the camera")
     p.add_argument("--seed", type=int, help="random seed (overrides the configuration)")
+    p.add_argument("--dask-address", dest="dask_address", help="run mapped chunk tasks on this Dask scheduler (tcp://host:port)")
     p.add_argument("--json", action="store_true", help="also print summary.json")
 
 

@@ -17,14 +17,15 @@ from tasks.visibility import assemble_visibility_task, cast_visibility_chunk_tas
 from viewplan.config import PlanConfig
 from viewplan.visibility import ViewCriteria
 
-__all__ = ["plan_part", "plan_viewpoints"]
+__all__ = ["plan_part", "plan_viewpoints", "task_runner_for", "plan_part_for"]
 
 
 def plan_viewpoints(run: dict, config: PlanConfig) -> dict:
     """Wire the viewpoint-generation and selection stages; returns the artifact refs by stage."""
     run_dir = run["run_dir"]
     cam = config.camera
-    part = load_part_task(run_dir, run["part_path"], run["file_hash"], config.mesh.model_dump(), cam.scan_distance_mm)
+    mesh = {**config.mesh.model_dump(), "max_edge_mm_resolved": config.resolved_max_edge_mm()}
+    part = load_part_task(run_dir, run["part_path"], run["file_hash"], mesh, cam.scan_distance_mm)
     samples = sample_surface_task(run_dir, part, config.sampling.seed_fraction, config.seed)
     seeds = select_seeds_task(run_dir, samples)
     poses = compute_poses_task(run_dir, part, seeds, cam.scan_distance_mm)
@@ -56,3 +57,18 @@ def plan_part(part: str, config: PlanConfig = PlanConfig(), out_dir: str = "runs
     refs = plan_viewpoints(run, config)
     recording = record_run_task(run["run_dir"], refs)
     return write_run_files(run, config, refs, recording)
+
+
+def task_runner_for(config: PlanConfig):
+    """The task runner the configuration asks for: an existing Dask cluster, or local threads."""
+    address = config.execution.dask_address
+    if address:
+        from prefect_dask import DaskTaskRunner
+
+        return DaskTaskRunner(address=address)
+    return ThreadPoolTaskRunner(max_workers=config.execution.local_workers)
+
+
+def plan_part_for(config: PlanConfig):
+    """`plan_part` bound to the configuration's task runner."""
+    return plan_part.with_options(task_runner=task_runner_for(config))

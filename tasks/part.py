@@ -26,7 +26,7 @@ def load_part_task(run_dir: str, part_path: str, file_hash: str, mesh: dict, sca
             part_path,
             units=mesh["units"],
             repair=mesh["repair"],
-            max_edge_mm=mesh.get("max_edge_mm"),
+            max_edge_mm=mesh.get("max_edge_mm_resolved"),
             step_linear_tol_mm=mesh["step_linear_tol_mm"],
             step_angular_tol_deg=mesh["step_angular_tol_deg"],
             scan_distance_mm=scan_distance_mm,

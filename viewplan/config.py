@@ -29,6 +29,7 @@ __all__ = [
     "DistanceConfig",
     "TourConfig",
     "MaskConfig",
+    "ExecutionConfig",
     "PlanConfig",
     "ConfigError",
     "load_config",
@@ -73,10 +74,17 @@ class CameraConfig(_Strict):
 class MeshConfig(_Strict):
     """How the part file is read and cleaned."""
 
+    @model_validator(mode="after")
+    def _positive_edge(self) -> "MeshConfig":
+        if isinstance(self.max_edge_mm, float) and not self.max_edge_mm > 0:
+            raise ValueError(f"mesh.max_edge_mm must be positive, 'auto' or 'off', got {self.max_edge_mm}")
+        return self
+
     units: Literal["mm", "m", "cm", "in"] = Field("mm", description="units of the file's coordinates")
     repair: bool = Field(False, description="fill holes of an open mesh instead of refusing it")
-    max_edge_mm: float | None = Field(
-        None, gt=0, description="refine faces until no edge is longer than this (None: no refinement)"
+    max_edge_mm: float | Literal["auto", "off"] = Field(
+        "auto",
+        description="refine faces until no edge is longer than this (mm); 'auto' derives it from the camera, 'off' keeps the mesh",
     )
     step_linear_tol_mm: float = Field(0.05, gt=0, description="STEP tessellation: chordal deviation")
     step_angular_tol_deg: float = Field(5.0, gt=0, lt=90, description="STEP tessellation: angular deviation")
@@ -119,7 +127,7 @@ class AnnealingConfig(_Strict):
 class ExactConfig(_Strict):
     """Exact set cover by integer programming."""
 
-    time_limit_s: float = Field(300.0, gt=0, description="wall-clock limit of the MIP solve (result may depend on time)")
+    time_limit_s: float = Field(120.0, gt=0, description="wall-clock limit of the MIP solve (result may depend on time)")
     node_limit: int | None = Field(None, ge=1, description="deterministic branch-and-bound node limit")
     mip_rel_gap: float = Field(0.0, ge=0, le=1)
 
@@ -128,7 +136,10 @@ class SelectionConfig(_Strict):
     """Viewpoint selection (study 3.2.2)."""
 
     method: Literal["best", "greedy", "pso", "sa", "exact"] = Field(
-        "greedy", description="which selection feeds the tour; 'best' = smallest valid among the computed ones"
+        "best", description="which selection feeds the tour; 'best' = smallest valid one among best_of"
+    )
+    best_of: tuple[Literal["greedy", "pso", "sa", "exact"], ...] = Field(
+        ("greedy", "sa", "exact"), min_length=1, description="methods computed when method = 'best'"
     )
     greedy: GreedyConfig = GreedyConfig()
     pso: PsoConfig = PsoConfig()
@@ -173,6 +184,15 @@ class MaskConfig(_Strict):
     sigma_px: float = Field(1.0, ge=0, description="Gaussian smoothing before the Otsu threshold")
 
 
+class ExecutionConfig(_Strict):
+    """Where mapped chunk tasks run; does not change any result (not part of any cache key)."""
+
+    dask_address: str | None = Field(
+        None, pattern=r"^(tcp|tls|inproc|ucx)://.+", description="existing Dask scheduler, e.g. tcp://127.0.0.1:8786"
+    )
+    local_workers: int = Field(2, ge=1, le=256, description="threads of the local task runner")
+
+
 class PlanConfig(_Strict):
     """Everything a plan depends on besides the part itself."""
 
@@ -186,12 +206,24 @@ class PlanConfig(_Strict):
     distances: DistanceConfig = DistanceConfig()
     tour: TourConfig = TourConfig()
     masks: MaskConfig = MaskConfig()
+    execution: ExecutionConfig = ExecutionConfig()
 
     @property
     def clearance_mm(self) -> float:
         """Grid clearance in mm, resolved against the camera sphere radius."""
         c = self.grid.clearance_mm
         return self.camera.sphere_radius_mm if c is None else c
+
+    def resolved_max_edge_mm(self) -> float | None:
+        """The refinement edge length in mm (None: no refinement)."""
+        v = self.mesh.max_edge_mm
+        if v == "off":
+            return None
+        if v == "auto":
+            from viewplan.refine import default_max_edge_for
+
+            return float(default_max_edge_for(self.camera))
+        return float(v)
 
     def updated(self, **sections: dict[str, Any]) -> "PlanConfig":
         """Return a validated copy with some sections' fields overridden."""

@@ -52,11 +52,17 @@ class MeshTolerances:
     #: hole loops with more vertices than this are fan-filled instead of ear-clipped
     earclip_max_vertices: int = 5000
     #: default refinement: this fraction of the depth-of-view width ...
-    max_edge_dov_fraction: float = 0.4
+    max_edge_dov_fraction: float = 0.6
     #: ... but no more than this fraction of the smaller footprint side at the scanning distance
-    max_edge_footprint_fraction: float = 0.025
+    max_edge_footprint_fraction: float = 0.035
     #: refinement stops after this many bisection passes (each halves the long edges)
     refine_max_passes: int = 40
+    #: refinement flips an edge only between faces whose unit normals' dot product exceeds this
+    flip_cos_coplanar: float = 1.0 - 1e-9
+    #: Delaunay flip passes before each bisection pass, at most
+    flip_max_passes: int = 4
+    #: ... and stops early once a pass flips fewer than this fraction of the faces
+    flip_min_fraction: float = 1e-3
 
 
 mesh_tol = MeshTolerances()
