@@ -16,6 +16,7 @@ import contextvars
 import functools
 import hashlib
 import inspect
+import sys
 import uuid
 from pathlib import Path
 from typing import Any, Callable, Mapping
@@ -182,6 +183,9 @@ def stage_task(stage: str, *, retries: int = 0, **task_kwargs: Any) -> Callable:
                 _KEY.reset(token)
                 _CODE.reset(token_code)
 
+        # importable under its own name, so that Dask pickles it by reference
+        body.__name__ = body.__qualname__ = f"{fn.__name__}__body"
+        setattr(sys.modules[fn.__module__], body.__name__, body)
         return task(
             body,
             name=stage,
