@@ -8,6 +8,16 @@ from __future__ import annotations
 from prefect import flow, unmapped
 from prefect.task_runners import ThreadPoolTaskRunner
 
+from tasks.export import export_files_task
+from tasks.masks import assemble_masks_task, mask_chunks, render_masks_task
+from tasks.ordering import (
+    assemble_distances_task,
+    build_grid_task,
+    distance_chunks,
+    distance_rows_task,
+    export_toolpath_task,
+    order_tour_task,
+)
 from tasks.part import load_part_task
 from tasks.recording import record_run_task
 from tasks.report import prepare_run, write_run_files
@@ -17,7 +27,7 @@ from tasks.visibility import assemble_visibility_task, cast_visibility_chunk_tas
 from viewplan.config import PlanConfig
 from viewplan.visibility import ViewCriteria
 
-__all__ = ["plan_part", "plan_viewpoints", "task_runner_for", "plan_part_for"]
+__all__ = ["plan_part", "plan_viewpoints", "plan_ordering", "task_runner_for", "plan_part_for"]
 
 
 def plan_viewpoints(run: dict, config: PlanConfig) -> dict:
@@ -43,6 +53,37 @@ def plan_viewpoints(run: dict, config: PlanConfig) -> dict:
     }
 
 
+def plan_ordering(run: dict, config: PlanConfig, refs: dict) -> dict:
+    """Wire grid, distance matrix, tour, tool path and masks for the chosen selection."""
+    run_dir = run["run_dir"]
+    cam = config.camera
+    part, poses, visibility, selection = refs["part"], refs["poses"], refs["visibility"], refs["selection"]
+    home = list(config.tour.home_mm) if config.tour.home_mm is not None else None
+    stops = selection["meta"]["count"] + (1 if home is not None else 0)
+    grid = build_grid_task(run_dir, part, config.grid.points_per_axis, cam.scan_distance_mm, config.clearance_mm)
+    rows = distance_rows_task.map(
+        unmapped(run_dir), unmapped(part), unmapped(grid), unmapped(poses), unmapped(visibility), unmapped(selection),
+        unmapped(home), distance_chunks(stops, config.distances.chunk_sources),
+    ).result()
+    distances = assemble_distances_task(run_dir, rows)
+    tour_params = config.tour.model_dump(exclude={"home_mm"})
+    tour = order_tour_task(run_dir, distances, tour_params, home is not None, config.seed)
+    toolpath = export_toolpath_task(
+        run_dir, part, grid, poses, visibility, selection, distances, tour, home, config.tour.closed
+    )
+    mask_params = config.masks.model_dump()
+    chunks = render_masks_task.map(
+        unmapped(run_dir), unmapped(part), unmapped(poses), unmapped(visibility), unmapped(selection), unmapped(tour),
+        unmapped(mask_params), unmapped(cam.fov_h_deg), unmapped(cam.fov_v_deg),
+        mask_chunks(selection["meta"]["count"], config.masks.chunk_stops),
+    ).result()
+    masks = assemble_masks_task(run_dir, visibility, selection, tour, chunks, mask_params, cam.fov_h_deg, cam.fov_v_deg)
+    return {
+        "grid": grid, "distance_rows": list(rows), "distances": distances, "tour": tour, "toolpath": toolpath,
+        "mask_chunk": list(chunks), "masks": masks,
+    }
+
+
 @flow(name="plan_part", task_runner=ThreadPoolTaskRunner(max_workers=2), log_prints=True, persist_result=False)
 def plan_part(part: str, config: PlanConfig = PlanConfig(), out_dir: str = "runs") -> dict:
     """Plan the inspection of one part file; returns the run summary.
@@ -55,8 +96,12 @@ def plan_part(part: str, config: PlanConfig = PlanConfig(), out_dir: str = "runs
     """
     run = prepare_run(part, out_dir)
     refs = plan_viewpoints(run, config)
+    refs["selection"] = refs["select_greedy"]
+    refs["tour_selection"] = refs["select_greedy"]
+    refs.update(plan_ordering(run, config, refs))
+    exports = export_files_task(run["run_dir"], refs["toolpath"], refs["masks"])
     recording = record_run_task(run["run_dir"], refs)
-    return write_run_files(run, config, refs, recording)
+    return write_run_files(run, config, refs, recording, exports)
 
 
 def task_runner_for(config: PlanConfig):

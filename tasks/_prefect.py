@@ -208,3 +208,16 @@ def current_key() -> str:
 def current_code() -> str:
     """The code version of the stage call being executed (set by `stage_task`)."""
     return _CODE.get()
+
+
+def run_logger():
+    """Prefect's run logger inside a run, the module logger outside (e.g. ``task.fn`` in tests)."""
+    import logging
+
+    from prefect import get_run_logger
+    from prefect.exceptions import MissingContextError
+
+    try:
+        return get_run_logger()
+    except MissingContextError:
+        return logging.getLogger("viewplan")

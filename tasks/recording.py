@@ -31,7 +31,7 @@ from prefect.cache_policies import NO_CACHE
 from rerun_blueprints.paths import METHODS, Paths, Timelines
 from rerun_blueprints.plan import APP_ID, plan_blueprint
 from tasks import store
-from viewplan.constants import REASON_COLLISION, REASON_INSIDE, REASON_OCCLUDED, REASON_VALID
+from viewplan.constants import DIAGNOSIS_SLUGS, REASON_COLLISION, REASON_INSIDE, REASON_OCCLUDED, REASON_VALID
 
 __all__ = [
     "Paths",
@@ -45,6 +45,8 @@ __all__ = [
     "log_distances",
     "log_tour",
     "log_diagnosis",
+    "log_meta",
+    "META_SUMMARY",
     "recording_id",
     "record_run",
     "record_run_task",
@@ -57,15 +59,7 @@ REJECTION_SLUGS = {REASON_COLLISION: "collision", REASON_INSIDE: "inside", REASO
 _REJECTION_COLORS = {REASON_COLLISION: (220, 50, 40), REASON_INSIDE: (150, 60, 200), REASON_OCCLUDED: (240, 150, 30)}
 _VALID_COLOR = (40, 170, 80)
 
-#: diagnosis code (per face, issue 6) -> entity name under ``world/diagnosis``
-DIAGNOSIS_SLUGS = {
-    0: "covered",
-    1: "outside_frustum",
-    2: "outside_depth_of_view",
-    3: "glance_too_steep",
-    4: "occluded",
-    5: "poses_collide",
-}
+#: diagnosis code (`viewplan.constants.DIAGNOSIS_*`) -> colour of its layer
 _DIAGNOSIS_COLORS = {
     0: (205, 205, 205),
     1: (60, 110, 220),
@@ -708,6 +702,42 @@ def log_diagnosis(rec: rr.RecordingStream, part: Ref, diagnosis: Ref) -> None:
     rec.log(Paths.DIAGNOSIS_PLOT, rr.BarChart(area, color=(220, 120, 60)), static=True, strict=True)
 
 
+# ---------------------------------------------------------------- the run's facts (issue 5: audit)
+
+#: a TextDocument with the run's facts as JSON (`log_meta`); belongs in `Paths` once that file is open again
+META_SUMMARY = "meta/summary"
+_TIMING_ATTRS = frozenset({"started", "finished", "seconds"})
+
+
+def _small(value: Any) -> bool:
+    if isinstance(value, (bool, int, float, str)) or value is None:
+        return True
+    return isinstance(value, dict) and all(isinstance(v, (bool, int, float, str)) or v is None for v in value.values())
+
+
+def log_meta(rec: rr.RecordingStream, refs: Mapping[str, Any]) -> None:
+    """The run's facts as a static JSON TextDocument at ``meta/summary``, for `viewplan audit`.
+
+    ``artifacts``: stage -> list of ``{"key", "hash"}`` of every artifact recorded
+    (so an audit can tell that the recording was made from exactly the run's
+    artifacts); ``counts``: stage -> its artifact's small scalar attributes (no
+    timings); ``code_version``.
+    """
+    artifacts: dict[str, list[dict]] = {}
+    counts: dict[str, dict] = {}
+    for name in sorted(refs):
+        items = refs[name] if isinstance(refs[name], list) else [refs[name]]
+        items = [r for r in items if isinstance(r, Mapping) and {"key", "hash", "path"} <= r.keys()]
+        if not items:
+            continue
+        artifacts[name] = [{"key": r["key"], "hash": r["hash"]} for r in items]
+        if len(items) == 1:
+            attrs = _attrs(items[0])
+            counts[name] = {k: v for k, v in sorted(attrs.items()) if k not in _TIMING_ATTRS and not k.endswith("seconds") and _small(v)}
+    doc = {"artifacts": artifacts, "counts": counts, "code_version": store.code_version()}
+    rec.log(META_SUMMARY, rr.TextDocument(json.dumps(doc, indent=1, sort_keys=True)), static=True, strict=True)
+
+
 # ---------------------------------------------------------------- the run
 
 
@@ -755,6 +785,15 @@ def _legs_from(value: Any) -> list[np.ndarray] | None:
     """Legs given directly (list of arrays) or as a ``toolpath.json`` path (per stop ``waypoints``)."""
     if value is None:
         return None
+    if isinstance(value, dict) and "hash" in value:
+        # a ``toolpath`` artifact: leg i goes from stop i to stop i+1 (the last one closes the tour)
+        a = store.read_artifact(value, ["waypoints", "waypoint_indptr"])
+        ptr = a["waypoint_indptr"]
+        legs = [a["waypoints"][ptr[i] : ptr[i + 1]] for i in range(len(ptr) - 1)]
+        closed = bool(store.read_attrs(value)["lineage"]["params"].get("closed", False))
+        first = legs[-1] if closed and legs else np.zeros((0, 3))
+        n = len(legs) if closed else len(legs) + 1
+        return [first] + legs[: n - 1]
     if isinstance(value, (str, os.PathLike)):
         doc = json.loads(Path(value).read_text(encoding="utf-8"))
         stops = doc.get("stops", doc if isinstance(doc, list) else [])
@@ -817,6 +856,7 @@ def record_run(run_dir: str, refs: dict[str, Any], *, app_id: str = APP_ID) -> s
             log_distances(rec, refs["distances"])
         if has("part", "diagnosis"):
             log_diagnosis(rec, refs["part"], refs["diagnosis"])
+        log_meta(rec, refs)
         rec.flush()
         rec.disconnect()
         os.replace(tmp, final)

@@ -90,10 +90,24 @@ def build_summary(run: dict, refs: dict, recording: str | None) -> dict:
         "rays_cast": int(vis["rays_cast"]),
         "method1_count": int(greedy["count"]),
         "method1_reduction": float(1.0 - greedy["count"] / p) if p else 0.0,
-        "stage_seconds": stage_seconds(refs),
+        "stage_seconds": stage_seconds({k: v for k, v in refs.items() if k not in ("selection", "tour_selection")}),
         "recording": recording,
         "code_version": store.code_version(),
     }
+    if refs.get("selection") is not None:
+        sel = store.read_attrs(refs["selection"])["attrs"]
+        summary["selection_method"] = sel.get("method", refs["selection"]["stage"].removeprefix("select_"))
+        summary["selected_count"] = int(sel["count"])
+    if refs.get("tour") is not None:
+        tour = store.read_attrs(refs["tour"])["attrs"]
+        summary["tour_length_mm"] = float(tour["length_mm"])
+        summary["tour_aco_length_mm"] = tour.get("info", {}).get("aco_length")
+    if refs.get("toolpath") is not None:
+        tp = store.read_attrs(refs["toolpath"])["attrs"]
+        summary["detour_legs"] = int(tp["detour_legs"])
+        summary["toolpath_length_mm"] = float(tp["total_length_mm"])
+    if refs.get("masks") is not None:
+        summary["masks"] = int(store.read_attrs(refs["masks"])["attrs"]["count"])
     return summary
 
 

@@ -6,7 +6,7 @@ import numpy as np
 
 from tasks import store
 from tasks._io import Stopwatch, load_mesh, load_scene
-from tasks._prefect import current_key, stage_task
+from tasks._prefect import current_key, run_logger, stage_task
 from viewplan.visibility import ViewCriteria, assemble_measurable, build_face_blocks, cast_visibility_chunk
 
 __all__ = ["visibility_chunks", "cast_visibility_chunk_task", "assemble_visibility_task"]
@@ -40,6 +40,10 @@ def cast_visibility_chunk_task(
     pose = store.read_artifact(poses, ["poses"])["poses"][valid_index]
     with Stopwatch() as sw:
         indptr, indices, stats = cast_visibility_chunk(scene, pose, blocks, ViewCriteria(**criteria))
+    run_logger().info(
+        "viewpoints %d-%d: %d rays cast, %d measurable pairs, %.2f s",
+        span[0], span[1], stats["candidates"], stats["measurable"], sw.seconds,
+    )
     return store.write_artifact(
         run_dir, "visibility_chunk", key, {"indptr": indptr, "indices": indices},
         params={"span": span, "criteria": criteria},

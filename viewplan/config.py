@@ -182,6 +182,7 @@ class MaskConfig(_Strict):
     width_px: int = Field(512, ge=8, le=8192)
     height_px: int = Field(512, ge=8, le=8192)
     sigma_px: float = Field(1.0, ge=0, description="Gaussian smoothing before the Otsu threshold")
+    chunk_stops: int = Field(64, ge=1, le=10_000, description="masks per mapped task")
 
 
 class ExecutionConfig(_Strict):

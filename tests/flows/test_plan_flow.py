@@ -12,7 +12,10 @@ import trimesh
 
 from tests.flows.conftest import run_cli
 
-STAGES = ["part", "samples", "seeds", "poses", "validity", "visibility_chunk", "visibility", "select_greedy"]
+STAGES = [
+    "part", "samples", "seeds", "poses", "validity", "visibility_chunk", "visibility", "select_greedy",
+    "grid", "distance_rows", "distances", "tour", "toolpath", "mask_chunk", "masks",
+]
 
 
 def _states(log: str) -> dict[str, set[str]]:
@@ -23,10 +26,10 @@ def _states(log: str) -> dict[str, set[str]]:
 
 
 @pytest.mark.slow
-def test_plan_then_cached_rerun_in_a_new_process(tmp_path, demo_part):
+def test_plan_then_cached_rerun_in_a_new_process(tmp_path, demo_part, prefect_server):
     out = tmp_path / "runs"
     state = tmp_path / "prefect"
-    first = run_cli(["plan", str(demo_part), "--out", str(out)], state)
+    first = run_cli(["plan", str(demo_part), "--out", str(out)], state, api_url=prefect_server)
     assert first.returncode == 0, first.stderr[-3000:]
     states = _states(first.stderr + first.stdout)
     assert all(states.get(s) == {"Completed"} for s in STAGES), states
@@ -52,7 +55,7 @@ def test_plan_then_cached_rerun_in_a_new_process(tmp_path, demo_part):
     val = next(a for a in lineage["artifacts"] if a["task"] == "validity")
     assert val["content_hash"] in vis["inputs"].values()
 
-    second = run_cli(["plan", str(demo_part), "--out", str(out)], state)
+    second = run_cli(["plan", str(demo_part), "--out", str(out)], state, api_url=prefect_server)
     assert second.returncode == 0, second.stderr[-3000:]
     states2 = _states(second.stderr + second.stdout)
     assert all(states2.get(s) == {"Cached"} for s in STAGES), states2
@@ -61,7 +64,7 @@ def test_plan_then_cached_rerun_in_a_new_process(tmp_path, demo_part):
     # a camera change reruns visibility and selection only
     cfg = tmp_path / "c.toml"
     cfg.write_text("[camera]\nglance_max_deg = 50.0\n")
-    third = run_cli(["plan", str(demo_part), "--out", str(out), "--config", str(cfg)], state)
+    third = run_cli(["plan", str(demo_part), "--out", str(out), "--config", str(cfg)], state, api_url=prefect_server)
     assert third.returncode == 0, third.stderr[-3000:]
     states3 = _states(third.stderr + third.stdout)
     assert all(states3.get(s) == {"Cached"} for s in ["part", "samples", "seeds", "poses", "validity"]), states3
