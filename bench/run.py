@@ -1,6 +1,6 @@
 """Benchmark: the bunny with the study's settings, side by side with the study.
 
-    python -m bench.run [--part ../shared/parts/bunny_45k.ply] [--only generation,selection,ordering]
+    python -m bench.run [--part ../shared/parts/bunny_45k.ply] [--only generation,selection,ordering,parts]
     viewplan bench [same options]
 
 Each depth-of-view reading runs in its own subprocess so that peak memory
@@ -38,8 +38,12 @@ def _peak_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def measure_generation(part: str, dov_mode: str, seed: int = 0) -> dict:
-    """Run generation + visibility + Method 1 in this process and return the figures."""
+def measure_generation(part: str, dov_mode: str, seed: int = 0, return_matrix: bool = False):
+    """Run generation + visibility + Method 1 in this process and return the figures.
+
+    With ``return_matrix`` the result is ``(figures, measurable, mesh)``: the (f, p)
+    measurability matrix and the loaded part, for the selection benchmark.
+    """
     from viewplan.config import PlanConfig
     from viewplan.mesh import load_part
     from viewplan.raycast import PartScene
@@ -96,7 +100,7 @@ def measure_generation(part: str, dov_mode: str, seed: int = 0) -> dict:
     t0 = time.perf_counter()
     sel = select_greedy_area(m, area)
     t["method1"] = time.perf_counter() - t0
-    return {
+    figures = {
         "dov_mode": dov_mode,
         "faces": int(len(mesh.faces)),
         "seed_faces": int(len(seeds)),
@@ -115,6 +119,7 @@ def measure_generation(part: str, dov_mode: str, seed: int = 0) -> dict:
         "cast_s": cast_s,
         "peak_mb": _peak_mb(),
     }
+    return (figures, m, mesh) if return_matrix else figures
 
 
 def format_generation_table(rows: list[dict]) -> str:
@@ -155,7 +160,10 @@ def _child(part: str, dov_mode: str) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="viewplan bench", description=__doc__.split("\n\n")[0])
     ap.add_argument("--part", default=str(DEFAULT_PART))
-    ap.add_argument("--only", default="generation,selection,ordering", help="comma-separated sections")
+    ap.add_argument(
+        "--only", default="generation,selection,ordering,parts",
+        help="comma-separated sections: generation, selection, ordering, parts (every reference part)",
+    )
     ap.add_argument("--child", help=argparse.SUPPRESS)
     ap.add_argument("--json", help="also write all figures to this JSON file")
     args = ap.parse_args(argv)
@@ -187,6 +195,10 @@ def main(argv: list[str] | None = None) -> int:
             run_ordering = None
         if run_ordering is not None:
             results["ordering"] = run_ordering(args.part)
+    if "parts" in sections:
+        from bench.parts import main as parts_main
+
+        parts_main([])
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2, default=float))
     return 0

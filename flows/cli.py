@@ -2,6 +2,8 @@
 
     viewplan plan PART [--config F] [--out DIR] [--units mm|m|cm|in] [--repair]
     viewplan demo [--out DIR]
+    viewplan compare PART [--config F] [--out DIR] [...]
+    viewplan server --db DIR | serve --inbox DIR | audit RUN_DIR | replay RUN_DIR
     viewplan config --defaults
     viewplan bench [...]
 
@@ -99,6 +101,10 @@ def format_summary(summary: dict) -> str:
     add(f"{'measurable area':34s} {100 * summary['measurable_area_fraction']:.2f} %")
     add(f"{'Method 1 (greedy area)':34s} {summary['method1_count']:,} viewpoints "
         f"({100 * summary['method1_reduction']:.2f} % reduction)")
+    for item in summary.get("uncovered", []):
+        add(f"{'  not covered':34s} {item['sentence']}")
+    for h in summary.get("what_would_help", [])[:3]:
+        add(f"{'  would help':34s} {h['sentence']}")
     for key, label in (("selection_method", "selection used"), ("selected_count", "selected viewpoints"),
                        ("tour_length_mm", "tour length"), ("detour_legs", "legs with a detour"),
                        ("masks", "masks")):
@@ -183,6 +189,68 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return bench_main(args.rest)
 
 
+def _cmd_compare(args: argparse.Namespace) -> int:
+    """Every selection method on one part, with the lower bound (study Table 5.1 extended)."""
+    from viewplan.config import ConfigError
+
+    try:
+        config = _load_config(args)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    configure_environment(args.out)
+    t0 = time.perf_counter()
+    from flows.compare import compare_part_for, format_compare_table
+    from viewplan.mesh import PartError
+
+    try:
+        compare = compare_part_for(config)(part=args.part, config=config, out_dir=args.out)
+    except (PartError, FileNotFoundError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    print(format_compare_table(compare))
+    print(f"{'compare.json':34s} {Path(compare['run_dir']) / 'compare.json'}")
+    print(f"{'wall time (incl. orchestration)':34s} {_fmt_s(time.perf_counter() - t0)}")
+    if args.json:
+        print(json.dumps(compare, indent=2))
+    return 0
+
+
+def _cmd_server(args: argparse.Namespace) -> int:
+    from flows.serve import run_server
+
+    return run_server(args.db, port=args.port, ui=args.ui)
+
+
+def _cmd_serve(args: argparse.Namespace) -> int:
+    if args.config:
+        from viewplan.config import ConfigError, load_config
+
+        try:
+            load_config(args.config)  # refuse a bad default before serving anything
+        except ConfigError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return EXIT_INPUT
+    configure_environment(args.out)
+    from flows.serve import serve_inbox
+
+    serve_inbox(args.inbox, args.out, interval_s=args.interval, default_config=args.config,
+                min_age_s=args.min_age, max_attempts=args.max_attempts)
+    return 0
+
+
+def _cmd_audit(args: argparse.Namespace) -> int:
+    from flows.audit import run_audit
+
+    return run_audit(args.run_dir, as_json=args.json)
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from flows.audit import replay
+
+    return replay(args.run_dir, wait=args.wait)
+
+
 def _add_plan_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", help="TOML configuration file (see `viewplan config --defaults`)")
     p.add_argument("--out", default="runs", help="folder for run folders (default: ./runs)")
@@ -205,6 +273,11 @@ def build_parser() -> argparse.ArgumentParser:
     _add_plan_options(p)
     p.set_defaults(func=_cmd_plan)
 
+    p = sub.add_parser("compare", help="run every selection method on a part and compare them (study Table 5.1)")
+    p.add_argument("part", help="mesh (STL, OBJ, PLY, ...) or STEP file")
+    _add_plan_options(p)
+    p.set_defaults(func=_cmd_compare)
+
     p = sub.add_parser("demo", help="generate the embedded demo part and plan it")
     _add_plan_options(p)
     p.set_defaults(func=_cmd_demo)
@@ -217,6 +290,33 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="run the benchmark (see bench/README)")
     p.add_argument("rest", nargs=argparse.REMAINDER)
     p.set_defaults(func=_cmd_bench)
+
+    p = sub.add_parser("server", help="start a Prefect server on 127.0.0.1 with its database in a folder")
+    p.add_argument("--db", required=True, help="folder of the server's database and home")
+    p.add_argument("--port", type=int, default=4200, help="TCP port (default 4200)")
+    p.add_argument("--ui", action="store_true", help="also serve Prefect's web UI")
+    p.set_defaults(func=_cmd_server)
+
+    p = sub.add_parser("serve", help="plan every new part dropped into an inbox folder, on a schedule")
+    p.add_argument("--inbox", required=True, help="folder parts are dropped into (with <stem>.toml or part.toml beside them)")
+    p.add_argument("--out", default="runs", help="folder for run folders (default: ./runs)")
+    p.add_argument("--interval", type=float, default=60.0, help="seconds between scans (default 60)")
+    p.add_argument("--config", help="TOML for parts with no configuration beside them (default: the defaults)")
+    p.add_argument("--min-age", type=float, default=2.0, dest="min_age",
+                   help="seconds a file must be unchanged before it is taken (default 2)")
+    p.add_argument("--max-attempts", type=int, default=3, dest="max_attempts",
+                   help="crashes tolerated per part before it goes to failed/ (default 3)")
+    p.set_defaults(func=_cmd_serve)
+
+    p = sub.add_parser("audit", help="re-hash a run folder's artifacts and check its recording")
+    p.add_argument("run_dir", help="a run folder (<out>/<stem>-<sha12>)")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.set_defaults(func=_cmd_audit)
+
+    p = sub.add_parser("replay", help="open a run's recording in the Rerun viewer")
+    p.add_argument("run_dir", help="a run folder")
+    p.add_argument("--wait", action="store_true", help="wait for the viewer to close")
+    p.set_defaults(func=_cmd_replay)
     return parser
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 from prefect import flow, unmapped
 from prefect.task_runners import ThreadPoolTaskRunner
 
+from tasks.diagnosis import diagnose_task
 from tasks.export import export_files_task
 from tasks.masks import assemble_masks_task, mask_chunks, render_masks_task
 from tasks.ordering import (
@@ -19,15 +20,19 @@ from tasks.ordering import (
     order_tour_task,
 )
 from tasks.part import load_part_task
+from tasks.plots import plot_selection_task
 from tasks.recording import record_run_task
 from tasks.report import prepare_run, write_run_files
-from tasks.selection import select_greedy_task
+from tasks.selection import choose_selection_task, select_greedy_task
+from tasks.selection_exact import lower_bound_task, select_exact_task
+from tasks.selection_pso import select_pso_task
+from tasks.selection_sa import select_sa_task
 from tasks.viewpoints import check_validity_task, compute_poses_task, sample_surface_task, select_seeds_task
 from tasks.visibility import assemble_visibility_task, cast_visibility_chunk_task, visibility_chunks
 from viewplan.config import PlanConfig
 from viewplan.visibility import ViewCriteria
 
-__all__ = ["plan_part", "plan_viewpoints", "plan_ordering", "task_runner_for", "plan_part_for"]
+__all__ = ["plan_part", "plan_viewpoints", "plan_selection", "plan_ordering", "task_runner_for", "plan_part_for"]
 
 
 def plan_viewpoints(run: dict, config: PlanConfig) -> dict:
@@ -47,10 +52,39 @@ def plan_viewpoints(run: dict, config: PlanConfig) -> dict:
     ).result()
     visibility = assemble_visibility_task(run_dir, part, validity, chunks)
     greedy = select_greedy_task(run_dir, part, visibility)
+    diagnosis = diagnose_task(run_dir, part, seeds, poses, validity, visibility, cam.model_dump())
     return {
+        "diagnosis": diagnosis,
         "part": part, "samples": samples, "seeds": seeds, "poses": poses, "validity": validity,
         "visibility_chunk": list(chunks), "visibility": visibility, "select_greedy": greedy,
     }
+
+
+def plan_selection(run_dir: str, refs: dict, config: PlanConfig) -> dict:
+    """Wire the selection methods the configuration asks for, the lower bound and the choice.
+
+    ``selection.method = "best"`` computes ``selection.best_of`` (Method 1 always runs, in
+    `plan_viewpoints`: Method 3 starts from it) and the LP lower bound; a method name computes
+    that one.  Returns the new refs: ``select_<method>``, ``lower_bound`` (with "best"),
+    ``selection`` (its ``meta`` has the chosen ``method`` and ``count``).
+    """
+    sel = config.selection
+    wanted = set(sel.best_of) if sel.method == "best" else {sel.method}
+    part, vis, greedy = refs["part"], refs["visibility"], refs["select_greedy"]
+    out: dict = {}
+    if "pso" in wanted:
+        out["select_pso"] = select_pso_task(run_dir, part, vis, sel.pso.model_dump(), config.seed)
+    if "sa" in wanted:
+        out["select_sa"] = select_sa_task(run_dir, part, vis, greedy, sel.sa.model_dump(), config.seed)
+    if "exact" in wanted:
+        warm = [greedy] + [out[k] for k in ("select_sa", "select_pso") if k in out]
+        out["select_exact"] = select_exact_task(run_dir, part, vis, warm, sel.exact.model_dump())
+    if sel.method == "best":
+        out["lower_bound"] = lower_bound_task(run_dir, vis, sel.exact.time_limit_s)
+    computed = {"select_greedy": greedy, **out}
+    pool = [computed[f"select_{m}"] for m in ("greedy", "pso", "sa", "exact") if m in wanted or m == sel.method]
+    out["selection"] = choose_selection_task(run_dir, pool, sel.method, out.get("lower_bound"))
+    return out
 
 
 def plan_ordering(run: dict, config: PlanConfig, refs: dict) -> dict:
@@ -96,8 +130,10 @@ def plan_part(part: str, config: PlanConfig = PlanConfig(), out_dir: str = "runs
     """
     run = prepare_run(part, out_dir)
     refs = plan_viewpoints(run, config)
-    refs["selection"] = refs["select_greedy"]
-    refs["tour_selection"] = refs["select_greedy"]
+    refs.update(plan_selection(run["run_dir"], refs, config))
+    refs["tour_selection"] = refs["select_" + refs["selection"]["meta"]["method"]]
+    methods = [refs[k] for k in ("select_greedy", "select_pso", "select_sa", "select_exact") if k in refs]
+    plot_selection_task(run["run_dir"], refs["part"], refs["visibility"], methods, config.seed)
     refs.update(plan_ordering(run, config, refs))
     exports = export_files_task(run["run_dir"], refs["toolpath"], refs["masks"])
     recording = record_run_task(run["run_dir"], refs)

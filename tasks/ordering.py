@@ -191,7 +191,7 @@ def export_toolpath_task(
         all_poses, order, stop_legs, stop_len, ids, closed=closed and len(order) > 1,
         closing_leg=closing, closing_length=float(prev_len[-1]) if closing is not None else None,
         provenance={
-            "run_dir": run_dir, "tour_hash": tour["hash"], "distances_hash": distances["hash"],
+            "tour_hash": tour["hash"], "distances_hash": distances["hash"],
             "selection_hash": selection["hash"], "grid_hash": grid["hash"], "home_mm": home_mm,
             "home_is_stop_0": home, "viewpoint_id": "candidate index (poses artifact row); -1 = home",
         },

@@ -605,7 +605,11 @@ def log_tour(
     n = order.size
     steps = np.arange(n, dtype=np.int64)
     selected = store.read_artifact(selection, ["selected_index"])["selected_index"]
-    candidate = store.read_artifact(visibility, ["viewpoint_candidate"])["viewpoint_candidate"][selected[order]]
+    # a fixed home (tour.home_mm) is the stop past the selection: no camera there
+    home = order >= selected.size
+    candidate = store.read_artifact(visibility, ["viewpoint_candidate"])["viewpoint_candidate"][
+        selected[np.where(home, 0, order)]
+    ]
     pose = store.read_artifact(poses, ["poses"])["poses"][candidate]
     stops = pose[:, :3, 3]
     scan = _scan_distance(poses)
@@ -617,6 +621,14 @@ def log_tour(
     legs = [np.asarray(leg, dtype=np.float64).reshape(-1, 3) for leg in legs]
     if len(legs) != n:
         raise ValueError(f"{len(legs)} legs for {n} stops")
+    for i in np.flatnonzero(home):
+        # the home position is where the leg out of it starts (or where the leg into it ends)
+        out_leg = legs[i + 1] if i + 1 < n else np.zeros((0, 3))
+        at = out_leg[0] if len(out_leg) else (legs[i][-1] if len(legs[i]) else pose[i, :3, 3])
+        pose[i] = np.eye(4)
+        pose[i, :3, 3] = at
+        candidate[i] = -1
+    stops = pose[:, :3, 3]
     path = np.concatenate([leg for leg in legs if leg.size] or [stops])
     width = 0.02 * scan
     rec.log(Paths.TOUR_PATH, rr.LineStrips3D([path.astype(np.float32)], radii=width, colors=_TOUR_COLOR),
@@ -644,8 +656,12 @@ def log_tour(
     _send_poses(rec, Paths.CAMERA, Timelines.TOUR_STEP, pose)
     if masks is not None:
         mk = np.asarray(store.read_artifact(masks, ["masks"])["masks"])
-        if mk.shape[0] != n:
-            raise ValueError(f"{mk.shape[0]} masks for {n} stops")
+        if mk.shape[0] != n - int(home.sum()):
+            raise ValueError(f"{mk.shape[0]} masks for {n - int(home.sum())} camera stops")
+        if home.any():
+            full = np.zeros((n,) + mk.shape[1:], dtype=mk.dtype)
+            full[~home] = mk
+            mk = full
         h, w = mk.shape[1:]
         intr = _mask_intrinsics(masks, (h, w))
         rec.log(Paths.CAMERA_IMAGE, _pinhole(intr["fx"], intr["fy"], intr["cx"], intr["cy"], int(intr["width"]),

@@ -108,6 +108,18 @@ def build_summary(run: dict, refs: dict, recording: str | None) -> dict:
         summary["toolpath_length_mm"] = float(tp["total_length_mm"])
     if refs.get("masks") is not None:
         summary["masks"] = int(store.read_attrs(refs["masks"])["attrs"]["count"])
+    if refs.get("diagnosis") is not None:
+        diag = store.read_attrs(refs["diagnosis"])["attrs"]
+        summary["uncovered_area_fraction"] = diag["uncovered_area_pct"] / 100.0
+        summary["uncovered"] = [
+            {k: r[k] for k in ("slug", "name", "faces", "area_mm2", "area_pct", "near_mm", "near_share", "region",
+                               "label", "label_share", "sentence") if k in r}
+            for r in diag["summary"]
+        ]
+        summary["what_would_help"] = [
+            {k: h[k] for k in ("change", "value", "faces", "area_pct", "bound", "sentence")}
+            for h in diag["what_would_help"] if h["area_pct"] > 0
+        ]
     return summary
 
 

@@ -1,29 +1,124 @@
-"""Tasks: viewpoint selection methods over the measurability matrix."""
+"""Tasks: Method 1, the artifact layout every selection method shares, and the choice of one.
+
+Every ``select_<method>`` artifact holds ``selected_index`` (k,) (in selection
+order), ``coverage_count`` (f,) (times each face is seen, recounted from the
+matrix) and the method's ``trace_*`` series; its attributes hold ``count``,
+``valid``, ``lower_bound``, ``gap``, ``seconds``, ``time_limited``,
+``missing_area_mm2`` (recounted) and the method's scalar ``info``.  Methods 2, 3
+and the exact cover live in their own modules (`tasks.selection_pso`,
+`tasks.selection_sa`, `tasks.selection_exact`) so that a change in one
+algorithm's code invalidates only that method's cache.
+"""
 
 from __future__ import annotations
 
+from typing import Any, Mapping, Sequence
+
 import numpy as np
+import scipy.sparse as sp
 
 from tasks import store
 from tasks._io import Stopwatch, load_measurable, load_mesh
 from tasks._prefect import current_key, stage_task
-from viewplan.selection import coverage_counts, select_greedy_area
+from viewplan.selection import SelectionResult, coverage_counts, select_greedy_area
 
-__all__ = ["select_greedy_task"]
+__all__ = [
+    "METHOD_ORDER",
+    "method_of",
+    "read_greedy_result",
+    "read_lower_bound",
+    "selection_summary",
+    "pick_method",
+    "select_greedy_task",
+    "choose_selection_task",
+]
+
+#: tie-break order of ``method = "best"``: the simplest method wins a tie
+METHOD_ORDER: tuple[str, ...] = ("greedy", "sa", "exact", "pso")
 
 
-def _write_selection(run_dir, stage, key, result, m, area, params, inputs, sw) -> dict:
+def method_of(ref: Mapping[str, Any]) -> str:
+    """Method name of a ``select_<method>`` reference (``select_sa`` -> ``sa``)."""
+    stage = str(ref["stage"])
+    if not stage.startswith("select_"):
+        raise ValueError(f"not a selection artifact: stage {stage!r}")
+    return stage.removeprefix("select_")
+
+
+def _scalars(info: Mapping[str, Any]) -> dict:
+    return {k: v for k, v in info.items() if isinstance(v, (int, float, str, bool)) or v is None}
+
+
+def _order_by_area_added(m: sp.csc_array, area: np.ndarray, selected: np.ndarray) -> tuple[np.ndarray, dict]:
+    """A selection without an order of its own (SA, exact) in Method 1's order among its members.
+
+    The viewpoints are ordered by area added (greedy on the selected columns
+    only), those that add nothing go last, so that the ``area_added`` and
+    ``missing_area`` traces (study Figure 4.5) read the same for every method.
+    """
+    sel = np.asarray(selected, dtype=np.int64)
+    if sel.size == 0:
+        return sel, {"area_added": np.zeros(0), "missing_area": np.zeros(0)}
+    sub = select_greedy_area(m[:, sel], area)
+    order = sel[sub.selected_index]
+    rest = np.setdiff1d(sel, order, assume_unique=False)
+    measurable = np.zeros(m.shape[0], dtype=bool)
+    measurable[m.indices] = True
+    added = np.concatenate([sub.trace["area_added"], np.zeros(rest.size)])
+    missing = np.maximum(float(area[measurable].sum()) - np.cumsum(added), 0.0)
+    return np.concatenate([order, rest]), {"area_added": added, "missing_area": missing}
+
+
+def _write_selection(
+    run_dir: str,
+    stage: str,
+    key: str,
+    result: SelectionResult,
+    m: sp.csc_array,
+    area: np.ndarray,
+    params: Mapping[str, Any],
+    inputs: Mapping[str, str],
+    sw: Stopwatch,
+    *,
+    extra: Mapping[str, Any] | None = None,
+) -> dict:
+    """Write one selection artifact (layout in the module docstring) and return its reference."""
     counts = coverage_counts(m, result.selected_index)
-    arrays = {"selected_index": result.selected_index, "coverage_count": counts}
+    measurable = np.zeros(m.shape[0], dtype=bool)
+    measurable[m.indices] = True
+    missing = float(area[measurable & (counts == 0)].sum())
+    arrays = {"selected_index": np.asarray(result.selected_index, dtype=np.int64), "coverage_count": counts}
     arrays.update({f"trace_{k}": np.asarray(v) for k, v in result.trace.items()})
-    info = {k: v for k, v in result.info.items() if isinstance(v, (int, float, str, bool)) or v is None}
-    ref = store.write_artifact(
-        run_dir, stage, key, arrays, params=params, inputs=inputs,
-        attrs={"count": int(result.selected_index.size), "covered_area_mm2": float(area[counts > 0].sum()),
-               "info": info, **sw.attrs()},
-    )
-    ref["meta"] = {"count": int(result.selected_index.size), "valid": bool(result.info.get("valid", True))}
+    count = int(result.selected_index.size)
+    bound = result.info.get("lower_bound")
+    attrs = {
+        "count": count,
+        "valid": bool(result.info.get("valid", True)),
+        "lower_bound": None if bound is None else int(bound),
+        "gap": None if bound is None else float(result.info.get("gap", (count - bound) / count if count else 0.0)),
+        "time_limited": bool(result.info.get("time_limited", False)),
+        "covered_area_mm2": float(area[counts > 0].sum()),
+        "measurable_area_mm2": float(area[measurable].sum()),
+        "missing_area_mm2": missing,
+        "candidates": int(m.shape[1]),
+        "info": _scalars(result.info),
+        **(extra or {}),
+        **sw.attrs(),
+    }
+    ref = store.write_artifact(run_dir, stage, key, arrays, params=params, inputs=inputs, attrs=attrs)
+    ref["meta"] = {"count": count, "valid": attrs["valid"]}
     return ref
+
+
+def read_greedy_result(greedy: Mapping[str, Any]) -> SelectionResult:
+    """Method 1's result back from its artifact (what Method 3 and the exact cover start from)."""
+    a = store.read_artifact(greedy, ["selected_index", "trace_area_added", "trace_missing_area"])
+    k = int(a["selected_index"].size)
+    return SelectionResult(
+        selected_index=a["selected_index"].astype(np.int64),
+        trace={"area_added": a["trace_area_added"], "missing_area": a["trace_missing_area"]},
+        info={"count": k, "valid": True},
+    )
 
 
 @stage_task("select_greedy")
@@ -35,3 +130,93 @@ def select_greedy_task(run_dir: str, part: dict, measurable: dict) -> dict:
     with Stopwatch() as sw:
         result = select_greedy_area(m, area)
     return _write_selection(run_dir, "select_greedy", key, result, m, area, {}, {"part": part["hash"], "measurable": measurable["hash"]}, sw)
+
+
+def selection_summary(selections: Sequence[Mapping[str, Any]]) -> dict[str, dict]:
+    """Method name -> the attributes of its artifact (``count``, ``valid``, ...), in the given order."""
+    out: dict[str, dict] = {}
+    for ref in selections:
+        name = method_of(ref)
+        if name in out:
+            raise ValueError(f"two selections of method {name!r}")
+        out[name] = store.read_attrs(ref)["attrs"]
+    return out
+
+
+def pick_method(attrs: Mapping[str, Mapping[str, Any]], method: str) -> str:
+    """Which method's selection to use.
+
+    Parameters
+    ----------
+    attrs : method name -> artifact attributes (``count``, ``valid``)
+    method : a method name, or ``"best"``: the smallest valid count, ties to the
+        first in `METHOD_ORDER` (if none is valid, the smallest count of all)
+
+    Raises
+    ------
+    ValueError
+        ``method`` names a method that was not computed, or nothing was.
+    """
+    if not attrs:
+        raise ValueError("no selection to choose from")
+    if method != "best":
+        if method not in attrs:
+            raise ValueError(f"selection.method = {method!r} but only {sorted(attrs)} were computed")
+        return method
+    rank = {m: i for i, m in enumerate(METHOD_ORDER)}
+    names = sorted(attrs, key=lambda m: rank.get(m, len(rank)))
+    valid = [m for m in names if attrs[m].get("valid")]
+    pool = valid or names
+    return min(pool, key=lambda m: (int(attrs[m]["count"]), names.index(m)))
+
+
+@stage_task("selection")
+def choose_selection_task(run_dir: str, selections: list[dict], method: str, bound: dict | None = None) -> dict:
+    """The selection that feeds the tour: ``selected_index`` (k,) of the chosen method.
+
+    Parameters
+    ----------
+    run_dir : the run folder
+    selections : references of ``select_<method>`` artifacts (a list, so that
+        the cache key hashes their contents, not their paths)
+    method : ``"best"`` or a method name (see `pick_method`)
+    bound : the ``lower_bound`` artifact, optional: adds ``lower_bound`` and ``gap`` to the attributes
+
+    Returns
+    -------
+    dict : reference of the ``selection`` artifact; attributes ``method``,
+        ``count``, ``valid``, ``counts`` (per method), ``lower_bound``, ``gap``
+    """
+    key = current_key()
+    with Stopwatch() as sw:
+        attrs = selection_summary(selections)
+        chosen = pick_method(attrs, method)
+        ref = next(r for r in selections if method_of(r) == chosen)
+        selected = store.read_artifact(ref, ["selected_index"])["selected_index"]
+    count = int(selected.size)
+    lb = int(read_lower_bound(bound)["lower_bound"]) if bound is not None else None
+    ref_out = store.write_artifact(
+        run_dir, "selection", key, {"selected_index": selected.astype(np.int64)},
+        params={"method": method},
+        inputs={**{f"select_{m}": r["hash"] for m, r in zip(attrs, selections)}, **({"bound": bound["hash"]} if bound else {})},
+        attrs={
+            "method": chosen,
+            "requested": method,
+            "count": count,
+            "valid": bool(attrs[chosen].get("valid")),
+            "counts": {m: int(a["count"]) for m, a in attrs.items()},
+            "lower_bound": lb,
+            "gap": None if lb is None else ((count - lb) / count if count else 0.0),
+            "source": {"stage": ref["stage"], "key": ref["key"], "hash": ref["hash"]},
+            **sw.attrs(),
+        },
+    )
+    ref_out["meta"] = {"method": chosen, "count": count}
+    return ref_out
+
+
+def read_lower_bound(bound: Mapping[str, Any]) -> dict:
+    """The ``lower_bound`` artifact's figures: ``lower_bound`` (int), ``lp_value``, ``lp_optimal``, ``seconds``."""
+    a = store.read_artifact(bound, ["lower_bound"])
+    attrs = store.read_attrs(bound)["attrs"]
+    return {**attrs, "lower_bound": int(a["lower_bound"][0])}

@@ -160,7 +160,7 @@ def write_artifact(
     final = artifact_path(run_dir, stage, key)
     digest = content_hash(arrays)
     ref = {"stage": stage, "key": key, "path": str(final), "hash": digest}
-    if final.exists() and verify_artifact(ref, deep=False):
+    if final.exists() and verify_artifact(ref, deep=True):
         return ref
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp = final.with_name(f".tmp-{final.name}-{uuid.uuid4().hex[:8]}")
@@ -190,7 +190,7 @@ def write_artifact(
             os.rename(tmp, final)
         except OSError:
             # another writer finished first: keep theirs if it is whole, else replace it
-            if verify_artifact(ref, deep=False):
+            if verify_artifact(ref, deep=True):
                 shutil.rmtree(tmp, ignore_errors=True)
             else:
                 shutil.rmtree(final, ignore_errors=True)

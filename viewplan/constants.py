@@ -71,3 +71,53 @@ mesh_tol = MeshTolerances()
 UNIT_TO_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4}
 #: words used in messages for the units above
 UNIT_NAMES = {"mm": "millimetres", "cm": "centimetres", "m": "metres", "in": "inches"}
+
+
+# --- diagnosis of uncovered faces (viewplan/diagnosis.py, issue 6) ---
+
+#: why a face is not covered (stored as uint8 codes per face in Zarr), in the order
+#: of the criterion that excludes it: a later code means the face got further
+DIAGNOSIS_COVERED = 0
+DIAGNOSIS_FRUSTUM = 1
+DIAGNOSIS_DOV = 2
+DIAGNOSIS_GLANCE = 3
+DIAGNOSIS_OCCLUDED = 4
+DIAGNOSIS_COLLISION = 5
+#: code -> words used in summaries ("3.1 % of the surface is <name>")
+DIAGNOSIS_NAMES = {
+    DIAGNOSIS_COVERED: "covered",
+    DIAGNOSIS_FRUSTUM: "outside every candidate's frustum",
+    DIAGNOSIS_DOV: "outside every candidate's depth of view",
+    DIAGNOSIS_GLANCE: "seen only at too steep a glance angle",
+    DIAGNOSIS_OCCLUDED: "occluded from every candidate",
+    DIAGNOSIS_COLLISION: "reachable only from poses that collide with the part",
+}
+#: code -> entity name under ``world/diagnosis`` (Rerun) and key in summaries
+DIAGNOSIS_SLUGS = {
+    DIAGNOSIS_COVERED: "covered",
+    DIAGNOSIS_FRUSTUM: "outside_frustum",
+    DIAGNOSIS_DOV: "outside_depth_of_view",
+    DIAGNOSIS_GLANCE: "glance_too_steep",
+    DIAGNOSIS_OCCLUDED: "occluded",
+    DIAGNOSIS_COLLISION: "poses_collide",
+}
+
+
+@dataclass(frozen=True)
+class DiagnosisSettings:
+    #: valid candidates examined per uncovered face: this many nearest to its centroid
+    #: and as many nearest to its own would-be camera origin
+    neighbours: int = 32
+    #: "what would help": depth of view widened by this much at each end (mm)
+    dov_widen_mm: float = 3.0
+    #: ... glance limit raised by this much (deg, capped at 90)
+    glance_widen_deg: float = 10.0
+    #: ... fields of view widened by this much (deg, capped below 180)
+    fov_widen_deg: float = 20.0
+    #: ... camera sphere radius scaled by these factors
+    sphere_factors: tuple[float, ...] = (0.5,)
+    #: summaries: the part's largest extent is cut into this many cells per axis to say where
+    location_cells: int = 4
+
+
+diagnosis_tol = DiagnosisSettings()

@@ -433,7 +433,7 @@ def select_set_cover(
         (max of the LP bound and the MIP's dual bound), ``lp_value``, ``gap`` =
         (count - lower_bound) / count, ``optimal``, ``status``, ``time_limited``,
         ``nodes``, ``warm_start_count``, reduction sizes, ``seconds``.
-        ``trace``: ``phase_seconds`` (3,) for reduce, LP and MIP.
+        ``trace``: empty (phase times are in ``info``: reduce_seconds, lp_seconds, mip_seconds).
     """
     import highspy
 
@@ -507,7 +507,7 @@ def select_set_cover(
         on_iteration(2, {"phase": "mip", "count": count, "lower_bound": bound, "gap": gap, "seconds": t_mip})
     return SelectionResult(
         selected_index=selected,
-        trace={"phase_seconds": np.asarray([t_red, t_lp, t_mip])},
+        trace={},  # phase times are in info: a trace is content, and must not depend on time
         info={
             "count": count,
             "valid": valid,
@@ -521,5 +521,8 @@ def select_set_cover(
             "warm_start_count": int(len(start) + red.fixed_index.size),
             "reduction": dict(red.stats),
             "seconds": time.perf_counter() - t0,
+            "reduce_seconds": float(t_red),
+            "lp_seconds": float(t_lp),
+            "mip_seconds": float(t_mip),
         },
     )

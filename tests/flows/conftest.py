@@ -36,50 +36,12 @@ def demo_part(tmp_path_factory) -> Path:
     return path
 
 
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="session")
-def prefect_server(tmp_path_factory):
-    """A real ``prefect server start`` on 127.0.0.1 for the session; yields its API URL."""
-    import subprocess
-    import time
-    import urllib.request
+def prefect_server(request) -> str:
+    """The session's real ``prefect server start`` on 127.0.0.1 (shared with the operations tests); its API URL."""
+    from tests.flows.prefect_server import session_server
 
-    home = tmp_path_factory.mktemp("prefect-server")
-    port = _free_port()
-    env = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_")}
-    env.update(PREFECT_HOME=str(home), PREFECT_SERVER_ANALYTICS_ENABLED="false", PREFECT_UI_ENABLED="false")
-    exe = Path(sys.executable).with_name("prefect")
-    proc = subprocess.Popen(
-        [str(exe), "server", "start", "--host", "127.0.0.1", "--port", str(port)],
-        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )
-    url = f"http://127.0.0.1:{port}/api"
-    deadline = time.time() + 180
-    try:
-        while True:
-            try:
-                with urllib.request.urlopen(f"{url}/health", timeout=2) as r:
-                    if r.status == 200:
-                        break
-            except OSError:
-                pass
-            if proc.poll() is not None or time.time() > deadline:
-                raise RuntimeError("prefect server did not start")
-            time.sleep(0.5)
-        yield url
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+    return session_server(request.config).api_url
 
 
 def run_cli(args: list[str], env_dir: Path, *, log_level: str = "INFO", api_url: str | None = None, **popen):

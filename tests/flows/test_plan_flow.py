@@ -12,6 +12,9 @@ import trimesh
 
 from tests.flows.conftest import run_cli
 
+#: the selection methods with small budgets, so that a flow test takes seconds, not minutes
+FAST_SELECTION = "[selection.sa]\niterations = 20000\nmax_trials = 3\n[selection.exact]\ntime_limit_s = 20.0\n"
+
 STAGES = [
     "part", "samples", "seeds", "poses", "validity", "visibility_chunk", "visibility", "select_greedy",
     "grid", "distance_rows", "distances", "tour", "toolpath", "mask_chunk", "masks",
@@ -29,7 +32,9 @@ def _states(log: str) -> dict[str, set[str]]:
 def test_plan_then_cached_rerun_in_a_new_process(tmp_path, demo_part, prefect_server):
     out = tmp_path / "runs"
     state = tmp_path / "prefect"
-    first = run_cli(["plan", str(demo_part), "--out", str(out)], state, api_url=prefect_server)
+    fast = tmp_path / "fast.toml"
+    fast.write_text(FAST_SELECTION)
+    first = run_cli(["plan", str(demo_part), "--out", str(out), "--config", str(fast)], state, api_url=prefect_server)
     assert first.returncode == 0, first.stderr[-3000:]
     states = _states(first.stderr + first.stdout)
     assert all(states.get(s) == {"Completed"} for s in STAGES), states
@@ -55,7 +60,7 @@ def test_plan_then_cached_rerun_in_a_new_process(tmp_path, demo_part, prefect_se
     val = next(a for a in lineage["artifacts"] if a["task"] == "validity")
     assert val["content_hash"] in vis["inputs"].values()
 
-    second = run_cli(["plan", str(demo_part), "--out", str(out)], state, api_url=prefect_server)
+    second = run_cli(["plan", str(demo_part), "--out", str(out), "--config", str(fast)], state, api_url=prefect_server)
     assert second.returncode == 0, second.stderr[-3000:]
     states2 = _states(second.stderr + second.stdout)
     assert all(states2.get(s) == {"Cached"} for s in STAGES), states2
@@ -63,7 +68,7 @@ def test_plan_then_cached_rerun_in_a_new_process(tmp_path, demo_part, prefect_se
 
     # a camera change reruns visibility and selection only
     cfg = tmp_path / "c.toml"
-    cfg.write_text("[camera]\nglance_max_deg = 50.0\n")
+    cfg.write_text("[camera]\nglance_max_deg = 50.0\n" + FAST_SELECTION)
     third = run_cli(["plan", str(demo_part), "--out", str(out), "--config", str(cfg)], state, api_url=prefect_server)
     assert third.returncode == 0, third.stderr[-3000:]
     states3 = _states(third.stderr + third.stdout)
@@ -124,3 +129,28 @@ def test_bad_input_is_named_and_leaves_no_run_folder(tmp_path, prefect_harness, 
     assert "error:" in err and message.lower() in err.lower(), err
     leftovers = [p for p in out.iterdir() if not p.name.startswith(".")] if out.exists() else []
     assert leftovers == []
+
+
+def test_toolpath_of_a_run_validates_against_its_schema(tmp_path, prefect_harness, demo_part):
+    jsonschema = pytest.importorskip("jsonschema")
+    from flows.plan import plan_part_for
+    from viewplan.config import PlanConfig
+    from viewplan.toolpath import TOOLPATH_SCHEMA, quaternion_to_matrix
+
+    config = PlanConfig().updated(tour={"home_mm": (0.0, 0.0, 80.0)}, masks={"width_px": 64, "height_px": 48})
+    config = config.updated(selection={"method": "greedy"})
+    summary = plan_part_for(config)(part=str(demo_part), config=config, out_dir=str(tmp_path / "runs"))
+    doc = json.loads(Path(summary["toolpath"]).read_text())
+    jsonschema.validate(doc, TOOLPATH_SCHEMA)
+    stops = doc["stops"]
+    assert stops[0]["position_mm"] == [0.0, 0.0, 80.0]  # the robot's home starts the path
+    assert len(stops) == summary["selected_count"] + 1
+    for s in stops:
+        q = np.asarray(s["quaternion_wxyz"])
+        assert abs(np.linalg.norm(q) - 1) < 1e-9
+        np.testing.assert_allclose(quaternion_to_matrix(q), np.asarray(s["matrix"])[:3, :3], atol=1e-9)
+    total = sum(s["leg_length_mm"] for s in stops) + doc.get("closing_leg", {}).get("leg_length_mm", 0.0)
+    assert total == pytest.approx(doc["total_length_mm"])
+    pngs = sorted((Path(summary["run_dir"]) / "masks").glob("stop*_vp*.png"))
+    assert len(pngs) == summary["masks"] == summary["selected_count"]
+    assert (Path(summary["run_dir"]) / "toolpath.csv").is_file()

@@ -1,0 +1,66 @@
+"""The compare flow: every selection method on one part, with the proven lower bound (study Table 5.1).
+
+Wiring only: the generation stages are `flows.plan.plan_viewpoints` (cached, so a
+part already planned starts at the selection), then Methods 2, 3, the exact
+cover and the LP bound, the choice of ``selection.method``, the PNG plots, a
+Rerun recording with all four methods (``<run>/compare/recording.rrd``, so the
+plan's own ``recording.rrd`` is left alone) and ``compare.json``.  The caller
+prints `format_compare_table` of the result (re-exported here).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from prefect import flow
+from prefect.task_runners import ThreadPoolTaskRunner
+
+from flows.plan import plan_viewpoints, task_runner_for
+from tasks.compare import format_compare_table, write_compare_task
+from tasks.plots import plot_selection_task
+from tasks.recording import record_run_task
+from tasks.report import prepare_run
+from tasks.selection import choose_selection_task
+from tasks.selection_exact import lower_bound_task, select_exact_task
+from tasks.selection_pso import select_pso_task
+from tasks.selection_sa import select_sa_task
+from viewplan.config import PlanConfig
+
+__all__ = ["compare_part", "compare_part_for", "format_compare_table"]
+
+
+@flow(name="compare_part", task_runner=ThreadPoolTaskRunner(max_workers=2), log_prints=True, persist_result=False)
+def compare_part(part: str, config: PlanConfig = PlanConfig(), out_dir: str = "runs") -> dict:
+    """Run the four selection methods and the lower bound on one part; returns ``compare.json``'s content.
+
+    Parameters
+    ----------
+    part : path of the mesh or STEP file
+    config : the plan's configuration (``selection.pso``, ``.sa``, ``.exact``; ``selection.method``
+        names the one ``chosen``)
+    out_dir : folder holding one run folder per part
+    """
+    run = prepare_run(part, out_dir)
+    run_dir = run["run_dir"]
+    sel = config.selection
+    refs = plan_viewpoints(run, config)
+    part_ref, vis, greedy = refs["part"], refs["visibility"], refs["select_greedy"]
+    # one after the other: on a small machine, methods run side by side would slow each other's timings
+    refs["lower_bound"] = lower_bound_task(run_dir, vis, sel.exact.time_limit_s)
+    refs["select_pso"] = select_pso_task(run_dir, part_ref, vis, sel.pso.model_dump(), config.seed)
+    refs["select_sa"] = select_sa_task(run_dir, part_ref, vis, greedy, sel.sa.model_dump(), config.seed)
+    refs["select_exact"] = select_exact_task(
+        run_dir, part_ref, vis, [greedy, refs["select_sa"], refs["select_pso"]], sel.exact.model_dump()
+    )
+    selections = [refs[f"select_{m}"] for m in ("greedy", "pso", "sa", "exact")]
+    # the choice a plan with this configuration would make
+    pool = [r for r in selections if sel.method != "best" or r["stage"].removeprefix("select_") in sel.best_of]
+    refs["selection"] = choose_selection_task(run_dir, pool, sel.method, refs["lower_bound"])
+    plot_selection_task(run_dir, part_ref, vis, selections, config.seed)
+    record_run_task(str(Path(run_dir) / "compare"), refs)
+    return write_compare_task(run_dir, vis, selections, refs["lower_bound"], refs["selection"], run["part_path"])
+
+
+def compare_part_for(config: PlanConfig):
+    """`compare_part` bound to the configuration's task runner (as `flows.plan.plan_part_for`)."""
+    return compare_part.with_options(task_runner=task_runner_for(config))

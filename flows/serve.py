@@ -1,0 +1,345 @@
+"""Operations: a Prefect server of one's own, and a part inbox planned on a schedule.
+
+    run_server(db_dir, port)            ``viewplan server``: ``prefect server start`` on 127.0.0.1,
+                                        its database and home in ``db_dir``, telemetry off
+    serve_inbox(inbox, out_dir, ...)    ``viewplan serve``: serves the ``inbox`` deployment of
+                                        `inbox_flow` on an interval schedule
+    inbox_flow(inbox, out_dir, ...)     one scan: claim the new parts, plan each, settle each
+
+`inbox_flow` plans each claimed part by calling `flows.plan.plan_part` as a
+subflow, not through ``run_deployment`` of a plan deployment: the plan runs in
+the process that holds the part's lease, so the lease (an ``flock``, see
+`tasks.inbox`) is exactly "someone is planning this part", and a plan can never
+outlive the claim it belongs to (a ``run_deployment`` child would keep running
+after its parent was killed, and a re-claim would plan the part a second time).
+A subflow also keeps the configuration a typed `PlanConfig` (Dask address
+included) and lets bad input be told from a crash by its exception type; a
+deployment run would add a process start (3-20 s here) per part and report
+only a state.
+
+Wiring only: names, folders and numbers come from the caller (the CLI).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import traceback
+import urllib.request
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from prefect import flow, unmapped
+
+from tasks.inbox import (
+    claim_config_text,
+    claim_parts_task,
+    hash_entry_task,
+    list_inbox_task,
+    record_attempt_task,
+    release_leases,
+    settle_claim_task,
+)
+
+__all__ = [
+    "DEPLOYMENT_NAME",
+    "ServerHandle",
+    "server_environment",
+    "server_command",
+    "free_port",
+    "start_server",
+    "run_server",
+    "inbox_flow",
+    "plan_claim",
+    "serve_inbox",
+]
+
+#: the deployment `serve_inbox` serves (``inbox/inbox``)
+DEPLOYMENT_NAME = "inbox"
+#: the port ``viewplan server`` takes by default (Prefect's)
+DEFAULT_PORT = 4200
+#: summary keys kept in the inbox's ledger
+_LEDGER_SUMMARY_KEYS = ("faces", "seed_faces", "valid_viewpoints", "method1_count", "measurable_area_fraction", "selected_count")
+
+
+# ---------------------------------------------------------------- a local Prefect server
+
+
+def server_environment(db_dir: str | Path, *, ui: bool = False, base: dict[str, str] | None = None) -> dict[str, str]:
+    """The environment of a ``prefect server start`` whose state lives in ``db_dir``.
+
+    ``PREFECT_HOME`` is ``db_dir/home``, the SQLite database ``db_dir/prefect.db``;
+    analytics and telemetry are off.  Other ``PREFECT_*`` variables of ``base``
+    (default: this process's environment) are dropped, so a client's settings
+    (an API URL, a profile) cannot leak into the server.
+    """
+    db = Path(db_dir).expanduser().resolve()
+    (db / "home").mkdir(parents=True, exist_ok=True)
+    env = {k: v for k, v in (os.environ if base is None else base).items() if not k.startswith("PREFECT_")}
+    env.update(
+        PREFECT_HOME=str(db / "home"),
+        PREFECT_API_DATABASE_CONNECTION_URL=f"sqlite+aiosqlite:///{db / 'prefect.db'}",
+        PREFECT_SERVER_ANALYTICS_ENABLED="false",
+        PREFECT_UI_ENABLED="true" if ui else "false",
+        PREFECT_SERVER_UI_ENABLED="true" if ui else "false",
+        PREFECT_LOGGING_LEVEL=os.environ.get("PREFECT_LOGGING_LEVEL", "WARNING"),
+        DO_NOT_TRACK="1",
+    )
+    return env
+
+
+def server_command(port: int, *, ui: bool = False) -> list[str]:
+    """``prefect server start`` bound to 127.0.0.1 (the ``prefect`` beside this Python, else ``-m prefect``)."""
+    exe = Path(sys.executable).with_name("prefect")
+    head = [str(exe)] if exe.is_file() else [sys.executable, "-m", "prefect"]
+    return [*head, "server", "start", "--host", "127.0.0.1", "--port", str(int(port)),
+            "--analytics-off", "--ui" if ui else "--no-ui"]
+
+
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _healthy(api_url: str, timeout_s: float = 2.0) -> bool:
+    try:
+        with urllib.request.urlopen(f"{api_url}/health", timeout=timeout_s) as r:  # noqa: S310 (loopback)
+            return r.status == 200
+    except OSError:
+        return False
+
+
+@dataclass
+class ServerHandle:
+    """A ``prefect server start`` this process started: its process, API URL and log file."""
+
+    process: subprocess.Popen
+    api_url: str
+    log_path: Path
+    db_dir: Path
+    _log: Any = field(default=None, repr=False)
+
+    def stop(self, timeout_s: float = 30.0) -> int:
+        """Stop the server (SIGINT, then SIGKILL after ``timeout_s``) and return its exit code."""
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGINT)
+            try:
+                self.process.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait(10)
+        if self._log is not None:
+            self._log.close()
+        return int(self.process.returncode)
+
+    def __enter__(self) -> "ServerHandle":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.stop()
+
+
+def start_server(
+    db_dir: str | Path, *, port: int | None = None, ui: bool = False, timeout_s: float = 240.0,
+    settings: dict[str, str] | None = None,
+) -> ServerHandle:
+    """Start ``prefect server start`` on 127.0.0.1 in the background and wait until it answers.
+
+    Parameters
+    ----------
+    db_dir : folder of its database, home and log (``server.log``)
+    port : TCP port; None takes a free one
+    ui : serve the web UI too
+    timeout_s : how long to wait for ``/api/health``
+    settings : further ``PREFECT_*`` settings of the server (e.g. a faster scheduler loop in tests)
+
+    Raises
+    ------
+    RuntimeError
+        The server exited or did not answer in time (the message holds its log's tail).
+    """
+    db = Path(db_dir).expanduser().resolve()
+    db.mkdir(parents=True, exist_ok=True)
+    port = free_port() if port is None else int(port)
+    log_path = db / "server.log"
+    log = open(log_path, "ab")  # noqa: SIM115 (closed by ServerHandle.stop)
+    env = {**server_environment(db, ui=ui), **(settings or {})}
+    proc = subprocess.Popen(server_command(port, ui=ui), env=env, cwd=db,
+                            stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    handle = ServerHandle(proc, f"http://127.0.0.1:{port}/api", log_path, db, log)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            break
+        if _healthy(handle.api_url):
+            return handle
+        time.sleep(0.5)
+    handle.stop()
+    tail = log_path.read_text(encoding="utf-8", errors="replace")[-2000:]
+    raise RuntimeError(f"prefect server on port {port} did not start (exit {proc.returncode}):\n{tail}")
+
+
+def run_server(db_dir: str | Path, *, port: int = DEFAULT_PORT, ui: bool = False) -> int:
+    """Run a Prefect server in the foreground until interrupted (``viewplan server``); returns its exit code."""
+    db = Path(db_dir).expanduser().resolve()
+    db.mkdir(parents=True, exist_ok=True)
+    proc = subprocess.Popen(server_command(port, ui=ui), env=server_environment(db, ui=ui), cwd=db)
+    print(f"Prefect server on http://127.0.0.1:{port} (database {db / 'prefect.db'})", flush=True)
+    print(f"point clients at it with: export PREFECT_API_URL=http://127.0.0.1:{port}/api", flush=True)
+    try:
+        return int(proc.wait())
+    except KeyboardInterrupt:
+        proc.send_signal(signal.SIGINT)
+        try:
+            return int(proc.wait(30))
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            return int(proc.wait())
+
+
+# ---------------------------------------------------------------- the inbox
+
+
+def plan_claim(inbox: str, claim: dict, out_dir: str, *, max_attempts: int = 3) -> dict:
+    """Plan one claimed part as a ``plan_part`` subflow and settle it; returns what happened.
+
+    Bad input (configuration, corrupt or open mesh, unsupported file) settles the
+    part in ``failed/`` at once.  Any other error is an attempt: the part stays
+    claimed and the next scan retries it, until ``max_attempts`` have failed.
+    """
+    from flows.plan import plan_part
+    from viewplan.config import ConfigError, load_config
+    from viewplan.mesh import PartError
+
+    text = claim_config_text(claim)
+    try:
+        config = load_config(_snapshot(claim) if text is not None else None)
+    except ConfigError as exc:
+        error = f"configuration {claim['config_source']}: {exc}"
+        settle_claim_task(inbox, claim, {"state": "failed", "error": error, "retryable": False})
+        return {"entry": claim["entry"], "state": "failed", "error": error}
+    named = plan_part.with_options(flow_run_name=f"plan-{claim['entry']}")
+    try:
+        summary = named(part=claim["part"], config=config, out_dir=out_dir)
+    except (PartError, FileNotFoundError, ValueError) as exc:
+        error = _inbox_message(str(exc), claim)
+        settle_claim_task(inbox, claim, {"state": "failed", "error": error, "retryable": False})
+        return {"entry": claim["entry"], "state": "failed", "error": error}
+    except Exception as exc:  # a crash, not the part's fault: retried by the next scan
+        attempts = record_attempt_task(claim, exc)
+        if attempts < max_attempts:
+            return {"entry": claim["entry"], "state": "retry", "error": f"{type(exc).__name__}: {exc}"}
+        error = f"planning failed {attempts} times; last: {type(exc).__name__}: {exc}"
+        settle_claim_task(inbox, claim, {"state": "failed", "error": error, "retryable": True,
+                                         "traceback": "".join(traceback.format_exception(exc))})
+        return {"entry": claim["entry"], "state": "failed", "error": error}
+    kept = {k: summary[k] for k in _LEDGER_SUMMARY_KEYS if k in summary}
+    settle_claim_task(inbox, claim, {"state": "processed", "run_dir": summary["run_dir"], "summary": kept})
+    return {"entry": claim["entry"], "state": "processed", "run_dir": summary["run_dir"]}
+
+
+def _inbox_message(message: str, claim: dict) -> str:
+    """An error of the planner in the inbox's terms: the part's own name, the inbox's remedy."""
+    message = message.replace(claim["part"], claim["name"])
+    if "--repair" in message:
+        stem = Path(claim["name"]).stem
+        message += f" (in the inbox: drop it again with a {stem}.toml beside it holding [mesh] repair = true)"
+    return message
+
+
+def _snapshot(claim: dict) -> str:
+    return str(Path(claim["dir"]) / "config.toml")
+
+
+@flow(name="inbox", log_prints=True, persist_result=False)
+def inbox_flow(
+    inbox: str,
+    out_dir: str = "runs",
+    default_config: str | None = None,
+    min_age_s: float = 2.0,
+    max_attempts: int = 3,
+) -> dict:
+    """Scan the inbox once: claim new parts (and stale claims), plan each, settle each.
+
+    Parameters
+    ----------
+    inbox : folder parts are dropped into
+    out_dir : folder of the run folders
+    default_config : TOML for parts with no ``<stem>.toml`` or ``part.toml`` beside them (None: defaults)
+    min_age_s : a file modified more recently than this may still be arriving and waits, s
+    max_attempts : crashes tolerated per part before it is settled as failed
+
+    Returns
+    -------
+    dict : ``claimed`` (count), ``results`` (entry, state, run_dir or error, per claim)
+    """
+    names = list_inbox_task(inbox, min_age_s=min_age_s)
+    hashed = [h for h in hash_entry_task.map(unmapped(inbox), names).result() if h is not None]
+    claims = claim_parts_task(inbox, hashed, default_config=default_config)
+    results = []
+    try:
+        for claim in claims:
+            how = "re-claimed (its planner died)" if claim["adopted"] else "claimed"
+            print(f"{claim['entry']}: {how}, configuration {claim['config_source']}")
+            result = plan_claim(inbox, claim, out_dir, max_attempts=max_attempts)
+            print(f"{claim['entry']}: {result['state']} {result.get('run_dir') or result.get('error', '')}")
+            results.append(result)
+    finally:
+        release_leases(claims)  # a claim left unsettled is retried by the next scan
+    return {"claimed": len(claims), "results": results}
+
+
+def serve_inbox(
+    inbox: str | Path,
+    out_dir: str | Path,
+    *,
+    interval_s: float = 60.0,
+    default_config: str | None = None,
+    min_age_s: float = 2.0,
+    max_attempts: int = 3,
+    name: str = DEPLOYMENT_NAME,
+) -> None:
+    """Serve `inbox_flow` as a deployment on an interval schedule until interrupted (``viewplan serve``).
+
+    Needs a Prefect server: ``PREFECT_API_URL``, else one is started here with
+    its database in ``<out_dir>/.viewplan/server`` and stopped on exit.  One run
+    at a time (``limit=1``); runs that fell due while nothing served them run in
+    turn on restart, each finding little to do.  The schedule is not paused on
+    shutdown, since restarts are expected.  Call
+    `flows.cli.configure_environment` first.
+    """
+    inbox = str(Path(inbox).expanduser().resolve())
+    out_dir = str(Path(out_dir).expanduser().resolve())
+    Path(inbox).mkdir(parents=True, exist_ok=True)
+    if default_config is not None:
+        default_config = str(Path(default_config).expanduser().resolve())
+    server = None
+    if not os.environ.get("PREFECT_API_URL"):
+        server = start_server(Path(out_dir) / ".viewplan" / "server")
+        os.environ["PREFECT_API_URL"] = server.api_url
+        print(f"started a Prefect server at {server.api_url} (set PREFECT_API_URL to use another)", flush=True)
+    try:
+        from prefect.settings import PREFECT_API_URL, temporary_settings
+        from prefect.deployments.runner import EntrypointType
+
+        with temporary_settings(updates={PREFECT_API_URL: os.environ["PREFECT_API_URL"]}):
+            inbox_flow.serve(
+                name=name,
+                interval=float(interval_s),
+                parameters={"inbox": inbox, "out_dir": out_dir, "default_config": default_config,
+                            "min_age_s": float(min_age_s), "max_attempts": int(max_attempts)},
+                limit=1,
+                pause_on_shutdown=False,
+                print_starting_message=True,
+                entrypoint_type=EntrypointType.MODULE_PATH,
+            )
+    finally:
+        if server is not None:
+            server.stop()

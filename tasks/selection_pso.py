@@ -1,0 +1,50 @@
+"""Task: Method 2, greedy selection by PSO-weighted PCA features (study 3.2.2.2).
+
+In its own module so that its cache code version covers `viewplan.selection_weighted`
+(and `viewplan.features`) but not the annealing or the set cover.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tasks._io import Stopwatch, load_measurable, load_mesh
+from tasks._prefect import current_key, stage_task
+from tasks.selection import _write_selection
+from viewplan.selection_weighted import select_pso_weighted
+
+__all__ = ["select_pso_task"]
+
+
+@stage_task("select_pso")
+def select_pso_task(run_dir: str, part: dict, measurable: dict, pso: dict, seed: int) -> dict:
+    """Method 2: ``selected_index`` (k,) in pick order, ``coverage_count`` (f,) and traces.
+
+    Parameters
+    ----------
+    run_dir : the run folder
+    part, measurable : the ``part`` and ``visibility`` artifacts
+    pso : `viewplan.config.PsoConfig` as a dict (``evaluations``, ``workers``)
+    seed : the plan's random seed
+
+    Returns
+    -------
+    dict : reference of ``select_pso``; traces ``cost`` (e,) and ``best_cost`` (e,)
+        per evaluation, ``weight_<feature>`` (e,), and the best run's
+        ``area_added``, ``missing_area``, ``score``, ``feature_<feature>`` (k,);
+        attributes also hold the best ``weights``.
+    """
+    key = current_key()
+    m = load_measurable(measurable)
+    mesh = load_mesh(part)
+    area = np.asarray(mesh.area_faces)
+    with Stopwatch() as sw:
+        result = select_pso_weighted(
+            m, area, triangles=np.asarray(mesh.triangles), evaluations=int(pso["evaluations"]),
+            workers=int(pso.get("workers", 2)), seed=seed,
+        )
+    return _write_selection(
+        run_dir, "select_pso", key, result, m, area, {"pso": pso, "seed": seed},
+        {"part": part["hash"], "measurable": measurable["hash"]}, sw,
+        extra={"weights": [float(w) for w in result.info["weights"]]},
+    )

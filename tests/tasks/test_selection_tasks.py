@@ -1,0 +1,219 @@
+"""Selection tasks on a tiny run folder: artifacts written, results recounted from the matrix, choice, compare.json."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+import trimesh
+
+from tasks import store
+from tasks.compare import COMPARE_FILE, build_compare, format_compare_table, write_compare_task
+from tasks.plots import plot_selection_task
+from tasks.selection import choose_selection_task, pick_method, select_greedy_task
+from tasks.selection_exact import lower_bound_task, select_exact_task
+from tasks.selection_pso import select_pso_task
+from tasks.selection_sa import select_sa_task
+
+PSO = {"evaluations": 6, "workers": 2}
+SA = {"temperature0": 1.0, "swaps0": 2.0, "decay": 1e-3, "iterations": 3000, "n0_step": 1, "max_trials": 4,
+      "trace_points": 100}
+EXACT = {"time_limit_s": 20.0, "node_limit": None, "mip_rel_gap": 0.0}
+
+
+def _write(run_dir: Path, stage: str, arrays: dict, *, attrs: dict | None = None, params: dict | None = None) -> dict:
+    key = store.stage_key(stage, params or {}, {})
+    return store.write_artifact(run_dir, stage, key, arrays, params=params or {}, inputs={}, attrs=attrs)
+
+
+def build_run(run_dir: Path, *, viewpoints: int = 40, seed: int = 3) -> dict:
+    """An icosphere ``part`` and a ``visibility`` artifact (faces within 50 degrees of a viewpoint's axis)."""
+    rng = np.random.default_rng(seed)
+    mesh = trimesh.creation.icosphere(subdivisions=2, radius=10.0)
+    f = len(mesh.faces)
+    normal = np.asarray(mesh.face_normals)
+    part = _write(run_dir, "part", {
+        "vertices": np.asarray(mesh.vertices, dtype=np.float64), "faces": np.asarray(mesh.faces, dtype=np.int64),
+        "face_area": np.asarray(mesh.area_faces), "face_normal": normal,
+        "face_centroid": np.asarray(mesh.triangles_center),
+    }, attrs={"faces": f})
+    seed_face = np.sort(rng.choice(f, viewpoints, replace=False))
+    cosines = normal @ normal[seed_face].T  # (f, p)
+    hidden = rng.random(f) < 0.04  # a few faces no viewpoint measures
+    cols = [np.flatnonzero((cosines[:, j] > np.cos(np.radians(50))) & ~hidden).astype(np.int32) for j in range(viewpoints)]
+    indptr = np.concatenate([[0], np.cumsum([c.size for c in cols])]).astype(np.int64)
+    indices = np.concatenate(cols)
+    seen = np.zeros(f, dtype=bool)
+    seen[indices] = True
+    area = np.asarray(mesh.area_faces)
+    vis = _write(run_dir, "visibility", {
+        "indptr": indptr, "indices": indices, "viewpoint_candidate": seed_face.astype(np.int64), "measurable_face": seen,
+    }, attrs={"faces": f, "viewpoints": viewpoints, "measurable_area_mm2": float(area[seen].sum()),
+              "area_mm2": float(area.sum())})
+    m = sp.csc_array((np.ones(indices.size, dtype=bool), indices, indptr), shape=(f, viewpoints))
+    return {"part": part, "visibility": vis, "matrix": m, "area": area, "seen": seen}
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory) -> dict:
+    run_dir = tmp_path_factory.mktemp("run")
+    r = build_run(run_dir)
+    r["run_dir"] = str(run_dir)
+    part, vis = r["part"], r["visibility"]
+    r["select_greedy"] = select_greedy_task.fn(str(run_dir), part, vis)
+    r["select_pso"] = select_pso_task.fn(str(run_dir), part, vis, PSO, 0)
+    r["select_sa"] = select_sa_task.fn(str(run_dir), part, vis, r["select_greedy"], SA, 0)
+    r["select_exact"] = select_exact_task.fn(str(run_dir), part, vis, [r["select_greedy"], r["select_sa"], r["select_pso"]], EXACT)
+    r["lower_bound"] = lower_bound_task.fn(str(run_dir), vis, EXACT["time_limit_s"])
+    return r
+
+
+METHODS = ("greedy", "pso", "sa", "exact")
+
+
+def _missing(r: dict, selected: np.ndarray) -> float:
+    covered = np.asarray(r["matrix"][:, selected].sum(axis=1)).ravel() > 0
+    return float(r["area"][r["seen"] & ~covered].sum())
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_each_method_writes_its_artifact_and_covers_what_it_claims(run, method):
+    ref = run[f"select_{method}"]
+    assert ref["stage"] == f"select_{method}"
+    assert store.verify_artifact(ref, deep=True)
+    a = store.read_artifact(ref)
+    attrs = store.read_attrs(ref)["attrs"]
+    for key in ("count", "valid", "lower_bound", "gap", "seconds", "time_limited"):
+        assert key in attrs, key
+    sel = a["selected_index"]
+    assert sel.dtype == np.int64 and sel.size == attrs["count"] == len(set(sel.tolist()))
+    assert sel.min() >= 0 and sel.max() < run["matrix"].shape[1]
+    # recounted from the matrix, not from the method's bookkeeping
+    recount = np.asarray(run["matrix"][:, sel].sum(axis=1)).ravel()
+    np.testing.assert_array_equal(a["coverage_count"], recount)
+    missing = _missing(run, sel)
+    assert attrs["missing_area_mm2"] == pytest.approx(missing, abs=1e-9)
+    if method == "sa":
+        greedy = store.read_artifact(run["select_greedy"], ["trace_area_added"])["trace_area_added"]
+        assert attrs["valid"] == (missing <= greedy[-1] * (1 + 1e-9))
+        assert attrs["count"] <= store.read_attrs(run["select_greedy"])["attrs"]["count"]
+    else:
+        assert attrs["valid"] and missing == 0.0
+    # every method has the step traces, in its selection order
+    assert a["trace_area_added"].size == sel.size
+    np.testing.assert_allclose(np.cumsum(a["trace_area_added"])[-1], run["area"][recount > 0].sum())
+
+
+def test_method_traces(run):
+    pso = store.read_artifact(run["select_pso"])
+    assert pso["trace_cost"].size == PSO["evaluations"]
+    assert pso["trace_best_cost"][-1] == store.read_attrs(run["select_pso"])["attrs"]["count"]
+    assert pso["trace_cost"][0] == store.read_attrs(run["select_greedy"])["attrs"]["count"]  # Method 1's weights first
+    sa = store.read_artifact(run["select_sa"])
+    for key in ("trace_cost", "trace_best_cost", "trace_temperature", "trace_n_swap", "trace_trial_n0"):
+        assert key in sa, key
+
+
+def test_bound_below_every_full_cover_and_exact_proves_it(run):
+    bound = int(store.read_artifact(run["lower_bound"])["lower_bound"][0])
+    counts = {m: store.read_attrs(run[f"select_{m}"])["attrs"]["count"] for m in METHODS}
+    for m in ("greedy", "pso", "exact"):
+        assert bound <= counts[m], m
+    exact = store.read_attrs(run["select_exact"])["attrs"]
+    assert exact["lower_bound"] >= bound
+    assert exact["count"] == exact["lower_bound"] and exact["gap"] == 0.0  # tiny instance: proven optimal
+    assert exact["count"] <= min(counts["greedy"], counts["pso"])
+
+
+def test_same_seed_same_result(run, tmp_path):
+    again = build_run(tmp_path)
+    greedy = select_greedy_task.fn(str(tmp_path), again["part"], again["visibility"])
+    for task, args, name in ((select_pso_task, (PSO, 0), "select_pso"), (select_sa_task, (SA, 0), "select_sa")):
+        extra = (greedy,) if name == "select_sa" else ()
+        ref = task.fn(str(tmp_path), again["part"], again["visibility"], *extra, *args)
+        np.testing.assert_array_equal(store.read_artifact(ref, ["selected_index"])["selected_index"],
+                                      store.read_artifact(run[name], ["selected_index"])["selected_index"])
+
+
+def test_choose_picks_the_smallest_valid(run):
+    refs = [run[f"select_{m}"] for m in METHODS]
+    ref = choose_selection_task.fn(run["run_dir"], refs, "best", run["lower_bound"])
+    attrs = store.read_attrs(ref)["attrs"]
+    counts = {m: store.read_attrs(run[f"select_{m}"])["attrs"] for m in METHODS}
+    smallest = min(a["count"] for a in counts.values() if a["valid"])
+    assert ref["stage"] == "selection" and attrs["count"] == smallest and counts[attrs["method"]]["valid"]
+    np.testing.assert_array_equal(store.read_artifact(ref)["selected_index"],
+                                  store.read_artifact(run[f"select_{attrs['method']}"], ["selected_index"])["selected_index"])
+    assert attrs["lower_bound"] == int(store.read_artifact(run["lower_bound"])["lower_bound"][0])
+    named = choose_selection_task.fn(run["run_dir"], refs, "pso")
+    assert store.read_attrs(named)["attrs"]["method"] == "pso"
+    with pytest.raises(ValueError, match="only"):
+        choose_selection_task.fn(run["run_dir"], refs[:2], "exact")
+
+
+def test_pick_method_order_and_validity():
+    a = {"pso": {"count": 5, "valid": True}, "exact": {"count": 5, "valid": True},
+         "sa": {"count": 4, "valid": False}, "greedy": {"count": 6, "valid": True}}
+    assert pick_method(a, "best") == "exact"  # tie: exact before pso; sa is smaller but invalid
+    a["sa"]["valid"] = True
+    assert pick_method(a, "best") == "sa"
+    a["greedy"]["count"] = 4
+    assert pick_method(a, "best") == "greedy"  # tie: greedy first
+    assert pick_method({"pso": {"count": 9, "valid": False}}, "best") == "pso"  # nothing valid: smallest anyway
+    with pytest.raises(ValueError):
+        pick_method({}, "best")
+
+
+def test_compare_json_has_the_keys(run):
+    refs = [run[f"select_{m}"] for m in METHODS]
+    choice = choose_selection_task.fn(run["run_dir"], refs, "best", run["lower_bound"])
+    compare = write_compare_task.fn(run["run_dir"], run["visibility"], refs, run["lower_bound"], choice, "x.stl")
+    on_disk = json.loads((Path(run["run_dir"]) / COMPARE_FILE).read_text())
+    assert on_disk == json.loads(json.dumps(compare))
+    assert set(compare["methods"]) == set(METHODS)
+    greedy_count = compare["methods"]["greedy"]["count"]
+    for m, r in compare["methods"].items():
+        for key in ("count", "lower_bound", "gap", "seconds", "valid", "reduction_vs_candidates", "vs_method1"):
+            assert key in r, (m, key)
+        assert r["lower_bound"] == compare["lower_bound"]
+        assert r["reduction_vs_candidates"] == pytest.approx(1 - r["count"] / compare["candidates"])
+        assert r["vs_method1"] == pytest.approx(r["count"] / greedy_count - 1)
+    assert compare["chosen"] == store.read_attrs(choice)["attrs"]["method"]
+    table = format_compare_table(compare)
+    for text in ("Method 1", "Method 2", "Method 3", "Exact", "402", "428", "382", "3.5 days", "9 h", "4,552"):
+        assert text in table, text
+    assert build_compare(run["run_dir"], run["visibility"], refs, None)["lower_bound"] is not None  # exact's own bound
+
+
+def test_plots_are_written_once_and_redrawn_when_deleted(run):
+    refs = [run[f"select_{m}"] for m in METHODS]
+    plots = plot_selection_task.fn(run["run_dir"], run["part"], run["visibility"], refs)
+    expected = {"area_added", "times_seen", "pso_cost", "sa_cost", *(f"coverage_{m}" for m in METHODS)}
+    assert set(plots) == expected
+    for path in plots.values():
+        assert Path(path).is_file() and Path(path).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    stamp = {k: os.stat(p).st_mtime_ns for k, p in plots.items()}
+    time.sleep(0.01)
+    assert plot_selection_task.fn(run["run_dir"], run["part"], run["visibility"], refs) == plots
+    assert {k: os.stat(p).st_mtime_ns for k, p in plots.items()} == stamp  # same inputs: nothing redrawn
+    Path(plots["sa_cost"]).unlink()
+    plot_selection_task.fn(run["run_dir"], run["part"], run["visibility"], refs)
+    assert Path(plots["sa_cost"]).is_file()
+
+
+def test_coverage_splat_keeps_the_nearest_face():
+    from tasks.plots import _splat
+
+    u = np.array([0.0, 0.0, 5.0])
+    v = np.array([0.0, 0.0, 5.0])
+    depth = np.array([2.0, 1.0, 3.0])  # the second point is nearer than the first, same place
+    rgba = np.array([[1.0, 0, 0, 1], [0, 1.0, 0, 1], [0, 0, 1.0, 1]])
+    image = _splat(u, v, depth, rgba, 0.5, 20)
+    drawn = image[image[..., 3] > 0][:, :3]
+    assert not np.any(np.all(drawn == [1.0, 0, 0], axis=1))  # the far red point is hidden everywhere
+    assert np.any(np.all(drawn == [0, 1.0, 0], axis=1)) and np.any(np.all(drawn == [0, 0, 1.0], axis=1))
