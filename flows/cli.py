@@ -125,24 +125,37 @@ def format_summary(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def _run_plan(part: str, args: argparse.Namespace) -> int:
+def _invoke(part: str, args: argparse.Namespace, flow_name: str) -> tuple[int, dict | None, float]:
+    """Validate the configuration, set up Prefect, run one flow; (exit code, result, start time).
+
+    Input errors (configuration, part file) print one line and give EXIT_INPUT.
+    """
     from viewplan.config import ConfigError
 
     try:
         config = _load_config(args)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return EXIT_INPUT
+        return EXIT_INPUT, None, 0.0
     configure_environment(args.out)
     t0 = time.perf_counter()
-    from flows.plan import plan_part_for
+    if flow_name == "compare":
+        from flows.compare import compare_part_for as flow_for
+    else:
+        from flows.plan import plan_part_for as flow_for
     from viewplan.mesh import PartError
 
     try:
-        summary = plan_part_for(config)(part=part, config=config, out_dir=args.out)
+        return 0, flow_for(config)(part=part, config=config, out_dir=args.out), t0
     except (PartError, FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return EXIT_INPUT
+        return EXIT_INPUT, None, t0
+
+
+def _run_plan(part: str, args: argparse.Namespace) -> int:
+    code, summary, t0 = _invoke(part, args, "plan")
+    if summary is None:
+        return code
     summary["wall_seconds"] = time.perf_counter() - t0
     print(format_summary(summary))
     if args.json:
@@ -191,23 +204,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 def _cmd_compare(args: argparse.Namespace) -> int:
     """Every selection method on one part, with the lower bound (study Table 5.1 extended)."""
-    from viewplan.config import ConfigError
+    code, compare, t0 = _invoke(args.part, args, "compare")
+    if compare is None:
+        return code
+    from flows.compare import format_compare_table
 
-    try:
-        config = _load_config(args)
-    except ConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_INPUT
-    configure_environment(args.out)
-    t0 = time.perf_counter()
-    from flows.compare import compare_part_for, format_compare_table
-    from viewplan.mesh import PartError
-
-    try:
-        compare = compare_part_for(config)(part=args.part, config=config, out_dir=args.out)
-    except (PartError, FileNotFoundError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_INPUT
     print(format_compare_table(compare))
     print(f"{'compare.json':34s} {Path(compare['run_dir']) / 'compare.json'}")
     print(f"{'wall time (incl. orchestration)':34s} {_fmt_s(time.perf_counter() - t0)}")

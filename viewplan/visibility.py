@@ -144,10 +144,14 @@ def _block_may_pass(d0, d1, d2, rb, r, prm):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def _candidates(origins, rots, centroids, normals, prm, block_ptr, block_centre, block_radius, fill, indptr, out):  # pragma: no cover - compiled
-    # fill=False counts the candidates of viewpoint j into indptr[j+1]; fill=True writes them
-    nb = block_centre.shape[0]
+def _candidates(origins, rots, centroids, normals, prm, block_ptr, block_centre, block_radius,
+                group_ptr, group_centre, group_radius, capacity):  # pragma: no cover - compiled
+    # One pass: faces passing the geometric tests, viewpoint by viewpoint, into a growing buffer.
+    # Two levels of bounding spheres (groups of blocks, then blocks) skip faces that cannot pass.
     r = np.empty((3, 3))
+    indptr = np.zeros(origins.shape[0] + 1, dtype=np.int64)
+    out = np.empty(max(capacity, 16), dtype=np.int64)
+    k = 0
     for j in range(origins.shape[0]):
         ox = origins[j, 0]
         oy = origins[j, 1]
@@ -155,23 +159,30 @@ def _candidates(origins, rots, centroids, normals, prm, block_ptr, block_centre,
         for a in range(3):
             for b in range(3):
                 r[a, b] = rots[j, a, b]
-        k = indptr[j] if fill else 0
-        for b in range(nb):
+        for g in range(group_centre.shape[0]):
             if not _block_may_pass(
-                block_centre[b, 0] - ox, block_centre[b, 1] - oy, block_centre[b, 2] - oz, block_radius[b], r, prm
+                group_centre[g, 0] - ox, group_centre[g, 1] - oy, group_centre[g, 2] - oz, group_radius[g], r, prm
             ):
                 continue
-            for i in range(block_ptr[b], block_ptr[b + 1]):
-                code = _code(
-                    centroids[i, 0] - ox, centroids[i, 1] - oy, centroids[i, 2] - oz,
-                    r, normals[i, 0], normals[i, 1], normals[i, 2], prm,
-                )
-                if code == CODE_PASS:
-                    if fill:
+            for b in range(group_ptr[g], group_ptr[g + 1]):
+                if not _block_may_pass(
+                    block_centre[b, 0] - ox, block_centre[b, 1] - oy, block_centre[b, 2] - oz, block_radius[b], r, prm
+                ):
+                    continue
+                for i in range(block_ptr[b], block_ptr[b + 1]):
+                    code = _code(
+                        centroids[i, 0] - ox, centroids[i, 1] - oy, centroids[i, 2] - oz,
+                        r, normals[i, 0], normals[i, 1], normals[i, 2], prm,
+                    )
+                    if code == CODE_PASS:
+                        if k == out.shape[0]:
+                            grown = np.empty(2 * out.shape[0], dtype=np.int64)
+                            grown[:k] = out[:k]
+                            out = grown
                         out[k] = i
-                    k += 1
-        if not fill:
-            indptr[j + 1] = k
+                        k += 1
+        indptr[j + 1] = k
+    return indptr, out[:k]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -234,6 +245,9 @@ class FaceBlocks:
     block_ptr : (b + 1,) int64
     block_centre : (b, 3) float64
     block_radius : (b,) float64
+    group_ptr : (g + 1,) int64, blocks of each group of consecutive blocks
+    group_centre : (g, 3) float64
+    group_radius : (g,) float64, bounding every centroid of the group's blocks
     """
 
     order: np.ndarray
@@ -242,6 +256,23 @@ class FaceBlocks:
     block_ptr: np.ndarray
     block_centre: np.ndarray
     block_radius: np.ndarray
+    group_ptr: np.ndarray
+    group_centre: np.ndarray
+    group_radius: np.ndarray
+
+
+def _bounding_spheres(ptr: np.ndarray, centre: np.ndarray, radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Spheres bounding consecutive runs ``ptr`` of smaller spheres (centre, radius)."""
+    if centre.shape[0] == 0:
+        return np.zeros((0, 3)), np.zeros(0)
+    starts = ptr[:-1]
+    lo = np.minimum.reduceat(centre - radius[:, None], starts, axis=0)
+    hi = np.maximum.reduceat(centre + radius[:, None], starts, axis=0)
+    mid = (lo + hi) / 2.0
+    owner = np.repeat(np.arange(starts.size), np.diff(ptr))
+    out = np.zeros(starts.size)
+    np.maximum.at(out, owner, np.linalg.norm(centre - mid[owner], axis=1) + radius)
+    return np.ascontiguousarray(mid), out * (1 + 1e-9) + 1e-9
 
 
 def _morton_order(points: np.ndarray) -> np.ndarray:
@@ -255,14 +286,18 @@ def _morton_order(points: np.ndarray) -> np.ndarray:
     return np.argsort(code, kind="stable")
 
 
-def build_face_blocks(centroids: np.ndarray, normals: np.ndarray, *, block_size: int = 32) -> FaceBlocks:
+def build_face_blocks(
+    centroids: np.ndarray, normals: np.ndarray, *, block_size: int = 8, group_size: int = 32
+) -> FaceBlocks:
     """Group faces for the visibility kernel.
 
     Parameters
     ----------
     centroids, normals : (f, 3) float
     block_size : int
-        Faces per group.
+        Faces per block.
+    group_size : int
+        Blocks per group (the coarser level of spheres).
 
     Returns
     -------
@@ -285,7 +320,11 @@ def build_face_blocks(centroids: np.ndarray, normals: np.ndarray, *, block_size:
     radius = np.zeros(starts.size)
     if f:
         np.maximum.at(radius, block_of, np.linalg.norm(c - centre[block_of], axis=1))
-    return FaceBlocks(order.astype(np.int64), c, n, block_ptr, np.ascontiguousarray(centre), radius * (1 + 1e-9) + 1e-9)
+    radius = radius * (1 + 1e-9) + 1e-9
+    centre = np.ascontiguousarray(centre)
+    group_ptr = np.append(np.arange(0, starts.size, group_size, dtype=np.int64), starts.size)
+    group_centre, group_radius = _bounding_spheres(group_ptr, centre, radius)
+    return FaceBlocks(order.astype(np.int64), c, n, block_ptr, centre, radius, group_ptr, group_centre, group_radius)
 
 
 def _candidate_pairs(origins, rots, blocks: FaceBlocks, prm, threads: int):
@@ -294,13 +333,10 @@ def _candidate_pairs(origins, rots, blocks: FaceBlocks, prm, threads: int):
     parts = np.array_split(np.arange(c), max(1, min(threads, c))) if c else [np.arange(0)]
 
     def run(sub: np.ndarray):
-        o, r = origins[sub], rots[sub]
-        ptr = np.zeros(sub.size + 1, dtype=np.int64)
-        args = (o, r, blocks.centroids, blocks.normals, prm, blocks.block_ptr, blocks.block_centre, blocks.block_radius)
-        _candidates(*args, False, ptr, np.zeros(0, dtype=np.int64))
-        np.cumsum(ptr, out=ptr)
-        out = np.empty(ptr[-1], dtype=np.int64)
-        _candidates(*args, True, ptr, out)
+        ptr, out = _candidates(
+            origins[sub], rots[sub], blocks.centroids, blocks.normals, prm, blocks.block_ptr, blocks.block_centre,
+            blocks.block_radius, blocks.group_ptr, blocks.group_centre, blocks.group_radius, 1024 * max(1, sub.size),
+        )
         return np.diff(ptr), out
 
     if len(parts) == 1:
