@@ -2,7 +2,7 @@
 
     python -m bench.parts [--parts DIR] [--only NAME,NAME] [--no-refine] [--json FILE]
 
-Each part runs in its own subprocess (so ``ru_maxrss`` is that part's peak memory)
+Each part runs in its own subprocess (so its peak resident memory, VmHWM, is that part's alone)
 through the core stages in-process, as the flow runs them but without Prefect or
 Zarr: load_part -> samples -> seeds -> poses -> validity -> visibility (chunks of
 ``visibility.chunk_viewpoints``, one after the other) -> Method 1 -> diagnosis.
@@ -52,6 +52,17 @@ REFINE_PART = "nist_ftc06_block.stl"
 
 
 def _peak_mb() -> float:
+    """Peak resident memory of this process (MB).
+
+    ``VmHWM`` from /proc, which starts afresh at exec; ``ru_maxrss`` would carry the
+    parent's peak over a fork + exec and overstate a child started by a big parent.
+    """
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 

@@ -1,10 +1,10 @@
 """Benchmark: the bunny with the study's settings, side by side with the study.
 
-    python -m bench.run [--part ../shared/parts/bunny_45k.ply] [--only generation,selection,ordering,parts]
+    python -m bench.run [--part ../shared/parts/bunny_45k.ply] [--only generation,selection,ordering,orchestration,parts]
     viewplan bench [same options]
 
 Each depth-of-view reading runs in its own subprocess so that peak memory
-(ru_maxrss) is that reading's alone.  Times are wall-clock on this machine; the
+(VmHWM) is that reading's alone.  Times are wall-clock on this machine; the
 study's are on an i7-9700 (chapter 5, Table 5.2).  Numba kernels are compiled
 (or loaded from cache) before timing.
 """
@@ -35,6 +35,17 @@ STUDY = {
 
 
 def _peak_mb() -> float:
+    """Peak resident memory of this process (MB).
+
+    ``VmHWM`` from /proc, which starts afresh at exec; ``ru_maxrss`` would carry the
+    parent's peak over a fork + exec and overstate a child started by a big parent.
+    """
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
@@ -161,8 +172,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="viewplan bench", description=__doc__.split("\n\n")[0])
     ap.add_argument("--part", default=str(DEFAULT_PART))
     ap.add_argument(
-        "--only", default="generation,selection,ordering,parts",
-        help="comma-separated sections: generation, selection, ordering, parts (every reference part)",
+        "--only", default="generation,selection,ordering,orchestration,parts",
+        help="comma-separated sections: generation, selection, ordering, orchestration, parts (every reference part)",
     )
     ap.add_argument("--child", help=argparse.SUPPRESS)
     ap.add_argument("--json", help="also write all figures to this JSON file")
@@ -180,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
         results["generation"] = rows
         print("== Viewpoint generation and Method 1 (issue 2) ==")
         print(format_generation_table(rows))
-        print()
+        print(flush=True)
     if "selection" in sections:
         try:
             from bench.selection_section import run_section
@@ -195,6 +206,10 @@ def main(argv: list[str] | None = None) -> int:
             run_ordering = None
         if run_ordering is not None:
             results["ordering"] = run_ordering(args.part)
+    if "orchestration" in sections:
+        from bench.orchestration import main as orchestration_main
+
+        orchestration_main(["--part", args.part])
     if "parts" in sections:
         from bench.parts import main as parts_main
 
