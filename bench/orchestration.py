@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg.write_text('[selection]\nmethod = "greedy"\n')
     base = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_")}
     base.update(PREFECT_SERVER_ANALYTICS_ENABLED="false", PREFECT_LOCAL_STORAGE_PATH=str(work / "results"),
-                PREFECT_HOME=str(work / "client-home"), PREFECT_LOGGING_LEVEL="WARNING")
+                PREFECT_HOME=str(work / "client-home"), PREFECT_LOGGING_LEVEL="INFO")
     plan = ["plan", args.part, "--out", str(work / "runs"), "--config", str(cfg), "--json"]
     server = start_server(work / "server")
     try:

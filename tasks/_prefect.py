@@ -145,9 +145,12 @@ class ArtifactCachePolicy(CachePolicy):
             try:
                 attrs = store.read_attrs({"path": str(path)})
                 digest = attrs.get("lineage", {}).get("content_hash")
-                lineage_ok = digest is not None and store.verify_artifact(
-                    {"stage": self.stage, "key": key, "path": str(path), "hash": digest}, deep=True
-                )
+                ref = {"stage": self.stage, "key": key, "path": str(path), "hash": digest}
+                # re-hash the arrays unless no file changed since they were last verified
+                quick = digest is not None and store.unchanged_since_verified(ref)
+                lineage_ok = digest is not None and store.verify_artifact(ref, deep=not quick)
+                if lineage_ok and not quick:
+                    store.record_stat(ref)
             except Exception:
                 lineage_ok = False
         base = f"{self.stage}-{key}"

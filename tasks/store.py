@@ -41,6 +41,8 @@ __all__ = [
     "content_hash",
     "hash_bytes",
     "hash_file",
+    "record_stat",
+    "unchanged_since_verified",
 ]
 
 ArtifactRef = dict  # {"stage", "key", "path", "hash"}
@@ -198,7 +200,44 @@ def write_artifact(
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
+    record_stat(ref)
     return ref
+
+
+def _stat_path(path: Path) -> Path:
+    return path.with_name(path.name + ".stat")
+
+
+def _stat_signature(path: Path) -> str:
+    """Names, sizes and modification times of every file of a Zarr group, hashed."""
+    h = hashlib.sha256()
+    for f in sorted(path.rglob("*")):
+        if f.is_file():
+            st = f.stat()
+            h.update(f"{f.relative_to(path).as_posix()}:{st.st_size}:{st.st_mtime_ns}".encode())
+    return h.hexdigest()
+
+
+def record_stat(ref: ArtifactRef) -> None:
+    """Remember the files of a verified artifact, so that `unchanged_since_verified` can skip re-hashing."""
+    path = Path(ref["path"])
+    tmp = _stat_path(path).with_suffix(f".{uuid.uuid4().hex[:8]}.tmp")
+    tmp.write_text(json.dumps({"hash": ref["hash"], "files": _stat_signature(path)}))
+    os.replace(tmp, _stat_path(path))
+
+
+def unchanged_since_verified(ref: ArtifactRef) -> bool:
+    """Whether no file of the artifact changed (name, size, mtime) since it was last verified.
+
+    Any edit, truncation, deletion or addition changes the signature; then the
+    caller re-hashes the arrays (`verify_artifact` with ``deep=True``).
+    """
+    path = Path(ref["path"])
+    try:
+        saved = json.loads(_stat_path(path).read_text())
+    except (OSError, ValueError):
+        return False
+    return saved.get("hash") == ref["hash"] and saved.get("files") == _stat_signature(path)
 
 
 def read_attrs(ref: ArtifactRef) -> dict:
