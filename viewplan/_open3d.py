@@ -1,9 +1,13 @@
-"""Import Open3D on machines without the system libusb.
+"""Import Open3D (lazily) on machines without the system libusb.
 
 Open3D's wheels link ``libusb-1.0.so.0``; a fresh machine without the Debian
 package fails at ``import open3d``.  The ``libusb-package`` wheel ships the
 library, and loading it globally first satisfies the dynamic linker, so a
 pip-only set-up works.  Every module that needs Open3D imports it from here.
+
+``o3d`` is a proxy that imports Open3D on first attribute access, so that
+importing the pipeline (for example a fully cached rerun, which casts no ray)
+does not pay Open3D's import time.
 """
 
 from __future__ import annotations
@@ -29,8 +33,20 @@ def _preload_libusb() -> None:
         ctypes.CDLL(str(path), mode=ctypes.RTLD_GLOBAL)
 
 
-_preload_libusb()
+class _LazyOpen3D:
+    """Stands for the ``open3d`` module; the first attribute access imports it."""
 
-import open3d as o3d  # noqa: E402
+    _module = None
+
+    def __getattr__(self, name: str):
+        if _LazyOpen3D._module is None:
+            _preload_libusb()
+            import open3d
+
+            _LazyOpen3D._module = open3d
+        return getattr(_LazyOpen3D._module, name)
+
+
+o3d = _LazyOpen3D()
 
 __all__ = ["o3d"]
