@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
 import subprocess
 import sys
 import time
@@ -50,20 +49,7 @@ PARTS: dict[str, dict] = {
 #: the NIST part whose refinement is compared
 REFINE_PART = "nist_ftc06_block.stl"
 
-
-def _peak_mb() -> float:
-    """Peak resident memory of this process (MB).
-
-    ``VmHWM`` from /proc, which starts afresh at exec; ``ru_maxrss`` would carry the
-    parent's peak over a fork + exec and overstate a child started by a big parent.
-    """
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+from bench.run import _peak_mb  # noqa: E402  (one definition of the peak-memory reading)
 
 
 def _load(path: Path, spec: dict, *, repair: bool, max_edge_mm: float | None, scan_distance_mm: float):
