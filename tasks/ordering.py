@@ -13,10 +13,10 @@ import json
 import numpy as np
 
 from tasks import store
-from tasks._io import Stopwatch, load_mesh
+from tasks._io import Stopwatch, load_mesh, load_scene
 from tasks._prefect import current_key, run_logger, stage_task
 from viewplan.distances import assemble_distance_matrix, compute_distance_rows, tour_legs
-from viewplan.grid import OccupancyGrid, build_occupancy_grid, mesh_scene
+from viewplan.grid import OccupancyGrid, build_occupancy_grid
 from viewplan.toolpath import build_toolpath, toolpath_rows
 from viewplan.tour import order_tour_aco
 
@@ -58,14 +58,9 @@ def _load_grid(grid: dict) -> OccupancyGrid:
     )
 
 
-_SCENES: dict[str, object] = {}
-
-
 def _scene(part: dict):
-    if part["hash"] not in _SCENES:
-        _SCENES.clear()
-        _SCENES[part["hash"]] = mesh_scene(load_mesh(part))
-    return _SCENES[part["hash"]]
+    """The process's one Open3D scene of the part (shared with visibility, via `load_scene`)."""
+    return load_scene(part).scene
 
 
 @stage_task("grid")

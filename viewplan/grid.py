@@ -56,12 +56,9 @@ def mesh_scene(mesh: trimesh.Trimesh) -> "o3d.t.geometry.RaycastingScene":
     open3d.t.geometry.RaycastingScene
         ``primitive_ids`` of its hits are indices into ``mesh.faces``.
     """
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(
-        o3d.core.Tensor(np.ascontiguousarray(mesh.vertices, dtype=np.float32)),
-        o3d.core.Tensor(np.ascontiguousarray(mesh.faces, dtype=np.uint32)),
-    )
-    return scene
+    from viewplan.raycast import PartScene
+
+    return PartScene(mesh).scene
 
 
 @dataclass(frozen=True, eq=False)
