@@ -1,17 +1,26 @@
-"""Benchmark section of issue 5: orchestration overheads on the bunny.
+"""Benchmark section ``orchestration`` (issues 5 and 12): the bunny's plan through the orchestration.
 
-    python -m bench.orchestration [--part ../shared/parts/bunny_45k.ply]
+    python -m bench.orchestration [--part ../shared/parts/bunny_45k.ply] [--skip-dask] [--skip-live]
+    python -m bench.run --only orchestration
 
 Runs ``viewplan plan`` (Method 1 feeding the tour, so the run is about the
-pipeline, not the solvers' budgets) as a user would, in new processes:
+pipeline, not the solvers' budgets) as a user would, in new processes, against
+a local Prefect server started here on 127.0.0.1:
 
-1. against a running local ``prefect server`` (started here on 127.0.0.1): a first
-   run that computes everything, then a fully cached rerun;
-2. the same cached rerun on Prefect's ephemeral server (no server running);
+1. on the thread runner: a first run that computes everything, then a fully
+   cached rerun; the same cached rerun on Prefect's ephemeral server;
+2. on a local Dask cluster of separate processes (``dask scheduler`` and two
+   ``dask worker --nthreads 1 --no-nanny``), a first run into a fresh folder;
+3. with ``--viewer`` streaming to a headless gRPC sink (``rerun --save``): the
+   time from the command's start to the first entity (``world/part``) the sink
+   receives; that run is stopped there.
 
-and prints the wall times, and for the first run the orchestration overhead of the
-mapped stages: the stage's wall span minus the compute its chunks report, over the
-span.
+Printed: the wall times; per mapped stage (visibility chunks, distance rows,
+masks) and runner, its wall span and the compute its chunks report, the
+orchestration overhead (span minus compute over the workers, over the span),
+and the speedup of the span on two Dask processes over the thread runner
+(target >= 1.6: threads share the GIL, dijkstra3d holds it); the time to the
+first live entity (target <= 10 s).
 """
 
 from __future__ import annotations
@@ -19,15 +28,19 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
+import socket
 import subprocess
 import sys
 import tempfile
 import time
+import warnings
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_PART = ROOT.parent / "shared" / "parts" / "bunny_45k.ply"
 MAPPED = ("visibility_chunk", "distance_rows", "mask_chunk")
+WORKERS = 2
 
 
 def _run(args: list[str], env: dict[str, str]) -> tuple[float, str]:
@@ -39,7 +52,11 @@ def _run(args: list[str], env: dict[str, str]) -> tuple[float, str]:
     return wall, proc.stderr + proc.stdout
 
 
-def _overheads(run_dir: Path) -> dict[str, dict]:
+def _summary(log: str) -> dict:
+    return json.loads(log[log.index("{\n"):])
+
+
+def _overheads(run_dir: Path, workers: int = WORKERS) -> dict[str, dict]:
     """Per mapped stage: wall span of its chunks, their summed compute seconds, overhead fraction."""
     from tasks import store
 
@@ -53,16 +70,100 @@ def _overheads(run_dir: Path) -> dict[str, dict]:
         span = max(a["finished"] for a in attrs) - min(a["started"] for a in attrs)
         compute = sum(a["seconds"] for a in attrs)
         # with w workers the ideal span is compute / w; what the orchestration adds is the rest
-        workers = min(2, len(attrs))
-        ideal = compute / workers
+        ideal = compute / min(workers, len(attrs))
         out[stage] = {"chunks": len(attrs), "span_s": span, "compute_s": compute,
                       "overhead_fraction": max(0.0, (span - ideal) / span) if span > 0 else 0.0}
     return out
 
 
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait_port(port: int, timeout_s: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.1)
+    raise RuntimeError(f"nothing listens on 127.0.0.1:{port} after {timeout_s:.0f} s")
+
+
+def _start_cluster(env: dict[str, str], logs: Path) -> tuple[str, list[subprocess.Popen]]:
+    """``dask scheduler`` and two single-threaded workers on 127.0.0.1; (address, processes)."""
+    dask = str(Path(sys.executable).with_name("dask"))
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    logs.mkdir(parents=True, exist_ok=True)
+    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                              cwd=ROOT, env=env, stdout=open(logs / "scheduler.log", "wb"), stderr=subprocess.STDOUT)]
+    _wait_port(port)
+    for i in range(WORKERS):
+        procs.append(subprocess.Popen([dask, "worker", address, "--host", "127.0.0.1", "--nthreads", "1", "--no-nanny",
+                                       "--no-dashboard", "--name", f"w{i + 1}"], cwd=ROOT, env=env,
+                                      stdout=open(logs / f"w{i + 1}.log", "wb"), stderr=subprocess.STDOUT))
+    from distributed import Client
+
+    with Client(address, timeout=60) as client:
+        client.wait_for_workers(WORKERS, timeout=120)
+    return address, procs
+
+
+def _stop(procs: list[subprocess.Popen]) -> None:
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+    for p in procs:
+        try:
+            p.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            p.kill()
+
+
+def _first_live_entity(plan: list[str], env: dict[str, str], work: Path, timeout_s: float = 300.0) -> float | None:
+    """Seconds from the start of ``viewplan plan --viewer`` to the first ``world/part`` the sink receives."""
+    from rerun.chunk import RrdReader
+
+    port = _free_port()
+    live = work / "live.rrd"
+    sink = subprocess.Popen([str(Path(sys.executable).with_name("rerun")), "--port", str(port), "--bind", "127.0.0.1",
+                             "--save", str(live)], cwd=work, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = None
+    try:
+        _wait_port(port)
+        t0 = time.perf_counter()
+        proc = subprocess.Popen([sys.executable, "-m", "flows.cli", *plan, "--viewer", str(port), "--quiet"], cwd=ROOT,
+                                env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        while time.perf_counter() - t0 < timeout_s and proc.poll() is None:
+            if live.is_file() and live.stat().st_size:
+                try:
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore")
+                        if any(c.entity_path == "/world/part" for c in RrdReader(str(live)).stream()):
+                            return time.perf_counter() - t0
+                except Exception:  # noqa: BLE001 (a message being written)
+                    pass
+            time.sleep(0.05)
+        return None
+    finally:
+        if proc is not None and proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+        sink.terminate()
+        sink.wait(timeout=30)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.orchestration", description=__doc__.split("\n\n")[0])
     ap.add_argument("--part", default=str(DEFAULT_PART))
+    ap.add_argument("--skip-dask", action="store_true", help="no run on the local Dask cluster")
+    ap.add_argument("--skip-live", action="store_true", help="no time to the first live entity")
     args = ap.parse_args(argv)
     if not Path(args.part).is_file():
         print(f"benchmark part not found: {args.part}", file=sys.stderr)
@@ -74,31 +175,60 @@ def main(argv: list[str] | None = None) -> int:
     cfg.write_text('[selection]\nmethod = "greedy"\n')
     base = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_")}
     base.update(PREFECT_SERVER_ANALYTICS_ENABLED="false", PREFECT_LOCAL_STORAGE_PATH=str(work / "results"),
-                PREFECT_HOME=str(work / "client-home"), PREFECT_LOGGING_LEVEL="INFO")
-    plan = ["plan", args.part, "--out", str(work / "runs"), "--config", str(cfg), "--json"]
+                PREFECT_HOME=str(work / "client-home"), PREFECT_LOGGING_LEVEL="INFO", VIEWPLAN_QUIET="1")
+
+    def plan(out: str) -> list[str]:
+        return ["plan", args.part, "--out", str(work / out), "--config", str(cfg), "--json"]
+
     server = start_server(work / "server")
+    dask_over: dict[str, dict] = {}
+    dask_wall = live_s = None
     try:
         with_server = {**base, "PREFECT_API_URL": server.api_url}
-        first, log = _run(plan, with_server)
-        summary = json.loads(log[log.index("{\n"):])
-        cached_server, log2 = _run(plan, with_server)
+        first, log = _run(plan("runs"), with_server)
+        summary = _summary(log)
+        cached_server, log2 = _run(plan("runs"), with_server)
+        if not args.skip_dask:
+            # one --out folder for the cluster's run: the flow and the workers keep Prefect's results in it
+            results = work / "dask" / ".viewplan" / "results"
+            cluster_env = {**with_server, "PREFECT_LOCAL_STORAGE_PATH": str(results), "PYTHONPATH": str(ROOT),
+                           "PREFECT_HOME": str(work / "dask-home")}
+            address, procs = _start_cluster(cluster_env, work / "cluster-logs")
+            try:
+                dask_wall, dlog = _run([*plan("dask"), "--dask-address", address], cluster_env)
+                dask_over = _overheads(Path(_summary(dlog)["run_dir"]))
+            finally:
+                _stop(procs)
+        if not args.skip_live:
+            live_s = _first_live_entity(plan("live")[:-1], {**with_server, "PREFECT_LOCAL_STORAGE_PATH": str(work / "live-results")}, work)
     finally:
         server.stop()
-    cached_ephemeral, _ = _run(plan, base)
+    cached_ephemeral, _ = _run(plan("runs"), base)
     over = _overheads(Path(summary["run_dir"]))
-    print("== Orchestration (issue 5): bunny, Method 1 feeding the tour ==")
-    print(f"{'quantity':52s} {'measured':>12s} {'target':>10s}")
-    print("-" * 76)
-    print(f"{'first run against a local server (computes) s':52s} {first:12.1f}")
-    print(f"{'fully cached rerun against a local server s':52s} {cached_server:12.1f} {'<= 10':>10s}")
-    print(f"{'fully cached rerun, ephemeral server s':52s} {cached_ephemeral:12.1f}")
-    print(f"{'stages of the first run (compute, summed) s':52s} {sum(summary['stage_seconds'].values()):12.1f}")
+    print("== Orchestration (issues 5, 12): bunny, Method 1 feeding the tour ==")
+    print(f"{'quantity':56s} {'measured':>12s} {'target':>10s}")
+    print("-" * 80)
+    print(f"{'first run, thread runner, local server s':56s} {first:12.1f}")
+    print(f"{'fully cached rerun against a local server s':56s} {cached_server:12.1f} {'<= 10':>10s}")
+    print(f"{'fully cached rerun, ephemeral server s':56s} {cached_ephemeral:12.1f}")
+    if dask_wall is not None:
+        print(f"{'first run, 2 Dask worker processes s':56s} {dask_wall:12.1f}")
+    print(f"{'stages of the first run (compute, summed) s':56s} {sum(summary['stage_seconds'].values()):12.1f}")
     for stage, o in over.items():
-        label = f"{stage}: {o['chunks']} chunks, span / compute s"
-        print(f"{label:52s} {o['span_s']:6.1f}/{o['compute_s']:5.1f}")
-        print(f"{'  orchestration overhead of ' + stage + ' %':52s} {100 * o['overhead_fraction']:12.1f} {'< 10':>10s}")
+        label = f"{stage}: {o['chunks']} chunks, threads span / compute s"
+        print(f"{label:56s} {o['span_s']:6.1f}/{o['compute_s']:5.1f}")
+        print(f"{'  orchestration overhead on threads %':56s} {100 * o['overhead_fraction']:12.1f} {'< 10':>10s}")
+        d = dask_over.get(stage)
+        if d is not None:
+            print(f"{'  on 2 Dask processes: span / compute s':56s} {d['span_s']:6.1f}/{d['compute_s']:5.1f}")
+            print(f"{'  orchestration overhead on Dask %':56s} {100 * d['overhead_fraction']:12.1f}")
+            speedup = o["span_s"] / d["span_s"] if d["span_s"] > 0 else float("nan")
+            print(f"{'  speedup of the span, Dask over threads':56s} {speedup:12.2f} {'>= 1.6':>10s}")
+    if not args.skip_live:
+        shown = f"{live_s:12.1f}" if live_s is not None else f"{'none':>12s}"
+        print(f"{'first entity in a live viewer after the command starts s':56s} {shown} {'<= 10':>10s}")
     cached = log2.count("Cached(")
-    print(f"{'tasks Cached in the rerun (log lines)':52s} {cached:12d}")
+    print(f"{'tasks Cached in the rerun (log lines)':56s} {cached:12d}")
     return 0
 
 

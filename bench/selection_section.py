@@ -2,21 +2,23 @@
 
     python -m bench.run --only selection
 
-The measurability matrix is built exactly as the generation section builds it
-(`bench.run.measure_generation`, the default axial depth of view), then
-`bench.selection.run_selection_bench` runs Methods 1-3, the exact cover and the
-LP bound with the study's settings, and the issue's targets are checked.
+One ``viewplan compare`` run of the pipeline (`bench.pipeline.run_pipeline`) with the
+study's settings (the configuration's defaults, the axial depth of view): the same
+generation stages as the generation section (cached when it ran first in the same
+output folder), then Methods 1-3, the exact cover and the LP bound as the compare flow
+runs them; the figures come from its ``compare.json`` and the artifacts, and issue 4's
+targets are checked.
 """
 
 from __future__ import annotations
 
 import math
 import time
+from pathlib import Path
 
-import numpy as np
-
-from bench.run import measure_generation
-from bench.selection import STUDY, format_table, run_selection_bench
+from bench.pipeline import run_pipeline
+from bench.selection import format_table, selection_rows
+from viewplan.study import study
 
 __all__ = ["TARGETS", "run_section", "check_targets", "format_targets"]
 
@@ -40,7 +42,8 @@ def check_targets(rows: list[dict], *, sa_workers: int = 2) -> list[dict]:
     g, pso, sa, ex = by["greedy"], by["pso"], by["sa"], by["exact"]
     trials = max(1, int(sa["info"].get("trials", 1)))
     per_trial = sa["seconds"] / math.ceil(trials / max(1, sa_workers))
-    out = [
+    gap = ex["gap"] if ex["gap"] is not None else float("inf")
+    return [
         {"name": "Method 2 time (500 evaluations)", "target": f"<= {TARGETS['pso_seconds']:.0f} s",
          "value": f"{pso['seconds']:.1f} s", "ok": pso["seconds"] <= TARGETS["pso_seconds"]},
         {"name": "Method 2 count <= Method 1", "target": f"<= {g['count']}", "value": str(pso["count"]),
@@ -50,10 +53,10 @@ def check_targets(rows: list[dict], *, sa_workers: int = 2) -> list[dict]:
         {"name": "Method 3 count <= 0.92 x Method 1", "target": f"<= {TARGETS['sa_vs_greedy'] * g['count']:.1f}",
          "value": str(sa["count"]), "ok": sa["count"] <= TARGETS["sa_vs_greedy"] * g["count"]},
         {"name": "exact proven gap", "target": f"<= {100 * TARGETS['exact_gap']:.0f} % in {TARGETS['exact_seconds']:.0f} s",
-         "value": f"{100 * ex['gap']:.2f} % in {ex['seconds']:.0f} s (count {ex['count']}, bound {ex['lower_bound']})",
-         "ok": ex["gap"] <= TARGETS["exact_gap"] and ex["seconds"] <= TARGETS["exact_seconds"] + 5.0},
+         "value": f"{100 * gap:.2f} % in {ex['seconds']:.0f} s (count {ex['count']}, bound {ex['lower_bound']}, "
+                  f"status {ex['status']}{', time-limited' if ex['time_limited'] else ''})",
+         "ok": gap <= TARGETS["exact_gap"] and ex["seconds"] <= TARGETS["exact_seconds"] + 5.0},
     ]
-    return out
 
 
 def format_targets(checks: list[dict]) -> str:
@@ -64,32 +67,28 @@ def format_targets(checks: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def run_section(part_path: str, *, dov_mode: str = "axial", seed: int = 0) -> dict:
-    """Build the bunny's matrix, run every selection method, print the table and the targets.
-
-    Parameters
-    ----------
-    part_path : the benchmark part (``../shared/parts/bunny_45k.ply``)
-    dov_mode : depth-of-view reading of the matrix (the configuration's default)
-    seed : random seed of generation and of the stochastic methods
+def run_section(part_path: str, out_dir: str | Path, *, dov_mode: str = "axial", seed: int = 0) -> dict:
+    """Compare every selection method on the part through the pipeline; print the table and the targets.
 
     Returns
     -------
-    dict : ``instance`` (sizes), ``rows`` (`run_selection_bench`), ``targets`` (`check_targets`), ``seconds``
+    dict : ``instance`` (sizes), ``rows`` (`bench.selection.selection_rows`), ``targets``, ``seconds``
     """
     from viewplan.config import PlanConfig
 
     t0 = time.perf_counter()
-    figures, m, mesh = measure_generation(part_path, dov_mode, seed=seed, return_matrix=True)
-    # the study's settings (the configuration's defaults), the exact cover given the target's 300 s
-    config = PlanConfig(seed=seed).updated(camera={"dov_mode": dov_mode}, selection={"exact": {"time_limit_s": TARGETS["exact_seconds"]}})
-    area = np.asarray(mesh.area_faces)
-    rows = run_selection_bench(m, area, np.asarray(mesh.triangles), config)
+    config = PlanConfig(seed=seed).updated(camera={"dov_mode": dov_mode})
+    run = run_pipeline("compare", part_path, config, out_dir)
+    if run.error:
+        print(f"== Viewpoint selection: the compare run failed: {run.error} ==")
+        return {"error": run.error}
+    c = run.compare
+    rows = selection_rows(c, run.run_dir)
     checks = check_targets(rows, sa_workers=2)
-    instance = {"part": part_path, "dov_mode": dov_mode, "faces": int(m.shape[0]), "candidates": int(m.shape[1]),
-                "nnz": int(m.nnz), "generation_s": figures["generation_s"]}
-    print(f"== Viewpoint selection (issue 4): {m.shape[0]:,} faces x {m.shape[1]:,} candidates "
-          f"({dov_mode} DoV; study: {STUDY['candidates']:,} candidates) ==")
+    instance = {"part": part_path, "dov_mode": dov_mode, "faces": int(c["faces"]), "candidates": int(c["candidates"]),
+                "run_wall_s": run.wall_s, "peak_mb": run.peak_mb}
+    print(f"== Viewpoint selection (issue 4): {c['faces']:,} faces x {c['candidates']:,} candidates "
+          f"({dov_mode} DoV; study: {study('viewpoints'):,} candidates) ==")
     print(format_table(rows))
     print()
     print(format_targets(checks))

@@ -1,6 +1,6 @@
 """``viewplan audit`` and ``viewplan replay``: check a run folder, open its recording.
 
-The audit is plain Python over `tasks.audit`, not a Prefect flow, on purpose: it
+The audit is plain Python over `flows.audit_ops`, not a Prefect flow, on purpose: it
 must read a run folder without writing into it (a flow run writes Prefect state)
 and without a server (the ephemeral one costs 11-60 s here).  It is read-only
 and takes about a second for the demo part.
@@ -20,7 +20,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from tasks.audit import (
+from flows.audit_ops import (
     check_recording,
     compare_summaries,
     load_lineage,
@@ -43,7 +43,7 @@ def audit_run(run_dir: str | Path) -> dict:
     -------
     dict
         ``run_dir``, ``artifacts`` (per artifact: ok, problem; see
-        `tasks.audit.verify_lineage`), ``recording_problems``,
+        `flows.audit_ops.verify_lineage`), ``recording_problems``,
         ``summary_problems``, ``problems`` (all, in words), ``from_recording``
         (figures rebuilt from the recording), ``ok``.
 
@@ -79,10 +79,15 @@ def audit_run(run_dir: str | Path) -> dict:
     if summary_path.is_file() and from_recording:
         summary_problems = compare_summaries(from_recording, json.loads(summary_path.read_text(encoding="utf-8")))
     problems += [f"recording: {p}" for p in recording_problems] + [f"summary.json vs recording: {p}" for p in summary_problems]
+    from tasks.segments import check_segments  # per-stage segments (issue 12); imports Rerun
+
+    segment_problems = check_segments(root, lineage)
+    problems += [f"recording segment: {p}" for p in segment_problems]
     return {
         "run_dir": str(root),
         "artifacts": artifacts,
         "recording_problems": recording_problems,
+        "segment_problems": segment_problems,
         "summary_problems": summary_problems,
         "problems": problems,
         "from_recording": from_recording,
@@ -112,7 +117,8 @@ def format_audit(report: dict) -> str:
                 lines.append(f"  {stage + ':':<32s} " + ", ".join(f"{k}={v}" for k, v in shown.items()))
     lines.append("")
     if report["ok"]:
-        lines.append(f"OK: {len(report['artifacts'])} artifacts match their lineage; the recording covers every stage")
+        lines.append(f"OK: {len(report['artifacts'])} artifacts match their lineage and have their recording segment; "
+                     "the recording covers every stage")
     else:
         lines.append(f"{len(report['problems'])} problem(s):")
         lines += [f"  - {p}" for p in report["problems"]]

@@ -4,12 +4,20 @@
     viewplan demo [--out DIR]
     viewplan compare PART [--config F] [--out DIR] [...]
     viewplan server --db DIR | serve --inbox DIR | audit RUN_DIR | replay RUN_DIR
-    viewplan config --defaults
+    viewplan config --defaults | --check FILE
     viewplan bench [...]
 
-Errors in the input (a missing, empty, corrupt or open mesh, impossible
-parameters) print one line naming the problem and exit with status 2, leaving
-no run folder behind.
+Refusals.  A user error (`viewplan.errors.InputError`: a missing, empty, unreadable,
+corrupt or open part file, implausible units, a bad configuration, an impossible
+combination of parameters) prints one line naming the problem and the remedy on
+stderr and exits with status 2, leaving no run folder behind.  What can be found
+without planning (the file, the configuration, the mesh itself) is checked here,
+before Prefect is imported or any server started.  Any other exception is an
+internal error: exit status 1 and one line naming a log file that holds the
+traceback.
+
+Nothing heavy is imported at module level: Prefect, the tasks and the flows are
+imported only once the input has been accepted.
 """
 
 from __future__ import annotations
@@ -19,13 +27,29 @@ import json
 import os
 import sys
 import time
+import traceback
 from pathlib import Path
 from typing import Any, Sequence
 
-__all__ = ["main", "configure_environment", "format_summary"]
+__all__ = ["main", "build_parser", "configure_environment", "format_summary", "preflight", "DESCRIPTION"]
 
 EXIT_INPUT = 2
 EXIT_FAILED = 1
+
+#: what ``viewplan --help`` says the tool does
+DESCRIPTION = (
+    "Plan camera viewpoints for automated visual inspection. From a closed triangle mesh (STL, OBJ, PLY, ...) "
+    "or a STEP file of a part and the camera's parameters, viewplan generates candidate 6-DoF camera poses, "
+    "keeps the valid ones, selects the fewest that see the measurable surface, orders them into a "
+    "collision-free tour, renders one mask per viewpoint and explains every face it cannot cover. Results go "
+    "to a run folder (summary.json, toolpath.json/.csv, masks/, a Rerun recording) under --out."
+)
+
+EPILOG = (
+    "Lengths are millimetres, angles degrees. Bad input exits with status 2 and one line naming the problem; "
+    "an internal error exits with status 1 and names a log file holding the traceback. "
+    "Documentation: README.md (sections Use, Run folder, Benchmark)."
+)
 
 
 def configure_environment(out_dir: str | Path) -> None:
@@ -44,6 +68,11 @@ def configure_environment(out_dir: str | Path) -> None:
     os.environ.setdefault("PREFECT_LOGGING_LEVEL", "INFO")  # task states are the progress display
     os.environ.setdefault("PREFECT_UI_ENABLED", "false")
     os.environ.setdefault("DO_NOT_TRACK", "1")
+    if "PREFECT_LOGGING_SETTINGS_PATH" not in os.environ:
+        # Prefect's logs of a task that failed on bad input: the one line, in every process started from here
+        from flows.log_filter import write_logging_config
+
+        os.environ["PREFECT_LOGGING_SETTINGS_PATH"] = str(write_logging_config(cache / "logging.yml"))
     # Prefect creates its home without parents, and its SQLite database fails without a folder
     for var in ("PREFECT_HOME", "PREFECT_LOCAL_STORAGE_PATH"):
         Path(os.environ[var]).expanduser().mkdir(parents=True, exist_ok=True)
@@ -105,13 +134,20 @@ def format_summary(summary: dict) -> str:
         add(f"{'  not covered':34s} {item['sentence']}")
     for h in summary.get("what_would_help", [])[:3]:
         add(f"{'  would help':34s} {h['sentence']}")
+    if summary.get("reduced_elements"):
+        add(f"{'coverage problem (reduced)':34s} {summary['reduced_elements']:,} elements, "
+            f"{summary['reduced_nnz']:,} nonzeros (of {summary['measurable_pairs']:,} face pairs)")
     for key, label in (("selection_method", "selection used"), ("selected_count", "selected viewpoints"),
+                       ("lower_bound", "lower bound (proven)"),
+                       ("selection_missing_area_mm2", "unseen measurable area (mm^2)"),
                        ("tour_length_mm", "tour length"), ("detour_legs", "legs with a detour"),
                        ("masks", "masks")):
         if key in summary and summary[key] is not None:
             v = summary[key]
             v = f"{v:,.1f} mm" if key == "tour_length_mm" else f"{v:,}" if isinstance(v, int) else str(v)
             add(f"{label:34s} {v}")
+    for stage, why in summary.get("stepped_aside", {}).items():
+        add(f"{'stepped aside: ' + stage:34s} {why}")
     report = summary.get("load_report", {})
     for w in report.get("warnings", []):
         add(f"{'warning':34s} {w}")
@@ -125,37 +161,136 @@ def format_summary(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def _invoke(part: str, args: argparse.Namespace, flow_name: str) -> tuple[int, dict | None, float]:
-    """Validate the configuration, set up Prefect, run one flow; (exit code, result, start time).
+def preflight(part: str, args: argparse.Namespace):
+    """Refuse, before any planning, what can be refused without it; returns the configuration.
 
-    Input errors (configuration, part file) print one line and give EXIT_INPUT.
+    In this order: the file (exists, a regular readable non-empty file, a supported
+    format), the configuration (file and command-line overrides), the mesh itself
+    (parsed, cleaned and checked as the ``part`` stage will, without the refinement:
+    corrupt or truncated data, NaN/inf coordinates, an open mesh without
+    ``--repair``, implausible units).  Imports neither Prefect nor the tasks.
+
+    Raises
+    ------
+    viewplan.errors.InputError
+        The one-line refusal.
     """
-    from viewplan.config import ConfigError
+    from viewplan.errors import check_part_file
 
-    try:
-        config = _load_config(args)
-    except ConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_INPUT, None, 0.0
+    check_part_file(part)
+    config = _load_config(args)
+    from viewplan.mesh import load_part
+
+    mesh = config.mesh
+    load_part(
+        part,
+        units=mesh.units,
+        repair=mesh.repair,
+        max_edge_mm=None,  # refinement moves no vertex and refuses nothing; the part stage does it
+        step_linear_tol_mm=mesh.step_linear_tol_mm,
+        step_angular_tol_deg=mesh.step_angular_tol_deg,
+        scan_distance_mm=config.camera.scan_distance_mm,
+        implausible_size=mesh.implausible_size,
+    )
+    return config
+
+
+def _invoke(part: str, args: argparse.Namespace, flow_name: str) -> tuple[dict, float]:
+    """Check the input, then set up Prefect and run one flow; (its result, start time of the flow).
+
+    Raises `viewplan.errors.InputError` for bad input (caught in `main`), which
+    leaves no run folder: one the flow created before failing on its input is removed.
+    """
+    config = preflight(part, args)
     configure_environment(args.out)
-    t0 = time.perf_counter()
+    _live_options(args)
+    from flows.log_filter import install_log_filters
+
+    install_log_filters(console_tracebacks=False)
     if flow_name == "compare":
         from flows.compare import compare_part_for as flow_for
     else:
         from flows.plan import plan_part_for as flow_for
-    from viewplan.mesh import PartError
+    from viewplan.errors import InputError
 
+    before = _run_folders(part, args.out)
+    t0 = time.perf_counter()
     try:
-        return 0, flow_for(config)(part=part, config=config, out_dir=args.out), t0
-    except (PartError, FileNotFoundError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_INPUT, None, t0
+        return flow_for(config)(part=part, config=config, out_dir=args.out), t0
+    except InputError:
+        for folder in _run_folders(part, args.out) - before:
+            import shutil
+
+            shutil.rmtree(folder, ignore_errors=True)
+        raise
+
+
+def _live_options(args: argparse.Namespace) -> None:
+    """``--quiet`` and ``--viewer``: the environment `tasks.progress` and `tasks.segments` read
+    (in this process, and in Dask workers started with the same environment)."""
+    if getattr(args, "quiet", False):
+        os.environ["VIEWPLAN_QUIET"] = "1"  # tasks.progress.QUIET_ENV
+    if getattr(args, "viewer", None) is not None:
+        from tasks.segments import VIEWER_ENV, live_viewer_url
+
+        os.environ[VIEWER_ENV] = live_viewer_url(args.viewer or None)
+
+
+def _run_folders(part: str, out_dir: str) -> set[Path]:
+    """The run folders of this part's content under ``out_dir`` (``<stem>-<sha256[:12]>``)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(part, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    out = Path(out_dir).expanduser().resolve()
+    if not out.is_dir():
+        return set()
+    return {p for p in out.glob(f"*-{h.hexdigest()[:12]}") if p.is_dir() and not p.name.startswith(".")}
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def _error_log_dir(args: argparse.Namespace) -> Path:
+    """Where the traceback of an internal error goes: ``<out>/.viewplan/logs`` or a temporary folder."""
+    out = getattr(args, "out", None)
+    if out:
+        return Path(out).expanduser().resolve() / ".viewplan" / "logs"
+    import tempfile
+
+    return Path(tempfile.gettempdir()) / "viewplan-logs"
+
+
+def _write_error_log(args: argparse.Namespace, argv: Sequence[str], exc: BaseException) -> Path:
+    """Write the traceback of an internal error to a new log file; its path."""
+    from datetime import datetime, timezone
+
+    import viewplan
+
+    folder = _error_log_dir(args)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        import tempfile
+
+        folder = Path(tempfile.gettempdir())
+    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    path = folder / f"error-{stamp}-{os.getpid()}.log"
+    path.write_text(
+        f"viewplan {viewplan.__version__} internal error\n"
+        f"command: viewplan {' '.join(argv)}\n"
+        f"python: {sys.version.split()[0]} on {sys.platform}\n\n"
+        + "".join(traceback.format_exception(exc)),
+        encoding="utf-8",
+    )
+    return path
 
 
 def _run_plan(part: str, args: argparse.Namespace) -> int:
-    code, summary, t0 = _invoke(part, args, "plan")
-    if summary is None:
-        return code
+    summary, t0 = _invoke(part, args, "plan")
     summary["wall_seconds"] = time.perf_counter() - t0
     print(format_summary(summary))
     if args.json:
@@ -179,20 +314,15 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_config(args: argparse.Namespace) -> int:
-    from viewplan.config import ConfigError, PlanConfig, dump_toml, load_config
+    from viewplan.config import PlanConfig, dump_toml, load_config
 
     if args.defaults:
         sys.stdout.write(dump_toml(PlanConfig()))
         return 0
     if args.check:
-        try:
-            cfg = load_config(args.check)
-        except ConfigError as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            return EXIT_INPUT
-        sys.stdout.write(dump_toml(cfg))
+        sys.stdout.write(dump_toml(load_config(args.check)))  # a ConfigError is reported by main
         return 0
-    print("use --defaults or --check FILE", file=sys.stderr)
+    print("error: say what to do: viewplan config --defaults, or viewplan config --check FILE", file=sys.stderr)
     return EXIT_INPUT
 
 
@@ -204,9 +334,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 def _cmd_compare(args: argparse.Namespace) -> int:
     """Every selection method on one part, with the lower bound (study Table 5.1 extended)."""
-    code, compare, t0 = _invoke(args.part, args, "compare")
-    if compare is None:
-        return code
+    compare, t0 = _invoke(args.part, args, "compare")
     from flows.compare import format_compare_table
 
     print(format_compare_table(compare))
@@ -225,15 +353,14 @@ def _cmd_server(args: argparse.Namespace) -> int:
 
 def _cmd_serve(args: argparse.Namespace) -> int:
     if args.config:
-        from viewplan.config import ConfigError, load_config
+        from viewplan.config import load_config
 
-        try:
-            load_config(args.config)  # refuse a bad default before serving anything
-        except ConfigError as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            return EXIT_INPUT
+        load_config(args.config)  # refuse a bad default before serving anything (reported by main)
     configure_environment(args.out)
+    from flows.log_filter import install_log_filters
     from flows.serve import serve_inbox
+
+    install_log_filters()
 
     serve_inbox(args.inbox, args.out, interval_s=args.interval, default_config=args.config,
                 min_age_s=args.min_age, max_attempts=args.max_attempts)
@@ -263,10 +390,21 @@ def _add_plan_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, help="random seed (overrides the configuration)")
     p.add_argument("--dask-address", dest="dask_address", help="run mapped chunk tasks on this Dask scheduler (tcp://host:port)")
     p.add_argument("--json", action="store_true", help="also print summary.json")
+    p.add_argument("--viewer", nargs="?", const="", default=None, metavar="URL|PORT",
+                   help="stream every stage to a Rerun viewer as it finishes: a running one (gRPC URL or port on "
+                        "127.0.0.1, default 9876), else a new one is spawned")
+    p.add_argument("--quiet", action="store_true", help="no progress lines for the long stages")
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with its usage errors on one line (the remedy: the command's ``--help``), exit status 2."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(EXIT_INPUT, f"error: {_one_line(message)} (see {self.prog} --help)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="viewplan", description=__doc__.split("\n\n")[0])
+    parser = _Parser(prog="viewplan", description=DESCRIPTION, epilog=EPILOG)
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("plan", help="plan the inspection of a part file")
@@ -284,12 +422,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_demo)
 
     p = sub.add_parser("config", help="print or check a configuration")
-    p.add_argument("--defaults", action="store_true", help="print the default configuration as TOML")
-    p.add_argument("--check", metavar="FILE", help="validate a TOML file and print it resolved")
+    p.add_argument("--defaults", action="store_true",
+                   help="print the default configuration as TOML, every field with its unit and meaning")
+    p.add_argument("--check", metavar="FILE",
+                   help="validate a TOML file and print it resolved (exit 2 naming every wrong field)")
     p.set_defaults(func=_cmd_config)
 
-    p = sub.add_parser("bench", help="run the benchmark (see bench/README)")
-    p.add_argument("rest", nargs=argparse.REMAINDER)
+    bench_doc = (
+        "Plan ../shared/parts/bunny_45k.ply with the study's settings and print generation, selection and "
+        "ordering tables next to the study's figures (python -m bench.run). Options after 'bench' go to it, "
+        "e.g. --only generation,selection,ordering,parts. Documentation: the Benchmark section of README.md."
+    )
+    p = sub.add_parser(
+        "bench", help="run the benchmark against the study's figures (README.md, section Benchmark)",
+        description=bench_doc,
+    )
+    p.add_argument("rest", nargs=argparse.REMAINDER, help="options of python -m bench.run (see its --help)")
     p.set_defaults(func=_cmd_bench)
 
     p = sub.add_parser("server", help="start a Prefect server on 127.0.0.1 with its database in a folder")
@@ -322,9 +470,32 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``viewplan`` console script."""
+    """Entry point of the ``viewplan`` console script; returns the exit status.
+
+    0 done; 2 bad input (one line on stderr naming the problem and the remedy);
+    1 internal error (one line on stderr naming the log file with the traceback).
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("interrupted (a plan resumes from its finished stages when run again)", file=sys.stderr)
+        return 130
+    except Exception as exc:
+        from viewplan.errors import InputError
+
+        if isinstance(exc, InputError):
+            print(f"error: {_one_line(exc)}", file=sys.stderr)
+            return EXIT_INPUT
+        try:
+            where = f"the traceback is in {_write_error_log(args, argv, exc)}"
+        except Exception:  # no log file could be written: the traceback goes to stderr after all
+            traceback.print_exception(exc)
+            where = "no log file could be written; traceback above"
+        print(f"internal error (not your input): {type(exc).__name__}: {_one_line(exc)[:300]}; {where}",
+              file=sys.stderr)
+        return EXIT_FAILED
 
 
 if __name__ == "__main__":

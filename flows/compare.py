@@ -44,18 +44,23 @@ def compare_part(part: str, config: PlanConfig = PlanConfig(), out_dir: str = "r
     run_dir = run["run_dir"]
     sel = config.selection
     refs = plan_viewpoints(run, config)
+    refs["diagnosis"] = refs["diagnosis"].result()
     part_ref, vis, greedy = refs["part"], refs["visibility"], refs["select_greedy"]
     # one after the other: on a small machine, methods run side by side would slow each other's timings
-    refs["lower_bound"] = lower_bound_task(run_dir, vis, sel.exact.time_limit_s)
+    memory_gb = config.execution.memory_gb
+    refs["lower_bound"] = lower_bound_task(run_dir, vis, sel.exact.model_dump(), memory_gb)
     refs["select_pso"] = select_pso_task(run_dir, part_ref, vis, sel.pso.model_dump(), config.seed)
     refs["select_sa"] = select_sa_task(run_dir, part_ref, vis, greedy, sel.sa.model_dump(), config.seed)
     refs["select_exact"] = select_exact_task(
-        run_dir, part_ref, vis, [greedy, refs["select_sa"], refs["select_pso"]], sel.exact.model_dump()
+        run_dir, part_ref, vis, [greedy, refs["select_sa"], refs["select_pso"]], sel.exact.model_dump(),
+        refs["lower_bound"], memory_gb, config.seed,
     )
     selections = [refs[f"select_{m}"] for m in ("greedy", "pso", "sa", "exact")]
     # the choice a plan with this configuration would make
     pool = [r for r in selections if sel.method != "best" or r["stage"].removeprefix("select_") in sel.best_of]
-    refs["selection"] = choose_selection_task(run_dir, pool, sel.method, refs["lower_bound"])
+    refs["selection"] = choose_selection_task(
+        run_dir, vis, pool, sel.method, refs["lower_bound"], sel.exact.model_dump(), config.seed
+    )
     plot_selection_task(run_dir, part_ref, vis, selections, config.seed)
     record_run_task(str(Path(run_dir) / "compare"), refs)
     return write_compare_task(run_dir, vis, selections, refs["lower_bound"], refs["selection"], run["part_path"])

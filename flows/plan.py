@@ -9,27 +9,26 @@ from prefect import flow, unmapped
 from prefect.task_runners import ThreadPoolTaskRunner
 
 from tasks.diagnosis import diagnose_task
+from tasks.distances import assemble_distances_task, distance_chunks, distance_rows_task
 from tasks.export import export_files_task
+from tasks.grid import build_grid_task
 from tasks.masks import assemble_masks_task, mask_chunks, render_masks_task
-from tasks.ordering import (
-    assemble_distances_task,
-    build_grid_task,
-    distance_chunks,
-    distance_rows_task,
-    export_toolpath_task,
-    order_tour_task,
-)
 from tasks.part import load_part_task
 from tasks.plots import plot_selection_task
+from tasks.progress import gather
 from tasks.recording import record_run_task
 from tasks.report import prepare_run, write_run_files
+from tasks.run_artifacts import publish_run_artifacts_task
 from tasks.selection import choose_selection_task, select_greedy_task
 from tasks.selection_exact import lower_bound_task, select_exact_task
 from tasks.selection_pso import select_pso_task
 from tasks.selection_sa import select_sa_task
+from tasks.toolpath import export_toolpath_task
+from tasks.tour import order_tour_task
 from tasks.viewpoints import check_validity_task, compute_poses_task, sample_surface_task, select_seeds_task
-from tasks.visibility import assemble_visibility_task, cast_visibility_chunk_task, visibility_chunks
+from tasks.visibility import assemble_visibility_task, cast_visibility_chunk_task, topup_candidates_task, visibility_chunks
 from viewplan.config import PlanConfig
+from viewplan.stops import stop_count
 from viewplan.visibility import ViewCriteria
 
 __all__ = ["plan_part", "plan_viewpoints", "plan_selection", "plan_ordering", "task_runner_for", "plan_part_for"]
@@ -41,22 +40,39 @@ def plan_viewpoints(run: dict, config: PlanConfig) -> dict:
     cam = config.camera
     mesh = {**config.mesh.model_dump(), "max_edge_mm_resolved": config.resolved_max_edge_mm()}
     part = load_part_task(run_dir, run["part_path"], run["file_hash"], mesh, cam.scan_distance_mm)
-    samples = sample_surface_task(run_dir, part, config.sampling.seed_fraction, config.seed)
-    seeds = select_seeds_task(run_dir, samples)
+    sampling = config.sampling
+    samples = sample_surface_task(run_dir, part, sampling.rule, sampling.seed_fraction, config.candidate_spacing(), config.seed)
+    seeds = select_seeds_task(run_dir, part, samples, sampling.rule)
     poses = compute_poses_task(run_dir, part, seeds, cam.scan_distance_mm)
     validity = check_validity_task(run_dir, part, seeds, poses, cam.sphere_radius_mm)
+    first: dict = {}
     spans = visibility_chunks(validity["meta"]["valid"], config.visibility.chunk_viewpoints)
     criteria = ViewCriteria.from_camera(cam).__dict__
-    chunks = cast_visibility_chunk_task.map(
+    chunks = gather(cast_visibility_chunk_task.map(
         unmapped(run_dir), unmapped(part), unmapped(poses), unmapped(validity), spans, unmapped(criteria)
-    ).result()
+    ), "visibility chunks")
+    if sampling.topup:
+        # every face no candidate measures gets its own candidate; the combined artifact stands for all three
+        topup = topup_candidates_task(
+            run_dir, part, seeds, poses, validity, chunks, config.topup_spacing_mm(), cam.scan_distance_mm,
+            cam.sphere_radius_mm, config.seed,
+        )
+        extra = visibility_chunks(topup["meta"]["valid"], config.visibility.chunk_viewpoints, start=validity["meta"]["valid"])
+        if extra:
+            chunks = list(chunks) + list(gather(cast_visibility_chunk_task.map(
+                unmapped(run_dir), unmapped(part), unmapped(topup), unmapped(topup), extra, unmapped(criteria)
+            ), "top-up visibility chunks"))
+        first = {"seeds_first": seeds, "poses_first": poses, "validity_first": validity, "topup": topup}
+        seeds = poses = validity = topup
     visibility = assemble_visibility_task(run_dir, part, validity, chunks)
     greedy = select_greedy_task(run_dir, part, visibility)
-    diagnosis = diagnose_task(run_dir, part, seeds, poses, validity, visibility, cam.model_dump())
+    # needed only at the end: runs beside the selection
+    diagnosis = diagnose_task.submit(run_dir, part, seeds, poses, validity, visibility, cam.model_dump())
+    # first-round artifacts under their own names, then what stands for all candidates downstream
     return {
-        "diagnosis": diagnosis,
-        "part": part, "samples": samples, "seeds": seeds, "poses": poses, "validity": validity,
-        "visibility_chunk": list(chunks), "visibility": visibility, "select_greedy": greedy,
+        "part": part, "samples": samples, **first, "visibility_chunk": list(chunks),
+        "seeds": seeds, "poses": poses, "validity": validity,
+        "visibility": visibility, "select_greedy": greedy, "diagnosis": diagnosis,
     }
 
 
@@ -76,29 +92,45 @@ def plan_selection(run_dir: str, refs: dict, config: PlanConfig) -> dict:
         out["select_pso"] = select_pso_task(run_dir, part, vis, sel.pso.model_dump(), config.seed)
     if "sa" in wanted:
         out["select_sa"] = select_sa_task(run_dir, part, vis, greedy, sel.sa.model_dump(), config.seed)
+    memory_gb = config.execution.memory_gb
+    # the bound and the exact cover are independent: side by side, each on one core
+    bound = exact = None
+    if "exact" in wanted or sel.method == "best":
+        bound = lower_bound_task.submit(run_dir, vis, sel.exact.model_dump(), memory_gb)
     if "exact" in wanted:
         warm = [greedy] + [out[k] for k in ("select_sa", "select_pso") if k in out]
-        out["select_exact"] = select_exact_task(run_dir, part, vis, warm, sel.exact.model_dump())
-    if sel.method == "best":
-        out["lower_bound"] = lower_bound_task(run_dir, vis, sel.exact.time_limit_s)
+        exact = select_exact_task.submit(run_dir, part, vis, warm, sel.exact.model_dump(), None, memory_gb, config.seed)
+    if bound is not None:
+        out["lower_bound"] = bound.result()
+    if exact is not None:
+        out["select_exact"] = exact.result()
     computed = {"select_greedy": greedy, **out}
     pool = [computed[f"select_{m}"] for m in ("greedy", "pso", "sa", "exact") if m in wanted or m == sel.method]
-    out["selection"] = choose_selection_task(run_dir, pool, sel.method, out.get("lower_bound"))
+    out["selection"] = choose_selection_task(
+        run_dir, vis, pool, sel.method, out.get("lower_bound"), sel.exact.model_dump(), config.seed
+    )
     return out
 
 
-def plan_ordering(run: dict, config: PlanConfig, refs: dict) -> dict:
-    """Wire grid, distance matrix, tour, tool path and masks for the chosen selection."""
+def submit_grid(run_dir: str, part: dict, config: PlanConfig):
+    """The occupancy grid depends on the part only: submitted early, it builds beside the selection."""
+    return build_grid_task.submit(run_dir, part, config.grid.points_per_axis, config.camera.scan_distance_mm,
+                                  config.clearance_mm)
+
+
+def plan_ordering(run: dict, config: PlanConfig, refs: dict, grid: dict | None = None) -> dict:
+    """Wire grid (unless given), distance matrix, tour, tool path and masks for the chosen selection."""
     run_dir = run["run_dir"]
     cam = config.camera
     part, poses, visibility, selection = refs["part"], refs["poses"], refs["visibility"], refs["selection"]
     home = list(config.tour.home_mm) if config.tour.home_mm is not None else None
-    stops = selection["meta"]["count"] + (1 if home is not None else 0)
-    grid = build_grid_task(run_dir, part, config.grid.points_per_axis, cam.scan_distance_mm, config.clearance_mm)
-    rows = distance_rows_task.map(
+    stops = stop_count(selection["meta"]["count"], home is not None)
+    if grid is None:
+        grid = submit_grid(run_dir, part, config).result()
+    rows = gather(distance_rows_task.map(
         unmapped(run_dir), unmapped(part), unmapped(grid), unmapped(poses), unmapped(visibility), unmapped(selection),
         unmapped(home), distance_chunks(stops, config.distances.chunk_sources),
-    ).result()
+    ), "distance rows")
     distances = assemble_distances_task(run_dir, rows)
     tour_params = config.tour.model_dump(exclude={"home_mm"})
     tour = order_tour_task(run_dir, distances, tour_params, home is not None, config.seed)
@@ -106,11 +138,11 @@ def plan_ordering(run: dict, config: PlanConfig, refs: dict) -> dict:
         run_dir, part, grid, poses, visibility, selection, distances, tour, home, config.tour.closed
     )
     mask_params = config.masks.model_dump()
-    chunks = render_masks_task.map(
+    chunks = gather(render_masks_task.map(
         unmapped(run_dir), unmapped(part), unmapped(poses), unmapped(visibility), unmapped(selection), unmapped(tour),
         unmapped(mask_params), unmapped(cam.fov_h_deg), unmapped(cam.fov_v_deg),
         mask_chunks(selection["meta"]["count"], config.masks.chunk_stops),
-    ).result()
+    ), "masks")
     masks = assemble_masks_task(run_dir, visibility, selection, tour, chunks, mask_params, cam.fov_h_deg, cam.fov_v_deg)
     return {
         "grid": grid, "distance_rows": list(rows), "distances": distances, "tour": tour, "toolpath": toolpath,
@@ -130,14 +162,19 @@ def plan_part(part: str, config: PlanConfig = PlanConfig(), out_dir: str = "runs
     """
     run = prepare_run(part, out_dir)
     refs = plan_viewpoints(run, config)
+    grid = submit_grid(run["run_dir"], refs["part"], config)
     refs.update(plan_selection(run["run_dir"], refs, config))
+    refs["diagnosis"] = refs["diagnosis"].result()
     refs["tour_selection"] = refs["select_" + refs["selection"]["meta"]["method"]]
     methods = [refs[k] for k in ("select_greedy", "select_pso", "select_sa", "select_exact") if k in refs]
-    plot_selection_task(run["run_dir"], refs["part"], refs["visibility"], methods, config.seed)
-    refs.update(plan_ordering(run, config, refs))
+    plots = plot_selection_task.submit(run["run_dir"], refs["part"], refs["visibility"], methods, config.seed)
+    refs.update(plan_ordering(run, config, refs, grid=grid.result()))
+    plots.result()
     exports = export_files_task(run["run_dir"], refs["toolpath"], refs["masks"])
     recording = record_run_task(run["run_dir"], refs)
-    return write_run_files(run, config, refs, recording, exports)
+    summary = write_run_files(run, config, refs, recording, exports)
+    publish_run_artifacts_task(summary, refs)  # the summary and the methods compared, in the Prefect UI
+    return summary
 
 
 def task_runner_for(config: PlanConfig):

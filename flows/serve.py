@@ -9,7 +9,7 @@
 `inbox_flow` plans each claimed part by calling `flows.plan.plan_part` as a
 subflow, not through ``run_deployment`` of a plan deployment: the plan runs in
 the process that holds the part's lease, so the lease (an ``flock``, see
-`tasks.inbox`) is exactly "someone is planning this part", and a plan can never
+`flows.inbox`) is exactly "someone is planning this part", and a plan can never
 outlive the claim it belongs to (a ``run_deployment`` child would keep running
 after its parent was killed, and a re-claim would plan the part a second time).
 A subflow also keeps the configuration a typed `PlanConfig` (Dask address
@@ -34,16 +34,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from prefect import flow, unmapped
+from prefect import flow
 
-from tasks.inbox import (
+from flows.inbox import (
     claim_config_text,
-    claim_parts_task,
-    hash_entry_task,
-    list_inbox_task,
-    record_attempt_task,
+    claim_parts,
+    hash_entry,
+    list_inbox,
+    record_attempt,
     release_leases,
-    settle_claim_task,
+    settle_claim,
 )
 
 __all__ = [
@@ -216,32 +216,32 @@ def plan_claim(inbox: str, claim: dict, out_dir: str, *, max_attempts: int = 3) 
     """
     from flows.plan import plan_part
     from viewplan.config import ConfigError, load_config
-    from viewplan.mesh import PartError
+    from viewplan.errors import InputError
 
     text = claim_config_text(claim)
     try:
         config = load_config(_snapshot(claim) if text is not None else None)
     except ConfigError as exc:
         error = f"configuration {claim['config_source']}: {exc}"
-        settle_claim_task(inbox, claim, {"state": "failed", "error": error, "retryable": False})
+        settle_claim(inbox, claim, {"state": "failed", "error": error, "retryable": False})
         return {"entry": claim["entry"], "state": "failed", "error": error}
     named = plan_part.with_options(flow_run_name=f"plan-{claim['entry']}")
     try:
         summary = named(part=claim["part"], config=config, out_dir=out_dir)
-    except (PartError, FileNotFoundError, ValueError) as exc:
+    except InputError as exc:
         error = _inbox_message(str(exc), claim)
-        settle_claim_task(inbox, claim, {"state": "failed", "error": error, "retryable": False})
+        settle_claim(inbox, claim, {"state": "failed", "error": error, "retryable": False})
         return {"entry": claim["entry"], "state": "failed", "error": error}
     except Exception as exc:  # a crash, not the part's fault: retried by the next scan
-        attempts = record_attempt_task(claim, exc)
+        attempts = record_attempt(claim, exc)
         if attempts < max_attempts:
             return {"entry": claim["entry"], "state": "retry", "error": f"{type(exc).__name__}: {exc}"}
         error = f"planning failed {attempts} times; last: {type(exc).__name__}: {exc}"
-        settle_claim_task(inbox, claim, {"state": "failed", "error": error, "retryable": True,
+        settle_claim(inbox, claim, {"state": "failed", "error": error, "retryable": True,
                                          "traceback": "".join(traceback.format_exception(exc))})
         return {"entry": claim["entry"], "state": "failed", "error": error}
     kept = {k: summary[k] for k in _LEDGER_SUMMARY_KEYS if k in summary}
-    settle_claim_task(inbox, claim, {"state": "processed", "run_dir": summary["run_dir"], "summary": kept})
+    settle_claim(inbox, claim, {"state": "processed", "run_dir": summary["run_dir"], "summary": kept})
     return {"entry": claim["entry"], "state": "processed", "run_dir": summary["run_dir"]}
 
 
@@ -280,9 +280,10 @@ def inbox_flow(
     -------
     dict : ``claimed`` (count), ``results`` (entry, state, run_dir or error, per claim)
     """
-    names = list_inbox_task(inbox, min_age_s=min_age_s)
-    hashed = [h for h in hash_entry_task.map(unmapped(inbox), names).result() if h is not None]
-    claims = claim_parts_task(inbox, hashed, default_config=default_config)
+    # the inbox's bookkeeping is plain operations code (flows.inbox), not stages: no task runs
+    names = list_inbox(inbox, min_age_s=min_age_s)
+    hashed = [h for h in (hash_entry(inbox, name) for name in names) if h is not None]
+    claims = claim_parts(inbox, hashed, default_config=default_config)
     results = []
     try:
         for claim in claims:

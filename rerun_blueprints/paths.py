@@ -26,12 +26,16 @@ Hierarchy::
       camera/image                      Pinhole with the masks' intrinsics (static)
       camera/image/mask                 SegmentationImage, that stop's mask (tour_step)
       diagnosis/<reason>                Mesh3D, uncovered faces per reason (static)
+      measurable                        Mesh3D, faces some valid viewpoint measures (static)
     plots/                              time series and bar charts
       <method>/<trace>                  Scalars (selection_step, or <method>_iteration)
       <method>/times_seen               BarChart, faces per times seen (static)
       tour/<trace>                      Scalars (tour_iteration), tour/leg_length (tour_step)
       diagnosis/area_by_reason          BarChart, mm^2 per reason (static)
     images/distance_matrix              Image, colour-mapped distance matrix (static)
+    meta/                               facts for `viewplan audit` (TextDocuments, static)
+      summary                           the run's artifacts and counts (JSON)
+      stages/<stage>/<key>              one per artifact: the stage segment it came from (JSON)
 """
 
 from __future__ import annotations
@@ -86,6 +90,10 @@ class Paths:
     DIAGNOSIS_PLOT = "plots/diagnosis/area_by_reason"
     IMAGES = "images"
     DISTANCE_MATRIX = "images/distance_matrix"
+    MEASURABLE = "world/measurable"
+    META = "meta"
+    META_SUMMARY = "meta/summary"
+    META_STAGES = "meta/stages"
 
     @staticmethod
     def rejected(reason: str) -> str:
@@ -134,6 +142,11 @@ class Paths:
     def tour_plot(series: str) -> str:
         """One series of the tour (``best_length``, ``leg_length``, ...)."""
         return f"{Paths.TOUR_PLOTS}/{series}"
+
+    @staticmethod
+    def stage_meta(stage: str, key: str) -> str:
+        """The document of one artifact's recording segment (stage, key, content hash, process)."""
+        return f"{Paths.META_STAGES}/{stage}/{key}"
 
     @staticmethod
     def diagnosis(reason: str) -> str:

@@ -11,8 +11,9 @@ import trimesh
 
 from tasks import store
 from viewplan.raycast import PartScene
+from viewplan.reduction import ReducedProblem
 
-__all__ = ["load_mesh", "load_scene", "load_measurable", "Stopwatch"]
+__all__ = ["load_mesh", "load_scene", "load_reduced", "load_measurable", "load_columns", "Stopwatch"]
 
 
 @lru_cache(maxsize=4)
@@ -36,12 +37,25 @@ def load_scene(part: store.ArtifactRef) -> PartScene:
     return _scene(part["path"], part["hash"])
 
 
+def load_reduced(measurable: store.ArtifactRef) -> ReducedProblem:
+    """The reduced coverage problem of a ``visibility`` artifact (elements x viewpoints)."""
+    a = store.read_artifact(
+        measurable, ["element_indptr", "element_indices", "face_element", "element_area", "element_face"]
+    )
+    e, p = int(a["element_area"].size), int(a["element_indptr"].size - 1)
+    data = np.ones(a["element_indices"].size, dtype=bool)
+    matrix = sp.csc_array((data, a["element_indices"], a["element_indptr"]), shape=(e, p))
+    return ReducedProblem(matrix, a["face_element"], a["element_area"], a["element_face"])
+
+
 def load_measurable(measurable: store.ArtifactRef) -> sp.csc_array:
-    """The (f, p) bool measurability matrix of a ``visibility`` artifact."""
-    a = store.read_artifact(measurable, ["indptr", "indices"])
-    f = int(store.read_attrs(measurable)["attrs"]["faces"])
-    data = np.ones(a["indices"].size, dtype=bool)
-    return sp.csc_array((data, a["indices"], a["indptr"]), shape=(f, a["indptr"].size - 1))
+    """The unreduced (f, p) bool measurability matrix of a ``visibility`` artifact (expanded: small parts)."""
+    return load_reduced(measurable).expand()
+
+
+def load_columns(measurable: store.ArtifactRef, columns: np.ndarray) -> list[np.ndarray]:
+    """The faces each given viewpoint (column) measures, as arrays of face indices."""
+    return load_reduced(measurable).expand_columns(np.asarray(columns, dtype=np.int64))
 
 
 class Stopwatch:

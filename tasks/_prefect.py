@@ -12,7 +12,6 @@ Results are references, persisted as JSON (never pickles).
 from __future__ import annotations
 
 import ast
-import contextvars
 import functools
 import hashlib
 import inspect
@@ -28,9 +27,6 @@ from tasks import store
 
 __all__ = ["split_arguments", "call_key", "current_key", "current_code", "stage_code_version", "stage_task", "ArtifactCachePolicy"]
 
-_KEY: contextvars.ContextVar[str] = contextvars.ContextVar("viewplan_stage_key")
-
-
 def _is_ref(value: Any) -> bool:
     return isinstance(value, dict) and {"stage", "key", "path", "hash"} <= value.keys()
 
@@ -38,8 +34,9 @@ def _is_ref(value: Any) -> bool:
 def split_arguments(arguments: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, str]]:
     """Separate a task call's arguments into parameters and input hashes.
 
-    ``run_dir`` is neither: it says where, not what.  A list of references
-    (mapped chunks gathered) counts as one input whose hash joins theirs.
+    ``run_dir`` is neither: it says where, not what.  Every artifact reference is an
+    input; a list of references (mapped chunks gathered) gives one input per element,
+    ``name[i]``, so the lineage links an assembled artifact to each of its chunks.
     """
     params: dict[str, Any] = {}
     inputs: dict[str, str] = {}
@@ -49,13 +46,12 @@ def split_arguments(arguments: Mapping[str, Any]) -> tuple[dict[str, Any], dict[
         if _is_ref(value):
             inputs[name] = value["hash"]
         elif isinstance(value, (list, tuple)) and value and all(_is_ref(v) for v in value):
-            inputs[name] = store.hash_bytes("".join(v["hash"] for v in value).encode())
+            inputs.update({f"{name}[{i}]": v["hash"] for i, v in enumerate(value)})
         else:
             params[name] = value
     return params, inputs
 
 
-_CODE: contextvars.ContextVar[str] = contextvars.ContextVar("viewplan_stage_code")
 _PROJECT_PACKAGES = ("viewplan", "tasks")
 _ALWAYS = ("tasks.store", "tasks._prefect", "tasks._io")
 
@@ -153,8 +149,12 @@ class ArtifactCachePolicy(CachePolicy):
                     store.record_stat(ref)
             except Exception:
                 lineage_ok = False
-        base = f"{self.stage}-{key}"
+        # the cached result is a reference naming a path in this run folder: two folders with
+        # the same inputs (one part's bytes under two names) must not share it
+        folder = store.hash_bytes(str(Path(run_dir).expanduser().resolve()).encode())[:8]
+        base = f"{self.stage}-{key}-{folder}"
         if lineage_ok:
+            _segment_hook("stage_cached", self.stage, inputs, ref)
             return base
         # artifact missing or damaged: if a cached reference to it exists, a key nobody has
         # cached forces a recompute (which rewrites the same artifact); otherwise compute
@@ -165,6 +165,18 @@ class ArtifactCachePolicy(CachePolicy):
         except Exception:
             recorded = True
         return f"{base}-redo-{uuid.uuid4().hex}" if recorded else base
+
+
+def _segment_hook(name: str, *args: Any) -> None:
+    """Tell `tasks.segments` that a stage finished (or was found cached): it writes and shows
+    the stage's recording segment.  Imported by name, so that the recording code is no input
+    of any stage's code version; it never raises."""
+    import importlib
+
+    try:
+        getattr(importlib.import_module("tasks.segments"), name)(*args)
+    except ImportError:
+        pass
 
 
 def stage_task(stage: str, *, retries: int = 0, **task_kwargs: Any) -> Callable:
@@ -178,13 +190,12 @@ def stage_task(stage: str, *, retries: int = 0, **task_kwargs: Any) -> Callable:
             bound = signature.bind(*args, **kwargs)
             bound.apply_defaults()
             code = stage_code_version(fn.__module__)
-            token = _KEY.set(call_key(stage, bound.arguments, code))
-            token_code = _CODE.set(code)
-            try:
-                return fn(*args, **kwargs)
-            finally:
-                _KEY.reset(token)
-                _CODE.reset(token_code)
+            params, inputs = split_arguments(bound.arguments)
+            call = store.StageCall(stage, store.stage_key(stage, params, inputs, code), code, params, inputs)
+            with store.stage_call(call):
+                result = fn(*args, **kwargs)
+            _segment_hook("stage_finished", stage, bound.arguments, result)
+            return result
 
         # importable under its own name, so that Dask pickles it by reference
         body.__name__ = body.__qualname__ = f"{fn.__name__}__body"
@@ -203,14 +214,21 @@ def stage_task(stage: str, *, retries: int = 0, **task_kwargs: Any) -> Callable:
     return wrap
 
 
+def _call() -> store.StageCall:
+    call = store.current_call()
+    if call is None:
+        raise LookupError("no stage call is being executed (call the task, or its .fn, of a stage_task)")
+    return call
+
+
 def current_key() -> str:
     """The artifact key of the stage call being executed (set by `stage_task`)."""
-    return _KEY.get()
+    return _call().key
 
 
 def current_code() -> str:
     """The code version of the stage call being executed (set by `stage_task`)."""
-    return _CODE.get()
+    return _call().code
 
 
 def run_logger():

@@ -30,6 +30,7 @@ def load_part_task(run_dir: str, part_path: str, file_hash: str, mesh: dict, sca
             step_linear_tol_mm=mesh["step_linear_tol_mm"],
             step_angular_tol_deg=mesh["step_angular_tol_deg"],
             scan_distance_mm=scan_distance_mm,
+            implausible_size=mesh.get("implausible_size", "refuse"),
         )
     m = loaded.mesh
     arrays = {

@@ -1,12 +1,12 @@
-"""The run's Rerun recording: one ``recording.rrd`` per run folder, read from the artifacts.
+"""The run's Rerun recording: the loggers of every stage, and ``recording.rrd``.
 
 Every ``log_<stage>(rec, ...)`` function reads its artifacts (references, never
 arrays passed between tasks), logs them to an explicit `rerun.RecordingStream`
 under the hierarchy of `rerun_blueprints.paths.Paths`, and returns nothing.
 Bulk data goes as columns (`rerun.send_columns`), styling is logged once as
-static.  `record_run` opens the stream, sends the default blueprint of
-`rerun_blueprints.plan`, calls the loggers for the artifacts a run has, and
-renames the finished file into place.
+static.  Each stage's entities go to a segment of their own when the stage
+finishes (`tasks.segments`); `record_run` assembles ``recording.rrd`` from
+them with the default blueprint of `rerun_blueprints.plan`.
 
 Sizes (bunny, 45k faces): face sets added per selection step are centroid
 points, not meshes; coverage and diagnosis meshes are logged once; masks are
@@ -16,10 +16,8 @@ long solver traces are decimated to a min/max envelope.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
-import uuid
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -29,8 +27,9 @@ from prefect import task
 from prefect.cache_policies import NO_CACHE
 
 from rerun_blueprints.paths import METHODS, Paths, Timelines
-from rerun_blueprints.plan import APP_ID, plan_blueprint
+from rerun_blueprints.plan import APP_ID
 from tasks import store
+from tasks._io import load_measurable
 from viewplan.constants import DIAGNOSIS_SLUGS, REASON_COLLISION, REASON_INSIDE, REASON_OCCLUDED, REASON_VALID
 
 __all__ = [
@@ -39,15 +38,21 @@ __all__ = [
     "REJECTION_SLUGS",
     "DIAGNOSIS_SLUGS",
     "log_part",
+    "log_samples",
+    "log_seeds",
+    "log_validity",
     "log_candidates",
+    "log_measurable",
     "log_selection",
     "log_grid",
     "log_distances",
     "log_tour",
+    "log_tour_path",
+    "log_tour_trace",
+    "log_masks",
     "log_diagnosis",
     "log_meta",
     "META_SUMMARY",
-    "recording_id",
     "record_run",
     "record_run_task",
 ]
@@ -284,17 +289,39 @@ def log_part(rec: rr.RecordingStream, part: Ref) -> None:
     )
 
 
-def log_candidates(
-    rec: rr.RecordingStream,
-    part: Ref,
-    samples: Ref | None,
-    seeds: Ref,
-    poses: Ref,
-    validity: Ref,
-    *,
-    arrow_mm: float | None = None,
-) -> None:
-    """Surface samples, seed points and every candidate pose, coloured by validity.
+def log_samples(rec: rr.RecordingStream, samples: Ref, part: Ref | None = None) -> None:
+    """The surface samples as static points at ``world/samples``.
+
+    Parameters
+    ----------
+    rec : the run's recording stream
+    samples : the ``samples`` artifact (``points`` (n, 3) mm)
+    part : the ``part`` artifact (sizes the points; default radius 0.5 mm)
+    """
+    radius = _point_radius(store.read_artifact(part, ["face_area"])["face_area"]) if part is not None else 0.5
+    pts = store.read_artifact(samples, ["points"])["points"]
+    rec.log(Paths.SAMPLES, rr.Points3D(pts.astype(np.float32), radii=0.3 * radius, colors=(120, 120, 255)),
+            static=True, strict=True)
+
+
+def log_seeds(rec: rr.RecordingStream, part: Ref, seeds: Ref) -> None:
+    """The seed faces' centroids as static points at ``world/seeds``.
+
+    Parameters
+    ----------
+    rec : the run's recording stream
+    part : the ``part`` artifact
+    seeds : the ``seeds`` artifact (``seed_index`` (s,) face indices)
+    """
+    a = store.read_artifact(part, ["face_centroid", "face_area"])
+    radius = _point_radius(a["face_area"])
+    seed_index = store.read_artifact(seeds, ["seed_index"])["seed_index"]
+    rec.log(Paths.SEEDS, rr.Points3D(a["face_centroid"][seed_index].astype(np.float32), radii=0.5 * radius,
+                                     colors=(255, 255, 255)), static=True, strict=True)
+
+
+def log_validity(rec: rr.RecordingStream, poses: Ref, validity: Ref, *, arrow_mm: float | None = None) -> None:
+    """Every candidate pose as an arrow, one entity per validity reason.
 
     A pose is an arrow from the camera origin along its optical axis (+Z).
     Valid poses go to ``world/candidates/valid``; each rejection reason has its
@@ -304,18 +331,9 @@ def log_candidates(
     Parameters
     ----------
     rec : the run's recording stream
-    part, samples, seeds, poses, validity : artifact references (``samples`` may be None)
+    poses, validity : artifact references (``poses`` (s, 4, 4), ``reason`` (s,) uint8)
     arrow_mm : arrow length, default a quarter of the scanning distance
     """
-    a = store.read_artifact(part, ["face_centroid", "face_area"])
-    radius = _point_radius(a["face_area"])
-    if samples is not None:
-        pts = store.read_artifact(samples, ["points"])["points"]
-        rec.log(Paths.SAMPLES, rr.Points3D(pts.astype(np.float32), radii=0.3 * radius, colors=(120, 120, 255)),
-                static=True, strict=True)
-    seed_index = store.read_artifact(seeds, ["seed_index"])["seed_index"]
-    rec.log(Paths.SEEDS, rr.Points3D(a["face_centroid"][seed_index].astype(np.float32), radii=0.5 * radius,
-                                     colors=(255, 255, 255)), static=True, strict=True)
     pose = store.read_artifact(poses, ["poses"])["poses"]
     reason = store.read_artifact(validity, ["reason"])["reason"]
     length = float(arrow_mm) if arrow_mm is not None else 0.25 * _scan_distance(poses)
@@ -334,11 +352,46 @@ def log_candidates(
                 static=True, strict=True)
 
 
+def log_candidates(
+    rec: rr.RecordingStream,
+    part: Ref,
+    samples: Ref | None,
+    seeds: Ref,
+    poses: Ref,
+    validity: Ref,
+    *,
+    arrow_mm: float | None = None,
+) -> None:
+    """Surface samples, seed points and every candidate pose, coloured by validity
+    (`log_samples`, `log_seeds`, `log_validity`; ``samples`` may be None)."""
+    if samples is not None:
+        log_samples(rec, samples, part)
+    log_seeds(rec, part, seeds)
+    log_validity(rec, poses, validity, arrow_mm=arrow_mm)
+
+
+def log_measurable(rec: rr.RecordingStream, part: Ref, visibility: Ref) -> None:
+    """Which faces some valid viewpoint measures: a static mesh at ``world/measurable``
+    (measurable light green, never measurable dark grey).
+
+    Parameters
+    ----------
+    rec : the run's recording stream
+    part : the ``part`` artifact
+    visibility : the ``visibility`` artifact (``measurable_face`` (f,) bool, else from the matrix)
+    """
+    p = store.read_artifact(part, ["vertices", "faces"])
+    measurable = np.asarray(store.read_artifact(visibility, ["measurable_face"])["measurable_face"], dtype=bool)
+    colors = np.where(measurable[:, None], np.array([(150, 215, 150)]), np.array([_UNMEASURABLE_COLOR])).astype(np.uint8)
+    pos, nrm = _soup(p["vertices"], p["faces"])
+    rec.log(Paths.MEASURABLE, rr.Mesh3D(vertex_positions=pos, vertex_normals=nrm,
+                                        vertex_colors=np.repeat(colors, 3, axis=0)), static=True, strict=True)
+
+
 def _measurable(visibility: Ref) -> tuple[np.ndarray, np.ndarray, int]:
     """The measurability matrix's CSC ``indptr``, ``indices`` and its number of faces."""
-    a = store.read_artifact(visibility, ["indptr", "indices"])
-    faces = int(_attrs(visibility)["faces"])
-    return np.asarray(a["indptr"], dtype=np.int64), np.asarray(a["indices"], dtype=np.int64), faces
+    m = load_measurable(visibility)
+    return np.asarray(m.indptr, dtype=np.int64), np.asarray(m.indices, dtype=np.int64), int(m.shape[0])
 
 
 def _selection_faces(indptr: np.ndarray, indices: np.ndarray, faces: int,
@@ -564,56 +617,76 @@ def _mask_intrinsics(masks: Ref, shape: tuple[int, int]) -> dict[str, float]:
     return out
 
 
-def log_tour(
+def _tour_stops(tour_arrays: Mapping[str, np.ndarray], poses: Ref, visibility: Ref, selection: Ref
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per tour stop: order (n,), home mask (n,), candidate id (n,) and pose (n, 4, 4).
+
+    A fixed home (``tour.home_mm``) is the stop past the selection: no camera there.
+    """
+    order = np.asarray(tour_arrays["order"], dtype=np.int64)
+    selected = store.read_artifact(selection, ["selected_index"])["selected_index"]
+    home = order >= selected.size
+    candidate = store.read_artifact(visibility, ["viewpoint_candidate"])["viewpoint_candidate"][
+        selected[np.where(home, 0, order)]
+    ]
+    pose = store.read_artifact(poses, ["poses"])["poses"][candidate]
+    return order, home, candidate, pose
+
+
+def log_tour_trace(rec: rr.RecordingStream, tour: Ref, *, distances: Ref | None = None) -> None:
+    """The tour solver's traces (``plots/tour/<trace>`` on ``tour_iteration``), and the distance
+    matrix in tour order when ``distances`` is given (`log_distances`).
+
+    Parameters
+    ----------
+    rec : the run's recording stream
+    tour : the ``tour`` artifact: ``order`` (n,), ``trace_*`` (per iteration)
+    distances : the ``distances`` artifact the tour ordered
+    """
+    t = store.read_artifact(tour)
+    for key in sorted(t):
+        if key.startswith("trace_") and t[key].ndim == 1:
+            idx, vals = _decimate(t[key])
+            series = key[len("trace_"):]
+            _send_series(rec, Paths.tour_plot(series), Timelines.TOUR_ITERATION, idx, vals, name=series)
+    if distances is not None:
+        log_distances(rec, distances, order=np.asarray(t["order"], dtype=np.int64))
+
+
+def log_tour_path(
     rec: rr.RecordingStream,
     tour: Ref,
     poses: Ref,
     visibility: Ref,
     selection: Ref,
     *,
-    masks: Ref | None = None,
-    distances: Ref | None = None,
     legs: Sequence[np.ndarray] | None = None,
-    fov_deg: Sequence[float] = _DEFAULT_FOV_DEG,
+    fov_deg: Sequence[float] | None = None,
 ) -> None:
-    """The tour: its path, a camera moving stop by stop on ``tour_step``, the solver's trace.
+    """The tour's path, stops, the leg into each stop and the camera moving stop by stop.
 
-    Static: ``world/tour/path`` (one line strip through every waypoint, in
-    tour order) and ``world/tour/stops`` (stop positions, labelled "stop i:
-    viewpoint v").  On ``tour_step`` i: the camera ``world/camera``
-    (Transform3D of stop i; Pinhole at ``world/camera/image`` with the masks'
-    intrinsics) showing that stop's mask at ``world/camera/image/mask``, the
+    Static: ``world/tour/path`` (one line strip through every waypoint, in tour
+    order) and ``world/tour/stops`` (labelled "stop i: viewpoint v").  On
+    ``tour_step`` i: the camera ``world/camera`` (Transform3D of stop i), the
     leg arriving at stop i (``world/tour/leg``) and its length
-    (``plots/tour/leg_length``).  Every ``trace_*`` of the tour (best length per
-    iteration) is a series on ``tour_iteration``; the distance matrix, in tour
-    order, goes to `log_distances`.
+    (``plots/tour/leg_length``).  With ``fov_deg`` a frustum of that field of
+    view at ``world/camera/image`` (the masks' own intrinsics come with `log_masks`).
 
     Parameters
     ----------
     rec : the run's recording stream
-    tour : the ``tour`` artifact: ``order`` (n,) indices into the selection, ``trace_*``;
-        optionally the legs as ``waypoints`` (w, 3) with ``waypoint_indptr`` (n+1,)
+    tour : the ``tour`` artifact (``order`` (n,); optionally ``waypoints`` (w, 3) and ``waypoint_indptr``)
     poses, visibility, selection : the artifacts that give the stops' poses
-    masks : the ``masks`` artifact, (n, h, w) bool in tour order, intrinsics in its attributes
-    distances : the ``distances`` artifact (``matrix`` (n, n) over the selection)
     legs : waypoints (w, 3) of the leg into each stop, in tour order (default: from
         the tour artifact, else straight segments between stops)
-    fov_deg : field of view of the frustum when there are no masks
+    fov_deg : horizontal and vertical field of view of a frustum, degrees (None: no frustum)
     """
     t = store.read_artifact(tour)
-    order = np.asarray(t["order"], dtype=np.int64)
+    order, home, candidate, pose = _tour_stops(t, poses, visibility, selection)
     n = order.size
     steps = np.arange(n, dtype=np.int64)
-    selected = store.read_artifact(selection, ["selected_index"])["selected_index"]
-    # a fixed home (tour.home_mm) is the stop past the selection: no camera there
-    home = order >= selected.size
-    candidate = store.read_artifact(visibility, ["viewpoint_candidate"])["viewpoint_candidate"][
-        selected[np.where(home, 0, order)]
-    ]
-    pose = store.read_artifact(poses, ["poses"])["poses"][candidate]
     stops = pose[:, :3, 3]
     scan = _scan_distance(poses)
-
     if legs is None:
         legs = _tour_legs(t)
     if legs is None:
@@ -654,42 +727,82 @@ def log_tour(
 
     # the camera, stop by stop
     _send_poses(rec, Paths.CAMERA, Timelines.TOUR_STEP, pose)
-    if masks is not None:
-        mk = np.asarray(store.read_artifact(masks, ["masks"])["masks"])
-        if mk.shape[0] != n - int(home.sum()):
-            raise ValueError(f"{mk.shape[0]} masks for {n - int(home.sum())} camera stops")
-        if home.any():
-            full = np.zeros((n,) + mk.shape[1:], dtype=mk.dtype)
-            full[~home] = mk
-            mk = full
-        h, w = mk.shape[1:]
-        intr = _mask_intrinsics(masks, (h, w))
-        rec.log(Paths.CAMERA_IMAGE, _pinhole(intr["fx"], intr["fy"], intr["cx"], intr["cy"], int(intr["width"]),
-                                             int(intr["height"]), scan, _TOUR_COLOR), static=True, strict=True)
-        classes = [(0, "background", (0, 0, 0, 0)), (1, "measurable", _MASK_COLOR)]
-        rec.log(Paths.CAMERA_MASK, rr.AnnotationContext(classes), static=True, strict=True)
-        fmt = rr.components.ImageFormat(width=w, height=h, channel_datatype=rr.ChannelDatatype.U8)
-        rec.send_columns(
-            Paths.CAMERA_MASK,
-            indexes=[rr.TimeColumn(Timelines.TOUR_STEP, sequence=steps)],
-            columns=rr.SegmentationImage.columns(
-                buffer=[np.ascontiguousarray(mk[i], dtype=np.uint8).tobytes() for i in range(n)],
-                format=[fmt] * n,
-            ),
-            strict=True,
-        )
-    else:
+    if fov_deg is not None:
         rec.log(Paths.CAMERA_IMAGE, _pinhole_from_fov(fov_deg, _DEFAULT_RESOLUTION, scan, _TOUR_COLOR),
                 static=True, strict=True)
 
-    for key in sorted(t):
-        if key.startswith("trace_") and t[key].ndim == 1:
-            idx, vals = _decimate(t[key])
-            series = key[len("trace_"):]
-            _send_series(rec, Paths.tour_plot(series), Timelines.TOUR_ITERATION, idx, vals, name=series)
 
-    if distances is not None:
-        log_distances(rec, distances, order=order)
+def log_masks(rec: rr.RecordingStream, masks: Ref, tour: Ref, selection: Ref, *, poses: Ref | None = None) -> None:
+    """Each stop's mask on ``tour_step`` at ``world/camera/image/mask``, with the masks' intrinsics.
+
+    The Pinhole at ``world/camera/image`` takes the masks' intrinsics (image
+    plane at the scanning distance); a fixed home stop shows an empty mask.
+
+    Parameters
+    ----------
+    rec : the run's recording stream
+    masks : the ``masks`` artifact, (c, h, w) bool for the camera stops in tour order, intrinsics in its attributes
+    tour, selection : the tour the masks follow and the selection it orders
+    poses : the ``poses`` artifact (gives the scanning distance; default 20 mm)
+    """
+    order = np.asarray(store.read_artifact(tour, ["order"])["order"], dtype=np.int64)
+    k = store.read_artifact(selection, ["selected_index"])["selected_index"].size
+    home = order >= k
+    n = order.size
+    steps = np.arange(n, dtype=np.int64)
+    mk = np.asarray(store.read_artifact(masks, ["masks"])["masks"])
+    if mk.shape[0] != n - int(home.sum()):
+        raise ValueError(f"{mk.shape[0]} masks for {n - int(home.sum())} camera stops")
+    if home.any():
+        full = np.zeros((n,) + mk.shape[1:], dtype=mk.dtype)
+        full[~home] = mk
+        mk = full
+    h, w = mk.shape[1:]
+    intr = _mask_intrinsics(masks, (h, w))
+    rec.log(Paths.CAMERA_IMAGE, _pinhole(intr["fx"], intr["fy"], intr["cx"], intr["cy"], int(intr["width"]),
+                                         int(intr["height"]), _scan_distance(poses), _TOUR_COLOR), static=True, strict=True)
+    classes = [(0, "background", (0, 0, 0, 0)), (1, "measurable", _MASK_COLOR)]
+    rec.log(Paths.CAMERA_MASK, rr.AnnotationContext(classes), static=True, strict=True)
+    fmt = rr.components.ImageFormat(width=w, height=h, channel_datatype=rr.ChannelDatatype.U8)
+    rec.send_columns(
+        Paths.CAMERA_MASK,
+        indexes=[rr.TimeColumn(Timelines.TOUR_STEP, sequence=steps)],
+        columns=rr.SegmentationImage.columns(
+            buffer=[np.ascontiguousarray(mk[i], dtype=np.uint8).tobytes() for i in range(n)],
+            format=[fmt] * n,
+        ),
+        strict=True,
+    )
+
+
+def log_tour(
+    rec: rr.RecordingStream,
+    tour: Ref,
+    poses: Ref,
+    visibility: Ref,
+    selection: Ref,
+    *,
+    masks: Ref | None = None,
+    distances: Ref | None = None,
+    legs: Sequence[np.ndarray] | None = None,
+    fov_deg: Sequence[float] = _DEFAULT_FOV_DEG,
+) -> None:
+    """The whole tour at once: `log_tour_path`, `log_masks` (or a frustum of ``fov_deg``
+    without masks) and `log_tour_trace` (with the distance matrix in tour order).
+
+    Parameters
+    ----------
+    rec : the run's recording stream
+    tour, poses, visibility, selection : see `log_tour_path`
+    masks : the ``masks`` artifact (see `log_masks`)
+    distances : the ``distances`` artifact (``matrix`` (n, n) over the selection)
+    legs : waypoints of the leg into each stop, in tour order
+    fov_deg : field of view of the frustum when there are no masks
+    """
+    log_tour_path(rec, tour, poses, visibility, selection, legs=legs, fov_deg=None if masks is not None else fov_deg)
+    if masks is not None:
+        log_masks(rec, masks, tour, selection, poses=poses)
+    log_tour_trace(rec, tour, distances=distances)
 
 
 def log_diagnosis(rec: rr.RecordingStream, part: Ref, diagnosis: Ref) -> None:
@@ -757,33 +870,6 @@ def log_meta(rec: rr.RecordingStream, refs: Mapping[str, Any]) -> None:
 # ---------------------------------------------------------------- the run
 
 
-def recording_id(refs: Mapping[str, Any]) -> str:
-    """A stable id: the part's hash and a hash of every artifact and the code version.
-
-    The same run recorded twice keeps its id (a viewer replaces it); a run with
-    other results gets another.
-    """
-    hashes = []
-    for name in sorted(refs):
-        for r in refs[name] if isinstance(refs[name], list) else [refs[name]]:
-            if isinstance(r, Mapping) and "hash" in r:
-                hashes.append(f"{name}:{r['hash']}")
-    digest = hashlib.sha256(json.dumps([hashes, store.code_version()]).encode()).hexdigest()[:16]
-    part = refs.get("part")
-    head = part["hash"][:12] if isinstance(part, Mapping) and "hash" in part else "nopart"
-    return f"{head}-{digest}"
-
-
-def _camera_fov(refs: Mapping[str, Any]) -> tuple[float, float]:
-    chunks = refs.get("visibility_chunk") or []
-    chunks = chunks if isinstance(chunks, list) else [chunks]
-    for c in chunks[:1]:
-        crit = _lineage_params(c).get("criteria", {})
-        if "fov_h_deg" in crit and "fov_v_deg" in crit:
-            return float(crit["fov_h_deg"]), float(crit["fov_v_deg"])
-    return _DEFAULT_FOV_DEG
-
-
 def _tour_selection(refs: Mapping[str, Any]) -> tuple[str, Ref] | None:
     """The selection the tour was built from: ``tour_selection``, else the one in the tour's lineage, else greedy."""
     if "tour_selection" in refs:
@@ -820,67 +906,32 @@ def _legs_from(value: Any) -> list[np.ndarray] | None:
 def record_run(run_dir: str, refs: dict[str, Any], *, app_id: str = APP_ID) -> str:
     """Write the run's recording ``<run_dir>/recording.rrd`` and return its path.
 
-    The file is written as ``.recording-<uuid>.rrd`` beside it and renamed into
-    place once complete: a reader sees the previous recording or the new one,
-    never half of one.  Artifacts missing from ``refs`` are skipped.
+    Assembled from the artifacts' recording segments (`tasks.segments`): each
+    stage logged its own when it finished; one that is missing is written now.
+    The file is written beside it and renamed into place once complete: a
+    reader sees the previous recording or the new one, never half of one.
+    Artifacts missing from ``refs`` are skipped.
 
     Parameters
     ----------
     run_dir : the run folder
     refs : artifact references by stage: ``part``, ``samples``, ``seeds``, ``poses``,
         ``validity``, ``visibility``, ``select_greedy``, ``select_pso``, ``select_sa``,
-        ``select_exact``, ``grid``, ``distances``, ``tour``, ``masks``, ``diagnosis``;
-        optional ``visibility_chunk`` (list; gives the camera's field of view),
-        ``tour_selection`` (the selection the tour orders, default: found by lineage),
-        ``toolpath`` (legs as a list of (w, 3) arrays, or the path of toolpath.json).
-        Other keys are ignored.
+        ``select_exact``, ``grid``, ``distances``, ``tour``, ``toolpath``, ``masks``,
+        ``diagnosis``; optional ``visibility_chunk`` (list; gives the camera's field of
+        view), ``tour_selection`` (the selection the tour orders, default: found by
+        lineage); ``toolpath`` may also be the legs as a list of (w, 3) arrays, or the
+        path of toolpath.json.  Other keys are ignored.
     app_id : Rerun application id (the blueprint's)
 
     Returns
     -------
     str : path of the recording
     """
-    run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    final = run_dir / "recording.rrd"
-    tmp = run_dir / f".recording-{uuid.uuid4().hex}.rrd"
-    has = lambda *keys: all(refs.get(k) is not None for k in keys)  # noqa: E731
-    methods = [m for m in METHODS if has(f"select_{m}")]
-    rec = rr.RecordingStream(app_id, recording_id=recording_id(refs))
-    try:
-        rec.save(tmp)
-        rec.send_recording_name(run_dir.name)
-        rec.send_blueprint(plan_blueprint(methods or METHODS), make_active=True, make_default=True)
-        fov = _camera_fov(refs)
-        if has("part"):
-            log_part(rec, refs["part"])
-        if has("part", "seeds", "poses", "validity"):
-            log_candidates(rec, refs["part"], refs.get("samples"), refs["seeds"], refs["poses"], refs["validity"])
-        if has("part", "visibility"):
-            for m in methods:
-                log_selection(rec, refs["part"], refs["visibility"], refs[f"select_{m}"], m,
-                              poses=refs.get("poses"), fov_deg=fov)
-        if has("grid"):
-            log_grid(rec, refs["grid"])
-        if has("tour", "poses", "visibility"):
-            chosen = _tour_selection(refs)
-            if chosen is not None:
-                log_tour(rec, refs["tour"], refs["poses"], refs["visibility"], chosen[1],
-                         masks=refs.get("masks"), distances=refs.get("distances"),
-                         legs=_legs_from(refs.get("toolpath")), fov_deg=fov)
-        elif has("distances"):
-            log_distances(rec, refs["distances"])
-        if has("part", "diagnosis"):
-            log_diagnosis(rec, refs["part"], refs["diagnosis"])
-        log_meta(rec, refs)
-        rec.flush()
-        rec.disconnect()
-        os.replace(tmp, final)
-    except BaseException:
-        rec.disconnect()
-        tmp.unlink(missing_ok=True)
-        raise
-    return str(final)
+    import importlib
+
+    # by name: the segment machinery imports this module (and is no input of any stage's code version)
+    return importlib.import_module("tasks.segments").assemble_recording(run_dir, refs, app_id=app_id)
 
 
 #: the recording as a Prefect task (never cached: it is cheap and its file is the product)

@@ -12,11 +12,11 @@ from pathlib import Path
 from prefect import task
 
 from tasks import store
+from viewplan.errors import check_part_file
 from viewplan.config import PlanConfig, dump_toml
 
 __all__ = ["prepare_run", "build_summary", "write_run_files", "atomic_write_text", "stage_seconds"]
 
-SUPPORTED_SUFFIXES = {".stl", ".obj", ".ply", ".off", ".glb", ".gltf", ".step", ".stp", ".3mf", ".dae"}
 
 
 def atomic_write_text(path: Path, text: str) -> None:
@@ -39,25 +39,34 @@ def prepare_run(part: str, out_dir: str) -> dict:
 
     Raises
     ------
-    FileNotFoundError, ValueError
-        Missing, empty or unsupported file.
+    viewplan.errors.PartError
+        Missing, unreadable, empty or unsupported file (`viewplan.errors.check_part_file`).
     """
-    path = Path(part).expanduser().resolve()
-    if not path.is_file():
-        raise FileNotFoundError(f"part file not found: {part}")
-    if path.stat().st_size == 0:
-        raise ValueError(f"part file is empty: {part}")
-    if path.suffix.lower() not in SUPPORTED_SUFFIXES:
-        raise ValueError(f"unsupported part format {path.suffix!r} ({part}); use one of {sorted(SUPPORTED_SUFFIXES)}")
+    path = check_part_file(part).expanduser().resolve()
     file_hash = store.hash_file(path)
     run_dir = Path(out_dir).expanduser().resolve() / f"{_safe_stem(path.name)}-{file_hash[:12]}"
     return {"part_path": str(path), "file_hash": file_hash, "run_dir": str(run_dir), "started": time.time()}
 
 
+def unique_refs(refs: dict[str, dict | list[dict]]) -> dict[str, dict | list[dict]]:
+    """The refs with every artifact under its first name only (the top-up's ``candidates``
+    artifact stands for ``seeds``, ``poses`` and ``validity`` downstream)."""
+    seen: set[str] = set()
+    out: dict[str, dict | list[dict]] = {}
+    for name, ref in refs.items():
+        items = ref if isinstance(ref, list) else [ref]
+        paths = {r["path"] for r in items}
+        if paths & seen:
+            continue
+        seen |= paths
+        out[name] = ref
+    return out
+
+
 def stage_seconds(refs: dict[str, dict | list[dict]]) -> dict[str, float]:
     """Stage name -> compute seconds, from the artifacts (mapped stages: wall span of their chunks)."""
     out: dict[str, float] = {}
-    for name, ref in refs.items():
+    for name, ref in unique_refs(refs).items():
         items = ref if isinstance(ref, list) else [ref]
         attrs = [store.read_attrs(r)["attrs"] for r in items]
         if len(attrs) == 1:
@@ -88,6 +97,10 @@ def build_summary(run: dict, refs: dict, recording: str | None) -> dict:
         "dropped": {k: v for k, v in validity["counts"].items() if k != "valid"},
         "measurable_area_fraction": float(vis["measurable_area_mm2"] / vis["area_mm2"]) if vis["area_mm2"] else 0.0,
         "rays_cast": int(vis["rays_cast"]),
+        "measurable_pairs": int(vis["nnz"]),
+        "reduced_elements": int(vis.get("elements", 0)),
+        "reduced_nnz": int(vis.get("element_nnz", 0)),
+        "candidate_rule": store.read_attrs(refs["samples"])["attrs"].get("rule", "faces"),
         "method1_count": int(greedy["count"]),
         "method1_reduction": float(1.0 - greedy["count"] / p) if p else 0.0,
         "stage_seconds": stage_seconds({k: v for k, v in refs.items() if k not in ("selection", "tour_selection")}),
@@ -98,6 +111,22 @@ def build_summary(run: dict, refs: dict, recording: str | None) -> dict:
         sel = store.read_attrs(refs["selection"])["attrs"]
         summary["selection_method"] = sel.get("method", refs["selection"]["stage"].removeprefix("select_"))
         summary["selected_count"] = int(sel["count"])
+        summary["selection_valid"] = bool(sel.get("valid", False))
+        summary["selection_missing_area_mm2"] = float(sel.get("missing_area_mm2", 0.0))
+        summary["selection_completed_with"] = int(sel.get("completed_with", 0))
+        summary["selection_counts"] = sel.get("counts", {})
+        summary["lower_bound"] = sel.get("lower_bound")
+    if refs.get("topup") is not None:
+        summary["topup_candidates"] = int(store.read_attrs(refs["topup"])["attrs"]["topup_valid"])
+    for stage in ("lower_bound", "select_exact"):
+        if refs.get(stage) is not None:
+            a = store.read_attrs(refs[stage])["attrs"]
+            if a.get("skipped"):
+                summary.setdefault("stepped_aside", {})[stage] = a["skipped"]
+    if refs.get("select_exact") is not None:
+        a = store.read_attrs(refs["select_exact"])["attrs"]
+        summary["exact_status"] = a.get("info", {}).get("status")
+        summary["exact_limit"] = a.get("limit")
     if refs.get("tour") is not None:
         tour = store.read_attrs(refs["tour"])["attrs"]
         summary["tour_length_mm"] = float(tour["length_mm"])
@@ -106,6 +135,10 @@ def build_summary(run: dict, refs: dict, recording: str | None) -> dict:
         tp = store.read_attrs(refs["toolpath"])["attrs"]
         summary["detour_legs"] = int(tp["detour_legs"])
         summary["toolpath_length_mm"] = float(tp["total_length_mm"])
+        # the clearance every leg keeps against the mesh (viewplan.distances.enforce_leg_clearance)
+        for key in ("rerouted_legs", "legs_below_clearance", "min_clearance_mm", "required_clearance_mm"):
+            if key in tp:
+                summary[key] = tp[key]
     if refs.get("masks") is not None:
         summary["masks"] = int(store.read_attrs(refs["masks"])["attrs"]["count"])
     if refs.get("diagnosis") is not None:
@@ -138,7 +171,7 @@ def write_run_files(run: dict, config: PlanConfig, refs: dict, recording: str | 
         json.dumps({"source": run["part_path"], "sha256": run["file_hash"]}, indent=2) + "\n",
     )
     lineage = []
-    for name, ref in refs.items():
+    for name, ref in unique_refs(refs).items():
         for r in ref if isinstance(ref, list) else [ref]:
             attrs = store.read_attrs(r)
             lin = attrs["lineage"]

@@ -18,9 +18,11 @@ import numpy as np
 import scipy.sparse as sp
 
 from tasks import store
-from tasks._io import Stopwatch, load_measurable, load_mesh
+from tasks._io import Stopwatch, load_reduced
 from tasks._prefect import current_key, stage_task
+from viewplan.reduction import ReducedProblem
 from viewplan.selection import SelectionResult, coverage_counts, select_greedy_area
+from viewplan.setcover import complete_cover
 
 __all__ = [
     "METHOD_ORDER",
@@ -74,33 +76,42 @@ def _write_selection(
     stage: str,
     key: str,
     result: SelectionResult,
-    m: sp.csc_array,
-    area: np.ndarray,
+    red: ReducedProblem,
     params: Mapping[str, Any],
     inputs: Mapping[str, str],
     sw: Stopwatch,
     *,
     extra: Mapping[str, Any] | None = None,
 ) -> dict:
-    """Write one selection artifact (layout in the module docstring) and return its reference."""
-    counts = coverage_counts(m, result.selected_index)
-    measurable = np.zeros(m.shape[0], dtype=bool)
-    measurable[m.indices] = True
-    missing = float(area[measurable & (counts == 0)].sum())
+    """Write one selection artifact (layout in the module docstring) and return its reference.
+
+    ``valid`` means one thing for every method: the selection covers every
+    measurable face (no measurable area unseen).  A method's own relaxed verdict
+    (the study's rule for Method 3) is kept as ``within_tolerance`` beside the
+    ``missing_area_mm2`` it leaves, never as ``valid``.
+    """
+    m, area = red.matrix, red.element_area
+    element_counts = coverage_counts(m, result.selected_index)
+    counts = red.face_counts(element_counts)
+    missing = float(area[element_counts == 0].sum())
     arrays = {"selected_index": np.asarray(result.selected_index, dtype=np.int64), "coverage_count": counts}
     arrays.update({f"trace_{k}": np.asarray(v) for k, v in result.trace.items()})
     count = int(result.selected_index.size)
     bound = result.info.get("lower_bound")
+    full = bool(np.all(element_counts > 0))
     attrs = {
         "count": count,
-        "valid": bool(result.info.get("valid", True)),
+        "valid": full,
+        "within_tolerance": bool(result.info.get("valid", full)),
         "lower_bound": None if bound is None else int(bound),
         "gap": None if bound is None else float(result.info.get("gap", (count - bound) / count if count else 0.0)),
         "time_limited": bool(result.info.get("time_limited", False)),
-        "covered_area_mm2": float(area[counts > 0].sum()),
-        "measurable_area_mm2": float(area[measurable].sum()),
+        "covered_area_mm2": float(area[element_counts > 0].sum()),
+        "measurable_area_mm2": float(area.sum()),
         "missing_area_mm2": missing,
         "candidates": int(m.shape[1]),
+        "elements": int(m.shape[0]),
+        "element_nnz": int(m.nnz),
         "info": _scalars(result.info),
         **(extra or {}),
         **sw.attrs(),
@@ -125,11 +136,10 @@ def read_greedy_result(greedy: Mapping[str, Any]) -> SelectionResult:
 def select_greedy_task(run_dir: str, part: dict, measurable: dict) -> dict:
     """Method 1 (greedy area): ``selected_index`` (k,), traces, ``coverage_count`` (f,)."""
     key = current_key()
-    m = load_measurable(measurable)
-    area = np.asarray(load_mesh(part).area_faces)
+    red = load_reduced(measurable)
     with Stopwatch() as sw:
-        result = select_greedy_area(m, area)
-    return _write_selection(run_dir, "select_greedy", key, result, m, area, {}, {"part": part["hash"], "measurable": measurable["hash"]}, sw)
+        result = select_greedy_area(red.matrix, red.element_area)
+    return _write_selection(run_dir, "select_greedy", key, result, red, {}, {"part": part["hash"], "measurable": measurable["hash"]}, sw)
 
 
 def selection_summary(selections: Sequence[Mapping[str, Any]]) -> dict[str, dict]:
@@ -148,9 +158,11 @@ def pick_method(attrs: Mapping[str, Mapping[str, Any]], method: str) -> str:
 
     Parameters
     ----------
-    attrs : method name -> artifact attributes (``count``, ``valid``)
-    method : a method name, or ``"best"``: the smallest valid count, ties to the
-        first in `METHOD_ORDER` (if none is valid, the smallest count of all)
+    attrs : method name -> the figures of its (repaired) selection: ``count`` and
+        ``valid`` (a full cover of the measurable area)
+    method : a method name, or ``"best"``: the smallest full cover, ties to the
+        first in `METHOD_ORDER`; a method that is no full cover is never chosen
+        while another is
 
     Raises
     ------
@@ -165,46 +177,82 @@ def pick_method(attrs: Mapping[str, Mapping[str, Any]], method: str) -> str:
         return method
     rank = {m: i for i, m in enumerate(METHOD_ORDER)}
     names = sorted(attrs, key=lambda m: rank.get(m, len(rank)))
-    valid = [m for m in names if attrs[m].get("valid")]
+    valid = [m for m in names if attrs[m].get("valid") and int(attrs[m]["count"]) > 0]
     pool = valid or names
     return min(pool, key=lambda m: (int(attrs[m]["count"]), names.index(m)))
 
 
 @stage_task("selection")
-def choose_selection_task(run_dir: str, selections: list[dict], method: str, bound: dict | None = None) -> dict:
-    """The selection that feeds the tour: ``selected_index`` (k,) of the chosen method.
+def choose_selection_task(
+    run_dir: str, measurable: dict, selections: list[dict], method: str, bound: dict | None = None,
+    exact: dict | None = None, seed: int = 0,
+) -> dict:
+    """The selection that feeds the tour: a full cover of the measurable area.
+
+    Every candidate selection that leaves measurable area unseen (Method 3 under
+    the study's relaxed rule, a method stopped early) is first completed with the
+    fewest viewpoints that close it (`viewplan.setcover.complete_cover`, on the
+    uncovered elements only); ``best`` then takes the smallest full cover.
 
     Parameters
     ----------
     run_dir : the run folder
+    measurable : the ``visibility`` artifact
     selections : references of ``select_<method>`` artifacts (a list, so that
         the cache key hashes their contents, not their paths)
     method : ``"best"`` or a method name (see `pick_method`)
-    bound : the ``lower_bound`` artifact, optional: adds ``lower_bound`` and ``gap`` to the attributes
+    bound : the ``lower_bound`` artifact, optional: adds ``lower_bound`` and ``gap``
+    exact : `viewplan.config.ExactConfig` as a dict (the limits of the completion solve)
+    seed : the plan's seed
 
     Returns
     -------
-    dict : reference of the ``selection`` artifact; attributes ``method``,
-        ``count``, ``valid``, ``counts`` (per method), ``lower_bound``, ``gap``
+    dict : reference of the ``selection`` artifact: ``selected_index`` (k,) (the
+        method's order, completions appended); attributes ``method``, ``count``,
+        ``valid``, ``missing_area_mm2`` (measurable area the fed selection leaves
+        unseen: 0 for a full cover), ``method_missing_area_mm2`` (what the method
+        itself left), ``completed_with`` (viewpoints added), ``counts`` (per method,
+        as completed), ``lower_bound``, ``gap``
     """
     key = current_key()
+    red = load_reduced(measurable)
+    limits = exact or {}
     with Stopwatch() as sw:
         attrs = selection_summary(selections)
-        chosen = pick_method(attrs, method)
+        completed: dict[str, np.ndarray] = {}
+        figures: dict[str, dict] = {}
+        for ref in selections:
+            name = method_of(ref)
+            chosen_index = store.read_artifact(ref, ["selected_index"])["selected_index"].astype(np.int64)
+            added = complete_cover(red.matrix, chosen_index, node_limit=limits.get("node_limit", 500),
+                                   lp_iteration_limit=limits.get("lp_iteration_limit", 20_000), seed=seed) \
+                if not attrs[name].get("valid") and chosen_index.size else np.zeros(0, dtype=np.int64)
+            completed[name] = np.concatenate([chosen_index, added]) if added.size else chosen_index
+            counts_e = coverage_counts(red.matrix, completed[name])
+            figures[name] = {"count": int(completed[name].size), "valid": bool(np.all(counts_e > 0)),
+                             "added": int(added.size),
+                             "missing_area_mm2": float(red.element_area[counts_e == 0].sum())}
+        chosen = pick_method(figures, method)
         ref = next(r for r in selections if method_of(r) == chosen)
-        selected = store.read_artifact(ref, ["selected_index"])["selected_index"]
+        selected = completed[chosen]
     count = int(selected.size)
-    lb = int(read_lower_bound(bound)["lower_bound"]) if bound is not None else None
+    lb = read_lower_bound(bound)["lower_bound"] if bound is not None else None
+    lb = None if lb is not None and lb < 0 else lb
     ref_out = store.write_artifact(
         run_dir, "selection", key, {"selected_index": selected.astype(np.int64)},
-        params={"method": method},
-        inputs={**{f"select_{m}": r["hash"] for m, r in zip(attrs, selections)}, **({"bound": bound["hash"]} if bound else {})},
+        params={"method": method, "exact": exact, "seed": seed},
+        inputs={"measurable": measurable["hash"], **{f"select_{m}": r["hash"] for m, r in zip(attrs, selections)},
+                **({"bound": bound["hash"]} if bound else {})},
         attrs={
             "method": chosen,
             "requested": method,
             "count": count,
-            "valid": bool(attrs[chosen].get("valid")),
-            "counts": {m: int(a["count"]) for m, a in attrs.items()},
+            "valid": figures[chosen]["valid"],
+            "missing_area_mm2": figures[chosen]["missing_area_mm2"],
+            "method_missing_area_mm2": float(attrs[chosen].get("missing_area_mm2", 0.0)),
+            "completed_with": figures[chosen]["added"],
+            "counts": {m: f["count"] for m, f in figures.items()},
+            "method_counts": {m: int(a["count"]) for m, a in attrs.items()},
             "lower_bound": lb,
             "gap": None if lb is None else ((count - lb) / count if count else 0.0),
             "source": {"stage": ref["stage"], "key": ref["key"], "hash": ref["hash"]},

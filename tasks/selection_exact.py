@@ -1,6 +1,10 @@
-"""Tasks: the exact set cover (HiGHS) warm-started from the heuristics, and its LP lower bound.
+"""Tasks: the LP lower bound, and the exact set cover (HiGHS) warm-started from the heuristics.
 
-In their own module so that their cache code version covers `viewplan.setcover` only.
+In their own module so that their cache code version covers `viewplan.setcover` (and
+`viewplan.lagrangian`) only.  Both stop on deterministic limits (iterations, nodes);
+a wall-clock limit is an option, recorded as ``time_limited`` when it stops a solve.
+Both estimate their model's memory first and step aside, with a one-line reason,
+where it would exceed ``execution.memory_gb``.
 """
 
 from __future__ import annotations
@@ -8,49 +12,87 @@ from __future__ import annotations
 import numpy as np
 
 from tasks import store
-from tasks._io import Stopwatch, load_measurable, load_mesh
+from tasks._io import Stopwatch, load_reduced
 from tasks._prefect import current_key, stage_task
-from tasks.selection import _order_by_area_added, _write_selection
-from viewplan.setcover import lower_bound, reduce_set_cover, select_set_cover
+from tasks.selection import _order_by_area_added, _write_selection, read_lower_bound
+from viewplan.selection import SelectionResult
+from viewplan.setcover import compute_lower_bound, estimate_cover_bytes, reduce_set_cover, select_set_cover
 
-__all__ = ["lower_bound_task", "select_exact_task"]
+__all__ = ["lower_bound_task", "select_exact_task", "memory_budget_bytes"]
+
+
+def memory_budget_bytes(memory_gb: float) -> int:
+    """What a stage may still allocate: ``memory_gb`` less what this process holds now (VmRSS), bytes."""
+    rss = 0
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("VmRSS:"):
+                    rss = int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return int(memory_gb * (1 << 30)) - rss
+
+
+def _too_big(rows: int, columns: int, nnz: int, memory_gb: float) -> str | None:
+    need = estimate_cover_bytes(rows, columns, nnz)
+    budget = memory_budget_bytes(memory_gb)
+    if need > budget:
+        return (f"the cover model ({rows:,} elements x {columns:,} viewpoints, {nnz:,} nonzeros) needs about "
+                f"{need / (1 << 30):.1f} GB, more than the {max(budget, 0) / (1 << 30):.1f} GB left of "
+                f"execution.memory_gb = {memory_gb:g}")
+    return None
 
 
 @stage_task("lower_bound")
-def lower_bound_task(run_dir: str, measurable: dict, time_limit_s: float) -> dict:
+def lower_bound_task(run_dir: str, measurable: dict, exact: dict, memory_gb: float) -> dict:
     """A proven lower bound on the number of viewpoints covering every measurable face.
 
-    Computed once per matrix and shown next to every method's count.
+    Computed once per matrix, shown next to every method's count and handed to
+    the exact cover (which then does not solve the LP again).
 
     Parameters
     ----------
     run_dir : the run folder
-    measurable : the ``visibility`` artifact
-    time_limit_s : wall-clock limit of the LP (`viewplan.config.ExactConfig.time_limit_s`);
-        past it the bound falls back to the forced viewpoints (weaker, still valid)
+    measurable : the ``visibility`` artifact (its reduced element matrix is used)
+    exact : `viewplan.config.ExactConfig` as a dict (``ipm_iteration_limit``,
+        ``lagrangian_iterations``, ``time_limit_s``)
+    memory_gb : `viewplan.config.ExecutionConfig.memory_gb`
 
     Returns
     -------
-    dict : reference of ``lower_bound``: array ``lower_bound`` (1,) int64 (an array,
-        so that the content hash changes with the bound); attributes ``reduction``
-        (sizes) and ``seconds``
+    dict : reference of ``lower_bound``: array ``lower_bound`` (1,) int64 (-1 when it
+        stepped aside); attributes ``method`` ("lp", "lagrangian", or "skipped"),
+        ``skipped`` (the reason, or None), ``reduction`` (sizes), ``lp_value``,
+        ``lp_status``, ``time_limited``, ``seconds``
     """
     key = current_key()
-    m = load_measurable(measurable)
+    red_problem = load_reduced(measurable)
+    m = red_problem.matrix
     with Stopwatch() as sw:
-        red = reduce_set_cover(m)
-        bound = lower_bound(m, reduction=red, time_limit_s=float(time_limit_s))
+        skipped = _too_big(m.shape[0], m.shape[1], m.nnz, memory_gb)
+        if skipped is None:
+            red = reduce_set_cover(m)
+            info = compute_lower_bound(
+                m, reduction=red, ipm_iteration_limit=int(exact["ipm_iteration_limit"]),
+                lagrangian_iterations=int(exact["lagrangian_iterations"]), time_limit_s=exact.get("time_limit_s"),
+            )
+            stats = dict(red.stats)
+        else:
+            info, stats = {"lower_bound": -1, "method": "skipped"}, {}
     ref = store.write_artifact(
-        run_dir, "lower_bound", key, {"lower_bound": np.asarray([bound], dtype=np.int64)},
-        params={"time_limit_s": time_limit_s}, inputs={"measurable": measurable["hash"]},
-        attrs={"reduction": dict(red.stats), "candidates": int(m.shape[1]), **sw.attrs()},
+        run_dir, "lower_bound", key, {"lower_bound": np.asarray([info["lower_bound"]], dtype=np.int64)},
+        params={"exact": exact, "memory_gb": memory_gb}, inputs={"measurable": measurable["hash"]},
+        attrs={**{k: v for k, v in info.items() if k != "lower_bound"}, "skipped": skipped, "reduction": stats,
+               "candidates": int(m.shape[1]), **sw.attrs()},
     )
-    ref["meta"] = {"lower_bound": int(bound)}
+    ref["meta"] = {"lower_bound": int(info["lower_bound"]), "skipped": skipped}
     return ref
 
 
 @stage_task("select_exact")
-def select_exact_task(run_dir: str, part: dict, measurable: dict, warm: list[dict], exact: dict) -> dict:
+def select_exact_task(run_dir: str, part: dict, measurable: dict, warm: list[dict], exact: dict,
+                      bound: dict | None, memory_gb: float, seed: int) -> dict:
     """Minimum set cover of the measurable faces, its proven bound and gap.
 
     Parameters
@@ -59,32 +101,52 @@ def select_exact_task(run_dir: str, part: dict, measurable: dict, warm: list[dic
     part, measurable : the ``part`` and ``visibility`` artifacts
     warm : ``select_<method>`` artifacts whose selections warm-start the MIP (each is
         repaired to a full cover first; the smallest is the starting incumbent)
-    exact : `viewplan.config.ExactConfig` as a dict (``time_limit_s``, ``node_limit``,
-        ``mip_rel_gap``; optional ``seed``, default 0)
+    exact : `viewplan.config.ExactConfig` as a dict (``local_search_steps``,
+        ``mip_max_nnz``, ``node_limit``, ``lp_iteration_limit``, ``time_limit_s``
+        (None: no wall-clock limit), ``mip_rel_gap``)
+    bound : the ``lower_bound`` artifact (its bound is used, not recomputed), or None:
+        then the stage does not wait for it (the plan flow computes it beside, and the
+        ``selection`` stage reports the gap against it)
+    memory_gb : `viewplan.config.ExecutionConfig.memory_gb`
+    seed : the plan's seed (HiGHS's ``random_seed``)
 
     Returns
     -------
     dict : reference of ``select_exact``; ``selected_index`` in Method 1's order
         among its members; traces ``area_added``, ``missing_area`` (k,),
-        attributes ``lower_bound``, ``gap``,
-        ``time_limited``, ``info`` (``status``, ``nodes``, ``lp_value``,
-        ``warm_start_count``, ...), ``reduction``
+        attributes ``lower_bound``, ``gap``, ``time_limited``, ``skipped`` (a
+        one-line reason when the model would not fit in memory: then the
+        selection is empty and not valid), ``info`` (``status``, ``limit``,
+        ``nodes``, ``warm_start_count``, ...), ``reduction``
     """
     key = current_key()
-    m = load_measurable(measurable)
-    area = np.asarray(load_mesh(part).area_faces)
+    red_problem = load_reduced(measurable)
+    m, area = red_problem.matrix, red_problem.element_area
     starts = [store.read_artifact(r, ["selected_index"])["selected_index"] for r in warm]
+    lb = read_lower_bound(bound) if bound is not None else {"lower_bound": -1}
     with Stopwatch() as sw:
-        result = select_set_cover(
-            m, area, time_limit_s=float(exact["time_limit_s"]), node_limit=exact.get("node_limit"),
-            mip_rel_gap=float(exact.get("mip_rel_gap", 0.0)), warm_start=starts or None,
-            seed=int(exact.get("seed", 0)),
-        )
-    order, steps = _order_by_area_added(m, area, result.selected_index)
-    result.selected_index = order
-    result.trace.update(steps)
+        skipped = _too_big(m.shape[0], m.shape[1], m.nnz, memory_gb)
+        if skipped is None:
+            result = select_set_cover(
+                m, area, node_limit=exact.get("node_limit"), lp_iteration_limit=exact.get("lp_iteration_limit"),
+                time_limit_s=exact.get("time_limit_s"), mip_rel_gap=float(exact.get("mip_rel_gap", 0.0)),
+                warm_start=starts or None, bound=lb["lower_bound"] if lb["lower_bound"] >= 0 else None,
+                compute_bound=False, local_search_steps=int(exact.get("local_search_steps", 100_000)),
+                mip_max_nnz=exact.get("mip_max_nnz", 200_000), seed=seed,
+            )
+            order, steps = _order_by_area_added(m, area, result.selected_index)
+            result.selected_index = order
+            result.trace.update(steps)
+        else:
+            result = SelectionResult(
+                selected_index=np.zeros(0, dtype=np.int64),
+                trace={"area_added": np.zeros(0), "missing_area": np.zeros(0)},
+                info={"count": 0, "valid": False, "status": "skipped"},
+            )
     return _write_selection(
-        run_dir, "select_exact", key, result, m, area, {"exact": exact},
-        {"part": part["hash"], "measurable": measurable["hash"], "warm": "".join(r["hash"] for r in warm)}, sw,
-        extra={"reduction": dict(result.info.get("reduction", {})), "warm_methods": [r["stage"] for r in warm]},
+        run_dir, "select_exact", key, result, red_problem, {"exact": exact, "memory_gb": memory_gb, "seed": seed},
+        {"part": part["hash"], "measurable": measurable["hash"], "warm": "".join(r["hash"] for r in warm),
+         **({"bound": bound["hash"]} if bound is not None else {})}, sw,
+        extra={"reduction": dict(result.info.get("reduction", {})), "warm_methods": [r["stage"] for r in warm],
+               "skipped": skipped, "limit": result.info.get("limit")},
     )

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from tasks._io import Stopwatch, load_measurable, load_mesh
+from tasks._io import Stopwatch, load_mesh, load_reduced
+from viewplan.reduction import quantize_area
 from tasks._prefect import current_key, stage_task
 from tasks.selection import _write_selection
 from viewplan.selection_weighted import select_pso_weighted
@@ -35,16 +36,17 @@ def select_pso_task(run_dir: str, part: dict, measurable: dict, pso: dict, seed:
         attributes also hold the best ``weights``.
     """
     key = current_key()
-    m = load_measurable(measurable)
+    red = load_reduced(measurable)
     mesh = load_mesh(part)
-    area = np.asarray(mesh.area_faces)
+    area = quantize_area(np.asarray(mesh.area_faces))
     with Stopwatch() as sw:
         result = select_pso_weighted(
-            m, area, triangles=np.asarray(mesh.triangles), evaluations=int(pso["evaluations"]),
+            red.matrix, area, triangles=np.asarray(mesh.triangles), face_row=red.face_element,
+            evaluations=int(pso["evaluations"]),
             workers=int(pso.get("workers", 2)), seed=seed,
         )
     return _write_selection(
-        run_dir, "select_pso", key, result, m, area, {"pso": pso, "seed": seed},
+        run_dir, "select_pso", key, result, red, {"pso": pso, "seed": seed},
         {"part": part["hash"], "measurable": measurable["hash"]}, sw,
         extra={"weights": [float(w) for w in result.info["weights"]]},
     )

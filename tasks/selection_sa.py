@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tasks._io import Stopwatch, load_measurable, load_mesh
+from tasks._io import Stopwatch, load_reduced
 from tasks._prefect import current_key, stage_task
 from tasks.selection import _order_by_area_added, _write_selection, read_greedy_result
 from viewplan.annealing import select_annealing
@@ -41,8 +41,8 @@ def select_sa_task(run_dir: str, part: dict, measurable: dict, greedy: dict, sa:
         ``trial_missing_area``.
     """
     key = current_key()
-    m = load_measurable(measurable)
-    area = np.asarray(load_mesh(part).area_faces)
+    red = load_reduced(measurable)
+    m, area = red.matrix, red.element_area
     first = read_greedy_result(greedy)
     with Stopwatch() as sw:
         result = select_annealing(
@@ -56,6 +56,6 @@ def select_sa_task(run_dir: str, part: dict, measurable: dict, greedy: dict, sa:
     result.selected_index = order
     result.trace.update(steps)
     return _write_selection(
-        run_dir, "select_sa", key, result, m, area, {"sa": sa, "seed": seed},
+        run_dir, "select_sa", key, result, red, {"sa": sa, "seed": seed},
         {"part": part["hash"], "measurable": measurable["hash"], "greedy": greedy["hash"]}, sw,
     )

@@ -20,9 +20,12 @@ import os
 import shutil
 import time
 import uuid
+from contextlib import contextmanager
+from contextvars import ContextVar
+from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Iterator, Mapping
 
 import numpy as np
 import zarr
@@ -31,6 +34,9 @@ import viewplan
 
 __all__ = [
     "ArtifactRef",
+    "StageCall",
+    "stage_call",
+    "current_call",
     "code_version",
     "stage_key",
     "artifact_path",
@@ -65,13 +71,39 @@ def code_version() -> str:
     return f"{viewplan.__version__}+{h.hexdigest()[:12]}"
 
 
-def _current_code() -> str | None:
-    try:
-        from tasks._prefect import current_code
+@dataclass(frozen=True)
+class StageCall:
+    """The stage call being executed: what its artifact's lineage records.
 
-        return current_code()
-    except (ImportError, LookupError):
-        return None
+    Set by `tasks._prefect.stage_task` around a task body (``params`` and
+    ``inputs`` are the ones its cache key hashes: every artifact reference argument
+    is an input), read by `write_artifact`, so a task never lists its inputs by
+    hand and its lineage cannot leave one out.
+    """
+
+    stage: str
+    key: str
+    code: str
+    params: dict = field(default_factory=dict)
+    inputs: dict = field(default_factory=dict)
+
+
+_CALL: ContextVar[StageCall | None] = ContextVar("viewplan_stage_call", default=None)
+
+
+@contextmanager
+def stage_call(call: StageCall) -> Iterator[StageCall]:
+    """Make ``call`` the current stage call for the duration of the block (thread and task local)."""
+    token = _CALL.set(call)
+    try:
+        yield call
+    finally:
+        _CALL.reset(token)
+
+
+def current_call() -> StageCall | None:
+    """The stage call being executed, or None outside a stage task (tests, benchmarks)."""
+    return _CALL.get()
 
 
 def hash_bytes(data: bytes) -> str:
@@ -133,8 +165,8 @@ def write_artifact(
     key: str,
     arrays: Mapping[str, np.ndarray],
     *,
-    params: Mapping[str, Any],
-    inputs: Mapping[str, str],
+    params: Mapping[str, Any] | None = None,
+    inputs: Mapping[str, str] | None = None,
     attrs: Mapping[str, Any] | None = None,
     chunks: Mapping[str, tuple[int, ...]] | None = None,
     code: str | None = None,
@@ -147,18 +179,24 @@ def write_artifact(
     stage : producing stage name
     key : `stage_key` of the stage call
     arrays : name -> array
-    params : the stage's parameters (JSON-able), stored as lineage
-    inputs : input name -> content hash, stored as lineage
+    params : the stage's parameters (JSON-able), stored as lineage; inside a stage task
+        (`current_call`) the call's own parameters are stored, joined by these
+    inputs : input name -> content hash, stored as lineage; inside a stage task every
+        artifact reference the task was called with is an input (derived, never
+        listed by hand), joined by these (e.g. the hash of a source file)
     attrs : further JSON-able attributes (small results, reports)
     chunks : optional name -> chunk shape
-    code : the producing stage's code version (default: the current stage's, else the whole code base's)
+    code : the producing stage's code version (default: the current stage call's, else the whole code base's)
 
     Returns
     -------
     ArtifactRef
     """
-    if code is None:
-        code = _current_code()
+    call = current_call()
+    params = {**(params or {}), **(call.params if call is not None else {})}
+    inputs = {**(inputs or {}), **(call.inputs if call is not None else {})}
+    if code is None and call is not None:
+        code = call.code
     final = artifact_path(run_dir, stage, key)
     digest = content_hash(arrays)
     ref = {"stage": stage, "key": key, "path": str(final), "hash": digest}

@@ -2,30 +2,39 @@
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 
 from tasks import store
 from tasks._io import Stopwatch, load_mesh, load_scene
 from tasks._prefect import current_key, run_logger, stage_task
-from viewplan.visibility import ViewCriteria, assemble_measurable, build_face_blocks, cast_visibility_chunk
+from viewplan import viewpoints as vp
+from viewplan.constants import REASON_NAMES, REASON_VALID
+from viewplan.reduction import reduce_chunks
+from viewplan.sampling import thin_faces
+from viewplan.visibility import ViewCriteria, build_face_blocks, cast_visibility_chunk
 
-__all__ = ["visibility_chunks", "cast_visibility_chunk_task", "assemble_visibility_task"]
+__all__ = ["visibility_chunks", "cast_visibility_chunk_task", "topup_candidates_task", "assemble_visibility_task"]
 
 
-def visibility_chunks(count: int, chunk: int) -> list[list[int]]:
-    """[start, stop) ranges of valid viewpoints, one per mapped task."""
-    return [[s, min(s + chunk, count)] for s in range(0, count, chunk)] or [[0, 0]]
+def visibility_chunks(count: int, chunk: int, start: int = 0) -> list[list[int]]:
+    """[start, stop) ranges of valid viewpoints ``start..count``, one per mapped task."""
+    return [[s, min(s + chunk, count)] for s in range(start, count, chunk)] or ([[start, start]] if start == 0 else [])
 
 
 _BLOCKS: dict[str, object] = {}
+_BLOCKS_LOCK = threading.Lock()
 
 
 def _blocks(part: dict):
-    if part["hash"] not in _BLOCKS:
-        mesh = load_mesh(part)
-        _BLOCKS.clear()
-        _BLOCKS[part["hash"]] = build_face_blocks(mesh.triangles_center, mesh.face_normals)
-    return _BLOCKS[part["hash"]]
+    """The part's face blocks, built once per process; safe under the thread runner."""
+    with _BLOCKS_LOCK:
+        if part["hash"] not in _BLOCKS:
+            mesh = load_mesh(part)
+            _BLOCKS.clear()
+            _BLOCKS[part["hash"]] = build_face_blocks(mesh.triangles_center, mesh.face_normals)
+        return _BLOCKS[part["hash"]]
 
 
 @stage_task("visibility_chunk", retries=2)
@@ -52,21 +61,97 @@ def cast_visibility_chunk_task(
     )
 
 
+def _chunk_stream(chunks: list[dict]):
+    """A function returning a fresh iterator over the chunks' CSR pairs, read one at a time."""
+
+    def reopen():
+        for c in chunks:
+            a = store.read_artifact(c, ["indptr", "indices"])
+            yield a["indptr"], a["indices"]
+
+    return reopen
+
+
+@stage_task("topup")
+def topup_candidates_task(
+    run_dir: str, part: dict, seeds: dict, poses: dict, validity: dict, chunks: list[dict],
+    spacing_mm: float, scan_distance_mm: float, sphere_radius_mm: float, seed: int,
+) -> dict:
+    """Every face no candidate measures gets a candidate of its own; all candidates in one artifact.
+
+    The faces the chunks leave unmeasured are thinned to ``spacing_mm`` apart
+    (`viewplan.sampling.thin_faces`), each gets its study-rule pose (centroid +
+    scanning distance along the normal) and its validity.  The artifact
+    ``candidates`` holds every candidate, first round then top-up, in the layouts
+    of the ``seeds``, ``poses`` and ``validity`` artifacts (``seed_index``,
+    ``seed_point``, ``poses``, ``reason``, ``valid_index``), so it stands for all
+    three downstream; its first ``valid_initial`` valid viewpoints are the
+    columns the first-round chunks already cast.
+    """
+    key = current_key()
+    mesh, scene = load_mesh(part), load_scene(part)
+    s = store.read_artifact(seeds, ["seed_index", "seed_point"])
+    pose = store.read_artifact(poses, ["poses"])["poses"]
+    v = store.read_artifact(validity, ["reason", "valid_index"])
+    with Stopwatch() as sw:
+        count = np.zeros(len(mesh.faces), dtype=np.int64)
+        for _, indices in _chunk_stream(chunks)():
+            count += np.bincount(indices, minlength=count.size)
+        unmeasured = np.flatnonzero(count == 0)
+        extra = thin_faces(mesh, unmeasured, spacing_mm, seed=seed)
+        extra_point = vp.seed_points_of(mesh, extra)
+        extra_pose = vp.compute_poses(mesh, extra, scan_distance_mm=scan_distance_mm)
+        extra_reason = vp.check_pose_validity(scene, mesh, extra_pose, extra, sphere_radius_mm=sphere_radius_mm)
+    first = int(s["seed_index"].size)
+    extra_valid = np.flatnonzero(extra_reason == REASON_VALID).astype(np.int64)
+    arrays = {
+        "seed_index": np.concatenate([s["seed_index"], extra]).astype(np.int64),
+        "seed_point": np.concatenate([s["seed_point"], extra_point]),
+        "poses": np.concatenate([pose, extra_pose]),
+        "reason": np.concatenate([v["reason"], extra_reason]).astype(np.uint8),
+        "valid_index": np.concatenate([v["valid_index"], first + extra_valid]).astype(np.int64),
+    }
+    reason = arrays["reason"]
+    counts = {REASON_NAMES[c]: int((reason == c).sum()) for c in REASON_NAMES}
+    ref = store.write_artifact(
+        run_dir, "candidates", key, arrays,
+        params={"spacing_mm": spacing_mm, "scan_distance_mm": scan_distance_mm, "sphere_radius_mm": sphere_radius_mm,
+                "seed": seed},
+        inputs={"part": part["hash"], "seeds": seeds["hash"], "poses": poses["hash"], "validity": validity["hash"],
+                "chunks": "".join(c["hash"] for c in chunks)},
+        attrs={"count": int(arrays["seed_index"].size), "unmeasured_faces": int(unmeasured.size), "topup_candidates": int(extra.size),
+               "topup_valid": int(extra_valid.size), "first_round_candidates": first,
+               "valid_initial": int(v["valid_index"].size), "counts": counts, **sw.attrs()},
+        chunks={"poses": (4096, 4, 4)},
+    )
+    ref["meta"] = {"valid": int(arrays["valid_index"].size), "valid_initial": int(v["valid_index"].size),
+                   "topup_valid": int(extra_valid.size), "counts": counts}
+    return ref
+
+
 @stage_task("visibility")
 def assemble_visibility_task(run_dir: str, part: dict, validity: dict, chunks: list[dict]) -> dict:
-    """The (f, p) measurability matrix as CSC arrays ``indptr`` (p+1,), ``indices`` (nnz,).
+    """The measurability matrix, reduced: faces with the same measuring viewpoints merged into elements.
 
-    Column j is valid viewpoint j, i.e. candidate ``viewpoint_candidate[j]``.
+    Streams over the chunks (never holding the faces x viewpoints matrix) with
+    `viewplan.reduction.reduce_chunks`.  Arrays: ``element_indptr`` (p+1,),
+    ``element_indices`` (nnz_e,) int32 (the (e, p) element matrix, CSC; column j is
+    valid viewpoint j, i.e. candidate ``viewpoint_candidate[j]``),
+    ``face_element`` (f,) int32 (-1: no viewpoint measures the face),
+    ``element_area`` (e,) mm^2 (exact sums of quantized face areas),
+    ``element_face`` (e,) (lowest face of each element), ``viewpoint_candidate``
+    (p,), ``measurable_face`` (f,) bool.  The unreduced matrix is
+    ``M[f, j] = E[face_element[f], j]`` (`tasks._io.load_measurable`).
     """
     key = current_key()
     mesh = load_mesh(part)
     with Stopwatch() as sw:
-        parts = [store.read_artifact(c, ["indptr", "indices"]) for c in chunks]
-        m = assemble_measurable([(p["indptr"], p["indices"]) for p in parts], len(mesh.faces))
+        area = np.asarray(mesh.area_faces, dtype=np.float64)
+        red = reduce_chunks(_chunk_stream(chunks), faces=len(mesh.faces), face_area=area)
         valid_index = store.read_artifact(validity, ["valid_index"])["valid_index"]
-        area = np.asarray(mesh.area_faces)
-        seen = np.zeros(m.shape[0], dtype=bool)
-        seen[m.indices] = True
+        if valid_index.size != red.matrix.shape[1]:
+            raise RuntimeError(f"chunks hold {red.matrix.shape[1]} viewpoints, validity {valid_index.size}")
+        seen = red.face_element >= 0
     chunk_attrs = [store.read_attrs(c)["attrs"] for c in chunks]
     stats = {
         "rays_cast": int(sum(a["candidates"] for a in chunk_attrs)),
@@ -75,14 +160,18 @@ def assemble_visibility_task(run_dir: str, part: dict, validity: dict, chunks: l
         "chunk_seconds": float(sum(a["seconds"] for a in chunk_attrs)),
         "span_seconds": float(max(a["finished"] for a in chunk_attrs) - min(a["started"] for a in chunk_attrs)),
     }
+    m = red.matrix
     ref = store.write_artifact(
         run_dir, "visibility", key,
-        {"indptr": m.indptr.astype(np.int64), "indices": m.indices.astype(np.int32), "viewpoint_candidate": valid_index,
-         "measurable_face": seen},
+        {"element_indptr": m.indptr.astype(np.int64), "element_indices": m.indices.astype(np.int32),
+         "face_element": red.face_element, "element_area": red.element_area, "element_face": red.representative,
+         "viewpoint_candidate": valid_index, "measurable_face": seen},
         params={}, inputs={"part": part["hash"], "validity": validity["hash"], "chunks": "".join(c["hash"] for c in chunks)},
-        attrs={"faces": int(m.shape[0]), "viewpoints": int(m.shape[1]), "nnz": int(m.nnz),
+        attrs={"faces": int(len(mesh.faces)), "viewpoints": int(m.shape[1]), "nnz": int(sum(a["measurable"] for a in chunk_attrs)),
+               "elements": int(m.shape[0]), "element_nnz": int(m.nnz),
                "measurable_area_mm2": float(area[seen].sum()), "area_mm2": float(area.sum()), **stats, **sw.attrs()},
-        chunks={"indices": (1 << 20,)},
+        chunks={"element_indices": (1 << 20,)},
     )
-    ref["meta"] = {"viewpoints": int(m.shape[1]), "measurable_area_fraction": float(area[seen].sum() / area.sum())}
+    ref["meta"] = {"viewpoints": int(m.shape[1]), "elements": int(m.shape[0]),
+                   "measurable_area_fraction": float(area[seen].sum() / area.sum())}
     return ref

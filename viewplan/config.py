@@ -13,7 +13,10 @@ import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from viewplan.errors import InputError
+from viewplan.robot.config import RobotConfig
 
 __all__ = [
     "CameraConfig",
@@ -38,30 +41,46 @@ __all__ = [
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+    # allow_inf_nan=False: TOML can spell inf and nan, no length, angle or count here may be either
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False)
 
 
 class CameraConfig(_Strict):
     """Camera and scanning parameters (study 3.2.1, 4.1)."""
 
-    scan_distance_mm: float = Field(20.0, gt=0, description="offset of the camera from its seed face along the normal")
-    fov_h_deg: float = Field(120.0, gt=0, lt=180, description="horizontal angular field of view")
-    fov_v_deg: float = Field(120.0, gt=0, lt=180, description="vertical angular field of view")
-    dov_min_mm: float = Field(18.0, ge=0, description="near end of the depth of view")
-    dov_max_mm: float = Field(22.0, gt=0, description="far end of the depth of view")
+    scan_distance_mm: float = Field(
+        20.0,
+        gt=0,
+        description="offset of the camera from its seed face along the normal (mm), inside the depth of view",
+    )
+    fov_h_deg: float = Field(120.0, gt=0, lt=180, description="horizontal angular field of view (deg, 0-180)")
+    fov_v_deg: float = Field(120.0, gt=0, lt=180, description="vertical angular field of view (deg, 0-180)")
+    dov_min_mm: float = Field(18.0, ge=0, description="near end of the depth of view (mm)")
+    dov_max_mm: float = Field(22.0, gt=0, description="far end of the depth of view (mm), beyond dov_min_mm")
     dov_mode: Literal["axial", "radial"] = Field(
         "axial",
         description="'axial': depth measured along the optical axis (the study's text); "
-        "'radial': Euclidean distance from the camera origin",
+        "'radial': Euclidean distance from the camera origin (no unit: a choice)",
     )
-    glance_max_deg: float = Field(60.0, gt=0, le=90, description="largest angle between face normal and the ray to the camera")
-    sphere_radius_mm: float = Field(4.0, ge=0, description="radius of the camera's collision sphere")
+    glance_max_deg: float = Field(
+        60.0, gt=0, le=90, description="largest angle between face normal and the ray to the camera (deg, 0-90)"
+    )
+    sphere_radius_mm: float = Field(
+        4.0, ge=0, description="radius of the camera's collision sphere (mm), below scan_distance_mm"
+    )
 
     @model_validator(mode="after")
     def _consistent(self) -> "CameraConfig":
-        if self.dov_min_mm > self.dov_max_mm:
+        if self.dov_min_mm >= self.dov_max_mm:
             raise ValueError(
-                f"camera.dov_min_mm ({self.dov_min_mm}) must not exceed camera.dov_max_mm ({self.dov_max_mm})"
+                f"camera.dov_min_mm ({self.dov_min_mm}) must be below camera.dov_max_mm ({self.dov_max_mm}): "
+                "a depth of view of zero or negative width measures nothing"
+            )
+        if not self.dov_min_mm <= self.scan_distance_mm <= self.dov_max_mm:
+            raise ValueError(
+                f"camera.scan_distance_mm ({self.scan_distance_mm}) lies outside the depth of view "
+                f"[camera.dov_min_mm, camera.dov_max_mm] = [{self.dov_min_mm}, {self.dov_max_mm}] mm: "
+                "every seed face would be out of focus; move it inside"
             )
         if self.sphere_radius_mm >= self.scan_distance_mm:
             raise ValueError(
@@ -80,26 +99,78 @@ class MeshConfig(_Strict):
             raise ValueError(f"mesh.max_edge_mm must be positive, 'auto' or 'off', got {self.max_edge_mm}")
         return self
 
-    units: Literal["mm", "m", "cm", "in"] = Field("mm", description="units of the file's coordinates")
-    repair: bool = Field(False, description="fill holes of an open mesh instead of refusing it")
+    units: Literal["mm", "m", "cm", "in"] = Field(
+        "mm", description="length unit of the file's coordinates (mm, m, cm or in)"
+    )
+    repair: bool = Field(False, description="fill holes of an open mesh instead of refusing it (true/false)")
     max_edge_mm: float | Literal["auto", "off"] = Field(
         "auto",
         description="refine faces until no edge is longer than this (mm); 'auto' derives it from the camera, 'off' keeps the mesh",
     )
-    step_linear_tol_mm: float = Field(0.05, gt=0, description="STEP tessellation: chordal deviation")
-    step_angular_tol_deg: float = Field(5.0, gt=0, lt=90, description="STEP tessellation: angular deviation")
+    step_linear_tol_mm: float = Field(0.05, gt=0, description="STEP tessellation: largest chordal deviation (mm)")
+    step_angular_tol_deg: float = Field(
+        5.0, gt=0, lt=90, description="STEP tessellation: largest angular deviation (deg, 0-90)"
+    )
+    implausible_size: Literal["refuse", "warn"] = Field(
+        "refuse",
+        description="a part less than 0.1 or more than 1000 scan distances across (most likely a file in other "
+        "units): 'refuse' names the likely --units, 'warn' plans it anyway (no unit: a choice)",
+    )
 
 
 class SamplingConfig(_Strict):
-    """Surface sampling and seed faces (study 3.2.1 steps 1-2)."""
+    """Candidate positions on the surface (study 3.2.1 steps 1-2).
 
-    seed_fraction: float = Field(0.10, gt=0, le=1.0, description="sampled points as a fraction of the face count")
+    ``rule = "surface"`` (default) sets the candidates per unit area from the camera's
+    footprint and the surface's curvature (`viewplan.sampling`), so their number follows
+    the area to cover, not the face count; ``rule = "faces"`` is the study's rule (samples
+    as a fraction of the face count, one candidate per sampled face).
+    """
+
+    rule: Literal["surface", "faces"] = Field(
+        "surface",
+        description="'surface': spacing from the camera footprint and curvature; 'faces': the study's rule "
+        "(seed_fraction of the face count)",
+    )
+    seed_fraction: float = Field(
+        0.10, gt=0, le=1.0, description="rule 'faces': sampled points as a fraction of the face count (dimensionless)"
+    )
+    flat_spacing_fraction: float = Field(
+        0.25, gt=0, le=2.0,
+        description="rule 'surface': candidate spacing on flat surface as a fraction of the camera footprint side "
+        "(dimensionless; the footprint is 69.3 mm for the study's camera)",
+    )
+    curved_spacing_fraction: float = Field(
+        0.03, gt=0, le=2.0,
+        description="rule 'surface': spacing where the normal turns fast, as a fraction of the footprint side "
+        "(dimensionless)",
+    )
+    turn_full_deg: float = Field(
+        60.0, gt=0, le=180,
+        description="rule 'surface': normal turn (deg) within half the flat spacing at which the curved spacing applies",
+    )
+    topup: bool = Field(
+        True,
+        description="after visibility, give every face no candidate measures a candidate of its own (its study-rule "
+        "pose, thinned to the curved spacing) and cast those too",
+    )
+
+    @model_validator(mode="after")
+    def _ordered(self) -> "SamplingConfig":
+        if self.curved_spacing_fraction > self.flat_spacing_fraction:
+            raise ValueError(
+                f"sampling.curved_spacing_fraction ({self.curved_spacing_fraction}) must not exceed "
+                f"sampling.flat_spacing_fraction ({self.flat_spacing_fraction})"
+            )
+        return self
 
 
 class VisibilityConfig(_Strict):
     """Chunking of the visibility stage."""
 
-    chunk_viewpoints: int = Field(1024, ge=1, le=100_000, description="viewpoints per visibility chunk (one mapped task each)")
+    chunk_viewpoints: int = Field(
+        1024, ge=1, le=100_000, description="viewpoints per visibility chunk, one mapped task each (count)"
+    )
 
 
 class GreedyConfig(_Strict):
@@ -109,38 +180,97 @@ class GreedyConfig(_Strict):
 class PsoConfig(_Strict):
     """Method 2: PSO over the six feature weights (study 3.2.2.2)."""
 
-    evaluations: int = Field(500, ge=1, le=100_000)
-    workers: int = Field(2, ge=1, le=64)
+    evaluations: int = Field(500, ge=1, le=100_000, description="cost evaluations of the PSO budget (count)")
+    workers: int = Field(
+        2, ge=1, le=64,
+        description="candidates asked and evaluated at once, in threads "
+        "(count; part of the search: the result depends on it)",
+    )
 
 
 class AnnealingConfig(_Strict):
     """Method 3: simulated annealing (study 3.2.2.3)."""
 
-    temperature0: float = Field(10.0, gt=0)
-    swaps0: float = Field(4.0, ge=1)
-    decay: float = Field(5e-5, ge=0)
-    iterations: int = Field(1_000_000, ge=1)
-    n0_step: int = Field(0, ge=0, description="decrement of n0 between trials; 0 picks one automatically")
-    max_trials: int = Field(12, ge=1)
+    temperature0: float = Field(
+        10.0, gt=0,
+        description="initial temperature of the schedule "
+        "(in cost units: missing area as a fraction of the measurable area)",
+    )
+    swaps0: float = Field(4.0, ge=1, description="initial number of viewpoints swapped per move (count)")
+    decay: float = Field(
+        5e-5, ge=0, description="exponential decay of temperature and swaps per iteration (1/iteration)"
+    )
+    iterations: int = Field(1_000_000, ge=1, description="iterations of each trial (count)")
+    n0: int | None = Field(
+        None, ge=1, description="size of the first trial (viewpoints; unset: Method 1's count minus the step)"
+    )
+    n0_step: int = Field(0, ge=0, description="decrement of n0 between trials (viewpoints); 0 picks one automatically")
+    max_trials: int = Field(12, ge=1, description="trials of different sizes at most (count)")
+    workers: int = Field(
+        2, ge=1, le=64, description="trials run at once in threads (count; the result does not depend on it)"
+    )
+    trace_points: int = Field(1000, ge=2, le=1_000_000, description="trace samples kept per trial (count)")
 
 
 class ExactConfig(_Strict):
-    """Exact set cover by integer programming."""
+    """Exact set cover by integer programming, and the lower bound.
 
-    time_limit_s: float = Field(120.0, gt=0, description="wall-clock limit of the MIP solve (result may depend on time)")
-    node_limit: int | None = Field(None, ge=1, description="deterministic branch-and-bound node limit")
-    mip_rel_gap: float = Field(0.0, ge=0, le=1)
+    Every default limit is deterministic (iterations, nodes): the same instance gives
+    the same cover and bound on any machine and under any load.  ``time_limit_s`` adds
+    a wall-clock limit (off by default); a result it stops is recorded as time-limited.
+    """
+
+    node_limit: int | None = Field(
+        500, ge=1, description="branch-and-bound nodes of the MIP solve (count; None: no limit)"
+    )
+    lp_iteration_limit: int | None = Field(
+        20_000, ge=1,
+        description="simplex iterations the MIP solve may spend, root LP included (count; None: no limit)",
+    )
+    local_search_steps: int = Field(
+        100_000, ge=0,
+        description="steps of row-weighting local search from the best heuristic cover (count; deterministic)",
+    )
+    mip_max_nnz: int | None = Field(
+        200_000, ge=0,
+        description="run the MIP only on reduced instances with at most this many nonzeros (count; None: always)",
+    )
+    ipm_iteration_limit: int = Field(
+        400, ge=1, description="interior-point iterations of the lower bound's LP (count)"
+    )
+    lagrangian_iterations: int = Field(
+        1000, ge=1, description="subgradient iterations of the Lagrangian bound, used where the LP stops unsolved (count)"
+    )
+    time_limit_s: float | None = Field(
+        None, gt=0, description="optional wall-clock limit of each solve (s); the result may then depend on machine speed"
+    )
+    mip_rel_gap: float = Field(
+        0.0, ge=0, le=1, description="relative optimality gap at which the MIP solve stops (fraction, 0-1)"
+    )
 
 
 class SelectionConfig(_Strict):
     """Viewpoint selection (study 3.2.2)."""
 
     method: Literal["best", "greedy", "pso", "sa", "exact"] = Field(
-        "best", description="which selection feeds the tour; 'best' = smallest valid one among best_of"
+        "best",
+        description="which selection feeds the tour; 'best' = the smallest full cover among best_of (no unit: a choice)",
     )
     best_of: tuple[Literal["greedy", "pso", "sa", "exact"], ...] = Field(
-        ("greedy", "sa", "exact"), min_length=1, description="methods computed when method = 'best'"
+        ("greedy", "exact"),
+        min_length=1,
+        description="methods computed when method = 'best', each once (list of names); Method 3 ('sa') and "
+        "Method 2 ('pso') are left out by default: the exact stage's local search beats both on every "
+        "reference part, in less time",
     )
+
+    @field_validator("best_of")
+    @classmethod
+    def _distinct_methods(cls, value: tuple[str, ...]) -> tuple[str, ...]:
+        repeated = sorted({m for m in value if value.count(m) > 1})
+        if repeated:
+            raise ValueError(f"names {', '.join(repeated)} more than once; list each method once")
+        return value
     greedy: GreedyConfig = GreedyConfig()
     pso: PsoConfig = PsoConfig()
     sa: AnnealingConfig = AnnealingConfig()
@@ -150,54 +280,72 @@ class SelectionConfig(_Strict):
 class GridConfig(_Strict):
     """Occupancy grid (study 3.2.3.1)."""
 
-    points_per_axis: int = Field(200, ge=8, le=1000)
+    points_per_axis: int = Field(
+        200, ge=8, le=1000, description="grid points along each axis of the part's box (count)"
+    )
     clearance_mm: float | None = Field(
-        None, ge=0, description="free points closer than this to the surface count as occupied (None: camera sphere radius)"
+        None,
+        ge=0,
+        description="free points closer than this to the surface count as occupied (mm, below camera.scan_distance_mm; "
+        "unset: the camera sphere radius)",
     )
 
 
 class DistanceConfig(_Strict):
     """Collision-free distance matrix."""
 
-    chunk_sources: int = Field(32, ge=1, le=10_000, description="source viewpoints per distance-matrix chunk")
+    chunk_sources: int = Field(32, ge=1, le=10_000, description="source viewpoints per distance-matrix chunk (count)")
 
 
 class TourConfig(_Strict):
     """Ant colony optimisation and local-search polish (study 3.2.3.2)."""
 
-    ants: int = Field(40, ge=1)
-    iterations: int = Field(200, ge=1)
-    alpha: float = Field(1.0, ge=0)
-    beta: float = Field(10.0, ge=0)
-    rho: float = Field(0.5, gt=0, le=1)
-    q: float = Field(10.0, gt=0)
-    polish: bool = True
-    closed: bool = Field(True, description="closed tour (back to the start) or open path")
-    home_mm: tuple[float, float, float] | None = Field(None, description="fixed start position (robot home), part frame")
+    ants: int = Field(40, ge=1, description="ants per iteration (count)")
+    iterations: int = Field(200, ge=1, description="colony iterations (count)")
+    alpha: float = Field(1.0, ge=0, description="weight of the pheromone in the choice (exponent, dimensionless)")
+    beta: float = Field(
+        10.0, ge=0, description="weight of the inverse distance in the choice (exponent, dimensionless)"
+    )
+    rho: float = Field(0.5, gt=0, le=1, description="pheromone evaporation per iteration (fraction, 0-1)")
+    q: float = Field(10.0, gt=0, description="pheromone deposited per tour, divided by its length (mm)")
+    polish: bool = Field(True, description="improve the best tour by local search (true/false)")
+    closed: bool = Field(True, description="closed tour back to the start, or an open path (true/false)")
+    home_mm: tuple[float, float, float] | None = Field(
+        None, description="fixed start position (robot home) in the part frame (mm, [x, y, z]; unset: none)"
+    )
 
 
 class MaskConfig(_Strict):
     """Per-viewpoint binary masks (study 3.2.4)."""
 
-    width_px: int = Field(512, ge=8, le=8192)
-    height_px: int = Field(512, ge=8, le=8192)
-    sigma_px: float = Field(1.0, ge=0, description="Gaussian smoothing before the Otsu threshold")
-    chunk_stops: int = Field(64, ge=1, le=10_000, description="masks per mapped task")
+    width_px: int = Field(512, ge=8, le=8192, description="mask width (pixels)")
+    height_px: int = Field(512, ge=8, le=8192, description="mask height (pixels)")
+    sigma_px: float = Field(1.0, ge=0, description="Gaussian smoothing before the Otsu threshold (pixels)")
+    chunk_stops: int = Field(64, ge=1, le=10_000, description="masks per mapped task (count)")
 
 
 class ExecutionConfig(_Strict):
-    """Where mapped chunk tasks run; does not change any result (not part of any cache key)."""
+    """Where mapped chunk tasks run, and the memory a stage may use.
+
+    ``dask_address`` and ``local_workers`` change no result (they are in no cache key);
+    ``memory_gb`` can make a stage step aside, so the stages it guards key on it.
+    """
 
     dask_address: str | None = Field(
         None, pattern=r"^(tcp|tls|inproc|ucx)://.+", description="existing Dask scheduler, e.g. tcp://127.0.0.1:8786"
     )
     local_workers: int = Field(2, ge=1, le=256, description="threads of the local task runner")
+    memory_gb: float = Field(
+        6.0, gt=0, le=4096,
+        description="memory a stage may use (GiB; default suits an 8 GB machine): a stage whose estimate exceeds "
+        "it steps aside with a reason instead of running out of memory",
+    )
 
 
 class PlanConfig(_Strict):
     """Everything a plan depends on besides the part itself."""
 
-    seed: int = Field(0, ge=0, le=2**32 - 1, description="random seed of every stochastic stage")
+    seed: int = Field(0, ge=0, le=2**32 - 1, description="random seed of every stochastic stage (integer, 0 to 2^32-1)")
     camera: CameraConfig = CameraConfig()
     mesh: MeshConfig = MeshConfig()
     sampling: SamplingConfig = SamplingConfig()
@@ -208,12 +356,46 @@ class PlanConfig(_Strict):
     tour: TourConfig = TourConfig()
     masks: MaskConfig = MaskConfig()
     execution: ExecutionConfig = ExecutionConfig()
+    robot: RobotConfig = RobotConfig()
+
+    @model_validator(mode="after")
+    def _clearance_below_scan_distance(self) -> "PlanConfig":
+        c = self.grid.clearance_mm
+        if c is not None and c >= self.camera.scan_distance_mm:
+            raise ValueError(
+                f"grid.clearance_mm ({c}) must be below camera.scan_distance_mm ({self.camera.scan_distance_mm}): "
+                "every viewpoint would lie inside the clearance and no leg could reach it"
+            )
+        return self
 
     @property
     def clearance_mm(self) -> float:
         """Grid clearance in mm, resolved against the camera sphere radius."""
         c = self.grid.clearance_mm
         return self.camera.sphere_radius_mm if c is None else c
+
+    def footprint_mm(self) -> float:
+        """Side of the square the camera measures on a plane facing it at the scanning distance, mm."""
+        from viewplan.sampling import footprint_side_mm
+
+        c = self.camera
+        return footprint_side_mm(c.scan_distance_mm, c.fov_h_deg, c.fov_v_deg, c.glance_max_deg)
+
+    def candidate_spacing(self) -> dict | None:
+        """Rule 'surface': ``flat_mm``, ``curved_mm``, ``turn_full_deg`` from the footprint; rule 'faces': None."""
+        s = self.sampling
+        if s.rule == "faces":
+            return None
+        fp = self.footprint_mm()
+        return {
+            "flat_mm": s.flat_spacing_fraction * fp,
+            "curved_mm": s.curved_spacing_fraction * fp,
+            "turn_full_deg": s.turn_full_deg,
+        }
+
+    def topup_spacing_mm(self) -> float:
+        """Spacing of the top-up candidates (half the curved spacing), mm."""
+        return 0.5 * self.sampling.curved_spacing_fraction * self.footprint_mm()
 
     def resolved_max_edge_mm(self) -> float | None:
         """The refinement edge length in mm (None: no refinement)."""
@@ -237,17 +419,35 @@ class PlanConfig(_Strict):
         return PlanConfig.model_validate(data)
 
 
-class ConfigError(ValueError):
+class ConfigError(InputError):
     """A configuration file or value that cannot be used; the message names the field."""
 
 
+#: the remedy every configuration error ends with
+_CONFIG_REMEDY = "every field, its unit and default: viewplan config --defaults"
+
+
+def _field_path(loc: tuple) -> str:
+    """A pydantic error location as the dotted TOML field (union-member tags such as ``float`` dropped)."""
+    parts = []
+    for p in loc:
+        text = str(p)
+        if isinstance(p, str) and ("[" in text or text in ("float", "int", "str", "bool", "none", "tuple", "list")):
+            continue
+        parts.append(text)
+    return ".".join(parts) or "(root)"
+
+
 def _format_validation(err: ValidationError) -> str:
-    lines = []
+    """One line naming every wrong field and what it must be, then the remedy."""
+    by_field: dict[str, list[str]] = {}
     for e in err.errors():
-        loc = ".".join(str(p) for p in e["loc"]) or "(root)"
-        msg = e["msg"].removeprefix("Value error, ")
-        lines.append(f"{loc}: {msg}")
-    return "invalid configuration: " + "; ".join(lines)
+        msg = " ".join(e["msg"].removeprefix("Value error, ").split())
+        msgs = by_field.setdefault(_field_path(e["loc"]), [])
+        if msg not in msgs:
+            msgs.append(msg)
+    lines = [f"{loc}: {' or '.join(msgs)}" for loc, msgs in by_field.items()]
+    return "invalid configuration: " + "; ".join(lines) + f" ({_CONFIG_REMEDY})"
 
 
 def load_config(path: str | Path | None = None, **overrides: Any) -> PlanConfig:
@@ -271,9 +471,12 @@ def load_config(path: str | Path | None = None, **overrides: Any) -> PlanConfig:
         try:
             data = tomllib.loads(p.read_text(encoding="utf-8"))
         except FileNotFoundError:
-            raise ConfigError(f"configuration file not found: {p}") from None
+            raise ConfigError(f"configuration file not found: {p} (check the path)") from None
+        except OSError as exc:
+            raise ConfigError(f"configuration file cannot be read: {p}: {exc.strerror or type(exc).__name__}") from None
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            raise ConfigError(f"configuration file {p} is not valid TOML: {exc}") from None
+            msg = " ".join(str(exc).split())
+            raise ConfigError(f"configuration file {p} is not valid TOML: {msg} ({_CONFIG_REMEDY})") from None
     for key, value in overrides.items():
         if isinstance(value, dict):
             data[key] = {**data.get(key, {}), **value}
@@ -298,6 +501,9 @@ def _toml_value(v: Any) -> str:
         return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, BaseModel):  # inline table, e.g. one robot.keep_out box
+        items = [f"{k} = {_toml_value(x)}" for k, x in v.model_dump().items() if x is not None]
+        return "{" + ", ".join(items) + "}"
     raise TypeError(f"cannot write {type(v).__name__} to TOML")
 
 

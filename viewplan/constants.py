@@ -32,6 +32,25 @@ REASON_NAMES = {
     REASON_INSIDE: "origin inside the part",
     REASON_OCCLUDED: "seed face occluded",
 }
+#: why the robot cannot take a candidate (reach stage, issue 11; `viewplan.robot.reach`):
+#: codes continue the ones above, in the order the reach stage checks them last to first
+REASON_UNREACHABLE = 4
+REASON_JOINT_LIMITS = 5
+REASON_SINGULAR = 6
+REASON_ARM_COLLIDES = 7
+REASON_TOOL_COLLIDES = 8
+#: code -> slug of the reach stage's reasons (0 = at least one configuration survives).
+#: Kept apart from REASON_NAMES so that a plan without a robot reports the same counts as before.
+ROBOT_REASON_NAMES = {
+    REASON_VALID: "valid",
+    REASON_UNREACHABLE: "unreachable",
+    REASON_JOINT_LIMITS: "joint_limits",
+    REASON_SINGULAR: "singular",
+    REASON_ARM_COLLIDES: "arm_collides",
+    REASON_TOOL_COLLIDES: "tool_collides",
+}
+#: every candidate reason code -> words (candidate stage and reach stage)
+ALL_REASON_NAMES = {**REASON_NAMES, **{k: v for k, v in ROBOT_REASON_NAMES.items() if k != REASON_VALID}}
 
 
 # --- mesh input (viewplan/mesh.py, viewplan/step.py, viewplan/refine.py) ---

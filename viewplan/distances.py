@@ -24,7 +24,13 @@ Unreachable targets (an enclosed cavity) give ``inf``.
 
 Clearance is the grid's: a point of an accepted segment is at least
 ``clearance - |spacing| / 2`` from the surface (half a cell diagonal), and no segment
-crosses the mesh.  dijkstra3d holds the GIL: run chunks in processes for parallelism.
+crosses the mesh.  The promise made to the robot cell is tighter, ``clearance - max
+spacing / 2`` (half a grid cell), and is kept against the mesh, not the grid:
+``enforce_leg_clearance`` samples every leg densely, bounds its distance to the surface
+between samples (the distance is 1-Lipschitz), and re-routes a leg that comes closer by
+pushing the offending points out along the surface normal (splitting its segments)
+until it keeps the clearance; a leg that cannot be re-routed is reported, never passed.
+dijkstra3d holds the GIL: run chunks in processes for parallelism.
 
 Glossary: n viewpoints (tour stops), c sources of one chunk, w waypoints of one leg.
 """
@@ -33,6 +39,7 @@ from __future__ import annotations
 
 import math
 import weakref
+from dataclasses import dataclass
 from typing import Sequence
 
 import numba as nb
@@ -54,6 +61,10 @@ __all__ = [
     "polyline_length",
     "segments_clear",
     "field_stride_for",
+    "LegClearance",
+    "clearance_tolerance_mm",
+    "leg_clearance_bounds",
+    "enforce_leg_clearance",
 ]
 
 #: floor of an off-diagonal distance (two viewpoints at one position), mm
@@ -68,6 +79,12 @@ PULL_BISECTIONS = 5
 #: rounds of splitting the segments at corners sharper than SPLIT_TURN_DEG, then pulling again
 REFINE_ROUNDS = 2
 SPLIT_TURN_DEG = 10.0
+#: clearance check of exported legs: sample step as a fraction of the smallest grid spacing
+CLEARANCE_STEP_FRACTION = 0.1
+#: re-routing: rounds of pushing points out, and how far past the clearance they go
+#: (a fraction of the smallest grid spacing, so the chords between them keep it too)
+REROUTE_ROUNDS = 16
+REROUTE_MARGIN_FRACTION = 0.1
 
 
 # ----------------------------------------------------------------------------- numba kernels
@@ -795,3 +812,212 @@ def _worker_rows(source_index: np.ndarray) -> np.ndarray:
         w["grid"], w["positions"], source_index, mesh_scene_or_mesh=w["scene"],
         clearance_mm=w["clearance_mm"], field_stride=w["field_stride"],
     )
+
+
+# ----------------------------------------------------------------------------- clearance of exported legs
+
+
+def clearance_tolerance_mm(grid: OccupancyGrid) -> float:
+    """How far a leg may come inside ``grid.clearance_mm``: half a grid cell (max spacing / 2), mm."""
+    return 0.5 * float(np.max(grid.spacing_mm))
+
+
+@dataclass(frozen=True)
+class LegClearance:
+    """How close each exported leg comes to the part (checked against the mesh).
+
+    Attributes
+    ----------
+    min_distance_mm : (legs,) float
+        A lower bound of the leg's distance to the surface over every point of it
+        (0 for an empty leg, i.e. an unreachable stop), mm.
+    ok : (legs,) bool
+        ``min_distance_mm >= required_mm``.
+    rerouted : (legs,) bool
+        The leg was moved off the part after the path search.
+    clearance_mm, tolerance_mm : float
+        The grid's clearance and the half grid cell the promise allows, mm.
+    """
+
+    min_distance_mm: np.ndarray
+    ok: np.ndarray
+    rerouted: np.ndarray
+    clearance_mm: float
+    tolerance_mm: float
+
+    @property
+    def required_mm(self) -> float:
+        """The distance every point of a leg keeps: ``clearance_mm - tolerance_mm``, mm."""
+        return max(0.0, self.clearance_mm - self.tolerance_mm)
+
+
+def _segment_samples(a: np.ndarray, b: np.ndarray, step: float) -> np.ndarray:
+    n = max(1, int(math.ceil(float(np.linalg.norm(b - a)) / step)))
+    t = np.linspace(0.0, 1.0, n + 1)[:, None]
+    return a + t * (b - a)
+
+
+def _polyline_bounds(scene, points: np.ndarray, step: float):
+    """Per segment of a polyline: samples (list of (m_i, 3)), their distances, and the
+    lower bound of the distance over each gap between samples (list of (m_i - 1,))."""
+    segs = [_segment_samples(points[i], points[i + 1], step) for i in range(len(points) - 1)]
+    if not segs:
+        return [], [], []
+    flat = np.concatenate(segs).astype(np.float32)
+    dist = scene.compute_distance(o3d.core.Tensor(np.ascontiguousarray(flat))).numpy().astype(np.float64)
+    out_d, out_lb = [], []
+    start = 0
+    for seg in segs:
+        d = dist[start : start + len(seg)]
+        start += len(seg)
+        gap = float(np.linalg.norm(seg[1] - seg[0])) if len(seg) > 1 else 0.0
+        # between samples i and i+1 (gap h apart) the distance is >= (d_i + d_(i+1) - h) / 2
+        out_d.append(d)
+        out_lb.append(0.5 * (d[:-1] + d[1:] - gap) if len(d) > 1 else d.copy())
+    return segs, out_d, out_lb
+
+
+def leg_clearance_bounds(scene_or_mesh, legs: Sequence[np.ndarray], *, step_mm: float) -> np.ndarray:
+    """A lower bound of each leg's distance to the part's surface, over every point of it.
+
+    Parameters
+    ----------
+    scene_or_mesh : trimesh.Trimesh or RaycastingScene
+    legs : sequence of (w_i, 3) float, mm
+    step_mm : float
+        Sample spacing along the legs; the bound is within ``step_mm / 2`` of the true minimum.
+
+    Returns
+    -------
+    (legs,) float, mm
+        0 for an empty leg; a single point's own distance for a one-point leg.  A
+        positive bound also proves the leg does not cross the surface.
+    """
+    if not step_mm > 0:
+        raise ValueError(f"step_mm must be > 0, got {step_mm}")
+    scene = _as_scene(scene_or_mesh)
+    out = np.zeros(len(legs))
+    for i, leg in enumerate(legs):
+        leg = np.asarray(leg, dtype=np.float64).reshape(-1, 3)
+        if len(leg) == 0:
+            continue
+        if len(leg) == 1:
+            out[i] = float(scene.compute_distance(o3d.core.Tensor(leg.astype(np.float32))).numpy()[0])
+            continue
+        _, _, lb = _polyline_bounds(scene, leg, step_mm)
+        out[i] = float(min(x.min() for x in lb))
+    return out
+
+
+def _push_out(scene, points: np.ndarray, target: float) -> np.ndarray | None:
+    """Move points along the surface normal (away from their closest surface point) to ``target`` mm."""
+    ans = scene.compute_closest_points(o3d.core.Tensor(np.ascontiguousarray(points, dtype=np.float32)))
+    closest = ans["points"].numpy().astype(np.float64)
+    away = points - closest
+    norm = np.linalg.norm(away, axis=1, keepdims=True)
+    if np.any(norm[:, 0] < 1e-9):
+        return None  # on the surface: no direction to push in
+    return closest + away / norm * target
+
+
+def _reroute(scene, leg: np.ndarray, required: float, target: float, step: float, rounds: int) -> tuple[np.ndarray, float]:
+    """Push the points of a leg that come closer than ``required`` out to ``target``; endpoints stay.
+
+    Each round, every segment with a gap below ``required`` is split at its worst
+    interior sample, which moves out to ``target``; an interior vertex below it moves
+    out too.  Returns the new polyline and its lower bound.
+    """
+    v = leg.copy()
+    bound = 0.0
+    for _ in range(rounds + 1):
+        segs, dists, lbs = _polyline_bounds(scene, v, step)
+        bound = float(min(x.min() for x in lbs))
+        if bound >= required:
+            return v, bound
+        if _ == rounds:
+            break
+        new = [v[0]]
+        for i, (seg, d, lb) in enumerate(zip(segs, dists, lbs)):
+            if lb.min() < required and len(seg) > 2:
+                j = 1 + int(np.argmin(d[1:-1]))  # the worst interior sample
+                pushed = _push_out(scene, seg[j : j + 1], target)
+                if pushed is not None:
+                    new.append(pushed[0])
+            new.append(v[i + 1])
+        w = np.asarray(new)
+        # interior vertices closer than required move out as well (leg ends are stops: they stay)
+        if len(w) > 2:
+            dv = scene.compute_distance(o3d.core.Tensor(w[1:-1].astype(np.float32))).numpy()
+            low = np.flatnonzero(dv < target - 1e-6) + 1
+            if low.size:
+                pushed = _push_out(scene, w[low], target)
+                if pushed is not None:
+                    w[low] = pushed
+        if len(w) == len(v) and np.array_equal(w, v):
+            break  # nothing could move
+        v = w
+    return v, bound
+
+
+def enforce_leg_clearance(
+    grid: OccupancyGrid,
+    legs: Sequence[np.ndarray],
+    *,
+    mesh_scene_or_mesh,
+    clearance_mm: float | None = None,
+    rounds: int = REROUTE_ROUNDS,
+) -> tuple[list[np.ndarray], LegClearance]:
+    """Check every leg against the mesh; re-route those that come closer than promised.
+
+    The promise: every point of every leg is at least ``clearance - max spacing / 2``
+    from the part's surface.  Legs are sampled at ``CLEARANCE_STEP_FRACTION`` of the
+    smallest spacing and bounded between samples; a leg below the promise has its
+    offending points pushed out along the surface normal to ``clearance + margin``
+    (its segments split there), round after round.  A leg still below after
+    ``rounds`` (a gap narrower than the clearance, a stop itself too close, an
+    unreachable stop) is kept as the path search gave it and flagged in ``ok``.
+
+    Parameters
+    ----------
+    grid : OccupancyGrid
+        The grid the legs were planned on (its clearance and spacing set the promise).
+    legs : sequence of (w_i, 3) float, mm
+        As `tour_legs` gives them.
+    mesh_scene_or_mesh : trimesh.Trimesh or RaycastingScene
+    clearance_mm : float, optional
+        Checked against ``grid.clearance_mm`` (the clearance is the grid's).
+    rounds : int
+        Push-out rounds per leg.
+
+    Returns
+    -------
+    legs : list of (w_i', 3) float
+        The same legs where they keep the promise, re-routed ones where they did not.
+    clearance : LegClearance
+    """
+    _check_clearance(grid, clearance_mm)
+    clearance = float(grid.clearance_mm if grid.clearance_mm is not None else (clearance_mm or 0.0))
+    tol = clearance_tolerance_mm(grid)
+    h_min = float(np.min(grid.spacing_mm))
+    step = CLEARANCE_STEP_FRACTION * h_min
+    required = max(0.0, clearance - tol)
+    target = clearance + REROUTE_MARGIN_FRACTION * h_min
+    scene = _as_scene(mesh_scene_or_mesh)
+    out: list[np.ndarray] = []
+    bounds = leg_clearance_bounds(scene, legs, step_mm=step)
+    rerouted = np.zeros(len(legs), dtype=bool)
+    for i, leg in enumerate(legs):
+        leg = np.asarray(leg, dtype=np.float64).reshape(-1, 3)
+        if len(leg) < 2 or bounds[i] >= required:
+            out.append(leg)
+            continue
+        new, bound = _reroute(scene, leg, required, target, step, int(rounds))
+        if bound > bounds[i] and not np.array_equal(new, leg):
+            rerouted[i] = True
+            bounds[i] = bound
+            out.append(new)
+        else:
+            out.append(leg)
+    ok = bounds >= required
+    ok &= np.array([len(np.asarray(x).reshape(-1, 3)) >= 2 for x in out], dtype=bool) if out else ok
+    return out, LegClearance(min_distance_mm=bounds, ok=ok, rerouted=rerouted, clearance_mm=clearance, tolerance_mm=tol)

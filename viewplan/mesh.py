@@ -6,7 +6,10 @@ mm, welds duplicate vertices, removes degenerate and duplicate faces, makes the 
 consistent, checks that every body is closed (or fills the holes when asked), turns
 inside-out bodies outward (cavities stay inward), optionally refines the faces, and
 reports every step in a JSON-serialisable dict.  Anything it cannot turn into a solid is
-refused with a ``PartError`` whose message names the problem.
+refused with a ``PartError`` (`viewplan.errors`) whose one-line message names the problem
+and the remedy.  After reading, `_finish` runs the steps as named functions, in order:
+`_check_arrays`, `_weld_and_deduplicate`, `_orient_faces`, `_remove_zero_area`,
+`_drop_unreferenced`, `_close`, `_orient_bodies`, the size check, `_refine`, `_describe`.
 
 Glossary: v vertices, f faces, b bodies, e edges.
 """
@@ -26,9 +29,11 @@ import numpy as np
 import scipy.sparse as sp
 import trimesh
 from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 
 from viewplan.constants import UNIT_NAMES, UNIT_TO_MM, mesh_tol, tol
+from viewplan.errors import PartError, check_part_file
+from viewplan.step import read_step
+from viewplan.weld import weld_vertices
 
 __all__ = [
     "PartError",
@@ -46,10 +51,6 @@ __all__ = [
 
 #: file suffixes read as STEP (through viewplan.step)
 STEP_SUFFIXES = (".step", ".stp")
-
-
-class PartError(ValueError):
-    """A part file that cannot be planned; the message names the problem."""
 
 
 @dataclass(frozen=True)
@@ -86,6 +87,7 @@ def load_part(
     step_linear_tol_mm: float = 0.05,
     step_angular_tol_deg: float = 5.0,
     scan_distance_mm: float = 20.0,
+    implausible_size: str = "warn",
 ) -> LoadedPart:
     """Read, clean and check a part file.
 
@@ -105,6 +107,8 @@ def load_part(
     scan_distance_mm : float
         Camera scanning distance; a part implausibly small or large for it gets a
         warning naming the likely unit.
+    implausible_size : {"warn", "refuse"}
+        "refuse": such a part is refused (a `PartError` naming the likely unit) instead.
 
     Returns
     -------
@@ -127,20 +131,12 @@ def load_part(
         mesh without ``repair`` (with the number of holes and boundary edges), a mesh
         still open after repair, non-manifold edges, or a zero-volume body.
     """
-    p = Path(path)
     _check_units(units)
-    if not p.exists():
-        raise PartError(f"part file not found: {p}")
-    if p.is_dir():
-        raise PartError(f"part path is a directory, not a file: {p}")
-    if p.stat().st_size == 0:
-        raise PartError(f"part file is empty (0 bytes): {p}")
+    p = check_part_file(path, suffixes=None)
     suffix = p.suffix.lower()
     t0 = time.perf_counter()
     warnings: list[str] = []
     if suffix in STEP_SUFFIXES:
-        from viewplan.step import read_step  # local: step.py imports this module
-
         vertices, faces, step_info = read_step(
             p, linear_tol_mm=step_linear_tol_mm, angular_tol_deg=step_angular_tol_deg
         )
@@ -168,6 +164,7 @@ def load_part(
         repair=repair,
         max_edge_mm=max_edge_mm,
         scan_distance_mm=scan_distance_mm,
+        implausible_size=implausible_size,
         warnings=warnings,
         step_info=step_info,
         read_s=read_s,
@@ -184,6 +181,7 @@ def load_mesh_bytes(
     step_linear_tol_mm: float = 0.05,
     step_angular_tol_deg: float = 5.0,
     scan_distance_mm: float = 20.0,
+    implausible_size: str = "warn",
     name: str = "<bytes>",
 ) -> LoadedPart:
     """``load_part`` for a file's content held in memory.
@@ -215,6 +213,7 @@ def load_mesh_bytes(
                 step_linear_tol_mm=step_linear_tol_mm,
                 step_angular_tol_deg=step_angular_tol_deg,
                 scan_distance_mm=scan_distance_mm,
+                implausible_size=implausible_size,
             )
         part.report["source"] = name
         return part
@@ -230,6 +229,7 @@ def load_mesh_bytes(
         repair=repair,
         max_edge_mm=max_edge_mm,
         scan_distance_mm=scan_distance_mm,
+        implausible_size=implausible_size,
         warnings=[],
         step_info=None,
         read_s=time.perf_counter() - t0,
@@ -243,6 +243,7 @@ def prepare_part(
     repair: bool = False,
     max_edge_mm: float | None = None,
     scan_distance_mm: float = 20.0,
+    implausible_size: str = "warn",
     source: str = "<memory>",
 ) -> LoadedPart:
     """Clean and check an in-memory mesh exactly as ``load_part`` does a file.
@@ -267,6 +268,7 @@ def prepare_part(
         repair=repair,
         max_edge_mm=max_edge_mm,
         scan_distance_mm=scan_distance_mm,
+        implausible_size=implausible_size,
         warnings=[],
         step_info=None,
         read_s=0.0,
@@ -302,6 +304,10 @@ def mesh_content_hash(vertices: np.ndarray, faces: np.ndarray) -> str:
 # ----------------------------------------------------------------------------------------
 
 
+#: the remedy named when a file cannot be parsed
+_REEXPORT = "export the part again (STL, OBJ, PLY, OFF, GLB or STEP)"
+
+
 def _check_units(units: str) -> None:
     if units not in UNIT_TO_MM:
         raise PartError(f"unknown units {units!r}: use one of {', '.join(UNIT_TO_MM)}")
@@ -312,18 +318,52 @@ def _read_mesh_file(path: Path, file_type: str) -> tuple[np.ndarray, np.ndarray]
         with open(path, "rb") as fh:
             return _parse_mesh(fh, file_type, str(path))
     except PermissionError as exc:
-        raise PartError(f"part file cannot be read: {path}: {exc}") from None
+        raise PartError(f"part file cannot be read: {path}: {exc.strerror} (check its permissions)") from None
+
+
+def _one_line(text: str) -> str:
+    """A message of a library squeezed onto one line (messages here are one line each)."""
+    return " ".join(text.split())
+
+
+def _stl_truncation(file_obj: Any) -> str | None:
+    """What is wrong with a binary STL shorter than its header says (None: not that).
+
+    A binary STL is an 80-byte header, a uint32 triangle count and 50 bytes per
+    triangle; a file cut short (an interrupted copy or download) has fewer bytes.
+    """
+    try:
+        file_obj.seek(0)
+        data = file_obj.read()
+    except (AttributeError, OSError):
+        return None
+    if len(data) < 84:
+        if data.lstrip()[:5].lower() == b"solid":
+            return None
+        return f"a binary STL needs at least 84 bytes (header and triangle count), the file has {len(data)}"
+    count = int(np.frombuffer(data[80:84], dtype="<u4")[0])
+    expected = 84 + 50 * count
+    if len(data) < expected and b"facet" not in data[:1024].lower():
+        return (
+            f"truncated binary STL: its header announces {count:,} triangles ({expected:,} bytes), "
+            f"the file has {len(data):,} bytes"
+        )
+    return None
 
 
 def _parse_mesh(file_obj: Any, file_type: str, name: str) -> tuple[np.ndarray, np.ndarray]:
     """Parse mesh bytes with trimesh; scenes are concatenated (transforms applied)."""
     if not file_type:
-        raise PartError(f"cannot tell the format of {name}: the file has no suffix")
+        raise PartError(f"cannot tell the format of {name}: the file has no suffix (name it .stl, .obj, .ply, ...)")
     try:
-        loaded = trimesh.load(file_obj, file_type=file_type, process=False)
+        # NaN/inf coordinates make trimesh's normals warn; they are refused by name later
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            loaded = trimesh.load(file_obj, file_type=file_type, process=False)
     except Exception as exc:  # trimesh raises many types for bad input
-        msg = str(exc).strip() or type(exc).__name__
-        raise PartError(f"part file {name} is corrupt or not a {file_type.upper()} file: {msg}") from None
+        msg = _one_line(str(exc)) or type(exc).__name__
+        if file_type == "stl":
+            msg = _stl_truncation(file_obj) or msg
+        raise PartError(f"part file {name} is corrupt or not a {file_type.upper()} file: {msg}; {_REEXPORT}") from None
     meshes: list[trimesh.Trimesh] = []
     points_only = False
     if isinstance(loaded, trimesh.Scene):
@@ -339,8 +379,12 @@ def _parse_mesh(file_obj: Any, file_type: str, name: str) -> tuple[np.ndarray, n
     meshes = [m for m in meshes if len(m.faces)]
     if not meshes:
         if points_only:
-            raise PartError(f"part file {name} has vertices but no faces: a point cloud, not a surface mesh")
-        raise PartError(f"part file {name} is corrupt or not a {file_type.upper()} file: no triangles could be read")
+            raise PartError(
+                f"part file {name} has vertices but no faces: a point cloud, not a surface mesh; "
+                "reconstruct a closed surface from it first"
+            )
+        why = (_stl_truncation(file_obj) if file_type == "stl" else None) or "no triangles could be read"
+        raise PartError(f"part file {name} is corrupt or not a {file_type.upper()} file: {why}; {_REEXPORT}")
     vertices_list, faces_list, offset = [], [], 0
     for m in meshes:
         vertices_list.append(np.asarray(m.vertices, dtype=np.float64))
@@ -352,59 +396,6 @@ def _parse_mesh(file_obj: Any, file_type: str, name: str) -> tuple[np.ndarray, n
 # ----------------------------------------------------------------------------------------
 # geometry helpers
 # ----------------------------------------------------------------------------------------
-
-
-def weld_vertices(
-    vertices: np.ndarray, faces: np.ndarray, *, tol_mm: float
-) -> tuple[np.ndarray, np.ndarray, int]:
-    """Merge vertices closer than ``tol_mm`` (transitively) into one.
-
-    Each group keeps the position of its lowest-index vertex; new indices follow the
-    order of those first vertices, so the result is deterministic.
-
-    Parameters
-    ----------
-    vertices : (v, 3) float
-        Positions (mm).
-    faces : (f, 3) int
-        Indices into ``vertices``.
-    tol_mm : float
-        Merge distance (mm); 0 merges only exact duplicates.
-
-    Returns
-    -------
-    vertices : (w, 3) float64
-    faces : (f, 3) int64
-        Re-indexed; faces may now repeat an index (collapsed).
-    merged : int
-        v - w.
-    """
-    vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64)
-    n = len(vertices)
-    if n == 0:
-        return vertices.reshape(0, 3), faces.reshape(0, 3), 0
-    # exact duplicates first (cheap), then a KD-tree over the distinct positions
-    _, first, inverse = np.unique(vertices, axis=0, return_index=True, return_inverse=True)
-    inverse = inverse.ravel()
-    rep = np.full(len(first), n, dtype=np.int64)
-    np.minimum.at(rep, inverse, np.arange(n))  # lowest index of each exact group
-    distinct = vertices[rep]  # (u, 3)
-    if tol_mm > 0 and len(distinct) > 1:
-        pairs = cKDTree(distinct).query_pairs(r=tol_mm, output_type="ndarray")
-        if len(pairs):
-            u = len(distinct)
-            graph = sp.coo_array((np.ones(len(pairs), dtype=np.int8), (pairs[:, 0], pairs[:, 1])), shape=(u, u))
-            _, comp = connected_components(graph, directed=False)
-            comp_rep = np.full(comp.max() + 1, n, dtype=np.int64)
-            np.minimum.at(comp_rep, comp, rep)
-            group_rep = comp_rep[comp[inverse]]  # (v,) lowest original index of each vertex's group
-        else:
-            group_rep = rep[inverse]
-    else:
-        group_rep = rep[inverse]
-    keep, new_index = np.unique(group_rep, return_inverse=True)
-    return vertices[keep], new_index.ravel()[faces], int(n - len(keep))
 
 
 def _face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -749,10 +740,19 @@ def _finish(
     repair: bool,
     max_edge_mm: float | None,
     scan_distance_mm: float,
+    implausible_size: str,
     warnings: list[str],
     step_info: dict[str, Any] | None,
     read_s: float,
 ) -> LoadedPart:
+    """Turn parsed vertices and faces into a `LoadedPart`: the steps of ``load_part`` after reading.
+
+    Each step is a function below, in this order; each adds its counts to ``report``
+    (in the order ``load_part`` documents) and may refuse the part with a `PartError`.
+    ``warnings`` is extended in place.
+    """
+    if implausible_size not in ("warn", "refuse"):
+        raise ValueError(f"implausible_size must be 'warn' or 'refuse', got {implausible_size!r}")
     t0 = time.perf_counter()
     report: dict[str, Any] = {
         "source": source,
@@ -764,19 +764,84 @@ def _finish(
     }
     if step_info is not None:
         report["step"] = step_info
+    _check_arrays(vertices, faces, source=source)
+    vertices = vertices * scale
+    vertices, faces, collapsed = _weld_and_deduplicate(vertices, faces, source=source, report=report)
+    faces, winding_ok, winding_flipped = _orient_faces(vertices, faces)
+    faces, flipped_faces = _remove_zero_area(vertices, faces, winding_flipped, collapsed=collapsed, report=report)
+    vertices, faces = _drop_unreferenced(vertices, faces, report=report)
+    vertices, faces, flipped_faces = _close(
+        vertices, faces, flipped_faces, source=source, repair=repair, report=report, warnings=warnings
+    )
+    if not winding_ok:
+        raise PartError(f"part {source} cannot be wound consistently (a non-orientable surface); {_REEXPORT}")
+    faces, volumes = _orient_bodies(
+        vertices, faces, flipped_faces, winding_flipped, source=source, report=report, warnings=warnings
+    )
+    # refinement moves no vertex, so the size is known before it
+    size_mm = float(np.ptp(vertices, axis=0).max())
+    size_warnings = _size_warnings(size_mm, units=units, scan_distance_mm=scan_distance_mm)
+    if size_warnings and implausible_size == "refuse":
+        raise PartError(f"{size_warnings[0]}; or, if that size is right, set mesh.implausible_size = \"warn\"")
+    clean_s = time.perf_counter() - t0
+
+    t1 = time.perf_counter()
+    vertices, faces = _refine(vertices, faces, max_edge_mm=max_edge_mm, report=report)
+    refine_s = time.perf_counter() - t1
+
+    mesh = _describe(vertices, faces, volumes, report=report)
+    warnings.extend(size_warnings)
+    report["warnings"] = warnings
+    report["seconds"] = {"read": round(read_s, 4), "clean": round(clean_s, 4), "refine": round(refine_s, 4)}
+    return LoadedPart(mesh=mesh, report=report, content_hash=mesh_content_hash(vertices, faces))
+
+
+def _check_arrays(vertices: np.ndarray, faces: np.ndarray, *, source: str) -> None:
+    """Refuse arrays that are no triangle mesh: no faces, bad shapes, bad indices, NaN/inf.
+
+    Parameters
+    ----------
+    vertices : (v, 3) float
+    faces : (f, 3) int
+    source : str
+        Named in the messages.
+    """
     if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
-        raise PartError(f"part {source} has no faces")
+        raise PartError(f"part {source} has no faces; {_REEXPORT}")
     if vertices.ndim != 2 or vertices.shape[1] != 3:
         raise PartError(f"part {source}: vertices must be (v, 3), got {vertices.shape}")
     if faces.min() < 0 or faces.max() >= len(vertices):
-        raise PartError(f"part {source} is corrupt: face indices outside the vertex list")
+        raise PartError(f"part {source} is corrupt: face indices outside the vertex list; {_REEXPORT}")
     finite = np.isfinite(vertices).all(axis=1)
-    if not finite[np.unique(faces)].all():
-        bad = int((~finite[np.unique(faces)]).sum())
-        raise PartError(f"part {source} has {bad} vertices with NaN or infinite coordinates")
-    vertices = vertices * scale
+    used = _used_vertices(faces, len(vertices))
+    if not finite[used].all():
+        bad = int((~finite[used]).sum())
+        raise PartError(
+            f"part {source} has {bad} vertices with NaN or infinite coordinates; "
+            f"fix them in the mesh tool or {_REEXPORT}"
+        )
 
-    # 1. weld, drop collapsed, duplicate and zero-area faces, unreferenced vertices
+
+def _weld_and_deduplicate(
+    vertices: np.ndarray, faces: np.ndarray, *, source: str, report: dict[str, Any]
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Weld coincident vertices, drop the faces that collapsed and repeated faces.
+
+    Parameters
+    ----------
+    vertices : (v, 3) float, mm
+    faces : (f, 3) int
+
+    Returns
+    -------
+    vertices : (w, 3) float64, mm
+    faces : (g, 3) int64
+        No repeated index within a face, no face twice.
+    collapsed : int
+        Faces dropped because two of their vertices welded into one.
+
+    Adds ``merged_vertices``, ``duplicate_faces_removed`` to ``report``.
+    """
     vertices, faces, merged = weld_vertices(vertices, faces, tol_mm=mesh_tol.merge_mm)
     collapsed = (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 2] == faces[:, 0])
     faces = faces[~collapsed]
@@ -785,10 +850,23 @@ def _finish(
     faces = faces[first]
     report["merged_vertices"] = int(merged)
     report["duplicate_faces_removed"] = int(duplicates)
-
     if len(faces) == 0:
-        raise PartError(f"part {source} has no faces with a non-zero area")
-    # orient consistently before the zero-area fix (it needs the neighbour's winding)
+        raise PartError(f"part {source} has no faces with a non-zero area; {_REEXPORT}")
+    return vertices, faces, int(collapsed.sum())
+
+
+def _orient_faces(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, bool, np.ndarray]:
+    """Wind neighbouring faces consistently (before the zero-area fix: it needs the neighbour's winding).
+
+    Returns
+    -------
+    faces : (f, 3) int64
+        Same faces, some reversed.
+    winding_ok : bool
+        False for a surface no winding makes consistent (refused once it is known to be closed).
+    flipped : (f,) bool
+        Faces reversed here.
+    """
     faces_before = faces.copy()
     winding_ok = _winding_consistent(faces)
     if not winding_ok:
@@ -796,30 +874,80 @@ def _finish(
         trimesh.repair.fix_winding(mesh)
         faces = np.asarray(mesh.faces, dtype=np.int64)
         winding_ok = _winding_consistent(faces)
-    flipped_by_winding = ~_same_orientation(faces_before, faces)
+    return faces, winding_ok, ~_same_orientation(faces_before, faces)
 
-    faces_pre_zero = faces
+
+def _remove_zero_area(
+    vertices: np.ndarray, faces: np.ndarray, flipped: np.ndarray, *, collapsed: int, report: dict[str, Any]
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Remove zero-area faces keeping the surface closed (`_fix_zero_area`).
+
+    Returns
+    -------
+    faces : (g, 3) int64
+    flipped : (g,) bool or None
+        The orientation flags of `_orient_faces`, still aligned with ``faces``; None
+        when faces were dropped (the per-face count of reoriented faces is then unknown).
+
+    Adds ``degenerate_faces_removed`` (collapsed + zero-area), ``collapsed_faces_removed``
+    and `_fix_zero_area`'s counts to ``report``.
+    """
+    count_before = len(faces)
     faces, zero_info = _fix_zero_area(vertices, faces)
-    # keep the orientation flags aligned with faces (the zero-area fix keeps face count
-    # except for dropped faces; track by recomputing on a best-effort basis)
-    if len(faces) == len(faces_pre_zero):
-        flipped_faces = flipped_by_winding
-    else:
-        flipped_faces = None
-    report["degenerate_faces_removed"] = int(collapsed.sum()) + zero_info["zero_area_faces_removed"]
-    report["collapsed_faces_removed"] = int(collapsed.sum())
+    report["degenerate_faces_removed"] = collapsed + zero_info["zero_area_faces_removed"]
+    report["collapsed_faces_removed"] = collapsed
     report.update(zero_info)
+    return faces, (flipped if len(faces) == count_before else None)
 
-    used = np.unique(faces)
+
+def _used_vertices(faces: np.ndarray, n: int) -> np.ndarray:
+    """Sorted indices of the vertices some face uses (``np.unique(faces)``, by counting: faster)."""
+    return np.flatnonzero(np.bincount(faces.ravel(), minlength=n))
+
+
+def _drop_unreferenced(
+    vertices: np.ndarray, faces: np.ndarray, *, report: dict[str, Any]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Keep only the vertices some face uses, in their order; adds ``unreferenced_vertices_removed``."""
+    used = _used_vertices(faces, len(vertices))
     report["unreferenced_vertices_removed"] = int(len(vertices) - len(used))
     remap = np.full(len(vertices), -1, dtype=np.int64)
     remap[used] = np.arange(len(used))
-    vertices = vertices[used]
-    faces = remap[faces]
+    return vertices[used], remap[faces]
 
-    # 2. closed?
+
+def _close(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    flipped: np.ndarray | None,
+    *,
+    source: str,
+    repair: bool,
+    report: dict[str, Any],
+    warnings: list[str],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Check that the surface is closed and manifold; fill its holes when ``repair`` asks.
+
+    Returns
+    -------
+    vertices : (w, 3) float64, mm
+        With the fill's new vertices (if any).
+    faces : (g, 3) int64
+        With the fill faces appended.
+    flipped : (g,) bool or None
+        Extended with False for the fill faces.
+
+    Adds ``holes``, ``boundary_edges``, ``non_manifold_edges``, ``repair``,
+    ``holes_filled``, ``fill_faces_added``, ``fill_method`` to ``report``.
+
+    Raises
+    ------
+    PartError
+        Non-manifold edges; boundary edges without ``repair``; a surface still open
+        after the fill.
+    """
     loops = boundary_loops(faces)
-    edges, counts = _edge_counts(faces)
+    _, counts = _edge_counts(faces)
     n_boundary = int((counts == 1).sum())
     n_nonmanifold = int((counts > 2).sum())
     report["holes"] = len(loops)
@@ -832,33 +960,65 @@ def _finish(
     if n_nonmanifold:
         raise PartError(
             f"part {source} has {n_nonmanifold} non-manifold edges (shared by more than two faces): "
-            "bodies touching along an edge or internal walls cannot be planned"
+            "bodies touching along an edge or internal walls cannot be planned; "
+            "separate the bodies or remove the inner walls in the mesh tool"
         )
-    if n_boundary:
-        if not repair:
-            raise PartError(
-                f"mesh is not closed: {len(loops)} holes, {n_boundary} boundary edges; pass --repair to fill them"
-            )
-        vertices, faces, fill = fill_holes(vertices, faces, loops)
-        report["holes_filled"] = fill["earclipped"] + fill["fanned"]
-        report["fill_faces_added"] = fill["faces_added"]
-        report["fill_method"] = {"earclip_best_fit_plane": fill["earclipped"], "centroid_fan": fill["fanned"]}
-        if flipped_faces is not None:
-            flipped_faces = np.concatenate([flipped_faces, np.zeros(fill["faces_added"], dtype=bool)])
-        _, counts = _edge_counts(faces)
-        left_b = int((counts == 1).sum())
-        left_nm = int((counts > 2).sum())
-        if left_b or left_nm:
-            left_loops = len(boundary_loops(faces))
-            raise PartError(
-                f"mesh is still not closed after repair: {left_loops} holes, {left_b} boundary edges, "
-                f"{left_nm} non-manifold edges remain"
-            )
-        warnings.append(f"filled {report['holes_filled']} holes with {fill['faces_added']} faces (--repair)")
-    if not winding_ok:
-        raise PartError(f"part {source} cannot be wound consistently (a non-orientable surface)")
+    if not n_boundary:
+        return vertices, faces, flipped
+    if not repair:
+        raise PartError(
+            f"mesh is not closed: {len(loops)} holes, {n_boundary} boundary edges; pass --repair to fill them"
+        )
+    vertices, faces, fill = fill_holes(vertices, faces, loops)
+    report["holes_filled"] = fill["earclipped"] + fill["fanned"]
+    report["fill_faces_added"] = fill["faces_added"]
+    report["fill_method"] = {"earclip_best_fit_plane": fill["earclipped"], "centroid_fan": fill["fanned"]}
+    if flipped is not None:
+        flipped = np.concatenate([flipped, np.zeros(fill["faces_added"], dtype=bool)])
+    _, counts = _edge_counts(faces)
+    left_b = int((counts == 1).sum())
+    left_nm = int((counts > 2).sum())
+    if left_b or left_nm:
+        left_loops = len(boundary_loops(faces))
+        raise PartError(
+            f"mesh is still not closed after repair: {left_loops} holes, {left_b} boundary edges, "
+            f"{left_nm} non-manifold edges remain; close the mesh in a mesh tool"
+        )
+    warnings.append(f"filled {report['holes_filled']} holes with {fill['faces_added']} faces (--repair)")
+    return vertices, faces, flipped
 
-    # 3. bodies: outward, cavities inward, none flat
+
+def _orient_bodies(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    flipped: np.ndarray | None,
+    winding_flipped: np.ndarray,
+    *,
+    source: str,
+    report: dict[str, Any],
+    warnings: list[str],
+) -> tuple[np.ndarray, np.ndarray]:
+    """Turn every body outward (a cavity inward), refuse flat bodies, count what was reoriented.
+
+    ``flipped`` is the per-face record of reversals so far (None when faces were
+    dropped since `_orient_faces`); ``winding_flipped`` is `_orient_faces`' own, used
+    for an estimate of the inconsistent faces when ``flipped`` is None.
+
+    Returns
+    -------
+    faces : (f, 3) int64
+        Inside-out bodies reversed.
+    volumes : (b,) float64, mm^3
+        Signed volume of each body after the turn (cavities negative).
+
+    Adds ``bodies``, ``bodies_flipped``, ``faces_reoriented`` (None when unknown),
+    ``inconsistent_faces_fixed`` to ``report``.
+
+    Raises
+    ------
+    PartError
+        A body of zero volume (a flat or double-sided surface).
+    """
     labels = body_labels(faces)
     nb = int(labels.max()) + 1
     volumes = _signed_volumes(vertices, faces, labels, nb)
@@ -872,44 +1032,50 @@ def _finish(
         faces = faces.copy()
         faces[flip_face] = faces[flip_face][:, ::-1]
         volumes = np.where(flip_body, -volumes, volumes)
-        if flipped_faces is not None:
-            flipped_faces = flipped_faces ^ flip_face
-    # zero volume
+        if flipped is not None:
+            flipped = flipped ^ flip_face
     for bi in range(nb):
         fb = faces[labels == bi]
-        ext = np.ptp(vertices[np.unique(fb)], axis=0)
+        ext = np.ptp(vertices[fb.ravel()], axis=0)  # the extent of the vertices the body uses
         box = float(np.prod(ext))
         if abs(volumes[bi]) <= mesh_tol.volume_rel_min * box or box == 0.0:
             which = "part" if nb == 1 else f"body {bi} of {nb} ({len(fb)} faces)"
             raise PartError(f"{which} of {source} has zero volume: a flat or double-sided surface, not a solid")
     report["bodies"] = nb
     report["bodies_flipped"] = int(flip_body.sum())
-    if flipped_faces is not None:
-        per_body = np.bincount(labels, weights=flipped_faces.astype(float), minlength=nb)
+    if flipped is not None:
+        per_body = np.bincount(labels, weights=flipped.astype(float), minlength=nb)
         sizes = np.bincount(labels, minlength=nb)
-        report["faces_reoriented"] = int(flipped_faces.sum())
+        report["faces_reoriented"] = int(flipped.sum())
         report["inconsistent_faces_fixed"] = int(np.minimum(per_body, sizes - per_body).sum())
     else:
         report["faces_reoriented"] = None
-        report["inconsistent_faces_fixed"] = int(min(flipped_by_winding.sum(), (~flipped_by_winding).sum()))
+        report["inconsistent_faces_fixed"] = int(min(winding_flipped.sum(), (~winding_flipped).sum()))
     if report["inconsistent_faces_fixed"]:
         warnings.append(f"re-wound {report['inconsistent_faces_fixed']} faces with inconsistent normals")
     if report["bodies_flipped"]:
         warnings.append(f"turned {report['bodies_flipped']} inside-out bodies outward")
-    clean_s = time.perf_counter() - t0
+    return faces, volumes
 
-    # 4. refinement
-    t1 = time.perf_counter()
+
+def _refine(
+    vertices: np.ndarray, faces: np.ndarray, *, max_edge_mm: float | None, report: dict[str, Any]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Refine the faces until no edge is longer than ``max_edge_mm`` (None: unchanged); adds ``refinement``."""
     report["refinement"] = None
-    if max_edge_mm is not None:
-        from viewplan.refine import refine_mesh
+    if max_edge_mm is None:
+        return vertices, faces
+    from viewplan.refine import refine_mesh
 
-        refined, info = refine_mesh(trimesh.Trimesh(vertices, faces, process=False), max_edge_mm=max_edge_mm)
-        vertices = np.asarray(refined.vertices, dtype=np.float64)
-        faces = np.asarray(refined.faces, dtype=np.int64)
-        report["refinement"] = info
-    refine_s = time.perf_counter() - t1
+    refined, info = refine_mesh(trimesh.Trimesh(vertices, faces, process=False), max_edge_mm=max_edge_mm)
+    report["refinement"] = info
+    return np.asarray(refined.vertices, dtype=np.float64), np.asarray(refined.faces, dtype=np.int64)
 
+
+def _describe(
+    vertices: np.ndarray, faces: np.ndarray, volumes: np.ndarray, *, report: dict[str, Any]
+) -> trimesh.Trimesh:
+    """The final mesh and its figures: counts, area, volume, extents, bounds, edge lengths (added to ``report``)."""
     mesh = trimesh.Trimesh(vertices, faces, process=False)
     extents = np.ptp(vertices, axis=0)
     edge_len = np.linalg.norm(np.diff(vertices[faces[:, [0, 1, 2, 0]]], axis=1), axis=2)
@@ -921,10 +1087,7 @@ def _finish(
     report["bounds_mm"] = [[float(x) for x in row] for row in (vertices.min(axis=0), vertices.max(axis=0))]
     report["max_edge_mm"] = float(edge_len.max())
     report["mean_edge_mm"] = float(edge_len.mean())
-    warnings.extend(_size_warnings(float(extents.max()), units=units, scan_distance_mm=scan_distance_mm))
-    report["warnings"] = warnings
-    report["seconds"] = {"read": round(read_s, 4), "clean": round(clean_s, 4), "refine": round(refine_s, 4)}
-    return LoadedPart(mesh=mesh, report=report, content_hash=mesh_content_hash(vertices, faces))
+    return mesh
 
 
 def _same_orientation(before: np.ndarray, after: np.ndarray) -> np.ndarray:

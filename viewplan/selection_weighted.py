@@ -149,24 +149,34 @@ class WeightedGreedyProblem:
     `run` releases the GIL (numba ``nogil``), so runs can share a thread pool.
     """
 
-    def __init__(self, measurable: sp.sparray, face_area: np.ndarray, triangles: np.ndarray) -> None:
+    def __init__(
+        self, measurable: sp.sparray, face_area: np.ndarray, triangles: np.ndarray, *, face_row: np.ndarray | None = None
+    ) -> None:
         m = as_measurable(measurable)
-        face_area = _check(m, face_area)
         triangles = np.asarray(triangles, dtype=np.float64)
-        if triangles.shape != (m.shape[0], 3, 3):
-            raise ValueError(f"triangles must be (f, 3, 3) with f = {m.shape[0]}, got {triangles.shape}")
+        if face_row is None:
+            face_area = _check(m, face_area)
+            face_row = np.arange(m.shape[0], dtype=np.int64)
+        else:
+            # rows are elements of merged faces (`viewplan.reduction`): faces carry the geometry
+            face_row = np.asarray(face_row, dtype=np.int64)
+            face_area = np.asarray(face_area, dtype=np.float64)
+            if face_row.shape != face_area.shape or face_row.ndim != 1 or face_row.max(initial=-1) >= m.shape[0]:
+                raise ValueError("face_row and face_area must be (f,), face_row < rows of the matrix")
+        if triangles.shape != (face_row.size, 3, 3):
+            raise ValueError(f"triangles must be (f, 3, 3) with f = {face_row.size}, got {triangles.shape}")
         self.shape = m.shape
-        self.face_area = face_area
         self.col_ptr = m.indptr.astype(np.int64)
         self.col_idx = m.indices.astype(np.int64)
         r = sp.csr_array(m)
         r.sort_indices()
         self.row_ptr = r.indptr.astype(np.int64)
         self.row_idx = r.indices.astype(np.int64)
-        seen = np.diff(self.row_ptr) > 0
+        row_seen = np.diff(self.row_ptr) > 0
+        seen = (face_row >= 0) & row_seen[np.maximum(face_row, 0)]  # (f,) faces of measured rows
         self.total_area = float(face_area[seen].sum())
-        # moments about the centroid of the measurable surface, in fixed point
-        mom = np.zeros((m.shape[0], N_MOMENTS))
+        # moments about the centroid of the measurable surface, in fixed point, per face, then summed per row
+        mom = np.zeros((face_row.size, N_MOMENTS))
         if seen.any():
             w = face_area[seen]
             origin = (w @ triangles[seen].mean(axis=1)) / w.sum() if w.sum() > 0 else np.zeros(3)
@@ -174,9 +184,14 @@ class WeightedGreedyProblem:
         magnitude = np.abs(mom).sum(axis=0)  # (10,) bound on any partial sum
         exponent = np.where(magnitude > 0, _FIXED_BITS - np.ceil(np.log2(np.maximum(magnitude, 1e-300))), 0)
         scale = np.ldexp(1.0, exponent.astype(np.int64))
-        self.mom_q = np.rint(mom * scale).astype(np.int64)
+        mom_q = np.rint(mom * scale).astype(np.int64)
+        self.mom_q = np.zeros((m.shape[0], N_MOMENTS), dtype=np.int64)
+        np.add.at(self.mom_q, face_row[seen], mom_q[seen])
         self.inv_scale = 1.0 / scale
-        self.positive = face_area > 0
+        row_area = np.zeros(m.shape[0])
+        np.add.at(row_area, face_row[seen], face_area[seen])
+        self.face_area = row_area
+        self.positive = row_area > 0
 
     def run(self, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One weighted greedy selection.
@@ -227,6 +242,7 @@ def select_weighted_greedy(
     face_area: np.ndarray,
     *,
     triangles: np.ndarray,
+    face_row: np.ndarray | None = None,
     weights: tuple[float, ...] | np.ndarray = GREEDY_AREA_WEIGHTS,
     seed: int | None = None,
     on_iteration: Callable[[int, dict], None] | None = None,
@@ -239,6 +255,9 @@ def select_weighted_greedy(
     face_area : (f,) float, mm^2
     triangles : (f, 3, 3) float, mm
         Face vertices (for the PCA features).
+    face_row : (f,) int, optional
+        Row of each face when the rows are merged faces (`viewplan.reduction`;
+        -1 for unmeasured faces); ``face_area`` is then per face.
     weights : (6,) float in [0, 1]
         Weights of `viewplan.features.FEATURE_NAMES`; (1, 0, 0, 0, 0, 0) is Method 1.
     seed : ignored (deterministic); accepted for the common signature
@@ -251,7 +270,7 @@ def select_weighted_greedy(
         ``trace``: ``area_added`` (k,) mm^2, ``missing_area`` (k,) mm^2, ``score`` (k,),
         ``feature_<name>`` (k,) features of each pick when picked.
     """
-    problem = WeightedGreedyProblem(measurable, face_area, triangles)
+    problem = WeightedGreedyProblem(measurable, face_area, triangles, face_row=face_row)
     w = np.asarray(weights, dtype=np.float64)
     t0 = time.perf_counter()
     order, added, feats = problem.run(w)
@@ -268,6 +287,7 @@ def select_pso_weighted(
     face_area: np.ndarray,
     *,
     triangles: np.ndarray,
+    face_row: np.ndarray | None = None,
     evaluations: int = 500,
     workers: int = 2,
     seed: int | None = None,
@@ -287,6 +307,8 @@ def select_pso_weighted(
     measurable : (f, p) sparse bool
     face_area : (f,) float, mm^2
     triangles : (f, 3, 3) float, mm
+    face_row : (f,) int, optional
+        Row of each face when the rows are merged faces (see `select_weighted_greedy`).
     evaluations : int
         Budget of weighted-greedy runs (the study: 500).
     workers : int
@@ -314,7 +336,7 @@ def select_pso_weighted(
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
     t0 = time.perf_counter()
-    problem = WeightedGreedyProblem(measurable, face_area, triangles)
+    problem = WeightedGreedyProblem(measurable, face_area, triangles, face_row=face_row)
     ng_seed = int(np.random.default_rng(seed).integers(0, 2**32 - 1))
     param = ng.p.Array(init=np.full(N_FEATURES, 0.5), lower=0.0, upper=1.0)
     param.random_state = np.random.RandomState(ng_seed)

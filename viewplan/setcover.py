@@ -37,13 +37,17 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 
+from viewplan.localsearch import improve_cover
 from viewplan.selection import SelectionResult, _check, as_measurable
 
 __all__ = [
     "SetCoverReduction",
     "reduce_set_cover",
+    "estimate_cover_bytes",
+    "compute_lower_bound",
     "lower_bound",
     "select_set_cover",
+    "complete_cover",
 ]
 
 #: an LP optimum within this of an integer still rounds down to it when taking the ceiling
@@ -302,14 +306,31 @@ def _repair(a: sp.csc_array, chosen: np.ndarray) -> np.ndarray:
     return np.asarray(sorted(chosen), dtype=np.int64)
 
 
-def _highs(a: sp.csc_array, *, integer: bool, time_limit_s: float, node_limit: int | None, mip_rel_gap: float, seed: int):
+def _highs(
+    a: sp.csc_array,
+    *,
+    integer: bool,
+    time_limit_s: float | None,
+    node_limit: int | None,
+    mip_rel_gap: float,
+    seed: int,
+    simplex_iteration_limit: int | None = None,
+    ipm_iteration_limit: int | None = None,
+):
+    """A single-threaded, seeded HiGHS model of the unicost cover of ``a``; limits are deterministic
+    (iterations, nodes) unless ``time_limit_s`` is given."""
     import highspy
 
     h = highspy.Highs()
     h.setOptionValue("output_flag", False)
     h.setOptionValue("threads", 1)
     h.setOptionValue("random_seed", int(seed) % (2**31 - 1))
-    h.setOptionValue("time_limit", float(time_limit_s))
+    if time_limit_s is not None:
+        h.setOptionValue("time_limit", float(time_limit_s))
+    if simplex_iteration_limit is not None:
+        h.setOptionValue("simplex_iteration_limit", int(simplex_iteration_limit))
+    if ipm_iteration_limit is not None:
+        h.setOptionValue("ipm_iteration_limit", int(ipm_iteration_limit))
     if integer:
         h.setOptionValue("mip_rel_gap", float(mip_rel_gap))
         if node_limit is not None:
@@ -333,71 +354,110 @@ def _highs(a: sp.csc_array, *, integer: bool, time_limit_s: float, node_limit: i
     return h
 
 
-def _solve_lp(red: SetCoverReduction, *, time_limit_s: float, seed: int = 0) -> tuple[float, bool, float]:
-    """LP relaxation of the reduced instance: (objective incl. fixed, optimal?, seconds)."""
+def _solve_lp(
+    red: SetCoverReduction, *, ipm_iteration_limit: int, time_limit_s: float | None = None, seed: int = 0
+) -> tuple[float, bool, float, str]:
+    """LP relaxation of the reduced instance: (objective incl. fixed, optimal?, seconds, status)."""
     import highspy
 
     t0 = time.perf_counter()
     a = red.matrix
     if a.shape[0] == 0:
-        return float(red.fixed_index.size), True, 0.0
-    h = _highs(a, integer=False, time_limit_s=time_limit_s, node_limit=None, mip_rel_gap=0.0, seed=seed)
-    # interior point (IPX, with crossover): on the bunny's reduced LP (30k x 4k) about 60 s,
+        return float(red.fixed_index.size), True, 0.0, "empty"
+    h = _highs(a, integer=False, time_limit_s=time_limit_s, node_limit=None, mip_rel_gap=0.0, seed=seed,
+               ipm_iteration_limit=ipm_iteration_limit)
+    # interior point (IPX, with crossover): on the bunny's reduced LP (30k x 4k) 15-30 s,
     # where dual simplex did not finish in 300 s
     h.setOptionValue("solver", "ipm")
     h.run()
     status = h.getModelStatus()
     optimal = status == highspy.HighsModelStatus.kOptimal
     value = float(h.getInfo().objective_function_value) if optimal else float("nan")
-    return value + red.fixed_index.size, optimal, time.perf_counter() - t0
+    return value + red.fixed_index.size, optimal, time.perf_counter() - t0, h.modelStatusToString(status)
 
 
 def _ceil_bound(value: float) -> int:
     return int(math.ceil(value - _LP_INTEGRAL_TOL))
 
 
+#: HiGHS's memory per nonzero of a MIP (column and row copies, presolve, factor, cut pool), bytes
+_MIP_BYTES_PER_NNZ = 160
+#: ... per row and per column
+_MIP_BYTES_PER_LINE = 2048
+
+
+def estimate_cover_bytes(rows: int, columns: int, nnz: int) -> int:
+    """Memory the reduction and a HiGHS solve of an (rows x columns, nnz) cover need, bytes (an estimate).
+
+    The reduction holds a few CSR/CSC copies and a row dictionary (about 40
+    bytes per nonzero); HiGHS about `_MIP_BYTES_PER_NNZ` per nonzero plus
+    `_MIP_BYTES_PER_LINE` per row and column.
+    """
+    return int(nnz) * (40 + _MIP_BYTES_PER_NNZ) + (int(rows) + int(columns)) * _MIP_BYTES_PER_LINE
+
+
+def compute_lower_bound(
+    measurable: sp.sparray,
+    *,
+    reduction: SetCoverReduction | None = None,
+    ipm_iteration_limit: int = 400,
+    lagrangian_iterations: int = 1000,
+    time_limit_s: float | None = None,
+) -> dict:
+    """A proven lower bound on the number of viewpoints covering every measurable face.
+
+    ``ceil`` of the LP relaxation of the reduced instance plus the forced
+    viewpoints (HiGHS's interior point with crossover, stopped by an iteration
+    limit, not by time).  If the LP stops unsolved the bound is the Lagrangian
+    one (`viewplan.lagrangian`, a fixed number of subgradient iterations): weaker,
+    still proven, and just as deterministic.
+
+    Returns
+    -------
+    dict
+        ``lower_bound`` (int), ``method`` ("lp" or "lagrangian"), ``lp_value``,
+        ``lp_optimal``, ``lp_status``, ``lp_seconds``, ``time_limited``.
+    """
+    from viewplan.lagrangian import solve_lagrangian
+
+    red = reduction if reduction is not None else reduce_set_cover(measurable)
+    value, optimal, seconds, status = _solve_lp(red, ipm_iteration_limit=ipm_iteration_limit, time_limit_s=time_limit_s)
+    out = {"lp_value": value, "lp_optimal": bool(optimal), "lp_status": status, "lp_seconds": seconds,
+           "time_limited": status == "Time limit reached"}
+    if optimal:
+        return {**out, "lower_bound": _ceil_bound(value), "method": "lp"}
+    lag = solve_lagrangian(red.matrix, iterations=lagrangian_iterations)
+    return {**out, "lower_bound": int(red.fixed_index.size) + lag.lower_bound, "method": "lagrangian",
+            "lagrangian_value": lag.bound_value}
+
+
 def lower_bound(
     measurable: sp.sparray,
     face_area: np.ndarray | None = None,
     *,
-    time_limit_s: float = 120.0,
     reduction: SetCoverReduction | None = None,
+    ipm_iteration_limit: int = 400,
+    time_limit_s: float | None = None,
 ) -> int:
-    """A proven lower bound on the number of viewpoints covering every measurable face.
-
-    ``ceil`` of the LP relaxation of the reduced instance, plus the forced
-    viewpoints.  If the LP does not finish within ``time_limit_s`` the bound falls
-    back to the forced viewpoints (still valid, weaker).
-
-    Parameters
-    ----------
-    measurable : (f, p) sparse bool
-    face_area : ignored; accepted so it reads like the selection methods
-    time_limit_s : float
-        Wall-clock limit of the LP solve.
-    reduction : SetCoverReduction, optional
-        Reuse an existing reduction of the same matrix.
-
-    Returns
-    -------
-    int
-    """
-    red = reduction if reduction is not None else reduce_set_cover(measurable)
-    value, optimal, _ = _solve_lp(red, time_limit_s=time_limit_s)
-    if not optimal:
-        return int(red.fixed_index.size) + (1 if red.matrix.shape[0] > 0 else 0)
-    return _ceil_bound(value)
+    """`compute_lower_bound`'s bound alone (``face_area`` is ignored: every measurable face counts)."""
+    return int(compute_lower_bound(measurable, reduction=reduction, ipm_iteration_limit=ipm_iteration_limit,
+                                   time_limit_s=time_limit_s)["lower_bound"])
 
 
 def select_set_cover(
     measurable: sp.sparray,
     face_area: np.ndarray,
     *,
-    time_limit_s: float = 300.0,
-    node_limit: int | None = None,
+    node_limit: int | None = 500,
+    lp_iteration_limit: int | None = 20_000,
+    time_limit_s: float | None = None,
     mip_rel_gap: float = 0.0,
     warm_start: np.ndarray | Sequence[np.ndarray] | None = None,
     reduction: SetCoverReduction | None = None,
+    bound: int | None = None,
+    compute_bound: bool = True,
+    local_search_steps: int = 100_000,
+    mip_max_nnz: int | None = 200_000,
     seed: int | None = None,
     on_iteration: Callable[[int, dict], None] | None = None,
 ) -> SelectionResult:
@@ -407,11 +467,15 @@ def select_set_cover(
     ----------
     measurable : (f, p) sparse bool
     face_area : (f,) float, mm^2 (only checked; every measurable face counts)
-    time_limit_s : float
-        Wall-clock limit of the MIP solve; when it is hit the result may depend on
-        machine speed (``info["time_limited"]``).
     node_limit : int, optional
-        Deterministic branch-and-bound node limit.
+        Branch-and-bound node limit (deterministic).
+    lp_iteration_limit : int, optional
+        Simplex iterations HiGHS may spend in all, root LP included (deterministic):
+        where the root LP is large, HiGHS's heuristics (feasibility jump among them)
+        find the cover and this limit stops the solve before the root LP finishes.
+    time_limit_s : float, optional
+        Wall-clock limit (off by default); when it is hit the result may depend on
+        machine speed (``info["time_limited"]``).
     mip_rel_gap : float
         Stop when the relative gap is at most this (0: prove optimality).
     warm_start : (k,) int or sequence of them, optional
@@ -420,6 +484,18 @@ def select_set_cover(
         An unweighted greedy on the reduced instance is always among the candidates.
     reduction : SetCoverReduction, optional
         Reuse an existing reduction of the same matrix.
+    bound : int, optional
+        A proven lower bound computed before (`compute_lower_bound`).
+    compute_bound : bool
+        Without ``bound``: compute it here (True), or rely on the forced columns and
+        the MIP's own dual bound (False: for a flow that computes the bound beside).
+    local_search_steps : int
+        Steps of row-weighting local search (`viewplan.localsearch`) from the best
+        start before the MIP (deterministic; 0: none).
+    mip_max_nnz : int, optional
+        Run the MIP only on a reduced instance with at most this many nonzeros (its
+        root LP is what takes the time; HiGHS cannot bound it by a deterministic
+        limit); above it the local search's cover is the result (``status`` says so).
     seed : int, optional
         HiGHS ``random_seed`` (default 0).
     on_iteration : callable(step, values), optional
@@ -448,9 +524,16 @@ def select_set_cover(
     a = red.matrix
     c = a.shape[1]
 
-    # LP bound
-    lp_value, lp_optimal, t_lp = _solve_lp(red, time_limit_s=time_limit_s, seed=seed)
-    lp_bound = _ceil_bound(lp_value) if lp_optimal else int(red.fixed_index.size)
+    # lower bound
+    t_lp0 = time.perf_counter()
+    if bound is None and compute_bound:
+        lb = compute_lower_bound(m, reduction=red, time_limit_s=time_limit_s)
+        lp_bound, lp_value = int(lb["lower_bound"]), float(lb["lp_value"])
+    elif bound is None:
+        lp_bound, lp_value = int(red.fixed_index.size) + (1 if red.matrix.shape[0] > 0 else 0), float("nan")
+    else:
+        lp_bound, lp_value = int(bound), float("nan")
+    t_lp = time.perf_counter() - t_lp0
     if on_iteration is not None:
         on_iteration(1, {"phase": "lp", "lp_value": lp_value, "lower_bound": lp_bound, "seconds": t_lp})
 
@@ -462,15 +545,30 @@ def select_set_cover(
     if a.shape[0] > 0:
         starts.append(_repair(a, _greedy_cover(a)))
     start = min(starts, key=len) if starts else np.zeros(0, dtype=np.int64)
+    warm_count = int(len(start) + red.fixed_index.size)
+    t_ls0 = time.perf_counter()
+    ls_found = 0
+    if a.shape[0] > 0 and local_search_steps > 0 and len(start) + red.fixed_index.size > lp_bound:
+        ls = improve_cover(a, start, steps=local_search_steps, seed=seed)
+        start, ls_found = ls.cover, ls.best_step
+    t_ls = time.perf_counter() - t_ls0
+    if on_iteration is not None:
+        on_iteration(2, {"phase": "local_search", "count": int(len(start) + red.fixed_index.size), "seconds": t_ls})
     chosen = start
     status_name = "optimal"
     nodes = 0
     dual_bound = float(lp_bound)
     time_limited = False
+    limit = None
     t_mip0 = time.perf_counter()
-    if a.shape[0] > 0 and len(start) + red.fixed_index.size > lp_bound:
-        remaining = max(1.0, time_limit_s - (time.perf_counter() - t0))
-        h = _highs(a, integer=True, time_limit_s=remaining, node_limit=node_limit, mip_rel_gap=mip_rel_gap, seed=seed)
+    run_mip = mip_max_nnz is None or a.nnz <= mip_max_nnz
+    if a.shape[0] > 0 and len(start) + red.fixed_index.size > lp_bound and not run_mip:
+        status_name = f"local search (MIP not run: {a.nnz:,} nonzeros above exact.mip_max_nnz = {mip_max_nnz:,})"
+        limit = "mip_max_nnz"
+    elif a.shape[0] > 0 and len(start) + red.fixed_index.size > lp_bound:
+        remaining = None if time_limit_s is None else max(1.0, time_limit_s - (time.perf_counter() - t0))
+        h = _highs(a, integer=True, time_limit_s=remaining, node_limit=node_limit, mip_rel_gap=mip_rel_gap, seed=seed,
+                   simplex_iteration_limit=lp_iteration_limit)
         sol = highspy.HighsSolution()
         x0 = np.zeros(c)
         x0[start] = 1.0
@@ -491,6 +589,13 @@ def select_set_cover(
             if np.all(cover > 0) and cand.size <= len(start):
                 chosen = cand
         time_limited = status == highspy.HighsModelStatus.kTimeLimit
+        limit = {
+            highspy.HighsModelStatus.kTimeLimit: "time",
+            highspy.HighsModelStatus.kIterationLimit: "lp_iterations",
+            highspy.HighsModelStatus.kSolutionLimit: "nodes",
+        }.get(status)
+        if limit is None and status != highspy.HighsModelStatus.kOptimal and nodes >= (node_limit or 1 << 62):
+            limit = "nodes"
     elif a.shape[0] > 0:
         status_name = "optimal (warm start meets the LP bound)"
     t_mip = time.perf_counter() - t_mip0
@@ -504,7 +609,7 @@ def select_set_cover(
     valid = bool(np.all(counts[measurable_rows] > 0))
     gap = (count - bound) / count if count else 0.0
     if on_iteration is not None:
-        on_iteration(2, {"phase": "mip", "count": count, "lower_bound": bound, "gap": gap, "seconds": t_mip})
+        on_iteration(3, {"phase": "mip", "count": count, "lower_bound": bound, "gap": gap, "seconds": t_mip})
     return SelectionResult(
         selected_index=selected,
         trace={},  # phase times are in info: a trace is content, and must not depend on time
@@ -517,8 +622,12 @@ def select_set_cover(
             "optimal": bool(count == bound),
             "status": status_name,
             "time_limited": bool(time_limited),
+            "limit": limit,
             "nodes": nodes,
-            "warm_start_count": int(len(start) + red.fixed_index.size),
+            "warm_start_count": warm_count,
+            "local_search_steps": int(local_search_steps),
+            "local_search_best_step": int(ls_found),
+            "local_search_seconds": float(t_ls),
             "reduction": dict(red.stats),
             "seconds": time.perf_counter() - t0,
             "reduce_seconds": float(t_red),
@@ -526,3 +635,43 @@ def select_set_cover(
             "mip_seconds": float(t_mip),
         },
     )
+
+
+def complete_cover(
+    measurable: sp.sparray,
+    selected_index: np.ndarray,
+    *,
+    node_limit: int | None = 500,
+    lp_iteration_limit: int | None = 20_000,
+    seed: int = 0,
+) -> np.ndarray:
+    """The fewest viewpoints to add so that ``selected_index`` covers every measurable row.
+
+    The rows the selection leaves uncovered form a small cover instance of their
+    own, solved by `select_set_cover` (deterministic limits: with them the
+    result is minimal where HiGHS proves it, and a greedy-repaired cover
+    otherwise).
+
+    Parameters
+    ----------
+    measurable : (r, p) sparse bool
+    selected_index : (k,) int
+
+    Returns
+    -------
+    (a,) int64, viewpoints to add, ascending (empty when the selection already covers)
+    """
+    m = as_measurable(measurable)
+    sel = np.asarray(selected_index, dtype=np.int64)
+    covered = np.zeros(m.shape[0], dtype=bool)
+    for j in sel:
+        covered[m.indices[m.indptr[j] : m.indptr[j + 1]]] = True
+    measurable_rows = np.diff(sp.csr_array(m).indptr) > 0
+    open_rows = np.flatnonzero(measurable_rows & ~covered)
+    if open_rows.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    residual = sp.csc_array(sp.csr_array(m)[open_rows])
+    res = select_set_cover(
+        residual, np.ones(open_rows.size), node_limit=node_limit, lp_iteration_limit=lp_iteration_limit, seed=seed
+    )
+    return np.sort(res.selected_index).astype(np.int64)

@@ -11,8 +11,9 @@ solid.  Open sheets that are not part of any solid (construction or annotation
 surfaces some CAD systems export) are dropped with a warning when closed solids are
 present; curves and points (PMI) are ignored.
 
-Cleaning and checking the result is ``viewplan.mesh.load_part``'s job; this module
-only returns vertices, faces and what it did.
+Cleaning and checking the result is ``viewplan.mesh.load_part``'s job (it imports this
+module; this module imports neither it nor anything that does); this module only
+returns vertices, faces and what it did.
 """
 
 from __future__ import annotations
@@ -23,11 +24,13 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+import cascadio
 import numpy as np
 import trimesh
 
 from viewplan.constants import mesh_tol
-from viewplan.mesh import PartError, weld_vertices
+from viewplan.errors import PartError
+from viewplan.weld import weld_vertices
 
 __all__ = ["read_step", "step_length_unit", "STEP_TESSELLATOR"]
 
@@ -103,14 +106,12 @@ def read_step(
         raise PartError(f"STEP linear tolerance must be > 0 mm, got {linear_tol_mm}")
     if not (0 < angular_tol_deg < 90):
         raise PartError(f"STEP angular tolerance must be in (0, 90) deg, got {angular_tol_deg}")
-    try:
-        import cascadio
-    except ImportError:  # pragma: no cover - dependency declared in pyproject
-        raise PartError("reading STEP needs the 'cascadio' package (pip install cascadio)") from None
     raw = p.read_bytes()
     head = raw[:4096].decode("latin-1", errors="replace")
     if "ISO-10303-21" not in head:
-        raise PartError(f"part file {p} is corrupt or not a STEP file: no ISO-10303-21 header")
+        raise PartError(
+            f"part file {p} is corrupt or not a STEP file: no ISO-10303-21 header; export the part again"
+        )
     unit = step_length_unit(raw.decode("latin-1", errors="replace"))
     weld_tol = mesh_tol.step_weld_fraction * linear_tol_mm
     with tempfile.TemporaryDirectory(prefix="viewplan-step-") as tmp:
@@ -126,9 +127,15 @@ def read_step(
                 use_parallel=True,
             )
         except Exception as exc:  # cascadio raises RuntimeError and others
-            raise PartError(f"part file {p} is corrupt or not a readable STEP file: {exc}") from None
+            msg = " ".join(str(exc).split())
+            raise PartError(
+                f"part file {p} is corrupt or not a readable STEP file: {msg}; export the part again"
+            ) from None
         if status != 0 or not glb.exists() or glb.stat().st_size == 0:
-            raise PartError(f"part file {p} is corrupt or not a readable STEP file (OpenCASCADE status {status})")
+            raise PartError(
+                f"part file {p} is corrupt or not a readable STEP file (OpenCASCADE status {status}); "
+                "export the part again"
+            )
         try:
             scene = trimesh.load(str(glb), force="scene", process=False)
         except Exception as exc:  # pragma: no cover - cascadio wrote it

@@ -28,6 +28,7 @@ __all__ = [
     "select_seed_faces",
     "rotation_to_axis",
     "compute_poses",
+    "seed_points_of",
     "check_pose_validity",
 ]
 
@@ -124,7 +125,11 @@ def rotation_to_axis(goal_z: np.ndarray) -> np.ndarray:
 
 
 def compute_poses(
-    mesh: trimesh.Trimesh, seed_index: np.ndarray, *, scan_distance_mm: float
+    mesh: trimesh.Trimesh,
+    seed_index: np.ndarray,
+    *,
+    scan_distance_mm: float,
+    seed_point: np.ndarray | None = None,
 ) -> np.ndarray:
     """One camera pose per seed face (study 3.2.1 step 3).
 
@@ -133,10 +138,13 @@ def compute_poses(
     mesh : trimesh.Trimesh, mm, outward normals
     seed_index : (s,) int
     scan_distance_mm : float
+    seed_point : (s, 3) float, mm, optional
+        The point on each seed face the camera looks at (default: the face
+        centroid, the study's rule; the surface-density rule passes its samples).
 
     Returns
     -------
-    (s, 4, 4) float64 homogeneous poses: origin = centroid + d * normal,
+    (s, 4, 4) float64 homogeneous poses: origin = seed point + d * normal,
     optical axis +Z = -normal.
     """
     seed_index = np.asarray(seed_index, dtype=np.int64)
@@ -144,13 +152,29 @@ def compute_poses(
         raise ValueError("seed_index must be (s,)")
     if scan_distance_mm <= 0:
         raise ValueError(f"scan_distance_mm must be positive, got {scan_distance_mm}")
-    centroid = np.asarray(mesh.triangles_center, dtype=np.float64)[seed_index]
+    centroid = seed_points_of(mesh, seed_index, seed_point)
     normal = np.asarray(mesh.face_normals, dtype=np.float64)[seed_index]
     poses = np.zeros((seed_index.size, 4, 4))
     poses[:, :3, :3] = rotation_to_axis(-normal)
     poses[:, :3, 3] = centroid + scan_distance_mm * normal
     poses[:, 3, 3] = 1.0
     return poses
+
+
+def seed_points_of(mesh: trimesh.Trimesh, seed_index: np.ndarray, seed_point: np.ndarray | None = None) -> np.ndarray:
+    """The point each candidate looks at: ``seed_point`` if given, else the seed faces' centroids.
+
+    Returns
+    -------
+    (s, 3) float64, mm
+    """
+    seed_index = np.asarray(seed_index, dtype=np.int64)
+    if seed_point is None:
+        return np.asarray(mesh.triangles_center, dtype=np.float64)[seed_index]
+    seed_point = np.asarray(seed_point, dtype=np.float64)
+    if seed_point.shape != (seed_index.size, 3):
+        raise ValueError(f"seed_point must be (s, 3) with s = {seed_index.size}, got {seed_point.shape}")
+    return seed_point
 
 
 def check_pose_validity(
@@ -160,6 +184,7 @@ def check_pose_validity(
     seed_index: np.ndarray,
     *,
     sphere_radius_mm: float,
+    seed_point: np.ndarray | None = None,
 ) -> np.ndarray:
     """Why each pose is dropped, or that it is valid (study 3.2.1 steps 4-5).
 
@@ -171,6 +196,8 @@ def check_pose_validity(
     seed_index : (s,) int
     sphere_radius_mm : float
         Radius of the camera's collision sphere.
+    seed_point : (s, 3) float, mm, optional
+        The point each pose looks at (default: the seed face's centroid).
 
     Returns
     -------
@@ -188,7 +215,7 @@ def check_pose_validity(
     reason[collides] = REASON_COLLISION
     reason[inside] = REASON_INSIDE
     # occlusion of the seed: first hit along the ray must be the seed face itself
-    target = np.asarray(mesh.triangles_center, dtype=np.float64)[np.asarray(seed_index, dtype=np.int64)]
+    target = seed_points_of(mesh, seed_index, seed_point)
     ray = target - origin
     dist = np.linalg.norm(ray, axis=1)
     t_hit, hit_face = scene.cast(origin, ray / dist[:, None])

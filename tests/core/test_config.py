@@ -22,9 +22,9 @@ def test_toml_round_trip(tmp_path):
     p = tmp_path / "c.toml"
     p.write_text(text)
     assert load_config(p) == PlanConfig()
-    p.write_text("seed = 7\n[camera]\nscan_distance_mm = 25.0\n")
+    p.write_text("seed = 7\n[camera]\nscan_distance_mm = 21.0\n")
     c = load_config(p)
-    assert c.seed == 7 and c.camera.scan_distance_mm == 25.0 and c.camera.fov_h_deg == 120
+    assert c.seed == 7 and c.camera.scan_distance_mm == 21.0 and c.camera.fov_h_deg == 120
 
 
 @pytest.mark.parametrize(
@@ -40,6 +40,21 @@ def test_toml_round_trip(tmp_path):
         ("[nonsense]\na = 1\n", "nonsense"),
         ("[sampling]\nseed_fraction = 0\n", "sampling.seed_fraction"),
         ("[tour]\nrho = 0\n", "tour.rho"),
+        # issue 10 item 2: what used to fail late, or not at all
+        ("[camera]\nscan_distance_mm = 30\n", "camera.scan_distance_mm"),
+        ("[camera]\nscan_distance_mm = 10\nsphere_radius_mm = 2\n", "camera.scan_distance_mm"),
+        ("[camera]\ndov_min_mm = 20\ndov_max_mm = 20\n", "camera.dov_min_mm"),
+        ("[camera]\nscan_distance_mm = inf\n", "camera.scan_distance_mm"),
+        ("[camera]\nfov_h_deg = nan\n", "camera.fov_h_deg"),
+        ("[selection.sa]\ntemperature0 = inf\n", "selection.sa.temperature0"),
+        ("[tour]\nhome_mm = [0.0, nan, 1.0]\n", "tour.home_mm"),
+        ("[mesh]\nmax_edge_mm = inf\n", "mesh.max_edge_mm"),
+        ("[grid]\nclearance_mm = inf\n", "grid.clearance_mm"),
+        ("[grid]\nclearance_mm = 20.0\n", "grid.clearance_mm"),
+        ("[grid]\nclearance_mm = 25.0\n", "grid.clearance_mm"),
+        ('[selection]\nbest_of = ["greedy", "sa", "greedy"]\n', "selection.best_of"),
+        ("[selection.sa]\nn0 = 0\n", "selection.sa.n0"),
+        ('[mesh]\nimplausible_size = "maybe"\n', "mesh.implausible_size"),
     ],
 )
 def test_impossible_values_name_the_field(tmp_path, text, field):
@@ -56,3 +71,61 @@ def test_unreadable_files(tmp_path):
     p.write_text("[camera\n")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load_config(p)
+
+
+def test_one_line_with_the_remedy(tmp_path):
+    p = tmp_path / "bad.toml"
+    p.write_text("[camera]\nscan_distance_mm = 30\n[grid]\nclearance_mm = inf\n")
+    with pytest.raises(ConfigError) as info:
+        load_config(p)
+    text = str(info.value)
+    assert "\n" not in text and "camera.scan_distance_mm" in text and "grid.clearance_mm" in text
+    assert "viewplan config --defaults" in text
+    # a union's member tags (float, literal[...]) are not part of the field's name
+    p.write_text("[mesh]\nmax_edge_mm = \"long\"\n")
+    with pytest.raises(ConfigError, match=r"mesh\.max_edge_mm: ") as info:
+        load_config(p)
+    assert "literal" not in str(info.value) and ".float" not in str(info.value)
+
+
+def test_configuration_errors_are_input_errors():
+    from viewplan.errors import InputError
+
+    assert issubclass(ConfigError, InputError)
+
+
+def _fields(model_type, prefix=""):
+    from pydantic import BaseModel
+
+    for name, field in model_type.model_fields.items():
+        ann = field.annotation
+        if isinstance(ann, type) and issubclass(ann, BaseModel):
+            yield from _fields(ann, f"{prefix}{name}.")
+        else:
+            yield f"{prefix}{name}", field
+
+
+def test_every_field_has_a_description_shown_by_defaults():
+    lines: dict[str, str] = {}  # dotted field -> its line in the TOML
+    section = ""
+    for line in dump_toml(PlanConfig()).splitlines():
+        if line.startswith("["):
+            section = line.strip("[]") + "."
+        elif " = " in line:
+            lines[section + line.lstrip("# ").split(" = ")[0]] = line
+    for path, field in _fields(PlanConfig):
+        assert field.description, f"{path} has no description"
+        assert field.description in lines[path], path
+
+
+def test_descriptions_reach_the_json_schema_of_the_ui_form():
+    schema = PlanConfig.model_json_schema()
+    cam = schema["$defs"]["CameraConfig"]["properties"]["scan_distance_mm"]
+    assert "(mm)" in cam["description"]
+
+
+def test_options_the_tasks_read_can_be_set(tmp_path):
+    p = tmp_path / "c.toml"
+    p.write_text("[selection.sa]\nn0 = 40\nworkers = 1\ntrace_points = 50\n")
+    sa = load_config(p).selection.sa
+    assert (sa.n0, sa.workers, sa.trace_points) == (40, 1, 50)

@@ -318,3 +318,61 @@ def test_benchmark_bunny_unchanged(shared_parts):
     r = part.report
     assert (r["faces_out"], r["degenerate_faces_removed"], r["duplicate_faces_removed"]) == (45596, 0, 0)
     assert r["warnings"] == [] and part.mesh.is_watertight
+
+
+# ---------------------------------------------------------------------------------------
+# refusals name the remedy; the module layout
+# ---------------------------------------------------------------------------------------
+
+
+def test_truncated_binary_stl_is_named_with_its_sizes(tmp_path):
+    data = stl_bytes(box())  # 12 triangles: 84 + 12 * 50 bytes
+    with pytest.raises(PartError, match=r"truncated binary STL: its header announces 12 triangles \(684 bytes\), "
+                                        r"the file has 300 bytes; export the part again"):
+        load_part(write(tmp_path, "cut.stl", data[:300]))
+
+
+def test_implausible_size_is_refused_when_asked(tmp_path):
+    path = write(tmp_path, "b.stl", stl_bytes(box((0.156, 0.12, 0.15))))
+    with pytest.raises(PartError, match=r"--units m .*mesh\.implausible_size = \"warn\""):
+        load_part(path, implausible_size="refuse")
+    assert load_part(path, implausible_size="warn").report["warnings"]
+    with pytest.raises(ValueError, match="implausible_size"):
+        load_part(path, implausible_size="maybe")
+
+
+def test_refusals_are_one_line_input_errors(tmp_path):
+    from viewplan.errors import InputError
+
+    assert issubclass(PartError, InputError)
+    for name, data in [("g.stl", bytes(range(256)) * 7), ("g.obj", b"hello\nworld\n"), ("e.ply", b"")]:
+        with pytest.raises(PartError) as info:
+            load_part(write(tmp_path, name, data))
+        assert "\n" not in str(info.value)
+
+
+def test_check_part_file_refuses_without_parsing(tmp_path):
+    from viewplan.errors import check_part_file
+
+    with pytest.raises(PartError, match=r"unsupported part format \('\.xyz'\)"):
+        check_part_file(write(tmp_path, "p.xyz", "1 2 3"))
+    with pytest.raises(PartError, match="directory"):
+        check_part_file(tmp_path)
+    with pytest.raises(PartError, match="not found"):
+        check_part_file(tmp_path / "none.stl")
+    path = write(tmp_path, "b.stl", stl_bytes(box()))
+    assert check_part_file(path) == path
+
+
+def test_step_reader_does_not_import_the_mesh_module():
+    """No import cycle: viewplan.mesh imports viewplan.step, never the other way round."""
+    import ast
+    from pathlib import Path
+
+    import viewplan.step
+
+    tree = ast.parse(Path(viewplan.step.__file__).read_text(encoding="utf-8"))
+    imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    assert "viewplan.mesh" not in imported
+    assert vmesh.weld_vertices is viewplan.step.weld_vertices and vmesh.PartError is viewplan.step.PartError

@@ -119,3 +119,36 @@ def test_build_errors():
         build_toolpath(np.tile(np.eye(4), (2, 1, 1)), np.array([0, 1]), [np.zeros((0, 3))], np.zeros(2), np.zeros(2), closed=False)
     with pytest.raises(ValueError, match="closing_leg"):
         build_toolpath(np.tile(np.eye(4), (2, 1, 1)), np.array([0, 1]), [np.zeros((0, 3))] * 2, np.zeros(2), np.zeros(2), closed=True)
+
+
+def test_home_stop_rule_and_assembly():
+    from viewplan.stops import HOME_VIEWPOINT_ID, camera_stops, is_home, stop_poses, stop_positions, stop_viewpoint_ids
+    from viewplan.toolpath import assemble_toolpath
+
+    R = _random_rotations(3, 7)
+    poses = np.tile(np.eye(4), (3, 1, 1))
+    poses[:, :3, :3] = R
+    poses[:, :3, 3] = [[10.0, 0, 0], [0, 10.0, 0], [0, 0, 10.0]]
+    home = [50.0, 0.0, 0.0]
+    pos = stop_positions(poses, home)
+    assert pos.shape == (4, 3) and np.array_equal(pos[3], home)
+    order = np.array([3, 1, 0, 2])  # the tour starts at home
+    assert is_home(order, 3).tolist() == [True, False, False, False]
+    assert camera_stops(order, 3).tolist() == [1, 0, 2]
+    assert stop_viewpoint_ids(np.array([7, 8, 9]), order).tolist() == [HOME_VIEWPOINT_ID, 8, 7, 9]
+    assert np.array_equal(stop_poses(poses, home)[3], np.r_[np.c_[np.eye(3), home], [[0, 0, 0, 1]]])
+    with pytest.raises(ValueError, match="home_mm"):
+        stop_positions(poses, [1.0, np.nan, 0.0])
+
+    d = np.linalg.norm(pos[:, None] - pos[None], axis=2)
+    legs = [pos[[a, b]] for a, b in zip(order, np.roll(order, -1))]
+    path = assemble_toolpath(poses, order, legs, d, np.array([7, 8, 9]), home_mm=home, closed=True)
+    doc = path.document
+    _validate(doc, TOOLPATH_SCHEMA)
+    assert [s["viewpoint_id"] for s in doc["stops"]] == [-1, 8, 7, 9]
+    assert doc["stops"][0]["position_mm"] == home
+    assert path.waypoint_indptr.tolist() == [0, 2, 4, 6, 8] and not path.detour.any()
+    assert doc["total_length_mm"] == pytest.approx(sum(d[a, b] for a, b in zip(order, np.roll(order, -1))))
+    assert json.loads(path.json_text()) == doc and path.csv_text().count("\n") == 5
+    with pytest.raises(ValueError, match="legs"):
+        assemble_toolpath(poses, order, legs[:2], d, np.array([7, 8, 9]), home_mm=home, closed=True)

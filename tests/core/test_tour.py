@@ -99,3 +99,21 @@ def test_errors():
         order_tour_aco(_points(5, seed=0), rho=0.0)
     with pytest.raises(ValueError, match="permutation"):
         polish_tour(_points(5, seed=0), np.array([0, 1, 1, 2, 3]))
+
+
+@pytest.mark.parametrize("closed", [True, False])
+def test_benchmark_references_solve_the_same_matrix(closed):
+    """LKH-3 (elkai) and OR-Tools (matrix on the C++ side) give tours of the matrix they are handed."""
+    pytest.importorskip("elkai")
+    pytest.importorskip("ortools")
+    from bench.ordering import reference_tour_lkh, reference_tour_ortools
+
+    d = _points(7, 11) * 0.01  # lengths below 1: integer rounding would ruin them without the scale
+    best = _brute_force(d, closed=closed)
+    ours = order_tour_aco(d, ants=8, iterations=20, closed=closed, seed=0)
+    runs = [reference_tour_lkh(d, closed=closed, runs=2, seed=seed) for seed in (0, 1)]
+    runs.append(reference_tour_ortools(d, closed=closed, time_limit_s=1, seed=1))  # GLS runs to its limit
+    for order, seconds in runs:
+        assert sorted(order.tolist()) == list(range(len(d))) and seconds >= 0
+        assert tour_length(d, order, closed=closed) == pytest.approx(best, rel=1e-3)
+    assert ours.length == pytest.approx(best, rel=1e-6)

@@ -10,21 +10,24 @@ from pathlib import Path
 
 import numpy as np
 import rerun as rr
+from rerun.chunk import RrdReader
 
 from flows.audit import audit_run, replay, run_audit
-from tasks import store
-from tasks.audit import RecordingIndex, check_recording, read_recording, summary_from_recording
+from tasks import segments, store
+from flows.audit_ops import RecordingIndex, check_recording, read_recording, summary_from_recording
 
 
 def _run_folder(tmp_path: Path) -> tuple[Path, dict]:
     run = tmp_path / "part-0123456789ab"
-    ref = store.write_artifact(run, "part", "k1", {"faces": np.arange(6).reshape(2, 3)}, params={}, inputs={"file": "f"})
+    ref = store.write_artifact(run, "part", "k1", {"faces": np.arange(6).reshape(2, 3), "vertices": np.eye(6, 3)},
+                               params={}, inputs={"file": "f"})
     lineage = {"part_sha256": "f", "artifacts": [
         {"artifact": "part", "task": "part", "key": "k1", "path": str(Path(ref["path"]).relative_to(run)),
          "content_hash": ref["hash"]},
     ]}
     (run / "lineage.json").write_text(json.dumps(lineage))
     (run / "part.json").write_text(json.dumps({"sha256": "f"}))
+    segments.write_segment(ref, {})  # the stage's recording segment (issue 12), as a run writes it
     return run, ref
 
 
@@ -35,6 +38,8 @@ def _record(run: Path, hashes: dict[str, str], *, faces: int = 2) -> None:
                                     triangle_indices=np.arange(3 * faces).reshape(-1, 3)), static=True)
     doc = {"artifacts": {k: [{"key": "k1", "hash": h}] for k, h in hashes.items()}, "counts": {"part": {"faces": faces}}}
     rec.log("meta/summary", rr.TextDocument(json.dumps(doc)), static=True)
+    for seg in sorted((run / "artifacts").glob("*.rrd")):  # recording.rrd holds every segment once
+        rec.send_chunks(RrdReader(str(seg)).stream())
     rec.flush()
     rec.disconnect()
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
 import trimesh
 
 from viewplan.config import PlanConfig
@@ -18,6 +19,7 @@ def _artifacts(run_dir: Path, stage: str) -> set[str]:
     return {p.name for p in (run_dir / "artifacts").glob(f"{stage}-*.zarr")}
 
 
+@pytest.mark.slow  # end to end through Prefect: the harness alone starts a server (about 25 s)
 def test_compare_part_writes_compare_json_and_reruns_only_what_changed(tmp_path, prefect_harness):
     from flows.compare import compare_part, format_compare_table
 

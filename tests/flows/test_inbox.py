@@ -25,7 +25,7 @@ from pathlib import Path
 
 import pytest
 
-from tasks import inbox as ib
+from flows import inbox as ib
 from tests.flows.prefect_server import ROOT, client_env, session_server, write_block, write_open_mesh
 
 pytestmark = pytest.mark.slow
@@ -129,7 +129,7 @@ def test_a_batch_ends_planned_once_or_failed_with_a_report(api, tmp_path):
 _HOLD = textwrap.dedent(
     """
     import sys, time
-    from tasks.inbox import claim_parts, hash_entry, list_inbox
+    from flows.inbox import claim_parts, hash_entry, list_inbox
     inbox = sys.argv[1]
     claims = claim_parts(inbox, [hash_entry(inbox, n) for n in list_inbox(inbox, min_age_s=0)])
     print(len(claims), flush=True)

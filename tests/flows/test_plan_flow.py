@@ -131,6 +131,7 @@ def test_bad_input_is_named_and_leaves_no_run_folder(tmp_path, prefect_harness, 
     assert leftovers == []
 
 
+@pytest.mark.slow  # end to end through Prefect (the harness starts a server)
 def test_toolpath_of_a_run_validates_against_its_schema(tmp_path, prefect_harness, demo_part):
     jsonschema = pytest.importorskip("jsonschema")
     from flows.plan import plan_part_for

@@ -71,7 +71,8 @@ def _complete(artifacts: Path, stage: str) -> list[Path]:
 def _recorded(out: Path, artifacts: Path, stage: str) -> set[str]:
     """Artifacts of a stage that are complete *and* whose task result Prefect has persisted."""
     results = out / ".viewplan" / "results"
-    return {p.name for p in _complete(artifacts, stage) if (results / p.name.removesuffix(".zarr")).is_file()}
+    # a task result is keyed by the artifact's name and its run folder (tasks._prefect.ArtifactCachePolicy)
+    return {p.name for p in _complete(artifacts, stage) if any(results.glob(p.name.removesuffix(".zarr") + "-*"))}
 
 
 def test_kill_in_the_middle_of_visibility_then_resume(server, part_and_config, reference, tmp_path):

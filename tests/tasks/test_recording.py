@@ -12,7 +12,7 @@ import trimesh
 from rerun.chunk import RrdReader
 
 from rerun_blueprints import DEFAULT_RBL, METHODS, Paths, Timelines, plan_blueprint, save_plan_blueprint
-from tasks import recording, store
+from tasks import recording, segments, store
 
 SCAN_MM = 20.0
 K_SA_TRACE = 50_000  # longer than the decimation limit
@@ -83,9 +83,14 @@ def build_run(run_dir: Path, *, with_later: bool = True) -> dict:
     indptr = np.concatenate([[0], np.cumsum([c.size for c in cols])]).astype(np.int64)
     measurable = np.zeros(f, dtype=bool)
     measurable[np.concatenate(cols)] = True
+    # the visibility artifact's reduced form, without merging: one element per measurable face
+    face_element = np.full(f, -1, dtype=np.int32)
+    face_element[measurable] = np.arange(int(measurable.sum()), dtype=np.int32)
     refs["visibility"] = _write(run_dir, "visibility", {
-        "indptr": indptr, "indices": np.concatenate(cols), "viewpoint_candidate": valid_index,
-        "measurable_face": measurable,
+        "element_indptr": indptr, "element_indices": face_element[np.concatenate(cols)].astype(np.int32),
+        "face_element": face_element, "element_area": np.asarray(mesh.area_faces)[measurable],
+        "element_face": np.flatnonzero(measurable).astype(np.int64),
+        "viewpoint_candidate": valid_index, "measurable_face": measurable,
     }, attrs={"faces": f, "viewpoints": int(valid_index.size)})
     refs["visibility_chunk"] = [_write(run_dir, "visibility_chunk", {"indptr": indptr, "indices": np.concatenate(cols)},
                                        params={"span": [0, int(valid_index.size)],
@@ -214,7 +219,7 @@ def test_recording_carries_the_default_blueprint(recorded):
     reader = RrdReader(path)
     (store_entry,) = reader.recordings()
     assert store_entry.application_id == "viewplan"
-    assert store_entry.recording_id == recording.recording_id(refs)
+    assert store_entry.recording_id == segments.run_recording_id(recorded[0])
     assert reader.blueprints(), "no blueprint in the recording"
     views = blueprint_views(path)
     names = {name for _, name, _ in views}
@@ -226,12 +231,10 @@ def test_recording_carries_the_default_blueprint(recorded):
     assert ("2D", "Mask at this stop", Paths.CAMERA_IMAGE) in views
 
 
-def test_recording_id_is_stable_and_tracks_the_artifacts(recorded):
-    _, refs, _ = recorded
-    assert recording.recording_id(refs) == recording.recording_id(dict(refs))
-    other = dict(refs, select_greedy=dict(refs["select_greedy"], hash="0" * 64))
-    assert recording.recording_id(other) != recording.recording_id(refs)
-    assert recording.recording_id(refs).startswith(refs["part"]["hash"][:12])
+def test_recording_id_is_the_run_folder_s():
+    """One id per run folder, whatever wrote the segment: every process agrees without being told."""
+    assert segments.run_recording_id("/x/runs/bunny-0123456789ab") == "viewplan-bunny-0123456789ab"
+    assert segments.run_recording_id(Path("/y/bunny-0123456789ab")) == segments.run_recording_id("/x/bunny-0123456789ab")
 
 
 def test_missing_keys_are_skipped(tmp_path):
@@ -345,3 +348,84 @@ def test_masks_that_disagree_with_their_intrinsics_are_refused(tmp_path):
                            attrs={"intrinsics": {"fx": 1.0, "fy": 1.0, "cx": 0.0, "cy": 0.0, "width": 640, "height": 480}})
     with pytest.raises(ValueError, match="intrinsics"):
         recording.record_run(str(tmp_path), refs)
+
+
+# ---------------------------------------------------------------- per-stage segments (issue 12)
+
+
+def _docs(path) -> list[dict]:
+    return segments.segment_docs(path)
+
+
+def test_assembly_writes_a_segment_per_artifact_and_holds_each_once(tmp_path):
+    refs = build_run(tmp_path)
+    path = recording.record_run(str(tmp_path), refs)
+    artifacts = [r for v in refs.values() for r in (v if isinstance(v, list) else [v]) if isinstance(r, dict) and "hash" in r]
+    for ref in artifacts:
+        seg = segments.segment_path(ref)
+        assert seg == Path(ref["path"]).with_suffix(".rrd") and seg.is_file()
+        (doc,) = _docs(seg)
+        assert (doc["stage"], doc["key"], doc["hash"]) == (ref["stage"], ref["key"], ref["hash"])
+        assert doc["pid"] > 0
+    held = [(d["stage"], d["key"]) for d in _docs(path)]
+    assert sorted(held) == sorted({(r["stage"], r["key"]) for r in artifacts})
+    # the part's segment holds the part, the greedy one its steps: each stage its own entities
+    timelines, _ = read_back(segments.segment_path(refs["part"]))
+    assert _e(Paths.PART) in timelines and not any(e.startswith(_e(Paths.SELECTED)) for e in timelines)
+    timelines, _ = read_back(segments.segment_path(refs["select_greedy"]))
+    assert Timelines.SELECTION_STEP in timelines[_e(Paths.faces_added("greedy"))]
+    assert _e(Paths.PART) not in timelines
+
+
+def test_existing_segments_are_reused_and_a_missing_one_is_rewritten(tmp_path):
+    refs = build_run(tmp_path)
+    first = read_back(recording.record_run(str(tmp_path), refs))
+    segs = {p: p.stat().st_mtime_ns for p in (tmp_path / "artifacts").glob("*.rrd")}
+    gone = segments.segment_path(refs["grid"])
+    gone.unlink()
+    again = read_back(recording.record_run(str(tmp_path), refs))
+    assert again == first
+    assert gone.is_file()
+    assert all(p.stat().st_mtime_ns == t for p, t in segs.items() if p != gone)
+
+
+def test_a_segment_logger_finds_what_its_stage_did_not_get_through_the_lineage(tmp_path):
+    """The seeds stage gets only the samples; the part comes through the samples' lineage."""
+    mesh = trimesh.creation.icosphere(subdivisions=1, radius=5.0)
+    part_arrays = {"vertices": np.asarray(mesh.vertices), "faces": np.asarray(mesh.faces, dtype=np.int64),
+                   "face_area": np.asarray(mesh.area_faces), "face_centroid": np.asarray(mesh.triangles_center)}
+    part = _write(tmp_path, "part", part_arrays)
+    samples = _write(tmp_path, "samples", {"points": np.zeros((3, 3)), "face_index": np.array([0, 4, 7])},
+                     inputs={"part": part["hash"]})
+    seeds = _write(tmp_path, "seeds", {"seed_index": np.array([0, 4, 7])}, inputs={"samples": samples["hash"]})
+    ctx = segments.Context({"samples": samples, "seeds": seeds})
+    assert ctx.get("part") == part and ctx.get("grid") is None
+    seg = segments.write_segment(seeds, ctx)
+    np.testing.assert_allclose(_positions(seg, Paths.SEEDS), part_arrays["face_centroid"][[0, 4, 7]], rtol=1e-6)
+    # without the lineage link the stage logs only its document
+    lonely = _write(tmp_path, "seeds", {"seed_index": np.array([1])})
+    timelines, _ = read_back(segments.write_segment(lonely, {}))
+    assert _e(Paths.SEEDS) not in timelines and any(e.startswith(_e(Paths.META_STAGES)) for e in timelines)
+
+
+def test_stage_hook_never_fails_a_stage(tmp_path, caplog):
+    bad = {"stage": "grid", "key": "k" * 20, "path": str(tmp_path / "artifacts" / "grid-x.zarr"), "hash": "0" * 64}
+    segments.stage_finished("grid", {"run_dir": str(tmp_path)}, bad)  # no artifact behind it
+    assert "not written" in caplog.text
+    assert not list(tmp_path.rglob("*.rrd"))
+
+
+def test_check_segments_names_missing_and_foreign_segments(tmp_path):
+    refs = build_run(tmp_path, with_later=False)
+    recording.record_run(str(tmp_path), refs)
+    lineage = {"artifacts": [{"task": r["stage"], "key": r["key"], "content_hash": r["hash"],
+                              "path": str(Path(r["path"]).relative_to(tmp_path))}
+                             for k, r in refs.items() if isinstance(r, dict)]}
+    assert segments.check_segments(tmp_path, lineage) == []
+    segments.segment_path(refs["seeds"]).unlink()
+    import shutil
+
+    shutil.copy(segments.segment_path(refs["part"]), segments.segment_path(refs["samples"]))
+    problems = segments.check_segments(tmp_path, lineage)
+    assert any(p.startswith("seeds") and "no recording segment" in p for p in problems), problems
+    assert any(p.startswith("samples") and "0 documents" in p for p in problems), problems

@@ -19,11 +19,14 @@ from tasks.selection import choose_selection_task, pick_method, select_greedy_ta
 from tasks.selection_exact import lower_bound_task, select_exact_task
 from tasks.selection_pso import select_pso_task
 from tasks.selection_sa import select_sa_task
+from viewplan.reduction import quantize_area, reduce_matrix
 
 PSO = {"evaluations": 6, "workers": 2}
 SA = {"temperature0": 1.0, "swaps0": 2.0, "decay": 1e-3, "iterations": 3000, "n0_step": 1, "max_trials": 4,
       "trace_points": 100}
-EXACT = {"time_limit_s": 20.0, "node_limit": None, "mip_rel_gap": 0.0}
+EXACT = {"node_limit": 500, "lp_iteration_limit": 20_000, "ipm_iteration_limit": 400, "lagrangian_iterations": 500,
+         "time_limit_s": None, "mip_rel_gap": 0.0}
+MEMORY_GB = 6.0
 
 
 def _write(run_dir: Path, stage: str, arrays: dict, *, attrs: dict | None = None, params: dict | None = None) -> dict:
@@ -35,6 +38,8 @@ def build_run(run_dir: Path, *, viewpoints: int = 40, seed: int = 3) -> dict:
     """An icosphere ``part`` and a ``visibility`` artifact (faces within 50 degrees of a viewpoint's axis)."""
     rng = np.random.default_rng(seed)
     mesh = trimesh.creation.icosphere(subdivisions=2, radius=10.0)
+    # not perfectly symmetric: equal face areas everywhere make the annealing's choices ties
+    mesh = trimesh.Trimesh(mesh.vertices + np.random.default_rng(7).normal(0.0, 0.1, mesh.vertices.shape), mesh.faces)
     f = len(mesh.faces)
     normal = np.asarray(mesh.face_normals)
     part = _write(run_dir, "part", {
@@ -50,12 +55,15 @@ def build_run(run_dir: Path, *, viewpoints: int = 40, seed: int = 3) -> dict:
     indices = np.concatenate(cols)
     seen = np.zeros(f, dtype=bool)
     seen[indices] = True
-    area = np.asarray(mesh.area_faces)
-    vis = _write(run_dir, "visibility", {
-        "indptr": indptr, "indices": indices, "viewpoint_candidate": seed_face.astype(np.int64), "measurable_face": seen,
-    }, attrs={"faces": f, "viewpoints": viewpoints, "measurable_area_mm2": float(area[seen].sum()),
-              "area_mm2": float(area.sum())})
+    area = quantize_area(np.asarray(mesh.area_faces))
     m = sp.csc_array((np.ones(indices.size, dtype=bool), indices, indptr), shape=(f, viewpoints))
+    red = reduce_matrix(m, area)
+    vis = _write(run_dir, "visibility", {
+        "element_indptr": red.matrix.indptr.astype(np.int64), "element_indices": red.matrix.indices.astype(np.int32),
+        "face_element": red.face_element, "element_area": red.element_area, "element_face": red.representative,
+        "viewpoint_candidate": seed_face.astype(np.int64), "measurable_face": seen,
+    }, attrs={"faces": f, "viewpoints": viewpoints, "measurable_area_mm2": float(area[seen].sum()),
+              "area_mm2": float(area.sum()), "nnz": int(m.nnz), "elements": int(red.matrix.shape[0])})
     return {"part": part, "visibility": vis, "matrix": m, "area": area, "seen": seen}
 
 
@@ -68,8 +76,10 @@ def run(tmp_path_factory) -> dict:
     r["select_greedy"] = select_greedy_task.fn(str(run_dir), part, vis)
     r["select_pso"] = select_pso_task.fn(str(run_dir), part, vis, PSO, 0)
     r["select_sa"] = select_sa_task.fn(str(run_dir), part, vis, r["select_greedy"], SA, 0)
-    r["select_exact"] = select_exact_task.fn(str(run_dir), part, vis, [r["select_greedy"], r["select_sa"], r["select_pso"]], EXACT)
-    r["lower_bound"] = lower_bound_task.fn(str(run_dir), vis, EXACT["time_limit_s"])
+    r["lower_bound"] = lower_bound_task.fn(str(run_dir), vis, EXACT, MEMORY_GB)
+    r["select_exact"] = select_exact_task.fn(
+        str(run_dir), part, vis, [r["select_greedy"], r["select_sa"], r["select_pso"]], EXACT, r["lower_bound"], MEMORY_GB, 0
+    )
     return r
 
 
@@ -98,9 +108,11 @@ def test_each_method_writes_its_artifact_and_covers_what_it_claims(run, method):
     np.testing.assert_array_equal(a["coverage_count"], recount)
     missing = _missing(run, sel)
     assert attrs["missing_area_mm2"] == pytest.approx(missing, abs=1e-9)
+    # one meaning of valid: a full cover of the measurable area
+    assert attrs["valid"] == (missing == 0.0)
     if method == "sa":
         greedy = store.read_artifact(run["select_greedy"], ["trace_area_added"])["trace_area_added"]
-        assert attrs["valid"] == (missing <= greedy[-1] * (1 + 1e-9))
+        assert attrs["within_tolerance"] == (missing <= greedy[-1] * (1 + 1e-9))  # the study's relaxed rule, reported
         assert attrs["count"] <= store.read_attrs(run["select_greedy"])["attrs"]["count"]
     else:
         assert attrs["valid"] and missing == 0.0
@@ -140,20 +152,52 @@ def test_same_seed_same_result(run, tmp_path):
                                       store.read_artifact(run[name], ["selected_index"])["selected_index"])
 
 
-def test_choose_picks_the_smallest_valid(run):
+def _choose(run, refs, method, bound=None):
+    return choose_selection_task.fn(run["run_dir"], run["visibility"], refs, method, bound, EXACT, 0)
+
+
+def test_choose_picks_the_smallest_full_cover(run):
     refs = [run[f"select_{m}"] for m in METHODS]
-    ref = choose_selection_task.fn(run["run_dir"], refs, "best", run["lower_bound"])
+    ref = _choose(run, refs, "best", run["lower_bound"])
     attrs = store.read_attrs(ref)["attrs"]
-    counts = {m: store.read_attrs(run[f"select_{m}"])["attrs"] for m in METHODS}
-    smallest = min(a["count"] for a in counts.values() if a["valid"])
-    assert ref["stage"] == "selection" and attrs["count"] == smallest and counts[attrs["method"]]["valid"]
-    np.testing.assert_array_equal(store.read_artifact(ref)["selected_index"],
-                                  store.read_artifact(run[f"select_{attrs['method']}"], ["selected_index"])["selected_index"])
+    assert ref["stage"] == "selection" and attrs["valid"] and attrs["missing_area_mm2"] == 0.0
+    assert attrs["count"] == min(attrs["counts"].values())
+    chosen = store.read_artifact(ref)["selected_index"]
+    assert _missing(run, chosen) == 0.0
     assert attrs["lower_bound"] == int(store.read_artifact(run["lower_bound"])["lower_bound"][0])
-    named = choose_selection_task.fn(run["run_dir"], refs, "pso")
+    named = _choose(run, refs, "pso")
     assert store.read_attrs(named)["attrs"]["method"] == "pso"
     with pytest.raises(ValueError, match="only"):
-        choose_selection_task.fn(run["run_dir"], refs[:2], "exact")
+        _choose(run, refs[:2], "exact")
+
+
+def test_a_selection_leaving_area_unseen_is_completed_before_the_tour(run, tmp_path):
+    """Method 3 under the study's relaxed rule may leave area unseen: the tour still gets a full cover."""
+    full = store.read_artifact(run["select_exact"], ["selected_index"])["selected_index"]
+    short = full[:-2]
+    m = run["matrix"]
+    fake = _write(Path(run["run_dir"]), "select_sa", {"selected_index": short.astype(np.int64)},
+                  attrs={"count": int(short.size), "valid": False, "within_tolerance": True,
+                         "missing_area_mm2": _missing(run, short)}, params={"fake": 1})
+    assert _missing(run, short) > 0
+    ref = _choose(run, [fake], "best")
+    attrs = store.read_attrs(ref)["attrs"]
+    sel = store.read_artifact(ref)["selected_index"]
+    assert attrs["valid"] and attrs["missing_area_mm2"] == 0.0 and attrs["completed_with"] >= 1
+    assert np.all(np.asarray(m[:, sel].sum(axis=1)).ravel()[run["seen"]] > 0)  # every measurable face covered
+    assert attrs["method_missing_area_mm2"] > 0
+
+
+def test_exact_cover_steps_aside_when_its_model_exceeds_the_memory_budget(run):
+    tiny = 1e-6  # GiB: less than any model
+    bound = lower_bound_task.fn(run["run_dir"], run["visibility"], EXACT, tiny)
+    assert store.read_attrs(bound)["attrs"]["skipped"].startswith("the cover model")
+    exact = select_exact_task.fn(run["run_dir"], run["part"], run["visibility"], [run["select_greedy"]], EXACT, bound, tiny, 0)
+    attrs = store.read_attrs(exact)["attrs"]
+    assert attrs["skipped"] and "execution.memory_gb" in attrs["skipped"] and not attrs["valid"]
+    # the plan goes on with the other methods
+    ref = _choose(run, [run["select_greedy"], exact], "best", bound)
+    assert store.read_attrs(ref)["attrs"]["method"] == "greedy" and store.read_attrs(ref)["attrs"]["lower_bound"] is None
 
 
 def test_pick_method_order_and_validity():
@@ -171,7 +215,7 @@ def test_pick_method_order_and_validity():
 
 def test_compare_json_has_the_keys(run):
     refs = [run[f"select_{m}"] for m in METHODS]
-    choice = choose_selection_task.fn(run["run_dir"], refs, "best", run["lower_bound"])
+    choice = _choose(run, refs, "best", run["lower_bound"])
     compare = write_compare_task.fn(run["run_dir"], run["visibility"], refs, run["lower_bound"], choice, "x.stl")
     on_disk = json.loads((Path(run["run_dir"]) / COMPARE_FILE).read_text())
     assert on_disk == json.loads(json.dumps(compare))

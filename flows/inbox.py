@@ -1,4 +1,7 @@
-"""Tasks of the part inbox: list, hash, claim and settle the parts dropped into a folder.
+"""The part inbox: list, hash, claim and settle the parts dropped into a folder.
+
+Operations code, plain Python (no Prefect): `flows.serve.inbox_flow` calls it
+once per scan.
 
 A part is identified by the sha256 of its bytes.  Its life in the inbox::
 
@@ -41,11 +44,9 @@ import uuid
 from pathlib import Path, PurePosixPath
 from typing import Any, Iterator
 
-from prefect import task
-from prefect.cache_policies import NO_CACHE
-
 from tasks import store
-from tasks.report import SUPPORTED_SUFFIXES, atomic_write_text
+from tasks.report import atomic_write_text
+from viewplan.errors import PART_SUFFIXES as SUPPORTED_SUFFIXES
 
 __all__ = [
     "CLAIMED",
@@ -66,11 +67,6 @@ __all__ = [
     "release_leases",
     "read_ledger",
     "inbox_status",
-    "list_inbox_task",
-    "hash_entry_task",
-    "claim_parts_task",
-    "settle_claim_task",
-    "record_attempt_task",
 ]
 
 CLAIMED = ".claimed"
@@ -546,13 +542,3 @@ def inbox_status(inbox: str | Path) -> dict:
         "processed": sorted(p.name.removesuffix(".run") for p in (root / PROCESSED).glob("*.run")),
         "failed": sorted(p.name.removesuffix(".error.txt") for p in (root / FAILED).glob("*.error.txt")),
     }
-
-
-# ---------------------------------------------------------------- as Prefect tasks (never cached)
-
-_opts = dict(cache_policy=NO_CACHE, persist_result=False)
-list_inbox_task = task(name="list_inbox", **_opts)(list_inbox)
-hash_entry_task = task(name="hash_part_file", **_opts)(hash_entry)
-claim_parts_task = task(name="claim_parts", **_opts)(claim_parts)
-settle_claim_task = task(name="settle_part", **_opts)(settle_claim)
-record_attempt_task = task(name="record_attempt", **_opts)(record_attempt)

@@ -1,0 +1,42 @@
+"""Task: the occupancy grid around the part (which grid points a camera may pass through)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tasks import store
+from tasks._io import Stopwatch, load_mesh
+from tasks._prefect import current_key, stage_task
+from tasks._stops import part_scene
+from viewplan.grid import OccupancyGrid, build_occupancy_grid
+
+__all__ = ["build_grid_task", "load_grid"]
+
+
+def load_grid(grid: store.ArtifactRef) -> OccupancyGrid:
+    """The occupancy grid of a ``grid`` artifact."""
+    a = store.read_artifact(grid, ["occupied"])
+    attrs = store.read_attrs(grid)["attrs"]
+    return OccupancyGrid(
+        occupied=a["occupied"],
+        origin_mm=np.asarray(attrs["origin_mm"]),
+        spacing_mm=np.asarray(attrs["spacing_mm"]),
+        clearance_mm=attrs["clearance_mm"],
+    )
+
+
+@stage_task("grid")
+def build_grid_task(run_dir: str, part: dict, points_per_axis: int, margin_mm: float, clearance_mm: float) -> dict:
+    """Occupancy grid: ``occupied`` (nx, ny, nz) bool; origin, spacing, clearance in the attributes."""
+    mesh = load_mesh(part)
+    with Stopwatch() as sw:
+        grid = build_occupancy_grid(
+            mesh, points_per_axis=points_per_axis, margin_mm=margin_mm, clearance_mm=clearance_mm, scene=part_scene(part)
+        )
+    n = int(points_per_axis)
+    return store.write_artifact(
+        run_dir, "grid", current_key(), {"occupied": grid.occupied},
+        attrs={"origin_mm": grid.origin_mm.tolist(), "spacing_mm": grid.spacing_mm.tolist(), "clearance_mm": clearance_mm,
+               "occupied": int(grid.occupied.sum()), **sw.attrs()},
+        chunks={"occupied": (min(n, 64), min(n, 64), min(n, 64))},
+    )

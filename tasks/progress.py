@@ -1,0 +1,246 @@
+"""Progress of long stages: one terminal line each, a Prefect progress artifact, live plots.
+
+    with Progress("tour iterations", total=200, unit="iterations") as bar:
+        order_tour_aco(..., on_iteration=bar.on_iteration)     # a solver's callback
+    results = gather(futures, "visibility chunks")             # mapped tasks, in the flow
+
+`Progress` prints one line per stage to stderr (rewritten in place on a
+terminal, else repeated at most every ``log_interval_s`` and once at the end)
+with what, how far and the estimated time left, and keeps a Prefect progress
+artifact of the run (`prefect.artifacts.create_progress_artifact`) up to date
+at most every ``artifact_interval_s``.  ``VIEWPLAN_QUIET=1`` (``viewplan plan
+--quiet``) silences the terminal lines; the artifacts stay.  `Progress.on_iteration`
+has the signature of the core solvers' ``on_iteration(i, values)`` callbacks; with
+``series`` it also streams those values to the live viewer (``plots/<stage>/<name>``
+on the stage's iteration timeline), so a solver's cost is seen as it goes.
+
+Nothing here may change a result: progress is reported, never acted on.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import re
+import sys
+import threading
+import time
+from typing import Any, Iterable, Mapping, Sequence
+
+__all__ = ["QUIET_ENV", "Progress", "gather", "format_line", "progress_artifacts_enabled"]
+
+#: set to "1" to silence the terminal progress lines (``viewplan plan --quiet``)
+QUIET_ENV = "VIEWPLAN_QUIET"
+
+_log = logging.getLogger("viewplan.progress")
+_PRINT_LOCK = threading.Lock()
+
+
+def _fmt_seconds(s: float) -> str:
+    if not math.isfinite(s):
+        return "?"
+    if s < 60:
+        return f"{s:.1f} s"
+    m, s = divmod(int(round(s)), 60)
+    return f"{m}:{s:02d} min" if m < 60 else f"{m // 60}:{m % 60:02d} h"
+
+
+def format_line(what: str, done: float, total: float, elapsed_s: float, unit: str = "", note: str = "",
+                *, over: bool = False) -> str:
+    """``what  done/total unit  pct  elapsed  ETA`` (ETA from the mean rate so far; ``over``: "done")."""
+    frac = min(1.0, done / total) if total > 0 else 1.0
+    eta = elapsed_s * (1.0 - frac) / frac if frac > 0 else float("inf")
+    head = f"{what:<22s} {int(done):>7,}/{int(total):,}" + (f" {unit}" if unit else "")
+    tail = f"{100 * frac:5.1f} %  {_fmt_seconds(elapsed_s)} elapsed"
+    tail += "  done" if frac >= 1.0 or over else f"  ETA {_fmt_seconds(eta)}"
+    return f"{head}  {tail}" + (f"  {note}" if note else "")
+
+
+def progress_artifacts_enabled() -> bool:
+    """Whether a Prefect run (flow or task) is active here, so that an artifact can be linked to it."""
+    try:
+        from prefect.context import FlowRunContext, TaskRunContext
+
+        return FlowRunContext.get() is not None or TaskRunContext.get() is not None
+    except Exception:  # noqa: BLE001
+        return False
+
+
+def _artifact_key(what: str) -> str:
+    return re.sub(r"[^a-z0-9-]+", "-", what.lower()).strip("-")[:60] or "progress"
+
+
+class Progress:
+    """Progress of one long stage: terminal line, Prefect progress artifact, live plots.
+
+    Parameters
+    ----------
+    what : what is counted, for people ("visibility chunks", "tour iterations")
+    total : how many there are (0 is allowed: done at once)
+    unit : the unit of ``total`` (printed after the count)
+    stage : the stage name (entity paths of the live plots; default ``what``)
+    series : names of the callback's values to stream to the live viewer (``on_iteration``)
+    timeline : the live plots' timeline (default ``<stage>_iteration``)
+    log_interval_s : on a non-terminal stream, seconds between repeated lines
+    artifact_interval_s : seconds between updates of the Prefect artifact
+    stream : where the lines go (default stderr)
+    run_dir : the run folder (names the live recording; without it nothing is streamed)
+    """
+
+    def __init__(self, what: str, total: int, *, unit: str = "", stage: str | None = None,
+                 series: Sequence[str] = (), timeline: str | None = None, log_interval_s: float = 5.0,
+                 artifact_interval_s: float = 2.0, stream=None, run_dir: str | None = None) -> None:
+        self.what, self.total, self.unit = what, max(0, int(total)), unit
+        self.stage = stage or _artifact_key(what).replace("-", "_")
+        self.series = tuple(series)
+        self.timeline = timeline or f"{self.stage}_iteration"
+        self.done = 0
+        self.t0 = time.perf_counter()
+        self._stream = stream if stream is not None else sys.stderr
+        self._quiet = os.environ.get(QUIET_ENV, "") not in ("", "0")
+        self._tty = bool(getattr(self._stream, "isatty", lambda: False)())
+        self._log_interval = log_interval_s
+        self._artifact_interval = artifact_interval_s
+        self._last_print = -math.inf
+        self._last_artifact = -math.inf
+        self._last_live = -math.inf
+        self._artifact_id = None
+        self._artifact_failed = False
+        self._closed = False
+        self._live = None
+        self._run_dir = run_dir
+        self._artifact(force=True)
+        self.t0 = time.perf_counter()  # after the artifact's creation: the clock is the stage's
+
+    # ------------------------------------------------------------ reporting
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.t0
+
+    def line(self, note: str = "") -> str:
+        return format_line(self.what, self.done, self.total, self.elapsed(), self.unit, note, over=self._closed)
+
+    def _print(self, final: bool, note: str = "") -> None:
+        if self._quiet:
+            return
+        now = time.perf_counter()
+        if not final and now - self._last_print < (0.2 if self._tty else self._log_interval):
+            return
+        self._last_print = now
+        text = self.line(note)
+        with _PRINT_LOCK:
+            try:
+                if self._tty:
+                    self._stream.write("\r\x1b[2K" + text + ("\n" if final else ""))
+                else:
+                    self._stream.write(text + "\n")
+                self._stream.flush()
+            except (OSError, ValueError):  # a closed stream must not stop a stage
+                self._quiet = True
+
+    def _artifact(self, force: bool = False) -> None:
+        if self._artifact_failed:
+            return
+        now = time.perf_counter()
+        if not force and now - self._last_artifact < self._artifact_interval:
+            return
+        self._last_artifact = now
+        pct = 100.0 * (min(1.0, self.done / self.total) if self.total and not self._closed else 1.0)
+        try:
+            from prefect.artifacts import create_progress_artifact, update_progress_artifact
+
+            if self._artifact_id is None:
+                if not progress_artifacts_enabled():
+                    self._artifact_failed = True
+                    return
+                self._artifact_id = create_progress_artifact(
+                    progress=pct, key=_artifact_key(f"progress-{self.what}"),
+                    description=f"{self.what}: {self.done:,}/{self.total:,} {self.unit}".strip())
+            else:
+                update_progress_artifact(self._artifact_id, progress=pct,
+                                         description=f"{self.what}: {self.done:,}/{self.total:,} {self.unit}".strip())
+        except Exception as exc:  # noqa: BLE001 (no server, no run: the terminal line still works)
+            _log.debug("progress artifact of %s not written: %s", self.what, exc)
+            self._artifact_failed = True
+
+    def update(self, done: int, *, note: str = "") -> None:
+        """``done`` of ``total`` are finished."""
+        self.done = min(int(done), self.total) if self.total else int(done)
+        if self.total > 0 and self.done >= self.total:
+            self.close(note=note)
+            return
+        self._print(final=False, note=note)
+        self._artifact(force=False)
+
+    def advance(self, n: int = 1, *, note: str = "") -> None:
+        self.update(self.done + n, note=note)
+
+    def on_iteration(self, i: int, values: Mapping[str, Any] | None = None) -> None:
+        """A core solver's ``on_iteration(i, values)`` callback: iteration ``i`` (from 0) is done."""
+        self.update(i + 1)
+        if self.series and values:
+            self._stream_live(i, values)
+
+    def _stream_live(self, i: int, values: Mapping[str, Any]) -> None:
+        url = os.environ.get("VIEWPLAN_VIEWER_URL")  # tasks.segments.VIEWER_ENV
+        now = time.perf_counter()
+        if not url or now - self._last_live < 0.2 or self._live is False:
+            return
+        self._last_live = now
+        try:
+            import importlib
+
+            live = importlib.import_module("tasks.segments")
+            if self._run_dir is None:
+                self._live = False
+                return
+            import rerun as rr
+
+            rec = live.live_stream(url, self._run_dir)
+            rec.set_time(self.timeline, sequence=int(i))
+            from rerun_blueprints.paths import Paths
+
+            for name in self.series:
+                v = values.get(name)
+                if isinstance(v, (int, float)) and math.isfinite(float(v)):
+                    rec.log(Paths.plot(self.stage, name), rr.Scalars(float(v)))
+        except Exception as exc:  # noqa: BLE001
+            _log.debug("live values of %s not sent: %s", self.what, exc)
+            self._live = False
+
+    def close(self, *, note: str = "") -> None:
+        """The stage is over (a solver may stop before ``total``): the final line, the artifact at 100 %."""
+        if self._closed:
+            return
+        self._closed = True
+        if self.total and self.done < self.total:
+            note = note or "stopped early"
+        self._print(final=True, note=note)
+        self._artifact(force=True)
+
+    def __enter__(self) -> "Progress":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+def gather(futures: Iterable[Any], what: str, *, unit: str = "chunks", poll_s: float = 1.0) -> list:
+    """Wait for mapped task futures with a progress line; their results, in order.
+
+    Works for any task runner (threads or Dask): finished futures are counted
+    as they come (`prefect.futures.wait` with a timeout), then every result is
+    taken in the futures' order, so the outcome is that of ``futures.result()``.
+    """
+    from prefect.futures import wait
+
+    futures = list(futures)
+    bar = Progress(what, len(futures), unit=unit)
+    pending = list(futures)
+    while pending:
+        done, not_done = wait(pending, timeout=poll_s)
+        bar.update(len(futures) - len(not_done))
+        pending = list(not_done)
+    bar.close()
+    return [f.result() for f in futures]

@@ -1,0 +1,83 @@
+"""Caches per stage (issue 10, item 6): editing the tour's algorithm invalidates the tour and
+what it feeds, never the grid or the distance rows upstream of it."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+
+def _task_states(flow_state) -> dict[str, set[str]]:
+    """Stage name -> the final state names of its task runs in one flow run."""
+    from prefect.client.orchestration import get_client
+    from prefect.client.schemas.filters import FlowRunFilter, FlowRunFilterId
+
+    flow_run_id = flow_state.state_details.flow_run_id
+    with get_client(sync_client=True) as client:
+        runs = client.read_task_runs(flow_run_filter=FlowRunFilter(id=FlowRunFilterId(any_=[flow_run_id])), limit=200)
+    out: dict[str, set[str]] = {}
+    for r in runs:
+        out.setdefault(r.name.rsplit("-", 1)[0], set()).add(r.state.name)
+    return out
+
+
+def _edit_tour_source(monkeypatch, tmp_path: Path, text: str) -> None:
+    """Make the stage code versions see an edited copy of viewplan/tour.py."""
+    from tasks import _prefect
+
+    real = _prefect._module_file("viewplan.tour")
+    copy = tmp_path / f"tour_{abs(hash(text))}.py"
+    copy.write_text(real.read_text() + text)
+    module_file = _prefect._module_file
+
+    monkeypatch.setattr(_prefect, "_module_file", lambda name: copy if name == "viewplan.tour" else module_file(name))
+    _prefect.stage_code_version.cache_clear()
+
+
+@pytest.mark.slow
+def test_a_tour_change_reruns_tour_toolpath_masks_only(tmp_path, prefect_harness, demo_part, monkeypatch):
+    from flows.plan import plan_part_for
+    from tasks import _prefect
+    from viewplan.config import PlanConfig
+
+    config = PlanConfig().updated(selection={"method": "greedy"}, masks={"width_px": 64, "height_px": 48})
+    out = str(tmp_path / "runs")
+    flow = plan_part_for(config)
+    first = _task_states(flow(part=str(demo_part), config=config, out_dir=out, return_state=True))
+    assert first["grid"] == {"Completed"} and first["tour"] == {"Completed"}, first
+
+    # an algorithm edit in viewplan/tour.py: a new code version and a different (equally long) order
+    import tasks.tour as tour_task
+
+    real = tour_task.order_tour_aco
+
+    def edited(d, **kwargs):
+        res = real(d, **kwargs)
+        order = np.r_[res.order[:1], res.order[1:][::-1]]  # the same closed tour, walked the other way
+        return dataclasses.replace(res, order=order)
+
+    monkeypatch.setattr(tour_task, "order_tour_aco", edited)
+    _edit_tour_source(monkeypatch, tmp_path, "\n# edited: walk the tour the other way\n")
+    try:
+        second = _task_states(flow(part=str(demo_part), config=config, out_dir=out, return_state=True))
+    finally:
+        _prefect.stage_code_version.cache_clear()
+    for stage in ("part", "visibility", "select_greedy", "grid", "distance_rows", "distances"):
+        assert second[stage] == {"Cached"}, (stage, second)
+    for stage in ("tour", "toolpath", "mask_chunk", "masks"):
+        assert second[stage] == {"Completed"}, (stage, second)
+
+    # an edit that leaves the tour's output unchanged reruns the tour alone: its bytes are the same,
+    # so what it feeds stays cached (stages are keyed by their inputs' content hashes)
+    monkeypatch.setattr(tour_task, "order_tour_aco", real)
+    _edit_tour_source(monkeypatch, tmp_path, "\n# a comment only\n")
+    try:
+        third = _task_states(flow(part=str(demo_part), config=config, out_dir=out, return_state=True))
+    finally:
+        _prefect.stage_code_version.cache_clear()
+    assert third["tour"] == {"Completed"}, third
+    for stage in ("grid", "distance_rows", "distances", "toolpath", "mask_chunk", "masks"):
+        assert third[stage] == {"Cached"}, (stage, third)

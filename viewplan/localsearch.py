@@ -1,0 +1,251 @@
+"""Row-weighting local search for the unicost set cover (RWLS), in a fixed number of steps.
+
+Gao, Weise and Li (2015), "An efficient local search heuristic with row
+weighting for the unicost set covering problem" (European Journal of
+Operational Research 246(3)).  From a cover, the search repeatedly drops the
+column whose removal loses the least row weight (saving the cover each time it
+is complete), then repairs: a random uncovered row gets the column of largest
+weighted gain among those allowed by configuration checking (a column dropped
+may come back only after one of its neighbours changed), and every still
+uncovered row gains weight, so rows that are hard to cover pull the search
+towards them.  Ties go to the column unchanged for longest.
+
+Deterministic: the only randomness is a xorshift generator seeded from
+``seed``; the budget is a number of steps, never a time.
+
+Glossary: r rows, c columns, k columns in the cover.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+import scipy.sparse as sp
+
+__all__ = ["LocalSearchResult", "improve_cover"]
+
+
+@numba.njit(cache=True)
+def _xorshift(state):
+    x = state[0]
+    x ^= (x << np.uint64(13)) & np.uint64(0xFFFFFFFFFFFFFFFF)
+    x ^= x >> np.uint64(7)
+    x ^= (x << np.uint64(17)) & np.uint64(0xFFFFFFFFFFFFFFFF)
+    state[0] = x
+    return x
+
+
+@numba.njit(cache=True, nogil=True)
+def _add(j, col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncovered_pos, uncovered, n_unc):
+    in_s[j] = True
+    loss = 0
+    for t in range(col_ptr[j], col_ptr[j + 1]):
+        i = col_idx[t]
+        cover[i] += 1
+        if cover[i] == 1:
+            # row newly covered: it no longer adds gain to anyone
+            for q in range(row_ptr[i], row_ptr[i + 1]):
+                k = row_idx[q]
+                if k != j:
+                    score[k] -= w[i]
+            p = uncovered_pos[i]
+            last = uncovered[n_unc - 1]
+            uncovered[p] = last
+            uncovered_pos[last] = p
+            uncovered_pos[i] = -1
+            n_unc -= 1
+            loss += w[i]
+        elif cover[i] == 2:
+            # its former single coverer no longer loses it when removed
+            for q in range(row_ptr[i], row_ptr[i + 1]):
+                k = row_idx[q]
+                if k != j and in_s[k]:
+                    score[k] += w[i]
+                    break
+    score[j] = -loss
+    return n_unc
+
+
+@numba.njit(cache=True, nogil=True)
+def _remove(j, col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncovered_pos, uncovered, n_unc):
+    in_s[j] = False
+    gain = 0
+    for t in range(col_ptr[j], col_ptr[j + 1]):
+        i = col_idx[t]
+        cover[i] -= 1
+        if cover[i] == 0:
+            for q in range(row_ptr[i], row_ptr[i + 1]):
+                k = row_idx[q]
+                if k != j:
+                    score[k] += w[i]
+            uncovered[n_unc] = i
+            uncovered_pos[i] = n_unc
+            n_unc += 1
+            gain += w[i]
+        elif cover[i] == 1:
+            for q in range(row_ptr[i], row_ptr[i + 1]):
+                k = row_idx[q]
+                if in_s[k]:
+                    score[k] -= w[i]
+                    break
+    score[j] = gain
+    return n_unc
+
+
+@numba.njit(cache=True, nogil=True)
+def _touch_neighbours(j, col_ptr, col_idx, row_ptr, row_idx, can_add):
+    for t in range(col_ptr[j], col_ptr[j + 1]):
+        i = col_idx[t]
+        for q in range(row_ptr[i], row_ptr[i + 1]):
+            can_add[row_idx[q]] = True
+
+
+@numba.njit(cache=True, nogil=True)
+def _rwls(col_ptr, col_idx, row_ptr, row_idx, start, steps, seed):
+    r = row_ptr.shape[0] - 1
+    c = col_ptr.shape[0] - 1
+    cover = np.zeros(r, dtype=np.int64)
+    in_s = np.zeros(c, dtype=np.bool_)
+    score = np.zeros(c, dtype=np.int64)
+    w = np.ones(r, dtype=np.int64)
+    stamp = np.zeros(c, dtype=np.int64)
+    can_add = np.ones(c, dtype=np.bool_)
+    uncovered = np.arange(r)
+    uncovered_pos = np.arange(r)
+    n_unc = r
+    # every column starts with the gain of all its rows
+    for j in range(c):
+        score[j] = col_ptr[j + 1] - col_ptr[j]
+    for a in range(start.shape[0]):
+        n_unc = _add(start[a], col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncovered_pos, uncovered, n_unc)
+    state = np.empty(1, dtype=np.uint64)
+    state[0] = np.uint64(seed) * np.uint64(2654435761) + np.uint64(0x9E3779B97F4A7C15)
+    if state[0] == 0:
+        state[0] = np.uint64(1)
+    best = np.flatnonzero(in_s)
+    best_found = 0
+    size = best.shape[0]
+    tabu = -1
+    for step in range(1, steps + 1):
+        # a full cover: keep it and try one column fewer
+        while n_unc == 0:
+            if size < best.shape[0] or best_found == 0:
+                best = np.flatnonzero(in_s)
+                best_found = step
+            pick = -1
+            for j in range(c):
+                if in_s[j] and (pick < 0 or score[j] > score[pick] or (score[j] == score[pick] and stamp[j] < stamp[pick])):
+                    pick = j
+            if pick < 0:
+                break
+            n_unc = _remove(pick, col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncovered_pos, uncovered, n_unc)
+            _touch_neighbours(pick, col_ptr, col_idx, row_ptr, row_idx, can_add)
+            can_add[pick] = False
+            stamp[pick] = step
+            size -= 1
+        if n_unc == 0:
+            break
+        # drop the cheapest column (not the one just added)
+        pick = -1
+        for j in range(c):
+            if in_s[j] and j != tabu and (pick < 0 or score[j] > score[pick] or (score[j] == score[pick] and stamp[j] < stamp[pick])):
+                pick = j
+        if pick >= 0:
+            n_unc = _remove(pick, col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncovered_pos, uncovered, n_unc)
+            _touch_neighbours(pick, col_ptr, col_idx, row_ptr, row_idx, can_add)
+            can_add[pick] = False
+            stamp[pick] = step
+            size -= 1
+        # repair one random uncovered row with its best allowed column
+        i = uncovered[int(_xorshift(state) % np.uint64(n_unc))]
+        add = -1
+        for q in range(row_ptr[i], row_ptr[i + 1]):
+            k = row_idx[q]
+            if not can_add[k]:
+                continue
+            if add < 0 or score[k] > score[add] or (score[k] == score[add] and stamp[k] < stamp[add]):
+                add = k
+        if add < 0:  # every column of the row was just dropped: take the best regardless
+            for q in range(row_ptr[i], row_ptr[i + 1]):
+                k = row_idx[q]
+                if add < 0 or score[k] > score[add] or (score[k] == score[add] and stamp[k] < stamp[add]):
+                    add = k
+        n_unc = _add(add, col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncovered_pos, uncovered, n_unc)
+        _touch_neighbours(add, col_ptr, col_idx, row_ptr, row_idx, can_add)
+        stamp[add] = step
+        tabu = add
+        size += 1
+        # rows still uncovered weigh more
+        for a in range(n_unc):
+            e = uncovered[a]
+            w[e] += 1
+            for q in range(row_ptr[e], row_ptr[e + 1]):
+                score[row_idx[q]] += 1
+    if n_unc == 0 and size < best.shape[0]:
+        best = np.flatnonzero(in_s)
+        best_found = steps
+    return best, best_found
+
+
+@dataclass
+class LocalSearchResult:
+    """Outcome of `improve_cover`.
+
+    Attributes
+    ----------
+    cover : (k,) int64, column positions, ascending
+    start_count : int, columns of the starting cover
+    steps : int, the budget used
+    best_step : int, the step at which the returned cover was found (0: the start)
+    """
+
+    cover: np.ndarray
+    start_count: int
+    steps: int
+    best_step: int
+
+
+def improve_cover(matrix: sp.sparray, start: np.ndarray, *, steps: int = 100_000, seed: int = 0) -> LocalSearchResult:
+    """Smallest cover RWLS finds from ``start`` in ``steps`` steps (never larger than ``start``).
+
+    Parameters
+    ----------
+    matrix : (r, c) sparse bool; every row has a column
+    start : (k,) int, column positions of a full cover
+    steps : int, >= 0
+    seed : int
+
+    Returns
+    -------
+    LocalSearchResult
+
+    Raises
+    ------
+    ValueError
+        ``start`` does not cover every row, or a row has no column.
+    """
+    a = sp.csc_array(matrix)
+    a.sort_indices()
+    r, c = a.shape
+    start = np.unique(np.asarray(start, dtype=np.int64))
+    if start.size and (start.min() < 0 or start.max() >= c):
+        raise ValueError(f"start columns must be in [0, {c})")
+    csr = sp.csr_array(a)
+    csr.sort_indices()
+    if np.any(np.diff(csr.indptr) == 0):
+        raise ValueError("every row must have at least one column")
+    covered = np.zeros(r, dtype=bool)
+    for j in start:
+        covered[a.indices[a.indptr[j] : a.indptr[j + 1]]] = True
+    if not covered.all():
+        raise ValueError(f"start leaves {int((~covered).sum())} rows uncovered")
+    if r == 0 or steps <= 0:
+        return LocalSearchResult(start, int(start.size), int(steps), 0)
+    best, found = _rwls(a.indptr.astype(np.int64), a.indices.astype(np.int64), csr.indptr.astype(np.int64),
+                        csr.indices.astype(np.int64), start, int(steps), int(seed))
+    best = np.sort(best).astype(np.int64)
+    if best.size >= start.size:
+        return LocalSearchResult(start, int(start.size), int(steps), 0)
+    return LocalSearchResult(best, int(start.size), int(steps), int(found))

@@ -1,0 +1,278 @@
+"""The ``[robot]`` section of the plan configuration and the cell it builds.
+
+``model = "none"`` (default) leaves the plan without a robot.  ``model = "ur5e"`` alone
+gives a working cell for parts up to about 0.5 m: the arm's base stands on the table
+(table plane z = 0 in the DH base frame), the part's bounding-box bottom centre sits on the
+table at x = -450 mm, y = 0 (in front of the arm along the DH -x axis, where its q = 0 pose
+points), and the camera looks along the flange's +Z, 100 mm out, with a camera body of
+radius 25 mm.  Defaults per model (``default_part_position_mm``): UR5e (-450, 0, 0),
+UR10e (-650, 0, 0), ABB IRB 2400/10 (900, 0, 0), KUKA KR6 R700 sixx (450, 0, 0) mm; a part
+so long in x that its near edge would come within ``BASE_CLEARANCE_MM`` (100 mm) of the base
+capsule is moved out along x until it does not (a 0.5 m part stays at -450 mm on a UR5e).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from viewplan.robot.collision import Box, Cell, Tool, Turntable
+from viewplan.robot.models import get_model
+
+__all__ = [
+    "BoxConfig",
+    "TurntableConfig",
+    "RobotConfig",
+    "DEFAULT_PART_POSITION_MM",
+    "BASE_CLEARANCE_MM",
+    "pose_from_xyz_rpy",
+    "part_placement",
+    "build_cell",
+]
+
+#: default placement only: the part's near edge stays this far beyond the base capsule (mm),
+#: moving a large part away from the arm along x
+BASE_CLEARANCE_MM = 100.0
+
+#: bounding-box bottom centre of the part in the base frame (mm), per model
+DEFAULT_PART_POSITION_MM = {
+    "ur5e": (-450.0, 0.0, 0.0),
+    "ur10e": (-650.0, 0.0, 0.0),
+    "irb2400_10": (900.0, 0.0, 0.0),
+    "kr6_r700_sixx": (450.0, 0.0, 0.0),
+}
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+class BoxConfig(_Strict):
+    """A keep-out box, axis-aligned in the robot's base frame."""
+
+    min_mm: tuple[float, float, float] = Field(description="lowest corner (x, y, z) in the base frame, mm")
+    max_mm: tuple[float, float, float] = Field(description="highest corner (x, y, z) in the base frame, mm")
+    name: str = Field("box", description="name used in reports")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> "BoxConfig":
+        if any(lo >= hi for lo, hi in zip(self.min_mm, self.max_mm)):
+            raise ValueError(f"keep-out box {self.name!r}: min_mm {self.min_mm} must be below max_mm {self.max_mm} on every axis")
+        return self
+
+
+class TurntableConfig(_Strict):
+    """A rotary table under the part (optional)."""
+
+    axis: tuple[float, float, float] = Field((0.0, 0.0, 1.0), description="rotation axis direction in the base frame (unit-less, normalised)")
+    point_mm: tuple[float, float, float] | None = Field(
+        None, description="a point on the axis in the base frame, mm (default: the part's bounding-box bottom centre)"
+    )
+    step_deg: float = Field(45.0, gt=0, le=360, description="spacing of the discrete table angles the reach stage tries, deg")
+    min_deg: float = Field(-180.0, description="lowest table angle, deg")
+    max_deg: float = Field(180.0, description="highest table angle, deg")
+    speed_deg_s: float = Field(60.0, gt=0, description="table speed limit, deg/s")
+    accel_deg_s2: float = Field(120.0, gt=0, description="table acceleration limit, deg/s^2")
+
+    @model_validator(mode="after")
+    def _range(self) -> "TurntableConfig":
+        if self.min_deg > self.max_deg:
+            raise ValueError(f"turntable.min_deg ({self.min_deg}) must not exceed turntable.max_deg ({self.max_deg})")
+        if np.linalg.norm(self.axis) < 1e-9:
+            raise ValueError("turntable.axis must not be the zero vector")
+        return self
+
+    def angles_deg(self) -> tuple[float, ...]:
+        """The discrete angles: 0 and every step within the limits, ascending (deg)."""
+        k_lo = math.ceil(self.min_deg / self.step_deg - 1e-9)
+        k_hi = math.floor(self.max_deg / self.step_deg + 1e-9)
+        angles = [k * self.step_deg for k in range(k_lo, k_hi + 1)]
+        # a full turn of a table whose limits span 360 deg would repeat an angle
+        out: list[float] = []
+        for a in angles:
+            if not any(abs(((a - b) + 180.0) % 360.0 - 180.0) < 1e-9 for b in out):
+                out.append(float(a))
+        return tuple(out)
+
+
+class RobotConfig(_Strict):
+    """The robot cell (``[robot]``): arm, part placement, table, keep-out boxes, tool, turntable, timing."""
+
+    model: Literal["none", "ur5e", "ur10e", "irb2400_10", "kr6_r700_sixx"] = Field(
+        "none", description="arm model; 'none' plans without a robot (the study's pipeline unchanged)"
+    )
+    part_position_mm: tuple[float, float, float] | None = Field(
+        None, description="position of the part's anchor in the base frame, mm (default per model, see DEFAULT_PART_POSITION_MM)"
+    )
+    part_rpy_deg: tuple[float, float, float] = Field(
+        (0.0, 0.0, 0.0), description="rotation of the part about its anchor, roll-pitch-yaw (x, y, z fixed axes), deg"
+    )
+    part_anchor: Literal["bbox_bottom_center", "origin"] = Field(
+        "bbox_bottom_center",
+        description="what part_position_mm places: the bottom centre of the part's bounding box (after rotation) or the part frame's origin",
+    )
+    table_z_mm: float | None = Field(0.0, description="height of the table plane in the base frame, mm (None: no table)")
+    keep_out: tuple[BoxConfig, ...] = Field((), description="keep-out boxes in the base frame")
+    tool_xyz_mm: tuple[float, float, float] = Field((0.0, 0.0, 100.0), description="camera origin in the flange frame, mm")
+    tool_rpy_deg: tuple[float, float, float] = Field(
+        (0.0, 0.0, 0.0), description="camera orientation in the flange frame, roll-pitch-yaw, deg (0: camera +Z = flange +Z)"
+    )
+    camera_body_radius_mm: float = Field(25.0, gt=0, description="radius of the camera body capsule, mm")
+    camera_body_front_offset_mm: float | None = Field(
+        None, ge=0, description="front end of the camera body behind the optical centre, mm (default: the body radius)"
+    )
+    clearance_mm: float = Field(0.0, ge=0, description="extra margin added to every link and tool radius, mm")
+    sample_spacing_mm: float = Field(10.0, gt=0, le=100, description="spacing of capsule samples for the part distance query, mm")
+    joint_limits_deg: tuple[tuple[float, float], ...] | None = Field(
+        None, description="six (min, max) joint limits overriding the model's, deg"
+    )
+    manipulability_min: float = Field(
+        1e-3, ge=0, description="configurations with a normalised Yoshikawa manipulability below this are singular (dimensionless)"
+    )
+    motion_resolution_deg: float = Field(1.0, gt=0, le=1.0, description="largest joint step between two checked states of a motion, deg")
+    rolls: Literal["auto", "none"] = Field(
+        "auto", description="rolls about the optical axis: 'auto' (90 deg steps for a square field of view, else 180), 'none' (0 only)"
+    )
+    turntable: TurntableConfig | None = Field(None, description="optional turntable under the part")
+    dwell_s: float = Field(0.5, ge=0, description="time at each stop for the image, s")
+    home_joints_deg: tuple[float, float, float, float, float, float] | None = Field(
+        None, description="fixed start and end configuration of the tour, deg (None: the tour starts at its first stop)"
+    )
+    closed_tour: bool = Field(True, description="return to the first stop (or home) at the end")
+    trigger_line: str = Field("set_standard_digital_out(0, True)", description="URScript line that fires the camera at each stop")
+    trigger_reset_line: str = Field(
+        "set_standard_digital_out(0, False)", description="URScript line after the dwell (empty: none)"
+    )
+    retract_mm: float = Field(60.0, gt=0, description="replanning: retract distance along the camera's -Z, mm")
+    planner_seed: int = Field(0, ge=0, description="seed of the sampling-based replanner (RRT-Connect)")
+    planner_iterations: int = Field(3000, ge=1, le=1_000_000, description="RRT-Connect iteration limit per leg")
+
+    @model_validator(mode="after")
+    def _limits(self) -> "RobotConfig":
+        if self.joint_limits_deg is not None:
+            if len(self.joint_limits_deg) != 6:
+                raise ValueError(f"robot.joint_limits_deg must list 6 (min, max) pairs, got {len(self.joint_limits_deg)}")
+            for i, (lo, hi) in enumerate(self.joint_limits_deg):
+                if not lo < hi or lo < -540 or hi > 540:
+                    raise ValueError(f"robot.joint_limits_deg[{i}] = ({lo}, {hi}): need min < max within -540..540 deg")
+        return self
+
+
+def pose_from_xyz_rpy(xyz_mm, rpy_deg) -> np.ndarray:
+    """(4, 4) pose: translation ``xyz_mm`` and rotation Rz(yaw) Ry(pitch) Rx(roll), angles deg."""
+    r, p, y = (math.radians(v) for v in rpy_deg)
+    Rx = np.array([[1, 0, 0], [0, math.cos(r), -math.sin(r)], [0, math.sin(r), math.cos(r)]])
+    Ry = np.array([[math.cos(p), 0, math.sin(p)], [0, 1, 0], [-math.sin(p), 0, math.cos(p)]])
+    Rz = np.array([[math.cos(y), -math.sin(y), 0], [math.sin(y), math.cos(y), 0], [0, 0, 1]])
+    T = np.eye(4)
+    T[:3, :3] = Rz @ Ry @ Rx
+    T[:3, 3] = xyz_mm
+    return T
+
+
+def part_placement(config: RobotConfig, part_vertices_mm: np.ndarray) -> np.ndarray:
+    """``T_base_part`` (4, 4), mm, from the configuration and the part's vertices (v, 3) mm."""
+    if config.model == "none":
+        raise ValueError("robot.model is 'none': there is no cell to place the part in")
+    pos = config.part_position_mm if config.part_position_mm is not None else DEFAULT_PART_POSITION_MM[config.model]
+    R = pose_from_xyz_rpy((0, 0, 0), config.part_rpy_deg)
+    if config.part_anchor == "origin":
+        R[:3, 3] = pos
+        return R
+    v = np.asarray(part_vertices_mm, float).reshape(-1, 3)
+    if v.shape[0] == 0:
+        raise ValueError("part_vertices_mm is empty")
+    rv = v @ R[:3, :3].T
+    lo, hi = rv.min(axis=0), rv.max(axis=0)
+    anchor = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]])
+    pos = np.asarray(pos, float)
+    if config.part_position_mm is None:
+        # default placement: keep the part's near edge BASE_CLEARANCE_MM beyond the base capsule
+        model = get_model(config.model)
+        keep = model.link_capsules[0].radius_m * 1000.0 + BASE_CLEARANCE_MM + (hi[0] - lo[0]) / 2
+        if abs(pos[0]) < keep:
+            pos = pos.copy()
+            pos[0] = math.copysign(keep, pos[0])
+    R[:3, 3] = pos - anchor
+    return R
+
+
+def build_cell(config: RobotConfig, part_vertices_mm: np.ndarray, part_faces: np.ndarray) -> Cell:
+    """The frozen cell of a configuration and a part mesh (part frame, mm).
+
+    Parameters
+    ----------
+    config : RobotConfig (model other than 'none')
+    part_vertices_mm : (v, 3) float
+    part_faces : (f, 3) int
+
+    Returns
+    -------
+    Cell
+    """
+    import trimesh
+
+    from viewplan.raycast import PartScene
+
+    model = get_model(config.model) if config.model != "none" else None
+    if model is None:
+        raise ValueError("robot.model is 'none': there is no cell to build")
+    v = np.asarray(part_vertices_mm, float)
+    f = np.asarray(part_faces, np.int64)
+    if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
+        raise ValueError(f"part mesh must be (v,3) vertices and (f,3) faces, got {v.shape} and {f.shape}")
+    T_base_part = part_placement(config, v)
+    if config.joint_limits_deg is not None:
+        q_min = np.radians([lo for lo, _ in config.joint_limits_deg])
+        q_max = np.radians([hi for _, hi in config.joint_limits_deg])
+    else:
+        q_min, q_max = np.asarray(model.q_min_rad), np.asarray(model.q_max_rad)
+    tool = Tool(
+        T_flange_cam=pose_from_xyz_rpy(config.tool_xyz_mm, config.tool_rpy_deg),
+        body_radius_mm=config.camera_body_radius_mm,
+        body_front_offset_mm=(
+            config.camera_body_radius_mm if config.camera_body_front_offset_mm is None else config.camera_body_front_offset_mm
+        ),
+    )
+    turntable = None
+    if config.turntable is not None:
+        tc = config.turntable
+        if tc.point_mm is None:
+            lo, hi = v.min(axis=0), v.max(axis=0)
+            bottom = T_base_part[:3, :3] @ np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]]) + T_base_part[:3, 3]
+            point = tuple(float(x) for x in bottom)
+        else:
+            point = tc.point_mm
+        axis = np.asarray(tc.axis, float)
+        turntable = Turntable(
+            point_mm=point,
+            axis=tuple(float(x) for x in axis / np.linalg.norm(axis)),
+            angles_deg=tc.angles_deg(),
+            min_deg=tc.min_deg,
+            max_deg=tc.max_deg,
+            speed_deg_s=tc.speed_deg_s,
+            accel_deg_s2=tc.accel_deg_s2,
+        )
+    scene = PartScene(trimesh.Trimesh(v, f, process=False)) if f.shape[0] else None
+    return Cell(
+        model=model,
+        T_base_part=T_base_part,
+        part_scene=scene,
+        part_min_mm=v.min(axis=0),
+        part_max_mm=v.max(axis=0),
+        table_z_mm=config.table_z_mm,
+        boxes=tuple(Box(tuple(b.min_mm), tuple(b.max_mm), b.name) for b in config.keep_out),
+        tool=tool,
+        q_min_rad=q_min,
+        q_max_rad=q_max,
+        manipulability_min=config.manipulability_min,
+        sample_spacing_mm=config.sample_spacing_mm,
+        clearance_mm=config.clearance_mm,
+        resolution_deg=config.motion_resolution_deg,
+        turntable=turntable,
+        part_vertices_mm=v,
+        part_faces=f,
+    )

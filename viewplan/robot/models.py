@@ -1,0 +1,306 @@
+"""Frozen robot models: kinematic parameters, joint limits, speeds and link solids.
+
+Two families with analytic inverse kinematics:
+
+* ``URModel``: Universal Robots e-series from the published standard DH parameters
+  (``T_i = Rz(q_i) Tz(d_i) Tx(a_i) Rx(alpha_i)``, alpha = pi/2, 0, 0, pi/2, -pi/2, 0).
+* ``OPWModel``: ortho-parallel arms with a spherical wrist in the parameterisation of
+  Brandstoetter, Angerer and Hofbaur, "An analytical solution of the inverse kinematics
+  problem of industrial serial manipulators with an ortho-parallel basis and a spherical
+  wrist", Austrian Robotics Workshop 2014 (parameters a1, a2, b, c1..c4, joint offsets and
+  sign corrections, as in the ``opw_kinematics`` package).  The controller's joint value
+  q_i and the paper's geometric angle theta_i are related by
+  ``theta_i = sign_i * q_i - offset_i`` (the convention of ``opw_kinematics``).
+
+A model is immutable (Pinocchio's Model/Data split): functions in
+:mod:`viewplan.robot.kinematics` and :mod:`viewplan.robot.collision` take it and joint
+arrays.  Lengths of the kinematics are metres (``_m``), as published; the cell around the
+arm (:mod:`viewplan.robot.collision`) is in millimetres like the rest of viewplan.
+
+Link solids are capsules along the kinematic skeleton: the segment between two skeleton
+points (see :func:`viewplan.robot.kinematics.skeleton_points`) with a stated radius.  They
+are simplified envelopes chosen to contain the real links' tubes; the radii are stated per
+model below.  ``self_collision_pairs`` lists the capsule pairs tested against each other
+(adjacent links and pairs that touch by construction are left out); the tool capsule is
+index ``len(link_capsules)`` in those pairs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = [
+    "Capsule",
+    "URModel",
+    "OPWModel",
+    "RobotModel",
+    "UR5E",
+    "UR10E",
+    "IRB2400_10",
+    "KR6_R700_SIXX",
+    "MODELS",
+    "get_model",
+]
+
+_DEG = math.pi / 180.0
+
+
+@dataclass(frozen=True)
+class Capsule:
+    """A link solid: the segment between skeleton points ``a`` and ``b`` inflated by ``radius_m``."""
+
+    name: str
+    a: int
+    b: int
+    radius_m: float
+
+
+@dataclass(frozen=True)
+class _Limits:
+    #: (6,) lower joint limits, rad
+    q_min_rad: tuple[float, ...]
+    #: (6,) upper joint limits, rad
+    q_max_rad: tuple[float, ...]
+    #: (6,) joint speed limits, rad/s
+    qd_max_rad_s: tuple[float, ...]
+    #: (6,) joint acceleration limits, rad/s^2
+    qdd_max_rad_s2: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class URModel:
+    """A Universal Robots arm from its standard DH parameters (metres, radians).
+
+    Attributes
+    ----------
+    name : str
+    d1_m, a2_m, a3_m, d4_m, d5_m, d6_m : float
+        The non-zero DH parameters (a2, a3 negative as published).
+    q_min_rad, q_max_rad : (6,) tuple of float
+        Joint limits.
+    qd_max_rad_s, qdd_max_rad_s2 : (6,) tuple of float
+        Joint speed and acceleration limits.
+    link_capsules : tuple of Capsule
+        Over the skeleton points O0 (base) .. O6 (flange) of the DH frames.
+    self_collision_pairs : tuple of (int, int)
+        Capsule index pairs tested for self-collision (tool capsule = index 6).
+    """
+
+    name: str
+    d1_m: float
+    a2_m: float
+    a3_m: float
+    d4_m: float
+    d5_m: float
+    d6_m: float
+    q_min_rad: tuple[float, ...]
+    q_max_rad: tuple[float, ...]
+    qd_max_rad_s: tuple[float, ...]
+    qdd_max_rad_s2: tuple[float, ...]
+    link_capsules: tuple[Capsule, ...]
+    self_collision_pairs: tuple[tuple[int, int], ...]
+    family: str = field(default="ur", init=False)
+
+    @property
+    def dh_a_m(self) -> np.ndarray:
+        """(6,) DH a, m."""
+        return np.array([0.0, self.a2_m, self.a3_m, 0.0, 0.0, 0.0])
+
+    @property
+    def dh_d_m(self) -> np.ndarray:
+        """(6,) DH d, m."""
+        return np.array([self.d1_m, 0.0, 0.0, self.d4_m, self.d5_m, self.d6_m])
+
+    @property
+    def dh_alpha_rad(self) -> np.ndarray:
+        """(6,) DH alpha, rad."""
+        return np.array([math.pi / 2, 0.0, 0.0, math.pi / 2, -math.pi / 2, 0.0])
+
+    @property
+    def reach_m(self) -> float:
+        """Characteristic length (m): |a2| + |a3|, used to normalise manipulability."""
+        return abs(self.a2_m) + abs(self.a3_m)
+
+
+@dataclass(frozen=True)
+class OPWModel:
+    """An ortho-parallel arm with a spherical wrist (Brandstoetter et al. 2014), metres, radians.
+
+    Attributes
+    ----------
+    name : str
+    a1_m, a2_m, b_m, c1_m, c2_m, c3_m, c4_m : float
+        The seven OPW parameters.
+    offsets_rad : (6,) tuple of float
+    sign_corrections : (6,) tuple of int
+        ``theta_geometric = sign * q - offset``.
+    q_min_rad, q_max_rad, qd_max_rad_s, qdd_max_rad_s2 : (6,) tuple of float
+    link_capsules, self_collision_pairs
+        Over the skeleton points P0 base, P1 shoulder (axis 2), P2 elbow (axis 3),
+        P3 forearm corner, P4 wrist centre, P5 flange; tool capsule = index 5.
+    """
+
+    name: str
+    a1_m: float
+    a2_m: float
+    b_m: float
+    c1_m: float
+    c2_m: float
+    c3_m: float
+    c4_m: float
+    offsets_rad: tuple[float, ...]
+    sign_corrections: tuple[int, ...]
+    q_min_rad: tuple[float, ...]
+    q_max_rad: tuple[float, ...]
+    qd_max_rad_s: tuple[float, ...]
+    qdd_max_rad_s2: tuple[float, ...]
+    link_capsules: tuple[Capsule, ...]
+    self_collision_pairs: tuple[tuple[int, int], ...]
+    family: str = field(default="opw", init=False)
+
+    @property
+    def reach_m(self) -> float:
+        """Characteristic length (m): c2 + sqrt(a2^2 + c3^2)."""
+        return self.c2_m + math.hypot(self.a2_m, self.c3_m)
+
+
+RobotModel = URModel | OPWModel
+
+
+def _deg(*values: float) -> tuple[float, ...]:
+    return tuple(float(v) * _DEG for v in values)
+
+
+# UR capsules over O0..O6 (DH frame origins); index 6 = tool
+def _ur_capsules(r_base: float, r_upper: float, r_fore: float, r_wrist: float) -> tuple[Capsule, ...]:
+    return (
+        Capsule("base", 0, 1, r_base),
+        Capsule("upper_arm", 1, 2, r_upper),
+        Capsule("forearm", 2, 3, r_fore),
+        Capsule("wrist1", 3, 4, r_wrist),
+        Capsule("wrist2", 4, 5, r_wrist),
+        Capsule("wrist3", 5, 6, r_wrist),
+    )
+
+
+#: capsule pairs two or more links apart (wrist1/wrist2/wrist3 pairs left out: they touch
+#: by construction of the skeleton envelopes); 6 = tool
+_UR_PAIRS = ((0, 2), (0, 3), (0, 4), (0, 5), (0, 6), (1, 3), (1, 4), (1, 5), (1, 6), (2, 5), (2, 6), (3, 6), (4, 6))
+
+#: UR e-series accelerations chosen here (not published as hard limits): 240 deg/s^2 per joint
+#: for the UR5e, 180 deg/s^2 for the UR10e, comfortably below the controller's defaults for
+#: movej (a = 1.4 rad/s^2 = 80 deg/s^2 is URScript's default; the teach pendant allows far more)
+UR5E = URModel(
+    name="ur5e",
+    d1_m=0.1625,
+    a2_m=-0.425,
+    a3_m=-0.3922,
+    d4_m=0.1333,
+    d5_m=0.0997,
+    d6_m=0.0996,
+    q_min_rad=_deg(-360, -360, -180, -360, -360, -360),
+    q_max_rad=_deg(360, 360, 180, 360, 360, 360),
+    qd_max_rad_s=_deg(180, 180, 180, 180, 180, 180),
+    qdd_max_rad_s2=_deg(240, 240, 240, 240, 240, 240),
+    # radii (m): base drum 0.075, upper arm 0.065, forearm 0.055, wrists 0.047
+    link_capsules=_ur_capsules(0.075, 0.065, 0.055, 0.047),
+    self_collision_pairs=_UR_PAIRS,
+)
+
+UR10E = URModel(
+    name="ur10e",
+    d1_m=0.1807,
+    a2_m=-0.6127,
+    a3_m=-0.57155,
+    d4_m=0.17415,
+    d5_m=0.11985,
+    d6_m=0.11655,
+    q_min_rad=_deg(-360, -360, -180, -360, -360, -360),
+    q_max_rad=_deg(360, 360, 180, 360, 360, 360),
+    qd_max_rad_s=_deg(120, 120, 180, 180, 180, 180),
+    qdd_max_rad_s2=_deg(180, 180, 180, 180, 180, 180),
+    # radii (m): base 0.095, upper arm 0.085, forearm 0.065, wrists 0.055
+    link_capsules=_ur_capsules(0.095, 0.085, 0.065, 0.055),
+    self_collision_pairs=_UR_PAIRS,
+)
+
+
+def _opw_capsules(r_base: float, r_upper: float, r_fore: float, r_wrist: float) -> tuple[Capsule, ...]:
+    return (
+        Capsule("base", 0, 1, r_base),
+        Capsule("upper_arm", 1, 2, r_upper),
+        Capsule("elbow", 2, 3, r_fore),
+        Capsule("forearm", 3, 4, r_fore),
+        Capsule("wrist", 4, 5, r_wrist),
+    )
+
+
+#: 5 = tool; left out: neighbours, and the upper arm against the forearm (they meet at the
+#: elbow, only |a2| from the upper arm's end, closer than their radii by construction)
+_OPW_PAIRS = ((0, 2), (0, 3), (0, 4), (0, 5), (1, 4), (1, 5), (2, 5))
+
+#: ABB IRB 2400/10.  Geometry: a1 0.100, a2 -0.135, b 0, c1 0.615, c2 0.705, c3 0.755,
+#: c4 0.085 m, offset of joint 3 -pi/2 (``makeIrb2400_10`` in opw_kinematics'
+#: ``opw_parameters_examples.h``, matching ABB's product specification: wrist centre at
+#: x 855 mm, z 1455 mm at q = 0).  Limits and speeds from ABB's IRB 2400 product
+#: specification (axis 1 +-180, axis 2 -100..110, axis 3 -60..65, axis 4 +-200,
+#: axis 5 +-120, axis 6 +-400 deg; 150, 150, 150, 360, 360, 450 deg/s).  Accelerations
+#: are not published: chosen here as 300 deg/s^2 for axes 1-3 and 600 for the wrist.
+IRB2400_10 = OPWModel(
+    name="irb2400_10",
+    a1_m=0.100,
+    a2_m=-0.135,
+    b_m=0.0,
+    c1_m=0.615,
+    c2_m=0.705,
+    c3_m=0.755,
+    c4_m=0.085,
+    offsets_rad=(0.0, 0.0, -math.pi / 2, 0.0, 0.0, 0.0),
+    sign_corrections=(1, 1, 1, 1, 1, 1),
+    q_min_rad=_deg(-180, -100, -60, -200, -120, -400),
+    q_max_rad=_deg(180, 110, 65, 200, 120, 400),
+    qd_max_rad_s=_deg(150, 150, 150, 360, 360, 450),
+    qdd_max_rad_s2=_deg(300, 300, 300, 600, 600, 600),
+    link_capsules=_opw_capsules(0.20, 0.11, 0.09, 0.06),
+    self_collision_pairs=_OPW_PAIRS,
+)
+
+#: KUKA KR 6 R700 sixx: a1 0.025, a2 -0.035, b 0, c1 0.400, c2 0.315, c3 0.365, c4 0.080 m,
+#: offset of joint 2 -pi/2, sign corrections (-1, 1, 1, -1, 1, -1) (the
+#: ``opw_kinematics_kr6r700sixx.yaml`` of ROS-Industrial's kuka_experimental / the
+#: opw_kinematics test parameters).  Limits and speeds from KUKA's KR AGILUS sixx data
+#: sheet (A1 +-170, A2 -190..45, A3 -120..156, A4 +-185, A5 +-120, A6 +-350 deg;
+#: 360, 300, 360, 381, 388, 615 deg/s).  Accelerations chosen: 600 deg/s^2 (axes 1-3),
+#: 1200 (wrist).
+KR6_R700_SIXX = OPWModel(
+    name="kr6_r700_sixx",
+    a1_m=0.025,
+    a2_m=-0.035,
+    b_m=0.0,
+    c1_m=0.400,
+    c2_m=0.315,
+    c3_m=0.365,
+    c4_m=0.080,
+    offsets_rad=(0.0, -math.pi / 2, 0.0, 0.0, 0.0, 0.0),
+    sign_corrections=(-1, 1, 1, -1, 1, -1),
+    q_min_rad=_deg(-170, -190, -120, -185, -120, -350),
+    q_max_rad=_deg(170, 45, 156, 185, 120, 350),
+    qd_max_rad_s=_deg(360, 300, 360, 381, 388, 615),
+    qdd_max_rad_s2=_deg(600, 600, 600, 1200, 1200, 1200),
+    link_capsules=_opw_capsules(0.11, 0.07, 0.06, 0.045),
+    self_collision_pairs=_OPW_PAIRS,
+)
+
+#: every model by name
+MODELS: dict[str, RobotModel] = {m.name: m for m in (UR5E, UR10E, IRB2400_10, KR6_R700_SIXX)}
+
+
+def get_model(name: str) -> RobotModel:
+    """The model called ``name`` (see ``MODELS``); ValueError naming the choices otherwise."""
+    try:
+        return MODELS[name]
+    except KeyError:
+        raise ValueError(f"unknown robot model {name!r}; choose one of {sorted(MODELS)}") from None

@@ -1,0 +1,150 @@
+"""One entry point for the robot half of a plan: reach result + selection -> tours, legs, program.
+
+:func:`plan_robot_tour` takes the reach stage's configurations of the selected viewpoints,
+builds the three tours of issue 11 ((a) Cartesian order + greedy configurations, (b)
+Cartesian order + DP, (c) joint-space ordering with local search), plans every leg of the
+best one (:mod:`viewplan.robot.motion`), feeds the real times of replanned or failed legs
+back into the joint-space search as ``overrides`` (``feedback_rounds`` times, keeping a
+round's result only if its real cycle time is lower), and returns the chosen tour with its
+legs and the ``robot_program.json`` document.  Times reported for (a) and (b) are their
+trapezoidal estimates; the chosen tour's are the planned legs' real times.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from viewplan.robot.collision import Cell
+from viewplan.robot.motion import LegPlan, axis_limits, plan_legs
+from viewplan.robot.ordering import TourResult, tour_dp, tour_greedy, tour_joint_space
+from viewplan.robot.program import build_program
+from viewplan.robot.reach import ReachResult
+
+__all__ = ["RobotTour", "reach_configs", "plan_robot_tour"]
+
+
+def reach_configs(reach: ReachResult, index: np.ndarray, *, turntable: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Configurations (k, c, d) rad and validity (k, c) of candidates ``index`` from a reach result.
+
+    d = 7 with a turntable (last axis the table angle in rad), else 6; invalid entries are 0.
+    """
+    index = np.asarray(index, np.int64)
+    q = reach.q[index]
+    valid = reach.valid[index]
+    if turntable:
+        turn = np.broadcast_to(np.radians(reach.config_turn_deg)[None, :, None], q.shape[:2] + (1,))
+        q = np.concatenate([q, turn], axis=2)
+    return np.where(valid[..., None], q, 0.0), valid
+
+
+@dataclass(frozen=True)
+class RobotTour:
+    """Result of :func:`plan_robot_tour`.
+
+    Attributes
+    ----------
+    greedy, dp, joint_space : TourResult (estimates from the trapezoid model)
+    chosen : TourResult, the joint-space tour after feedback (real leg times)
+    legs : list of LegPlan for ``chosen``
+    stops_q : (k, d) float, rad, in visiting order
+    viewpoint_ids : (k,) int, in visiting order
+    program : dict, the robot_program.json document
+    """
+
+    greedy: TourResult
+    dp: TourResult
+    joint_space: TourResult
+    chosen: TourResult
+    legs: list[LegPlan]
+    stops_q: np.ndarray
+    viewpoint_ids: np.ndarray
+    program: dict
+
+
+def plan_robot_tour(
+    cell: Cell,
+    configs: np.ndarray,
+    valid: np.ndarray,
+    viewpoint_ids: np.ndarray,
+    *,
+    cartesian_order: np.ndarray | None = None,
+    home: np.ndarray | None = None,
+    closed: bool = True,
+    dwell_s: float = 0.5,
+    retract_mm: float = 60.0,
+    seed: int = 0,
+    iterations: int = 3000,
+    feedback_rounds: int = 2,
+    max_rounds: int = 20,
+) -> RobotTour:
+    """Tours (a), (b), (c), motion planning of (c) with feedback, and the program.
+
+    Parameters
+    ----------
+    configs : (k, c, d) float, rad; valid : (k, c) bool (see :func:`reach_configs`)
+    viewpoint_ids : (k,) int, viewpoint id of each selected stop
+    cartesian_order : (k,) int, the task-space tour's order (default: 0..k-1)
+    """
+    configs = np.asarray(configs, float)
+    k, _, d = configs.shape
+    _, _, v, a = axis_limits(cell, d)
+    order0 = np.arange(k) if cartesian_order is None else np.asarray(cartesian_order, np.int64)
+    kw = dict(home=home, closed=closed, dwell_s=dwell_s)
+    greedy = tour_greedy(configs, valid, order0, v, a, **kw)
+    dp = tour_dp(configs, valid, order0, v, a, **kw)
+    js = tour_joint_space(configs, valid, v, a, initial_order=order0, max_rounds=max_rounds, **kw)
+
+    def realise(t: TourResult):
+        stops_q = configs[t.order, t.config_index]
+        legs = plan_legs(cell, stops_q, home=home, closed=closed, retract_mm=retract_mm, seed=seed, iterations=iterations)
+        real = float(sum(leg.time_s for leg in legs)) + dwell_s * k
+        return stops_q, legs, real
+
+    def learn(t: TourResult, legs: list[LegPlan]) -> bool:
+        """Record the real times of the tour's non-direct legs; True if any."""
+        seq_stop = [int(x) for x in t.order]
+        seq_conf = [int(x) for x in t.config_index]
+        if home is not None:
+            seq_stop, seq_conf = [-1] + seq_stop, [-1] + seq_conf
+            if closed:
+                seq_stop, seq_conf = seq_stop + [-1], seq_conf + [-1]
+        elif closed and k > 1:
+            seq_stop, seq_conf = seq_stop + seq_stop[:1], seq_conf + seq_conf[:1]
+        found = False
+        for li, leg in enumerate(legs):
+            if leg.status != "direct":
+                # a failed leg is made expensive so the search avoids it
+                cost = leg.time_s if leg.status != "failed" else 2.0 * leg.time_s + 60.0
+                overrides[(seq_stop[li], seq_conf[li], seq_stop[li + 1], seq_conf[li + 1])] = cost
+                found = True
+        return found
+
+    overrides: dict = {}
+    best_t, (best_q, best_legs, best_real) = js, realise(js)
+    for _ in range(feedback_rounds):
+        if not learn(best_t, best_legs):
+            break
+        cand = tour_joint_space(
+            configs, valid, v, a, initial_order=best_t.order, max_rounds=max_rounds, overrides=overrides, **kw
+        )
+        q2, legs2, real2 = realise(cand)
+        if real2 < best_real - 1e-9:
+            best_t, best_q, best_legs, best_real = cand, q2, legs2, real2
+        else:
+            learn(cand, legs2)
+    motion = float(sum(leg.time_s for leg in best_legs))
+    chosen = TourResult(
+        order=best_t.order,
+        config_index=best_t.config_index,
+        leg_time_s=np.asarray([leg.time_s for leg in best_legs]),
+        motion_time_s=motion,
+        dwell_time_s=dwell_s * k,
+        cycle_time_s=motion + dwell_s * k,
+        method="joint_space_planned",
+        trace_cycle_time_s=best_t.trace_cycle_time_s,
+    )
+    ids = np.asarray(viewpoint_ids, np.int64)[best_t.order]
+    program = build_program(cell, ids, best_q, best_legs, home=home, closed=closed, dwell_s=dwell_s)
+    return RobotTour(greedy, dp, js, chosen, best_legs, best_q, ids, program)

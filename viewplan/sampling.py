@@ -1,0 +1,310 @@
+"""Candidate positions from the surface and the camera, not from the face count.
+
+The study seeds one candidate per sampled face, with as many samples as a
+fraction of the face count: refine a mesh and the candidates (and with them the
+size of every later problem) grow with it, while the surface to cover stays the
+same.  Here the candidates are set per unit area instead:
+
+1. the camera's *footprint* at the scanning distance (the side of the square it
+   measures on a plane facing it: field of view and glance limit) sets the
+   spacing on flat surface, ``spacing_flat_mm`` (a fraction of the footprint);
+2. where the normal turns fast (curvature, edges, corners) the spacing shrinks
+   towards ``spacing_curved_mm``: the turn is the largest angle between a
+   point's normal and the normals of the surface within half the flat spacing
+   around it (a resolution-independent measure, found on a dense area-uniform
+   sample, not on the faces), and the spacing falls geometrically from the flat
+   to the curved value as the turn grows from 0 to ``turn_full_deg``;
+3. a variable-radius Poisson-disk thinning of the dense sample (in a seeded
+   random order) keeps points no closer than the smaller of their two spacings.
+
+The result depends on the geometry and the camera only (within sampling noise):
+the same part at two resolutions gets the same candidate density per unit area.
+
+Glossary: n dense samples, s candidate points.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+import trimesh
+
+__all__ = ["SurfaceSpacing", "footprint_side_mm", "surface_spacing_for", "sample_candidate_points", "thin_faces"]
+
+#: dense pre-sample: this many points per square of the curved spacing
+_DENSE_PER_CELL = 4.0
+#: never more dense points than this (the spacing is raised instead)
+_DENSE_MAX = 3_000_000
+#: neighbours at more than this angle (deg) are the other side of a thin wall, not a turn
+_OTHER_SIDE_DEG = 120.0
+#: a spatial hash grid never has more cells than this (the cell grows instead)
+_GRID_CELLS_MAX = 1 << 24
+
+
+@dataclass(frozen=True)
+class SurfaceSpacing:
+    """Candidate spacing on the surface, mm.
+
+    Attributes
+    ----------
+    flat_mm : float
+        Spacing where the surface is flat.
+    curved_mm : float
+        Spacing where the normal turns by ``turn_full_deg`` or more within
+        ``flat_mm / 2``.
+    turn_full_deg : float
+    """
+
+    flat_mm: float
+    curved_mm: float
+    turn_full_deg: float
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.flat_mm) and math.isfinite(self.curved_mm)) or not 0 < self.curved_mm <= self.flat_mm:
+            raise ValueError(
+                f"spacing must satisfy 0 < curved ({self.curved_mm}) <= flat ({self.flat_mm}) mm, both finite"
+            )
+        if not 0 < self.turn_full_deg <= 180:
+            raise ValueError(f"turn_full_deg must be in (0, 180], got {self.turn_full_deg}")
+
+
+def footprint_side_mm(scan_distance_mm: float, fov_h_deg: float, fov_v_deg: float, glance_max_deg: float) -> float:
+    """Side of the square a camera measures on a plane facing it, mm.
+
+    The smaller of the two field-of-view widths at the scanning distance and the
+    diameter within which the glance angle stays under its limit.
+    """
+    d = float(scan_distance_mm)
+    sides = [
+        2.0 * d * math.tan(math.radians(fov_h_deg) / 2.0),
+        2.0 * d * math.tan(math.radians(fov_v_deg) / 2.0),
+        2.0 * d * math.tan(math.radians(min(glance_max_deg, 89.0))),
+    ]
+    return float(min(sides))
+
+
+def surface_spacing_for(
+    footprint_mm: float, *, flat_fraction: float, curved_fraction: float, turn_full_deg: float
+) -> SurfaceSpacing:
+    """Spacing from the footprint: ``flat = flat_fraction * footprint``, ``curved = curved_fraction * footprint``."""
+    return SurfaceSpacing(flat_fraction * footprint_mm, curved_fraction * footprint_mm, turn_full_deg)
+
+
+@numba.njit(cache=True, nogil=True)
+def _cell_keys(points, origin, cell, dims):
+    n = points.shape[0]
+    keys = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        ix = min(max(int((points[i, 0] - origin[0]) / cell), 0), dims[0] - 1)
+        iy = min(max(int((points[i, 1] - origin[1]) / cell), 0), dims[1] - 1)
+        iz = min(max(int((points[i, 2] - origin[2]) / cell), 0), dims[2] - 1)
+        keys[i] = (ix * dims[1] + iy) * dims[2] + iz
+    return keys
+
+
+@numba.njit(cache=True, nogil=True)
+def _max_turn(points, normals, order, keys_sorted, dims, radius, cos_other):
+    """Largest angle (rad) between each point's normal and its neighbours' within ``radius``.
+
+    Points are bucketed in cells of side >= radius (``order`` sorts them by cell,
+    ``keys_sorted`` are the cells in that order).
+    """
+    n = points.shape[0]
+    r2 = radius * radius
+    out = np.zeros(n)
+    ny, nz = dims[1], dims[2]
+    for a in range(n):
+        i = order[a]
+        k = keys_sorted[a]
+        ix = k // (ny * nz)
+        iy = (k // nz) % ny
+        iz = k % nz
+        lowest = 1.0
+        for dx in range(-1, 2):
+            jx = ix + dx
+            if jx < 0 or jx >= dims[0]:
+                continue
+            for dy in range(-1, 2):
+                jy = iy + dy
+                if jy < 0 or jy >= ny:
+                    continue
+                for dz in range(-1, 2):
+                    jz = iz + dz
+                    if jz < 0 or jz >= nz:
+                        continue
+                    c = (jx * ny + jy) * nz + jz
+                    lo = np.searchsorted(keys_sorted, c)
+                    b = lo
+                    while b < n and keys_sorted[b] == c:
+                        j = order[b]
+                        b += 1
+                        d0 = points[j, 0] - points[i, 0]
+                        d1 = points[j, 1] - points[i, 1]
+                        d2 = points[j, 2] - points[i, 2]
+                        if d0 * d0 + d1 * d1 + d2 * d2 > r2:
+                            continue
+                        cs = normals[i, 0] * normals[j, 0] + normals[i, 1] * normals[j, 1] + normals[i, 2] * normals[j, 2]
+                        if cs < cos_other:
+                            continue
+                        if cs < lowest:
+                            lowest = cs
+        out[i] = math.acos(min(1.0, max(-1.0, lowest)))
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _poisson_thin(points, spacing, visit, origin, cell, dims):
+    """Variable-radius Poisson-disk thinning: keep a point unless a kept one is closer than min(spacings).
+
+    ``cell`` >= the largest spacing, so the 27 cells around a point hold every
+    kept point that can reject it.  Returns (n,) bool.
+    """
+    n = points.shape[0]
+    ncell = dims[0] * dims[1] * dims[2]
+    head = np.full(ncell, -1, dtype=np.int64)
+    nxt = np.full(n, -1, dtype=np.int64)
+    kept = np.zeros(n, dtype=np.bool_)
+    ny, nz = dims[1], dims[2]
+    for a in range(n):
+        i = visit[a]
+        ix = min(max(int((points[i, 0] - origin[0]) / cell), 0), dims[0] - 1)
+        iy = min(max(int((points[i, 1] - origin[1]) / cell), 0), ny - 1)
+        iz = min(max(int((points[i, 2] - origin[2]) / cell), 0), nz - 1)
+        ok = True
+        for dx in range(-1, 2):
+            jx = ix + dx
+            if jx < 0 or jx >= dims[0] or not ok:
+                continue
+            for dy in range(-1, 2):
+                jy = iy + dy
+                if jy < 0 or jy >= ny or not ok:
+                    continue
+                for dz in range(-1, 2):
+                    jz = iz + dz
+                    if jz < 0 or jz >= nz or not ok:
+                        continue
+                    j = head[(jx * ny + jy) * nz + jz]
+                    while j >= 0:
+                        h = min(spacing[i], spacing[j])
+                        d0 = points[j, 0] - points[i, 0]
+                        d1 = points[j, 1] - points[i, 1]
+                        d2 = points[j, 2] - points[i, 2]
+                        if d0 * d0 + d1 * d1 + d2 * d2 < h * h:
+                            ok = False
+                            break
+                        j = nxt[j]
+        if ok:
+            kept[i] = True
+            c = (ix * ny + iy) * nz + iz
+            nxt[i] = head[c]
+            head[c] = i
+    return kept
+
+
+def _grid(points: np.ndarray, cell: float) -> tuple[np.ndarray, float, np.ndarray]:
+    lo = points.min(axis=0)
+    extent = points.max(axis=0) - lo
+    while True:
+        dims = np.maximum(1, np.ceil(extent / cell).astype(np.int64) + 1)
+        if int(np.prod(dims)) <= _GRID_CELLS_MAX:
+            return lo, cell, dims
+        cell *= 1.5
+
+
+def _sample_area_uniform(mesh: trimesh.Trimesh, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    area = np.asarray(mesh.area_faces, dtype=np.float64)
+    cdf = np.cumsum(area)
+    if not np.isfinite(cdf[-1]) or cdf[-1] <= 0:
+        raise ValueError("mesh has no surface area to sample")
+    face_index = np.minimum(np.searchsorted(cdf, rng.random(count) * cdf[-1], side="right"), len(area) - 1)
+    uv = rng.random((count, 2))
+    fold = uv.sum(axis=1) > 1.0
+    uv[fold] = 1.0 - uv[fold]
+    tri = np.asarray(mesh.triangles, dtype=np.float64)[face_index]  # (n, 3, 3)
+    points = tri[:, 0] + uv[:, :1] * (tri[:, 1] - tri[:, 0]) + uv[:, 1:] * (tri[:, 2] - tri[:, 0])
+    return points, face_index.astype(np.int64)
+
+
+def sample_candidate_points(
+    mesh: trimesh.Trimesh, spacing: SurfaceSpacing, *, seed: int | None = None
+) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Candidate points on the surface at a spacing set by the camera and the curvature.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh, mm, outward normals
+    spacing : SurfaceSpacing
+    seed : int, optional
+
+    Returns
+    -------
+    points : (s, 3) float64, mm, on the surface
+    face_index : (s,) int64, the face each point lies on
+    info : dict
+        ``dense`` (points of the dense sample), ``curved_mm`` (the curved
+        spacing used: raised if the dense sample would exceed its cap),
+        ``density_per_mm2`` (s / area), ``turn_deg_median``.
+    """
+    rng = np.random.default_rng(seed)
+    area = float(mesh.area)
+    curved = float(spacing.curved_mm)
+    count = int(math.ceil(_DENSE_PER_CELL * area / curved**2))
+    if count > _DENSE_MAX:
+        curved = math.sqrt(_DENSE_PER_CELL * area / _DENSE_MAX)
+        count = _DENSE_MAX
+    flat = max(float(spacing.flat_mm), curved)
+    count = max(count, 1)
+    points, face_index = _sample_area_uniform(mesh, count, rng)
+    normals = np.asarray(mesh.face_normals, dtype=np.float64)[face_index]
+    # (n,) normal turn within half the flat spacing
+    radius = flat / 2.0
+    origin, cell, dims = _grid(points, radius)
+    keys = _cell_keys(points, origin, cell, dims)
+    order = np.argsort(keys, kind="stable")
+    turn = _max_turn(points, normals, order, keys[order], dims, min(radius, cell), math.cos(math.radians(_OTHER_SIDE_DEG)))
+    # spacing falls geometrically from flat to curved as the turn reaches turn_full_deg
+    t = np.clip(np.degrees(turn) / spacing.turn_full_deg, 0.0, 1.0)
+    local = flat * (curved / flat) ** t  # (n,) mm
+    visit = rng.permutation(count)
+    origin, cell, dims = _grid(points, flat)
+    kept = _poisson_thin(points, local, visit, origin, cell, dims)
+    keep = np.flatnonzero(kept)
+    info = {
+        "dense": int(count),
+        "curved_mm": curved,
+        "flat_mm": flat,
+        "density_per_mm2": float(keep.size / area) if area > 0 else 0.0,
+        "turn_deg_median": float(np.degrees(np.median(turn))) if turn.size else 0.0,
+    }
+    return points[keep], face_index[keep], info
+
+
+def thin_faces(
+    mesh: trimesh.Trimesh, face_index: np.ndarray, spacing_mm: float, *, seed: int | None = None
+) -> np.ndarray:
+    """Faces whose centroids are at least ``spacing_mm`` apart (Poisson-disk, seeded order), increasing.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh, mm
+    face_index : (m,) int, candidate faces
+    spacing_mm : float, > 0
+
+    Returns
+    -------
+    (t,) int64, a subset of ``face_index``
+    """
+    face_index = np.unique(np.asarray(face_index, dtype=np.int64))
+    if face_index.size == 0:
+        return face_index
+    if not spacing_mm > 0:
+        raise ValueError(f"spacing_mm must be positive, got {spacing_mm}")
+    points = np.asarray(mesh.triangles_center, dtype=np.float64)[face_index]
+    rng = np.random.default_rng(seed)
+    origin, cell, dims = _grid(points, float(spacing_mm))
+    local = np.full(points.shape[0], float(spacing_mm))
+    kept = _poisson_thin(points, local, rng.permutation(points.shape[0]), origin, cell, dims)
+    return face_index[kept]
