@@ -61,8 +61,12 @@ class PipelineRun:
 def _run_dir(out_dir: Path, part: str) -> Path | None:
     """The run folder of ``part`` in ``out_dir`` (named as the pipeline names it: `tasks.report.prepare_run`)."""
     from tasks.report import prepare_run
+    from viewplan.errors import InputError
 
-    folder = Path(prepare_run.fn(str(part), str(out_dir))["run_dir"])
+    try:
+        folder = Path(prepare_run.fn(str(part), str(out_dir))["run_dir"])
+    except InputError:  # a file the pipeline refuses has no run folder (the child said why)
+        return None
     return folder if folder.is_dir() else None
 
 

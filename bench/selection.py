@@ -73,9 +73,9 @@ def format_table(rows: list[dict]) -> str:
         )
     exact = next((r for r in rows if r["method"] == "exact"), None)
     if exact is not None:
-        stopped = "yes" if exact["time_limited"] else "no"
-        limit = f", limit {exact['limit']}" if exact.get("limit") is not None else ""
-        lines.append(f"(exact cover: solver status {exact['status']}; stopped by a time limit: {stopped}{limit})")
+        limit = exact.get("limit") or "none"
+        timed = "yes" if exact["time_limited"] else "no"
+        lines.append(f"(exact cover: solver status {exact['status']}; stopped by a limit: {limit}; by wall-clock time: {timed})")
     if bound_row is not None and bound_row.get("count") is not None:
         secs = bound_row.get("seconds")
         lines.append(f"(lower bound {bound_row['count']}" + (f", LP in {secs:.1f} s" if secs is not None else "")

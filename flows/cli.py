@@ -97,6 +97,8 @@ def _load_config(args: argparse.Namespace):
         overrides["seed"] = args.seed
     if getattr(args, "dask_address", None):
         overrides["execution"] = {"dask_address": args.dask_address}
+    if getattr(args, "robot", None):
+        overrides["robot"] = {"model": args.robot}
     return load_config(getattr(args, "config", None), **overrides)
 
 
@@ -146,6 +148,18 @@ def format_summary(summary: dict) -> str:
             v = summary[key]
             v = f"{v:,.1f} mm" if key == "tour_length_mm" else f"{v:,}" if isinstance(v, int) else str(v)
             add(f"{label:34s} {v}")
+    robot = summary.get("robot")
+    if robot:
+        add(f"{'robot: ' + robot['model']:34s} {robot['reachable_viewpoints']:,} of {robot['candidates_checked']:,} "
+            f"valid viewpoints reachable (reach {robot['reach_seconds']:.2f} s)")
+        for reason, n in robot.get("rejected", {}).items():
+            if n:
+                add(f"{'  not reachable: ' + reason:34s} {n:,}")
+        if "cycle_time_s" in robot:
+            add(f"{'robot cycle time':34s} {robot['cycle_time_s']:.2f} s (motion {robot['motion_time_s']:.2f} s, "
+                f"dwell {robot['dwell_s']:.2f} s)")
+            add(f"{'  legs replanned / unplannable':34s} {robot['replanned_legs']} / {robot['unplannable_legs']}")
+            add(f"{'  robot program':34s} {robot['robot_program']}")
     for stage, why in summary.get("stepped_aside", {}).items():
         add(f"{'stepped aside: ' + stage:34s} {why}")
     report = summary.get("load_report", {})
@@ -389,6 +403,8 @@ def _add_plan_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dov-mode", choices=["axial", "radial"], help="depth of view along the axis or from the camera")
     p.add_argument("--seed", type=int, help="random seed (overrides the configuration)")
     p.add_argument("--dask-address", dest="dask_address", help="run mapped chunk tasks on this Dask scheduler (tcp://host:port)")
+    p.add_argument("--robot", choices=["none", "ur5e", "ur10e", "irb2400_10", "kr6_r700_sixx"],
+                   help="plan for this arm in its default cell (shortcut for [robot] model = ...)")
     p.add_argument("--json", action="store_true", help="also print summary.json")
     p.add_argument("--viewer", nargs="?", const="", default=None, metavar="URL|PORT",
                    help="stream every stage to a Rerun viewer as it finishes: a running one (gRPC URL or port on "

@@ -18,6 +18,7 @@ from tasks.plots import plot_selection_task
 from tasks.progress import gather
 from tasks.recording import record_run_task
 from tasks.report import prepare_run, write_run_files
+from tasks.robot import reach_task, robot_tour_task
 from tasks.run_artifacts import publish_run_artifacts_task
 from tasks.selection import choose_selection_task, select_greedy_task
 from tasks.selection_exact import lower_bound_task, select_exact_task
@@ -64,14 +65,21 @@ def plan_viewpoints(run: dict, config: PlanConfig) -> dict:
             ), "top-up visibility chunks"))
         first = {"seeds_first": seeds, "poses_first": poses, "validity_first": validity, "topup": topup}
         seeds = poses = validity = topup
-    visibility = assemble_visibility_task(run_dir, part, validity, chunks)
+    robot: dict = {}
+    if config.robot.model != "none":
+        # the arm's reach of every valid candidate; selection then sees reachable ones only
+        robot["reach"] = reach_task(run_dir, part, poses, validity, config.robot.model_dump(), cam.fov_h_deg, cam.fov_v_deg)
+    visibility = assemble_visibility_task(run_dir, part, validity, chunks, **robot)
     greedy = select_greedy_task(run_dir, part, visibility)
     # needed only at the end: runs beside the selection
-    diagnosis = diagnose_task.submit(run_dir, part, seeds, poses, validity, visibility, cam.model_dump())
+    diagnosis = diagnose_task.submit(
+        run_dir, part, seeds, poses, validity, visibility, cam.model_dump(),
+        **({**robot, "robot": config.robot.model_dump()} if robot else {}),
+    )
     # first-round artifacts under their own names, then what stands for all candidates downstream
     return {
         "part": part, "samples": samples, **first, "visibility_chunk": list(chunks),
-        "seeds": seeds, "poses": poses, "validity": validity,
+        "seeds": seeds, "poses": poses, "validity": validity, **robot,
         "visibility": visibility, "select_greedy": greedy, "diagnosis": diagnosis,
     }
 
@@ -134,19 +142,26 @@ def plan_ordering(run: dict, config: PlanConfig, refs: dict, grid: dict | None =
     distances = assemble_distances_task(run_dir, rows)
     tour_params = config.tour.model_dump(exclude={"home_mm"})
     tour = order_tour_task(run_dir, distances, tour_params, home is not None, config.seed)
+    robot: dict = {}
+    if refs.get("reach") is not None:
+        # joint-space tour of the cell (seeded by the Cartesian order); masks and tool path take its rolls
+        robot["robot_tour"] = robot_tour_task(
+            run_dir, part, visibility, selection, tour, refs["reach"], config.robot.model_dump()
+        )
     toolpath = export_toolpath_task(
-        run_dir, part, grid, poses, visibility, selection, distances, tour, home, config.tour.closed
+        run_dir, part, grid, poses, visibility, selection, distances, tour, home, config.tour.closed, **robot
     )
     mask_params = config.masks.model_dump()
     chunks = gather(render_masks_task.map(
         unmapped(run_dir), unmapped(part), unmapped(poses), unmapped(visibility), unmapped(selection), unmapped(tour),
         unmapped(mask_params), unmapped(cam.fov_h_deg), unmapped(cam.fov_v_deg),
         mask_chunks(selection["meta"]["count"], config.masks.chunk_stops),
+        **{k: unmapped(v) for k, v in robot.items()},
     ), "masks")
     masks = assemble_masks_task(run_dir, visibility, selection, tour, chunks, mask_params, cam.fov_h_deg, cam.fov_v_deg)
     return {
         "grid": grid, "distance_rows": list(rows), "distances": distances, "tour": tour, "toolpath": toolpath,
-        "mask_chunk": list(chunks), "masks": masks,
+        "mask_chunk": list(chunks), "masks": masks, **robot,
     }
 
 
@@ -170,7 +185,7 @@ def plan_part(part: str, config: PlanConfig = PlanConfig(), out_dir: str = "runs
     plots = plot_selection_task.submit(run["run_dir"], refs["part"], refs["visibility"], methods, config.seed)
     refs.update(plan_ordering(run, config, refs, grid=grid.result()))
     plots.result()
-    exports = export_files_task(run["run_dir"], refs["toolpath"], refs["masks"])
+    exports = export_files_task(run["run_dir"], refs["toolpath"], refs["masks"], refs.get("robot_tour"))
     recording = record_run_task(run["run_dir"], refs)
     summary = write_run_files(run, config, refs, recording, exports)
     publish_run_artifacts_task(summary, refs)  # the summary and the methods compared, in the Prefect UI

@@ -27,11 +27,18 @@ Hierarchy::
       camera/image/mask                 SegmentationImage, that stop's mask (tour_step)
       diagnosis/<reason>                Mesh3D, uncovered faces per reason (static)
       measurable                        Mesh3D, faces some valid viewpoint measures (static)
+      robot/base                        Transform3D of the arm's base in the part frame (static;
+                                        robot_time with a turntable)
+      robot/base/table                  Boxes3D, a slab under the table plane (static)
+      robot/base/arm                    LineStrips3D with radii: the arm's capsules (robot_time)
+      robot/reach                       Arrows3D, reachable candidates coloured by valid configurations (static)
     plots/                              time series and bar charts
       <method>/<trace>                  Scalars (selection_step, or <method>_iteration)
       <method>/times_seen               BarChart, faces per times seen (static)
       tour/<trace>                      Scalars (tour_iteration), tour/leg_length (tour_step)
       diagnosis/area_by_reason          BarChart, mm^2 per reason (static)
+      robot/reach_by_reason             BarChart, valid candidates per reach reason (static)
+      robot/joints/<j>                  Scalars, joint angles in deg along the tour (robot_time)
     images/distance_matrix              Image, colour-mapped distance matrix (static)
     meta/                               facts for `viewplan audit` (TextDocuments, static)
       summary                           the run's artifacts and counts (JSON)
@@ -55,6 +62,8 @@ class Timelines:
     TOUR_STEP = "tour_step"
     #: one tick per iteration of the tour solver
     TOUR_ITERATION = "tour_iteration"
+    #: the robot cell's program time, seconds (duration)
+    ROBOT_TIME = "robot_time"
 
     @staticmethod
     def iteration(method: str) -> str:
@@ -91,6 +100,13 @@ class Paths:
     IMAGES = "images"
     DISTANCE_MATRIX = "images/distance_matrix"
     MEASURABLE = "world/measurable"
+    ROBOT = "world/robot"
+    ROBOT_BASE = "world/robot/base"
+    ROBOT_TABLE = "world/robot/base/table"
+    ROBOT_REACH = "world/robot/reach"
+    ROBOT_ARM = "world/robot/base/arm"
+    ROBOT_PLOTS = "plots/robot"
+    ROBOT_REACH_PLOT = "plots/robot/reach_by_reason"
     META = "meta"
     META_SUMMARY = "meta/summary"
     META_STAGES = "meta/stages"
@@ -147,6 +163,11 @@ class Paths:
     def stage_meta(stage: str, key: str) -> str:
         """The document of one artifact's recording segment (stage, key, content hash, process)."""
         return f"{Paths.META_STAGES}/{stage}/{key}"
+
+    @staticmethod
+    def robot_joint(j: int) -> str:
+        """One joint's angle along the robot program (deg)."""
+        return f"{Paths.ROBOT_PLOTS}/joints/q{j + 1}"
 
     @staticmethod
     def diagnosis(reason: str) -> str:

@@ -1,8 +1,9 @@
 """Task: the run folder's plain files for robot cells and image pipelines, from the artifacts.
 
-Not cached: it rewrites ``toolpath.json``, ``toolpath.csv``, ``masks/*.png`` and
-``masks/intrinsics.json`` from the Zarr artifacts on every run (skipping files
-that are already identical), so a deleted or edited export comes back.
+Not cached: it rewrites ``toolpath.json``, ``toolpath.csv``, ``masks/*.png``,
+``masks/intrinsics.json`` and, with a robot, ``robot_program.json``, ``robot_program.csv``
+and ``program.script`` from the Zarr artifacts on every run (skipping files that are
+already identical), so a deleted or edited export comes back.
 """
 
 from __future__ import annotations
@@ -36,10 +37,21 @@ def _write_bytes(path: Path, data: bytes) -> None:
 
 
 @task(name="export_files", cache_policy=None, persist_result=False)
-def export_files_task(run_dir: str, toolpath: dict | None, masks: dict | None) -> dict:
-    """Write the exports; returns their paths."""
+def export_files_task(run_dir: str, toolpath: dict | None, masks: dict | None, robot_tour: dict | None = None) -> dict:
+    """Write the exports; returns their paths.
+
+    With ``robot_tour`` (`tasks.robot.robot_tour_task`): ``robot_program.json``,
+    ``robot_program.csv`` and, for UR arms, ``program.script``.
+    """
     out: dict = {}
     run = Path(run_dir)
+    if robot_tour is not None:
+        a = store.read_artifact(robot_tour, ["program_json", "program_csv", "program_script"])
+        _write_bytes(run / "robot_program.json", a["program_json"].tobytes())
+        _write_bytes(run / "robot_program.csv", a["program_csv"].tobytes())
+        if a["program_script"].size:
+            _write_bytes(run / "program.script", a["program_script"].tobytes())
+        # their paths go into summary.json's ``robot`` object (tasks.report.build_summary)
     if toolpath is not None:
         a = store.read_artifact(toolpath, ["toolpath_json", "toolpath_csv"])
         _write_bytes(run / "toolpath.json", a["toolpath_json"].tobytes())

@@ -5,9 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from tasks import store
-from tasks._io import Stopwatch, load_mesh
+from tasks._io import Stopwatch, load_mesh, load_scene
 from tasks._prefect import current_key, stage_task
-from tasks._stops import part_scene
 from viewplan.grid import OccupancyGrid, build_occupancy_grid
 
 __all__ = ["build_grid_task", "load_grid"]
@@ -31,7 +30,7 @@ def build_grid_task(run_dir: str, part: dict, points_per_axis: int, margin_mm: f
     mesh = load_mesh(part)
     with Stopwatch() as sw:
         grid = build_occupancy_grid(
-            mesh, points_per_axis=points_per_axis, margin_mm=margin_mm, clearance_mm=clearance_mm, scene=part_scene(part)
+            mesh, points_per_axis=points_per_axis, margin_mm=margin_mm, clearance_mm=clearance_mm, scene=load_scene(part).scene
         )
     n = int(points_per_axis)
     return store.write_artifact(

@@ -27,11 +27,14 @@ def _camera_stops(tour: dict, k: int) -> np.ndarray:
 @stage_task("mask_chunk", retries=2)
 def render_masks_task(
     run_dir: str, part: dict, poses: dict, visibility: dict, selection: dict, tour: dict, masks: dict,
-    fov_h_deg: float, fov_v_deg: float, span: list[int],
+    fov_h_deg: float, fov_v_deg: float, span: list[int], robot_tour: dict | None = None,
 ) -> dict:
-    """Masks of camera stops ``span[0]:span[1]`` in tour order: ``masks`` (c, h, w) bool."""
+    """Masks of camera stops ``span[0]:span[1]`` in tour order: ``masks`` (c, h, w) bool.
+
+    With ``robot_tour`` each camera is turned by the roll the arm takes it with (`selected_poses`).
+    """
     mesh = load_mesh(part)
-    sel_poses = selected_poses(poses, visibility, selection)
+    sel_poses = selected_poses(poses, visibility, selection, robot_tour)
     stops = _camera_stops(tour, len(sel_poses))[span[0] : span[1]]
     selected = store.read_artifact(selection, ["selected_index"])["selected_index"]
     faces = load_columns(visibility, selected[stops])

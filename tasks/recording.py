@@ -662,6 +662,7 @@ def log_tour_path(
     *,
     legs: Sequence[np.ndarray] | None = None,
     fov_deg: Sequence[float] | None = None,
+    roll_deg: np.ndarray | None = None,
 ) -> None:
     """The tour's path, stops, the leg into each stop and the camera moving stop by stop.
 
@@ -680,9 +681,17 @@ def log_tour_path(
     legs : waypoints (w, 3) of the leg into each stop, in tour order (default: from
         the tour artifact, else straight segments between stops)
     fov_deg : horizontal and vertical field of view of a frustum, degrees (None: no frustum)
+    roll_deg : (k,) float, optional, the roll about the optical axis per selected viewpoint
+        (selection order) the robot cell takes it with (the ``robot_tour`` artifact's ``roll_deg``)
     """
     t = store.read_artifact(tour)
     order, home, candidate, pose = _tour_stops(t, poses, visibility, selection)
+    if roll_deg is not None:
+        a = np.radians(np.asarray(roll_deg, dtype=np.float64))[order[~home]]
+        rz = np.zeros((a.size, 4, 4))
+        rz[:, 0, 0], rz[:, 0, 1], rz[:, 1, 0], rz[:, 1, 1] = np.cos(a), -np.sin(a), np.sin(a), np.cos(a)
+        rz[:, 2, 2] = rz[:, 3, 3] = 1.0
+        pose[~home] = pose[~home] @ rz
     n = order.size
     steps = np.arange(n, dtype=np.int64)
     stops = pose[:, :3, 3]

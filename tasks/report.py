@@ -15,7 +15,7 @@ from tasks import store
 from viewplan.errors import check_part_file
 from viewplan.config import PlanConfig, dump_toml
 
-__all__ = ["prepare_run", "build_summary", "write_run_files", "atomic_write_text", "stage_seconds"]
+__all__ = ["prepare_run", "build_summary", "robot_summary", "write_run_files", "atomic_write_text", "stage_seconds"]
 
 
 
@@ -141,6 +141,8 @@ def build_summary(run: dict, refs: dict, recording: str | None) -> dict:
                 summary[key] = tp[key]
     if refs.get("masks") is not None:
         summary["masks"] = int(store.read_attrs(refs["masks"])["attrs"]["count"])
+    if refs.get("reach") is not None:
+        summary["robot"] = robot_summary(run["run_dir"], refs["reach"], refs.get("robot_tour"))
     if refs.get("diagnosis") is not None:
         diag = store.read_attrs(refs["diagnosis"])["attrs"]
         summary["uncovered_area_fraction"] = diag["uncovered_area_pct"] / 100.0
@@ -154,6 +156,37 @@ def build_summary(run: dict, refs: dict, recording: str | None) -> dict:
             for h in diag["what_would_help"] if h["area_pct"] > 0
         ]
     return summary
+
+
+def robot_summary(run_dir: str, reach: dict, robot_tour: dict | None) -> dict:
+    """summary.json's ``robot`` object: the cell's reach, cycle time and the exported programs."""
+    r = store.read_attrs(reach)["attrs"]
+    out = {
+        "model": r["model"],
+        "candidates_checked": int(r["candidates"]),
+        "reachable_viewpoints": int(r["reachable"]),
+        "reachable_fraction": float(r["reachable_fraction"]),
+        "rejected": {k: int(v) for k, v in r["by_reason"].items() if k != "valid"},
+        "reach_seconds": float(r["reach_seconds"]),
+    }
+    if robot_tour is not None:
+        t = store.read_attrs(robot_tour)["attrs"]
+        run = Path(run_dir)
+        out.update({
+            "cycle_time_s": float(t["cycle_time_s"]),
+            "motion_time_s": float(t["motion_time_s"]),
+            "dwell_s": float(t["dwell_s"]),
+            "replanned_legs": int(t["replanned_legs"]),
+            "unplannable_legs": int(t["unplannable_legs"]),
+            "legs": int(t["legs"]),
+            "cartesian_greedy_cycle_time_s": float(t["cartesian_greedy_cycle_time_s"]),
+            "cartesian_dp_cycle_time_s": float(t["cartesian_dp_cycle_time_s"]),
+            "ordering_seconds": float(t["ordering_seconds"]),
+            "robot_program": str(run / "robot_program.json"),
+            "robot_program_csv": str(run / "robot_program.csv"),
+            "robot_script": str(run / "program.script") if r["model"].startswith("ur") else None,
+        })
+    return out
 
 
 @task(name="write_run_files", cache_policy=None, persist_result=False)

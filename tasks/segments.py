@@ -50,6 +50,7 @@ import rerun as rr
 from rerun_blueprints.paths import METHODS, Paths
 from rerun_blueprints.plan import APP_ID, plan_blueprint
 from tasks import recording as logs
+from tasks import recording_robot as robot_logs
 
 __all__ = [
     "VIEWER_ENV",
@@ -76,9 +77,9 @@ VIEWER_ENV = "VIEWPLAN_VIEWER_URL"
 
 #: the order stages appear in a run (segments are assembled in it; unknown stages follow)
 STAGE_ORDER: tuple[str, ...] = (
-    "part", "samples", "seeds", "poses", "validity", "visibility_chunk", "candidates", "visibility",
+    "part", "samples", "seeds", "poses", "validity", "visibility_chunk", "candidates", "reach", "visibility",
     *(f"select_{m}" for m in METHODS), "lower_bound", "selection", "diagnosis",
-    "grid", "distance_rows", "distances", "tour", "toolpath", "mask_chunk", "masks",
+    "grid", "distance_rows", "distances", "tour", "robot_tour", "toolpath", "mask_chunk", "masks",
 )
 
 _log = logging.getLogger("viewplan.segments")
@@ -218,7 +219,9 @@ def _log_selection(rec: rr.RecordingStream, ref: Ref, ctx: Context) -> None:
 def _log_toolpath(rec: rr.RecordingStream, ref: Ref, ctx: Context) -> None:
     need = [ctx.get(s) for s in ("tour", "poses", "visibility", "selection")]
     if all(n is not None for n in need):
-        logs.log_tour_path(rec, *need, legs=logs._legs_from(ref))
+        robot_tour = ctx.refs.get("robot_tour")  # a robot cell: the camera takes the arm's roll per stop
+        roll = robot_logs.robot_rolls(robot_tour) if _is_ref(robot_tour) else None
+        logs.log_tour_path(rec, *need, legs=logs._legs_from(ref), roll_deg=roll)
 
 
 def _log_masks(rec: rr.RecordingStream, ref: Ref, ctx: Context) -> None:
@@ -251,6 +254,8 @@ SEGMENT_LOGGERS: dict[str, Callable[[rr.RecordingStream, Ref, Context], None]] =
     "tour": lambda rec, ref, ctx: logs.log_tour_trace(rec, ref, distances=ctx.get("distances")),
     "toolpath": _log_toolpath,
     "masks": _log_masks,
+    "reach": _with("poses", fn=robot_logs.log_reach),
+    "robot_tour": _with("part", "reach", fn=robot_logs.log_robot_tour),
     **{f"select_{m}": _log_selection for m in METHODS},
 }
 

@@ -14,6 +14,7 @@ import numpy as np
 from tasks import store
 from tasks._io import Stopwatch, load_reduced
 from tasks._prefect import current_key, stage_task
+from tasks.progress import Progress
 from tasks.selection import _order_by_area_added, _write_selection, read_lower_bound
 from viewplan.selection import SelectionResult
 from viewplan.setcover import compute_lower_bound, estimate_cover_bytes, reduce_set_cover, select_set_cover
@@ -34,8 +35,8 @@ def memory_budget_bytes(memory_gb: float) -> int:
     return int(memory_gb * (1 << 30)) - rss
 
 
-def _too_big(rows: int, columns: int, nnz: int, memory_gb: float) -> str | None:
-    need = estimate_cover_bytes(rows, columns, nnz)
+def _too_big(rows: int, columns: int, nnz: int, memory_gb: float, solvers: tuple[str, ...]) -> str | None:
+    need = estimate_cover_bytes(rows, columns, nnz, solvers=solvers)
     budget = memory_budget_bytes(memory_gb)
     if need > budget:
         return (f"the cover model ({rows:,} elements x {columns:,} viewpoints, {nnz:,} nonzeros) needs about "
@@ -70,12 +71,15 @@ def lower_bound_task(run_dir: str, measurable: dict, exact: dict, memory_gb: flo
     red_problem = load_reduced(measurable)
     m = red_problem.matrix
     with Stopwatch() as sw:
-        skipped = _too_big(m.shape[0], m.shape[1], m.nnz, memory_gb)
+        lp = exact.get("lp_max_nnz") is None or m.nnz <= exact.get("lp_max_nnz", 5_000_000)
+        skipped = _too_big(m.shape[0], m.shape[1], m.nnz, memory_gb, ("reduce", "lp" if lp else "local_search"))
         if skipped is None:
             red = reduce_set_cover(m)
             info = compute_lower_bound(
                 m, reduction=red, ipm_iteration_limit=int(exact["ipm_iteration_limit"]),
-                lagrangian_iterations=int(exact["lagrangian_iterations"]), time_limit_s=exact.get("time_limit_s"),
+                lp_max_nnz=exact.get("lp_max_nnz", 5_000_000),
+                lagrangian_iterations=int(exact["lagrangian_iterations"]),
+                lagrangian_work=int(exact.get("lagrangian_work", 2_000_000_000)), time_limit_s=exact.get("time_limit_s"),
             )
             stats = dict(red.stats)
         else:
@@ -124,15 +128,16 @@ def select_exact_task(run_dir: str, part: dict, measurable: dict, warm: list[dic
     m, area = red_problem.matrix, red_problem.element_area
     starts = [store.read_artifact(r, ["selected_index"])["selected_index"] for r in warm]
     lb = read_lower_bound(bound) if bound is not None else {"lower_bound": -1}
-    with Stopwatch() as sw:
-        skipped = _too_big(m.shape[0], m.shape[1], m.nnz, memory_gb)
+    with Stopwatch() as sw, Progress("exact cover", 4, unit="phases", stage="exact", run_dir=run_dir) as bar:
+        mip = exact.get("mip_max_nnz") is None or m.nnz <= exact.get("mip_max_nnz", 200_000)
+        skipped = _too_big(m.shape[0], m.shape[1], m.nnz, memory_gb, ("reduce", "local_search") + (("mip",) if mip else ()))
         if skipped is None:
             result = select_set_cover(
                 m, area, node_limit=exact.get("node_limit"), lp_iteration_limit=exact.get("lp_iteration_limit"),
                 time_limit_s=exact.get("time_limit_s"), mip_rel_gap=float(exact.get("mip_rel_gap", 0.0)),
                 warm_start=starts or None, bound=lb["lower_bound"] if lb["lower_bound"] >= 0 else None,
                 compute_bound=False, local_search_steps=int(exact.get("local_search_steps", 100_000)),
-                mip_max_nnz=exact.get("mip_max_nnz", 200_000), seed=seed,
+                mip_max_nnz=exact.get("mip_max_nnz", 200_000), seed=seed, on_iteration=bar.on_iteration,
             )
             order, steps = _order_by_area_added(m, area, result.selected_index)
             result.selected_index = order

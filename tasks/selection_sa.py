@@ -9,6 +9,7 @@ import numpy as np
 
 from tasks._io import Stopwatch, load_reduced
 from tasks._prefect import current_key, stage_task
+from tasks.progress import Progress
 from tasks.selection import _order_by_area_added, _write_selection, read_greedy_result
 from viewplan.annealing import select_annealing
 
@@ -44,13 +45,15 @@ def select_sa_task(run_dir: str, part: dict, measurable: dict, greedy: dict, sa:
     red = load_reduced(measurable)
     m, area = red.matrix, red.element_area
     first = read_greedy_result(greedy)
-    with Stopwatch() as sw:
+    trials = int(sa.get("max_trials", 12))
+    with Stopwatch() as sw, Progress("annealing trials", trials, unit="trials", stage="sa",
+                                     series=("count", "missing_area"), timeline="sa_trial", run_dir=run_dir) as bar:
         result = select_annealing(
             m, area,
             temperature0=float(sa["temperature0"]), swaps0=float(sa["swaps0"]), decay=float(sa["decay"]),
             iterations=int(sa["iterations"]), n0=sa.get("n0"), n0_step=int(sa.get("n0_step", 0)),
             max_trials=int(sa.get("max_trials", 12)), workers=int(sa.get("workers", 2)),
-            greedy=first, trace_points=int(sa.get("trace_points", 1000)), seed=seed,
+            greedy=first, trace_points=int(sa.get("trace_points", 1000)), seed=seed, on_iteration=bar.on_iteration,
         )
     order, steps = _order_by_area_added(m, area, result.selected_index)
     result.selected_index = order

@@ -17,9 +17,11 @@ __all__ = ["export_toolpath_task"]
 @stage_task("toolpath")
 def export_toolpath_task(
     run_dir: str, part: dict, grid: dict, poses: dict, visibility: dict, selection: dict, distances: dict, tour: dict,
-    home_mm, closed: bool,
+    home_mm, closed: bool, robot_tour: dict | None = None,
 ) -> dict:
     """Collision-free legs of the tour and the tool path documents.
+
+    With ``robot_tour`` (a robot cell) the camera poses carry the roll the arm takes them with.
 
     Artifact arrays: ``waypoints`` (w, 3) mm of every leg joined, ``waypoint_indptr`` (legs + 1,),
     ``leg_length`` (legs,) mm, ``detour`` (legs,) bool, ``min_distance`` (legs,) mm (lower bound
@@ -31,7 +33,7 @@ def export_toolpath_task(
     g = load_grid(grid)
     with Stopwatch() as sw:
         path = plan_toolpath(
-            g, selected_poses(poses, visibility, selection), store.read_artifact(tour, ["order"])["order"],
+            g, selected_poses(poses, visibility, selection, robot_tour), store.read_artifact(tour, ["order"])["order"],
             store.read_artifact(distances, ["matrix"])["matrix"], selected_viewpoint_ids(visibility, selection),
             mesh_scene_or_mesh=part_scene(part), home_mm=home_mm, closed=closed,
             provenance={

@@ -129,8 +129,26 @@ def topup_candidates_task(
     return ref
 
 
+def _keep_rows(reopen, keep: np.ndarray):
+    """The chunk stream with only the rows (viewpoints, in valid-viewpoint order) where ``keep`` holds."""
+
+    def filtered():
+        start = 0
+        for indptr, indices in reopen():
+            rows = indptr.size - 1
+            k = keep[start : start + rows]
+            start += rows
+            counts = np.diff(indptr)[k]
+            take = np.repeat(k, np.diff(indptr))
+            yield np.r_[0, np.cumsum(counts)].astype(indptr.dtype), indices[take]
+
+    return filtered
+
+
 @stage_task("visibility")
-def assemble_visibility_task(run_dir: str, part: dict, validity: dict, chunks: list[dict]) -> dict:
+def assemble_visibility_task(
+    run_dir: str, part: dict, validity: dict, chunks: list[dict], reach: dict | None = None
+) -> dict:
     """The measurability matrix, reduced: faces with the same measuring viewpoints merged into elements.
 
     Streams over the chunks (never holding the faces x viewpoints matrix) with
@@ -142,13 +160,26 @@ def assemble_visibility_task(run_dir: str, part: dict, validity: dict, chunks: l
     ``element_face`` (e,) (lowest face of each element), ``viewpoint_candidate``
     (p,), ``measurable_face`` (f,) bool.  The unreduced matrix is
     ``M[f, j] = E[face_element[f], j]`` (`tasks._io.load_measurable`).
+
+    With a ``reach`` artifact (a robot cell, `tasks.robot.reach_task`) the rows of valid
+    viewpoints the arm cannot reach are dropped while streaming: every column is then a
+    reachable viewpoint, and ``viewpoint_candidate`` names reachable candidates only.
     """
     key = current_key()
     mesh = load_mesh(part)
     with Stopwatch() as sw:
         area = np.asarray(mesh.area_faces, dtype=np.float64)
-        red = reduce_chunks(_chunk_stream(chunks), faces=len(mesh.faces), face_area=area)
+        stream = _chunk_stream(chunks)
         valid_index = store.read_artifact(validity, ["valid_index"])["valid_index"]
+        nnz = None
+        if reach is not None:
+            keep = store.read_artifact(reach, ["reachable"])["reachable"]
+            if keep.size != valid_index.size:
+                raise RuntimeError(f"reach covers {keep.size} viewpoints, validity {valid_index.size}")
+            stream = _keep_rows(stream, keep)
+            valid_index = valid_index[keep]
+            nnz = int(sum(ind.size for _, ind in stream()))
+        red = reduce_chunks(stream, faces=len(mesh.faces), face_area=area)
         if valid_index.size != red.matrix.shape[1]:
             raise RuntimeError(f"chunks hold {red.matrix.shape[1]} viewpoints, validity {valid_index.size}")
         seen = red.face_element >= 0
@@ -167,7 +198,8 @@ def assemble_visibility_task(run_dir: str, part: dict, validity: dict, chunks: l
          "face_element": red.face_element, "element_area": red.element_area, "element_face": red.representative,
          "viewpoint_candidate": valid_index, "measurable_face": seen},
         params={}, inputs={"part": part["hash"], "validity": validity["hash"], "chunks": "".join(c["hash"] for c in chunks)},
-        attrs={"faces": int(len(mesh.faces)), "viewpoints": int(m.shape[1]), "nnz": int(sum(a["measurable"] for a in chunk_attrs)),
+        attrs={"faces": int(len(mesh.faces)), "viewpoints": int(m.shape[1]),
+               "nnz": int(sum(a["measurable"] for a in chunk_attrs)) if nnz is None else nnz,
                "elements": int(m.shape[0]), "element_nnz": int(m.nnz),
                "measurable_area_mm2": float(area[seen].sum()), "area_mm2": float(area.sum()), **stats, **sw.attrs()},
         chunks={"element_indices": (1 << 20,)},

@@ -141,13 +141,18 @@ class SamplingConfig(_Strict):
         "(dimensionless; the footprint is 69.3 mm for the study's camera)",
     )
     curved_spacing_fraction: float = Field(
-        0.03, gt=0, le=2.0,
+        0.035, gt=0, le=2.0,
         description="rule 'surface': spacing where the normal turns fast, as a fraction of the footprint side "
         "(dimensionless)",
     )
     turn_full_deg: float = Field(
-        60.0, gt=0, le=180,
+        45.0, gt=0, le=180,
         description="rule 'surface': normal turn (deg) within half the flat spacing at which the curved spacing applies",
+    )
+    crease_deg: float = Field(
+        50.0, gt=0, le=180,
+        description="rule 'surface': normals further apart than this (deg) are a crease (a sharp edge whose sides "
+        "are each seen from their own side, or a thin wall's far side), not a turn: they do not densify",
     )
     topup: bool = Field(
         True,
@@ -234,6 +239,15 @@ class ExactConfig(_Strict):
     mip_max_nnz: int | None = Field(
         200_000, ge=0,
         description="run the MIP only on reduced instances with at most this many nonzeros (count; None: always)",
+    )
+    lp_max_nnz: int | None = Field(
+        5_000_000, ge=0,
+        description="solve the bound's LP only on reduced instances with at most this many nonzeros, else the "
+        "Lagrangian bound (count; None: always)",
+    )
+    lagrangian_work: int = Field(
+        2_000_000_000, ge=1,
+        description="nonzero visits the Lagrangian bound may spend in all (count; a deterministic work limit)",
     )
     ipm_iteration_limit: int = Field(
         400, ge=1, description="interior-point iterations of the lower bound's LP (count)"
@@ -391,6 +405,7 @@ class PlanConfig(_Strict):
             "flat_mm": s.flat_spacing_fraction * fp,
             "curved_mm": s.curved_spacing_fraction * fp,
             "turn_full_deg": s.turn_full_deg,
+            "crease_deg": s.crease_deg,
         }
 
     def topup_spacing_mm(self) -> float:

@@ -102,6 +102,21 @@ DIAGNOSIS_DOV = 2
 DIAGNOSIS_GLANCE = 3
 DIAGNOSIS_OCCLUDED = 4
 DIAGNOSIS_COLLISION = 5
+#: with a robot cell (issue 11): measurable only from candidates the arm cannot take, by the
+#: reach stage's reason of the candidate that got furthest (same order as its checks)
+DIAGNOSIS_TOOL_COLLIDES = 6
+DIAGNOSIS_UNREACHABLE = 7
+DIAGNOSIS_JOINT_LIMITS = 8
+DIAGNOSIS_SINGULAR = 9
+DIAGNOSIS_ARM_COLLIDES = 10
+#: candidate reason (REASON_* 4..8) -> diagnosis code of a face only such candidates measure
+DIAGNOSIS_OF_ROBOT_REASON = {
+    REASON_TOOL_COLLIDES: DIAGNOSIS_TOOL_COLLIDES,
+    REASON_UNREACHABLE: DIAGNOSIS_UNREACHABLE,
+    REASON_JOINT_LIMITS: DIAGNOSIS_JOINT_LIMITS,
+    REASON_SINGULAR: DIAGNOSIS_SINGULAR,
+    REASON_ARM_COLLIDES: DIAGNOSIS_ARM_COLLIDES,
+}
 #: code -> words used in summaries ("3.1 % of the surface is <name>")
 DIAGNOSIS_NAMES = {
     DIAGNOSIS_COVERED: "covered",
@@ -110,6 +125,11 @@ DIAGNOSIS_NAMES = {
     DIAGNOSIS_GLANCE: "seen only at too steep a glance angle",
     DIAGNOSIS_OCCLUDED: "occluded from every candidate",
     DIAGNOSIS_COLLISION: "reachable only from poses that collide with the part",
+    DIAGNOSIS_TOOL_COLLIDES: "measurable only from poses where the camera body hits the part, table or a keep-out box",
+    DIAGNOSIS_UNREACHABLE: "measurable only from poses out of the arm's reach",
+    DIAGNOSIS_JOINT_LIMITS: "measurable only from poses beyond the arm's joint limits",
+    DIAGNOSIS_SINGULAR: "measurable only from poses where the arm is near a singularity",
+    DIAGNOSIS_ARM_COLLIDES: "measurable only from poses where the arm collides",
 }
 #: code -> entity name under ``world/diagnosis`` (Rerun) and key in summaries
 DIAGNOSIS_SLUGS = {
@@ -119,6 +139,11 @@ DIAGNOSIS_SLUGS = {
     DIAGNOSIS_GLANCE: "glance_too_steep",
     DIAGNOSIS_OCCLUDED: "occluded",
     DIAGNOSIS_COLLISION: "poses_collide",
+    DIAGNOSIS_TOOL_COLLIDES: "tool_collides",
+    DIAGNOSIS_UNREACHABLE: "unreachable",
+    DIAGNOSIS_JOINT_LIMITS: "joint_limits",
+    DIAGNOSIS_SINGULAR: "singular",
+    DIAGNOSIS_ARM_COLLIDES: "arm_collides",
 }
 
 

@@ -7,6 +7,8 @@ diagnosis examines the *most promising* poses for it and reports the latest test
 that stops them, in the order
 
     frustum (1) < depth of view (2) < glance (3) < occlusion (4) < pose collides (5)
+    < the arm cannot take the pose (6..10, with a robot cell: tool_collides, unreachable,
+      joint_limits, singular, arm_collides; `viewplan.constants.DIAGNOSIS_OF_ROBOT_REASON`)
 
 The poses examined per uncovered face are
 
@@ -15,6 +17,8 @@ The poses examined per uncovered face are
 - as many nearest candidates dropped because their camera sphere collides or their
   origin is inside the part: if one of them would measure the face (passes every
   test and the ray is free), the face is "5: its nearby poses collide";
+- with a robot cell, as many nearest candidates the arm cannot take: if one of them
+  would measure the face, the face gets that candidate's reach reason (6..10);
 - the face's own would-be pose (the pose it would get if it had been a seed): if
   the scanning distance is inside the DoV, that pose passes the geometric tests by
   construction, so if it collides or is inside the part the face is "5"; if it is
@@ -53,6 +57,7 @@ from viewplan.constants import (
     DIAGNOSIS_GLANCE,
     DIAGNOSIS_NAMES,
     DIAGNOSIS_OCCLUDED,
+    DIAGNOSIS_OF_ROBOT_REASON,
     DIAGNOSIS_SLUGS,
     REASON_COLLISION,
     REASON_INSIDE,
@@ -169,7 +174,9 @@ def diagnose_uncovered(
     candidate_poses : (s, 4, 4) float
         Every candidate pose (valid or not), part frame, mm, +Z optical axis.
     candidate_reason : (s,) uint8
-        `viewplan.constants.REASON_*` of each candidate (0 valid).
+        `viewplan.constants.REASON_*` of each candidate (0 valid); with a robot cell the
+        reach stage's reason (4..8) for candidates the arm cannot take: the nearest of them
+        are examined too, and a face one of them would measure gets that reason (6..10).
     seed_index : (s,) int
         Seed face of each candidate.
     measurable_face : (f,) bool
@@ -226,7 +233,7 @@ def diagnose_uncovered(
         "best_candidate": np.full(u, NO_CANDIDATE, np.int64),
         "own_pose_sees": np.zeros(u, bool),
         "own_pose_reason": np.zeros(u, np.uint8),
-        "pair_face": empty, "pair_candidate": empty, "pair_valid": np.zeros(0, bool),
+        "pair_face": empty, "pair_candidate": empty, "pair_valid": np.zeros(0, bool), "pair_robot": np.zeros(0, bool),
         "pair_code": np.zeros(0, np.uint8), "pair_visible": np.zeros(0, bool),
         "stats": {"pairs": 0, "rays": 0, "inconsistent": 0, "seconds": 0.0},
     }
@@ -243,11 +250,18 @@ def diagnose_uncovered(
     # (r,) pairs with nearby valid candidates, and with nearby candidates dropped for collision
     valid_pool = np.flatnonzero(candidate_reason == REASON_VALID)
     blocked_pool = np.flatnonzero((candidate_reason == REASON_COLLISION) | (candidate_reason == REASON_INSIDE))
+    # with a robot cell: candidates the camera could take but the arm cannot (reach reasons 4..8)
+    robot_code = np.zeros(256, np.uint8)
+    for r_, d_ in DIAGNOSIS_OF_ROBOT_REASON.items():
+        robot_code[r_] = d_
+    robot_pool = np.flatnonzero(robot_code[candidate_reason] > 0)
     vf, vc = _neighbour_pairs(origins, valid_pool, queries, uncovered_index, neighbours)
     bf, bc = _neighbour_pairs(origins, blocked_pool, queries, uncovered_index, neighbours)
-    pair_face = np.concatenate([vf, bf])
-    pair_cand = np.concatenate([vc, bc])
-    pair_valid = np.r_[np.ones(vf.size, bool), np.zeros(bf.size, bool)]
+    rf, rc = _neighbour_pairs(origins, robot_pool, queries, uncovered_index, neighbours)
+    pair_face = np.concatenate([vf, bf, rf])
+    pair_cand = np.concatenate([vc, bc, rc])
+    pair_valid = np.r_[np.ones(vf.size, bool), np.zeros(bf.size + rf.size, bool)]
+    pair_robot = np.r_[np.zeros(vf.size + bf.size, bool), np.ones(rf.size, bool)]
     code = _pair_codes(poses, centroids, normals, pair_cand, pair_face, criteria)  # (r,)
     passes = code == CODE_PASS
     visible = np.zeros(code.size, bool)
@@ -258,6 +272,9 @@ def diagnose_uncovered(
     stage[passes] = DIAGNOSIS_OCCLUDED
     inconsistent_pair = passes & visible & pair_valid
     stage[passes & visible & ~pair_valid] = DIAGNOSIS_COLLISION
+    # ... or would measure but the arm cannot take the pose: the reach stage's reason
+    robot_sees = passes & visible & pair_robot
+    stage[robot_sees] = robot_code[candidate_reason[pair_cand[robot_sees]]]
     # a colliding candidate that fails a test, or whose ray is blocked, says nothing about this face
     stage[~pair_valid & ~(passes & visible)] = 0
 
@@ -297,7 +314,7 @@ def diagnose_uncovered(
         best_candidate=best_cand,
         own_pose_sees=own_sees,
         own_pose_reason=own_reason.astype(np.uint8),
-        pair_face=pair_face, pair_candidate=pair_cand, pair_valid=pair_valid,
+        pair_face=pair_face, pair_candidate=pair_cand, pair_valid=pair_valid, pair_robot=pair_robot,
         pair_code=code, pair_visible=visible,
         stats={
             "pairs": int(code.size),
@@ -447,6 +464,7 @@ def what_would_help(
     glance_widen_deg: float = diagnosis_tol.glance_widen_deg,
     fov_widen_deg: float = diagnosis_tol.fov_widen_deg,
     sphere_factors: tuple[float, ...] = diagnosis_tol.sphere_factors,
+    own_pose_ok: np.ndarray | None = None,
 ) -> list[dict[str, Any]]:
     """What one change of the camera would add, computed on the diagnosis's pairs.
 
@@ -471,6 +489,9 @@ def what_would_help(
         How much each setting is widened (DoV at both ends, mm; degrees).
     sphere_factors : tuple of float
         Sphere radii tested, as fractions of ``sphere_radius_mm``.
+    own_pose_ok : (u,) bool, optional
+        A further condition on the uncovered faces' own poses for the seeding entry (with
+        a robot cell: the arm can take the pose, `viewplan.robot.reach`).
 
     Returns
     -------
@@ -548,7 +569,10 @@ def what_would_help(
         add("camera.sphere_radius_mm", radius, pf[would & ok[pc]], f"a camera sphere radius of {_fmt(radius)} mm")
 
     own = np.asarray(detail["own_pose_sees"], dtype=bool)
+    if own_pose_ok is not None:
+        own = own & np.asarray(own_pose_ok, dtype=bool)
     add("sampling.seed_fraction", "more seeds", uncovered[own],
-        "seeding the uncovered faces whose own pose is free (a larger sampling.seed_fraction)", bound="upper")
+        "seeding the uncovered faces whose own pose is free (sampling.topup = true; under the study's rule, "
+        "a larger sampling.seed_fraction)", bound="upper")
     out.sort(key=lambda d: -d["area_mm2"])
     return out

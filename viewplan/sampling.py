@@ -56,11 +56,16 @@ class SurfaceSpacing:
         Spacing where the normal turns by ``turn_full_deg`` or more within
         ``flat_mm / 2``.
     turn_full_deg : float
+    crease_deg : float
+        Neighbours whose normals differ by more than this are across a crease (a
+        sharp edge, each side seen from its own side, or the far side of a thin
+        wall), not a turn of the surface: they do not count.
     """
 
     flat_mm: float
     curved_mm: float
     turn_full_deg: float
+    crease_deg: float = 180.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.flat_mm) and math.isfinite(self.curved_mm)) or not 0 < self.curved_mm <= self.flat_mm:
@@ -69,6 +74,8 @@ class SurfaceSpacing:
             )
         if not 0 < self.turn_full_deg <= 180:
             raise ValueError(f"turn_full_deg must be in (0, 180], got {self.turn_full_deg}")
+        if not 0 < self.crease_deg <= 180:
+            raise ValueError(f"crease_deg must be in (0, 180], got {self.crease_deg}")
 
 
 def footprint_side_mm(scan_distance_mm: float, fov_h_deg: float, fov_v_deg: float, glance_max_deg: float) -> float:
@@ -87,10 +94,10 @@ def footprint_side_mm(scan_distance_mm: float, fov_h_deg: float, fov_v_deg: floa
 
 
 def surface_spacing_for(
-    footprint_mm: float, *, flat_fraction: float, curved_fraction: float, turn_full_deg: float
+    footprint_mm: float, *, flat_fraction: float, curved_fraction: float, turn_full_deg: float, crease_deg: float = 180.0
 ) -> SurfaceSpacing:
     """Spacing from the footprint: ``flat = flat_fraction * footprint``, ``curved = curved_fraction * footprint``."""
-    return SurfaceSpacing(flat_fraction * footprint_mm, curved_fraction * footprint_mm, turn_full_deg)
+    return SurfaceSpacing(flat_fraction * footprint_mm, curved_fraction * footprint_mm, turn_full_deg, crease_deg)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -264,7 +271,8 @@ def sample_candidate_points(
     origin, cell, dims = _grid(points, radius)
     keys = _cell_keys(points, origin, cell, dims)
     order = np.argsort(keys, kind="stable")
-    turn = _max_turn(points, normals, order, keys[order], dims, min(radius, cell), math.cos(math.radians(_OTHER_SIDE_DEG)))
+    crease = min(float(spacing.crease_deg), _OTHER_SIDE_DEG)
+    turn = _max_turn(points, normals, order, keys[order], dims, min(radius, cell), math.cos(math.radians(crease)))
     # spacing falls geometrically from flat to curved as the turn reaches turn_full_deg
     t = np.clip(np.degrees(turn) / spacing.turn_full_deg, 0.0, 1.0)
     local = flat * (curved / flat) ** t  # (n,) mm

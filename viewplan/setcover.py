@@ -380,20 +380,23 @@ def _ceil_bound(value: float) -> int:
     return int(math.ceil(value - _LP_INTEGRAL_TOL))
 
 
-#: HiGHS's memory per nonzero of a MIP (column and row copies, presolve, factor, cut pool), bytes
-_MIP_BYTES_PER_NNZ = 160
-#: ... per row and per column
-_MIP_BYTES_PER_LINE = 2048
+#: memory per nonzero of the reduced instance, bytes: the reduction (CSR/CSC copies, the row
+#: dictionary), the local search (int64 CSC + CSR), an interior-point LP, a HiGHS MIP
+_BYTES_PER_NNZ = {"reduce": 60, "local_search": 32, "lp": 200, "mip": 160}
+#: ... per row and per column of an LP or MIP model
+_BYTES_PER_LINE = 2048
 
 
-def estimate_cover_bytes(rows: int, columns: int, nnz: int) -> int:
-    """Memory the reduction and a HiGHS solve of an (rows x columns, nnz) cover need, bytes (an estimate).
+def estimate_cover_bytes(rows: int, columns: int, nnz: int, *, solvers: tuple[str, ...] = ("reduce", "mip")) -> int:
+    """Memory a cover stage needs for an (rows x columns, nnz) instance, bytes (an estimate).
 
-    The reduction holds a few CSR/CSC copies and a row dictionary (about 40
-    bytes per nonzero); HiGHS about `_MIP_BYTES_PER_NNZ` per nonzero plus
-    `_MIP_BYTES_PER_LINE` per row and column.
+    ``solvers`` names what runs on it: ``reduce`` (the row/column reduction),
+    ``local_search``, ``lp`` (interior point), ``mip`` (HiGHS); the per-nonzero costs
+    are `_BYTES_PER_NNZ`, plus `_BYTES_PER_LINE` per row and column for a model.
     """
-    return int(nnz) * (40 + _MIP_BYTES_PER_NNZ) + (int(rows) + int(columns)) * _MIP_BYTES_PER_LINE
+    per = sum(_BYTES_PER_NNZ[s] for s in solvers)
+    lines = (int(rows) + int(columns)) * _BYTES_PER_LINE if {"lp", "mip"} & set(solvers) else 0
+    return int(nnz) * per + lines
 
 
 def compute_lower_bound(
@@ -401,16 +404,20 @@ def compute_lower_bound(
     *,
     reduction: SetCoverReduction | None = None,
     ipm_iteration_limit: int = 400,
+    lp_max_nnz: int | None = 5_000_000,
     lagrangian_iterations: int = 1000,
+    lagrangian_work: int = 2_000_000_000,
     time_limit_s: float | None = None,
 ) -> dict:
     """A proven lower bound on the number of viewpoints covering every measurable face.
 
     ``ceil`` of the LP relaxation of the reduced instance plus the forced
     viewpoints (HiGHS's interior point with crossover, stopped by an iteration
-    limit, not by time).  If the LP stops unsolved the bound is the Lagrangian
-    one (`viewplan.lagrangian`, a fixed number of subgradient iterations): weaker,
-    still proven, and just as deterministic.
+    limit, not by time), on instances of at most ``lp_max_nnz`` nonzeros.  Above
+    that, or if the LP stops unsolved, the bound is the Lagrangian one
+    (`viewplan.lagrangian`): weaker, still proven, and just as deterministic; its
+    iterations are at most ``lagrangian_iterations`` and at most
+    ``lagrangian_work`` nonzero visits in all (a work limit, not a time limit).
 
     Returns
     -------
@@ -421,14 +428,19 @@ def compute_lower_bound(
     from viewplan.lagrangian import solve_lagrangian
 
     red = reduction if reduction is not None else reduce_set_cover(measurable)
-    value, optimal, seconds, status = _solve_lp(red, ipm_iteration_limit=ipm_iteration_limit, time_limit_s=time_limit_s)
+    nnz = int(red.matrix.nnz)
+    if lp_max_nnz is None or nnz <= lp_max_nnz:
+        value, optimal, seconds, status = _solve_lp(red, ipm_iteration_limit=ipm_iteration_limit, time_limit_s=time_limit_s)
+    else:
+        value, optimal, seconds, status = float("nan"), False, 0.0, f"not run: {nnz:,} nonzeros above lp_max_nnz"
     out = {"lp_value": value, "lp_optimal": bool(optimal), "lp_status": status, "lp_seconds": seconds,
            "time_limited": status == "Time limit reached"}
     if optimal:
         return {**out, "lower_bound": _ceil_bound(value), "method": "lp"}
-    lag = solve_lagrangian(red.matrix, iterations=lagrangian_iterations)
+    iterations = max(1, min(int(lagrangian_iterations), int(lagrangian_work) // max(nnz, 1)))
+    lag = solve_lagrangian(red.matrix, iterations=iterations)
     return {**out, "lower_bound": int(red.fixed_index.size) + lag.lower_bound, "method": "lagrangian",
-            "lagrangian_value": lag.bound_value}
+            "lagrangian_value": lag.bound_value, "lagrangian_iterations": lag.iterations}
 
 
 def lower_bound(

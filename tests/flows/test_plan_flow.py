@@ -16,7 +16,7 @@ from tests.flows.conftest import run_cli
 FAST_SELECTION = "[selection.sa]\niterations = 20000\nmax_trials = 3\n[selection.exact]\ntime_limit_s = 20.0\n"
 
 STAGES = [
-    "part", "samples", "seeds", "poses", "validity", "visibility_chunk", "visibility", "select_greedy",
+    "part", "samples", "seeds", "poses", "validity", "visibility_chunk", "topup", "visibility", "select_greedy",
     "grid", "distance_rows", "distances", "tour", "toolpath", "mask_chunk", "masks",
 ]
 
@@ -58,7 +58,8 @@ def test_plan_then_cached_rerun_in_a_new_process(tmp_path, demo_part, prefect_se
         assert a["code_version"].startswith("0.1.0+")
     vis = next(a for a in lineage["artifacts"] if a["task"] == "visibility")
     val = next(a for a in lineage["artifacts"] if a["task"] == "validity")
-    assert val["content_hash"] in vis["inputs"].values()
+    top = next(a for a in lineage["artifacts"] if a["task"] == "topup")  # all candidates, first round + top-up
+    assert val["content_hash"] in top["inputs"].values() and top["content_hash"] in vis["inputs"].values()
 
     second = run_cli(["plan", str(demo_part), "--out", str(out), "--config", str(fast)], state, api_url=prefect_server)
     assert second.returncode == 0, second.stderr[-3000:]

@@ -1,0 +1,213 @@
+"""Benchmark (issue 9): every reference part and the NIST STEP files with the default settings.
+
+    python -m bench.scale [--parts DIR] [--only NAME,NAME] [--out DIR] [--synthetic] [--json FILE]
+    python -m bench.run --only scale
+
+Each part is one ``viewplan plan`` in a child process (`bench.pipeline.run_pipeline`: the
+CLI, flows, tasks and stage bodies a user runs; peak resident memory VmHWM is that run's
+alone) with the default configuration: refinement on (``mesh.max_edge_mm = "auto"``),
+candidates by surface density with the top-up, ``best`` selection, the whole ordering and
+the masks.  Units follow ``../shared/parts/README.md`` (`bench.parts.PARTS`).  A Prefect
+server started for the benchmark serves every run (a cold CLI run on the ephemeral server
+adds its 10-20 s start: the ``trust`` line times one).  Then: the resolution table (the bunny
+as read and refined to ``max_edge_mm = 0.85``; the turbine blade at 40k and 199k faces),
+and with ``--synthetic`` a part of about 5 M faces (the 286k NIST frame refined to
+``max_edge_mm = 0.47``), with its stage times, and the same part on a local Dask cluster of
+4 worker processes.  Times are wall-clock on this machine (2 cores).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from bench.parts import PARTS, _input_file
+from bench.pipeline import run_pipeline
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_PARTS = ROOT.parent / "shared" / "parts"
+STEP_FILES = ("nist_ctc_01_asme1_rd.stp", "nist_ctc_03_asme1_rc.stp", "nist_ctc_05_asme1_rd.stp", "nist_ftc_06_asme1_rd.stp")
+#: targets of issue 9 on this machine
+TARGET_S, TARGET_MB = 600.0, 6 * 1024.0
+SYNTHETIC = ("nist_ftc08_frame_286k.ply", 0.47)
+SYNTHETIC_TARGET_S, SYNTHETIC_TARGET_MB = 1200.0, 8 * 1024.0
+
+HEADER = (f"{'part':28s} {'read as':7s} {'faces':>10s} {'cand.':>7s} {'valid':>7s} {'elements':>9s} "
+          f"{'pairs':>12s} {'red. nnz':>10s} {'sel.':>5s} {'bound':>5s} {'time s':>7s} {'peak MB':>8s}  slowest stages")
+
+
+def _row(name: str, read_as: str, run) -> str:
+    if run.exit_code != 0:
+        return f"{name:28s} {read_as:7s} failed: {run.error}"
+    s = run.summary
+    stages = sorted(s.get("stage_seconds", {}).items(), key=lambda kv: -kv[1])[:3]
+    slow = ", ".join(f"{k} {v:.0f}" for k, v in stages)
+    bound = s.get("lower_bound")
+    return (f"{name:28s} {read_as:7s} {s['faces']:>10,} {s['candidates']:>7,} {s['valid_viewpoints']:>7,} "
+            f"{s.get('reduced_elements', 0):>9,} {s.get('measurable_pairs', 0):>12,} {s.get('reduced_nnz', 0):>10,} "
+            f"{s.get('selected_count', 0):>5} {'-' if bound is None else bound:>5} {run.wall_s:>7.1f} {run.peak_mb:>8.0f}  {slow}")
+
+
+def _plan(path: Path, spec: dict, out: Path, config=None, extra: tuple[str, ...] = ()):
+    from viewplan.config import PlanConfig
+
+    args = list(extra)
+    if spec.get("units") and spec["units"] != "mm":
+        args += ["--units", spec["units"]]
+    if spec.get("open"):
+        args += ["--repair"]
+    return run_pipeline("plan", _input_file(path, spec, out), config or PlanConfig(), out, extra_args=tuple(args))
+
+
+def _server(out: Path):
+    """A Prefect server for the benchmark's runs (so no run pays the ephemeral server's start)."""
+    from flows.serve import start_server
+
+    handle = start_server(out / "server", timeout_s=300)
+    os.environ["PREFECT_API_URL"] = handle.api_url
+    return handle
+
+
+def _cold_cli_seconds(part: Path, out: Path) -> tuple[float, int]:
+    """A cold ``viewplan plan`` of the part on the ephemeral server, end to end (issue 10: <= 60 s)."""
+    env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
+    folder = out / "cold"
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "flows.cli", "plan", str(part), "--out", str(folder), "--quiet"],
+                          cwd=ROOT, env=env, capture_output=True, text=True, check=False)
+    return time.perf_counter() - t0, proc.returncode
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m bench.scale", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--parts", default=str(DEFAULT_PARTS))
+    ap.add_argument("--only", default="", help="comma-separated file names (default: every part and STEP file)")
+    ap.add_argument("--out", default=None)
+    ap.add_argument("--synthetic", action="store_true", help="also the ~5 M-face part, and on a 4-worker Dask cluster")
+    ap.add_argument("--no-resolution", action="store_true", help="skip the resolution table")
+    ap.add_argument("--json", help="write the summaries to this file")
+    args = ap.parse_args(argv)
+    parts_dir = Path(args.parts)
+    if not parts_dir.is_dir():
+        print(f"parts folder not found: {parts_dir} (the benchmark needs ../shared/parts)", file=sys.stderr)
+        return 2
+    out = Path(args.out or tempfile.mkdtemp(prefix="viewplan-bench-scale-")).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"benchmark runs in {out}", flush=True)
+    from viewplan.config import PlanConfig
+
+    names = [n for n in args.only.split(",") if n]
+    results: dict = {}
+    cold_s, cold_rc = _cold_cli_seconds(parts_dir / "bunny_45k.ply", out)
+    print(f"trust: cold `viewplan plan bunny_45k.ply` (ephemeral server, defaults): {cold_s:.1f} s, exit {cold_rc} "
+          f"(target <= 60 s)", flush=True)
+    server = _server(out)
+    try:
+        print("== Every reference part and the NIST STEP files, default settings (refinement on, best selection) ==")
+        print(HEADER)
+        print("-" * len(HEADER), flush=True)
+        todo = [(n, PARTS[n]) for n in PARTS] + [(f"step/{n}", {"units": "mm"}) for n in STEP_FILES]
+        for name, spec in todo:
+            if names and Path(name).name not in names:
+                continue
+            path = parts_dir / name
+            if not path.is_file():
+                print(f"{name:28s} missing")
+                continue
+            run = _plan(path, spec, out / "parts")
+            results[name] = {"exit": run.exit_code, "wall_s": run.wall_s, "peak_mb": run.peak_mb, "summary": run.summary,
+                             "error": run.error}
+            print(_row(name, spec.get("units", "x" + str(spec.get("scale", ""))), run), flush=True)
+        ok = [r for r in results.values() if r["exit"] == 0]
+        worst_s = max((r["wall_s"] for r in ok), default=0.0)
+        worst_mb = max((r["peak_mb"] for r in ok), default=0.0)
+        print(f"targets: every part <= {TARGET_S:.0f} s and <= {TARGET_MB:.0f} MB: slowest {worst_s:.0f} s, "
+              f"largest {worst_mb:.0f} MB, failures {len(results) - len(ok)}", flush=True)
+
+        if not args.no_resolution:
+            print()
+            print("== Resolution invariance (issue 9.4), default settings ==")
+            print(HEADER)
+            print("-" * len(HEADER))
+            bunny = parts_dir / "bunny_45k.ply"
+            pairs = [
+                ("bunny as read", bunny, PlanConfig().updated(mesh={"max_edge_mm": "off"})),
+                ("bunny 0.85 mm", bunny, PlanConfig().updated(mesh={"max_edge_mm": 0.85})),
+                ("turbineblade_40k", parts_dir / "turbineblade_40k.ply", PlanConfig()),
+                ("turbineblade_199k", parts_dir / "turbineblade_199k.ply", PlanConfig()),
+            ]
+            res = {}
+            for label, path, cfg in pairs:
+                run = _plan(path, {"units": "mm"}, out / "resolution", cfg)
+                res[label] = run
+                print(_row(label, "mm", run), flush=True)
+            for a, b in (("bunny as read", "bunny 0.85 mm"), ("turbineblade_40k", "turbineblade_199k")):
+                ra, rb = res[a], res[b]
+                if ra.exit_code == 0 and rb.exit_code == 0:
+                    ca, cb = ra.summary["selected_count"], rb.summary["selected_count"]
+                    print(f"{b} / {a}: time x{rb.wall_s / ra.wall_s:.2f} (target <= 2), selected {cb} vs {ca} "
+                          f"({100 * (cb - ca) / ca:+.1f} %, target within 5 %)")
+            results["resolution"] = {k: {"wall_s": v.wall_s, "peak_mb": v.peak_mb, "summary": v.summary} for k, v in res.items()}
+
+        if args.synthetic:
+            name, edge = SYNTHETIC
+            print()
+            print(f"== Synthetic large part: {name} refined to max_edge_mm = {edge} ==")
+            cfg = PlanConfig().updated(mesh={"max_edge_mm": edge})
+            run = _plan(parts_dir / name, {"units": "mm"}, out / "synthetic", cfg)
+            print(HEADER)
+            print(_row(f"{name} @{edge}", "mm", run), flush=True)
+            if run.exit_code == 0:
+                print("stage times s: " + ", ".join(f"{k} {v:.1f}" for k, v in run.summary["stage_seconds"].items()))
+                print(f"targets: <= {SYNTHETIC_TARGET_S:.0f} s and <= {SYNTHETIC_TARGET_MB:.0f} MB")
+            results["synthetic"] = {"wall_s": run.wall_s, "peak_mb": run.peak_mb, "summary": run.summary, "error": run.error}
+            dask = _dask_run(parts_dir / name, cfg, out / "synthetic-dask")
+            if dask is not None:
+                print(_row(f"{name} @{edge} dask x4", "mm", dask), flush=True)
+                results["synthetic_dask"] = {"wall_s": dask.wall_s, "summary": dask.summary, "error": dask.error}
+    finally:
+        server.stop()
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=2, default=str))
+    return 0
+
+
+def _dask_run(path: Path, cfg, out: Path):
+    """The same plan on a local Dask cluster of 4 worker processes (1 thread each) on 127.0.0.1."""
+    procs = []
+    try:
+        from distributed import Client  # noqa: F401  (installed with prefect-dask)
+
+        port = 8786 + (os.getpid() % 1000)
+        sched = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+                                  "--port", str(port), "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        procs.append(sched)
+        address = f"tcp://127.0.0.1:{port}"
+        time.sleep(3)
+        for _ in range(4):
+            procs.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1",
+                                           "--no-dashboard", "--host", "127.0.0.1"], cwd=ROOT, env=dict(os.environ),
+                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        time.sleep(5)
+        return run_pipeline("plan", path, cfg, out, extra_args=("--dask-address", address))
+    except Exception as exc:  # the cluster is an extra figure: say why it is missing
+        print(f"dask cluster run not measured: {exc}")
+        return None
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,199 @@
+"""The robot cell in the run's Rerun recording (issue 11): reach per candidate and the arm along the tour.
+
+Follows `tasks.recording`'s conventions: ``log_<stage>(rec, ...)`` functions read artifacts
+(references), log under `rerun_blueprints.paths.Paths`, bulk data as columns, styling static.
+The world is the part frame (mm), as everywhere in the recording; the arm's base hangs in it
+at ``inv(T_base_part)`` (``world/robot/base``), the table and the arm's capsules below it.
+
+    log_reach(rec, poses, reach)             candidates by reach reason, reach per candidate
+    log_robot_tour(rec, part, reach, tour)   the arm's capsules on the ``robot_time`` timeline (s)
+
+Segments: `tasks.segments` calls them for the ``reach`` and ``robot_tour`` stages.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import numpy as np
+import rerun as rr
+
+from rerun_blueprints.paths import Paths, Timelines
+from tasks import store
+from viewplan.constants import REASON_VALID, ROBOT_REASON_NAMES
+
+__all__ = ["ROBOT_REASON_COLORS", "ANIMATION_HZ", "log_reach", "log_robot_tour", "tour_timeline", "robot_rolls"]
+
+Ref = Mapping[str, Any]
+
+#: reach reason (`viewplan.constants.REASON_*` 4..8) -> arrow colour under ``world/candidates/rejected/<slug>``
+ROBOT_REASON_COLORS = {
+    4: (120, 120, 255),  # unreachable
+    5: (255, 90, 200),  # joint_limits
+    6: (255, 230, 40),  # singular
+    7: (255, 60, 60),  # arm_collides
+    8: (170, 90, 40),  # tool_collides
+}
+_VALID_COLOR = (40, 170, 80)
+_ARM_COLOR = (90, 110, 140, 200)
+_TOOL_COLOR = (255, 140, 0, 220)
+_TABLE_COLOR = (150, 120, 90, 90)
+#: frames per second of the arm's animation (plus every waypoint and both ends of every dwell)
+ANIMATION_HZ = 10.0
+
+
+def _lineage_params(ref: Ref) -> dict:
+    return store.read_attrs(ref)["lineage"].get("params", {})
+
+
+def _quaternion_xyzw(R: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(R).as_quat()
+
+
+def _viridis(t: np.ndarray) -> np.ndarray:
+    stops = np.array([(68, 1, 84), (59, 81, 139), (33, 144, 141), (92, 200, 99), (253, 231, 37)], float)
+    t = np.clip(np.nan_to_num(np.asarray(t, float)), 0, 1) * (len(stops) - 1)
+    i = np.minimum(t.astype(int), len(stops) - 2)
+    w = (t - i)[:, None]
+    return ((1 - w) * stops[i] + w * stops[i + 1]).astype(np.uint8)
+
+
+def robot_rolls(robot_tour: Ref) -> np.ndarray:
+    """(k,) deg: the roll about the optical axis per selected viewpoint (selection order)."""
+    return store.read_artifact(robot_tour, ["roll_deg"])["roll_deg"]
+
+
+def log_reach(rec: rr.RecordingStream, poses: Ref, reach: Ref, *, arrow_mm: float | None = None) -> None:
+    """Candidates by reach reason, and reach per candidate.
+
+    ``world/candidates/valid`` is re-logged with the reachable candidates only (the reach
+    segment comes after the candidates' in the recording), each reach reason gets
+    ``world/candidates/rejected/<slug>`` (`viewplan.constants.ROBOT_REASON_NAMES`), and
+    ``world/robot/reach`` shows the reachable ones coloured by their share of valid
+    configurations (viridis: yellow = every configuration valid).  ``world/robot/base`` is
+    the arm's base in the part frame, with the table slab under it; a bar chart counts the
+    candidates per reason.
+    """
+    r = store.read_artifact(reach, ["candidate", "best_reason", "valid_count", "reason"])
+    attrs = store.read_attrs(reach)["attrs"]
+    pose = store.read_artifact(poses, ["poses"])["poses"][r["candidate"]]
+    scan = float(_lineage_params(poses).get("scan_distance_mm", 20.0))
+    length = float(arrow_mm) if arrow_mm is not None else 0.25 * scan
+    origins = pose[:, :3, 3].astype(np.float32)
+    vectors = (pose[:, :3, 2] * length).astype(np.float32)
+    width = 0.04 * length
+    best = r["best_reason"]
+    for code, name in ROBOT_REASON_NAMES.items():
+        sel = best == code
+        if code == REASON_VALID:
+            rec.log(Paths.CANDIDATES_VALID, rr.Arrows3D(origins=origins[sel], vectors=vectors[sel], colors=_VALID_COLOR,
+                                                        radii=width), static=True, strict=True)
+            share = r["valid_count"][sel] / max(1, r["reason"].shape[1])
+            rec.log(Paths.ROBOT_REACH, rr.Arrows3D(origins=origins[sel], vectors=vectors[sel], colors=_viridis(share),
+                                                   radii=width), static=True, strict=True)
+        elif sel.any():
+            rec.log(Paths.rejected(name), rr.Arrows3D(origins=origins[sel], vectors=vectors[sel],
+                                                      colors=ROBOT_REASON_COLORS.get(code, (128, 128, 128)), radii=width),
+                    static=True, strict=True)
+    counts = np.array([int((best == c).sum()) for c in ROBOT_REASON_NAMES], dtype=np.float64)
+    rec.log(Paths.ROBOT_REACH_PLOT, rr.BarChart(counts, color=(90, 110, 200)), static=True, strict=True)
+    T_part_base = np.linalg.inv(np.asarray(attrs["T_base_part"], float))
+    robot = _lineage_params(reach).get("robot", {})
+    base = rr.Transform3D(translation=T_part_base[:3, 3], mat3x3=T_part_base[:3, :3])
+    rec.log(Paths.ROBOT_BASE, rr.TransformAxes3D(axis_length=100.0), static=True, strict=True)
+    if robot.get("turntable") is None:
+        rec.log(Paths.ROBOT_BASE, base, static=True, strict=True)
+    else:  # the turntable turns the base against the part on robot_time (log_robot_tour): not static
+        rec.set_time(Timelines.ROBOT_TIME, duration=0.0)
+        rec.log(Paths.ROBOT_BASE, base, strict=True)
+        rec.reset_time()
+    table_z = robot.get("table_z_mm", 0.0)
+    if table_z is not None:
+        rec.log(Paths.ROBOT_TABLE, rr.Boxes3D(centers=[[0.0, 0.0, table_z - 5.0]], half_sizes=[[1500.0, 1500.0, 5.0]],
+                                              colors=[_TABLE_COLOR]), static=True, strict=True)
+
+
+def tour_timeline(robot_tour: Ref, *, hz: float = ANIMATION_HZ) -> tuple[np.ndarray, np.ndarray]:
+    """Joint states along the program and their times: (t,) s and (t, d) rad.
+
+    Without a home, the program starts at stop 0 and dwells there; every leg is followed
+    by the dwell at the stop it arrives at (none after the closing leg).  Within a segment
+    between two waypoints the joints move linearly in time (the trapezoid's shape is not
+    drawn; its duration is).
+    """
+    a = store.read_artifact(robot_tour, ["waypoints", "waypoint_indptr", "waypoint_time_s", "stop_q"])
+    attrs = store.read_attrs(robot_tour)["attrs"]
+    params = _lineage_params(robot_tour).get("robot", {})
+    dwell = float(params.get("dwell_s", 0.0))
+    home = params.get("home_joints_deg") is not None
+    closed = bool(params.get("closed_tour", True))
+    n = int(attrs["stops"])
+    times: list[np.ndarray] = []
+    states: list[np.ndarray] = []
+    t0 = 0.0
+
+    def hold(q: np.ndarray) -> None:
+        nonlocal t0
+        if dwell > 0:
+            times.append(np.array([t0, t0 + dwell]))
+            states.append(np.stack([q, q]))
+            t0 += dwell
+
+    if not home and n:
+        hold(a["stop_q"][0])
+    ip = a["waypoint_indptr"]
+    legs = ip.size - 1
+    for li in range(legs):
+        wp = a["waypoints"][ip[li]: ip[li + 1]]
+        wt = a["waypoint_time_s"][ip[li]: ip[li + 1]]
+        if wp.shape[0] == 0:
+            continue
+        span = float(wt[-1])
+        ts = np.union1d(wt, np.arange(0.0, span, 1.0 / hz))
+        q = np.stack([np.interp(ts, wt, wp[:, j]) for j in range(wp.shape[1])], axis=1)
+        times.append(t0 + ts)
+        states.append(q)
+        t0 += span
+        closing = closed and li == legs - 1
+        if not closing:
+            hold(wp[-1])
+    if not times:
+        return np.zeros(0), np.zeros((0, a["stop_q"].shape[1] if a["stop_q"].ndim == 2 else 6))
+    return np.concatenate(times), np.concatenate(states)
+
+
+def log_robot_tour(rec: rr.RecordingStream, part: Ref, reach: Ref, robot_tour: Ref, *, hz: float = ANIMATION_HZ) -> None:
+    """The arm's collision solids along the program on ``robot_time`` (s), and the joint angles.
+
+    ``world/robot/base/arm`` holds one thick line per capsule (links, then the camera body
+    in orange) at their radii; with a turntable ``world/robot/base`` turns against the
+    part (the world stays the part frame).  ``plots/robot/joints/q<j>`` are the angles in deg.
+    """
+    from tasks.robot import cell_for
+    from viewplan.robot.collision import T_base_part_at, arm_capsules_mm
+
+    robot = _lineage_params(robot_tour).get("robot") or _lineage_params(reach).get("robot")
+    cell = cell_for(part, robot)
+    t, q = tour_timeline(robot_tour, hz=hz)
+    if t.size == 0:
+        return
+    a, b = arm_capsules_mm(cell, q[:, :6])  # (t, m, 3) mm, base frame
+    m = a.shape[1]
+    radii = cell.radii_mm.astype(np.float32)
+    colors = [_ARM_COLOR] * (m - 1) + [_TOOL_COLOR]
+    rec.log(Paths.ROBOT_ARM, rr.LineStrips3D.from_fields(radii=radii, colors=colors), static=True, strict=True)
+    strips = np.stack([a, b], axis=2).reshape(-1, 2, 3).astype(np.float32)  # (t * m, 2, 3)
+    index = [rr.TimeColumn(Timelines.ROBOT_TIME, duration=t)]
+    rec.send_columns(Paths.ROBOT_ARM, indexes=index,
+                     columns=rr.LineStrips3D.columns(strips=list(strips)).partition(np.full(t.size, m)), strict=True)
+    for j in range(q.shape[1] if q.shape[1] <= 6 else 6):
+        rec.send_columns(Paths.robot_joint(j), indexes=index, columns=rr.Scalars.columns(scalars=np.degrees(q[:, j])),
+                         strict=True)
+    if q.shape[1] == 7 and cell.turntable is not None:
+        T_part_base = np.linalg.inv(T_base_part_at(cell, q[:, 6]))  # (t, 4, 4)
+        rec.send_columns(Paths.ROBOT_BASE, indexes=index, columns=rr.Transform3D.columns(
+            translation=T_part_base[:, :3, 3].astype(np.float32),
+            quaternion=np.asarray([_quaternion_xyzw(R) for R in T_part_base[:, :3, :3]], np.float32),
+        ), strict=True)

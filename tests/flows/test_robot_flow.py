@@ -1,0 +1,82 @@
+"""End to end with a robot cell: the demo part planned for a UR5e through the Prefect flow, then cached."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.flows.conftest import run_cli
+from tests.flows.test_plan_flow import FAST_SELECTION, _states
+
+ROBOT_STAGES = ["reach", "visibility", "select_greedy", "selection", "tour", "robot_tour", "toolpath", "masks"]
+_NUM = r"-?\d+\.\d+"
+_MOVEJ = re.compile(rf"^  movej\(\[({_NUM}), ({_NUM}), ({_NUM}), ({_NUM}), ({_NUM}), ({_NUM})\], a=({_NUM}), v=({_NUM})\)$")
+
+
+@pytest.mark.slow
+def test_robot_plan_then_cached_rerun(tmp_path, demo_part, prefect_server):
+    jsonschema = pytest.importorskip("jsonschema")
+    out, state = tmp_path / "runs", tmp_path / "prefect"
+    small = FAST_SELECTION + "[masks]\nwidth_px = 64\nheight_px = 48\n"
+    cfg = tmp_path / "robot.toml"
+    cfg.write_text(small + '[robot]\nmodel = "ur5e"\n')
+    first = run_cli(["plan", str(demo_part), "--out", str(out), "--config", str(cfg)], state, api_url=prefect_server)
+    assert first.returncode == 0, first.stderr[-3000:]
+    states = _states(first.stderr + first.stdout)
+    assert all(states.get(s) == {"Completed"} for s in ROBOT_STAGES), states
+    assert "robot cycle time" in first.stdout
+
+    (run_dir,) = [p for p in out.iterdir() if not p.name.startswith(".")]
+    summary = json.loads((run_dir / "summary.json").read_text())
+    robot = summary["robot"]
+    for key in ("model", "reachable_viewpoints", "cycle_time_s", "motion_time_s", "dwell_s", "replanned_legs",
+                "unplannable_legs", "robot_program", "robot_script", "reach_seconds", "rejected"):
+        assert key in robot, key
+    assert robot["model"] == "ur5e" and robot["unplannable_legs"] == 0
+    assert robot["reachable_viewpoints"] == summary["valid_viewpoints"]  # selection saw reachable ones only
+    assert robot["cycle_time_s"] == pytest.approx(robot["motion_time_s"] + robot["dwell_s"])
+
+    # robot_program.json validates; URScript passes the grammar check
+    from viewplan.robot.program import PROGRAM_SCHEMA
+
+    doc = json.loads(Path(robot["robot_program"]).read_text())
+    jsonschema.validate(doc, PROGRAM_SCHEMA)
+    assert len(doc["stops"]) == summary["selected_count"]
+    lines = Path(robot["robot_script"]).read_text().splitlines()
+    assert lines[0] == "def viewplan_program():" and lines[-1] == "viewplan_program()"
+    moves = [ln for ln in lines if "movej" in ln]
+    assert moves and all(_MOVEJ.match(ln) for ln in moves)
+    assert all(math.isfinite(float(x)) for ln in moves for x in _MOVEJ.match(ln).groups())
+    assert sum(ln.strip() == "set_standard_digital_out(0, True)" for ln in lines) == len(doc["stops"])
+
+    # every exported leg re-checked against the part and the table at 1 deg
+    import trimesh
+
+    from viewplan.config import load_config
+    from viewplan.robot.collision import motion_valid
+    from viewplan.robot.config import build_cell
+
+    part = trimesh.load(demo_part, force="mesh")
+    cell = build_cell(load_config(cfg).robot, part.vertices, part.faces)
+    legs = [s["leg"] for s in doc["stops"] if s["leg"] is not None] + [doc["closing_leg"]]
+    for leg in legs:
+        wp = np.asarray(leg["waypoints_rad"])
+        for w0, w1 in zip(wp[:-1], wp[1:]):
+            assert motion_valid(cell, w0, w1, resolution_deg=1.0)[0]
+    assert (run_dir / "robot_program.csv").is_file()
+    assert len(list((run_dir / "masks").glob("stop*_vp*.png"))) == summary["selected_count"]
+
+    # the same cell from the --robot shortcut: everything cached
+    plain = tmp_path / "plain.toml"
+    plain.write_text(small)
+    second = run_cli(["plan", str(demo_part), "--out", str(out), "--config", str(plain), "--robot", "ur5e"], state,
+                     api_url=prefect_server)
+    assert second.returncode == 0, second.stderr[-3000:]
+    states2 = _states(second.stderr + second.stdout)
+    assert all(states2.get(s) == {"Cached"} for s in ROBOT_STAGES), states2
+    assert json.loads((run_dir / "summary.json").read_text())["robot"]["cycle_time_s"] == robot["cycle_time_s"]

@@ -1,0 +1,166 @@
+"""The robot stages on a tmp run folder through ``.fn`` (no Prefect engine): reach round trip,
+reachable-only visibility, the joint-space tour, its exports, the rolls, and its recording."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+from rerun.chunk import RrdReader
+
+from rerun_blueprints.paths import Paths, Timelines
+from tasks import segments, store
+from tasks._stops import selected_poses
+from tasks.export import export_files_task
+from tasks.part import load_part_task
+from tasks.robot import LEG_STATUS_CODES, cell_for, reach_task, robot_tour_task
+from tasks.selection import select_greedy_task
+from tasks.viewpoints import check_validity_task, compute_poses_task, sample_surface_task, select_seeds_task
+from tasks.visibility import assemble_visibility_task, cast_visibility_chunk_task, visibility_chunks
+from viewplan.config import PlanConfig
+from viewplan.constants import REASON_VALID, ROBOT_REASON_NAMES
+from viewplan.robot.collision import motion_valid
+from viewplan.robot.program import PROGRAM_SCHEMA
+from viewplan.visibility import ViewCriteria
+
+jsonschema = pytest.importorskip("jsonschema")
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory) -> dict:
+    """A 30 x 30 x 12 mm block with a 4 mm step, in the default UR5e cell, stage by stage."""
+    tmp = tmp_path_factory.mktemp("robot")
+    block = trimesh.creation.box(extents=(30, 30, 12))
+    step = trimesh.creation.box(extents=(12, 30, 4), transform=trimesh.transformations.translation_matrix((9, 0, 8)))
+    path = tmp / "stepped_block.stl"
+    block.union(step, engine="manifold").export(path)
+    cfg = PlanConfig().updated(robot={"model": "ur5e"}, mesh={"max_edge_mm": 4.0})
+    cam, s = cfg.camera, cfg.sampling
+    run_dir = str(tmp / "run")
+    mesh = {**cfg.mesh.model_dump(), "max_edge_mm_resolved": cfg.resolved_max_edge_mm()}
+    part = load_part_task.fn(run_dir, str(path), store.hash_file(path), mesh, cam.scan_distance_mm)
+    samples = sample_surface_task.fn(run_dir, part, s.rule, s.seed_fraction, cfg.candidate_spacing(), cfg.seed)
+    seeds = select_seeds_task.fn(run_dir, part, samples, s.rule)
+    poses = compute_poses_task.fn(run_dir, part, seeds, cam.scan_distance_mm)
+    validity = check_validity_task.fn(run_dir, part, seeds, poses, cam.sphere_radius_mm)
+    criteria = ViewCriteria.from_camera(cam).__dict__
+    chunks = [cast_visibility_chunk_task.fn(run_dir, part, poses, validity, span, criteria)
+              for span in visibility_chunks(validity["meta"]["valid"], 40)]
+    robot = cfg.robot.model_dump()
+    reach = reach_task.fn(run_dir, part, poses, validity, robot, cam.fov_h_deg, cam.fov_v_deg)
+    vis_all = assemble_visibility_task.fn(run_dir, part, validity, chunks)
+    vis = assemble_visibility_task.fn(run_dir, part, validity, chunks, reach)
+    greedy = select_greedy_task.fn(run_dir, part, vis)
+    k = int(store.read_attrs(greedy)["attrs"]["count"])
+    # a Cartesian tour in selection order (the tour stage is tested elsewhere)
+    tour = store.write_artifact(run_dir, "tour", "selection-order", {"order": np.arange(k, dtype=np.int64)})
+    rt = robot_tour_task.fn(run_dir, part, vis, greedy, tour, reach, robot)
+    exports = export_files_task.fn(run_dir, None, None, rt)
+    return {"cfg": cfg, "run_dir": run_dir, "part": part, "poses": poses, "validity": validity, "reach": reach,
+            "vis_all": vis_all, "vis": vis, "selection": greedy, "tour": tour, "robot_tour": rt, "exports": exports,
+            "chunks": chunks}
+
+
+def test_reach_round_trip(run):
+    a = store.read_artifact(run["reach"])
+    v = store.read_artifact(run["validity"], ["reason", "valid_index"])
+    p = v["valid_index"].size
+    c = a["reason"].shape[1]
+    assert c == 4 * 8  # square field of view: four rolls, eight IK branches
+    assert a["q"].shape == (p, c, 6) and a["reason"].dtype == np.uint8
+    assert np.array_equal(a["candidate"], v["valid_index"])
+    assert np.array_equal(a["reachable"], (a["reason"] == REASON_VALID).any(axis=1))
+    assert set(np.unique(a["reason"])) <= set(ROBOT_REASON_NAMES)
+    # every valid configuration has finite joints; the candidates' reason carries the reach reason
+    assert np.isfinite(a["q"][a["reason"] == REASON_VALID]).all()
+    assert np.array_equal(a["candidate_reason"][v["valid_index"]], a["best_reason"])
+    others = np.setdiff1d(np.arange(v["reason"].size), v["valid_index"])
+    assert np.array_equal(a["candidate_reason"][others], v["reason"][others])
+    attrs = store.read_attrs(run["reach"])
+    assert attrs["attrs"]["reachable"] == int(a["reachable"].sum()) and 0 < attrs["attrs"]["reachable"] < p
+    assert attrs["lineage"]["inputs"]["validity"] == run["validity"]["hash"]
+    assert store.verify_artifact(run["reach"], deep=True)
+
+
+def test_visibility_keeps_reachable_viewpoints_only(run):
+    reach = store.read_artifact(run["reach"], ["candidate", "reachable"])
+    cand = store.read_artifact(run["vis"], ["viewpoint_candidate"])["viewpoint_candidate"]
+    assert np.array_equal(cand, reach["candidate"][reach["reachable"]])
+    from tasks._io import load_measurable
+
+    full = load_measurable(run["vis_all"]).tocsc()
+    kept = load_measurable(run["vis"]).tocsc()
+    cols = np.flatnonzero(reach["reachable"])
+    assert (abs(full[:, cols] - kept) != 0).nnz == 0  # the same columns, nothing else
+    assert store.read_attrs(run["vis"])["attrs"]["nnz"] == kept.nnz
+
+
+def test_robot_tour_legs_rechecked_and_rolls(run):
+    a = store.read_artifact(run["robot_tour"])
+    attrs = store.read_attrs(run["robot_tour"])["attrs"]
+    k = store.read_artifact(run["selection"], ["selected_index"])["selected_index"].size
+    assert sorted(a["order"].tolist()) == list(range(k))
+    assert attrs["unplannable_legs"] == 0 and attrs["recheck_failed_legs"] == 0
+    cell = cell_for(run["part"], run["cfg"].robot.model_dump())
+    ip = a["waypoint_indptr"]
+    for li in range(ip.size - 1):
+        wp = a["waypoints"][ip[li] : ip[li + 1]]
+        assert a["leg_status"][li] != LEG_STATUS_CODES["failed"]
+        for w0, w1 in zip(wp[:-1], wp[1:]):
+            assert motion_valid(cell, w0, w1, resolution_deg=1.0)[0]  # against part, table, boxes, itself
+    assert attrs["cycle_time_s"] == pytest.approx(attrs["motion_time_s"] + attrs["dwell_s"])
+    assert attrs["cycle_time_s"] <= attrs["cartesian_dp_cycle_time_s"] + 1e-9 or attrs["replanned_legs"] > 0
+    # the roll per selected viewpoint is the chosen configuration's, and the poses carry it
+    reach = store.read_artifact(run["reach"], ["config_roll_deg"])
+    roll = np.zeros(k)
+    roll[a["order"]] = reach["config_roll_deg"][a["config_index"]]
+    assert np.array_equal(a["roll_deg"], roll)
+    plain = selected_poses(run["poses"], run["vis"], run["selection"])
+    rolled = selected_poses(run["poses"], run["vis"], run["selection"], run["robot_tour"])
+    for T0, T1, r in zip(plain, rolled, roll):
+        assert np.allclose(T1[:3, 2], T0[:3, 2]) and np.allclose(T1[:3, 3], T0[:3, 3])  # same axis and origin
+        cos = float(T0[:3, 0] @ T1[:3, 0])
+        assert cos == pytest.approx(math.cos(math.radians(r)), abs=1e-9)
+
+
+_NUM = r"-?\d+\.\d+"
+_MOVEJ = re.compile(rf"^  movej\(\[({_NUM}), ({_NUM}), ({_NUM}), ({_NUM}), ({_NUM}), ({_NUM})\], a=({_NUM}), v=({_NUM})\)$")
+
+
+def test_exports_validate(run):
+    folder = Path(run["run_dir"])
+    doc = json.loads((folder / "robot_program.json").read_text())
+    jsonschema.validate(doc, PROGRAM_SCHEMA)
+    ids = store.read_artifact(run["robot_tour"], ["viewpoint_id"])["viewpoint_id"]
+    assert [s["viewpoint_id"] for s in doc["stops"]] == ids.tolist()
+    script = (folder / "program.script").read_text().splitlines()
+    moves = [ln for ln in script if "movej" in ln]
+    assert moves and all(_MOVEJ.match(ln) for ln in moves)
+    assert all(math.isfinite(float(x)) for ln in moves for x in _MOVEJ.match(ln).groups())
+    trigger = run["cfg"].robot.trigger_line
+    assert sum(ln.strip() == trigger for ln in script) == len(doc["stops"])
+    rows = (folder / "robot_program.csv").read_text().splitlines()
+    assert rows[0].startswith("leg,waypoint,stop,viewpoint_id,time_s,q1_rad")
+    # one row per waypoint of every leg, plus the start at the first stop (no home)
+    assert len(rows) - 1 == len(store.read_artifact(run["robot_tour"], ["waypoints"])["waypoints"]) + 1
+
+
+def test_recording_segments(run):
+    refs = {k: run[k] for k in ("part", "poses", "reach", "selection", "tour", "robot_tour")}
+    refs["visibility"] = run["vis"]
+    entities: dict[str, set[str]] = {}
+    for stage in ("reach", "robot_tour"):
+        path = segments.write_segment(run[stage], segments.Context(dict(refs), run["run_dir"]))
+        for chunk in RrdReader(path).stream():
+            entities.setdefault(chunk.entity_path, set()).update(chunk.timeline_names)
+    assert Timelines.ROBOT_TIME in entities["/" + Paths.ROBOT_ARM]
+    assert "/" + Paths.ROBOT_REACH in entities and "/" + Paths.ROBOT_BASE in entities
+    best = store.read_artifact(run["reach"], ["best_reason"])["best_reason"]
+    for code in np.unique(best[best != REASON_VALID]):
+        assert "/" + Paths.rejected(ROBOT_REASON_NAMES[int(code)]) in entities
+    assert Timelines.ROBOT_TIME in entities["/" + Paths.robot_joint(0)]
