@@ -1,6 +1,6 @@
 """Benchmark: the bunny with the study's settings, side by side with the study.
 
-    python -m bench.run [--part ../shared/parts/bunny_45k.ply] [--only generation,selection,ordering,orchestration,parts]
+    python -m bench.run [--part ../shared/parts/bunny_45k.ply] [--only generation,selection,ordering,orchestration,parts,robot]
     viewplan bench [same options]
 
 Every section runs the pipeline itself (`bench.pipeline`: ``viewplan plan`` /
@@ -20,18 +20,19 @@ import sys
 import tempfile
 from pathlib import Path
 
-from bench import generation, ordering, orchestration, parts, selection_section
+from bench import generation, ordering, orchestration, parts, robot, selection_section
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_PART = ROOT.parent / "shared" / "parts" / "bunny_45k.ply"
-SECTIONS = ("generation", "selection", "ordering", "orchestration", "parts")
+SECTIONS = ("generation", "selection", "ordering", "orchestration", "parts", "robot")
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="viewplan bench", description=__doc__.split("\n\n")[0])
     ap.add_argument("--part", default=str(DEFAULT_PART))
     ap.add_argument("--only", default=",".join(SECTIONS),
-                    help="comma-separated sections: generation, selection, ordering, orchestration, parts (every reference part)")
+                    help="comma-separated sections: generation, selection, ordering, orchestration, parts (every reference part), "
+                         "robot (issue 11: reach, selection with the arm, joint-space tour)")
     ap.add_argument("--out", default=None, help="output folder of the benchmark's runs (default: a temporary folder)")
     ap.add_argument("--seeds", type=int, default=3, help="seeds of the tour comparison (ordering)")
     ap.add_argument("--json", help="also write all figures to this JSON file")
@@ -63,6 +64,8 @@ def main(argv: list[str] | None = None) -> int:
         orchestration.main(["--part", args.part])
     if "parts" in sections:
         parts.main(["--out", str(out / "parts")])
+    if "robot" in sections:
+        results["robot"] = robot.run_section(out / "robot")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2, default=str))
     return 0

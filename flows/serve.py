@@ -193,6 +193,8 @@ def run_server(db_dir: str | Path, *, port: int = DEFAULT_PORT, ui: bool = False
     proc = subprocess.Popen(server_command(port, ui=ui), env=server_environment(db, ui=ui), cwd=db)
     print(f"Prefect server on http://127.0.0.1:{port} (database {db / 'prefect.db'})", flush=True)
     print(f"point clients at it with: export PREFECT_API_URL=http://127.0.0.1:{port}/api", flush=True)
+    # SIGTERM (a service manager, `kill`) stops the server as Ctrl-C does, never leaving it orphaned
+    previous = signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     try:
         return int(proc.wait())
     except KeyboardInterrupt:
@@ -202,6 +204,8 @@ def run_server(db_dir: str | Path, *, port: int = DEFAULT_PORT, ui: bool = False
         except subprocess.TimeoutExpired:
             proc.kill()
             return int(proc.wait())
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 # ---------------------------------------------------------------- the inbox

@@ -170,13 +170,11 @@ class ArtifactCachePolicy(CachePolicy):
 def _segment_hook(name: str, *args: Any) -> None:
     """Tell `tasks.segments` that a stage finished (or was found cached): it writes and shows
     the stage's recording segment.  Imported by name, so that the recording code is no input
-    of any stage's code version; it never raises."""
+    of any stage's code version (the segment writers catch their own errors: a recording
+    never fails a stage)."""
     import importlib
 
-    try:
-        getattr(importlib.import_module("tasks.segments"), name)(*args)
-    except ImportError:
-        pass
+    getattr(importlib.import_module("tasks.segments"), name)(*args)
 
 
 def stage_task(stage: str, *, retries: int = 0, **task_kwargs: Any) -> Callable:

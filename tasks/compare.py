@@ -28,19 +28,20 @@ from prefect.cache_policies import NO_CACHE
 from tasks import store
 from tasks.report import atomic_write_text
 from tasks.selection import method_of, pick_method, read_lower_bound, selection_summary
+from viewplan.study import study
 
 __all__ = ["STUDY", "COMPARE_FILE", "build_compare", "write_compare_task", "format_compare_table"]
 
 COMPARE_FILE = "compare.json"
 
-#: the study's bunny results (Tables 5.1, 5.2): 4,552 candidates
+#: the study's bunny results (Tables 5.1, 5.2), from its one table `viewplan.study`
 STUDY: dict[str, Any] = {
-    "candidates": 4552,
+    "candidates": study("viewpoints"),
     "methods": {
-        "greedy": {"count": 402, "time": "10 min", "seconds": 600.0},
-        "pso": {"count": 428, "time": "3.5 days", "seconds": 3.5 * 86400.0},
-        "sa": {"count": 382, "time": "9 h", "seconds": 9 * 3600.0},
-        "exact": {"count": None, "time": "-", "seconds": None},
+        "greedy": {"count": study("greedy_count"), "time": study("greedy_time"), "seconds": 600.0},
+        "pso": {"count": study("pso_count"), "time": study("pso_time"), "seconds": 3.5 * 86400.0},
+        "sa": {"count": study("sa_count"), "time": study("sa_time"), "seconds": 8.5 * 3600.0},
+        "exact": {"count": study("exact_count"), "time": "-", "seconds": None},
     },
 }
 _LABELS = {"greedy": "Method 1 (greedy area)", "pso": "Method 2 (PSO features)", "sa": "Method 3 (annealing)",

@@ -28,13 +28,14 @@ def run(tmp_path_factory) -> dict:
                                      transform=trimesh.transformations.translation_matrix((0, 0, 10.0)))
     path = tmp / "holed_cube.stl"
     block.difference(hole, engine="manifold").export(path)
-    cfg = PlanConfig().updated(sampling={"seed_fraction": 1.0}, mesh={"max_edge_mm": 4.0})
+    cfg = PlanConfig().updated(sampling={"rule": "faces", "seed_fraction": 1.0, "topup": False}, mesh={"max_edge_mm": 4.0})
     cam = cfg.camera
     run_dir = str(tmp / "run")
     mesh_opts = {**cfg.mesh.model_dump(), "max_edge_mm_resolved": cfg.mesh.max_edge_mm}
     part = load_part_task.fn(run_dir, str(path), store.hash_file(path), mesh_opts, cam.scan_distance_mm)
-    samples = sample_surface_task.fn(run_dir, part, cfg.sampling.seed_fraction, cfg.seed)
-    seeds = select_seeds_task.fn(run_dir, samples)
+    samples = sample_surface_task.fn(run_dir, part, cfg.sampling.rule, cfg.sampling.seed_fraction,
+                                     cfg.candidate_spacing(), cfg.seed)
+    seeds = select_seeds_task.fn(run_dir, part, samples, cfg.sampling.rule)
     poses = compute_poses_task.fn(run_dir, part, seeds, cam.scan_distance_mm)
     validity = check_validity_task.fn(run_dir, part, seeds, poses, cam.sphere_radius_mm)
     criteria = ViewCriteria.from_camera(cam).__dict__

@@ -1,0 +1,239 @@
+"""Benchmark section of issue 11: the robot in the loop (reach, selection with the arm, joint-space tour).
+
+    python -m bench.run --only robot          (or: python -m bench.robot)
+
+Cells (every one the default cell of its ``[robot]`` section, `viewplan.robot.config`):
+
+* the bunny (``bunny_45k.ply``) with the study's camera (20 mm scanning distance, 120 x 120 deg)
+  for a UR5e: the arm's base on the table (z = 0), the part's bounding-box bottom centre on the
+  table at (-450, 0, 0) mm in the DH base frame, camera 100 mm out along the flange's +Z, camera
+  body a capsule of radius 25 mm from the flange to 25 mm behind the optical centre, no keep-out
+  boxes, dwell 0.5 s per image, closed tour without home;
+* the same with a turntable (axis z through the part's bottom centre, 45 deg steps, 60 deg/s);
+* NIST CTC-03 (``nist_ctc03_bracket.stl``, 303 x 485 x 163 mm) for a UR10e (part at
+  (-650, 0, 0) mm, moved out along x by the default placement rule if needed).
+
+The stages run in-process through their task bodies (``task.fn``: no Prefect engine, no CLI),
+as the flow wires them: candidates (with the top-up), visibility chunks, reach, the reduced
+matrix with and without the unreachable viewpoints, Method 1, and "best" (Method 1, Method 3
+with 100,000 iterations, the exact cover with a 30 s limit, the smallest full cover).  The
+Cartesian order of the best selection comes from the tour stage's solver (ACO + local search,
+`viewplan.tour.order_tour_aco`, the configuration's defaults) on the Euclidean distances
+between the camera origins (the benchmark skips the occupancy grid the pipeline routes on);
+then `viewplan.robot.pipeline.plan_robot_tour`: (a) Cartesian order + greedy nearest
+configuration, (b) Cartesian order + dynamic programming over configurations, (c) the
+joint-space ordering (DP + local search over order and configurations), its legs planned and
+replanned, with the real leg times of the chosen tour.  (a), (b) and (c-estimate) are
+trapezoid-model cycle times; (c) is the planned tour's real one.  Times are wall-clock on this
+machine (2 cores, shared).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["CASES", "run_case", "run_section", "format_table"]
+
+ROOT = Path(__file__).resolve().parents[1]
+PARTS = ROOT.parent / "shared" / "parts"
+
+#: (label, part file, [robot] section)
+CASES = (
+    ("bunny / UR5e", "bunny_45k.ply", {"model": "ur5e"}),
+    ("bunny / UR5e + turntable", "bunny_45k.ply", {"model": "ur5e", "turntable": {}}),
+    ("NIST CTC-03 / UR10e", "nist_ctc03_bracket.stl", {"model": "ur10e"}),
+)
+
+
+class _Candidates:
+    """Candidate and visibility artifacts of one part (shared by the cells on that part)."""
+
+    def __init__(self, part_path: Path, out: Path, config) -> None:
+        from tasks import store
+        from tasks.part import load_part_task
+        from tasks.viewpoints import check_validity_task, compute_poses_task, sample_surface_task, select_seeds_task
+        from tasks.visibility import cast_visibility_chunk_task, topup_candidates_task, visibility_chunks
+        from viewplan.visibility import ViewCriteria
+
+        t0 = time.perf_counter()
+        cam, s = config.camera, config.sampling
+        self.run_dir = run_dir = str(out / part_path.stem)
+        mesh = {**config.mesh.model_dump(), "max_edge_mm_resolved": config.resolved_max_edge_mm()}
+        self.part = part = load_part_task.fn(run_dir, str(part_path), store.hash_file(part_path), mesh, cam.scan_distance_mm)
+        samples = sample_surface_task.fn(run_dir, part, s.rule, s.seed_fraction, config.candidate_spacing(), config.seed)
+        seeds = select_seeds_task.fn(run_dir, part, samples, s.rule)
+        poses = compute_poses_task.fn(run_dir, part, seeds, cam.scan_distance_mm)
+        validity = check_validity_task.fn(run_dir, part, seeds, poses, cam.sphere_radius_mm)
+        criteria = ViewCriteria.from_camera(cam).__dict__
+        chunk = config.visibility.chunk_viewpoints
+        chunks = [cast_visibility_chunk_task.fn(run_dir, part, poses, validity, span, criteria)
+                  for span in visibility_chunks(validity["meta"]["valid"], chunk)]
+        if s.topup:
+            topup = topup_candidates_task.fn(run_dir, part, seeds, poses, validity, chunks, config.topup_spacing_mm(),
+                                             cam.scan_distance_mm, cam.sphere_radius_mm, config.seed)
+            extra = visibility_chunks(topup["meta"]["valid"], chunk, start=validity["meta"]["valid"])
+            chunks += [cast_visibility_chunk_task.fn(run_dir, part, topup, topup, span, criteria) for span in extra]
+            poses = validity = topup
+        self.poses, self.validity, self.chunks = poses, validity, chunks
+        self.seconds = time.perf_counter() - t0
+
+
+def _selections(c: _Candidates, reach: dict | None, config) -> tuple[dict, int, int, dict]:
+    """The reduced matrix, Method 1's count, the best full cover's count and its artifact."""
+    from tasks import store
+    from tasks.selection import choose_selection_task, select_greedy_task
+    from tasks.selection_exact import lower_bound_task, select_exact_task
+    from tasks.selection_sa import select_sa_task
+    from tasks.visibility import assemble_visibility_task
+
+    sel = config.selection
+    vis = assemble_visibility_task.fn(c.run_dir, c.part, c.validity, c.chunks, reach)
+    greedy = select_greedy_task.fn(c.run_dir, c.part, vis)
+    sa = select_sa_task.fn(c.run_dir, c.part, vis, greedy, sel.sa.model_dump(), config.seed)
+    exact_cfg = sel.exact.model_dump()
+    bound = lower_bound_task.fn(c.run_dir, vis, exact_cfg, config.execution.memory_gb)
+    exact = select_exact_task.fn(c.run_dir, c.part, vis, [greedy, sa], exact_cfg, bound, config.execution.memory_gb,
+                                 config.seed)
+    best = choose_selection_task.fn(c.run_dir, vis, [greedy, sa, exact], "best", bound, exact_cfg, config.seed)
+    return vis, int(store.read_attrs(greedy)["attrs"]["count"]), int(store.read_attrs(best)["attrs"]["count"]), best
+
+
+def _cartesian_order(c: _Candidates, vis: dict, selection: dict, config) -> np.ndarray:
+    from tasks._stops import selected_poses
+    from viewplan.tour import order_tour_aco
+
+    origins = selected_poses(c.poses, vis, selection)[:, :3, 3]
+    d = np.linalg.norm(origins[:, None] - origins[None], axis=2)
+    t = config.tour
+    return order_tour_aco(d, ants=t.ants, iterations=t.iterations, alpha=t.alpha, beta=t.beta, rho=t.rho, q=t.q,
+                          polish=t.polish, closed=t.closed, seed=config.seed).order
+
+
+def run_case(label: str, c: _Candidates, robot: dict, config, no_arm: tuple[int, int]) -> dict:
+    """One cell on one part's candidates: the row of the table (a dict of figures)."""
+    from tasks import store
+    from tasks.robot import cell_for, reach_task
+    from viewplan.robot.ordering import tour_joint_space
+    from viewplan.robot.motion import axis_limits
+    from viewplan.robot.pipeline import plan_robot_tour
+
+    cfg = config.updated(robot=robot)
+    robot_d = cfg.robot.model_dump()
+    cam = cfg.camera
+    t0 = time.perf_counter()
+    reach = reach_task.fn(c.run_dir, c.part, c.poses, c.validity, robot_d, cam.fov_h_deg, cam.fov_v_deg)
+    reach_wall = time.perf_counter() - t0
+    ra = store.read_attrs(reach)["attrs"]
+    vis, m1, best_n, best = _selections(c, reach, cfg)
+    # the chosen stops' configurations, as robot_tour_task builds them
+    cell = cell_for(c.part, robot_d)
+    cand = store.read_artifact(vis, ["viewpoint_candidate"])["viewpoint_candidate"]
+    ids = cand[store.read_artifact(best, ["selected_index"])["selected_index"]]
+    r = store.read_artifact(reach, ["candidate", "q", "reason", "config_turn_deg"])
+    row = np.searchsorted(r["candidate"], ids)
+    valid = r["reason"][row] == 0
+    q = r["q"][row]
+    if cell.turntable is not None:
+        q = np.concatenate([q, np.broadcast_to(np.radians(r["config_turn_deg"])[None, :, None], q.shape[:2] + (1,))], 2)
+    configs = np.where(valid[..., None], q, 0.0)
+    order = _cartesian_order(c, vis, best, cfg)
+    t1 = time.perf_counter()
+    _, _, v, a = axis_limits(cell, configs.shape[2])
+    tour_joint_space(configs, valid, v, a, initial_order=order, dwell_s=cfg.robot.dwell_s)
+    ordering_s = time.perf_counter() - t1
+    t2 = time.perf_counter()
+    rt = plan_robot_tour(cell, configs, valid, ids, cartesian_order=order, dwell_s=cfg.robot.dwell_s,
+                         retract_mm=cfg.robot.retract_mm, seed=cfg.robot.planner_seed, iterations=cfg.robot.planner_iterations)
+    plan_s = time.perf_counter() - t2
+    statuses = [leg.status for leg in rt.legs]
+    return {
+        "case": label, "candidates": int(ra["candidates"]), "reachable": int(ra["reachable"]),
+        "reachable_pct": 100.0 * ra["reachable_fraction"], "by_reason": ra["by_reason"],
+        "configs_per_candidate": int(ra["configurations_per_candidate"]),
+        "reach_s": float(ra["reach_seconds"]), "reach_task_s": reach_wall,
+        "method1_no_arm": no_arm[0], "best_no_arm": no_arm[1], "method1_arm": m1, "best_arm": best_n,
+        "measurable_pct_arm": 100.0 * vis["meta"]["measurable_area_fraction"],
+        "cycle_a_s": rt.greedy.cycle_time_s, "cycle_b_s": rt.dp.cycle_time_s, "cycle_c_est_s": rt.joint_space.cycle_time_s,
+        "cycle_c_s": rt.chosen.cycle_time_s, "motion_c_s": rt.chosen.motion_time_s, "ordering_s": ordering_s,
+        "plan_s": plan_s, "legs": len(statuses), "replanned": sum(s in ("retract", "rrt") for s in statuses),
+        "unplannable": statuses.count("failed"),
+    }
+
+
+def format_table(rows: list[dict], extra: dict[str, dict]) -> str:
+    """The side-by-side table (one column per case)."""
+    if not rows:
+        return "(no rows)"
+    label_w = 44
+    col_w = max(26, max(len(r["case"]) for r in rows) + 2)
+    lines = [f"{'':{label_w}s}" + "".join(f"{r['case']:>{col_w}s}" for r in rows)]
+
+    def add(label, fmt):
+        lines.append(f"{label:{label_w}s}" + "".join(f"{fmt(r):>{col_w}s}" for r in rows))
+
+    add("part: candidates generated (s)", lambda r: f"{extra[r['case']]['candidates_s']:.1f}")
+    add("valid candidates checked", lambda r: f"{r['candidates']:,}")
+    add("configurations per candidate", lambda r: f"{r['configs_per_candidate']}")
+    add("reachable candidates", lambda r: f"{r['reachable']:,} ({r['reachable_pct']:.1f} %)")
+    for reason in ("tool_collides", "unreachable", "joint_limits", "singular", "arm_collides"):
+        add(f"  rejected: {reason}", lambda r, k=reason: f"{r['by_reason'].get(k, 0):,}")
+    add("reach stage (s; target <= 5 for the bunny)", lambda r: f"{r['reach_s']:.2f}")
+    add("measurable area with the arm (%)", lambda r: f"{r['measurable_pct_arm']:.1f}")
+    add("Method 1 without / with the arm", lambda r: f"{r['method1_no_arm']} / {r['method1_arm']}")
+    add("best selection without / with the arm", lambda r: f"{r['best_no_arm']} / {r['best_arm']}")
+    add("cycle (a) Cartesian + greedy config (s)", lambda r: f"{r['cycle_a_s']:.2f}")
+    add("cycle (b) Cartesian + DP (s)", lambda r: f"{r['cycle_b_s']:.2f}")
+    add("cycle (c) joint-space, estimate (s)", lambda r: f"{r['cycle_c_est_s']:.2f}")
+    add("cycle (c) joint-space, planned legs (s)", lambda r: f"{r['cycle_c_s']:.2f}")
+    add("  (c) / (a), estimate (target <= 0.85)", lambda r: f"{r['cycle_c_est_s'] / r['cycle_a_s']:.3f}")
+    add("  (c) <= (b), estimate", lambda r: "yes" if r["cycle_c_est_s"] <= r["cycle_b_s"] + 1e-9 else "NO")
+    add("joint-space ordering (s)", lambda r: f"{r['ordering_s']:.2f}")
+    add("ordering + leg planning (s)", lambda r: f"{r['plan_s']:.2f}")
+    add("legs replanned / unplannable / all", lambda r: f"{r['replanned']} / {r['unplannable']} / {r['legs']}")
+    return "\n".join(lines)
+
+
+def run_section(out: str | Path, parts_dir: str | Path = PARTS, cases=CASES) -> list[dict]:
+    """Run every case (each part's candidates once), print the table, return the rows."""
+    from viewplan.config import PlanConfig
+
+    out = Path(out)
+    config = PlanConfig().updated(selection={"sa": {"iterations": 100_000}, "exact": {"time_limit_s": 30.0}})
+    rows: list[dict] = []
+    extra: dict[str, dict] = {}
+    done: dict[str, tuple[_Candidates, tuple[int, int]]] = {}
+    for label, name, robot in cases:
+        path = Path(parts_dir) / name
+        if not path.is_file():
+            print(f"skipping {label}: {path} not found", file=sys.stderr)
+            continue
+        if name not in done:
+            c = _Candidates(path, out, config)
+            _, m1, best_n, _ = _selections(c, None, config)
+            done[name] = (c, (m1, best_n))
+        c, no_arm = done[name]
+        print(f"  {label} ...", flush=True)
+        rows.append(run_case(label, c, robot, config, no_arm))
+        extra[label] = {"candidates_s": c.seconds}
+    print("== Robot in the loop (issue 11) ==")
+    print(format_table(rows, extra))
+    print(flush=True)
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m bench.robot", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", default=None, help="output folder (default: a temporary folder)")
+    args = ap.parse_args(argv)
+    run_section(args.out or tempfile.mkdtemp(prefix="viewplan-bench-robot-"))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
