@@ -92,8 +92,8 @@ def _wait_port(port: int, timeout_s: float = 60.0) -> None:
     raise RuntimeError(f"nothing listens on 127.0.0.1:{port} after {timeout_s:.0f} s")
 
 
-def _start_cluster(env: dict[str, str], logs: Path) -> tuple[str, list[subprocess.Popen]]:
-    """``dask scheduler`` and two single-threaded workers on 127.0.0.1; (address, processes)."""
+def start_cluster(env: dict[str, str], logs: Path, workers: int = WORKERS) -> tuple[str, list[subprocess.Popen]]:
+    """``dask scheduler`` and ``workers`` single-threaded workers on 127.0.0.1; (address, processes)."""
     dask = str(Path(sys.executable).with_name("dask"))
     port = _free_port()
     address = f"tcp://127.0.0.1:{port}"
@@ -101,18 +101,18 @@ def _start_cluster(env: dict[str, str], logs: Path) -> tuple[str, list[subproces
     procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
                               cwd=ROOT, env=env, stdout=open(logs / "scheduler.log", "wb"), stderr=subprocess.STDOUT)]
     _wait_port(port)
-    for i in range(WORKERS):
+    for i in range(workers):
         procs.append(subprocess.Popen([dask, "worker", address, "--host", "127.0.0.1", "--nthreads", "1", "--no-nanny",
                                        "--no-dashboard", "--name", f"w{i + 1}"], cwd=ROOT, env=env,
                                       stdout=open(logs / f"w{i + 1}.log", "wb"), stderr=subprocess.STDOUT))
     from distributed import Client
 
     with Client(address, timeout=60) as client:
-        client.wait_for_workers(WORKERS, timeout=120)
+        client.wait_for_workers(workers, timeout=120)
     return address, procs
 
 
-def _stop(procs: list[subprocess.Popen]) -> None:
+def stop_cluster(procs: list[subprocess.Popen]) -> None:
     for p in procs:
         if p.poll() is None:
             p.terminate()
@@ -193,12 +193,12 @@ def main(argv: list[str] | None = None) -> int:
             results = work / "dask" / ".viewplan" / "results"
             cluster_env = {**with_server, "PREFECT_LOCAL_STORAGE_PATH": str(results), "PYTHONPATH": str(ROOT),
                            "PREFECT_HOME": str(work / "dask-home")}
-            address, procs = _start_cluster(cluster_env, work / "cluster-logs")
+            address, procs = start_cluster(cluster_env, work / "cluster-logs")
             try:
                 dask_wall, dlog = _run([*plan("dask"), "--dask-address", address], cluster_env)
                 dask_over = _overheads(Path(_summary(dlog)["run_dir"]))
             finally:
-                _stop(procs)
+                stop_cluster(procs)
         if not args.skip_live:
             live_s = _first_live_entity(plan("live")[:-1], {**with_server, "PREFECT_LOCAL_STORAGE_PATH": str(work / "live-results")}, work)
     finally:

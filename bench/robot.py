@@ -23,8 +23,10 @@ between the camera origins (the benchmark skips the occupancy grid the pipeline 
 then `viewplan.robot.pipeline.plan_robot_tour`: (a) Cartesian order + greedy nearest
 configuration, (b) Cartesian order + dynamic programming over configurations, (c) the
 joint-space ordering (DP + local search over order and configurations), its legs planned and
-replanned, with the real leg times of the chosen tour.  (a), (b) and (c-estimate) are
-trapezoid-model cycle times; (c) is the planned tour's real one.  Times are wall-clock on this
+replanned, with the real leg times of the chosen tour.  Each cycle time is given twice: the
+trapezoid model's estimate the ordering optimises ("est"), and the real one after every leg of
+that tour is planned collision-free (retract/RRT detours included, "planned"; the legs of (a)
+and (b) are planned the same way, `viewplan.robot.motion.plan_legs`).  Times are wall-clock on this
 machine (2 cores, shared).
 """
 
@@ -120,7 +122,7 @@ def run_case(label: str, c: _Candidates, robot: dict, config, no_arm: tuple[int,
     from tasks import store
     from tasks.robot import cell_for, reach_task
     from viewplan.robot.ordering import tour_joint_space
-    from viewplan.robot.motion import axis_limits
+    from viewplan.robot.motion import axis_limits, plan_legs
     from viewplan.robot.pipeline import plan_robot_tour
 
     cfg = config.updated(robot=robot)
@@ -152,6 +154,12 @@ def run_case(label: str, c: _Candidates, robot: dict, config, no_arm: tuple[int,
                          retract_mm=cfg.robot.retract_mm, seed=cfg.robot.planner_seed, iterations=cfg.robot.planner_iterations)
     plan_s = time.perf_counter() - t2
     statuses = [leg.status for leg in rt.legs]
+    # the baselines' legs planned the same way, for their real cycle times
+    real = {}
+    for name, t in (("a", rt.greedy), ("b", rt.dp)):
+        legs = plan_legs(cell, configs[t.order, t.config_index], closed=True, retract_mm=cfg.robot.retract_mm,
+                         seed=cfg.robot.planner_seed, iterations=cfg.robot.planner_iterations)
+        real[name] = sum(leg.time_s for leg in legs) + cfg.robot.dwell_s * len(t.order)
     return {
         "case": label, "candidates": int(ra["candidates"]), "reachable": int(ra["reachable"]),
         "reachable_pct": 100.0 * ra["reachable_fraction"], "by_reason": ra["by_reason"],
@@ -159,7 +167,8 @@ def run_case(label: str, c: _Candidates, robot: dict, config, no_arm: tuple[int,
         "reach_s": float(ra["reach_seconds"]), "reach_task_s": reach_wall,
         "method1_no_arm": no_arm[0], "best_no_arm": no_arm[1], "method1_arm": m1, "best_arm": best_n,
         "measurable_pct_arm": 100.0 * vis["meta"]["measurable_area_fraction"],
-        "cycle_a_s": rt.greedy.cycle_time_s, "cycle_b_s": rt.dp.cycle_time_s, "cycle_c_est_s": rt.joint_space.cycle_time_s,
+        "cycle_a_s": rt.greedy.cycle_time_s, "cycle_b_s": rt.dp.cycle_time_s,
+        "cycle_a_planned_s": real["a"], "cycle_b_planned_s": real["b"], "cycle_c_est_s": rt.joint_space.cycle_time_s,
         "cycle_c_s": rt.chosen.cycle_time_s, "motion_c_s": rt.chosen.motion_time_s, "ordering_s": ordering_s,
         "plan_s": plan_s, "legs": len(statuses), "replanned": sum(s in ("retract", "rrt") for s in statuses),
         "unplannable": statuses.count("failed"),
@@ -170,7 +179,7 @@ def format_table(rows: list[dict], extra: dict[str, dict]) -> str:
     """The side-by-side table (one column per case)."""
     if not rows:
         return "(no rows)"
-    label_w = 44
+    label_w = 52
     col_w = max(26, max(len(r["case"]) for r in rows) + 2)
     lines = [f"{'':{label_w}s}" + "".join(f"{r['case']:>{col_w}s}" for r in rows)]
 
@@ -187,12 +196,15 @@ def format_table(rows: list[dict], extra: dict[str, dict]) -> str:
     add("measurable area with the arm (%)", lambda r: f"{r['measurable_pct_arm']:.1f}")
     add("Method 1 without / with the arm", lambda r: f"{r['method1_no_arm']} / {r['method1_arm']}")
     add("best selection without / with the arm", lambda r: f"{r['best_no_arm']} / {r['best_arm']}")
-    add("cycle (a) Cartesian + greedy config (s)", lambda r: f"{r['cycle_a_s']:.2f}")
-    add("cycle (b) Cartesian + DP (s)", lambda r: f"{r['cycle_b_s']:.2f}")
-    add("cycle (c) joint-space, estimate (s)", lambda r: f"{r['cycle_c_est_s']:.2f}")
-    add("cycle (c) joint-space, planned legs (s)", lambda r: f"{r['cycle_c_s']:.2f}")
-    add("  (c) / (a), estimate (target <= 0.85)", lambda r: f"{r['cycle_c_est_s'] / r['cycle_a_s']:.3f}")
-    add("  (c) <= (b), estimate", lambda r: "yes" if r["cycle_c_est_s"] <= r["cycle_b_s"] + 1e-9 else "NO")
+    add("cycle (a) Cartesian + greedy config: est / planned (s)",
+        lambda r: f"{r['cycle_a_s']:.1f} / {r['cycle_a_planned_s']:.1f}")
+    add("cycle (b) Cartesian + DP: est / planned (s)", lambda r: f"{r['cycle_b_s']:.1f} / {r['cycle_b_planned_s']:.1f}")
+    add("cycle (c) joint-space: est / planned (s)", lambda r: f"{r['cycle_c_est_s']:.1f} / {r['cycle_c_s']:.1f}")
+    add("  (c) / (a), est / planned (target <= 0.85)",
+        lambda r: f"{r['cycle_c_est_s'] / r['cycle_a_s']:.3f} / {r['cycle_c_s'] / r['cycle_a_planned_s']:.3f}")
+    add("  (c) <= (b), est / planned",
+        lambda r: ("yes" if r["cycle_c_est_s"] <= r["cycle_b_s"] + 1e-9 else "NO") + " / "
+        + ("yes" if r["cycle_c_s"] <= r["cycle_b_planned_s"] + 1e-9 else "NO"))
     add("joint-space ordering (s)", lambda r: f"{r['ordering_s']:.2f}")
     add("ordering + leg planning (s)", lambda r: f"{r['plan_s']:.2f}")
     add("legs replanned / unplannable / all", lambda r: f"{r['replanned']} / {r['unplannable']} / {r['legs']}")

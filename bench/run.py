@@ -20,11 +20,11 @@ import sys
 import tempfile
 from pathlib import Path
 
-from bench import generation, ordering, orchestration, parts, robot, selection_section
+from bench import generation, ordering, orchestration, parts, robot, scale, selection_section
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_PART = ROOT.parent / "shared" / "parts" / "bunny_45k.ply"
-SECTIONS = ("generation", "selection", "ordering", "orchestration", "parts", "robot")
+SECTIONS = ("generation", "selection", "ordering", "orchestration", "parts", "robot", "scale")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -32,7 +32,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--part", default=str(DEFAULT_PART))
     ap.add_argument("--only", default=",".join(SECTIONS),
                     help="comma-separated sections: generation, selection, ordering, orchestration, parts (every reference part), "
-                         "robot (issue 11: reach, selection with the arm, joint-space tour)")
+                         "robot (issue 11: reach, selection with the arm, joint-space tour), "
+                         "scale (issue 9: every part and STEP file with the defaults, resolution, a 5 M-face part)")
     ap.add_argument("--out", default=None, help="output folder of the benchmark's runs (default: a temporary folder)")
     ap.add_argument("--seeds", type=int, default=3, help="seeds of the tour comparison (ordering)")
     ap.add_argument("--json", help="also write all figures to this JSON file")
@@ -64,6 +65,8 @@ def main(argv: list[str] | None = None) -> int:
         orchestration.main(["--part", args.part])
     if "parts" in sections:
         parts.main(["--out", str(out / "parts")])
+    if "scale" in sections:
+        scale.main(["--out", str(out / "scale"), "--synthetic"])
     if "robot" in sections:
         results["robot"] = robot.run_section(out / "robot")
     if args.json:

@@ -84,6 +84,34 @@ def _cold_cli_seconds(part: Path, out: Path) -> tuple[float, int]:
     return time.perf_counter() - t0, proc.returncode
 
 
+def quality(parts_dir: Path, out: Path) -> dict:
+    """Issue 9.1: the bunny's best selection with the default candidates against the study's rule."""
+    from viewplan.config import PlanConfig
+
+    bunny = parts_dir / "bunny_45k.ply"
+    runs = {
+        "default (surface density + top-up)": PlanConfig(),
+        "study rule (10 % of the faces)": PlanConfig().updated(sampling={"rule": "faces", "topup": False}),
+    }
+    print("== Candidates from the surface vs the study's rule: the bunny, best selection (issue 9.1) ==")
+    print(f"{'candidates':36s} {'cand.':>7s} {'valid':>7s} {'meas. %':>8s} {'best':>5s} {'method':>7s} {'bound':>5s} {'time s':>7s}")
+    res = {}
+    for label, cfg in runs.items():
+        run = run_pipeline("plan", bunny, cfg, out / "quality")
+        s = run.summary
+        res[label] = s
+        if run.exit_code != 0:
+            print(f"{label:36s} failed: {run.error}")
+            continue
+        print(f"{label:36s} {s['candidates']:>7,} {s['valid_viewpoints']:>7,} {100 * s['measurable_area_fraction']:>8.3f} "
+              f"{s['selected_count']:>5} {s['selection_method']:>7s} {s.get('lower_bound') or '-':>5} {run.wall_s:>7.1f}")
+    a, b = (res[k] for k in runs)
+    if a and b:
+        print(f"default / study rule: {a['selected_count'] / b['selected_count']:.3f} (target <= 1.03); measurable area "
+              f"{100 * a['measurable_area_fraction']:.3f} % vs {100 * b['measurable_area_fraction']:.3f} %")
+    return res
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.scale", description=__doc__.split("\n\n")[0])
     ap.add_argument("--parts", default=str(DEFAULT_PARTS))
@@ -91,6 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=None)
     ap.add_argument("--synthetic", action="store_true", help="also the ~5 M-face part, and on a 4-worker Dask cluster")
     ap.add_argument("--no-resolution", action="store_true", help="skip the resolution table")
+    ap.add_argument("--quality-only", action="store_true", help="only the bunny's default-vs-study-rule table")
     ap.add_argument("--json", help="write the summaries to this file")
     args = ap.parse_args(argv)
     parts_dir = Path(args.parts)
@@ -109,6 +138,10 @@ def main(argv: list[str] | None = None) -> int:
           f"(target <= 60 s)", flush=True)
     server = _server(out)
     try:
+        results["quality"] = quality(parts_dir, out)
+        print()
+        if args.quality_only:
+            return 0
         print("== Every reference part and the NIST STEP files, default settings (refinement on, best selection) ==")
         print(HEADER)
         print("-" * len(HEADER), flush=True)
@@ -179,34 +212,18 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _dask_run(path: Path, cfg, out: Path):
-    """The same plan on a local Dask cluster of 4 worker processes (1 thread each) on 127.0.0.1."""
-    procs = []
-    try:
-        from distributed import Client  # noqa: F401  (installed with prefect-dask)
+    """The same plan on a local Dask cluster of 4 single-threaded worker processes on 127.0.0.1."""
+    from bench.orchestration import start_cluster, stop_cluster
 
-        port = 8786 + (os.getpid() % 1000)
-        sched = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
-                                  "--port", str(port), "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        procs.append(sched)
-        address = f"tcp://127.0.0.1:{port}"
-        time.sleep(3)
-        for _ in range(4):
-            procs.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1",
-                                           "--no-dashboard", "--host", "127.0.0.1"], cwd=ROOT, env=dict(os.environ),
-                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        time.sleep(5)
+    procs: list = []
+    try:
+        address, procs = start_cluster(dict(os.environ), out / "cluster-logs", workers=4)
         return run_pipeline("plan", path, cfg, out, extra_args=("--dask-address", address))
     except Exception as exc:  # the cluster is an extra figure: say why it is missing
         print(f"dask cluster run not measured: {exc}")
         return None
     finally:
-        for p in reversed(procs):
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_cluster(procs)
 
 
 if __name__ == "__main__":

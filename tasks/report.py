@@ -64,10 +64,19 @@ def unique_refs(refs: dict[str, dict | list[dict]]) -> dict[str, dict | list[dic
 
 
 def stage_seconds(refs: dict[str, dict | list[dict]]) -> dict[str, float]:
-    """Stage name -> compute seconds, from the artifacts (mapped stages: wall span of their chunks)."""
+    """Stage name -> compute seconds, from the artifacts (mapped stages: wall span of their chunks).
+
+    Keyed by each artifact's own stage (the first-round ``seeds``, ``poses`` and
+    ``validity`` under their names, the top-up's combined candidates as ``topup``).
+    """
     out: dict[str, float] = {}
-    for name, ref in unique_refs(refs).items():
+    for _, ref in unique_refs(refs).items():
         items = ref if isinstance(ref, list) else [ref]
+        if not items:
+            continue
+        name = str(items[0]["stage"])
+        if name in out:
+            continue
         attrs = [store.read_attrs(r)["attrs"] for r in items]
         if len(attrs) == 1:
             out[name] = float(attrs[0].get("seconds", 0.0))

@@ -25,7 +25,7 @@ which Dask worker computed a chunk.
 
 Which entities a stage logs (the loggers are the ``log_*`` of `tasks.recording`):
 part -> the mesh; samples, seeds -> points; validity (and the top-up's
-``candidates``, for every candidate) -> candidate arrows by reason; visibility ->
+``topup``, for every candidate) -> candidate arrows by reason; visibility ->
 the measurable faces; ``select_<method>`` -> the selection steps, coverage and traces; grid -> occupied cells; tour -> the solver's traces
 and the distance matrix in tour order; toolpath -> path, stops, legs, camera per
 stop; masks -> the mask per stop; diagnosis -> uncovered faces by reason.  The
@@ -77,7 +77,7 @@ VIEWER_ENV = "VIEWPLAN_VIEWER_URL"
 
 #: the order stages appear in a run (segments are assembled in it; unknown stages follow)
 STAGE_ORDER: tuple[str, ...] = (
-    "part", "samples", "seeds", "poses", "validity", "visibility_chunk", "candidates", "reach", "visibility",
+    "part", "samples", "seeds", "poses", "validity", "visibility_chunk", "topup", "reach", "visibility",
     *(f"select_{m}" for m in METHODS), "lower_bound", "selection", "diagnosis",
     "grid", "distance_rows", "distances", "tour", "robot_tour", "toolpath", "mask_chunk", "masks",
 )
@@ -86,7 +86,7 @@ _log = logging.getLogger("viewplan.segments")
 
 #: artifacts that stand for others downstream: the top-up's ``candidates`` holds every candidate in the
 #: layouts of the ``seeds``, ``poses`` and ``validity`` artifacts
-STANDS_FOR: dict[str, tuple[str, ...]] = {"candidates": ("seeds", "poses", "validity")}
+STANDS_FOR: dict[str, tuple[str, ...]] = {"topup": ("seeds", "poses", "validity")}
 
 
 def _is_ref(value: Any) -> bool:
@@ -247,7 +247,7 @@ SEGMENT_LOGGERS: dict[str, Callable[[rr.RecordingStream, Ref, Context], None]] =
     "samples": lambda rec, ref, ctx: logs.log_samples(rec, ref, ctx.get("part")),
     "seeds": _with("part", fn=logs.log_seeds),
     "validity": _with("poses", fn=logs.log_validity),
-    "candidates": lambda rec, ref, ctx: logs.log_validity(rec, ref, ref),
+    "topup": lambda rec, ref, ctx: logs.log_validity(rec, ref, ref),
     "visibility": _with("part", fn=logs.log_measurable),
     "diagnosis": _with("part", fn=logs.log_diagnosis),
     "grid": lambda rec, ref, ctx: logs.log_grid(rec, ref),

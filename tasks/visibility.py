@@ -85,7 +85,7 @@ def topup_candidates_task(
     ``candidates`` holds every candidate, first round then top-up, in the layouts
     of the ``seeds``, ``poses`` and ``validity`` artifacts (``seed_index``,
     ``seed_point``, ``poses``, ``reason``, ``valid_index``), so it stands for all
-    three downstream; its first ``valid_initial`` valid viewpoints are the
+    three downstream (the artifact of stage ``topup``); its first ``valid_initial`` valid viewpoints are the
     columns the first-round chunks already cast.
     """
     key = current_key()
@@ -114,7 +114,7 @@ def topup_candidates_task(
     reason = arrays["reason"]
     counts = {REASON_NAMES[c]: int((reason == c).sum()) for c in REASON_NAMES}
     ref = store.write_artifact(
-        run_dir, "candidates", key, arrays,
+        run_dir, "topup", key, arrays,
         params={"spacing_mm": spacing_mm, "scan_distance_mm": scan_distance_mm, "sphere_radius_mm": sphere_radius_mm,
                 "seed": seed},
         inputs={"part": part["hash"], "seeds": seeds["hash"], "poses": poses["hash"], "validity": validity["hash"],

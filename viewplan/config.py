@@ -236,6 +236,11 @@ class ExactConfig(_Strict):
         100_000, ge=0,
         description="steps of row-weighting local search from the best heuristic cover (count; deterministic)",
     )
+    local_search_work: int = Field(
+        6_000_000_000, ge=0,
+        description="matrix entries the local search may visit in all (count; a deterministic work limit that "
+        "ends the search first on parts whose viewpoints each see thousands of elements)",
+    )
     mip_max_nnz: int | None = Field(
         200_000, ge=0,
         description="run the MIP only on reduced instances with at most this many nonzeros (count; None: always)",

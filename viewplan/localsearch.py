@@ -41,11 +41,13 @@ def _xorshift(state):
 def _add(j, col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncovered_pos, uncovered, n_unc):
     in_s[j] = True
     loss = 0
+    work = col_ptr[j + 1] - col_ptr[j]
     for t in range(col_ptr[j], col_ptr[j + 1]):
         i = col_idx[t]
         cover[i] += 1
         if cover[i] == 1:
             # row newly covered: it no longer adds gain to anyone
+            work += row_ptr[i + 1] - row_ptr[i]
             for q in range(row_ptr[i], row_ptr[i + 1]):
                 k = row_idx[q]
                 if k != j:
@@ -59,23 +61,26 @@ def _add(j, col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncovered
             loss += w[i]
         elif cover[i] == 2:
             # its former single coverer no longer loses it when removed
+            work += row_ptr[i + 1] - row_ptr[i]
             for q in range(row_ptr[i], row_ptr[i + 1]):
                 k = row_idx[q]
                 if k != j and in_s[k]:
                     score[k] += w[i]
                     break
     score[j] = -loss
-    return n_unc
+    return n_unc, work
 
 
 @numba.njit(cache=True, nogil=True)
 def _remove(j, col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncovered_pos, uncovered, n_unc):
     in_s[j] = False
     gain = 0
+    work = col_ptr[j + 1] - col_ptr[j]
     for t in range(col_ptr[j], col_ptr[j + 1]):
         i = col_idx[t]
         cover[i] -= 1
         if cover[i] == 0:
+            work += row_ptr[i + 1] - row_ptr[i]
             for q in range(row_ptr[i], row_ptr[i + 1]):
                 k = row_idx[q]
                 if k != j:
@@ -85,25 +90,29 @@ def _remove(j, col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncove
             n_unc += 1
             gain += w[i]
         elif cover[i] == 1:
+            work += row_ptr[i + 1] - row_ptr[i]
             for q in range(row_ptr[i], row_ptr[i + 1]):
                 k = row_idx[q]
                 if in_s[k]:
                     score[k] -= w[i]
                     break
     score[j] = gain
-    return n_unc
+    return n_unc, work
 
 
 @numba.njit(cache=True, nogil=True)
 def _touch_neighbours(j, col_ptr, col_idx, row_ptr, row_idx, can_add):
+    work = 0
     for t in range(col_ptr[j], col_ptr[j + 1]):
         i = col_idx[t]
+        work += row_ptr[i + 1] - row_ptr[i]
         for q in range(row_ptr[i], row_ptr[i + 1]):
             can_add[row_idx[q]] = True
+    return work
 
 
 @numba.njit(cache=True, nogil=True)
-def _rwls(col_ptr, col_idx, row_ptr, row_idx, start, steps, seed):
+def _rwls(col_ptr, col_idx, row_ptr, row_idx, start, steps, work_limit, seed):
     r = row_ptr.shape[0] - 1
     c = col_ptr.shape[0] - 1
     cover = np.zeros(r, dtype=np.int64)
@@ -118,8 +127,9 @@ def _rwls(col_ptr, col_idx, row_ptr, row_idx, start, steps, seed):
     # every column starts with the gain of all its rows
     for j in range(c):
         score[j] = col_ptr[j + 1] - col_ptr[j]
+    work = 0
     for a in range(start.shape[0]):
-        n_unc = _add(start[a], col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncovered_pos, uncovered, n_unc)
+        n_unc, dw = _add(start[a], col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncovered_pos, uncovered, n_unc)
     state = np.empty(1, dtype=np.uint64)
     state[0] = np.uint64(seed) * np.uint64(2654435761) + np.uint64(0x9E3779B97F4A7C15)
     if state[0] == 0:
@@ -128,7 +138,11 @@ def _rwls(col_ptr, col_idx, row_ptr, row_idx, start, steps, seed):
     best_found = 0
     size = best.shape[0]
     tabu = -1
+    done = 0
     for step in range(1, steps + 1):
+        if work >= work_limit:
+            break
+        done = step
         # a full cover: keep it and try one column fewer
         while n_unc == 0:
             if size < best.shape[0] or best_found == 0:
@@ -140,8 +154,8 @@ def _rwls(col_ptr, col_idx, row_ptr, row_idx, start, steps, seed):
                     pick = j
             if pick < 0:
                 break
-            n_unc = _remove(pick, col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncovered_pos, uncovered, n_unc)
-            _touch_neighbours(pick, col_ptr, col_idx, row_ptr, row_idx, can_add)
+            n_unc, dw = _remove(pick, col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncovered_pos, uncovered, n_unc)
+            work += dw + c + _touch_neighbours(pick, col_ptr, col_idx, row_ptr, row_idx, can_add)
             can_add[pick] = False
             stamp[pick] = step
             size -= 1
@@ -153,8 +167,8 @@ def _rwls(col_ptr, col_idx, row_ptr, row_idx, start, steps, seed):
             if in_s[j] and j != tabu and (pick < 0 or score[j] > score[pick] or (score[j] == score[pick] and stamp[j] < stamp[pick])):
                 pick = j
         if pick >= 0:
-            n_unc = _remove(pick, col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncovered_pos, uncovered, n_unc)
-            _touch_neighbours(pick, col_ptr, col_idx, row_ptr, row_idx, can_add)
+            n_unc, dw = _remove(pick, col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncovered_pos, uncovered, n_unc)
+            work += dw + c + _touch_neighbours(pick, col_ptr, col_idx, row_ptr, row_idx, can_add)
             can_add[pick] = False
             stamp[pick] = step
             size -= 1
@@ -172,8 +186,8 @@ def _rwls(col_ptr, col_idx, row_ptr, row_idx, start, steps, seed):
                 k = row_idx[q]
                 if add < 0 or score[k] > score[add] or (score[k] == score[add] and stamp[k] < stamp[add]):
                     add = k
-        n_unc = _add(add, col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncovered_pos, uncovered, n_unc)
-        _touch_neighbours(add, col_ptr, col_idx, row_ptr, row_idx, can_add)
+        n_unc, dw = _add(add, col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncovered_pos, uncovered, n_unc)
+        work += dw + (row_ptr[i + 1] - row_ptr[i]) + _touch_neighbours(add, col_ptr, col_idx, row_ptr, row_idx, can_add)
         stamp[add] = step
         tabu = add
         size += 1
@@ -181,12 +195,13 @@ def _rwls(col_ptr, col_idx, row_ptr, row_idx, start, steps, seed):
         for a in range(n_unc):
             e = uncovered[a]
             w[e] += 1
+            work += row_ptr[e + 1] - row_ptr[e]
             for q in range(row_ptr[e], row_ptr[e + 1]):
                 score[row_idx[q]] += 1
     if n_unc == 0 and size < best.shape[0]:
         best = np.flatnonzero(in_s)
-        best_found = steps
-    return best, best_found
+        best_found = done
+    return best, best_found, done, work
 
 
 @dataclass
@@ -197,24 +212,35 @@ class LocalSearchResult:
     ----------
     cover : (k,) int64, column positions, ascending
     start_count : int, columns of the starting cover
-    steps : int, the budget used
+    steps : int, steps done (the step limit, or fewer where the work limit came first)
     best_step : int, the step at which the returned cover was found (0: the start)
+    work : int, work units spent (entries of the matrix visited)
     """
 
     cover: np.ndarray
     start_count: int
     steps: int
     best_step: int
+    work: int = 0
 
 
-def improve_cover(matrix: sp.sparray, start: np.ndarray, *, steps: int = 100_000, seed: int = 0) -> LocalSearchResult:
-    """Smallest cover RWLS finds from ``start`` in ``steps`` steps (never larger than ``start``).
+def improve_cover(
+    matrix: sp.sparray, start: np.ndarray, *, steps: int = 100_000, work: int = 6_000_000_000, seed: int = 0
+) -> LocalSearchResult:
+    """Smallest cover RWLS finds from ``start`` (never larger than ``start``).
+
+    It stops after ``steps`` steps or once it has visited ``work`` entries of the
+    matrix (row and column scans), whichever comes first: both are counts, so the
+    result does not depend on the machine.  On the bunny 100,000 steps are about
+    5.4e9 entries; on a part whose viewpoints each see thousands of elements the work
+    limit ends the search first.
 
     Parameters
     ----------
     matrix : (r, c) sparse bool; every row has a column
     start : (k,) int, column positions of a full cover
     steps : int, >= 0
+    work : int, >= 0
     seed : int
 
     Returns
@@ -243,9 +269,9 @@ def improve_cover(matrix: sp.sparray, start: np.ndarray, *, steps: int = 100_000
         raise ValueError(f"start leaves {int((~covered).sum())} rows uncovered")
     if r == 0 or steps <= 0:
         return LocalSearchResult(start, int(start.size), int(steps), 0)
-    best, found = _rwls(a.indptr.astype(np.int64), a.indices.astype(np.int64), csr.indptr.astype(np.int64),
-                        csr.indices.astype(np.int64), start, int(steps), int(seed))
+    best, found, done, spent = _rwls(a.indptr.astype(np.int64), a.indices.astype(np.int64), csr.indptr.astype(np.int64),
+                                     csr.indices.astype(np.int64), start, int(steps), np.int64(work), int(seed))
     best = np.sort(best).astype(np.int64)
     if best.size >= start.size:
-        return LocalSearchResult(start, int(start.size), int(steps), 0)
-    return LocalSearchResult(best, int(start.size), int(steps), int(found))
+        return LocalSearchResult(start, int(start.size), int(done), 0, int(spent))
+    return LocalSearchResult(best, int(start.size), int(done), int(found), int(spent))

@@ -469,6 +469,7 @@ def select_set_cover(
     bound: int | None = None,
     compute_bound: bool = True,
     local_search_steps: int = 100_000,
+    local_search_work: int = 6_000_000_000,
     mip_max_nnz: int | None = 200_000,
     seed: int | None = None,
     on_iteration: Callable[[int, dict], None] | None = None,
@@ -501,9 +502,10 @@ def select_set_cover(
     compute_bound : bool
         Without ``bound``: compute it here (True), or rely on the forced columns and
         the MIP's own dual bound (False: for a flow that computes the bound beside).
-    local_search_steps : int
+    local_search_steps, local_search_work : int
         Steps of row-weighting local search (`viewplan.localsearch`) from the best
-        start before the MIP (deterministic; 0: none).
+        start before the MIP, and the matrix entries it may visit in all (both
+        deterministic; 0 steps: none).
     mip_max_nnz : int, optional
         Run the MIP only on a reduced instance with at most this many nonzeros (its
         root LP is what takes the time; HiGHS cannot bound it by a deterministic
@@ -559,10 +561,10 @@ def select_set_cover(
     start = min(starts, key=len) if starts else np.zeros(0, dtype=np.int64)
     warm_count = int(len(start) + red.fixed_index.size)
     t_ls0 = time.perf_counter()
-    ls_found = 0
+    ls_found = ls_steps = ls_work = 0
     if a.shape[0] > 0 and local_search_steps > 0 and len(start) + red.fixed_index.size > lp_bound:
-        ls = improve_cover(a, start, steps=local_search_steps, seed=seed)
-        start, ls_found = ls.cover, ls.best_step
+        ls = improve_cover(a, start, steps=local_search_steps, work=local_search_work, seed=seed)
+        start, ls_found, ls_steps, ls_work = ls.cover, ls.best_step, ls.steps, ls.work
     t_ls = time.perf_counter() - t_ls0
     if on_iteration is not None:
         on_iteration(2, {"phase": "local_search", "count": int(len(start) + red.fixed_index.size), "seconds": t_ls})
@@ -637,7 +639,8 @@ def select_set_cover(
             "limit": limit,
             "nodes": nodes,
             "warm_start_count": warm_count,
-            "local_search_steps": int(local_search_steps),
+            "local_search_steps": int(ls_steps),
+            "local_search_work": int(ls_work),
             "local_search_best_step": int(ls_found),
             "local_search_seconds": float(t_ls),
             "reduction": dict(red.stats),

@@ -61,6 +61,10 @@ class TourResult:
     trace_cycle_time_s: np.ndarray
 
 
+#: memory the leg-time matrices cached between the search's DPs may take, bytes
+_MATRIX_CACHE_BYTES = 256 * 2**20
+
+
 class _Costs:
     """Leg times between configurations of stops, with overrides."""
 
@@ -75,12 +79,25 @@ class _Costs:
         self.v = np.asarray(v_max, dtype=np.float64)
         self.a = np.asarray(a_max, dtype=np.float64)
         self.overrides = dict(overrides or {})
+        # (i, j) -> (c, c) leg times without overrides: the search's DPs revisit the same pairs
+        self._cache: dict[tuple[int, int], np.ndarray] = {}
+        c = self.configs.shape[1]
+        self._cache_max = max(64, int(_MATRIX_CACHE_BYTES // max(1, 8 * c * c)))
+
+    def _base(self, i: int, j: int) -> np.ndarray:
+        M = self._cache.get((i, j))
+        if M is None:
+            M = pairwise_leg_times(self.configs[i], self.configs[j], self.v, self.a)
+            M[~self.valid[i], :] = _INF
+            M[:, ~self.valid[j]] = _INF
+            if len(self._cache) >= self._cache_max:
+                self._cache.pop(next(iter(self._cache)))  # oldest first
+            self._cache[(i, j)] = M
+        return M
 
     def matrix(self, i: int, j: int) -> np.ndarray:
         """(c, c) times from stop i's configurations to stop j's (inf where invalid)."""
-        M = pairwise_leg_times(self.configs[i], self.configs[j], self.v, self.a)
-        M[~self.valid[i], :] = _INF
-        M[:, ~self.valid[j]] = _INF
+        M = self._base(i, j).copy()
         if self.overrides:
             for (si, ci, sj, cj), t in self.overrides.items():
                 if si == i and sj == j:
@@ -191,44 +208,59 @@ def tour_greedy(configs, valid, order, v_max, a_max, *, home=None, closed=True, 
 
 
 def _dp(costs: _Costs, order, home, closed) -> np.ndarray:
-    """Optimal configurations for a fixed order (min-plus DP); returns (n,) config indices."""
+    """Optimal configurations for a fixed order (min-plus DP); returns (n,) config indices.
+
+    Only each stop's valid configurations enter the tables, and a closed tour without home
+    (whose first configuration is part of the state) is rotated to start at the stop with the
+    fewest: O(n * c0 * c^2) instead of O(n * c^3) with a turntable's hundreds of configurations.
+    """
     n = len(order)
-    c = costs.configs.shape[1]
+    order = np.asarray(order, np.int64)
     if n == 1:
         if home is not None:
             t = costs.from_home(home, order[0]) * (2 if closed else 1)
             return np.array([int(np.argmin(t))])
         return np.array([int(np.flatnonzero(costs.valid[order[0]])[0])])
-    mats = [costs.matrix(order[k], order[k + 1]) for k in range(n - 1)]
+    if closed and home is None:
+        r = int(np.argmin(costs.valid[order].sum(axis=1)))
+        if r:  # a closed tour's cost does not depend on where the cycle is cut
+            return np.roll(_dp(costs, np.roll(order, -r), home, closed), r)
+    idx = [np.flatnonzero(costs.valid[o]) for o in order]  # valid configurations per stop
+    mats = [costs.matrix(order[k], order[k + 1])[np.ix_(idx[k], idx[k + 1])] for k in range(n - 1)]
+    conf = np.zeros(n, np.int64)
     if home is not None or not closed:
-        start = costs.from_home(home, order[0]) if home is not None else np.where(costs.valid[order[0]], 0.0, _INF)
+        start = costs.from_home(home, order[0])[idx[0]] if home is not None else np.zeros(idx[0].size)
         val = start.copy()
-        back = np.zeros((n, c), np.int64)
+        back: list[np.ndarray] = [np.zeros(0, np.int64)]
         for k in range(n - 1):
             tot = val[:, None] + mats[k]  # (c_k, c_k+1)
-            back[k + 1] = np.argmin(tot, axis=0)
-            val = tot[back[k + 1], np.arange(c)]
+            b = np.argmin(tot, axis=0)
+            back.append(b)
+            val = tot[b, np.arange(tot.shape[1])]
         if closed:
-            val = val + costs.from_home(home, order[-1])
-        conf = np.zeros(n, np.int64)
-        conf[-1] = int(np.argmin(val))
-        for k in range(n - 1, 0, -1):
-            conf[k - 1] = back[k, conf[k]]
+            val = val + costs.from_home(home, order[-1])[idx[-1]]
+        local = int(np.argmin(val))
+        for k in range(n - 1, -1, -1):
+            conf[k] = idx[k][local]
+            if k:
+                local = int(back[k][local])
         return conf
     # closed without home: the first configuration is part of the state
     val = mats[0].copy()  # (c0, c1)
-    back = np.zeros((n, c, c), np.int64)
+    backs: list[np.ndarray] = [np.zeros(0, np.int64), np.zeros(0, np.int64)]
     for k in range(1, n - 1):
         tot = val[:, :, None] + mats[k][None, :, :]  # (c0, ck, ck+1)
-        back[k + 1] = np.argmin(tot, axis=1)
-        val = np.take_along_axis(tot, back[k + 1][:, None, :], axis=1)[:, 0, :]
-    close = costs.matrix(order[-1], order[0])  # (c_last, c0)
+        b = np.argmin(tot, axis=1)  # (c0, ck+1)
+        backs.append(b)
+        val = np.take_along_axis(tot, b[:, None, :], axis=1)[:, 0, :]
+    close = costs.matrix(order[-1], order[0])[np.ix_(idx[-1], idx[0])]  # (c_last, c0)
     total = val + close.T  # (c0, c_last)
     c0, cl = np.unravel_index(int(np.argmin(total)), total.shape)
-    conf = np.zeros(n, np.int64)
-    conf[0], conf[-1] = c0, cl
+    conf[0], conf[-1] = idx[0][c0], idx[-1][cl]
+    local = int(cl)
     for k in range(n - 1, 1, -1):
-        conf[k - 1] = back[k, c0, conf[k]]
+        local = int(backs[k][c0, local])
+        conf[k - 1] = idx[k - 1][local]
     return conf
 
 
