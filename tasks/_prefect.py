@@ -16,6 +16,7 @@ import functools
 import hashlib
 import inspect
 import sys
+import threading
 import uuid
 from pathlib import Path
 from typing import Any, Callable, Mapping
@@ -89,8 +90,19 @@ def _project_imports(name: str, path: Path) -> set[str]:
     return out
 
 
-@functools.lru_cache(maxsize=None)
+#: CPython 3.11's parser is not safe to enter from two threads at once ("AST constructor
+#: recursion depth mismatch"): stages started side by side compute their code versions in turn
+_AST_LOCK = threading.Lock()
+
+
 def stage_code_version(module_name: str) -> str:
+    """See `_stage_code_version`; computed once per module, one thread at a time."""
+    with _AST_LOCK:
+        return _stage_code_version(module_name)
+
+
+@functools.lru_cache(maxsize=None)
+def _stage_code_version(module_name: str) -> str:
     """Version of the code one stage runs: its task module and every project module it imports.
 
     Found by reading the sources' import statements (transitively), so it does
@@ -115,6 +127,9 @@ def stage_code_version(module_name: str) -> str:
         h.update(seen[name].read_bytes())
     return f"{viewplan.__version__}+{h.hexdigest()[:12]}"
 
+
+
+stage_code_version.cache_clear = _stage_code_version.cache_clear  # type: ignore[attr-defined]
 
 def call_key(stage: str, arguments: Mapping[str, Any], code: str | None = None) -> str:
     """The artifact key of one stage call."""

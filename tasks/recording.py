@@ -305,7 +305,7 @@ def log_samples(rec: rr.RecordingStream, samples: Ref, part: Ref | None = None) 
 
 
 def log_seeds(rec: rr.RecordingStream, part: Ref, seeds: Ref) -> None:
-    """The seed faces' centroids as static points at ``world/seeds``.
+    """The points the candidates look at (seed points, else the seed faces' centroids) at ``world/seeds``.
 
     Parameters
     ----------
@@ -315,8 +315,10 @@ def log_seeds(rec: rr.RecordingStream, part: Ref, seeds: Ref) -> None:
     """
     a = store.read_artifact(part, ["face_centroid", "face_area"])
     radius = _point_radius(a["face_area"])
-    seed_index = store.read_artifact(seeds, ["seed_index"])["seed_index"]
-    rec.log(Paths.SEEDS, rr.Points3D(a["face_centroid"][seed_index].astype(np.float32), radii=0.5 * radius,
+    names = set(store.array_names(seeds))
+    s = store.read_artifact(seeds, ["seed_index", "seed_point"] if "seed_point" in names else ["seed_index"])
+    points = s["seed_point"] if "seed_point" in s else a["face_centroid"][s["seed_index"]]
+    rec.log(Paths.SEEDS, rr.Points3D(np.asarray(points, dtype=np.float32), radii=0.5 * radius,
                                      colors=(255, 255, 255)), static=True, strict=True)
 
 

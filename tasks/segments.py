@@ -247,7 +247,8 @@ SEGMENT_LOGGERS: dict[str, Callable[[rr.RecordingStream, Ref, Context], None]] =
     "samples": lambda rec, ref, ctx: logs.log_samples(rec, ref, ctx.get("part")),
     "seeds": _with("part", fn=logs.log_seeds),
     "validity": _with("poses", fn=logs.log_validity),
-    "topup": lambda rec, ref, ctx: logs.log_validity(rec, ref, ref),
+    # the top-up's artifact stands for seeds, poses and validity: it logs all the candidates as those do
+    "topup": _with("part", fn=lambda rec, part, ref: (logs.log_seeds(rec, part, ref), logs.log_validity(rec, ref, ref))),
     "visibility": _with("part", fn=logs.log_measurable),
     "diagnosis": _with("part", fn=logs.log_diagnosis),
     "grid": lambda rec, ref, ctx: logs.log_grid(rec, ref),

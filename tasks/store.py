@@ -284,6 +284,11 @@ def read_attrs(ref: ArtifactRef) -> dict:
     return dict(group.attrs)
 
 
+def array_names(ref: ArtifactRef) -> list[str]:
+    """Names of the arrays an artifact holds, sorted."""
+    return sorted(zarr.open_group(str(ref["path"]), mode="r").array_keys())
+
+
 def read_artifact(ref: ArtifactRef, names: list[str] | None = None) -> dict[str, np.ndarray]:
     """Read arrays of an artifact into memory.
 

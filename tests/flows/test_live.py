@@ -248,6 +248,12 @@ def test_prefect_ui_gets_progress_and_summary_artifacts(server, first_run):
         for what in ("visibility chunks", "distance rows", "tour iterations", "masks"):
             assert what in progress, sorted(progress)
             assert float(progress[what].data) == 100.0
-        vis_chunks = sum(1 for a in json.loads((run_dir / "lineage.json").read_text())["artifacts"]
-                         if a["task"] == "visibility_chunk")
+        # first-round chunks (cast for the validity artifact) and the top-up's (cast for the topup artifact)
+        arts = json.loads((run_dir / "lineage.json").read_text())["artifacts"]
+        first = next(a["content_hash"] for a in arts if a["task"] == "validity")
+        chunks = [a for a in arts if a["task"] == "visibility_chunk"]
+        vis_chunks = sum(1 for a in chunks if first in a["inputs"].values())
         assert f"{vis_chunks}/{vis_chunks} chunks" in progress["visibility chunks"].description
+        extra = len(chunks) - vis_chunks
+        if extra:
+            assert f"{extra}/{extra} chunks" in progress["top-up visibility chunks"].description

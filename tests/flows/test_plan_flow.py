@@ -67,9 +67,9 @@ def test_plan_then_cached_rerun_in_a_new_process(tmp_path, demo_part, prefect_se
     assert all(states2.get(s) == {"Cached"} for s in STAGES), states2
     assert json.loads((run_dir / "summary.json").read_text())["method1_count"] == summary["method1_count"]
 
-    # a camera change reruns visibility and selection only
+    # a camera change that leaves the footprint and the refinement (so the candidates) alone reruns visibility onwards only
     cfg = tmp_path / "c.toml"
-    cfg.write_text("[camera]\nglance_max_deg = 50.0\n" + FAST_SELECTION)
+    cfg.write_text("[camera]\ndov_mode = \"radial\"\n" + FAST_SELECTION)
     third = run_cli(["plan", str(demo_part), "--out", str(out), "--config", str(cfg)], state, api_url=prefect_server)
     assert third.returncode == 0, third.stderr[-3000:]
     states3 = _states(third.stderr + third.stdout)

@@ -122,7 +122,7 @@ def test_damaged_artifacts_are_caught_by_audit_and_recomputed(server, part_and_c
 
     # truncate a chunk of the visibility matrix, and edit the greedy selection (a valid file, other numbers)
     vis = _complete(run_dir / "artifacts", "visibility")[0]
-    chunk = max((p for p in (vis / "indices").rglob("*") if p.is_file() and p.name != "zarr.json"),
+    chunk = max((p for p in (vis / "element_indices").rglob("*") if p.is_file() and p.name != "zarr.json"),
                 key=lambda p: p.stat().st_size)
     chunk.write_bytes(chunk.read_bytes()[: chunk.stat().st_size // 2])
     greedy = _complete(run_dir / "artifacts", "select_greedy")[0]
