@@ -15,8 +15,8 @@ Cells (every one the default cell of its ``[robot]`` section, `viewplan.robot.co
 
 The stages run in-process through their task bodies (``task.fn``: no Prefect engine, no CLI),
 as the flow wires them: candidates (with the top-up), visibility chunks, reach, the reduced
-matrix with and without the unreachable viewpoints, Method 1, and "best" (Method 1, Method 3
-with 100,000 iterations, the exact cover with a 30 s limit, the smallest full cover).  The
+matrix with and without the unreachable viewpoints, Method 1, and the default "best" (Method 1
+and the exact stage with its default, deterministic limits; the smallest full cover).  The
 Cartesian order of the best selection comes from the tour stage's solver (ACO + local search,
 `viewplan.tour.order_tour_aco`, the configuration's defaults) on the Euclidean distances
 between the camera origins (the benchmark skips the occupancy grid the pipeline routes on);
@@ -91,18 +91,17 @@ def _selections(c: _Candidates, reach: dict | None, config) -> tuple[dict, int, 
     from tasks import store
     from tasks.selection import choose_selection_task, select_greedy_task
     from tasks.selection_exact import lower_bound_task, select_exact_task
-    from tasks.selection_sa import select_sa_task
     from tasks.visibility import assemble_visibility_task
 
     sel = config.selection
     vis = assemble_visibility_task.fn(c.run_dir, c.part, c.validity, c.chunks, reach)
     greedy = select_greedy_task.fn(c.run_dir, c.part, vis)
-    sa = select_sa_task.fn(c.run_dir, c.part, vis, greedy, sel.sa.model_dump(), config.seed)
+    # the default "best": Method 1 and the exact stage (local search, bound, MIP where small), its default limits
     exact_cfg = sel.exact.model_dump()
     bound = lower_bound_task.fn(c.run_dir, vis, exact_cfg, config.execution.memory_gb)
-    exact = select_exact_task.fn(c.run_dir, c.part, vis, [greedy, sa], exact_cfg, bound, config.execution.memory_gb,
+    exact = select_exact_task.fn(c.run_dir, c.part, vis, [greedy], exact_cfg, None, config.execution.memory_gb,
                                  config.seed)
-    best = choose_selection_task.fn(c.run_dir, vis, [greedy, sa, exact], "best", bound, exact_cfg, config.seed)
+    best = choose_selection_task.fn(c.run_dir, vis, [greedy, exact], "best", bound, exact_cfg, config.seed)
     return vis, int(store.read_attrs(greedy)["attrs"]["count"]), int(store.read_attrs(best)["attrs"]["count"]), best
 
 
@@ -216,7 +215,7 @@ def run_section(out: str | Path, parts_dir: str | Path = PARTS, cases=CASES) -> 
     from viewplan.config import PlanConfig
 
     out = Path(out)
-    config = PlanConfig().updated(selection={"sa": {"iterations": 100_000}, "exact": {"time_limit_s": 30.0}})
+    config = PlanConfig()  # the defaults a user gets
     rows: list[dict] = []
     extra: dict[str, dict] = {}
     done: dict[str, tuple[_Candidates, tuple[int, int]]] = {}
