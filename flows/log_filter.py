@@ -56,10 +56,21 @@ def _strip_traceback(record: logging.LogRecord) -> None:
 
 
 class InputErrorFilter(logging.Filter):
-    """Keeps every record; drops the traceback of one about an `InputError`."""
+    """Keeps every record; drops the traceback of one about an `InputError`.
+
+    Also makes one line of a traceback logged by the embedded Prefect server's own
+    services (``prefect.server.*``; for example its event recorder losing a race with
+    its own shutdown on a loaded machine): that is the server's housekeeping, not the
+    plan's, and the plan's outcome is what the command line reports.
+    """
 
     def filter(self, record: logging.LogRecord) -> bool:
         if record.exc_info and caused_by_input(record.exc_info[1]):
+            _strip_traceback(record)
+        elif record.exc_info and record.name.startswith("prefect.server"):
+            exc = record.exc_info[1]
+            record.msg = f"{record.getMessage()} ({type(exc).__name__}: {exc})"
+            record.args = None
             _strip_traceback(record)
         return True
 
