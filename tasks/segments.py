@@ -36,6 +36,7 @@ document: what they produce is drawn by the stage that uses it.
 from __future__ import annotations
 
 import json
+from contextlib import contextmanager
 import logging
 import os
 import socket
@@ -269,6 +270,24 @@ def _stage_doc(ref: Ref) -> dict:
             "pid": os.getpid(), "written": time.time()}
 
 
+@contextmanager
+def _saving(final: Path, app_id: str, recording_id: str, tmp: Path | None = None):
+    """A recording stream saved beside ``final`` (at ``tmp``) and renamed into place when the
+    block ends without error (removed otherwise): a reader sees the old file or the whole new one."""
+    tmp = tmp or final.with_name(f".tmp-{final.name}-{uuid.uuid4().hex[:8]}")
+    rec = rr.RecordingStream(app_id, recording_id=recording_id)
+    try:
+        rec.save(tmp)
+        yield rec
+        rec.flush()
+        rec.disconnect()
+        os.replace(tmp, final)
+    except BaseException:
+        rec.disconnect()
+        tmp.unlink(missing_ok=True)
+        raise
+
+
 def write_segment(ref: Ref, context: Context | Mapping[str, Any]) -> Path:
     """Log one artifact's entities to its segment ``artifacts/<stage>-<key>.rrd`` and return its path.
 
@@ -283,22 +302,12 @@ def write_segment(ref: Ref, context: Context | Mapping[str, Any]) -> Path:
     ctx = context if isinstance(context, Context) else Context(context)
     ctx.refs.setdefault(ref["stage"], ref)
     final = segment_path(ref)
-    tmp = final.with_name(f".tmp-{final.name}-{uuid.uuid4().hex[:8]}")
-    rec = rr.RecordingStream(APP_ID, recording_id=run_recording_id(_run_dir_of(ref)))
-    try:
-        rec.save(tmp)
+    with _saving(final, APP_ID, run_recording_id(_run_dir_of(ref))) as rec:
         logger = SEGMENT_LOGGERS.get(ref["stage"])
         if logger is not None:
             logger(rec, ref, ctx)
         rec.log(Paths.stage_meta(ref["stage"], ref["key"]), rr.TextDocument(json.dumps(_stage_doc(ref), sort_keys=True)),
                 static=True, strict=True)
-        rec.flush()
-        rec.disconnect()
-        os.replace(tmp, final)
-    except BaseException:
-        rec.disconnect()
-        tmp.unlink(missing_ok=True)
-        raise
     return final
 
 
@@ -459,16 +468,13 @@ def assemble_recording(run_dir: str | Path, refs: Mapping[str, Any], *, app_id: 
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     final = run_dir / "recording.rrd"
-    tmp = run_dir / f".recording-{uuid.uuid4().hex}.rrd"
     ctx = Context(refs)
     has = lambda *keys: all(refs.get(k) is not None for k in keys)  # noqa: E731
     methods = [m for m in METHODS if has(f"select_{m}")]
     owner = next((_run_dir_of(r) for r in _stage_refs(refs)), run_dir)
     # a recording of the run folder's own artifacts is the run's; another (``<run>/compare``) gets its own id
     rid = run_recording_id(run_dir) if owner.resolve() == run_dir.resolve() else f"{run_recording_id(owner)}-{run_dir.name}"
-    rec = rr.RecordingStream(app_id, recording_id=rid)
-    try:
-        rec.save(tmp)
+    with _saving(final, app_id, rid, run_dir / f".recording-{uuid.uuid4().hex}.rrd") as rec:
         rec.send_recording_name(run_dir.name)
         rec.send_blueprint(plan_blueprint(methods or METHODS), make_active=True, make_default=True)
         for ref in _stage_refs(refs):
@@ -482,13 +488,6 @@ def assemble_recording(run_dir: str | Path, refs: Mapping[str, Any], *, app_id: 
         if has("distances") and not has("tour"):
             logs.log_distances(rec, refs["distances"])
         logs.log_meta(rec, refs)
-        rec.flush()
-        rec.disconnect()
-        os.replace(tmp, final)
-    except BaseException:
-        rec.disconnect()
-        tmp.unlink(missing_ok=True)
-        raise
     return str(final)
 
 
