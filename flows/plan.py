@@ -108,14 +108,15 @@ def plan_selection(run_dir: str, refs: dict, config: PlanConfig) -> dict:
     if "exact" in wanted:
         warm = [greedy] + [out[k] for k in ("select_sa", "select_pso") if k in out]
         exact = select_exact_task.submit(run_dir, part, vis, warm, sel.exact.model_dump(), None, memory_gb, config.seed)
+    # the bound chooses nothing: it finishes beside the ordering (`plan_part` resolves it)
     if bound is not None:
-        out["lower_bound"] = bound.result()
+        out["lower_bound"] = bound
     if exact is not None:
         out["select_exact"] = exact.result()
     computed = {"select_greedy": greedy, **out}
     pool = [computed[f"select_{m}"] for m in ("greedy", "pso", "sa", "exact") if m in wanted or m == sel.method]
     out["selection"] = choose_selection_task(
-        run_dir, vis, pool, sel.method, out.get("lower_bound"), sel.exact.model_dump(), config.seed
+        run_dir, vis, pool, sel.method, None, sel.exact.model_dump(), config.seed
     )
     return out
 
@@ -185,6 +186,8 @@ def plan_part(part: str, config: PlanConfig = PlanConfig(), out_dir: str = "runs
     plots = plot_selection_task.submit(run["run_dir"], refs["part"], refs["visibility"], methods, config.seed)
     refs.update(plan_ordering(run, config, refs, grid=grid.result()))
     plots.result()
+    if "lower_bound" in refs:
+        refs["lower_bound"] = refs["lower_bound"].result()
     exports = export_files_task(run["run_dir"], refs["toolpath"], refs["masks"], refs.get("robot_tour"))
     recording = record_run_task(run["run_dir"], refs)
     summary = write_run_files(run, config, refs, recording, exports)

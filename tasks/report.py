@@ -125,6 +125,9 @@ def build_summary(run: dict, refs: dict, recording: str | None) -> dict:
         summary["selection_completed_with"] = int(sel.get("completed_with", 0))
         summary["selection_counts"] = sel.get("counts", {})
         summary["lower_bound"] = sel.get("lower_bound")
+        if refs.get("lower_bound") is not None:  # the plan flow computes the bound beside the ordering
+            lb = int(store.read_artifact(refs["lower_bound"], ["lower_bound"])["lower_bound"][0])
+            summary["lower_bound"] = lb if lb >= 0 else None
     if refs.get("topup") is not None:
         summary["topup_candidates"] = int(store.read_attrs(refs["topup"])["attrs"]["topup_valid"])
     for stage in ("lower_bound", "select_exact"):
