@@ -157,11 +157,12 @@ def main(argv: list[str] | None = None) -> int:
             results[name] = {"exit": run.exit_code, "wall_s": run.wall_s, "peak_mb": run.peak_mb, "summary": run.summary,
                              "error": run.error}
             print(_row(name, spec.get("units", "x" + str(spec.get("scale", ""))), run), flush=True)
-        ok = [r for r in results.values() if r["exit"] == 0]
+        planned = {k: r for k, r in results.items() if k != "quality"}
+        ok = [r for r in planned.values() if r["exit"] == 0]
         worst_s = max((r["wall_s"] for r in ok), default=0.0)
         worst_mb = max((r["peak_mb"] for r in ok), default=0.0)
         print(f"targets: every part <= {TARGET_S:.0f} s and <= {TARGET_MB:.0f} MB: slowest {worst_s:.0f} s, "
-              f"largest {worst_mb:.0f} MB, failures {len(results) - len(ok)}", flush=True)
+              f"largest {worst_mb:.0f} MB, failures {len(planned) - len(ok)}", flush=True)
 
         if not args.no_resolution:
             print()
