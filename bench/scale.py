@@ -67,7 +67,7 @@ def _plan(path: Path, spec: dict, out: Path, config=None, extra: tuple[str, ...]
 
 def _server(out: Path):
     """A Prefect server for the benchmark's runs (so no run pays the ephemeral server's start)."""
-    from flows.serve import start_server
+    from flows.server import start_server
 
     handle = start_server(out / "server", timeout_s=300)
     os.environ["PREFECT_API_URL"] = handle.api_url

@@ -23,13 +23,14 @@ imported only once the input has been accepted.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
 import time
 import traceback
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Iterator, Sequence
 
 __all__ = ["main", "build_parser", "configure_environment", "format_summary", "preflight", "DESCRIPTION"]
 
@@ -212,31 +213,102 @@ def preflight(part: str, args: argparse.Namespace):
 def _invoke(part: str, args: argparse.Namespace, flow_name: str) -> tuple[dict, float]:
     """Check the input, then set up Prefect and run one flow; (its result, start time of the flow).
 
+    With no ``PREFECT_API_URL`` set, a private Prefect server (`flows.server`, its
+    database in ``<out>/.viewplan/server``) is started as soon as the file and the
+    configuration pass, so that its start overlaps the mesh check and the imports;
+    it is stopped when the flow ends.
+
     Raises `viewplan.errors.InputError` for bad input (caught in `main`), which
-    leaves no run folder: one the flow created before failing on its input is removed.
+    leaves no run folder: one the flow created before failing on its input is
+    removed, and a refusal before the flow removes the output folder it created.
     """
-    config = preflight(part, args)
-    configure_environment(args.out)
-    _live_options(args)
-    from flows.log_filter import install_log_filters
+    from viewplan.errors import check_part_file
 
-    install_log_filters(console_tracebacks=False)
-    if flow_name == "compare":
-        from flows.compare import compare_part_for as flow_for
-    else:
-        from flows.plan import plan_part_for as flow_for
-    from viewplan.errors import InputError
+    check_part_file(part)
+    _load_config(args)  # a configuration error is answered before any server starts
+    out = Path(args.out).expanduser().resolve()
+    out_existed = out.exists()
+    server = None
+    if not os.environ.get("PREFECT_API_URL"):
+        from flows.server import PLAN_SERVER_SETTINGS, start_server
 
-    before = _run_folders(part, args.out)
-    t0 = time.perf_counter()
+        server = start_server(out / ".viewplan" / "server", settings=PLAN_SERVER_SETTINGS, wait=False)
+    flow_started = False
     try:
-        return flow_for(config)(part=part, config=config, out_dir=args.out), t0
-    except InputError:
-        for folder in _run_folders(part, args.out) - before:
-            import shutil
+        config = preflight(part, args)
+        configure_environment(args.out)
+        _live_options(args)
+        from flows.log_filter import install_log_filters
 
-            shutil.rmtree(folder, ignore_errors=True)
+        install_log_filters(console_tracebacks=False)
+        if flow_name == "compare":
+            from flows.compare import compare_part_for as flow_for
+        else:
+            from flows.plan import plan_part_for as flow_for
+        from viewplan.errors import InputError
+
+        before = _run_folders(part, args.out)
+        with _prefect_api(server):
+            flow_started = True
+            t0 = time.perf_counter()
+            try:
+                return flow_for(config)(part=part, config=config, out_dir=args.out), t0
+            except InputError:
+                for folder in _run_folders(part, args.out) - before:
+                    import shutil
+
+                    shutil.rmtree(folder, ignore_errors=True)
+                raise
+    except BaseException:
+        if server is not None and not flow_started:
+            server.kill()  # refused before planning: its database goes with the folder
+            server = None
+            if not out_existed:
+                import shutil
+
+                shutil.rmtree(out, ignore_errors=True)
         raise
+    finally:
+        if server is not None:
+            server.stop()
+
+
+def _drain_prefect_clients(timeout_s: float = 10.0) -> None:
+    """Send Prefect's queued logs and events while the server is up, and close their connections
+    (an open events websocket holds a server's graceful shutdown, and a worker left to exit
+    retries a stopped server)."""
+    from prefect.events.worker import EventsWorker
+    from prefect.logging.handlers import APILogWorker
+
+    for worker in (APILogWorker, EventsWorker):
+        try:
+            worker.drain_all(timeout=timeout_s)
+        except Exception:  # noqa: BLE001 (best effort: what is lost is a log line in the UI)
+            pass
+
+
+@contextlib.contextmanager
+def _prefect_api(server) -> Iterator[None]:
+    """Point this process (and processes it starts) at ``server`` once it answers; no-op for None."""
+    if server is None:
+        yield
+        return
+    from prefect.settings import PREFECT_API_URL, temporary_settings
+
+    server.wait_ready()
+    previous = os.environ.get("PREFECT_API_URL")
+    os.environ["PREFECT_API_URL"] = server.api_url
+    try:
+        with temporary_settings(updates={PREFECT_API_URL: server.api_url}):
+            try:
+                yield
+            finally:
+                _drain_prefect_clients()
+    finally:
+        if previous is None:
+            os.environ.pop("PREFECT_API_URL", None)
+        else:
+            os.environ["PREFECT_API_URL"] = previous
 
 
 def _live_options(args: argparse.Namespace) -> None:
@@ -360,7 +432,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
 
 def _cmd_server(args: argparse.Namespace) -> int:
-    from flows.serve import run_server
+    from flows.server import run_server
 
     return run_server(args.db, port=args.port, ui=args.ui)
 

@@ -1,7 +1,5 @@
-"""Operations: a Prefect server of one's own, and a part inbox planned on a schedule.
+"""Operations: a part inbox planned on a schedule (the server itself: `flows.server`).
 
-    run_server(db_dir, port)            ``viewplan server``: ``prefect server start`` on 127.0.0.1,
-                                        its database and home in ``db_dir``, telemetry off
     serve_inbox(inbox, out_dir, ...)    ``viewplan serve``: serves the ``inbox`` deployment of
                                         `inbox_flow` on an interval schedule
     inbox_flow(inbox, out_dir, ...)     one scan: claim the new parts, plan each, settle each
@@ -23,19 +21,14 @@ Wiring only: names, folders and numbers come from the caller (the CLI).
 from __future__ import annotations
 
 import os
-import signal
-import socket
-import subprocess
-import sys
 import time
 import traceback
-import urllib.request
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from prefect import flow
 
+from flows.server import start_server
 from flows.inbox import (
     claim_config_text,
     claim_parts,
@@ -48,12 +41,6 @@ from flows.inbox import (
 
 __all__ = [
     "DEPLOYMENT_NAME",
-    "ServerHandle",
-    "server_environment",
-    "server_command",
-    "free_port",
-    "start_server",
-    "run_server",
     "inbox_flow",
     "plan_claim",
     "serve_inbox",
@@ -61,151 +48,8 @@ __all__ = [
 
 #: the deployment `serve_inbox` serves (``inbox/inbox``)
 DEPLOYMENT_NAME = "inbox"
-#: the port ``viewplan server`` takes by default (Prefect's)
-DEFAULT_PORT = 4200
 #: summary keys kept in the inbox's ledger
 _LEDGER_SUMMARY_KEYS = ("faces", "seed_faces", "valid_viewpoints", "method1_count", "measurable_area_fraction", "selected_count")
-
-
-# ---------------------------------------------------------------- a local Prefect server
-
-
-def server_environment(db_dir: str | Path, *, ui: bool = False, base: dict[str, str] | None = None) -> dict[str, str]:
-    """The environment of a ``prefect server start`` whose state lives in ``db_dir``.
-
-    ``PREFECT_HOME`` is ``db_dir/home``, the SQLite database ``db_dir/prefect.db``;
-    analytics and telemetry are off.  Other ``PREFECT_*`` variables of ``base``
-    (default: this process's environment) are dropped, so a client's settings
-    (an API URL, a profile) cannot leak into the server.
-    """
-    db = Path(db_dir).expanduser().resolve()
-    (db / "home").mkdir(parents=True, exist_ok=True)
-    env = {k: v for k, v in (os.environ if base is None else base).items() if not k.startswith("PREFECT_")}
-    env.update(
-        PREFECT_HOME=str(db / "home"),
-        PREFECT_API_DATABASE_CONNECTION_URL=f"sqlite+aiosqlite:///{db / 'prefect.db'}",
-        PREFECT_SERVER_ANALYTICS_ENABLED="false",
-        PREFECT_UI_ENABLED="true" if ui else "false",
-        PREFECT_SERVER_UI_ENABLED="true" if ui else "false",
-        PREFECT_LOGGING_LEVEL=os.environ.get("PREFECT_LOGGING_LEVEL", "WARNING"),
-        DO_NOT_TRACK="1",
-    )
-    return env
-
-
-def server_command(port: int, *, ui: bool = False) -> list[str]:
-    """``prefect server start`` bound to 127.0.0.1 (the ``prefect`` beside this Python, else ``-m prefect``)."""
-    exe = Path(sys.executable).with_name("prefect")
-    head = [str(exe)] if exe.is_file() else [sys.executable, "-m", "prefect"]
-    return [*head, "server", "start", "--host", "127.0.0.1", "--port", str(int(port)),
-            "--analytics-off", "--ui" if ui else "--no-ui"]
-
-
-def free_port() -> int:
-    """A TCP port free on 127.0.0.1 right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _healthy(api_url: str, timeout_s: float = 2.0) -> bool:
-    try:
-        with urllib.request.urlopen(f"{api_url}/health", timeout=timeout_s) as r:  # noqa: S310 (loopback)
-            return r.status == 200
-    except OSError:
-        return False
-
-
-@dataclass
-class ServerHandle:
-    """A ``prefect server start`` this process started: its process, API URL and log file."""
-
-    process: subprocess.Popen
-    api_url: str
-    log_path: Path
-    db_dir: Path
-    _log: Any = field(default=None, repr=False)
-
-    def stop(self, timeout_s: float = 30.0) -> int:
-        """Stop the server (SIGINT, then SIGKILL after ``timeout_s``) and return its exit code."""
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGINT)
-            try:
-                self.process.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait(10)
-        if self._log is not None:
-            self._log.close()
-        return int(self.process.returncode)
-
-    def __enter__(self) -> "ServerHandle":
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        self.stop()
-
-
-def start_server(
-    db_dir: str | Path, *, port: int | None = None, ui: bool = False, timeout_s: float = 240.0,
-    settings: dict[str, str] | None = None,
-) -> ServerHandle:
-    """Start ``prefect server start`` on 127.0.0.1 in the background and wait until it answers.
-
-    Parameters
-    ----------
-    db_dir : folder of its database, home and log (``server.log``)
-    port : TCP port; None takes a free one
-    ui : serve the web UI too
-    timeout_s : how long to wait for ``/api/health``
-    settings : further ``PREFECT_*`` settings of the server (e.g. a faster scheduler loop in tests)
-
-    Raises
-    ------
-    RuntimeError
-        The server exited or did not answer in time (the message holds its log's tail).
-    """
-    db = Path(db_dir).expanduser().resolve()
-    db.mkdir(parents=True, exist_ok=True)
-    port = free_port() if port is None else int(port)
-    log_path = db / "server.log"
-    log = open(log_path, "ab")  # noqa: SIM115 (closed by ServerHandle.stop)
-    env = {**server_environment(db, ui=ui), **(settings or {})}
-    proc = subprocess.Popen(server_command(port, ui=ui), env=env, cwd=db,
-                            stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-    handle = ServerHandle(proc, f"http://127.0.0.1:{port}/api", log_path, db, log)
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            break
-        if _healthy(handle.api_url):
-            return handle
-        time.sleep(0.5)
-    handle.stop()
-    tail = log_path.read_text(encoding="utf-8", errors="replace")[-2000:]
-    raise RuntimeError(f"prefect server on port {port} did not start (exit {proc.returncode}):\n{tail}")
-
-
-def run_server(db_dir: str | Path, *, port: int = DEFAULT_PORT, ui: bool = False) -> int:
-    """Run a Prefect server in the foreground until interrupted (``viewplan server``); returns its exit code."""
-    db = Path(db_dir).expanduser().resolve()
-    db.mkdir(parents=True, exist_ok=True)
-    proc = subprocess.Popen(server_command(port, ui=ui), env=server_environment(db, ui=ui), cwd=db)
-    print(f"Prefect server on http://127.0.0.1:{port} (database {db / 'prefect.db'})", flush=True)
-    print(f"point clients at it with: export PREFECT_API_URL=http://127.0.0.1:{port}/api", flush=True)
-    # SIGTERM (a service manager, `kill`) stops the server as Ctrl-C does, never leaving it orphaned
-    previous = signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
-    try:
-        return int(proc.wait())
-    except KeyboardInterrupt:
-        proc.send_signal(signal.SIGINT)
-        try:
-            return int(proc.wait(30))
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            return int(proc.wait())
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
 # ---------------------------------------------------------------- the inbox

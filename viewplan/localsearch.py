@@ -101,18 +101,45 @@ def _remove(j, col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncove
 
 
 @numba.njit(cache=True, nogil=True)
-def _touch_neighbours(j, col_ptr, col_idx, row_ptr, row_idx, can_add):
-    work = 0
-    for t in range(col_ptr[j], col_ptr[j + 1]):
-        i = col_idx[t]
-        work += row_ptr[i + 1] - row_ptr[i]
-        for q in range(row_ptr[i], row_ptr[i + 1]):
-            can_add[row_idx[q]] = True
-    return work
+def _neighbour_lists(col_ptr, col_idx, row_ptr, row_idx):
+    """For every column, the other columns that share a row with it (each once): CSR (ptr, idx)."""
+    c = col_ptr.shape[0] - 1
+    seen = np.full(c, -1, dtype=np.int64)
+    ptr = np.zeros(c + 1, dtype=np.int64)
+    for j in range(c):
+        n = 0
+        for t in range(col_ptr[j], col_ptr[j + 1]):
+            i = col_idx[t]
+            for q in range(row_ptr[i], row_ptr[i + 1]):
+                k = row_idx[q]
+                if k != j and seen[k] != j:
+                    seen[k] = j
+                    n += 1
+        ptr[j + 1] = ptr[j] + n
+    idx = np.empty(ptr[c], dtype=np.int32)
+    seen[:] = -1
+    for j in range(c):
+        n = ptr[j]
+        for t in range(col_ptr[j], col_ptr[j + 1]):
+            i = col_idx[t]
+            for q in range(row_ptr[i], row_ptr[i + 1]):
+                k = row_idx[q]
+                if k != j and seen[k] != j:
+                    seen[k] = j
+                    idx[n] = k
+                    n += 1
+    return ptr, idx
 
 
 @numba.njit(cache=True, nogil=True)
-def _rwls(col_ptr, col_idx, row_ptr, row_idx, start, steps, work_limit, seed):
+def _touch_neighbours(j, nb_ptr, nb_idx, can_add):
+    for t in range(nb_ptr[j], nb_ptr[j + 1]):
+        can_add[nb_idx[t]] = True
+    return nb_ptr[j + 1] - nb_ptr[j]
+
+
+@numba.njit(cache=True, nogil=True)
+def _rwls(col_ptr, col_idx, row_ptr, row_idx, nb_ptr, nb_idx, start, steps, work_limit, seed):
     r = row_ptr.shape[0] - 1
     c = col_ptr.shape[0] - 1
     cover = np.zeros(r, dtype=np.int64)
@@ -155,7 +182,7 @@ def _rwls(col_ptr, col_idx, row_ptr, row_idx, start, steps, work_limit, seed):
             if pick < 0:
                 break
             n_unc, dw = _remove(pick, col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncovered_pos, uncovered, n_unc)
-            work += dw + c + _touch_neighbours(pick, col_ptr, col_idx, row_ptr, row_idx, can_add)
+            work += dw + c + _touch_neighbours(pick, nb_ptr, nb_idx, can_add)
             can_add[pick] = False
             stamp[pick] = step
             size -= 1
@@ -168,7 +195,7 @@ def _rwls(col_ptr, col_idx, row_ptr, row_idx, start, steps, work_limit, seed):
                 pick = j
         if pick >= 0:
             n_unc, dw = _remove(pick, col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncovered_pos, uncovered, n_unc)
-            work += dw + c + _touch_neighbours(pick, col_ptr, col_idx, row_ptr, row_idx, can_add)
+            work += dw + c + _touch_neighbours(pick, nb_ptr, nb_idx, can_add)
             can_add[pick] = False
             stamp[pick] = step
             size -= 1
@@ -187,7 +214,7 @@ def _rwls(col_ptr, col_idx, row_ptr, row_idx, start, steps, work_limit, seed):
                 if add < 0 or score[k] > score[add] or (score[k] == score[add] and stamp[k] < stamp[add]):
                     add = k
         n_unc, dw = _add(add, col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncovered_pos, uncovered, n_unc)
-        work += dw + (row_ptr[i + 1] - row_ptr[i]) + _touch_neighbours(add, col_ptr, col_idx, row_ptr, row_idx, can_add)
+        work += dw + (row_ptr[i + 1] - row_ptr[i]) + _touch_neighbours(add, nb_ptr, nb_idx, can_add)
         stamp[add] = step
         tabu = add
         size += 1
@@ -230,10 +257,13 @@ def improve_cover(
     """Smallest cover RWLS finds from ``start`` (never larger than ``start``).
 
     It stops after ``steps`` steps or once it has visited ``work`` entries of the
-    matrix (row and column scans), whichever comes first: both are counts, so the
-    result does not depend on the machine.  On the bunny 100,000 steps are about
-    5.4e9 entries; on a part whose viewpoints each see thousands of elements the work
-    limit ends the search first.
+    matrix and of the columns' neighbour lists, whichever comes first: both are
+    counts, so the result does not depend on the machine.  Configuration checking
+    (which columns may come back) walks a column's neighbours, the columns that
+    share a row with it, listed once each beforehand, not its rows' entries: on a
+    finer mesh a column has more rows but not more neighbours.  On the bunny
+    100,000 steps are about 2.1e9 entries; on a part whose viewpoints each see
+    thousands of elements the work limit ends the search first.
 
     Parameters
     ----------
@@ -269,9 +299,13 @@ def improve_cover(
         raise ValueError(f"start leaves {int((~covered).sum())} rows uncovered")
     if r == 0 or steps <= 0:
         return LocalSearchResult(start, int(start.size), int(steps), 0)
-    best, found, done, spent = _rwls(a.indptr.astype(np.int64), a.indices.astype(np.int64), csr.indptr.astype(np.int64),
-                                     csr.indices.astype(np.int64), start, int(steps), np.int64(work), int(seed))
+    col_ptr, col_idx = a.indptr.astype(np.int64), a.indices.astype(np.int64)
+    row_ptr, row_idx = csr.indptr.astype(np.int64), csr.indices.astype(np.int64)
+    nb_ptr, nb_idx = _neighbour_lists(col_ptr, col_idx, row_ptr, row_idx)
+    best, found, done, spent = _rwls(col_ptr, col_idx, row_ptr, row_idx, nb_ptr, nb_idx, start, int(steps),
+                                     np.int64(work), int(seed))
     best = np.sort(best).astype(np.int64)
     if best.size >= start.size:
         return LocalSearchResult(start, int(start.size), int(done), 0, int(spent))
     return LocalSearchResult(best, int(start.size), int(done), int(found), int(spent))
+

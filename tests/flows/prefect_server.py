@@ -26,10 +26,10 @@ STAGES = ["part", "samples", "seeds", "poses", "validity", "visibility_chunk", "
 
 
 def session_server(config):
-    """The session's Prefect server (`flows.serve.ServerHandle`), started on first use."""
+    """The session's Prefect server (`flows.server.ServerHandle`), started on first use."""
     global _SERVER
     if _SERVER is None or _SERVER.process.poll() is not None:
-        from flows.serve import start_server
+        from flows.server import start_server
 
         db = Path(tempfile.mkdtemp(prefix="viewplan-server-"))
         # the scheduler creates a new deployment's runs within seconds, not within its default minute

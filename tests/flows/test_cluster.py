@@ -1,6 +1,6 @@
 """Issue 12: a real cluster of separate processes on 127.0.0.1.
 
-The session's Prefect server (`flows.serve.start_server`, what ``viewplan
+The session's Prefect server (`flows.server.start_server`, what ``viewplan
 server --db DIR`` runs), ``dask scheduler`` and two ``dask worker`` processes
 (no nanny, one thread each, so a worker's process id is the one that runs its
 tasks), with ``PREFECT_API_URL`` exported to all.  ``viewplan plan
