@@ -8,8 +8,8 @@ CLI, flows, tasks and stage bodies a user runs; peak resident memory VmHWM is th
 alone) with the default configuration: refinement on (``mesh.max_edge_mm = "auto"``),
 candidates by surface density with the top-up, ``best`` selection, the whole ordering and
 the masks.  Units follow ``../shared/parts/README.md`` (`bench.parts.PARTS`).  A Prefect
-server started for the benchmark serves every run (a cold CLI run on the ephemeral server
-adds its 10-20 s start: the ``trust`` line times one).  Then: the resolution table (the bunny
+server started for the benchmark serves every run (a cold CLI run into a new folder starts
+its own, 8-17 s overlapped with the command line's checks: the ``trust`` line times one).  Then: the resolution table (the bunny
 as read and refined to ``max_edge_mm = 0.85``; the turbine blade at 40k and 199k faces),
 and with ``--synthetic`` a part of about 5 M faces (the 286k NIST frame refined to
 ``max_edge_mm = 0.47``), with its stage times, and the same part on a local Dask cluster of
@@ -75,7 +75,8 @@ def _server(out: Path):
 
 
 def _cold_cli_seconds(part: Path, out: Path) -> tuple[float, int]:
-    """A cold ``viewplan plan`` of the part on the ephemeral server, end to end (issue 10: <= 60 s)."""
+    """A cold ``viewplan plan`` of the part into a new folder (the CLI starts its own server), end to end
+    (issue 10: <= 60 s)."""
     env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
     folder = out / "cold"
     t0 = time.perf_counter()
@@ -134,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
     names = [n for n in args.only.split(",") if n]
     results: dict = {}
     cold_s, cold_rc = _cold_cli_seconds(parts_dir / "bunny_45k.ply", out)
-    print(f"trust: cold `viewplan plan bunny_45k.ply` (ephemeral server, defaults): {cold_s:.1f} s, exit {cold_rc} "
+    print(f"trust: cold `viewplan plan bunny_45k.ply` (new folder, the CLI's own server, defaults): {cold_s:.1f} s, exit {cold_rc} "
           f"(target <= 60 s)", flush=True)
     server = _server(out)
     try:

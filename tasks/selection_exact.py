@@ -136,8 +136,9 @@ def select_exact_task(run_dir: str, part: dict, measurable: dict, warm: list[dic
                 m, area, node_limit=exact.get("node_limit"), lp_iteration_limit=exact.get("lp_iteration_limit"),
                 time_limit_s=exact.get("time_limit_s"), mip_rel_gap=float(exact.get("mip_rel_gap", 0.0)),
                 warm_start=starts or None, bound=lb["lower_bound"] if lb["lower_bound"] >= 0 else None,
-                compute_bound=False, local_search_steps=int(exact.get("local_search_steps", 100_000)),
-                local_search_work=int(exact.get("local_search_work", 6_000_000_000)),
+                compute_bound=False, local_search_steps=int(exact.get("local_search_steps", 200_000)),
+                local_search_work=int(exact.get("local_search_work", 10_000_000_000)),
+                local_search_stall=int(exact.get("local_search_stall", 50_000)),
                 mip_max_nnz=exact.get("mip_max_nnz", 200_000), seed=seed, on_iteration=bar.on_iteration,
             )
             order, steps = _order_by_area_added(m, area, result.selected_index)

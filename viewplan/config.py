@@ -233,11 +233,15 @@ class ExactConfig(_Strict):
         description="simplex iterations the MIP solve may spend, root LP included (count; None: no limit)",
     )
     local_search_steps: int = Field(
-        100_000, ge=0,
-        description="steps of row-weighting local search from the best heuristic cover (count; deterministic)",
+        200_000, ge=0,
+        description="steps of row-weighting local search from the best heuristic cover, at most (count; deterministic)",
+    )
+    local_search_stall: int = Field(
+        50_000, ge=1,
+        description="the local search ends this many steps after its last improvement (count; deterministic)",
     )
     local_search_work: int = Field(
-        6_000_000_000, ge=0,
+        10_000_000_000, ge=0,
         description="matrix entries the local search may visit in all (count; a deterministic work limit that "
         "ends the search first on parts whose viewpoints each see thousands of elements)",
     )

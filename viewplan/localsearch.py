@@ -139,7 +139,7 @@ def _touch_neighbours(j, nb_ptr, nb_idx, can_add):
 
 
 @numba.njit(cache=True, nogil=True)
-def _rwls(col_ptr, col_idx, row_ptr, row_idx, nb_ptr, nb_idx, start, steps, work_limit, seed):
+def _rwls(col_ptr, col_idx, row_ptr, row_idx, nb_ptr, nb_idx, start, steps, work_limit, stall, seed):
     r = row_ptr.shape[0] - 1
     c = col_ptr.shape[0] - 1
     cover = np.zeros(r, dtype=np.int64)
@@ -167,7 +167,7 @@ def _rwls(col_ptr, col_idx, row_ptr, row_idx, nb_ptr, nb_idx, start, steps, work
     tabu = -1
     done = 0
     for step in range(1, steps + 1):
-        if work >= work_limit:
+        if work >= work_limit or step - best_found > stall:
             break
         done = step
         # a full cover: keep it and try one column fewer
@@ -252,11 +252,12 @@ class LocalSearchResult:
 
 
 def improve_cover(
-    matrix: sp.sparray, start: np.ndarray, *, steps: int = 100_000, work: int = 6_000_000_000, seed: int = 0
+    matrix: sp.sparray, start: np.ndarray, *, steps: int = 100_000, work: int = 6_000_000_000, seed: int = 0,
+    stall: int | None = None,
 ) -> LocalSearchResult:
     """Smallest cover RWLS finds from ``start`` (never larger than ``start``).
 
-    It stops after ``steps`` steps or once it has visited ``work`` entries of the
+    It stops after ``steps`` steps, ``stall`` steps after its last improvement, or once it has visited ``work`` entries of the
     matrix and of the columns' neighbour lists, whichever comes first: both are
     counts, so the result does not depend on the machine.  Configuration checking
     (which columns may come back) walks a column's neighbours, the columns that
@@ -271,6 +272,8 @@ def improve_cover(
     start : (k,) int, column positions of a full cover
     steps : int, >= 0
     work : int, >= 0
+    stall : int, optional
+        Stop once this many steps have passed without a smaller cover (default: never before ``steps``).
     seed : int
 
     Returns
@@ -302,8 +305,9 @@ def improve_cover(
     col_ptr, col_idx = a.indptr.astype(np.int64), a.indices.astype(np.int64)
     row_ptr, row_idx = csr.indptr.astype(np.int64), csr.indices.astype(np.int64)
     nb_ptr, nb_idx = _neighbour_lists(col_ptr, col_idx, row_ptr, row_idx)
+    stall = int(steps) if stall is None else int(stall)
     best, found, done, spent = _rwls(col_ptr, col_idx, row_ptr, row_idx, nb_ptr, nb_idx, start, int(steps),
-                                     np.int64(work), int(seed))
+                                     np.int64(work), stall, int(seed))
     best = np.sort(best).astype(np.int64)
     if best.size >= start.size:
         return LocalSearchResult(start, int(start.size), int(done), 0, int(spent))

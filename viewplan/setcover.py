@@ -54,41 +54,55 @@ __all__ = [
 _LP_INTEGRAL_TOL = 1e-6
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, parallel=True)
 def _superset_rows(a_ptr, a_idx, b_ptr, b_idx):
     """Rows whose column set strictly contains another row's set.
 
     ``a`` is the matrix as CSR (row -> columns), ``b`` its transpose (column ->
     rows); rows are distinct.  Every row s is checked against the rows of its
-    rarest column (any superset of s must be there).  Returns (r,) bool.
+    rarest column (any superset of s must be there); a row r is dropped from the
+    check once it misses more of s's columns than it is longer.  A row already
+    found to be a superset needs no check of its own (its subsets mark whatever
+    it would), so rows are checked shortest first, in parallel blocks, with the
+    same result in any order.  Returns (r,) bool.
     """
     n = a_ptr.shape[0] - 1
     m = b_ptr.shape[0] - 1
     superset = np.zeros(n, dtype=np.bool_)
-    stamp = np.full(m, -1, dtype=np.int64)
-    for s in range(n):
-        ls = a_ptr[s + 1] - a_ptr[s]
-        if ls == 0:
-            continue
-        rare = -1
-        rare_len = 1 << 62
-        for t in range(a_ptr[s], a_ptr[s + 1]):
-            e = a_idx[t]
-            stamp[e] = s
-            le = b_ptr[e + 1] - b_ptr[e]
-            if le < rare_len:
-                rare_len = le
-                rare = e
-        for u in range(b_ptr[rare], b_ptr[rare + 1]):
-            r = b_idx[u]
-            if r == s or superset[r] or a_ptr[r + 1] - a_ptr[r] <= ls:
+    order = np.argsort(a_ptr[1:] - a_ptr[:-1], kind="mergesort")  # short rows first: they mark the most
+    block = 2048
+    for b in numba.prange((n + block - 1) // block):
+        stamp = np.full(m, -1, dtype=np.int64)
+        for o in range(b * block, min(n, (b + 1) * block)):
+            s = order[o]
+            ls = a_ptr[s + 1] - a_ptr[s]
+            if ls == 0 or superset[s]:
                 continue
-            hit = 0
-            for t in range(a_ptr[r], a_ptr[r + 1]):
-                if stamp[a_idx[t]] == s:
-                    hit += 1
-            if hit == ls:
-                superset[r] = True
+            rare = -1
+            rare_len = 1 << 62
+            for t in range(a_ptr[s], a_ptr[s + 1]):
+                e = a_idx[t]
+                stamp[e] = s
+                le = b_ptr[e + 1] - b_ptr[e]
+                if le < rare_len:
+                    rare_len = le
+                    rare = e
+            for u in range(b_ptr[rare], b_ptr[rare + 1]):
+                r = b_idx[u]
+                lr = a_ptr[r + 1] - a_ptr[r]
+                if r == s or lr <= ls or superset[r]:
+                    continue
+                spare = lr - ls  # columns of r that may lie outside s
+                hit = 0
+                for t in range(a_ptr[r], a_ptr[r + 1]):
+                    if stamp[a_idx[t]] == s:
+                        hit += 1
+                    else:
+                        spare -= 1
+                        if spare < 0:
+                            break
+                if hit == ls:
+                    superset[r] = True
     return superset
 
 
@@ -366,13 +380,21 @@ def _solve_lp(
         return float(red.fixed_index.size), True, 0.0, "empty"
     h = _highs(a, integer=False, time_limit_s=time_limit_s, node_limit=None, mip_rel_gap=0.0, seed=seed,
                ipm_iteration_limit=ipm_iteration_limit)
-    # interior point (IPX, with crossover): on the bunny's reduced LP (30k x 4k) 15-30 s,
-    # where dual simplex did not finish in 300 s
+    # interior point (IPX): on the bunny's reduced LP (28k x 4k) 15-20 s, where dual simplex
+    # did not finish in 300 s.  No crossover (a vertex is not needed, and it cost 15 %): the
+    # bound is certified from the interior point's duals instead (below)
     h.setOptionValue("solver", "ipm")
+    h.setOptionValue("run_crossover", "off")
     h.run()
     status = h.getModelStatus()
     optimal = status == highspy.HighsModelStatus.kOptimal
-    value = float(h.getInfo().objective_function_value) if optimal else float("nan")
+    value = float("nan")
+    if optimal:
+        # weak duality: any y >= 0 scaled so that A^T y <= 1 bounds the cover from below; the
+        # interior point's row duals, so scaled, give a bound that holds whatever its tolerances
+        y = np.maximum(np.asarray(h.getSolution().row_dual, dtype=np.float64), 0.0)
+        worst = float((sp.csr_array(a).T @ y).max()) if y.size else 0.0
+        value = float(y.sum()) / max(1.0, worst)
     return value + red.fixed_index.size, optimal, time.perf_counter() - t0, h.modelStatusToString(status)
 
 
@@ -412,8 +434,9 @@ def compute_lower_bound(
     """A proven lower bound on the number of viewpoints covering every measurable face.
 
     ``ceil`` of the LP relaxation of the reduced instance plus the forced
-    viewpoints (HiGHS's interior point with crossover, stopped by an iteration
-    limit, not by time), on instances of at most ``lp_max_nnz`` nonzeros.  Above
+    viewpoints (HiGHS's interior point, stopped by an iteration limit, not by
+    time; the value is that of its duals scaled to feasibility, so it is a bound
+    whatever the solver's tolerances), on instances of at most ``lp_max_nnz`` nonzeros.  Above
     that, or if the LP stops unsolved, the bound is the Lagrangian one
     (`viewplan.lagrangian`): weaker, still proven, and just as deterministic; its
     iterations are at most ``lagrangian_iterations`` and at most
@@ -468,8 +491,9 @@ def select_set_cover(
     reduction: SetCoverReduction | None = None,
     bound: int | None = None,
     compute_bound: bool = True,
-    local_search_steps: int = 100_000,
-    local_search_work: int = 6_000_000_000,
+    local_search_steps: int = 200_000,
+    local_search_work: int = 10_000_000_000,
+    local_search_stall: int | None = 50_000,
     mip_max_nnz: int | None = 200_000,
     seed: int | None = None,
     on_iteration: Callable[[int, dict], None] | None = None,
@@ -506,6 +530,8 @@ def select_set_cover(
         Steps of row-weighting local search (`viewplan.localsearch`) from the best
         start before the MIP, and the matrix entries it may visit in all (both
         deterministic; 0 steps: none).
+    local_search_stall : int, optional
+        End the local search this many steps after its last improvement (deterministic).
     mip_max_nnz : int, optional
         Run the MIP only on a reduced instance with at most this many nonzeros (its
         root LP is what takes the time; HiGHS cannot bound it by a deterministic
@@ -563,7 +589,8 @@ def select_set_cover(
     t_ls0 = time.perf_counter()
     ls_found = ls_steps = ls_work = 0
     if a.shape[0] > 0 and local_search_steps > 0 and len(start) + red.fixed_index.size > lp_bound:
-        ls = improve_cover(a, start, steps=local_search_steps, work=local_search_work, seed=seed)
+        ls = improve_cover(a, start, steps=local_search_steps, work=local_search_work, seed=seed,
+                           stall=local_search_stall)
         start, ls_found, ls_steps, ls_work = ls.cover, ls.best_step, ls.steps, ls.work
     t_ls = time.perf_counter() - t_ls0
     if on_iteration is not None:
