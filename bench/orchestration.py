@@ -13,6 +13,9 @@ server started here on 127.0.0.1:
    ``dask worker --nthreads 1 --no-nanny``), a first run into a fresh folder,
    after the workers planned the demo part once (a cluster that has imported
    the pipeline, as a long-lived one has; the demo's run is not timed);
+   both runners also with ``selection.method = "greedy"`` (labelled): in the
+   default plan the lower bound runs beside the ordering and holds one of the
+   two cores while the distance rows and the masks are mapped;
 3. with ``--viewer`` streaming to a headless gRPC sink (``rerun --save``): the
    time from the command's start to the first entity (``world/part``) the sink
    receives; that run is stopped there.
@@ -179,30 +182,36 @@ def main(argv: list[str] | None = None) -> int:
     base.update(PREFECT_SERVER_ANALYTICS_ENABLED="false", PREFECT_LOCAL_STORAGE_PATH=str(work / "results"),
                 PREFECT_HOME=str(work / "client-home"), PREFECT_LOGGING_LEVEL="INFO", VIEWPLAN_QUIET="1")
 
-    def plan(out: str, part: str = args.part) -> list[str]:
-        return ["plan", part, "--out", str(work / out), "--json"]
+    greedy_cfg = work / "greedy.toml"
+    greedy_cfg.write_text('[selection]\nmethod = "greedy"\n')
+
+    def plan(out: str, part: str = args.part, greedy: bool = False) -> list[str]:
+        return ["plan", part, "--out", str(work / out), "--json", *(["--config", str(greedy_cfg)] if greedy else [])]
 
     server = start_server(work / "server")
-    dask_over: dict[str, dict] = {}
-    dask_wall = live_s = None
+    over: dict[str, dict[str, dict]] = {}
+    walls: dict[str, float] = {}
+    live_s = None
     try:
         with_server = {**base, "PREFECT_API_URL": server.api_url}
-        first, log = _run(plan("runs"), with_server)
+        walls["threads"], log = _run(plan("runs"), with_server)
         summary = _summary(log)
-        cached_server, log2 = _run(plan("runs"), with_server)
+        over["threads"] = _overheads(Path(summary["run_dir"]))
+        walls["cached"], log2 = _run(plan("runs"), with_server)
+        walls["threads greedy"], glog = _run(plan("runs-greedy", greedy=True), with_server)
+        over["threads greedy"] = _overheads(Path(_summary(glog)["run_dir"]))
         if not args.skip_dask:
-            # one --out folder for the cluster's run: the flow and the workers keep Prefect's results in it
-            results = work / "dask" / ".viewplan" / "results"
-            cluster_env = {**with_server, "PREFECT_LOCAL_STORAGE_PATH": str(results), "PYTHONPATH": str(ROOT),
-                           "PREFECT_HOME": str(work / "dask-home")}
-            address, procs = start_cluster(cluster_env, work / "cluster-logs")
+            # one --out folder per cluster run: the flow and the workers keep Prefect's results in it
+            address, procs = start_cluster({**with_server, "PYTHONPATH": str(ROOT)}, work / "cluster-logs")
             try:
-                demo = work / "demo"
-                subprocess.run([sys.executable, "-m", "flows.cli", "demo", "--out", str(demo), "--dask-address", address],
-                               cwd=ROOT, env={**cluster_env, "PREFECT_LOCAL_STORAGE_PATH": str(work / "demo-results")},
-                               capture_output=True, check=True)
-                dask_wall, dlog = _run([*plan("dask"), "--dask-address", address], cluster_env)
-                dask_over = _overheads(Path(_summary(dlog)["run_dir"]))
+                demo_env = {**with_server, "PYTHONPATH": str(ROOT), "PREFECT_LOCAL_STORAGE_PATH": str(work / "demo-results")}
+                subprocess.run([sys.executable, "-m", "flows.cli", "demo", "--out", str(work / "demo"), "--dask-address",
+                                address], cwd=ROOT, env=demo_env, capture_output=True, check=True)
+                for label, folder, greedy in (("dask", "dask", False), ("dask greedy", "dask-greedy", True)):
+                    env = {**with_server, "PYTHONPATH": str(ROOT), "PREFECT_HOME": str(work / f"{folder}-home"),
+                           "PREFECT_LOCAL_STORAGE_PATH": str(work / folder / ".viewplan" / "results")}
+                    walls[label], dlog = _run([*plan(folder, greedy=greedy), "--dask-address", address], env)
+                    over[label] = _overheads(Path(_summary(dlog)["run_dir"]))
             finally:
                 stop_cluster(procs)
         if not args.skip_live:
@@ -210,28 +219,33 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         server.stop()
     cached_ephemeral, _ = _run(plan("runs"), base)
-    over = _overheads(Path(summary["run_dir"]))
-    print("== Orchestration (issues 5, 12): bunny, default settings (refinement on, best selection) ==")
+    print("== Orchestration (issues 5, 12): bunny, default settings (refinement on, best selection) unless a row "
+          "says greedy ==")
     print(f"{'quantity':56s} {'measured':>12s} {'target':>10s}")
     print("-" * 80)
-    print(f"{'first run, thread runner, local server s':56s} {first:12.1f}")
-    print(f"{'fully cached rerun against a local server s':56s} {cached_server:12.1f} {'<= 10':>10s}")
-    print(f"{'fully cached rerun, ephemeral server s':56s} {cached_ephemeral:12.1f}")
-    if dask_wall is not None:
-        print(f"{'first run, 2 Dask worker processes s':56s} {dask_wall:12.1f}")
+    print(f"{'first run, thread runner, local server s':56s} {walls['threads']:12.1f}")
+    print(f"{'fully cached rerun against a local server s':56s} {walls['cached']:12.1f} {'<= 10':>10s}")
+    print(f"{'fully cached rerun, its own server (no PREFECT_API_URL) s':56s} {cached_ephemeral:12.1f}")
+    if "dask" in walls:
+        print(f"{'first run, 2 Dask worker processes s':56s} {walls['dask']:12.1f}")
+    print(f"{'first run, thread runner, selection.method = greedy s':56s} {walls['threads greedy']:12.1f}")
+    if "dask greedy" in walls:
+        print(f"{'first run, 2 Dask worker processes, greedy s':56s} {walls['dask greedy']:12.1f}")
     print(f"{'stages of the first run (compute, summed) s':56s} {sum(summary['stage_seconds'].values()):12.1f}")
-    for stage, o in over.items():
-        label = f"{stage}: {o['chunks']} chunks, threads span / compute s"
-        print(f"{label:56s} {o['span_s']:6.1f}/{o['compute_s']:5.1f}")
-        print(f"{'  orchestration overhead on threads %':56s} {100 * o['overhead_fraction']:12.1f} {'< 10':>10s}")
-        print(f"{'  stage speedup on threads (compute / span)':56s} {o['compute_s'] / o['span_s']:12.2f}")
-        d = dask_over.get(stage)
-        if d is not None:
-            print(f"{'  on 2 Dask processes: span / compute s':56s} {d['span_s']:6.1f}/{d['compute_s']:5.1f}")
-            print(f"{'  orchestration overhead on Dask %':56s} {100 * d['overhead_fraction']:12.1f}")
-            print(f"{'  stage speedup on 2 Dask processes (compute / span)':56s} {d['compute_s'] / d['span_s']:12.2f} {'>= 1.6':>10s}")
-            speedup = o["span_s"] / d["span_s"] if d["span_s"] > 0 else float("nan")
-            print(f"{'  speedup of the span, Dask over threads':56s} {speedup:12.2f}")
+    for suffix, note in (("", "default: the lower bound runs beside the ordering"),
+                         (" greedy", "selection.method = greedy: nothing runs beside the mapped stages")):
+        print(f"-- {note}")
+        for stage, o in over.get("threads" + suffix, {}).items():
+            label = f"{stage}: {o['chunks']} chunks, threads span / compute s"
+            print(f"{label:56s} {o['span_s']:6.1f}/{o['compute_s']:5.1f}")
+            print(f"{'  stage speedup on threads (compute / span)':56s} {o['compute_s'] / o['span_s']:12.2f}")
+            d = over.get("dask" + suffix, {}).get(stage)
+            if d is not None:
+                print(f"{'  on 2 Dask processes: span / compute s':56s} {d['span_s']:6.1f}/{d['compute_s']:5.1f}")
+                print(f"{'  orchestration overhead on Dask %':56s} {100 * d['overhead_fraction']:12.1f}")
+                print(f"{'  stage speedup on 2 Dask processes (compute / span)':56s} "
+                      f"{d['compute_s'] / d['span_s']:12.2f} {'>= 1.6':>10s}")
+                print(f"{'  speedup of the span, Dask over threads':56s} {o['span_s'] / d['span_s']:12.2f}")
     if not args.skip_live:
         shown = f"{live_s:12.1f}" if live_s is not None else f"{'none':>12s}"
         print(f"{'first entity in a live viewer after the command starts s':56s} {shown} {'<= 10':>10s}")

@@ -344,7 +344,7 @@ class MaskConfig(_Strict):
     width_px: int = Field(512, ge=8, le=8192, description="mask width (pixels)")
     height_px: int = Field(512, ge=8, le=8192, description="mask height (pixels)")
     sigma_px: float = Field(1.0, ge=0, description="Gaussian smoothing before the Otsu threshold (pixels)")
-    chunk_stops: int = Field(64, ge=1, le=10_000, description="masks per mapped task (count)")
+    chunk_stops: int = Field(32, ge=1, le=10_000, description="masks per mapped task (count)")
 
 
 class ExecutionConfig(_Strict):
