@@ -90,7 +90,7 @@ def _selections(c: _Candidates, reach: dict | None, config) -> tuple[dict, int, 
     """The reduced matrix, Method 1's count, the best full cover's count and its artifact."""
     from tasks import store
     from tasks.selection import choose_selection_task, select_greedy_task
-    from tasks.selection_exact import lower_bound_task, select_exact_task
+    from tasks.selection_exact import lower_bound_task, reduce_cover_task, select_exact_task
     from tasks.visibility import assemble_visibility_task
 
     sel = config.selection
@@ -98,8 +98,9 @@ def _selections(c: _Candidates, reach: dict | None, config) -> tuple[dict, int, 
     greedy = select_greedy_task.fn(c.run_dir, c.part, vis)
     # the default "best": Method 1 and the exact stage (local search, bound, MIP where small), its default limits
     exact_cfg = sel.exact.model_dump()
-    bound = lower_bound_task.fn(c.run_dir, vis, exact_cfg, config.execution.memory_gb)
-    exact = select_exact_task.fn(c.run_dir, c.part, vis, [greedy], exact_cfg, None, config.execution.memory_gb,
+    reduction = reduce_cover_task.fn(c.run_dir, vis, config.execution.memory_gb)
+    bound = lower_bound_task.fn(c.run_dir, vis, reduction, exact_cfg, config.execution.memory_gb)
+    exact = select_exact_task.fn(c.run_dir, c.part, vis, reduction, [greedy], exact_cfg, None, config.execution.memory_gb,
                                  config.seed)
     best = choose_selection_task.fn(c.run_dir, vis, [greedy, exact], "best", bound, exact_cfg, config.seed)
     return vis, int(store.read_attrs(greedy)["attrs"]["count"]), int(store.read_attrs(best)["attrs"]["count"]), best

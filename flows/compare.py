@@ -21,7 +21,7 @@ from tasks.plots import plot_selection_task
 from tasks.recording import record_run_task
 from tasks.report import prepare_run
 from tasks.selection import choose_selection_task
-from tasks.selection_exact import lower_bound_task, select_exact_task
+from tasks.selection_exact import lower_bound_task, reduce_cover_task, select_exact_task
 from tasks.selection_pso import select_pso_task
 from tasks.selection_sa import select_sa_task
 from viewplan.config import PlanConfig
@@ -48,11 +48,12 @@ def compare_part(part: str, config: PlanConfig = PlanConfig(), out_dir: str = "r
     part_ref, vis, greedy = refs["part"], refs["visibility"], refs["select_greedy"]
     # one after the other: on a small machine, methods run side by side would slow each other's timings
     memory_gb = config.execution.memory_gb
-    refs["lower_bound"] = lower_bound_task(run_dir, vis, sel.exact.model_dump(), memory_gb)
+    refs["cover_reduction"] = reduce_cover_task(run_dir, vis, memory_gb)
+    refs["lower_bound"] = lower_bound_task(run_dir, vis, refs["cover_reduction"], sel.exact.model_dump(), memory_gb)
     refs["select_pso"] = select_pso_task(run_dir, part_ref, vis, sel.pso.model_dump(), config.seed)
     refs["select_sa"] = select_sa_task(run_dir, part_ref, vis, greedy, sel.sa.model_dump(), config.seed)
     refs["select_exact"] = select_exact_task(
-        run_dir, part_ref, vis, [greedy, refs["select_sa"], refs["select_pso"]], sel.exact.model_dump(),
+        run_dir, part_ref, vis, refs["cover_reduction"], [greedy, refs["select_sa"], refs["select_pso"]], sel.exact.model_dump(),
         refs["lower_bound"], memory_gb, config.seed,
     )
     selections = [refs[f"select_{m}"] for m in ("greedy", "pso", "sa", "exact")]

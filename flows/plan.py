@@ -21,7 +21,7 @@ from tasks.report import prepare_run, write_run_files
 from tasks.robot import reach_task, robot_tour_task
 from tasks.run_artifacts import publish_run_artifacts_task
 from tasks.selection import choose_selection_task, select_greedy_task
-from tasks.selection_exact import lower_bound_task, select_exact_task
+from tasks.selection_exact import lower_bound_task, reduce_cover_task, select_exact_task
 from tasks.selection_pso import select_pso_task
 from tasks.selection_sa import select_sa_task
 from tasks.toolpath import export_toolpath_task
@@ -104,10 +104,13 @@ def plan_selection(run_dir: str, refs: dict, config: PlanConfig) -> dict:
     # the bound and the exact cover are independent: side by side, each on one core
     bound = exact = None
     if "exact" in wanted or sel.method == "best":
-        bound = lower_bound_task.submit(run_dir, vis, sel.exact.model_dump(), memory_gb)
+        reduction = reduce_cover_task(run_dir, vis, memory_gb)  # once, for both
+        out["cover_reduction"] = reduction
+        bound = lower_bound_task.submit(run_dir, vis, reduction, sel.exact.model_dump(), memory_gb)
     if "exact" in wanted:
         warm = [greedy] + [out[k] for k in ("select_sa", "select_pso") if k in out]
-        exact = select_exact_task.submit(run_dir, part, vis, warm, sel.exact.model_dump(), None, memory_gb, config.seed)
+        exact = select_exact_task.submit(run_dir, part, vis, out["cover_reduction"], warm, sel.exact.model_dump(), None,
+                                         memory_gb, config.seed)
     # the bound chooses nothing: it finishes beside the ordering (`plan_part` resolves it)
     if bound is not None:
         out["lower_bound"] = bound

@@ -79,7 +79,7 @@ VIEWER_ENV = "VIEWPLAN_VIEWER_URL"
 #: the order stages appear in a run (segments are assembled in it; unknown stages follow)
 STAGE_ORDER: tuple[str, ...] = (
     "part", "samples", "seeds", "poses", "validity", "visibility_chunk", "topup", "reach", "visibility",
-    *(f"select_{m}" for m in METHODS), "lower_bound", "selection", "diagnosis",
+    "cover_reduction", *(f"select_{m}" for m in METHODS), "lower_bound", "selection", "diagnosis",
     "grid", "distance_rows", "distances", "tour", "robot_tour", "toolpath", "mask_chunk", "masks",
 )
 

@@ -1,4 +1,9 @@
-"""Tasks: the LP lower bound, and the exact set cover (HiGHS) warm-started from the heuristics.
+"""Tasks: the cover instance's reduction, the LP lower bound, and the exact set cover (HiGHS)
+warm-started from the heuristics.
+
+The reduction (`viewplan.setcover.reduce_set_cover`) is a stage of its own, ``cover_reduction``:
+the bound and the exact cover both start from it and run side by side, so it is computed once
+(on the refined bunny it is 10-20 s of the two cores, which the two stages did twice at once).
 
 In their own module so that their cache code version covers `viewplan.setcover` (and
 `viewplan.lagrangian`) only.  Both stop on deterministic limits (iterations, nodes);
@@ -10,6 +15,7 @@ where it would exceed ``execution.memory_gb``.
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 
 from tasks import store
 from tasks._io import Stopwatch, load_reduced
@@ -17,9 +23,15 @@ from tasks._prefect import current_key, stage_task
 from tasks.progress import Progress
 from tasks.selection import _order_by_area_added, _write_selection, read_lower_bound
 from viewplan.selection import SelectionResult
-from viewplan.setcover import compute_lower_bound, estimate_cover_bytes, reduce_set_cover, select_set_cover
+from viewplan.setcover import (
+    SetCoverReduction,
+    compute_lower_bound,
+    estimate_cover_bytes,
+    reduce_set_cover,
+    select_set_cover,
+)
 
-__all__ = ["lower_bound_task", "select_exact_task", "memory_budget_bytes"]
+__all__ = ["reduce_cover_task", "load_cover_reduction", "lower_bound_task", "select_exact_task", "memory_budget_bytes"]
 
 
 def memory_budget_bytes(memory_gb: float) -> int:
@@ -45,8 +57,65 @@ def _too_big(rows: int, columns: int, nnz: int, memory_gb: float, solvers: tuple
     return None
 
 
+@stage_task("cover_reduction")
+def reduce_cover_task(run_dir: str, measurable: dict, memory_gb: float) -> dict:
+    """The set-cover instance of the elements after its sound reductions (forced, dominated and
+    duplicate rows and columns), shared by the lower bound and the exact cover.
+
+    Parameters
+    ----------
+    run_dir : the run folder
+    measurable : the ``visibility`` artifact (its reduced element matrix)
+    memory_gb : `viewplan.config.ExecutionConfig.memory_gb`
+
+    Returns
+    -------
+    dict : reference of ``cover_reduction``: arrays ``indptr`` (c+1,), ``indices`` (nnz,) int64
+        (the reduced matrix, CSC: rows of each kept column), ``column_index`` (c,),
+        ``fixed_index`` (q,), ``dominator`` (p,) int64; attributes ``stats`` (sizes), ``rows``,
+        ``nnz``, ``skipped`` (a one-line reason when it would not fit in memory: then the arrays
+        are empty and both consumers step aside)
+    """
+    key = current_key()
+    m = load_reduced(measurable).matrix
+    with Stopwatch() as sw:
+        skipped = _too_big(m.shape[0], m.shape[1], m.nnz, memory_gb, ("reduce",))
+        if skipped is None:
+            red = reduce_set_cover(m)
+            a = sp.csc_array(red.matrix)
+            a.sort_indices()
+            arrays = {"indptr": a.indptr.astype(np.int64), "indices": a.indices.astype(np.int64),
+                      "column_index": red.column_index, "fixed_index": red.fixed_index, "dominator": red.dominator}
+            stats, rows = dict(red.stats), int(a.shape[0])
+        else:
+            empty = np.zeros(0, dtype=np.int64)
+            arrays = {"indptr": np.zeros(1, dtype=np.int64), "indices": empty, "column_index": empty,
+                      "fixed_index": empty, "dominator": empty}
+            stats, rows = {}, 0
+    ref = store.write_artifact(
+        run_dir, "cover_reduction", key, arrays, params={"memory_gb": memory_gb},
+        inputs={"measurable": measurable["hash"]},
+        attrs={"stats": stats, "rows": rows, "nnz": int(arrays["indices"].size), "skipped": skipped, **sw.attrs()},
+    )
+    ref["meta"] = {"rows": rows, "skipped": skipped}
+    return ref
+
+
+def load_cover_reduction(reduction: dict) -> SetCoverReduction | None:
+    """The `SetCoverReduction` of a ``cover_reduction`` artifact (None: the stage stepped aside)."""
+    attrs = store.read_attrs(reduction)["attrs"]
+    if attrs.get("skipped"):
+        return None
+    a = store.read_artifact(reduction, ["indptr", "indices", "column_index", "fixed_index", "dominator"])
+    c = int(a["column_index"].size)
+    matrix = sp.csc_array((np.ones(a["indices"].size, dtype=bool), a["indices"], a["indptr"]),
+                          shape=(int(attrs["rows"]), c))
+    return SetCoverReduction(matrix=matrix, column_index=a["column_index"], fixed_index=a["fixed_index"],
+                             dominator=a["dominator"], stats=dict(attrs.get("stats") or {}))
+
+
 @stage_task("lower_bound")
-def lower_bound_task(run_dir: str, measurable: dict, exact: dict, memory_gb: float) -> dict:
+def lower_bound_task(run_dir: str, measurable: dict, reduction: dict, exact: dict, memory_gb: float) -> dict:
     """A proven lower bound on the number of viewpoints covering every measurable face.
 
     Computed once per matrix, shown next to every method's count and handed to
@@ -56,6 +125,7 @@ def lower_bound_task(run_dir: str, measurable: dict, exact: dict, memory_gb: flo
     ----------
     run_dir : the run folder
     measurable : the ``visibility`` artifact (its reduced element matrix is used)
+    reduction : the ``cover_reduction`` artifact of ``measurable``
     exact : `viewplan.config.ExactConfig` as a dict (``ipm_iteration_limit``,
         ``lagrangian_iterations``, ``time_limit_s``)
     memory_gb : `viewplan.config.ExecutionConfig.memory_gb`
@@ -71,10 +141,13 @@ def lower_bound_task(run_dir: str, measurable: dict, exact: dict, memory_gb: flo
     red_problem = load_reduced(measurable)
     m = red_problem.matrix
     with Stopwatch() as sw:
-        lp = exact.get("lp_max_nnz") is None or m.nnz <= exact.get("lp_max_nnz", 5_000_000)
-        skipped = _too_big(m.shape[0], m.shape[1], m.nnz, memory_gb, ("reduce", "lp" if lp else "local_search"))
+        red = load_cover_reduction(reduction)
+        skipped = None if red is not None else store.read_attrs(reduction)["attrs"]["skipped"]
         if skipped is None:
-            red = reduce_set_cover(m)
+            r, c, nnz = red.matrix.shape[0], red.matrix.shape[1], red.matrix.nnz
+            lp = exact.get("lp_max_nnz") is None or nnz <= exact.get("lp_max_nnz", 5_000_000)
+            skipped = _too_big(r, c, nnz, memory_gb, ("lp",) if lp else ("local_search",))
+        if skipped is None:
             info = compute_lower_bound(
                 m, reduction=red, ipm_iteration_limit=int(exact["ipm_iteration_limit"]),
                 lp_max_nnz=exact.get("lp_max_nnz", 5_000_000),
@@ -86,7 +159,8 @@ def lower_bound_task(run_dir: str, measurable: dict, exact: dict, memory_gb: flo
             info, stats = {"lower_bound": -1, "method": "skipped"}, {}
     ref = store.write_artifact(
         run_dir, "lower_bound", key, {"lower_bound": np.asarray([info["lower_bound"]], dtype=np.int64)},
-        params={"exact": exact, "memory_gb": memory_gb}, inputs={"measurable": measurable["hash"]},
+        params={"exact": exact, "memory_gb": memory_gb},
+        inputs={"measurable": measurable["hash"], "reduction": reduction["hash"]},
         attrs={**{k: v for k, v in info.items() if k != "lower_bound"}, "skipped": skipped, "reduction": stats,
                "candidates": int(m.shape[1]), **sw.attrs()},
     )
@@ -95,7 +169,7 @@ def lower_bound_task(run_dir: str, measurable: dict, exact: dict, memory_gb: flo
 
 
 @stage_task("select_exact")
-def select_exact_task(run_dir: str, part: dict, measurable: dict, warm: list[dict], exact: dict,
+def select_exact_task(run_dir: str, part: dict, measurable: dict, reduction: dict, warm: list[dict], exact: dict,
                       bound: dict | None, memory_gb: float, seed: int) -> dict:
     """Minimum set cover of the measurable faces, its proven bound and gap.
 
@@ -103,6 +177,7 @@ def select_exact_task(run_dir: str, part: dict, measurable: dict, warm: list[dic
     ----------
     run_dir : the run folder
     part, measurable : the ``part`` and ``visibility`` artifacts
+    reduction : the ``cover_reduction`` artifact of ``measurable``
     warm : ``select_<method>`` artifacts whose selections warm-start the MIP (each is
         repaired to a full cover first; the smallest is the starting incumbent)
     exact : `viewplan.config.ExactConfig` as a dict (``local_search_steps``,
@@ -129,13 +204,17 @@ def select_exact_task(run_dir: str, part: dict, measurable: dict, warm: list[dic
     starts = [store.read_artifact(r, ["selected_index"])["selected_index"] for r in warm]
     lb = read_lower_bound(bound) if bound is not None else {"lower_bound": -1}
     with Stopwatch() as sw, Progress("exact cover", 4, unit="phases", stage="exact", run_dir=run_dir) as bar:
-        mip = exact.get("mip_max_nnz") is None or m.nnz <= exact.get("mip_max_nnz", 200_000)
-        skipped = _too_big(m.shape[0], m.shape[1], m.nnz, memory_gb, ("reduce", "local_search") + (("mip",) if mip else ()))
+        red = load_cover_reduction(reduction)
+        skipped = None if red is not None else store.read_attrs(reduction)["attrs"]["skipped"]
+        if skipped is None:
+            r, c, nnz = red.matrix.shape[0], red.matrix.shape[1], red.matrix.nnz
+            mip = exact.get("mip_max_nnz") is None or nnz <= exact.get("mip_max_nnz", 200_000)
+            skipped = _too_big(r, c, nnz, memory_gb, ("local_search",) + (("mip",) if mip else ()))
         if skipped is None:
             result = select_set_cover(
                 m, area, node_limit=exact.get("node_limit"), lp_iteration_limit=exact.get("lp_iteration_limit"),
                 time_limit_s=exact.get("time_limit_s"), mip_rel_gap=float(exact.get("mip_rel_gap", 0.0)),
-                warm_start=starts or None, bound=lb["lower_bound"] if lb["lower_bound"] >= 0 else None,
+                warm_start=starts or None, reduction=red, bound=lb["lower_bound"] if lb["lower_bound"] >= 0 else None,
                 compute_bound=False, local_search_steps=int(exact.get("local_search_steps", 200_000)),
                 local_search_work=int(exact.get("local_search_work", 10_000_000_000)),
                 local_search_stall=int(exact.get("local_search_stall", 50_000)),
@@ -152,7 +231,8 @@ def select_exact_task(run_dir: str, part: dict, measurable: dict, warm: list[dic
             )
     return _write_selection(
         run_dir, "select_exact", key, result, red_problem, {"exact": exact, "memory_gb": memory_gb, "seed": seed},
-        {"part": part["hash"], "measurable": measurable["hash"], "warm": "".join(r["hash"] for r in warm),
+        {"part": part["hash"], "measurable": measurable["hash"], "reduction": reduction["hash"],
+         "warm": "".join(r["hash"] for r in warm),
          **({"bound": bound["hash"]} if bound is not None else {})}, sw,
         extra={"reduction": dict(result.info.get("reduction", {})), "warm_methods": [r["stage"] for r in warm],
                "skipped": skipped, "limit": result.info.get("limit")},

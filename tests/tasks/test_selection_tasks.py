@@ -16,7 +16,7 @@ from tasks import store
 from tasks.compare import COMPARE_FILE, build_compare, format_compare_table, write_compare_task
 from tasks.plots import plot_selection_task
 from tasks.selection import choose_selection_task, pick_method, select_greedy_task
-from tasks.selection_exact import lower_bound_task, select_exact_task
+from tasks.selection_exact import lower_bound_task, reduce_cover_task, select_exact_task
 from tasks.selection_pso import select_pso_task
 from tasks.selection_sa import select_sa_task
 from viewplan.reduction import quantize_area, reduce_matrix
@@ -76,9 +76,10 @@ def run(tmp_path_factory) -> dict:
     r["select_greedy"] = select_greedy_task.fn(str(run_dir), part, vis)
     r["select_pso"] = select_pso_task.fn(str(run_dir), part, vis, PSO, 0)
     r["select_sa"] = select_sa_task.fn(str(run_dir), part, vis, r["select_greedy"], SA, 0)
-    r["lower_bound"] = lower_bound_task.fn(str(run_dir), vis, EXACT, MEMORY_GB)
+    r["cover_reduction"] = reduce_cover_task.fn(str(run_dir), vis, MEMORY_GB)
+    r["lower_bound"] = lower_bound_task.fn(str(run_dir), vis, r["cover_reduction"], EXACT, MEMORY_GB)
     r["select_exact"] = select_exact_task.fn(
-        str(run_dir), part, vis, [r["select_greedy"], r["select_sa"], r["select_pso"]], EXACT, r["lower_bound"], MEMORY_GB, 0
+        str(run_dir), part, vis, r["cover_reduction"], [r["select_greedy"], r["select_sa"], r["select_pso"]], EXACT, r["lower_bound"], MEMORY_GB, 0
     )
     return r
 
@@ -190,9 +191,12 @@ def test_a_selection_leaving_area_unseen_is_completed_before_the_tour(run, tmp_p
 
 def test_exact_cover_steps_aside_when_its_model_exceeds_the_memory_budget(run):
     tiny = 1e-6  # GiB: less than any model
-    bound = lower_bound_task.fn(run["run_dir"], run["visibility"], EXACT, tiny)
+    reduction = reduce_cover_task.fn(run["run_dir"], run["visibility"], tiny)
+    assert store.read_attrs(reduction)["attrs"]["skipped"].startswith("the cover model")
+    bound = lower_bound_task.fn(run["run_dir"], run["visibility"], reduction, EXACT, tiny)
     assert store.read_attrs(bound)["attrs"]["skipped"].startswith("the cover model")
-    exact = select_exact_task.fn(run["run_dir"], run["part"], run["visibility"], [run["select_greedy"]], EXACT, bound, tiny, 0)
+    exact = select_exact_task.fn(run["run_dir"], run["part"], run["visibility"], reduction, [run["select_greedy"]], EXACT,
+                                 bound, tiny, 0)
     attrs = store.read_attrs(exact)["attrs"]
     assert attrs["skipped"] and "execution.memory_gb" in attrs["skipped"] and not attrs["valid"]
     # the plan goes on with the other methods
