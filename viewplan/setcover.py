@@ -54,7 +54,7 @@ __all__ = [
 _LP_INTEGRAL_TOL = 1e-6
 
 
-@numba.njit(cache=True, nogil=True, parallel=True)
+@numba.njit(cache=True, nogil=True)
 def _superset_rows(a_ptr, a_idx, b_ptr, b_idx):
     """Rows whose column set strictly contains another row's set.
 
@@ -63,46 +63,45 @@ def _superset_rows(a_ptr, a_idx, b_ptr, b_idx):
     rarest column (any superset of s must be there); a row r is dropped from the
     check once it misses more of s's columns than it is longer.  A row already
     found to be a superset needs no check of its own (its subsets mark whatever
-    it would), so rows are checked shortest first, in parallel blocks, with the
-    same result in any order.  Returns (r,) bool.
+    it would), so rows are checked shortest first.  Single-threaded: the stage
+    runs beside others on a small machine, and numba's default threading layer
+    must not be entered from two threads at once.  Returns (r,) bool.
     """
     n = a_ptr.shape[0] - 1
     m = b_ptr.shape[0] - 1
     superset = np.zeros(n, dtype=np.bool_)
     order = np.argsort(a_ptr[1:] - a_ptr[:-1], kind="mergesort")  # short rows first: they mark the most
-    block = 2048
-    for b in numba.prange((n + block - 1) // block):
-        stamp = np.full(m, -1, dtype=np.int64)
-        for o in range(b * block, min(n, (b + 1) * block)):
-            s = order[o]
-            ls = a_ptr[s + 1] - a_ptr[s]
-            if ls == 0 or superset[s]:
+    stamp = np.full(m, -1, dtype=np.int64)
+    for o in range(n):
+        s = order[o]
+        ls = a_ptr[s + 1] - a_ptr[s]
+        if ls == 0 or superset[s]:
+            continue
+        rare = -1
+        rare_len = 1 << 62
+        for t in range(a_ptr[s], a_ptr[s + 1]):
+            e = a_idx[t]
+            stamp[e] = s
+            le = b_ptr[e + 1] - b_ptr[e]
+            if le < rare_len:
+                rare_len = le
+                rare = e
+        for u in range(b_ptr[rare], b_ptr[rare + 1]):
+            r = b_idx[u]
+            lr = a_ptr[r + 1] - a_ptr[r]
+            if r == s or lr <= ls or superset[r]:
                 continue
-            rare = -1
-            rare_len = 1 << 62
-            for t in range(a_ptr[s], a_ptr[s + 1]):
-                e = a_idx[t]
-                stamp[e] = s
-                le = b_ptr[e + 1] - b_ptr[e]
-                if le < rare_len:
-                    rare_len = le
-                    rare = e
-            for u in range(b_ptr[rare], b_ptr[rare + 1]):
-                r = b_idx[u]
-                lr = a_ptr[r + 1] - a_ptr[r]
-                if r == s or lr <= ls or superset[r]:
-                    continue
-                spare = lr - ls  # columns of r that may lie outside s
-                hit = 0
-                for t in range(a_ptr[r], a_ptr[r + 1]):
-                    if stamp[a_idx[t]] == s:
-                        hit += 1
-                    else:
-                        spare -= 1
-                        if spare < 0:
-                            break
-                if hit == ls:
-                    superset[r] = True
+            spare = lr - ls  # columns of r that may lie outside s
+            hit = 0
+            for t in range(a_ptr[r], a_ptr[r + 1]):
+                if stamp[a_idx[t]] == s:
+                    hit += 1
+                else:
+                    spare -= 1
+                    if spare < 0:
+                        break
+            if hit == ls:
+                superset[r] = True
     return superset
 
 
