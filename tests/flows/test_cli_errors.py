@@ -428,9 +428,11 @@ except PartError:
 
 
 @pytest.mark.slow
-def test_a_process_started_with_the_environment_logs_bad_input_as_one_line(tmp_path):
-    """The logging configuration `configure_environment` names filters Prefect's logs in any process."""
+def test_a_process_started_with_the_environment_logs_bad_input_as_one_line(tmp_path, prefect_server):
+    """The logging configuration `configure_environment` names filters Prefect's logs in any process
+    (here one that talks to the session's server, as a run `viewplan serve` starts does)."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_")}
+    env["PREFECT_API_URL"] = prefect_server
     proc = subprocess.run([sys.executable, "-c", CHILD_FLOW, str(tmp_path / "runs")], cwd=ROOT, env=env,
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 2, proc.stderr[-3000:]
