@@ -222,6 +222,8 @@ def _invoke(part: str, args: argparse.Namespace, flow_name: str) -> tuple[dict, 
     leaves no run folder: one the flow created before failing on its input is
     removed, and a refusal before the flow removes the output folder it created.
     """
+    import shutil
+
     from viewplan.errors import check_part_file
 
     check_part_file(part)
@@ -255,8 +257,6 @@ def _invoke(part: str, args: argparse.Namespace, flow_name: str) -> tuple[dict, 
                 return flow_for(config)(part=part, config=config, out_dir=args.out), t0
             except InputError:
                 for folder in _run_folders(part, args.out) - before:
-                    import shutil
-
                     shutil.rmtree(folder, ignore_errors=True)
                 raise
     except BaseException:
@@ -264,8 +264,6 @@ def _invoke(part: str, args: argparse.Namespace, flow_name: str) -> tuple[dict, 
             server.kill()  # refused before planning: its database goes with the folder
             server = None
             if not out_existed:
-                import shutil
-
                 shutil.rmtree(out, ignore_errors=True)
         raise
     finally:

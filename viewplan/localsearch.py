@@ -101,33 +101,35 @@ def _remove(j, col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncove
 
 
 @numba.njit(cache=True, nogil=True)
+def _scan_neighbours(j, col_ptr, col_idx, row_ptr, row_idx, seen, idx, at, write):
+    """The columns other than j that share a row with j, each once: their count; with ``write``
+    they are also stored in ``idx`` from position ``at``.  ``seen`` (c,) must not hold j yet."""
+    n = 0
+    for t in range(col_ptr[j], col_ptr[j + 1]):
+        i = col_idx[t]
+        for q in range(row_ptr[i], row_ptr[i + 1]):
+            k = row_idx[q]
+            if k != j and seen[k] != j:
+                seen[k] = j
+                if write:
+                    idx[at + n] = k
+                n += 1
+    return n
+
+
+@numba.njit(cache=True, nogil=True)
 def _neighbour_lists(col_ptr, col_idx, row_ptr, row_idx):
     """For every column, the other columns that share a row with it (each once): CSR (ptr, idx)."""
     c = col_ptr.shape[0] - 1
     seen = np.full(c, -1, dtype=np.int64)
     ptr = np.zeros(c + 1, dtype=np.int64)
-    for j in range(c):
-        n = 0
-        for t in range(col_ptr[j], col_ptr[j + 1]):
-            i = col_idx[t]
-            for q in range(row_ptr[i], row_ptr[i + 1]):
-                k = row_idx[q]
-                if k != j and seen[k] != j:
-                    seen[k] = j
-                    n += 1
-        ptr[j + 1] = ptr[j] + n
+    idx = np.empty(0, dtype=np.int32)
+    for j in range(c):  # count, then fill
+        ptr[j + 1] = ptr[j] + _scan_neighbours(j, col_ptr, col_idx, row_ptr, row_idx, seen, idx, 0, False)
     idx = np.empty(ptr[c], dtype=np.int32)
     seen[:] = -1
     for j in range(c):
-        n = ptr[j]
-        for t in range(col_ptr[j], col_ptr[j + 1]):
-            i = col_idx[t]
-            for q in range(row_ptr[i], row_ptr[i + 1]):
-                k = row_idx[q]
-                if k != j and seen[k] != j:
-                    seen[k] = j
-                    idx[n] = k
-                    n += 1
+        _scan_neighbours(j, col_ptr, col_idx, row_ptr, row_idx, seen, idx, ptr[j], True)
     return ptr, idx
 
 
