@@ -150,6 +150,8 @@ def lower_bound_task(run_dir: str, measurable: dict, reduction: dict, exact: dic
         if skipped is None:
             info = compute_lower_bound(
                 m, reduction=red, ipm_iteration_limit=int(exact["ipm_iteration_limit"]),
+                lp_rows_start=float(exact.get("lp_rows_start", 0.3)), lp_row_rounds=int(exact.get("lp_row_rounds", 1)),
+                lp_row_generation_nnz=int(exact.get("lp_row_generation_nnz", 1_000_000)),
                 lp_max_nnz=exact.get("lp_max_nnz", 5_000_000),
                 lagrangian_iterations=int(exact["lagrangian_iterations"]),
                 lagrangian_work=int(exact.get("lagrangian_work", 2_000_000_000)), time_limit_s=exact.get("time_limit_s"),

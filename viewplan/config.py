@@ -261,6 +261,17 @@ class ExactConfig(_Strict):
     ipm_iteration_limit: int = Field(
         400, ge=1, description="interior-point iterations of the lower bound's LP (count)"
     )
+    lp_row_generation_nnz: int = Field(
+        1_000_000, ge=0,
+        description="above this many nonzeros the bound's LP is solved on generated rows: the hardest rows "
+        "first, then the rows its solution leaves uncovered (count); any subset's LP is a proven bound",
+    )
+    lp_rows_start: float = Field(
+        0.3, gt=0, le=1, description="fraction of the rows (fewest columns first) of the first row-generation LP"
+    )
+    lp_row_rounds: int = Field(
+        1, ge=0, description="row-generation rounds after the first LP (count; each adds the rows left uncovered)"
+    )
     lagrangian_iterations: int = Field(
         1000, ge=1, description="subgradient iterations of the Lagrangian bound, used where the LP stops unsolved (count)"
     )

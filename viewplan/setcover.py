@@ -367,34 +367,77 @@ def _highs(
     return h
 
 
-def _solve_lp(
-    red: SetCoverReduction, *, ipm_iteration_limit: int, time_limit_s: float | None = None, seed: int = 0
-) -> tuple[float, bool, float, str]:
-    """LP relaxation of the reduced instance: (objective incl. fixed, optimal?, seconds, status)."""
+def _lp_bound(a: sp.csc_array, *, ipm_iteration_limit: int, time_limit_s: float | None, seed: int):
+    """One interior-point solve of the cover LP of ``a``: (bound, primal x (c,), optimal?, status).
+
+    Weak duality: any y >= 0 scaled so that A^T y <= 1 bounds the cover from below; the
+    interior point's row duals, so scaled, give a bound that holds whatever its tolerances.
+    """
     import highspy
 
-    t0 = time.perf_counter()
-    a = red.matrix
-    if a.shape[0] == 0:
-        return float(red.fixed_index.size), True, 0.0, "empty"
     h = _highs(a, integer=False, time_limit_s=time_limit_s, node_limit=None, mip_rel_gap=0.0, seed=seed,
                ipm_iteration_limit=ipm_iteration_limit)
     # interior point (IPX): on the bunny's reduced LP (28k x 4k) 15-20 s, where dual simplex
     # did not finish in 300 s.  No crossover (a vertex is not needed, and it cost 15 %): the
-    # bound is certified from the interior point's duals instead (below)
+    # bound is certified from the interior point's duals instead
     h.setOptionValue("solver", "ipm")
     h.setOptionValue("run_crossover", "off")
     h.run()
     status = h.getModelStatus()
-    optimal = status == highspy.HighsModelStatus.kOptimal
-    value = float("nan")
-    if optimal:
-        # weak duality: any y >= 0 scaled so that A^T y <= 1 bounds the cover from below; the
-        # interior point's row duals, so scaled, give a bound that holds whatever its tolerances
-        y = np.maximum(np.asarray(h.getSolution().row_dual, dtype=np.float64), 0.0)
-        worst = float((sp.csr_array(a).T @ y).max()) if y.size else 0.0
-        value = float(y.sum()) / max(1.0, worst)
-    return value + red.fixed_index.size, optimal, time.perf_counter() - t0, h.modelStatusToString(status)
+    if status != highspy.HighsModelStatus.kOptimal:
+        return float("nan"), None, False, h.modelStatusToString(status)
+    sol = h.getSolution()
+    y = np.maximum(np.asarray(sol.row_dual, dtype=np.float64), 0.0)
+    worst = float((sp.csr_array(a).T @ y).max()) if y.size else 0.0
+    return float(y.sum()) / max(1.0, worst), np.asarray(sol.col_value, dtype=np.float64), True, h.modelStatusToString(status)
+
+
+def _solve_lp(
+    red: SetCoverReduction, *, ipm_iteration_limit: int, time_limit_s: float | None = None, seed: int = 0,
+    rows_start: float = 0.3, row_rounds: int = 1, row_generation_nnz: int = 1_000_000,
+) -> tuple[float, bool, float, str]:
+    """LP relaxation of the reduced instance: (objective incl. fixed, solved?, seconds, status).
+
+    On instances above ``row_generation_nnz`` nonzeros the LP is solved on a subset of its rows
+    (row generation): first the ``rows_start`` fraction of the rows with the fewest columns
+    (the hardest to cover), then, up to ``row_rounds`` times, again with every row the last
+    solution leaves uncovered added.  The LP of any subset of the rows bounds the cover from
+    below, so the value is a proven bound at every round; with no row left uncovered it is the
+    full LP's.  On the refined bunny (72k rows, 3.4 M nonzeros) one round ends with 38k rows
+    and the full LP's bound (136) in a third of its time.  Deterministic: the subset depends on
+    the instance only.
+    """
+    t0 = time.perf_counter()
+    a = red.matrix
+    if a.shape[0] == 0:
+        return float(red.fixed_index.size), True, 0.0, "empty"
+    fixed = float(red.fixed_index.size)
+    if a.nnz <= row_generation_nnz or rows_start >= 1.0:
+        value, _, optimal, status = _lp_bound(a, ipm_iteration_limit=ipm_iteration_limit, time_limit_s=time_limit_s, seed=seed)
+        return value + fixed, optimal, time.perf_counter() - t0, status
+    csr = sp.csr_array(a)
+    degree = np.diff(csr.indptr)
+    active = np.zeros(a.shape[0], dtype=bool)
+    active[np.argsort(degree, kind="stable")[: max(1, int(rows_start * a.shape[0]))]] = True
+    value, status, solves = float("nan"), "not solved", 0
+    for _ in range(int(row_rounds) + 1):
+        rows = np.flatnonzero(active)
+        v, x, optimal, st = _lp_bound(sp.csc_array(csr[rows]), ipm_iteration_limit=ipm_iteration_limit,
+                                      time_limit_s=time_limit_s, seed=seed)
+        solves += 1
+        if not optimal:
+            status = st
+            break
+        value = v if not value >= v else value  # each round's LP is a bound; keep the best
+        uncovered = (~active) & (csr @ x < 1.0 - 1e-6)
+        left = int(uncovered.sum())
+        status = (f"{st} (row generation: {rows.size:,} of {a.shape[0]:,} rows in {solves} LP solve"
+                  f"{'s' if solves > 1 else ''}{', the full LP' if left == 0 else f', {left:,} rows left out'})")
+        if left == 0:
+            break
+        active |= uncovered
+    solved = value == value  # a bound from at least one solved LP
+    return value + fixed, solved, time.perf_counter() - t0, status
 
 
 def _ceil_bound(value: float) -> int:
@@ -425,6 +468,9 @@ def compute_lower_bound(
     *,
     reduction: SetCoverReduction | None = None,
     ipm_iteration_limit: int = 400,
+    lp_rows_start: float = 0.3,
+    lp_row_rounds: int = 1,
+    lp_row_generation_nnz: int = 1_000_000,
     lp_max_nnz: int | None = 5_000_000,
     lagrangian_iterations: int = 1000,
     lagrangian_work: int = 2_000_000_000,
@@ -435,7 +481,9 @@ def compute_lower_bound(
     ``ceil`` of the LP relaxation of the reduced instance plus the forced
     viewpoints (HiGHS's interior point, stopped by an iteration limit, not by
     time; the value is that of its duals scaled to feasibility, so it is a bound
-    whatever the solver's tolerances), on instances of at most ``lp_max_nnz`` nonzeros.  Above
+    whatever the solver's tolerances), on instances of at most ``lp_max_nnz`` nonzeros;
+    above ``lp_row_generation_nnz`` on a generated subset of the rows (`_solve_lp`:
+    ``lp_rows_start``, ``lp_row_rounds``), which is still a proven bound.  Above
     that, or if the LP stops unsolved, the bound is the Lagrangian one
     (`viewplan.lagrangian`): weaker, still proven, and just as deterministic; its
     iterations are at most ``lagrangian_iterations`` and at most
@@ -452,7 +500,9 @@ def compute_lower_bound(
     red = reduction if reduction is not None else reduce_set_cover(measurable)
     nnz = int(red.matrix.nnz)
     if lp_max_nnz is None or nnz <= lp_max_nnz:
-        value, optimal, seconds, status = _solve_lp(red, ipm_iteration_limit=ipm_iteration_limit, time_limit_s=time_limit_s)
+        value, optimal, seconds, status = _solve_lp(
+            red, ipm_iteration_limit=ipm_iteration_limit, time_limit_s=time_limit_s, rows_start=lp_rows_start,
+            row_rounds=lp_row_rounds, row_generation_nnz=lp_row_generation_nnz)
     else:
         value, optimal, seconds, status = float("nan"), False, 0.0, f"not run: {nnz:,} nonzeros above lp_max_nnz"
     out = {"lp_value": value, "lp_optimal": bool(optimal), "lp_status": status, "lp_seconds": seconds,

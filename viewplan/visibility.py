@@ -349,6 +349,39 @@ def _candidate_pairs(origins, rots, blocks: FaceBlocks, prm, threads: int):
     return counts, faces
 
 
+#: rays a chunk casts at once: its viewpoints are cast in batches of about this many candidate
+#: pairs (about 100 bytes each with Open3D's outputs), so a chunk's memory does not grow with
+#: the face density (a 5 M-face part's chunk of 1,024 viewpoints has some 70 M pairs)
+RAY_BATCH = 4_000_000
+
+
+def _cast_batch(scene: PartScene, origins, rots, blocks: FaceBlocks, centroids32, prm, threads: int):
+    """(counts (c,), face ids (m,) int32 viewpoint-major and sorted, rays cast, test s, cast s)
+    of one batch."""
+    t0 = time.perf_counter()
+    counts, cand_sorted = _candidate_pairs(origins, rots, blocks, prm, threads)
+    cand_view = np.repeat(np.arange(origins.shape[0]), counts)  # (r,)
+    cand_face = blocks.order[cand_sorted]  # (r,) face ids
+    t1 = time.perf_counter()
+
+    # occlusion: one ray per candidate pair, from the camera to the centroid
+    ray_origin = origins.astype(np.float32)[cand_view]  # (r, 3)
+    ray = centroids32[cand_sorted] - ray_origin
+    del cand_sorted
+    dist = np.sqrt(np.einsum("ij,ij->i", ray, ray))
+    ray /= dist[:, None]
+    t_hit, hit_face = scene.cast(ray_origin, ray)
+    del ray_origin, ray
+    visible = (hit_face == cand_face) | (t_hit >= dist * (1.0 - tol.occlusion_rel) - tol.ray_hit_eps)
+    del t_hit, hit_face, dist
+    t2 = time.perf_counter()
+
+    f = blocks.order.size
+    key = np.sort(cand_view[visible] * f + cand_face[visible])  # viewpoint-major, faces sorted
+    n = np.bincount(key // f, minlength=origins.shape[0])
+    return n, (key % f).astype(np.int32), int(cand_face.size), t1 - t0, t2 - t1
+
+
 def cast_visibility_chunk(
     scene: PartScene,
     poses: np.ndarray,
@@ -356,8 +389,13 @@ def cast_visibility_chunk(
     criteria: ViewCriteria,
     *,
     threads: int = 2,
+    ray_batch: int = RAY_BATCH,
 ) -> tuple[np.ndarray, np.ndarray, dict]:
     """Measurable faces of a chunk of viewpoints.
+
+    The viewpoints are cast in batches of about ``ray_batch`` candidate pairs (the batch's
+    size in viewpoints follows the pairs per viewpoint of the batches before it); the result
+    does not depend on the batches.
 
     Parameters
     ----------
@@ -370,6 +408,8 @@ def cast_visibility_chunk(
     criteria : ViewCriteria
     threads : int
         Threads for the geometric tests (compiled, GIL released).
+    ray_batch : int
+        Candidate pairs (rays) cast at once, about (count).
 
     Returns
     -------
@@ -378,38 +418,36 @@ def cast_visibility_chunk(
         Faces measurable from viewpoint j are ``indices[indptr[j]:indptr[j+1]]``, sorted.
     stats : dict
         ``candidates`` (pairs passing the cheap tests = rays cast), ``measurable``,
-        ``test_seconds`` and ``cast_seconds``.
+        ``test_seconds`` and ``cast_seconds`` (summed over the batches), ``batches``.
     """
     poses = np.asarray(poses, dtype=np.float64)
     if poses.ndim != 3 or poses.shape[1:] != (4, 4):
         raise ValueError(f"poses must be (c, 4, 4), got {poses.shape}")
     origins = np.ascontiguousarray(poses[:, :3, 3])
     rots = np.ascontiguousarray(poses[:, :3, :3])
-    t0 = time.perf_counter()
-    counts, cand_sorted = _candidate_pairs(origins, rots, blocks, criteria.as_array(), threads)
-    cand_view = np.repeat(np.arange(origins.shape[0]), counts)  # (r,)
-    cand_face = blocks.order[cand_sorted]  # (r,) face ids
-    t1 = time.perf_counter()
-
-    # occlusion: one ray per candidate pair, from the camera to the centroid
-    ray_origin = origins.astype(np.float32)[cand_view]  # (r, 3)
-    ray = blocks.centroids.astype(np.float32)[cand_sorted] - ray_origin
-    dist = np.sqrt(np.einsum("ij,ij->i", ray, ray))
-    ray /= dist[:, None]
-    t_hit, hit_face = scene.cast(ray_origin, ray)
-    visible = (hit_face == cand_face) | (t_hit >= dist * (1.0 - tol.occlusion_rel) - tol.ray_hit_eps)
-    t2 = time.perf_counter()
-
-    f = blocks.order.size
-    key = np.sort(cand_view[visible] * f + cand_face[visible])  # viewpoint-major, faces sorted
-    indices = (key % f).astype(np.int32)
-    indptr = np.zeros(origins.shape[0] + 1, dtype=np.int64)
-    np.cumsum(np.bincount(key // f, minlength=origins.shape[0]), out=indptr[1:])
+    prm = criteria.as_array()
+    c = origins.shape[0]
+    centroids32 = blocks.centroids.astype(np.float32)  # (f, 3), in block order
+    counts, indices, rays, batches, test_s, cast_s = [], [], 0, 0, 0.0, 0.0
+    start, size = 0, min(c, 16)  # a first small batch measures the pairs per viewpoint
+    while start < c:
+        stop = min(c, start + max(1, size))
+        n, idx, r, ts, tc = _cast_batch(scene, origins[start:stop], rots[start:stop], blocks, centroids32, prm, threads)
+        counts.append(n)
+        indices.append(idx)
+        rays, batches, test_s, cast_s = rays + r, batches + 1, test_s + ts, cast_s + tc
+        per_view = max(1.0, rays / stop)
+        start, size = stop, int(ray_batch // per_view)
+    indptr = np.zeros(c + 1, dtype=np.int64)
+    if counts:
+        np.cumsum(np.concatenate(counts), out=indptr[1:])
+    indices = np.concatenate(indices) if indices else np.zeros(0, dtype=np.int32)
     return indptr, indices, {
-        "candidates": int(cand_face.size),
+        "candidates": rays,
         "measurable": int(indices.size),
-        "test_seconds": t1 - t0,
-        "cast_seconds": t2 - t1,
+        "test_seconds": test_s,
+        "cast_seconds": cast_s,
+        "batches": batches,
     }
 
 

@@ -140,6 +140,12 @@ def test_chunks_assemble_to_the_same_matrix():
     parts = [cast_visibility_chunk(scene, poses[s : s + 7], blocks, crit)[:2] for s in range(0, len(poses), 7)]
     joined = assemble_measurable(parts, len(sphere.faces))
     assert (whole != joined).nnz == 0
+    # ray batches bound a chunk's memory and change nothing: a few rays per batch, same matrix
+    ip, ix, st = cast_visibility_chunk(scene, poses, blocks, crit, ray_batch=50)
+    ip0, ix0, st0 = cast_visibility_chunk(scene, poses, blocks, crit)
+    assert st["batches"] > st0["batches"] and st["candidates"] == st0["candidates"]
+    np.testing.assert_array_equal(ip, ip0)
+    np.testing.assert_array_equal(ix, ix0)
     # brute force on the codes: every measurable pair passes all geometric criteria
     codes = criteria_codes(poses, sphere.triangles_center, sphere.face_normals, crit)
     dense = whole.toarray().T
