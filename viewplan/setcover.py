@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
@@ -55,27 +56,16 @@ _LP_INTEGRAL_TOL = 1e-6
 
 
 @numba.njit(cache=True, nogil=True)
-def _superset_rows(a_ptr, a_idx, b_ptr, b_idx):
-    """Rows whose column set strictly contains another row's set.
-
-    ``a`` is the matrix as CSR (row -> columns), ``b`` its transpose (column ->
-    rows); rows are distinct.  Every row s is checked against the rows of its
-    rarest column (any superset of s must be there); a row r is dropped from the
-    check once it misses more of s's columns than it is longer.  A row already
-    found to be a superset needs no check of its own (its subsets mark whatever
-    it would), so rows are checked shortest first.  Single-threaded: the stage
-    runs beside others on a small machine, and numba's default threading layer
-    must not be entered from two threads at once.  Returns (r,) bool.
-    """
+def _superset_rows_part(a_ptr, a_idx, b_ptr, b_idx, order, check, part, parts, superset):
+    """Mark in ``superset`` the rows that strictly contain a row ``order[o]`` with ``o % parts == part``
+    and ``check`` set (compiled, GIL released: the parts run on threads of their own)."""
     n = a_ptr.shape[0] - 1
     m = b_ptr.shape[0] - 1
-    superset = np.zeros(n, dtype=np.bool_)
-    order = np.argsort(a_ptr[1:] - a_ptr[:-1], kind="mergesort")  # short rows first: they mark the most
     stamp = np.full(m, -1, dtype=np.int64)
-    for o in range(n):
+    for o in range(part, n, parts):
         s = order[o]
         ls = a_ptr[s + 1] - a_ptr[s]
-        if ls == 0 or superset[s]:
+        if ls == 0 or superset[s] or not check[s]:
             continue
         rare = -1
         rare_len = 1 << 62
@@ -102,6 +92,34 @@ def _superset_rows(a_ptr, a_idx, b_ptr, b_idx):
                         break
             if hit == ls:
                 superset[r] = True
+
+
+def _superset_rows(a_ptr, a_idx, b_ptr, b_idx, check=None, threads: int = 2):
+    """Rows whose column set strictly contains another row's set.
+
+    ``a`` is the matrix as CSR (row -> columns), ``b`` its transpose (column ->
+    rows); rows are distinct.  Every row s is checked against the rows of its
+    rarest column (any superset of s must be there); a row r is dropped from the
+    check once it misses more of s's columns than it is longer.  A row already
+    found to be a superset needs no check of its own (its subsets mark whatever
+    it would), so rows are checked shortest first.  Only rows with ``check`` set are
+    checked as subsets (after a column removal, only the rows that lost a column can
+    have become subsets of others).  The rows are dealt to ``threads`` Python threads
+    (the kernel releases the GIL; numba's own threading layer must not be entered from
+    two stages at once); the marks are the same in any order: a row is marked exactly
+    when it strictly contains another.  Returns (r,) bool.
+    """
+    n = a_ptr.shape[0] - 1
+    superset = np.zeros(n, dtype=np.bool_)
+    check = np.ones(n, dtype=np.bool_) if check is None else np.ascontiguousarray(check, dtype=np.bool_)
+    order = np.argsort(a_ptr[1:] - a_ptr[:-1], kind="stable")  # short rows first: they mark the most
+    parts = max(1, min(int(threads), 8)) if n > 10_000 else 1
+    if parts == 1:
+        _superset_rows_part(a_ptr, a_idx, b_ptr, b_idx, order, check, 0, 1, superset)
+        return superset
+    with ThreadPoolExecutor(max_workers=parts) as pool:
+        list(pool.map(lambda k: _superset_rows_part(a_ptr, a_idx, b_ptr, b_idx, order, check, k, parts, superset),
+                      range(parts)))
     return superset
 
 
@@ -229,6 +247,7 @@ def reduce_set_cover(measurable: sp.sparray, *, max_rounds: int = 20) -> SetCove
     dominator = np.full(p, -1, dtype=np.int64)
     fixed: list[int] = []
     rounds = 0
+    changed = np.ones(a.shape[0], dtype=bool)  # rows that may have become subsets of others
     for rounds in range(1, max_rounds + 1):
         before = a.shape
         # forced columns: rows with exactly one column
@@ -239,17 +258,20 @@ def reduce_set_cover(measurable: sp.sparray, *, max_rounds: int = 20) -> SetCove
             hit = np.asarray(a[:, forced].sum(axis=1)).ravel() > 0
             keep_c = np.ones(a.shape[1], dtype=bool)
             keep_c[forced] = False
-            a = sp.csr_array(a[~hit][:, keep_c])
+            a = sp.csr_array(a[~hit][:, keep_c])  # the rows left never held a forced column
+            changed = changed[~hit]
             cols = cols[keep_c]
         if a.shape[0] == 0:
             break
         a.sort_indices()
         # identical rows (column removal can create new duplicates)
-        a = sp.csr_array(a[_unique_rows(a)])
+        first = _unique_rows(a)
+        a, changed = sp.csr_array(a[first]), changed[first]
         # dominated rows
         at = sp.csr_array(a.T)
         at.sort_indices()
-        dom_r = _superset_rows(a.indptr.astype(np.int64), a.indices.astype(np.int64), at.indptr.astype(np.int64), at.indices.astype(np.int64))
+        dom_r = _superset_rows(a.indptr.astype(np.int64), a.indices.astype(np.int64), at.indptr.astype(np.int64),
+                               at.indices.astype(np.int64), check=changed)
         a = sp.csr_array(a[~dom_r])
         a.sort_indices()
         # dominated columns (identical ones: keep the lowest index)
@@ -257,8 +279,10 @@ def reduce_set_cover(measurable: sp.sparray, *, max_rounds: int = 20) -> SetCove
         at.sort_indices()
         dom_by = _dominated_columns(at.indptr.astype(np.int64), at.indices.astype(np.int64), a.indptr.astype(np.int64), a.indices.astype(np.int64))
         dom_c = dom_by >= 0
+        changed = np.zeros(a.shape[0], dtype=bool)
         if dom_c.any():
             dominator[cols[dom_c]] = cols[dom_by[dom_c]]
+            changed = np.asarray(a[:, np.flatnonzero(dom_c)].sum(axis=1)).ravel() > 0
             a = sp.csr_array(a[:, ~dom_c])
             cols = cols[~dom_c]
             empty_c = np.diff(sp.csc_array(a).indptr) == 0
