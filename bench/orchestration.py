@@ -16,7 +16,10 @@ server started here on 127.0.0.1:
    both runners also with ``selection.method = "greedy"`` (labelled): in the
    default plan the lower bound runs beside the ordering and holds one of the
    two cores while the distance rows and the masks are mapped;
-3. with ``--viewer`` streaming to a headless gRPC sink (``rerun --save``): the
+3. the same two runners on the part refined to ``HEAVY_EDGE_MM`` (labelled; the bunny: 464k
+   faces), whose chunks carry seconds of work each, where the bunny's own carry about what
+   Prefect spends on a task;
+4. with ``--viewer`` streaming to a headless gRPC sink (``rerun --save``): the
    time from the command's start to the first entity (``world/part``) the sink
    receives; that run is stopped there.
 
@@ -48,6 +51,9 @@ ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_PART = ROOT.parent / "shared" / "parts" / "bunny_45k.ply"
 MAPPED = ("visibility_chunk", "distance_rows", "mask_chunk")
 WORKERS = 2
+#: the same part refined (``--max-edge-mm``) for runs whose chunks carry seconds of work each: the
+#: bunny's own chunks take 0.2-1 s, about what Prefect spends on a task on a 2-core machine
+HEAVY_EDGE_MM = 0.85
 
 
 def _run(args: list[str], env: dict[str, str]) -> tuple[float, str]:
@@ -64,7 +70,12 @@ def _summary(log: str) -> dict:
 
 
 def _overheads(run_dir: Path, workers: int = WORKERS) -> dict[str, dict]:
-    """Per mapped stage: wall span of its chunks, their summed compute seconds, overhead fraction."""
+    """Per mapped stage: wall span of its chunks, their summed compute seconds, overhead fraction.
+
+    A stage mapped twice (the visibility chunks of the candidates, then those of the top-up,
+    with the top-up stage between) has one span per map call (chunks with the same inputs),
+    summed: the stage between them is not the mapped stage's orchestration.
+    """
     from tasks import store
 
     lineage = json.loads((run_dir / "lineage.json").read_text())
@@ -73,12 +84,15 @@ def _overheads(run_dir: Path, workers: int = WORKERS) -> dict[str, dict]:
         rows = [a for a in lineage["artifacts"] if a["task"] == stage]
         if not rows:
             continue
-        attrs = [store.read_attrs({"path": str(run_dir / a["path"])})["attrs"] for a in rows]
-        span = max(a["finished"] for a in attrs) - min(a["started"] for a in attrs)
-        compute = sum(a["seconds"] for a in attrs)
+        groups: dict[str, list[dict]] = {}
+        for a in rows:
+            attrs = store.read_attrs({"path": str(run_dir / a["path"])})["attrs"]
+            groups.setdefault(json.dumps(a.get("inputs", {}), sort_keys=True), []).append(attrs)
+        span = sum(max(a["finished"] for a in g) - min(a["started"] for a in g) for g in groups.values())
+        compute = sum(a["seconds"] for g in groups.values() for a in g)
         # with w workers the ideal span is compute / w; what the orchestration adds is the rest
-        ideal = compute / min(workers, len(attrs))
-        out[stage] = {"chunks": len(attrs), "span_s": span, "compute_s": compute,
+        ideal = sum(sum(a["seconds"] for a in g) / min(workers, len(g)) for g in groups.values())
+        out[stage] = {"chunks": len(rows), "maps": len(groups), "span_s": span, "compute_s": compute,
                       "overhead_fraction": max(0.0, (span - ideal) / span) if span > 0 else 0.0}
     return out
 
@@ -171,6 +185,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--part", default=str(DEFAULT_PART))
     ap.add_argument("--skip-dask", action="store_true", help="no run on the local Dask cluster")
     ap.add_argument("--skip-live", action="store_true", help="no time to the first live entity")
+    ap.add_argument("--skip-heavy", action="store_true", help="no runs of the part refined to HEAVY_EDGE_MM")
     args = ap.parse_args(argv)
     if not Path(args.part).is_file():
         print(f"benchmark part not found: {args.part}", file=sys.stderr)
@@ -185,8 +200,9 @@ def main(argv: list[str] | None = None) -> int:
     greedy_cfg = work / "greedy.toml"
     greedy_cfg.write_text('[selection]\nmethod = "greedy"\n')
 
-    def plan(out: str, part: str = args.part, greedy: bool = False) -> list[str]:
-        return ["plan", part, "--out", str(work / out), "--json", *(["--config", str(greedy_cfg)] if greedy else [])]
+    def plan(out: str, part: str = args.part, greedy: bool = False, heavy: bool = False) -> list[str]:
+        return ["plan", part, "--out", str(work / out), "--json", *(["--config", str(greedy_cfg)] if greedy else []),
+                *(["--max-edge-mm", str(HEAVY_EDGE_MM)] if heavy else [])]
 
     server = start_server(work / "server")
     over: dict[str, dict[str, dict]] = {}
@@ -200,6 +216,9 @@ def main(argv: list[str] | None = None) -> int:
         walls["cached"], log2 = _run(plan("runs"), with_server)
         walls["threads greedy"], glog = _run(plan("runs-greedy", greedy=True), with_server)
         over["threads greedy"] = _overheads(Path(_summary(glog)["run_dir"]))
+        if not args.skip_heavy:
+            walls["threads heavy"], hlog = _run(plan("runs-heavy", heavy=True), with_server)
+            over["threads heavy"] = _overheads(Path(_summary(hlog)["run_dir"]))
         if not args.skip_dask:
             # one --out folder per cluster run: the flow and the workers keep Prefect's results in it
             address, procs = start_cluster({**with_server, "PYTHONPATH": str(ROOT)}, work / "cluster-logs")
@@ -207,10 +226,13 @@ def main(argv: list[str] | None = None) -> int:
                 demo_env = {**with_server, "PYTHONPATH": str(ROOT), "PREFECT_LOCAL_STORAGE_PATH": str(work / "demo-results")}
                 subprocess.run([sys.executable, "-m", "flows.cli", "demo", "--out", str(work / "demo"), "--dask-address",
                                 address], cwd=ROOT, env=demo_env, capture_output=True, check=True)
-                for label, folder, greedy in (("dask", "dask", False), ("dask greedy", "dask-greedy", True)):
+                runs = [("dask", "dask", False, False), ("dask greedy", "dask-greedy", True, False)]
+                if not args.skip_heavy:
+                    runs.append(("dask heavy", "dask-heavy", False, True))
+                for label, folder, greedy, heavy in runs:
                     env = {**with_server, "PYTHONPATH": str(ROOT), "PREFECT_HOME": str(work / f"{folder}-home"),
                            "PREFECT_LOCAL_STORAGE_PATH": str(work / folder / ".viewplan" / "results")}
-                    walls[label], dlog = _run([*plan(folder, greedy=greedy), "--dask-address", address], env)
+                    walls[label], dlog = _run([*plan(folder, greedy=greedy, heavy=heavy), "--dask-address", address], env)
                     over[label] = _overheads(Path(_summary(dlog)["run_dir"]))
             finally:
                 stop_cluster(procs)
@@ -231,9 +253,15 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'first run, thread runner, selection.method = greedy s':56s} {walls['threads greedy']:12.1f}")
     if "dask greedy" in walls:
         print(f"{'first run, 2 Dask worker processes, greedy s':56s} {walls['dask greedy']:12.1f}")
+    if "threads heavy" in walls:
+        print(f"{f'first run, thread runner, max_edge_mm = {HEAVY_EDGE_MM} s':56s} {walls['threads heavy']:12.1f}")
+    if "dask heavy" in walls:
+        print(f"{f'first run, 2 Dask worker processes, max_edge_mm = {HEAVY_EDGE_MM} s':56s} {walls['dask heavy']:12.1f}")
     print(f"{'stages of the first run (compute, summed) s':56s} {sum(summary['stage_seconds'].values()):12.1f}")
     for suffix, note in (("", "default: the lower bound runs beside the ordering"),
-                         (" greedy", "selection.method = greedy: nothing runs beside the mapped stages")):
+                         (" greedy", "selection.method = greedy: nothing runs beside the mapped stages"),
+                         (" heavy", f"the part refined to max_edge_mm = {HEAVY_EDGE_MM} (label), otherwise default: "
+                                    "chunks of seconds of work")):
         print(f"-- {note}")
         for stage, o in over.get("threads" + suffix, {}).items():
             label = f"{stage}: {o['chunks']} chunks, threads span / compute s"
