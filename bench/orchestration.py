@@ -15,7 +15,9 @@ server started here on 127.0.0.1:
    the pipeline, as a long-lived one has; the demo's run is not timed);
    both runners also with ``selection.method = "greedy"`` (labelled): in the
    default plan the lower bound runs beside the ordering and holds one of the
-   two cores while the distance rows and the masks are mapped;
+   two cores while the distance rows and the masks are mapped; then the same
+   runs on a cluster of one worker, for the speedup of two workers over one
+   (span on one over span on two: each pays the same per-task costs);
 3. the same two runners on the part refined to ``HEAVY_EDGE_MM`` (labelled; the bunny: 464k
    faces), whose chunks carry seconds of work each, where the bunny's own carry about what
    Prefect spends on a task;
@@ -27,7 +29,8 @@ Printed: the wall times; per mapped stage (visibility chunks, distance rows,
 masks) and runner, its wall span and the compute its chunks report, the
 orchestration overhead (span minus compute over the workers, over the span),
 the speedup of the stage (its chunks' compute, summed, over its span: what
-the runner makes of its workers; target >= 1.6 on two Dask processes) and the
+the runner makes of its workers, against a runner with no per-task cost), the
+speedup of two Dask processes over one (target >= 1.6) and the
 speedup of the span on two Dask processes over the thread runner (threads
 share the GIL, dijkstra3d holds it); the time to the first live entity
 (target <= 10 s).
@@ -221,21 +224,27 @@ def main(argv: list[str] | None = None) -> int:
             over["threads heavy"] = _overheads(Path(_summary(hlog)["run_dir"]))
         if not args.skip_dask:
             # one --out folder per cluster run: the flow and the workers keep Prefect's results in it
-            address, procs = start_cluster({**with_server, "PYTHONPATH": str(ROOT)}, work / "cluster-logs")
-            try:
-                demo_env = {**with_server, "PYTHONPATH": str(ROOT), "PREFECT_LOCAL_STORAGE_PATH": str(work / "demo-results")}
-                subprocess.run([sys.executable, "-m", "flows.cli", "demo", "--out", str(work / "demo"), "--dask-address",
-                                address], cwd=ROOT, env=demo_env, capture_output=True, check=True)
-                runs = [("dask", "dask", False, False), ("dask greedy", "dask-greedy", True, False)]
-                if not args.skip_heavy:
-                    runs.append(("dask heavy", "dask-heavy", False, True))
-                for label, folder, greedy, heavy in runs:
-                    env = {**with_server, "PYTHONPATH": str(ROOT), "PREFECT_HOME": str(work / f"{folder}-home"),
-                           "PREFECT_LOCAL_STORAGE_PATH": str(work / folder / ".viewplan" / "results")}
-                    walls[label], dlog = _run([*plan(folder, greedy=greedy, heavy=heavy), "--dask-address", address], env)
-                    over[label] = _overheads(Path(_summary(dlog)["run_dir"]))
-            finally:
-                stop_cluster(procs)
+            for n in (WORKERS, 1):
+                address, procs = start_cluster({**with_server, "PYTHONPATH": str(ROOT)}, work / f"cluster-logs-{n}",
+                                               workers=n)
+                try:
+                    demo_env = {**with_server, "PYTHONPATH": str(ROOT),
+                                "PREFECT_LOCAL_STORAGE_PATH": str(work / f"demo-results-{n}")}
+                    subprocess.run([sys.executable, "-m", "flows.cli", "demo", "--out", str(work / f"demo-{n}"),
+                                    "--dask-address", address], cwd=ROOT, env=demo_env, capture_output=True, check=True)
+                    runs = [("dask", False, False), ("dask greedy", True, False)]
+                    if not args.skip_heavy:
+                        runs.append(("dask heavy", False, True))
+                    for label, greedy, heavy in runs:
+                        label = label if n == WORKERS else label.replace("dask", "dask1")
+                        folder = label.replace(" ", "-")
+                        env = {**with_server, "PYTHONPATH": str(ROOT), "PREFECT_HOME": str(work / f"{folder}-home"),
+                               "PREFECT_LOCAL_STORAGE_PATH": str(work / folder / ".viewplan" / "results")}
+                        walls[label], dlog = _run([*plan(folder, greedy=greedy, heavy=heavy), "--dask-address", address],
+                                                  env)
+                        over[label] = _overheads(Path(_summary(dlog)["run_dir"]), workers=n)
+                finally:
+                    stop_cluster(procs)
         if not args.skip_live:
             live_s = _first_live_entity(plan("live")[:-1], {**with_server, "PREFECT_LOCAL_STORAGE_PATH": str(work / "live-results")}, work)
     finally:
@@ -274,6 +283,11 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{'  stage speedup on 2 Dask processes (compute / span)':56s} "
                       f"{d['compute_s'] / d['span_s']:12.2f} {'>= 1.6':>10s}")
                 print(f"{'  speedup of the span, Dask over threads':56s} {o['span_s'] / d['span_s']:12.2f}")
+            d1 = over.get("dask1" + suffix, {}).get(stage)
+            if d is not None and d1 is not None:
+                print(f"{'  on 1 Dask process: span / compute s':56s} {d1['span_s']:6.1f}/{d1['compute_s']:5.1f}")
+                print(f"{'  speedup on 2 Dask processes over 1 (span 1 / span 2)':56s} "
+                      f"{d1['span_s'] / d['span_s']:12.2f} {'>= 1.6':>10s}")
     if not args.skip_live:
         shown = f"{live_s:12.1f}" if live_s is not None else f"{'none':>12s}"
         print(f"{'first entity in a live viewer after the command starts s':56s} {shown} {'<= 10':>10s}")

@@ -351,7 +351,7 @@ def _candidate_pairs(origins, rots, blocks: FaceBlocks, prm, threads: int):
 
 #: rays a chunk casts at once: its viewpoints are cast in batches of about this many candidate
 #: pairs (about 100 bytes each with Open3D's outputs), so a chunk's memory does not grow with
-#: the face density (a 5 M-face part's chunk of 1,024 viewpoints has some 70 M pairs)
+#: the face density (a 4.7 M-face part's chunk of 1,024 viewpoints has some 37 M pairs)
 RAY_BATCH = 4_000_000
 
 
