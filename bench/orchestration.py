@@ -213,6 +213,8 @@ def main(argv: list[str] | None = None) -> int:
     live_s = None
     try:
         with_server = {**base, "PREFECT_API_URL": server.api_url}
+        # numba compiles a kernel again after its module changed: the demo (not timed) does it first
+        _run(["demo", "--out", str(work / "warm-up")], {**with_server, "PREFECT_LOCAL_STORAGE_PATH": str(work / "warm-up-results")})
         walls["threads"], log = _run(plan("runs"), with_server)
         summary = _summary(log)
         over["threads"] = _overheads(Path(summary["run_dir"]))
