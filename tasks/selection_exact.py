@@ -103,7 +103,10 @@ def reduce_cover_task(run_dir: str, measurable: dict, memory_gb: float) -> dict:
 
 def load_cover_reduction(reduction: dict) -> SetCoverReduction | None:
     """The `SetCoverReduction` of a ``cover_reduction`` artifact (None: the stage stepped aside)."""
-    attrs = store.read_attrs(reduction)["attrs"]
+    return _cover_reduction(reduction, store.read_attrs(reduction)["attrs"])
+
+
+def _cover_reduction(reduction: dict, attrs: dict) -> SetCoverReduction | None:
     if attrs.get("skipped"):
         return None
     a = store.read_artifact(reduction, ["indptr", "indices", "column_index", "fixed_index", "dominator"])
@@ -112,6 +115,17 @@ def load_cover_reduction(reduction: dict) -> SetCoverReduction | None:
                           shape=(int(attrs["rows"]), c))
     return SetCoverReduction(matrix=matrix, column_index=a["column_index"], fixed_index=a["fixed_index"],
                              dominator=a["dominator"], stats=dict(attrs.get("stats") or {}))
+
+
+def _reduction_within(reduction: dict, memory_gb: float, solvers) -> tuple[SetCoverReduction | None, str | None]:
+    """The reduced instance and, if a consumer must step aside, why: the reduction stepped aside, or
+    the ``solvers(nnz)`` that would run on it need more than ``memory_gb`` allows."""
+    attrs = store.read_attrs(reduction)["attrs"]
+    red = _cover_reduction(reduction, attrs)
+    if red is None:
+        return None, attrs["skipped"]
+    (r, c), nnz = red.matrix.shape, red.matrix.nnz
+    return red, _too_big(r, c, nnz, memory_gb, solvers(nnz))
 
 
 @stage_task("lower_bound")
@@ -141,18 +155,15 @@ def lower_bound_task(run_dir: str, measurable: dict, reduction: dict, exact: dic
     red_problem = load_reduced(measurable)
     m = red_problem.matrix
     with Stopwatch() as sw:
-        red = load_cover_reduction(reduction)
-        skipped = None if red is not None else store.read_attrs(reduction)["attrs"]["skipped"]
-        if skipped is None:
-            r, c, nnz = red.matrix.shape[0], red.matrix.shape[1], red.matrix.nnz
-            lp = exact.get("lp_max_nnz") is None or nnz <= exact.get("lp_max_nnz", 5_000_000)
-            skipped = _too_big(r, c, nnz, memory_gb, ("lp",) if lp else ("local_search",))
+        lp_max = exact.get("lp_max_nnz", 5_000_000)
+        red, skipped = _reduction_within(
+            reduction, memory_gb, lambda nnz: ("lp",) if lp_max is None or nnz <= lp_max else ("local_search",))
         if skipped is None:
             info = compute_lower_bound(
                 m, reduction=red, ipm_iteration_limit=int(exact["ipm_iteration_limit"]),
                 lp_rows_start=float(exact.get("lp_rows_start", 0.3)), lp_row_rounds=int(exact.get("lp_row_rounds", 1)),
                 lp_row_generation_nnz=int(exact.get("lp_row_generation_nnz", 1_000_000)),
-                lp_max_nnz=exact.get("lp_max_nnz", 5_000_000),
+                lp_max_nnz=lp_max,
                 lagrangian_iterations=int(exact["lagrangian_iterations"]),
                 lagrangian_work=int(exact.get("lagrangian_work", 2_000_000_000)), time_limit_s=exact.get("time_limit_s"),
             )
@@ -206,12 +217,10 @@ def select_exact_task(run_dir: str, part: dict, measurable: dict, reduction: dic
     starts = [store.read_artifact(r, ["selected_index"])["selected_index"] for r in warm]
     lb = read_lower_bound(bound) if bound is not None else {"lower_bound": -1}
     with Stopwatch() as sw, Progress("exact cover", 4, unit="phases", stage="exact", run_dir=run_dir) as bar:
-        red = load_cover_reduction(reduction)
-        skipped = None if red is not None else store.read_attrs(reduction)["attrs"]["skipped"]
-        if skipped is None:
-            r, c, nnz = red.matrix.shape[0], red.matrix.shape[1], red.matrix.nnz
-            mip = exact.get("mip_max_nnz") is None or nnz <= exact.get("mip_max_nnz", 200_000)
-            skipped = _too_big(r, c, nnz, memory_gb, ("local_search",) + (("mip",) if mip else ()))
+        mip_max = exact.get("mip_max_nnz", 200_000)
+        red, skipped = _reduction_within(
+            reduction, memory_gb,
+            lambda nnz: ("local_search",) + (("mip",) if mip_max is None or nnz <= mip_max else ()))
         if skipped is None:
             result = select_set_cover(
                 m, area, node_limit=exact.get("node_limit"), lp_iteration_limit=exact.get("lp_iteration_limit"),
@@ -220,7 +229,7 @@ def select_exact_task(run_dir: str, part: dict, measurable: dict, reduction: dic
                 compute_bound=False, local_search_steps=int(exact.get("local_search_steps", 200_000)),
                 local_search_work=int(exact.get("local_search_work", 10_000_000_000)),
                 local_search_stall=int(exact.get("local_search_stall", 50_000)),
-                mip_max_nnz=exact.get("mip_max_nnz", 200_000), seed=seed, on_iteration=bar.on_iteration,
+                mip_max_nnz=mip_max, seed=seed, on_iteration=bar.on_iteration,
             )
             order, steps = _order_by_area_added(m, area, result.selected_index)
             result.selected_index = order

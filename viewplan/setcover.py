@@ -56,6 +56,22 @@ _LP_INTEGRAL_TOL = 1e-6
 
 
 @numba.njit(cache=True, nogil=True)
+def _stamp_rarest(s, a_ptr, a_idx, b_ptr, stamp):
+    """Stamp line s's entries with s and return its rarest entry (the one of fewest lines in ``b``):
+    any line containing s's set is among that entry's lines."""
+    rare = -1
+    rare_len = 1 << 62
+    for t in range(a_ptr[s], a_ptr[s + 1]):
+        e = a_idx[t]
+        stamp[e] = s
+        le = b_ptr[e + 1] - b_ptr[e]
+        if le < rare_len:
+            rare_len = le
+            rare = e
+    return rare
+
+
+@numba.njit(cache=True, nogil=True)
 def _superset_rows_part(a_ptr, a_idx, b_ptr, b_idx, order, check, part, parts, superset):
     """Mark in ``superset`` the rows that strictly contain a row ``order[o]`` with ``o % parts == part``
     and ``check`` set (compiled, GIL released: the parts run on threads of their own)."""
@@ -67,15 +83,7 @@ def _superset_rows_part(a_ptr, a_idx, b_ptr, b_idx, order, check, part, parts, s
         ls = a_ptr[s + 1] - a_ptr[s]
         if ls == 0 or superset[s] or not check[s]:
             continue
-        rare = -1
-        rare_len = 1 << 62
-        for t in range(a_ptr[s], a_ptr[s + 1]):
-            e = a_idx[t]
-            stamp[e] = s
-            le = b_ptr[e + 1] - b_ptr[e]
-            if le < rare_len:
-                rare_len = le
-                rare = e
+        rare = _stamp_rarest(s, a_ptr, a_idx, b_ptr, stamp)
         for u in range(b_ptr[rare], b_ptr[rare + 1]):
             r = b_idx[u]
             lr = a_ptr[r + 1] - a_ptr[r]
@@ -140,15 +148,7 @@ def _dominated_columns(a_ptr, a_idx, b_ptr, b_idx):
         ls = a_ptr[s + 1] - a_ptr[s]
         if ls == 0:
             continue
-        rare = -1
-        rare_len = 1 << 62
-        for t in range(a_ptr[s], a_ptr[s + 1]):
-            e = a_idx[t]
-            stamp[e] = s
-            le = b_ptr[e + 1] - b_ptr[e]
-            if le < rare_len:
-                rare_len = le
-                rare = e
+        rare = _stamp_rarest(s, a_ptr, a_idx, b_ptr, stamp)
         for u in range(b_ptr[rare], b_ptr[rare + 1]):
             r = b_idx[u]
             lr = a_ptr[r + 1] - a_ptr[r]
@@ -452,7 +452,7 @@ def _solve_lp(
         if not optimal:
             status = st
             break
-        value = v if not value >= v else value  # each round's LP is a bound; keep the best
+        value = v if math.isnan(value) else max(value, v)  # each round's LP is a bound; keep the best
         uncovered = (~active) & (csr @ x < 1.0 - 1e-6)
         left = int(uncovered.sum())
         status = (f"{st} (row generation: {rows.size:,} of {a.shape[0]:,} rows in {solves} LP solve"
@@ -460,7 +460,7 @@ def _solve_lp(
         if left == 0:
             break
         active |= uncovered
-    solved = value == value  # a bound from at least one solved LP
+    solved = not math.isnan(value)  # a bound from at least one solved LP
     return value + fixed, solved, time.perf_counter() - t0, status
 
 
