@@ -54,7 +54,7 @@ def _ray_only_seconds(run_dir: Path, rays: int, seed: int) -> float:
     """Open3D casting ``rays`` rays from the run's valid poses towards random face centroids, s."""
     import trimesh
 
-    from viewplan.raycast import PartScene
+    from viewplan.geometry.raycast import PartScene
 
     part = artifacts(run_dir, "part")[0]
     mesh = trimesh.Trimesh(read_array(run_dir, part, "vertices"), read_array(run_dir, part, "faces"), process=False)

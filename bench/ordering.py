@@ -124,7 +124,7 @@ def compare_tours(run_dir: Path, config, *, seeds: int = 3, lkh_runs: int = 10, 
     """
     from tasks import store
     from tasks.tour import order_tour_task
-    from viewplan.tour import tour_length
+    from viewplan.ordering.tour import tour_length
 
     (dist,) = artifacts(run_dir, "distances")
     d = read_array(run_dir, dist, "matrix")

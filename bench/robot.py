@@ -18,7 +18,7 @@ as the flow wires them: candidates (with the top-up), visibility chunks, reach, 
 matrix with and without the unreachable viewpoints, Method 1, and the default "best" (Method 1
 and the exact stage with its default, deterministic limits; the smallest full cover).  The
 Cartesian order of the best selection comes from the tour stage's solver (ACO + local search,
-`viewplan.tour.order_tour_aco`, the configuration's defaults) on the Euclidean distances
+`viewplan.ordering.tour.order_tour_aco`, the configuration's defaults) on the Euclidean distances
 between the camera origins (the benchmark skips the occupancy grid the pipeline routes on);
 then `viewplan.robot.pipeline.plan_robot_tour`: (a) Cartesian order + greedy nearest
 configuration, (b) Cartesian order + dynamic programming over configurations, (c) the
@@ -61,7 +61,7 @@ class _Candidates:
         from tasks.part import load_part_task
         from tasks.viewpoints import check_validity_task, compute_poses_task, sample_surface_task, select_seeds_task
         from tasks.visibility import cast_visibility_chunk_task, topup_candidates_task, visibility_chunks
-        from viewplan.visibility import ViewCriteria
+        from viewplan.coverage.visibility import ViewCriteria
 
         t0 = time.perf_counter()
         cam, s = config.camera, config.sampling
@@ -108,7 +108,7 @@ def _selections(c: _Candidates, reach: dict | None, config) -> tuple[dict, int, 
 
 def _cartesian_order(c: _Candidates, vis: dict, selection: dict, config) -> np.ndarray:
     from tasks._stops import selected_poses
-    from viewplan.tour import order_tour_aco
+    from viewplan.ordering.tour import order_tour_aco
 
     origins = selected_poses(c.poses, vis, selection)[:, :3, 3]
     d = np.linalg.norm(origins[:, None] - origins[None], axis=2)

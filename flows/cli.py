@@ -194,7 +194,7 @@ def preflight(part: str, args: argparse.Namespace):
 
     check_part_file(part)
     config = _load_config(args)
-    from viewplan.mesh import load_part
+    from viewplan.geometry.mesh import load_part
 
     mesh = config.mesh
     load_part(

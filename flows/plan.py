@@ -29,8 +29,8 @@ from tasks.tour import order_tour_task
 from tasks.viewpoints import check_validity_task, compute_poses_task, sample_surface_task, select_seeds_task
 from tasks.visibility import assemble_visibility_task, cast_visibility_chunk_task, topup_candidates_task, visibility_chunks
 from viewplan.config import PlanConfig
-from viewplan.stops import stop_count
-from viewplan.visibility import ViewCriteria
+from viewplan.ordering.stops import stop_count
+from viewplan.coverage.visibility import ViewCriteria
 
 __all__ = ["plan_part", "plan_viewpoints", "plan_selection", "plan_ordering", "task_runner_for", "plan_part_for"]
 

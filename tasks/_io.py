@@ -10,8 +10,8 @@ import scipy.sparse as sp
 import trimesh
 
 from tasks import store
-from viewplan.raycast import PartScene
-from viewplan.reduction import ReducedProblem
+from viewplan.geometry.raycast import PartScene
+from viewplan.coverage.reduction import ReducedProblem
 
 __all__ = ["load_mesh", "load_scene", "load_reduced", "load_measurable", "load_columns", "Stopwatch"]
 

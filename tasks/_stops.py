@@ -1,7 +1,7 @@
 """Shared readers of the tour's stops back from their artifacts.
 
 The stops are the chosen selection's viewpoints in selection order, plus the
-robot's home as stop k when the configuration fixes one (`viewplan.stops`).
+robot's home as stop k when the configuration fixes one (`viewplan.ordering.stops`).
 """
 
 from __future__ import annotations

@@ -10,8 +10,8 @@ from tasks._prefect import current_key, stage_task
 from viewplan.config import CameraConfig
 from viewplan.constants import DIAGNOSIS_NAMES, DIAGNOSIS_SLUGS
 from viewplan.diagnosis import diagnose_uncovered, summarise_diagnosis, what_would_help
-from viewplan.mesh import body_labels
-from viewplan.visibility import ViewCriteria
+from viewplan.geometry.mesh import body_labels
+from viewplan.coverage.visibility import ViewCriteria
 
 __all__ = ["diagnose_task"]
 

@@ -9,8 +9,8 @@ from tasks._io import Stopwatch
 from tasks._prefect import current_key, run_logger, stage_task
 from tasks._stops import part_scene, selected_poses
 from tasks.grid import load_grid
-from viewplan.distances import assemble_distance_matrix, compute_distance_rows
-from viewplan.stops import stop_positions
+from viewplan.ordering.distances import assemble_distance_matrix, compute_distance_rows
+from viewplan.ordering.stops import stop_positions
 
 __all__ = ["distance_chunks", "distance_rows_task", "assemble_distances_task"]
 

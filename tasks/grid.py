@@ -7,7 +7,7 @@ import numpy as np
 from tasks import store
 from tasks._io import Stopwatch, load_mesh, load_scene
 from tasks._prefect import current_key, stage_task
-from viewplan.grid import OccupancyGrid, build_occupancy_grid
+from viewplan.geometry.grid import OccupancyGrid, build_occupancy_grid
 
 __all__ = ["build_grid_task", "load_grid"]
 

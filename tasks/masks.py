@@ -9,7 +9,7 @@ from tasks._io import Stopwatch, load_columns, load_mesh
 from tasks._prefect import current_key, run_logger, stage_task
 from tasks._stops import part_scene, selected_poses, selected_viewpoint_ids
 from viewplan.masks import camera_intrinsics, render_masks
-from viewplan.stops import camera_stops
+from viewplan.ordering.stops import camera_stops
 
 __all__ = ["mask_chunks", "render_masks_task", "assemble_masks_task"]
 

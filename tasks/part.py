@@ -7,7 +7,7 @@ import numpy as np
 from tasks import store
 from tasks._io import Stopwatch
 from tasks._prefect import current_key, stage_task
-from viewplan.mesh import load_part
+from viewplan.geometry.mesh import load_part
 
 __all__ = ["load_part_task"]
 

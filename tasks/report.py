@@ -147,7 +147,7 @@ def build_summary(run: dict, refs: dict, recording: str | None) -> dict:
         tp = store.read_attrs(refs["toolpath"])["attrs"]
         summary["detour_legs"] = int(tp["detour_legs"])
         summary["toolpath_length_mm"] = float(tp["total_length_mm"])
-        # the clearance every leg keeps against the mesh (viewplan.distances.enforce_leg_clearance)
+        # the clearance every leg keeps against the mesh (viewplan.ordering.distances.enforce_leg_clearance)
         for key in ("rerouted_legs", "legs_below_clearance", "min_clearance_mm", "required_clearance_mm"):
             if key in tp:
                 summary[key] = tp[key]

@@ -30,7 +30,7 @@ from viewplan.robot.config import RobotConfig, build_cell
 from viewplan.robot.pipeline import plan_robot_tour
 from viewplan.robot.program import program_csv, program_json, program_urscript
 from viewplan.robot.reach import compute_reach, reach_summary, rolls_for_fov
-from viewplan.stops import camera_stops
+from viewplan.ordering.stops import camera_stops
 
 __all__ = ["reach_task", "robot_tour_task", "robot_rolls", "LEG_STATUS_CODES", "cell_for"]
 

@@ -20,9 +20,9 @@ import scipy.sparse as sp
 from tasks import store
 from tasks._io import Stopwatch, load_reduced
 from tasks._prefect import current_key, stage_task
-from viewplan.reduction import ReducedProblem
-from viewplan.selection import SelectionResult, coverage_counts, select_greedy_area
-from viewplan.setcover import complete_cover
+from viewplan.coverage.reduction import ReducedProblem
+from viewplan.selection.greedy import SelectionResult, coverage_counts, select_greedy_area
+from viewplan.selection.setcover import complete_cover
 
 __all__ = [
     "METHOD_ORDER",
@@ -191,7 +191,7 @@ def choose_selection_task(
 
     Every candidate selection that leaves measurable area unseen (Method 3 under
     the study's relaxed rule, a method stopped early) is first completed with the
-    fewest viewpoints that close it (`viewplan.setcover.complete_cover`, on the
+    fewest viewpoints that close it (`viewplan.selection.setcover.complete_cover`, on the
     uncovered elements only); ``best`` then takes the smallest full cover.
 
     Parameters

@@ -1,12 +1,12 @@
 """Tasks: the cover instance's reduction, the LP lower bound, and the exact set cover (HiGHS)
 warm-started from the heuristics.
 
-The reduction (`viewplan.setcover.reduce_set_cover`) is a stage of its own, ``cover_reduction``:
+The reduction (`viewplan.selection.setcover.reduce_set_cover`) is a stage of its own, ``cover_reduction``:
 the bound and the exact cover both start from it and run side by side, so it is computed once
 (on the refined bunny it is 10-20 s of the two cores, which the two stages did twice at once).
 
-In their own module so that their cache code version covers `viewplan.setcover` (and
-`viewplan.lagrangian`) only.  Both stop on deterministic limits (iterations, nodes);
+In their own module so that their cache code version covers `viewplan.selection.setcover` (and
+`viewplan.selection.lagrangian`) only.  Both stop on deterministic limits (iterations, nodes);
 a wall-clock limit is an option, recorded as ``time_limited`` when it stops a solve.
 Both estimate their model's memory first and step aside, with a one-line reason,
 where it would exceed ``execution.memory_gb``.
@@ -22,8 +22,8 @@ from tasks._io import Stopwatch, load_reduced
 from tasks._prefect import current_key, stage_task
 from tasks.progress import Progress
 from tasks.selection import _order_by_area_added, _write_selection, read_lower_bound
-from viewplan.selection import SelectionResult
-from viewplan.setcover import (
+from viewplan.selection.greedy import SelectionResult
+from viewplan.selection.setcover import (
     SetCoverReduction,
     compute_lower_bound,
     estimate_cover_bytes,

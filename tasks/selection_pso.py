@@ -1,7 +1,7 @@
 """Task: Method 2, greedy selection by PSO-weighted PCA features (study 3.2.2.2).
 
-In its own module so that its cache code version covers `viewplan.selection_weighted`
-(and `viewplan.features`) but not the annealing or the set cover.
+In its own module so that its cache code version covers `viewplan.selection.weighted`
+(and `viewplan.selection.features`) but not the annealing or the set cover.
 """
 
 from __future__ import annotations
@@ -9,10 +9,10 @@ from __future__ import annotations
 import numpy as np
 
 from tasks._io import Stopwatch, load_mesh, load_reduced
-from viewplan.reduction import quantize_area
+from viewplan.coverage.reduction import quantize_area
 from tasks._prefect import current_key, stage_task
 from tasks.selection import _write_selection
-from viewplan.selection_weighted import select_pso_weighted
+from viewplan.selection.weighted import select_pso_weighted
 
 __all__ = ["select_pso_task"]
 

@@ -1,6 +1,6 @@
 """Task: Method 3, simulated annealing (study 3.2.2.3), started from Method 1's result.
 
-In its own module so that its cache code version covers `viewplan.annealing` only.
+In its own module so that its cache code version covers `viewplan.selection.annealing` only.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from tasks._io import Stopwatch, load_reduced
 from tasks._prefect import current_key, stage_task
 from tasks.progress import Progress
 from tasks.selection import _order_by_area_added, _write_selection, read_greedy_result
-from viewplan.annealing import select_annealing
+from viewplan.selection.annealing import select_annealing
 
 __all__ = ["select_sa_task"]
 

@@ -9,7 +9,7 @@ from tasks._io import Stopwatch
 from tasks._prefect import current_key, run_logger, stage_task
 from tasks._stops import part_scene, selected_poses, selected_viewpoint_ids
 from tasks.grid import load_grid
-from viewplan.toolpath import plan_toolpath
+from viewplan.ordering.toolpath import plan_toolpath
 
 __all__ = ["export_toolpath_task"]
 

@@ -8,8 +8,8 @@ from tasks import store
 from tasks._io import Stopwatch
 from tasks._prefect import current_key, stage_task
 from tasks.progress import Progress
-from viewplan.stops import home_index
-from viewplan.tour import order_tour_aco
+from viewplan.ordering.stops import home_index
+from viewplan.ordering.tour import order_tour_aco
 
 __all__ = ["order_tour_task"]
 

@@ -9,11 +9,11 @@ import numpy as np
 from tasks import store
 from tasks._io import Stopwatch, load_mesh, load_scene
 from tasks._prefect import current_key, run_logger, stage_task
-from viewplan import viewpoints as vp
+from viewplan.coverage import viewpoints as vp
 from viewplan.constants import REASON_NAMES, REASON_VALID
-from viewplan.reduction import reduce_chunks
-from viewplan.sampling import thin_faces
-from viewplan.visibility import ViewCriteria, build_face_blocks, cast_visibility_chunk
+from viewplan.coverage.reduction import reduce_chunks
+from viewplan.coverage.sampling import thin_faces
+from viewplan.coverage.visibility import ViewCriteria, build_face_blocks, cast_visibility_chunk
 
 __all__ = ["visibility_chunks", "cast_visibility_chunk_task", "topup_candidates_task", "assemble_visibility_task"]
 
@@ -80,7 +80,7 @@ def topup_candidates_task(
     """Every face no candidate measures gets a candidate of its own; all candidates in one artifact.
 
     The faces the chunks leave unmeasured are thinned to ``spacing_mm`` apart
-    (`viewplan.sampling.thin_faces`), each gets its study-rule pose (centroid +
+    (`viewplan.coverage.sampling.thin_faces`), each gets its study-rule pose (centroid +
     scanning distance along the normal) and its validity.  The artifact
     ``candidates`` holds every candidate, first round then top-up, in the layouts
     of the ``seeds``, ``poses`` and ``validity`` artifacts (``seed_index``,
@@ -152,7 +152,7 @@ def assemble_visibility_task(
     """The measurability matrix, reduced: faces with the same measuring viewpoints merged into elements.
 
     Streams over the chunks (never holding the faces x viewpoints matrix) with
-    `viewplan.reduction.reduce_chunks`.  Arrays: ``element_indptr`` (p+1,),
+    `viewplan.coverage.reduction.reduce_chunks`.  Arrays: ``element_indptr`` (p+1,),
     ``element_indices`` (nnz_e,) int32 (the (e, p) element matrix, CSC; column j is
     valid viewpoint j, i.e. candidate ``viewpoint_candidate[j]``),
     ``face_element`` (f,) int32 (-1: no viewpoint measures the face),

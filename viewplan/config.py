@@ -122,7 +122,7 @@ class SamplingConfig(_Strict):
     """Candidate positions on the surface (study 3.2.1 steps 1-2).
 
     ``rule = "surface"`` (default) sets the candidates per unit area from the camera's
-    footprint and the surface's curvature (`viewplan.sampling`), so their number follows
+    footprint and the surface's curvature (`viewplan.coverage.sampling`), so their number follows
     the area to cover, not the face count; ``rule = "faces"`` is the study's rule (samples
     as a fraction of the face count, one candidate per sampled face).
     """
@@ -410,7 +410,7 @@ class PlanConfig(_Strict):
 
     def footprint_mm(self) -> float:
         """Side of the square the camera measures on a plane facing it at the scanning distance, mm."""
-        from viewplan.sampling import footprint_side_mm
+        from viewplan.coverage.sampling import footprint_side_mm
 
         c = self.camera
         return footprint_side_mm(c.scan_distance_mm, c.fov_h_deg, c.fov_v_deg, c.glance_max_deg)
@@ -438,7 +438,7 @@ class PlanConfig(_Strict):
         if v == "off":
             return None
         if v == "auto":
-            from viewplan.refine import default_max_edge_for
+            from viewplan.geometry.refine import default_max_edge_for
 
             return float(default_max_edge_for(self.camera))
         return float(v)

@@ -53,7 +53,7 @@ ROBOT_REASON_NAMES = {
 ALL_REASON_NAMES = {**REASON_NAMES, **{k: v for k, v in ROBOT_REASON_NAMES.items() if k != REASON_VALID}}
 
 
-# --- mesh input (viewplan/mesh.py, viewplan/step.py, viewplan/refine.py) ---
+# --- mesh input (viewplan/geometry/mesh.py, viewplan/geometry/step.py, viewplan/geometry/refine.py) ---
 
 
 @dataclass(frozen=True)

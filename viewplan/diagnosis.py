@@ -2,7 +2,7 @@
 
 A face is measured when some valid candidate passes, for it, the frustum, depth of
 view (DoV) and glance tests and the ray from the camera reaches it
-(`viewplan.visibility`).  For a face that no valid candidate measures, the
+(`viewplan.coverage.visibility`).  For a face that no valid candidate measures, the
 diagnosis examines the *most promising* poses for it and reports the latest test
 that stops them, in the order
 
@@ -66,15 +66,15 @@ from viewplan.constants import (
     diagnosis_tol,
     tol,
 )
-from viewplan.raycast import PartScene
-from viewplan.viewpoints import check_pose_validity, compute_poses
-from viewplan.visibility import CODE_DOV, CODE_FRUSTUM, CODE_GLANCE, CODE_PASS, ViewCriteria, criteria_codes
+from viewplan.geometry.raycast import PartScene
+from viewplan.coverage.viewpoints import check_pose_validity, compute_poses
+from viewplan.coverage.visibility import CODE_DOV, CODE_FRUSTUM, CODE_GLANCE, CODE_PASS, ViewCriteria, criteria_codes
 
 __all__ = ["diagnose_uncovered", "summarise_diagnosis", "what_would_help"]
 
 # a pair's geometric code is used as its diagnosis code: the two numberings must agree
 if (CODE_FRUSTUM, CODE_DOV, CODE_GLANCE) != (DIAGNOSIS_FRUSTUM, DIAGNOSIS_DOV, DIAGNOSIS_GLANCE):  # pragma: no cover
-    raise ImportError("viewplan.visibility CODE_* and viewplan.constants DIAGNOSIS_* disagree")
+    raise ImportError("viewplan.coverage.visibility CODE_* and viewplan.constants DIAGNOSIS_* disagree")
 
 #: marks "no pose" in best-candidate arrays; the face's own would-be pose is -2
 NO_CANDIDATE = -1

@@ -31,7 +31,7 @@ import scipy.ndimage as ndi
 import trimesh
 
 from viewplan._open3d import o3d
-from viewplan.grid import mesh_scene
+from viewplan.geometry.grid import mesh_scene
 
 __all__ = ["camera_intrinsics", "pixel_rays", "otsu_threshold", "render_mask", "render_masks"]
 

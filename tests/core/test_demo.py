@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from viewplan.demo import make_demo_part, write_demo_part
-from viewplan.mesh import load_part, mesh_content_hash, prepare_part
-from viewplan.refine import default_max_edge_mm, refine_mesh
+from viewplan.geometry.mesh import load_part, mesh_content_hash, prepare_part
+from viewplan.geometry.refine import default_max_edge_mm, refine_mesh
 
 
 def test_demo_part_is_a_closed_solid_in_mm():
@@ -29,7 +29,7 @@ def test_demo_part_is_deterministic():
     a, b = make_demo_part(), make_demo_part()
     assert a.vertices.tobytes() == b.vertices.tobytes() and a.faces.tobytes() == b.faces.tobytes()
     code = (
-        "from viewplan.demo import make_demo_part as f; from viewplan.mesh import mesh_content_hash as h; "
+        "from viewplan.demo import make_demo_part as f; from viewplan.geometry.mesh import mesh_content_hash as h; "
         "m = f(); print(h(m.vertices, m.faces))"
     )
     other = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()

@@ -24,10 +24,10 @@ from viewplan.constants import (
     DIAGNOSIS_SLUGS,
 )
 from viewplan.diagnosis import OWN_POSE, diagnose_uncovered, summarise_diagnosis, what_would_help
-from viewplan.raycast import PartScene
-from viewplan.refine import refine_mesh
-from viewplan.viewpoints import check_pose_validity, compute_poses
-from viewplan.visibility import ViewCriteria, build_face_blocks, cast_visibility_chunk
+from viewplan.geometry.raycast import PartScene
+from viewplan.geometry.refine import refine_mesh
+from viewplan.coverage.viewpoints import check_pose_validity, compute_poses
+from viewplan.coverage.visibility import ViewCriteria, build_face_blocks, cast_visibility_chunk
 
 D_MM, R_MM = 20.0, 4.0
 CRIT = ViewCriteria(fov_h_deg=120, fov_v_deg=120, dov_min_mm=18, dov_max_mm=22, glance_max_deg=60)

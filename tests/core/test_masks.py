@@ -5,7 +5,7 @@ import pytest
 import scipy.ndimage as ndi
 import trimesh
 
-from viewplan.grid import mesh_scene
+from viewplan.geometry.grid import mesh_scene
 from viewplan.masks import camera_intrinsics, otsu_threshold, pixel_rays, render_mask, render_masks
 
 FOV_H, FOV_V, W, H = 60.0, 45.0, 64, 48

@@ -40,10 +40,10 @@ sys.exit(main())
 
 #: the preflight's mesh loader fails on a bug of its own (not on the input)
 PATCH_PREFLIGHT_BUG = """
-import viewplan.mesh
+import viewplan.geometry.mesh
 def broken(*args, **kwargs):
     raise ValueError("injected bug: distance must be finite")
-viewplan.mesh.load_part = broken
+viewplan.geometry.mesh.load_part = broken
 """
 
 #: the part stage fails on a bug of its own, inside the Prefect flow
@@ -244,7 +244,7 @@ def test_compare_refuses_the_same_way(tmp_path):
 
 
 def test_a_size_the_user_confirms_is_planned_with_a_warning(tmp_path):
-    from viewplan.mesh import load_part
+    from viewplan.geometry.mesh import load_part
 
     sphere(0.03).export(tmp_path / "tiny.stl")
     with pytest.raises(Exception, match="implausible_size"):

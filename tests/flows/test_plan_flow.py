@@ -137,7 +137,7 @@ def test_toolpath_of_a_run_validates_against_its_schema(tmp_path, prefect_harnes
     jsonschema = pytest.importorskip("jsonschema")
     from flows.plan import plan_part_for
     from viewplan.config import PlanConfig
-    from viewplan.toolpath import TOOLPATH_SCHEMA, quaternion_to_matrix
+    from viewplan.ordering.toolpath import TOOLPATH_SCHEMA, quaternion_to_matrix
 
     config = PlanConfig().updated(tour={"home_mm": (0.0, 0.0, 80.0)}, masks={"width_px": 64, "height_px": 48})
     config = config.updated(selection={"method": "greedy"})

@@ -25,15 +25,15 @@ def _task_states(flow_state) -> dict[str, set[str]]:
 
 
 def _edit_tour_source(monkeypatch, tmp_path: Path, text: str) -> None:
-    """Make the stage code versions see an edited copy of viewplan/tour.py."""
+    """Make the stage code versions see an edited copy of viewplan/ordering/tour.py."""
     from tasks import _prefect
 
-    real = _prefect._module_file("viewplan.tour")
+    real = _prefect._module_file("viewplan.ordering.tour")
     copy = tmp_path / f"tour_{abs(hash(text))}.py"
     copy.write_text(real.read_text() + text)
     module_file = _prefect._module_file
 
-    monkeypatch.setattr(_prefect, "_module_file", lambda name: copy if name == "viewplan.tour" else module_file(name))
+    monkeypatch.setattr(_prefect, "_module_file", lambda name: copy if name == "viewplan.ordering.tour" else module_file(name))
     _prefect.stage_code_version.cache_clear()
 
 
@@ -49,7 +49,7 @@ def test_a_tour_change_reruns_tour_toolpath_masks_only(tmp_path, prefect_harness
     first = _task_states(flow(part=str(demo_part), config=config, out_dir=out, return_state=True))
     assert first["grid"] == {"Completed"} and first["tour"] == {"Completed"}, first
 
-    # an algorithm edit in viewplan/tour.py: a new code version and a different (equally long) order
+    # an algorithm edit in viewplan/ordering/tour.py: a new code version and a different (equally long) order
     import tasks.tour as tour_task
 
     real = tour_task.order_tour_aco

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from tests.core.test_step import l_prism_step
+from tests.core.geometry.test_step import l_prism_step
 from tests.flows.conftest import run_cli
 
 

@@ -16,7 +16,7 @@ from tasks.viewpoints import check_validity_task, compute_poses_task, sample_sur
 from tasks.visibility import assemble_visibility_task, cast_visibility_chunk_task, visibility_chunks
 from viewplan.config import PlanConfig
 from viewplan.constants import DIAGNOSIS_COLLISION, DIAGNOSIS_SLUGS
-from viewplan.visibility import ViewCriteria
+from viewplan.coverage.visibility import ViewCriteria
 
 
 @pytest.fixture(scope="module")

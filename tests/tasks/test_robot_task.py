@@ -26,7 +26,7 @@ from viewplan.config import PlanConfig
 from viewplan.constants import REASON_VALID, ROBOT_REASON_NAMES
 from viewplan.robot.collision import motion_valid
 from viewplan.robot.program import PROGRAM_SCHEMA
-from viewplan.visibility import ViewCriteria
+from viewplan.coverage.visibility import ViewCriteria
 
 jsonschema = pytest.importorskip("jsonschema")
 

@@ -19,7 +19,7 @@ from tasks.selection import choose_selection_task, pick_method, select_greedy_ta
 from tasks.selection_exact import lower_bound_task, reduce_cover_task, select_exact_task
 from tasks.selection_pso import select_pso_task
 from tasks.selection_sa import select_sa_task
-from viewplan.reduction import quantize_area, reduce_matrix
+from viewplan.coverage.reduction import quantize_area, reduce_matrix
 
 PSO = {"evaluations": 6, "workers": 2}
 SA = {"temperature0": 1.0, "swaps0": 2.0, "decay": 1e-3, "iterations": 3000, "n0_step": 1, "max_trials": 4,

@@ -3,7 +3,7 @@
 Obstacles (all in the arm's base frame, millimetres):
 
 * the part, a closed mesh in the part frame placed by ``T_base_part`` (optionally turned by a
-  turntable), queried through Open3D's RaycastingScene (:class:`viewplan.raycast.PartScene`);
+  turntable), queried through Open3D's RaycastingScene (:class:`viewplan.geometry.raycast.PartScene`);
 * the table, the half-space below ``z = table_z_mm`` (the base capsule, mounted on it, is exempt);
 * keep-out boxes, axis-aligned in the base frame.
 

@@ -215,7 +215,7 @@ def build_cell(config: RobotConfig, part_vertices_mm: np.ndarray, part_faces: np
     """
     import trimesh
 
-    from viewplan.raycast import PartScene
+    from viewplan.geometry.raycast import PartScene
 
     model = get_model(config.model) if config.model != "none" else None
     if model is None:

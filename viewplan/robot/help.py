@@ -88,7 +88,7 @@ def robot_what_would_help(
     list of dict like `viewplan.diagnosis.what_would_help`'s entries: ``change``, ``value``,
     ``faces``, ``area_mm2``, ``area_pct``, ``bound`` ("lower"), ``sentence``; largest gain first.
     """
-    from viewplan.visibility import CODE_PASS
+    from viewplan.coverage.visibility import CODE_PASS
 
     area = np.asarray(face_area_mm2, dtype=np.float64)
     total = float(area.sum())
@@ -122,7 +122,7 @@ def own_poses_reachable(config: RobotConfig, mesh, detail: dict, scan_distance_m
     Only the faces whose own pose would see them (``detail["own_pose_sees"]``) are checked;
     the others are False.  ``mesh`` is the part (trimesh, mm).
     """
-    from viewplan.viewpoints import compute_poses
+    from viewplan.coverage.viewpoints import compute_poses
 
     uncovered = np.asarray(detail["uncovered_index"], np.int64)
     sees = np.asarray(detail["own_pose_sees"], bool)

@@ -1,0 +1,63 @@
+"""Row-weighting local search and the Lagrangian bound: covers stay covers, bounds stay below."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from viewplan.selection.lagrangian import solve_lagrangian
+from viewplan.selection.localsearch import improve_cover
+from viewplan.selection.setcover import _greedy_cover, _repair, compute_lower_bound, select_set_cover
+
+
+def _random_cover(seed: int, rows: int = 400, cols: int = 120, density: float = 0.05) -> sp.csc_array:
+    rng = np.random.default_rng(seed)
+    dense = rng.random((rows, cols)) < density
+    dense[np.arange(rows), rng.integers(0, cols, rows)] = True
+    return sp.csc_array(dense)
+
+
+def _covers(a: sp.csc_array, cols: np.ndarray) -> bool:
+    return bool(np.all(np.asarray(a[:, cols].sum(axis=1)).ravel() > 0))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_local_search_never_worsens_and_keeps_a_cover(seed):
+    a = _random_cover(seed)
+    start = _repair(a, _greedy_cover(a))
+    res = improve_cover(a, start, steps=5000, seed=seed)
+    assert _covers(a, res.cover) and res.cover.size <= start.size
+    again = improve_cover(a, start, steps=5000, seed=seed)
+    assert np.array_equal(res.cover, again.cover)  # deterministic
+
+
+def test_local_search_reaches_the_proven_optimum_of_a_small_instance():
+    a = _random_cover(7, rows=150, cols=40, density=0.08)
+    exact = select_set_cover(a, np.ones(a.shape[0]), local_search_steps=0)  # the MIP alone
+    assert exact.info["optimal"]
+    res = improve_cover(a, _repair(a, _greedy_cover(a)), steps=20_000, seed=0)
+    assert res.cover.size == exact.selected_index.size
+
+
+def test_local_search_refuses_a_non_cover():
+    a = _random_cover(0)
+    with pytest.raises(ValueError, match="uncovered"):
+        improve_cover(a, np.array([0]), steps=10)
+
+
+def test_lagrangian_bound_is_below_the_lp_and_any_cover():
+    a = _random_cover(3)
+    lag = solve_lagrangian(a, iterations=500)
+    lp = compute_lower_bound(a)
+    cover = improve_cover(a, _repair(a, _greedy_cover(a)), steps=2000).cover
+    assert lag.lower_bound <= lp["lower_bound"] <= cover.size
+    assert lag.bound_value <= lp["lp_value"] + 1e-6
+    assert _covers(a, lag.cover)
+
+
+def test_exact_stage_above_the_mip_size_limit_reports_local_search():
+    a = _random_cover(4)
+    res = select_set_cover(a, np.ones(a.shape[0]), mip_max_nnz=10, local_search_steps=2000)
+    assert "local search" in res.info["status"] and res.info["limit"] == "mip_max_nnz"
+    assert res.info["valid"] and res.info["lower_bound"] <= res.info["count"]

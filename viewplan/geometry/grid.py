@@ -1,0 +1,397 @@
+"""Occupancy grid around a closed part: which grid points a camera may pass through.
+
+The grid is the study's (3.2.3.1): the part's axis-aligned box, dilated on every side by
+a margin (the scanning distance), sampled at N points per axis.  A point is *occupied*
+when it lies inside the part or closer than ``clearance_mm`` to its surface, so paths
+through free points keep the camera off the part.  ``clearance_mm = 0`` reproduces the
+study (inside only).
+
+Inside/outside is decided robustly and fast, without one ray's parity for 8 M points:
+
+1. the surface is sampled on a regular barycentric lattice finer than half a grid step,
+   and the grid points nearest those samples are marked;
+2. an exact Euclidean distance transform of that mark gives a *band* of grid points that
+   certainly contains every point within ``max(clearance, step)`` of the surface;
+3. band points get Open3D's distance, and those not within the clearance its
+   inside/outside test (a majority over several rays);
+4. every other point belongs to a 6-connected component of the band's complement, which
+   the surface cannot cross, so one majority-vote occupancy query of a few members
+   decides the whole component (components reaching past the part's box are outside).
+
+Glossary: v grid points (voxels), m query points.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.ndimage as ndi
+import trimesh
+
+from viewplan._open3d import o3d
+
+__all__ = ["OccupancyGrid", "build_occupancy_grid", "mesh_scene"]
+
+#: rays per inside/outside decision (odd; majority vote against edge double hits)
+INSIDE_RAYS = 5
+#: surface lattice step as a fraction of the smallest grid spacing
+SURFACE_STEP_FRACTION = 0.5
+#: lattice points generated per batch when marking the surface
+LATTICE_BATCH_POINTS = 2_000_000
+#: members of a non-band component whose occupancy is queried (majority vote)
+COMPONENT_PROBES = 7
+
+
+def mesh_scene(mesh: trimesh.Trimesh) -> "o3d.t.geometry.RaycastingScene":
+    """An Open3D ray-casting scene holding the mesh as geometry 0 (face order kept).
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        (f,) faces, vertices in mm.
+
+    Returns
+    -------
+    open3d.t.geometry.RaycastingScene
+        ``primitive_ids`` of its hits are indices into ``mesh.faces``.
+    """
+    from viewplan.geometry.raycast import PartScene
+
+    return PartScene(mesh).scene
+
+
+@dataclass(frozen=True, eq=False)
+class OccupancyGrid:
+    """A regular grid of points, each occupied (inside or too close to the part) or free.
+
+    Grid point ``(i, j, k)`` sits at ``origin_mm + (i, j, k) * spacing_mm``.
+
+    Attributes
+    ----------
+    occupied : (nx, ny, nz) bool
+        True inside the part or closer than ``clearance_mm`` to its surface.
+    origin_mm : (3,) float
+        Position of grid point (0, 0, 0), mm.
+    spacing_mm : (3,) float
+        Distance between neighbouring points along x, y, z, mm.
+    clearance_mm : float or None
+        The clearance the grid was built with, mm (0 = inside only; None = unknown).
+    """
+
+    occupied: np.ndarray
+    origin_mm: np.ndarray
+    spacing_mm: np.ndarray
+    clearance_mm: float | None = None
+
+    def __post_init__(self) -> None:
+        occ = np.asarray(self.occupied)
+        if occ.ndim != 3 or occ.dtype != bool:
+            raise ValueError(f"occupied must be a 3-D bool array, got {occ.dtype} {occ.shape}")
+        origin = np.asarray(self.origin_mm, dtype=np.float64).reshape(-1)
+        spacing = np.asarray(self.spacing_mm, dtype=np.float64).reshape(-1)
+        if origin.shape != (3,) or not np.all(np.isfinite(origin)):
+            raise ValueError("origin_mm must be (3,) finite")
+        if spacing.shape != (3,) or not np.all(spacing > 0):
+            raise ValueError("spacing_mm must be (3,) positive")
+        object.__setattr__(self, "occupied", occ)
+        object.__setattr__(self, "origin_mm", origin)
+        object.__setattr__(self, "spacing_mm", spacing)
+        if self.clearance_mm is not None:
+            object.__setattr__(self, "clearance_mm", float(self.clearance_mm))
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """(nx, ny, nz) points per axis."""
+        return tuple(int(s) for s in self.occupied.shape)  # type: ignore[return-value]
+
+    @property
+    def free(self) -> np.ndarray:
+        """(nx, ny, nz) bool: the complement of ``occupied``."""
+        return ~self.occupied
+
+    def axes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Coordinates (mm) of the grid planes along x, y and z: three (n_axis,) arrays."""
+        return tuple(self.origin_mm[a] + self.spacing_mm[a] * np.arange(self.shape[a]) for a in range(3))  # type: ignore[return-value]
+
+    def points(self, mask: np.ndarray | None = None) -> np.ndarray:
+        """Coordinates of grid points, C order (x slowest).
+
+        Parameters
+        ----------
+        mask : (nx, ny, nz) bool, optional
+            Only the points where it is True (e.g. ``grid.occupied``); default all.
+
+        Returns
+        -------
+        (v, 3) float, mm
+        """
+        if mask is None:
+            index = np.indices(self.shape).reshape(3, -1).T
+        else:
+            mask = np.asarray(mask, dtype=bool)
+            if mask.shape != self.shape:
+                raise ValueError(f"mask must have the grid's shape {self.shape}, got {mask.shape}")
+            index = np.argwhere(mask)
+        return self.xyz_of(index)
+
+    def xyz_of(self, index: np.ndarray) -> np.ndarray:
+        """Grid indices -> coordinates.
+
+        Parameters
+        ----------
+        index : (m, 3) int
+
+        Returns
+        -------
+        (m, 3) float, mm
+        """
+        index = np.asarray(index)
+        return self.origin_mm + index * self.spacing_mm
+
+    def index_of(self, xyz: np.ndarray) -> np.ndarray:
+        """Nearest grid point of each position (clipped to the grid).
+
+        Parameters
+        ----------
+        xyz : (m, 3) or (3,) float, mm
+
+        Returns
+        -------
+        (m, 3) or (3,) int64
+        """
+        xyz = np.asarray(xyz, dtype=np.float64)
+        if xyz.shape[-1:] != (3,):
+            raise ValueError(f"xyz must be (m,3) or (3,), got {xyz.shape}")
+        index = np.rint((xyz - self.origin_mm) / self.spacing_mm).astype(np.int64)
+        return np.clip(index, 0, np.asarray(self.shape) - 1)
+
+    def is_free(self, xyz: np.ndarray) -> np.ndarray:
+        """Whether each position's nearest grid point is free (False outside the grid box).
+
+        Parameters
+        ----------
+        xyz : (m, 3) float, mm
+
+        Returns
+        -------
+        (m,) bool
+        """
+        xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
+        rel = (xyz - self.origin_mm) / self.spacing_mm
+        inside_box = np.all((rel > -0.5) & (rel < np.asarray(self.shape) - 0.5), axis=1)
+        i, j, k = self.index_of(xyz).T
+        return inside_box & ~self.occupied[i, j, k]
+
+    def nearest_free(self, xyz: np.ndarray, *, return_index: bool = False):
+        """The free grid point nearest (Euclidean, mm) to each position.
+
+        Parameters
+        ----------
+        xyz : (m, 3) or (3,) float, mm
+        return_index : bool
+            Also return the grid indices.
+
+        Returns
+        -------
+        points : (m, 3) or (3,) float, mm
+        index : (m, 3) or (3,) int64, only with ``return_index``
+
+        Raises
+        ------
+        ValueError
+            When the grid has no free point.
+        """
+        xyz = np.asarray(xyz, dtype=np.float64)
+        single = xyz.ndim == 1
+        pts = xyz.reshape(-1, 3)
+        if not (~self.occupied).any():
+            raise ValueError("the occupancy grid has no free point")
+        shape = np.asarray(self.shape)
+        h_min = float(self.spacing_mm.min())
+        out = np.empty((len(pts), 3), dtype=np.int64)
+        for n, p in enumerate(pts):
+            centre = self.index_of(p)
+            if not self.occupied[tuple(centre)]:
+                # the nearest grid point is free: it is the nearest free point
+                out[n] = centre
+                continue
+            r = 1
+            while True:
+                lo = np.maximum(centre - r, 0)
+                hi = np.minimum(centre + r + 1, shape)
+                block = ~self.occupied[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]]
+                if block.any():
+                    cand = np.argwhere(block) + lo  # (c, 3) free candidates
+                    d = np.linalg.norm(self.xyz_of(cand) - p, axis=1)
+                    best = int(np.argmin(d))
+                    # points outside the block are at least (r + 1/2) spacings away
+                    covers_all = bool(np.all(lo == 0) and np.all(hi == shape))
+                    if d[best] <= (r + 0.5) * h_min or covers_all:
+                        out[n] = cand[best]
+                        break
+                r *= 2
+        points = self.xyz_of(out)
+        if single:
+            out, points = out[0], points[0]
+        return (points, out) if return_index else points
+
+
+def _surface_marks(mesh: trimesh.Trimesh, step_mm: float, lo: np.ndarray, spacing: np.ndarray, shape: np.ndarray) -> np.ndarray:
+    """Grid points nearest a lattice on every face such that any surface point is within
+    ``step_mm`` of a lattice point.
+
+    Each triangle gets the barycentric lattice with k = ceil(longest edge / step)
+    divisions per edge (its sub-triangles have edges <= step).  Processed in batches so
+    large faces do not exhaust memory.
+
+    Returns
+    -------
+    (s, 3) int64
+        Unique grid indices.
+    """
+    tri = np.asarray(mesh.triangles, dtype=np.float64)  # (f, 3, 3)
+    edges = np.linalg.norm(tri[:, [1, 2, 0]] - tri, axis=2)  # (f, 3)
+    k_face = np.maximum(np.ceil(edges.max(axis=1) / step_mm), 1).astype(np.int64)
+    dims = tuple(int(x) for x in shape)
+    marks = []
+    for k in np.unique(k_face):
+        i, j = np.meshgrid(np.arange(k + 1), np.arange(k + 1), indexing="ij")
+        keep = (i + j) <= k
+        u = (i[keep] / k)[None, :, None]  # (1, l, 1)
+        w = (j[keep] / k)[None, :, None]
+        faces_k = np.flatnonzero(k_face == k)
+        per_batch = max(1, LATTICE_BATCH_POINTS // u.shape[1])
+        for b in range(0, len(faces_k), per_batch):
+            t = tri[faces_k[b : b + per_batch]]  # (g, 3, 3)
+            pts = (t[:, None, 0] + u * (t[:, None, 1] - t[:, None, 0]) + w * (t[:, None, 2] - t[:, None, 0])).reshape(-1, 3)
+            idx = np.clip(np.rint((pts - lo) / spacing).astype(np.int64), 0, shape - 1)
+            marks.append(np.unique(np.ravel_multi_index(idx.T, dims)))
+    flat = np.unique(np.concatenate(marks)) if marks else np.zeros(0, dtype=np.int64)
+    return np.stack(np.unravel_index(flat, dims), axis=1).astype(np.int64)
+
+
+def build_occupancy_grid(
+    mesh: trimesh.Trimesh,
+    *,
+    points_per_axis: int = 200,
+    margin_mm: float,
+    clearance_mm: float = 0.0,
+    scene: "o3d.t.geometry.RaycastingScene | None" = None,
+) -> OccupancyGrid:
+    """Occupancy grid of a closed mesh (study 3.2.3.1, plus a clearance band).
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        Closed part, mm.
+    points_per_axis : int
+        N grid points along each axis (the box corners included); spacing differs per axis.
+    margin_mm : float
+        Dilation of the part's box on every side (the scanning distance), mm, >= 0.
+    clearance_mm : float
+        Free points closer than this to the surface are marked occupied, mm, >= 0.
+    scene : RaycastingScene, optional
+        A scene of the same mesh (``mesh_scene(mesh)``), to avoid rebuilding it.
+
+    Returns
+    -------
+    OccupancyGrid
+    """
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise ValueError("mesh must be a non-empty trimesh.Trimesh")
+    n_axis = int(points_per_axis)
+    if n_axis < 2:
+        raise ValueError(f"points_per_axis must be >= 2, got {points_per_axis}")
+    if not np.isfinite(margin_mm) or margin_mm < 0:
+        raise ValueError(f"margin_mm must be finite and >= 0, got {margin_mm}")
+    if not np.isfinite(clearance_mm) or clearance_mm < 0:
+        raise ValueError(f"clearance_mm must be finite and >= 0, got {clearance_mm}")
+    if scene is None:
+        scene = mesh_scene(mesh)
+
+    lo = mesh.bounds[0] - margin_mm
+    hi = mesh.bounds[1] + margin_mm
+    spacing = (hi - lo) / (n_axis - 1)
+    spacing = np.where(spacing > 0, spacing, 1.0)
+    shape = np.array([n_axis] * 3)
+    h_max = float(spacing.max())
+
+    # 1. grid points nearest a fine surface lattice
+    step = SURFACE_STEP_FRACTION * float(spacing.min())
+    near = _surface_marks(mesh, step, lo, spacing, shape)  # (s, 3) marked grid points
+
+    # every point within `reach` of the surface is within `band_mm` of a marked point:
+    # |g - mark| <= d(g) + step + half a cell diagonal
+    reach = max(float(clearance_mm), h_max)
+    band_mm = reach + step + 0.5 * float(np.linalg.norm(spacing)) + 1e-9
+    pad = np.ceil(band_mm / spacing).astype(np.int64) + 1
+    c_lo = np.maximum(near.min(axis=0) - pad, 0)
+    c_hi = np.minimum(near.max(axis=0) + pad + 1, shape)
+    crop_shape = tuple(int(s) for s in (c_hi - c_lo))
+    mark = np.ones(crop_shape, dtype=bool)  # False where marked (EDT measures to zeros)
+    rel = near - c_lo
+    mark[rel[:, 0], rel[:, 1], rel[:, 2]] = False
+
+    # 2. band = points within band_mm of a marked point (exact EDT, anisotropic)
+    dist_to_mark = ndi.distance_transform_edt(mark, sampling=spacing)
+    band = dist_to_mark <= band_mm
+    del dist_to_mark
+
+    occupied_crop = np.zeros(crop_shape, dtype=bool)
+
+    # 3. band points: distance; the side (majority vote of rays) only where the distance
+    #    alone does not decide (closer than the clearance is occupied either way)
+    band_index = np.argwhere(band)
+    band_xyz = (lo + (band_index + c_lo) * spacing).astype(np.float32)
+    if clearance_mm > 0:
+        band_occupied = scene.compute_distance(o3d.core.Tensor(band_xyz)).numpy() < clearance_mm
+    else:
+        band_occupied = np.zeros(len(band_xyz), dtype=bool)
+    undecided = np.flatnonzero(~band_occupied)
+    if undecided.size:
+        inside = scene.compute_occupancy(o3d.core.Tensor(band_xyz[undecided]), nsamples=INSIDE_RAYS).numpy() > 0.5
+        band_occupied[undecided] = inside
+    occupied_crop[band_index[:, 0], band_index[:, 1], band_index[:, 2]] = band_occupied
+
+    # 4. the band's complement: one decision per 6-connected component
+    labels, n_comp = ndi.label(~band)
+    if n_comp:
+        border = np.zeros(crop_shape, dtype=bool)
+        for a in range(3):
+            sl = [slice(None)] * 3
+            if c_lo[a] > 0:
+                sl[a] = 0
+                border[tuple(sl)] = True
+            if c_hi[a] < shape[a]:
+                sl[a] = -1
+                border[tuple(sl)] = True
+        outer = np.zeros(n_comp + 1, dtype=bool)
+        outer[labels[border]] = True
+        flat = labels.ravel()
+        order = np.argsort(flat, kind="stable")
+        starts = np.searchsorted(flat[order], np.arange(1, n_comp + 1))
+        ends = np.searchsorted(flat[order], np.arange(1, n_comp + 1), side="right")
+        comp_inside = np.zeros(n_comp + 1, dtype=bool)
+        probe_index, probe_comp = [], []
+        for comp in range(1, n_comp + 1):
+            if outer[comp]:
+                continue  # reaches the region beyond the part's box: outside
+            members = order[starts[comp - 1] : ends[comp - 1]]
+            pick = members[np.linspace(0, len(members) - 1, min(COMPONENT_PROBES, len(members))).astype(np.int64)]
+            probe_index.append(pick)
+            probe_comp.append(np.full(len(pick), comp))
+        if probe_index:
+            pick = np.concatenate(probe_index)
+            comp_of = np.concatenate(probe_comp)
+            xyz = (lo + (np.stack(np.unravel_index(pick, crop_shape), axis=1) + c_lo) * spacing).astype(np.float32)
+            inside = scene.compute_occupancy(o3d.core.Tensor(xyz), nsamples=INSIDE_RAYS).numpy() > 0.5
+            votes = np.bincount(comp_of, weights=inside, minlength=n_comp + 1)
+            totals = np.bincount(comp_of, minlength=n_comp + 1)
+            comp_inside = votes * 2 > np.maximum(totals, 1)
+        comp_inside[0] = False
+        occupied_crop |= comp_inside[labels]
+
+    occupied = np.zeros(tuple(int(s) for s in shape), dtype=bool)
+    occupied[c_lo[0] : c_hi[0], c_lo[1] : c_hi[1], c_lo[2] : c_hi[2]] = occupied_crop
+    return OccupancyGrid(occupied=occupied, origin_mm=lo, spacing_mm=spacing, clearance_mm=float(clearance_mm))

@@ -1,0 +1,792 @@
+"""Exact minimum set cover of the measurable faces, with a proven lower bound.
+
+The minimum number of viewpoints that together measure every face some candidate
+measures (rows with no viewpoint are ignored) is an integer program::
+
+    min sum_j x_j   s.t.   sum_{j measures i} x_j >= 1 for every row i,   x binary.
+
+Before solving, the instance is reduced by rules that never change the optimum
+(each is *sound*: an optimal cover of the reduced instance plus the fixed
+columns is an optimal cover of the original):
+
+* identical rows (faces with the same viewpoint set) are merged;
+* a row whose viewpoint set strictly contains another row's set is dropped
+  (covering the smaller row covers it); found exactly, by checking every row
+  against the candidates in its rarest column;
+* a column whose row set is contained in another column's is dropped (swap it for
+  the larger one in any cover; identical columns keep the lowest index);
+* a row with a single column forces that column into the cover.
+
+These repeat until nothing changes.  HiGHS (``highspy``) then solves the LP
+relaxation (its ceiling plus the forced columns is a valid lower bound on the
+integer count) and the MIP, warm-started from the best heuristic solution given
+(``setSolution``), single-threaded with a fixed random seed so that, up to the
+time limit, a run is reproducible.
+
+Glossary: f faces, p candidate viewpoints, r reduced rows, c reduced columns.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numba
+import numpy as np
+import scipy.sparse as sp
+
+from viewplan.selection.localsearch import improve_cover
+from viewplan.selection.greedy import SelectionResult, _check, as_measurable
+
+__all__ = [
+    "SetCoverReduction",
+    "reduce_set_cover",
+    "estimate_cover_bytes",
+    "compute_lower_bound",
+    "lower_bound",
+    "select_set_cover",
+    "complete_cover",
+]
+
+#: an LP optimum within this of an integer still rounds down to it when taking the ceiling
+_LP_INTEGRAL_TOL = 1e-6
+
+
+@numba.njit(cache=True, nogil=True)
+def _stamp_rarest(s, a_ptr, a_idx, b_ptr, stamp):
+    """Stamp line s's entries with s and return its rarest entry (the one of fewest lines in ``b``):
+    any line containing s's set is among that entry's lines."""
+    rare = -1
+    rare_len = 1 << 62
+    for t in range(a_ptr[s], a_ptr[s + 1]):
+        e = a_idx[t]
+        stamp[e] = s
+        le = b_ptr[e + 1] - b_ptr[e]
+        if le < rare_len:
+            rare_len = le
+            rare = e
+    return rare
+
+
+@numba.njit(cache=True, nogil=True)
+def _superset_rows_part(a_ptr, a_idx, b_ptr, b_idx, order, check, part, parts, superset):
+    """Mark in ``superset`` the rows that strictly contain a row ``order[o]`` with ``o % parts == part``
+    and ``check`` set (compiled, GIL released: the parts run on threads of their own)."""
+    n = a_ptr.shape[0] - 1
+    m = b_ptr.shape[0] - 1
+    stamp = np.full(m, -1, dtype=np.int64)
+    for o in range(part, n, parts):
+        s = order[o]
+        ls = a_ptr[s + 1] - a_ptr[s]
+        if ls == 0 or superset[s] or not check[s]:
+            continue
+        rare = _stamp_rarest(s, a_ptr, a_idx, b_ptr, stamp)
+        for u in range(b_ptr[rare], b_ptr[rare + 1]):
+            r = b_idx[u]
+            lr = a_ptr[r + 1] - a_ptr[r]
+            if r == s or lr <= ls or superset[r]:
+                continue
+            spare = lr - ls  # columns of r that may lie outside s
+            hit = 0
+            for t in range(a_ptr[r], a_ptr[r + 1]):
+                if stamp[a_idx[t]] == s:
+                    hit += 1
+                else:
+                    spare -= 1
+                    if spare < 0:
+                        break
+            if hit == ls:
+                superset[r] = True
+
+
+def _superset_rows(a_ptr, a_idx, b_ptr, b_idx, check=None, threads: int = 2):
+    """Rows whose column set strictly contains another row's set.
+
+    ``a`` is the matrix as CSR (row -> columns), ``b`` its transpose (column ->
+    rows); rows are distinct.  Every row s is checked against the rows of its
+    rarest column (any superset of s must be there); a row r is dropped from the
+    check once it misses more of s's columns than it is longer.  A row already
+    found to be a superset needs no check of its own (its subsets mark whatever
+    it would), so rows are checked shortest first.  Only rows with ``check`` set are
+    checked as subsets (after a column removal, only the rows that lost a column can
+    have become subsets of others).  The rows are dealt to ``threads`` Python threads
+    (the kernel releases the GIL; numba's own threading layer must not be entered from
+    two stages at once); the marks are the same in any order: a row is marked exactly
+    when it strictly contains another.  Returns (r,) bool.
+    """
+    n = a_ptr.shape[0] - 1
+    superset = np.zeros(n, dtype=np.bool_)
+    check = np.ones(n, dtype=np.bool_) if check is None else np.ascontiguousarray(check, dtype=np.bool_)
+    order = np.argsort(a_ptr[1:] - a_ptr[:-1], kind="stable")  # short rows first: they mark the most
+    parts = max(1, min(int(threads), 8)) if n > 10_000 else 1
+    if parts == 1:
+        _superset_rows_part(a_ptr, a_idx, b_ptr, b_idx, order, check, 0, 1, superset)
+        return superset
+    with ThreadPoolExecutor(max_workers=parts) as pool:
+        list(pool.map(lambda k: _superset_rows_part(a_ptr, a_idx, b_ptr, b_idx, order, check, k, parts, superset),
+                      range(parts)))
+    return superset
+
+
+@numba.njit(cache=True, nogil=True)
+def _dominated_columns(a_ptr, a_idx, b_ptr, b_idx):
+    """For each column, a column whose row set contains its own, else -1.
+
+    ``a`` is the transpose as CSR (column -> rows), ``b`` the matrix as CSR (row ->
+    columns).  Column s is dominated by r when rows(s) <= rows(r) and either r has
+    more rows or the sets are equal and r < s (identical columns keep the lowest
+    index), so following dominators always ends at a kept column.  Returns (c,) int64.
+    """
+    n = a_ptr.shape[0] - 1
+    m = b_ptr.shape[0] - 1
+    dominator = np.full(n, -1, dtype=np.int64)
+    stamp = np.full(m, -1, dtype=np.int64)
+    for s in range(n):
+        ls = a_ptr[s + 1] - a_ptr[s]
+        if ls == 0:
+            continue
+        rare = _stamp_rarest(s, a_ptr, a_idx, b_ptr, stamp)
+        for u in range(b_ptr[rare], b_ptr[rare + 1]):
+            r = b_idx[u]
+            lr = a_ptr[r + 1] - a_ptr[r]
+            if r == s or lr < ls or (lr == ls and r > s):
+                continue
+            hit = 0
+            for t in range(a_ptr[r], a_ptr[r + 1]):
+                if stamp[a_idx[t]] == s:
+                    hit += 1
+            if hit == ls:
+                dominator[s] = r
+                break
+    return dominator
+
+
+def _unique_rows(a: sp.csr_array) -> np.ndarray:
+    """Index of the first row of each group of identical rows (ascending)."""
+    seen: dict[bytes, int] = {}
+    keep = []
+    ptr, idx = a.indptr, a.indices
+    for i in range(a.shape[0]):
+        key = idx[ptr[i] : ptr[i + 1]].tobytes()
+        if key not in seen:
+            seen[key] = i
+            keep.append(i)
+    return np.asarray(keep, dtype=np.int64)
+
+
+@dataclass
+class SetCoverReduction:
+    """A set-cover instance after sound reductions.
+
+    Attributes
+    ----------
+    matrix : (r, c) sparse bool CSC
+        Reduced rows x kept columns.
+    column_index : (c,) int64
+        Original viewpoint index of each reduced column.
+    fixed_index : (q,) int64
+        Viewpoints forced into every minimum cover (rows with a single column).
+    dominator : (p,) int64
+        For a dropped column, a column whose row set contains its (-1 for kept,
+        fixed or unused columns); follow it to map any cover into the kept columns.
+    stats : dict
+        Sizes before and after each step (``rows_measurable``, ``rows_unique``,
+        ``rows``, ``columns``, ``fixed``, ``rounds``, ``seconds``).
+    """
+
+    matrix: sp.csc_array
+    column_index: np.ndarray
+    fixed_index: np.ndarray
+    dominator: np.ndarray
+    stats: dict = field(default_factory=dict)
+
+    def map_cover(self, selected_index: np.ndarray) -> np.ndarray:
+        """Reduced-column positions (c-space) of a selection, dropped columns replaced by dominators."""
+        pos = np.full(self.dominator.size, -1, dtype=np.int64)
+        pos[self.column_index] = np.arange(self.column_index.size)
+        out = set()
+        for j in np.asarray(selected_index, dtype=np.int64):
+            while pos[j] < 0 and self.dominator[j] >= 0:
+                j = self.dominator[j]
+            if pos[j] >= 0:
+                out.add(int(pos[j]))
+        return np.asarray(sorted(out), dtype=np.int64)
+
+
+def reduce_set_cover(measurable: sp.sparray, *, max_rounds: int = 20) -> SetCoverReduction:
+    """Reduce the cover instance of a measurability matrix (see the module docstring).
+
+    Parameters
+    ----------
+    measurable : (f, p) sparse bool
+    max_rounds : int
+        Upper bound on the rounds of (rows, columns, forced columns) reductions.
+
+    Returns
+    -------
+    SetCoverReduction
+    """
+    t0 = time.perf_counter()
+    m = as_measurable(measurable)
+    f, p = m.shape
+    a = sp.csr_array(m)
+    a.sort_indices()
+    rows = np.flatnonzero(np.diff(a.indptr) > 0)
+    stats = {"rows_measurable": int(rows.size), "columns_used": 0}
+    a = a[rows]
+    a = sp.csr_array(a[_unique_rows(a)])
+    stats["rows_unique"] = int(a.shape[0])
+    cols = np.arange(p, dtype=np.int64)
+    used = np.diff(sp.csc_array(a).indptr) > 0
+    a = sp.csr_array(a[:, used])
+    cols = cols[used]
+    stats["columns_used"] = int(cols.size)
+    dominator = np.full(p, -1, dtype=np.int64)
+    fixed: list[int] = []
+    rounds = 0
+    changed = np.ones(a.shape[0], dtype=bool)  # rows that may have become subsets of others
+    for rounds in range(1, max_rounds + 1):
+        before = a.shape
+        # forced columns: rows with exactly one column
+        single = np.diff(a.indptr) == 1
+        if single.any():
+            forced = np.unique(a.indices[a.indptr[:-1][single]])
+            fixed.extend(int(c) for c in cols[forced])
+            hit = np.asarray(a[:, forced].sum(axis=1)).ravel() > 0
+            keep_c = np.ones(a.shape[1], dtype=bool)
+            keep_c[forced] = False
+            a = sp.csr_array(a[~hit][:, keep_c])  # the rows left never held a forced column
+            changed = changed[~hit]
+            cols = cols[keep_c]
+        if a.shape[0] == 0:
+            break
+        a.sort_indices()
+        # identical rows (column removal can create new duplicates)
+        first = _unique_rows(a)
+        a, changed = sp.csr_array(a[first]), changed[first]
+        # dominated rows
+        at = sp.csr_array(a.T)
+        at.sort_indices()
+        dom_r = _superset_rows(a.indptr.astype(np.int64), a.indices.astype(np.int64), at.indptr.astype(np.int64),
+                               at.indices.astype(np.int64), check=changed)
+        a = sp.csr_array(a[~dom_r])
+        a.sort_indices()
+        # dominated columns (identical ones: keep the lowest index)
+        at = sp.csr_array(a.T)
+        at.sort_indices()
+        dom_by = _dominated_columns(at.indptr.astype(np.int64), at.indices.astype(np.int64), a.indptr.astype(np.int64), a.indices.astype(np.int64))
+        dom_c = dom_by >= 0
+        changed = np.zeros(a.shape[0], dtype=bool)
+        if dom_c.any():
+            dominator[cols[dom_c]] = cols[dom_by[dom_c]]
+            changed = np.asarray(a[:, np.flatnonzero(dom_c)].sum(axis=1)).ravel() > 0
+            a = sp.csr_array(a[:, ~dom_c])
+            cols = cols[~dom_c]
+            empty_c = np.diff(sp.csc_array(a).indptr) == 0
+            if empty_c.any():  # columns that lost all their rows to forced columns
+                a = sp.csr_array(a[:, ~empty_c])
+                cols = cols[~empty_c]
+        if a.shape == before:
+            break
+    stats.update(rows=int(a.shape[0]), columns=int(cols.size), fixed=len(fixed), rounds=rounds, seconds=time.perf_counter() - t0)
+    return SetCoverReduction(
+        matrix=sp.csc_array(a, dtype=bool),
+        column_index=cols.astype(np.int64),
+        fixed_index=np.asarray(sorted(fixed), dtype=np.int64),
+        dominator=dominator,
+        stats=stats,
+    )
+
+
+def _greedy_cover(a: sp.csc_array) -> np.ndarray:
+    """Unweighted greedy cover of the reduced rows (column positions, pick order)."""
+    r, c = a.shape
+    csr = sp.csr_array(a)
+    uncovered = np.ones(r, dtype=bool)
+    gain = np.diff(a.indptr).astype(np.int64)
+    chosen = []
+    while uncovered.any():
+        j = int(np.argmax(gain))
+        if gain[j] <= 0:
+            break
+        chosen.append(j)
+        rows = a.indices[a.indptr[j] : a.indptr[j + 1]]
+        fresh = rows[uncovered[rows]]
+        uncovered[fresh] = False
+        for i in fresh:
+            gain[csr.indices[csr.indptr[i] : csr.indptr[i + 1]]] -= 1
+    return np.asarray(chosen, dtype=np.int64)
+
+
+def _repair(a: sp.csc_array, chosen: np.ndarray) -> np.ndarray:
+    """Add columns (greedily) until ``chosen`` covers every reduced row; then drop redundant ones."""
+    r, c = a.shape
+    chosen = list(np.unique(chosen))
+    cover = np.zeros(r, dtype=np.int64)
+    for j in chosen:
+        cover[a.indices[a.indptr[j] : a.indptr[j + 1]]] += 1
+    if (cover == 0).any():
+        sub = a[cover == 0]
+        extra = _greedy_cover(sp.csc_array(sub))
+        for j in extra:
+            chosen.append(int(j))
+            cover[a.indices[a.indptr[j] : a.indptr[j + 1]]] += 1
+    # drop columns all of whose rows are covered twice (last chosen first)
+    for j in sorted(chosen, reverse=True):
+        rows = a.indices[a.indptr[j] : a.indptr[j + 1]]
+        if np.all(cover[rows] >= 2):
+            cover[rows] -= 1
+            chosen.remove(j)
+    return np.asarray(sorted(chosen), dtype=np.int64)
+
+
+def _highs(
+    a: sp.csc_array,
+    *,
+    integer: bool,
+    time_limit_s: float | None,
+    node_limit: int | None,
+    mip_rel_gap: float,
+    seed: int,
+    simplex_iteration_limit: int | None = None,
+    ipm_iteration_limit: int | None = None,
+):
+    """A single-threaded, seeded HiGHS model of the unicost cover of ``a``; limits are deterministic
+    (iterations, nodes) unless ``time_limit_s`` is given."""
+    import highspy
+
+    h = highspy.Highs()
+    h.setOptionValue("output_flag", False)
+    h.setOptionValue("threads", 1)
+    h.setOptionValue("random_seed", int(seed) % (2**31 - 1))
+    if time_limit_s is not None:
+        h.setOptionValue("time_limit", float(time_limit_s))
+    if simplex_iteration_limit is not None:
+        h.setOptionValue("simplex_iteration_limit", int(simplex_iteration_limit))
+    if ipm_iteration_limit is not None:
+        h.setOptionValue("ipm_iteration_limit", int(ipm_iteration_limit))
+    if integer:
+        h.setOptionValue("mip_rel_gap", float(mip_rel_gap))
+        if node_limit is not None:
+            h.setOptionValue("mip_max_nodes", int(node_limit))
+    r, c = a.shape
+    lp = highspy.HighsLp()
+    lp.num_col_ = c
+    lp.num_row_ = r
+    lp.col_cost_ = np.ones(c)
+    lp.col_lower_ = np.zeros(c)
+    lp.col_upper_ = np.ones(c)
+    lp.row_lower_ = np.ones(r)
+    lp.row_upper_ = np.full(r, highspy.kHighsInf)
+    lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+    lp.a_matrix_.start_ = a.indptr.astype(np.int32)
+    lp.a_matrix_.index_ = a.indices.astype(np.int32)
+    lp.a_matrix_.value_ = np.ones(a.nnz)
+    if integer:
+        lp.integrality_ = [highspy.HighsVarType.kInteger] * c
+    h.passModel(lp)
+    return h
+
+
+def _lp_bound(a: sp.csc_array, *, ipm_iteration_limit: int, time_limit_s: float | None, seed: int):
+    """One interior-point solve of the cover LP of ``a``: (bound, primal x (c,), optimal?, status).
+
+    Weak duality: any y >= 0 scaled so that A^T y <= 1 bounds the cover from below; the
+    interior point's row duals, so scaled, give a bound that holds whatever its tolerances.
+    """
+    import highspy
+
+    h = _highs(a, integer=False, time_limit_s=time_limit_s, node_limit=None, mip_rel_gap=0.0, seed=seed,
+               ipm_iteration_limit=ipm_iteration_limit)
+    # interior point (IPX): on the bunny's reduced LP (28k x 4k) 15-20 s, where dual simplex
+    # did not finish in 300 s.  No crossover (a vertex is not needed, and it cost 15 %): the
+    # bound is certified from the interior point's duals instead
+    h.setOptionValue("solver", "ipm")
+    h.setOptionValue("run_crossover", "off")
+    h.run()
+    status = h.getModelStatus()
+    if status != highspy.HighsModelStatus.kOptimal:
+        return float("nan"), None, False, h.modelStatusToString(status)
+    sol = h.getSolution()
+    y = np.maximum(np.asarray(sol.row_dual, dtype=np.float64), 0.0)
+    worst = float((sp.csr_array(a).T @ y).max()) if y.size else 0.0
+    return float(y.sum()) / max(1.0, worst), np.asarray(sol.col_value, dtype=np.float64), True, h.modelStatusToString(status)
+
+
+def _solve_lp(
+    red: SetCoverReduction, *, ipm_iteration_limit: int, time_limit_s: float | None = None, seed: int = 0,
+    rows_start: float = 0.3, row_rounds: int = 1, row_generation_nnz: int = 1_000_000,
+) -> tuple[float, bool, float, str]:
+    """LP relaxation of the reduced instance: (objective incl. fixed, solved?, seconds, status).
+
+    On instances above ``row_generation_nnz`` nonzeros the LP is solved on a subset of its rows
+    (row generation): first the ``rows_start`` fraction of the rows with the fewest columns
+    (the hardest to cover), then, up to ``row_rounds`` times, again with every row the last
+    solution leaves uncovered added.  The LP of any subset of the rows bounds the cover from
+    below, so the value is a proven bound at every round; with no row left uncovered it is the
+    full LP's.  On the refined bunny (72k rows, 3.4 M nonzeros) one round ends with 38k rows
+    and the full LP's bound (136) in a third of its time.  Deterministic: the subset depends on
+    the instance only.
+    """
+    t0 = time.perf_counter()
+    a = red.matrix
+    if a.shape[0] == 0:
+        return float(red.fixed_index.size), True, 0.0, "empty"
+    fixed = float(red.fixed_index.size)
+    if a.nnz <= row_generation_nnz or rows_start >= 1.0:
+        value, _, optimal, status = _lp_bound(a, ipm_iteration_limit=ipm_iteration_limit, time_limit_s=time_limit_s, seed=seed)
+        return value + fixed, optimal, time.perf_counter() - t0, status
+    csr = sp.csr_array(a)
+    degree = np.diff(csr.indptr)
+    active = np.zeros(a.shape[0], dtype=bool)
+    active[np.argsort(degree, kind="stable")[: max(1, int(rows_start * a.shape[0]))]] = True
+    value, status, solves = float("nan"), "not solved", 0
+    for _ in range(int(row_rounds) + 1):
+        rows = np.flatnonzero(active)
+        v, x, optimal, st = _lp_bound(sp.csc_array(csr[rows]), ipm_iteration_limit=ipm_iteration_limit,
+                                      time_limit_s=time_limit_s, seed=seed)
+        solves += 1
+        if not optimal:
+            status = st
+            break
+        value = v if math.isnan(value) else max(value, v)  # each round's LP is a bound; keep the best
+        uncovered = (~active) & (csr @ x < 1.0 - 1e-6)
+        left = int(uncovered.sum())
+        status = (f"{st} (row generation: {rows.size:,} of {a.shape[0]:,} rows in {solves} LP solve"
+                  f"{'s' if solves > 1 else ''}{', the full LP' if left == 0 else f', {left:,} rows left out'})")
+        if left == 0:
+            break
+        active |= uncovered
+    solved = not math.isnan(value)  # a bound from at least one solved LP
+    return value + fixed, solved, time.perf_counter() - t0, status
+
+
+def _ceil_bound(value: float) -> int:
+    return int(math.ceil(value - _LP_INTEGRAL_TOL))
+
+
+#: memory per nonzero of the reduced instance, bytes: the reduction (CSR/CSC copies, the row
+#: dictionary), the local search (int64 CSC + CSR), an interior-point LP, a HiGHS MIP
+_BYTES_PER_NNZ = {"reduce": 60, "local_search": 32, "lp": 200, "mip": 160}
+#: ... per row and per column of an LP or MIP model
+_BYTES_PER_LINE = 2048
+
+
+def estimate_cover_bytes(rows: int, columns: int, nnz: int, *, solvers: tuple[str, ...] = ("reduce", "mip")) -> int:
+    """Memory a cover stage needs for an (rows x columns, nnz) instance, bytes (an estimate).
+
+    ``solvers`` names what runs on it: ``reduce`` (the row/column reduction),
+    ``local_search``, ``lp`` (interior point), ``mip`` (HiGHS); the per-nonzero costs
+    are `_BYTES_PER_NNZ`, plus `_BYTES_PER_LINE` per row and column for a model.
+    """
+    per = sum(_BYTES_PER_NNZ[s] for s in solvers)
+    lines = (int(rows) + int(columns)) * _BYTES_PER_LINE if {"lp", "mip"} & set(solvers) else 0
+    return int(nnz) * per + lines
+
+
+def compute_lower_bound(
+    measurable: sp.sparray,
+    *,
+    reduction: SetCoverReduction | None = None,
+    ipm_iteration_limit: int = 400,
+    lp_rows_start: float = 0.3,
+    lp_row_rounds: int = 1,
+    lp_row_generation_nnz: int = 1_000_000,
+    lp_max_nnz: int | None = 5_000_000,
+    lagrangian_iterations: int = 1000,
+    lagrangian_work: int = 2_000_000_000,
+    time_limit_s: float | None = None,
+) -> dict:
+    """A proven lower bound on the number of viewpoints covering every measurable face.
+
+    ``ceil`` of the LP relaxation of the reduced instance plus the forced
+    viewpoints (HiGHS's interior point, stopped by an iteration limit, not by
+    time; the value is that of its duals scaled to feasibility, so it is a bound
+    whatever the solver's tolerances), on instances of at most ``lp_max_nnz`` nonzeros;
+    above ``lp_row_generation_nnz`` on a generated subset of the rows (`_solve_lp`:
+    ``lp_rows_start``, ``lp_row_rounds``), which is still a proven bound.  Above
+    that, or if the LP stops unsolved, the bound is the Lagrangian one
+    (`viewplan.selection.lagrangian`): weaker, still proven, and just as deterministic; its
+    iterations are at most ``lagrangian_iterations`` and at most
+    ``lagrangian_work`` nonzero visits in all (a work limit, not a time limit).
+
+    Returns
+    -------
+    dict
+        ``lower_bound`` (int), ``method`` ("lp" or "lagrangian"), ``lp_value``,
+        ``lp_optimal``, ``lp_status``, ``lp_seconds``, ``time_limited``.
+    """
+    from viewplan.selection.lagrangian import solve_lagrangian
+
+    red = reduction if reduction is not None else reduce_set_cover(measurable)
+    nnz = int(red.matrix.nnz)
+    if lp_max_nnz is None or nnz <= lp_max_nnz:
+        value, optimal, seconds, status = _solve_lp(
+            red, ipm_iteration_limit=ipm_iteration_limit, time_limit_s=time_limit_s, rows_start=lp_rows_start,
+            row_rounds=lp_row_rounds, row_generation_nnz=lp_row_generation_nnz)
+    else:
+        value, optimal, seconds, status = float("nan"), False, 0.0, f"not run: {nnz:,} nonzeros above lp_max_nnz"
+    out = {"lp_value": value, "lp_optimal": bool(optimal), "lp_status": status, "lp_seconds": seconds,
+           "time_limited": status == "Time limit reached"}
+    if optimal:
+        return {**out, "lower_bound": _ceil_bound(value), "method": "lp"}
+    iterations = max(1, min(int(lagrangian_iterations), int(lagrangian_work) // max(nnz, 1)))
+    lag = solve_lagrangian(red.matrix, iterations=iterations)
+    return {**out, "lower_bound": int(red.fixed_index.size) + lag.lower_bound, "method": "lagrangian",
+            "lagrangian_value": lag.bound_value, "lagrangian_iterations": lag.iterations}
+
+
+def lower_bound(
+    measurable: sp.sparray,
+    face_area: np.ndarray | None = None,
+    *,
+    reduction: SetCoverReduction | None = None,
+    ipm_iteration_limit: int = 400,
+    time_limit_s: float | None = None,
+) -> int:
+    """`compute_lower_bound`'s bound alone (``face_area`` is ignored: every measurable face counts)."""
+    return int(compute_lower_bound(measurable, reduction=reduction, ipm_iteration_limit=ipm_iteration_limit,
+                                   time_limit_s=time_limit_s)["lower_bound"])
+
+
+def select_set_cover(
+    measurable: sp.sparray,
+    face_area: np.ndarray,
+    *,
+    node_limit: int | None = 500,
+    lp_iteration_limit: int | None = 20_000,
+    time_limit_s: float | None = None,
+    mip_rel_gap: float = 0.0,
+    warm_start: np.ndarray | Sequence[np.ndarray] | None = None,
+    reduction: SetCoverReduction | None = None,
+    bound: int | None = None,
+    compute_bound: bool = True,
+    local_search_steps: int = 200_000,
+    local_search_work: int = 10_000_000_000,
+    local_search_stall: int | None = 50_000,
+    mip_max_nnz: int | None = 200_000,
+    seed: int | None = None,
+    on_iteration: Callable[[int, dict], None] | None = None,
+) -> SelectionResult:
+    """Minimum set cover of the measurable faces by integer programming (HiGHS).
+
+    Parameters
+    ----------
+    measurable : (f, p) sparse bool
+    face_area : (f,) float, mm^2 (only checked; every measurable face counts)
+    node_limit : int, optional
+        Branch-and-bound node limit (deterministic).
+    lp_iteration_limit : int, optional
+        Simplex iterations HiGHS may spend in all, root LP included (deterministic):
+        where the root LP is large, HiGHS's heuristics (feasibility jump among them)
+        find the cover and this limit stops the solve before the root LP finishes.
+    time_limit_s : float, optional
+        Wall-clock limit (off by default); when it is hit the result may depend on
+        machine speed (``info["time_limited"]``).
+    mip_rel_gap : float
+        Stop when the relative gap is at most this (0: prove optimality).
+    warm_start : (k,) int or sequence of them, optional
+        Heuristic selections (viewpoint indices); the best one, after mapping to the
+        reduced columns and repairing to a full cover, is the MIP's starting incumbent.
+        An unweighted greedy on the reduced instance is always among the candidates.
+    reduction : SetCoverReduction, optional
+        Reuse an existing reduction of the same matrix.
+    bound : int, optional
+        A proven lower bound computed before (`compute_lower_bound`).
+    compute_bound : bool
+        Without ``bound``: compute it here (True), or rely on the forced columns and
+        the MIP's own dual bound (False: for a flow that computes the bound beside).
+    local_search_steps, local_search_work : int
+        Steps of row-weighting local search (`viewplan.selection.localsearch`) from the best
+        start before the MIP, and the matrix entries it may visit in all (both
+        deterministic; 0 steps: none).
+    local_search_stall : int, optional
+        End the local search this many steps after its last improvement (deterministic).
+    mip_max_nnz : int, optional
+        Run the MIP only on a reduced instance with at most this many nonzeros (its
+        root LP is what takes the time; HiGHS cannot bound it by a deterministic
+        limit); above it the local search's cover is the result (``status`` says so).
+    seed : int, optional
+        HiGHS ``random_seed`` (default 0).
+    on_iteration : callable(step, values), optional
+        Called once per phase (``"reduce"``, ``"lp"``, ``"mip"``) with its numbers.
+
+    Returns
+    -------
+    SelectionResult
+        ``selected_index`` ascending, a cover of every measurable face.
+        ``info``: ``count``, ``valid`` (covers every measurable face), ``lower_bound``
+        (max of the LP bound and the MIP's dual bound), ``lp_value``, ``gap`` =
+        (count - lower_bound) / count, ``optimal``, ``status``, ``time_limited``,
+        ``nodes``, ``warm_start_count``, reduction sizes, ``seconds``.
+        ``trace``: empty (phase times are in ``info``: reduce_seconds, lp_seconds, mip_seconds).
+    """
+    import highspy
+
+    t0 = time.perf_counter()
+    m = as_measurable(measurable)
+    _check(m, face_area)
+    seed = 0 if seed is None else int(seed)
+    red = reduction if reduction is not None else reduce_set_cover(m)
+    t_red = time.perf_counter() - t0
+    if on_iteration is not None:
+        on_iteration(0, {"phase": "reduce", **red.stats})
+    a = red.matrix
+    c = a.shape[1]
+
+    # lower bound
+    t_lp0 = time.perf_counter()
+    if bound is None and compute_bound:
+        lb = compute_lower_bound(m, reduction=red, time_limit_s=time_limit_s)
+        lp_bound, lp_value = int(lb["lower_bound"]), float(lb["lp_value"])
+    elif bound is None:
+        lp_bound, lp_value = int(red.fixed_index.size) + (1 if red.matrix.shape[0] > 0 else 0), float("nan")
+    else:
+        lp_bound, lp_value = int(bound), float("nan")
+    t_lp = time.perf_counter() - t_lp0
+    if on_iteration is not None:
+        on_iteration(1, {"phase": "lp", "lp_value": lp_value, "lower_bound": lp_bound, "seconds": t_lp})
+
+    # warm start: best of the given selections and a greedy, as full covers of the reduced rows
+    starts = []
+    if warm_start is not None:
+        ws = [warm_start] if isinstance(warm_start, np.ndarray) and warm_start.ndim == 1 else list(warm_start)
+        starts = [_repair(a, red.map_cover(np.asarray(s, dtype=np.int64))) for s in ws]
+    if a.shape[0] > 0:
+        starts.append(_repair(a, _greedy_cover(a)))
+    start = min(starts, key=len) if starts else np.zeros(0, dtype=np.int64)
+    warm_count = int(len(start) + red.fixed_index.size)
+    t_ls0 = time.perf_counter()
+    ls_found = ls_steps = ls_work = 0
+    if a.shape[0] > 0 and local_search_steps > 0 and len(start) + red.fixed_index.size > lp_bound:
+        ls = improve_cover(a, start, steps=local_search_steps, work=local_search_work, seed=seed,
+                           stall=local_search_stall)
+        start, ls_found, ls_steps, ls_work = ls.cover, ls.best_step, ls.steps, ls.work
+    t_ls = time.perf_counter() - t_ls0
+    if on_iteration is not None:
+        on_iteration(2, {"phase": "local_search", "count": int(len(start) + red.fixed_index.size), "seconds": t_ls})
+    chosen = start
+    status_name = "optimal"
+    nodes = 0
+    dual_bound = float(lp_bound)
+    time_limited = False
+    limit = None
+    t_mip0 = time.perf_counter()
+    run_mip = mip_max_nnz is None or a.nnz <= mip_max_nnz
+    if a.shape[0] > 0 and len(start) + red.fixed_index.size > lp_bound and not run_mip:
+        status_name = f"local search (MIP not run: {a.nnz:,} nonzeros above exact.mip_max_nnz = {mip_max_nnz:,})"
+        limit = "mip_max_nnz"
+    elif a.shape[0] > 0 and len(start) + red.fixed_index.size > lp_bound:
+        remaining = None if time_limit_s is None else max(1.0, time_limit_s - (time.perf_counter() - t0))
+        h = _highs(a, integer=True, time_limit_s=remaining, node_limit=node_limit, mip_rel_gap=mip_rel_gap, seed=seed,
+                   simplex_iteration_limit=lp_iteration_limit)
+        sol = highspy.HighsSolution()
+        x0 = np.zeros(c)
+        x0[start] = 1.0
+        sol.col_value = x0
+        sol.value_valid = True
+        h.setSolution(sol)
+        h.run()
+        status = h.getModelStatus()
+        status_name = h.modelStatusToString(status)
+        info = h.getInfo()
+        nodes = int(info.mip_node_count)
+        if info.mip_dual_bound == info.mip_dual_bound:  # not NaN
+            dual_bound = max(dual_bound, float(info.mip_dual_bound) + red.fixed_index.size)
+        x = np.asarray(h.getSolution().col_value)
+        if x.size == c:
+            cand = np.flatnonzero(x > 0.5)
+            cover = np.asarray(a[:, cand].sum(axis=1)).ravel() if cand.size else np.zeros(a.shape[0])
+            if np.all(cover > 0) and cand.size <= len(start):
+                chosen = cand
+        time_limited = status == highspy.HighsModelStatus.kTimeLimit
+        limit = {
+            highspy.HighsModelStatus.kTimeLimit: "time",
+            highspy.HighsModelStatus.kIterationLimit: "lp_iterations",
+            highspy.HighsModelStatus.kSolutionLimit: "nodes",
+        }.get(status)
+        if limit is None and status != highspy.HighsModelStatus.kOptimal and nodes >= (node_limit or 1 << 62):
+            limit = "nodes"
+    elif a.shape[0] > 0:
+        status_name = "optimal (warm start meets the LP bound)"
+    t_mip = time.perf_counter() - t_mip0
+
+    selected = np.sort(np.concatenate([red.fixed_index, red.column_index[chosen]])).astype(np.int64)
+    bound = max(lp_bound, _ceil_bound(dual_bound))
+    count = int(selected.size)
+    bound = min(bound, count)
+    counts = np.asarray(m[:, selected].sum(axis=1)).ravel() if count else np.zeros(m.shape[0])
+    measurable_rows = np.diff(sp.csr_array(m).indptr) > 0
+    valid = bool(np.all(counts[measurable_rows] > 0))
+    gap = (count - bound) / count if count else 0.0
+    if on_iteration is not None:
+        on_iteration(3, {"phase": "mip", "count": count, "lower_bound": bound, "gap": gap, "seconds": t_mip})
+    return SelectionResult(
+        selected_index=selected,
+        trace={},  # phase times are in info: a trace is content, and must not depend on time
+        info={
+            "count": count,
+            "valid": valid,
+            "lower_bound": int(bound),
+            "lp_value": float(lp_value),
+            "gap": float(gap),
+            "optimal": bool(count == bound),
+            "status": status_name,
+            "time_limited": bool(time_limited),
+            "limit": limit,
+            "nodes": nodes,
+            "warm_start_count": warm_count,
+            "local_search_steps": int(ls_steps),
+            "local_search_work": int(ls_work),
+            "local_search_best_step": int(ls_found),
+            "local_search_seconds": float(t_ls),
+            "reduction": dict(red.stats),
+            "seconds": time.perf_counter() - t0,
+            "reduce_seconds": float(t_red),
+            "lp_seconds": float(t_lp),
+            "mip_seconds": float(t_mip),
+        },
+    )
+
+
+def complete_cover(
+    measurable: sp.sparray,
+    selected_index: np.ndarray,
+    *,
+    node_limit: int | None = 500,
+    lp_iteration_limit: int | None = 20_000,
+    seed: int = 0,
+) -> np.ndarray:
+    """The fewest viewpoints to add so that ``selected_index`` covers every measurable row.
+
+    The rows the selection leaves uncovered form a small cover instance of their
+    own, solved by `select_set_cover` (deterministic limits: with them the
+    result is minimal where HiGHS proves it, and a greedy-repaired cover
+    otherwise).
+
+    Parameters
+    ----------
+    measurable : (r, p) sparse bool
+    selected_index : (k,) int
+
+    Returns
+    -------
+    (a,) int64, viewpoints to add, ascending (empty when the selection already covers)
+    """
+    m = as_measurable(measurable)
+    sel = np.asarray(selected_index, dtype=np.int64)
+    covered = np.zeros(m.shape[0], dtype=bool)
+    for j in sel:
+        covered[m.indices[m.indptr[j] : m.indptr[j + 1]]] = True
+    measurable_rows = np.diff(sp.csr_array(m).indptr) > 0
+    open_rows = np.flatnonzero(measurable_rows & ~covered)
+    if open_rows.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    residual = sp.csc_array(sp.csr_array(m)[open_rows])
+    res = select_set_cover(
+        residual, np.ones(open_rows.size), node_limit=node_limit, lp_iteration_limit=lp_iteration_limit, seed=seed
+    )
+    return np.sort(res.selected_index).astype(np.int64)
