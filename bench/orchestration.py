@@ -183,75 +183,77 @@ def _first_live_entity(plan: list[str], env: dict[str, str], work: Path, timeout
         sink.wait(timeout=30)
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="python -m bench.orchestration", description=__doc__.split("\n\n")[0])
     ap.add_argument("--part", default=str(DEFAULT_PART))
     ap.add_argument("--skip-dask", action="store_true", help="no run on the local Dask cluster")
     ap.add_argument("--skip-live", action="store_true", help="no time to the first live entity")
     ap.add_argument("--skip-heavy", action="store_true", help="no runs of the part refined to HEAVY_EDGE_MM")
-    args = ap.parse_args(argv)
-    if not Path(args.part).is_file():
-        print(f"benchmark part not found: {args.part}", file=sys.stderr)
-        return 2
-    from flows.server import start_server
+    return ap.parse_args(argv)
 
-    work = Path(tempfile.mkdtemp(prefix="viewplan-orch-"))
+
+def _client_environment(work: Path) -> dict[str, str]:
+    """This environment without its ``PREFECT_*`` settings, with results and home in ``work``."""
     base = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_")}
     base.update(PREFECT_SERVER_ANALYTICS_ENABLED="false", PREFECT_LOCAL_STORAGE_PATH=str(work / "results"),
                 PREFECT_HOME=str(work / "client-home"), PREFECT_LOGGING_LEVEL="INFO", VIEWPLAN_QUIET="1")
+    return base
 
+
+def _plan_args(work: Path, part: str, out: str, *, greedy: bool = False, heavy: bool = False) -> list[str]:
+    """``viewplan plan`` of ``part`` into ``work / out`` (``--json``; greedy selection, the part refined)."""
     greedy_cfg = work / "greedy.toml"
-    greedy_cfg.write_text('[selection]\nmethod = "greedy"\n')
+    return ["plan", part, "--out", str(work / out), "--json", *(["--config", str(greedy_cfg)] if greedy else []),
+            *(["--max-edge-mm", str(HEAVY_EDGE_MM)] if heavy else [])]
 
-    def plan(out: str, part: str = args.part, greedy: bool = False, heavy: bool = False) -> list[str]:
-        return ["plan", part, "--out", str(work / out), "--json", *(["--config", str(greedy_cfg)] if greedy else []),
-                *(["--max-edge-mm", str(HEAVY_EDGE_MM)] if heavy else [])]
 
-    server = start_server(work / "server")
-    over: dict[str, dict[str, dict]] = {}
-    walls: dict[str, float] = {}
-    live_s = None
-    try:
-        with_server = {**base, "PREFECT_API_URL": server.api_url}
-        # numba compiles a kernel again after its module changed: the demo (not timed) does it first
-        _run(["demo", "--out", str(work / "warm-up")], {**with_server, "PREFECT_LOCAL_STORAGE_PATH": str(work / "warm-up-results")})
-        walls["threads"], log = _run(plan("runs"), with_server)
-        summary = _summary(log)
-        over["threads"] = _overheads(Path(summary["run_dir"]))
-        walls["cached"], log2 = _run(plan("runs"), with_server)
-        walls["threads greedy"], glog = _run(plan("runs-greedy", greedy=True), with_server)
-        over["threads greedy"] = _overheads(Path(_summary(glog)["run_dir"]))
-        if not args.skip_heavy:
-            walls["threads heavy"], hlog = _run(plan("runs-heavy", heavy=True), with_server)
-            over["threads heavy"] = _overheads(Path(_summary(hlog)["run_dir"]))
-        if not args.skip_dask:
-            # one --out folder per cluster run: the flow and the workers keep Prefect's results in it
-            for n in (WORKERS, 1):
-                address, procs = start_cluster({**with_server, "PYTHONPATH": str(ROOT)}, work / f"cluster-logs-{n}",
-                                               workers=n)
-                try:
-                    demo_env = {**with_server, "PYTHONPATH": str(ROOT),
-                                "PREFECT_LOCAL_STORAGE_PATH": str(work / f"demo-results-{n}")}
-                    subprocess.run([sys.executable, "-m", "flows.cli", "demo", "--out", str(work / f"demo-{n}"),
-                                    "--dask-address", address], cwd=ROOT, env=demo_env, capture_output=True, check=True)
-                    runs = [("dask", False, False), ("dask greedy", True, False)]
-                    if not args.skip_heavy:
-                        runs.append(("dask heavy", False, True))
-                    for label, greedy, heavy in runs:
-                        label = label if n == WORKERS else label.replace("dask", "dask1")
-                        folder = label.replace(" ", "-")
-                        env = {**with_server, "PYTHONPATH": str(ROOT), "PREFECT_HOME": str(work / f"{folder}-home"),
-                               "PREFECT_LOCAL_STORAGE_PATH": str(work / folder / ".viewplan" / "results")}
-                        walls[label], dlog = _run([*plan(folder, greedy=greedy, heavy=heavy), "--dask-address", address],
-                                                  env)
-                        over[label] = _overheads(Path(_summary(dlog)["run_dir"]), workers=n)
-                finally:
-                    stop_cluster(procs)
-        if not args.skip_live:
-            live_s = _first_live_entity(plan("live")[:-1], {**with_server, "PREFECT_LOCAL_STORAGE_PATH": str(work / "live-results")}, work)
-    finally:
-        server.stop()
-    cached_ephemeral, _ = _run(plan("runs"), base)
+def _thread_runs(work: Path, args: argparse.Namespace, env: dict[str, str], walls: dict[str, float],
+                 over: dict[str, dict[str, dict]]) -> tuple[dict, str]:
+    """Step 1 (and 3 on threads): the demo's warm-up, a first run, its cached rerun, greedy, heavy.
+
+    Fills ``walls`` and ``over``; returns the first run's summary and the cached rerun's log.
+    """
+    # numba compiles a kernel again after its module changed: the demo (not timed) does it first
+    _run(["demo", "--out", str(work / "warm-up")], {**env, "PREFECT_LOCAL_STORAGE_PATH": str(work / "warm-up-results")})
+    walls["threads"], log = _run(_plan_args(work, args.part, "runs"), env)
+    summary = _summary(log)
+    over["threads"] = _overheads(Path(summary["run_dir"]))
+    walls["cached"], log2 = _run(_plan_args(work, args.part, "runs"), env)
+    walls["threads greedy"], glog = _run(_plan_args(work, args.part, "runs-greedy", greedy=True), env)
+    over["threads greedy"] = _overheads(Path(_summary(glog)["run_dir"]))
+    if not args.skip_heavy:
+        walls["threads heavy"], hlog = _run(_plan_args(work, args.part, "runs-heavy", heavy=True), env)
+        over["threads heavy"] = _overheads(Path(_summary(hlog)["run_dir"]))
+    return summary, log2
+
+
+def _dask_runs(work: Path, args: argparse.Namespace, env: dict[str, str], walls: dict[str, float],
+               over: dict[str, dict[str, dict]]) -> None:
+    """Steps 2 and 3 on Dask: on clusters of ``WORKERS`` and of one worker, after the demo; fills ``walls``, ``over``."""
+    # one --out folder per cluster run: the flow and the workers keep Prefect's results in it
+    for n in (WORKERS, 1):
+        address, procs = start_cluster({**env, "PYTHONPATH": str(ROOT)}, work / f"cluster-logs-{n}", workers=n)
+        try:
+            demo_env = {**env, "PYTHONPATH": str(ROOT), "PREFECT_LOCAL_STORAGE_PATH": str(work / f"demo-results-{n}")}
+            subprocess.run([sys.executable, "-m", "flows.cli", "demo", "--out", str(work / f"demo-{n}"),
+                            "--dask-address", address], cwd=ROOT, env=demo_env, capture_output=True, check=True)
+            runs = [("dask", False, False), ("dask greedy", True, False)]
+            if not args.skip_heavy:
+                runs.append(("dask heavy", False, True))
+            for label, greedy, heavy in runs:
+                label = label if n == WORKERS else label.replace("dask", "dask1")
+                folder = label.replace(" ", "-")
+                run_env = {**env, "PYTHONPATH": str(ROOT), "PREFECT_HOME": str(work / f"{folder}-home"),
+                           "PREFECT_LOCAL_STORAGE_PATH": str(work / folder / ".viewplan" / "results")}
+                walls[label], dlog = _run([*_plan_args(work, args.part, folder, greedy=greedy, heavy=heavy),
+                                           "--dask-address", address], run_env)
+                over[label] = _overheads(Path(_summary(dlog)["run_dir"]), workers=n)
+        finally:
+            stop_cluster(procs)
+
+
+def _print_walls(walls: dict[str, float], cached_ephemeral: float) -> None:
+    """The wall times of the runs (the table's header first)."""
     print("== Orchestration (issues 5, 12): bunny, default settings (refinement on, best selection) unless a row "
           "says greedy ==")
     print(f"{'quantity':56s} {'measured':>12s} {'target':>10s}")
@@ -268,7 +270,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{f'first run, thread runner, max_edge_mm = {HEAVY_EDGE_MM} s':56s} {walls['threads heavy']:12.1f}")
     if "dask heavy" in walls:
         print(f"{f'first run, 2 Dask worker processes, max_edge_mm = {HEAVY_EDGE_MM} s':56s} {walls['dask heavy']:12.1f}")
-    print(f"{'stages of the first run (compute, summed) s':56s} {sum(summary['stage_seconds'].values()):12.1f}")
+
+
+def _print_overheads(over: dict[str, dict[str, dict]]) -> None:
+    """Per run kind and mapped stage: span / compute, overhead and speedups on threads and Dask."""
     for suffix, note in (("", "default: the lower bound runs beside the ordering"),
                          (" greedy", "selection.method = greedy: nothing runs beside the mapped stages"),
                          (" heavy", f"the part refined to max_edge_mm = {HEAVY_EDGE_MM} (label), otherwise default: "
@@ -290,6 +295,37 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{'  on 1 Dask process: span / compute s':56s} {d1['span_s']:6.1f}/{d1['compute_s']:5.1f}")
                 print(f"{'  speedup on 2 Dask processes over 1 (span 1 / span 2)':56s} "
                       f"{d1['span_s'] / d['span_s']:12.2f} {'>= 1.6':>10s}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parse_args(argv)
+    if not Path(args.part).is_file():
+        print(f"benchmark part not found: {args.part}", file=sys.stderr)
+        return 2
+    from flows.server import start_server
+
+    work = Path(tempfile.mkdtemp(prefix="viewplan-orch-"))
+    base = _client_environment(work)
+    (work / "greedy.toml").write_text('[selection]\nmethod = "greedy"\n')
+
+    server = start_server(work / "server")
+    over: dict[str, dict[str, dict]] = {}
+    walls: dict[str, float] = {}
+    live_s = None
+    try:
+        with_server = {**base, "PREFECT_API_URL": server.api_url}
+        summary, log2 = _thread_runs(work, args, with_server, walls, over)
+        if not args.skip_dask:
+            _dask_runs(work, args, with_server, walls, over)
+        if not args.skip_live:
+            live_s = _first_live_entity(_plan_args(work, args.part, "live")[:-1],
+                                        {**with_server, "PREFECT_LOCAL_STORAGE_PATH": str(work / "live-results")}, work)
+    finally:
+        server.stop()
+    cached_ephemeral, _ = _run(_plan_args(work, args.part, "runs"), base)
+    _print_walls(walls, cached_ephemeral)
+    print(f"{'stages of the first run (compute, summed) s':56s} {sum(summary['stage_seconds'].values()):12.1f}")
+    _print_overheads(over)
     if not args.skip_live:
         shown = f"{live_s:12.1f}" if live_s is not None else f"{'none':>12s}"
         print(f"{'first entity in a live viewer after the command starts s':56s} {shown} {'<= 10':>10s}")

@@ -2,8 +2,9 @@
 
     run_pipeline("plan" | "compare", part, config, out_dir) -> PipelineRun
 
-The child runs ``viewplan plan`` / ``viewplan compare`` (`flows.cli.main`, so the same
-checks, flows, tasks and stage bodies as a user's run) and reports its exit status,
+The child runs ``viewplan plan`` / ``viewplan compare`` (the ``flows.cli`` module run as
+a program, so the same checks, flows, tasks and stage bodies as a user's run; the
+benchmark imports nothing of the command line) and reports its exit status,
 wall time and peak resident memory (VmHWM: this run's alone; Prefect's ephemeral server
 is a process of its own and not counted).  Every figure the sections print is then read
 back from the run folder: ``summary.json``, ``compare.json``, ``lineage.json`` and the
@@ -17,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import json
 import resource
+import runpy
 import subprocess
 import sys
 import time
@@ -143,14 +145,20 @@ def read_array(run_dir: Path, entry: dict, name: str):
 
 
 def _child(argv: list[str]) -> int:
-    """``python -m bench.pipeline plan|compare PART --config C --out O [...]``: the CLI, then one JSON line."""
-    from flows.cli import main
+    """``python -m bench.pipeline plan|compare PART --config C --out O [...]``: the CLI, then one JSON line.
 
+    The CLI runs in this process as ``python -m flows.cli`` would run it (`runpy`, as
+    ``__main__`` with ``argv`` as its arguments), so that this process's VmHWM is the
+    plan's own peak, with no import of the command line: the benchmark drives it as a
+    program only.
+    """
+    sys.argv = ["viewplan", *argv]
     t0 = time.perf_counter()
     try:
-        code = int(main(argv) or 0)
-    except SystemExit as exc:  # argparse
-        code = int(exc.code or 0)
+        runpy.run_module("flows.cli", run_name="__main__", alter_sys=True)
+        code = 0  # the CLI always exits through SystemExit; a return is a success
+    except SystemExit as exc:  # the CLI's status (argparse's too)
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
     print(json.dumps({"exit": code, "wall_s": time.perf_counter() - t0, "peak_mb": peak_mb()}), flush=True)
     return 0
 

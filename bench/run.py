@@ -20,11 +20,11 @@ import sys
 import tempfile
 from pathlib import Path
 
-from bench import generation, ordering, orchestration, parts, robot, scale, selection_section
+from bench import fuzz, generation, ordering, orchestration, parts, robot, scale, selection_section
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_PART = ROOT.parent / "shared" / "parts" / "bunny_45k.ply"
-SECTIONS = ("generation", "selection", "ordering", "orchestration", "parts", "robot", "scale")
+SECTIONS = ("generation", "selection", "ordering", "orchestration", "parts", "robot", "scale", "fuzz", "soak", "faults")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -33,7 +33,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--only", default=",".join(SECTIONS),
                     help="comma-separated sections: generation, selection, ordering, orchestration, parts (every reference part), "
                          "robot (issue 11: reach, selection with the arm, joint-space tour), "
-                         "scale (issue 9: every part and STEP file with the defaults, resolution, a 5 M-face part)")
+                         "scale (issue 9: every part and STEP file with the defaults, resolution, a 5 M-face part), "
+                         "fuzz (issue 20: seeded mutations of every reader and the configuration through the CLI), "
+                         "soak (issue 20: the inbox unattended, its serving process and server killed at random), "
+                         "faults (issue 20: SIGKILL at seeded points, a full disk, a dying server, two plans at once)")
     ap.add_argument("--out", default=None, help="output folder of the benchmark's runs (default: a temporary folder)")
     ap.add_argument("--seeds", type=int, default=3, help="seeds of the tour comparison (ordering)")
     ap.add_argument("--json", help="also write all figures to this JSON file")
@@ -69,6 +72,16 @@ def main(argv: list[str] | None = None) -> int:
         scale.main(["--out", str(out / "scale"), "--synthetic"])
     if "robot" in sections:
         results["robot"] = robot.run_section(out / "robot")
+    if "fuzz" in sections:
+        fuzz.main(["--variants", "8"])
+    if "soak" in sections:
+        from bench import soak
+
+        results["soak"] = soak.result_dict(soak.run_section(out / "soak"))
+    if "faults" in sections:
+        from bench import faults
+
+        results["faults"] = faults.run_section(out / "faults")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2, default=str))
     return 0

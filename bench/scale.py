@@ -113,7 +113,7 @@ def quality(parts_dir: Path, out: Path) -> dict:
     return res
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="python -m bench.scale", description=__doc__.split("\n\n")[0])
     ap.add_argument("--parts", default=str(DEFAULT_PARTS))
     ap.add_argument("--only", default="", help="comma-separated file names (default: every part and STEP file)")
@@ -122,7 +122,89 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-resolution", action="store_true", help="skip the resolution table")
     ap.add_argument("--quality-only", action="store_true", help="only the bunny's default-vs-study-rule table")
     ap.add_argument("--json", help="write the summaries to this file")
-    args = ap.parse_args(argv)
+    return ap.parse_args(argv)
+
+
+def every_part(parts_dir: Path, out: Path, names: list[str], results: dict) -> None:
+    """Every reference part and STEP file (only ``names`` when given) with the defaults, against the targets.
+
+    Adds one entry per planned part to ``results``.
+    """
+    print("== Every reference part and the NIST STEP files, default settings (refinement on, best selection) ==")
+    print(HEADER)
+    print("-" * len(HEADER), flush=True)
+    todo = [(n, PARTS[n]) for n in PARTS] + [(f"step/{n}", {"units": "mm"}) for n in STEP_FILES]
+    for name, spec in todo:
+        if names and Path(name).name not in names:
+            continue
+        path = parts_dir / name
+        if not path.is_file():
+            print(f"{name:28s} missing")
+            continue
+        run = _plan(path, spec, out / "parts")
+        results[name] = {"exit": run.exit_code, "wall_s": run.wall_s, "peak_mb": run.peak_mb, "summary": run.summary,
+                         "error": run.error}
+        print(_row(name, spec.get("units", "x" + str(spec.get("scale", ""))), run), flush=True)
+    planned = {k: r for k, r in results.items() if k != "quality"}
+    ok = [r for r in planned.values() if r["exit"] == 0]
+    worst_s = max((r["wall_s"] for r in ok), default=0.0)
+    worst_mb = max((r["peak_mb"] for r in ok), default=0.0)
+    print(f"targets: every part <= {TARGET_S:.0f} s and <= {TARGET_MB:.0f} MB: slowest {worst_s:.0f} s, "
+          f"largest {worst_mb:.0f} MB, failures {len(planned) - len(ok)}", flush=True)
+
+
+def resolution(parts_dir: Path, out: Path) -> dict:
+    """Issue 9.4: the bunny as read and refined, the turbine blade at two resolutions; their figures."""
+    from viewplan.config import PlanConfig
+
+    print()
+    print("== Resolution invariance (issue 9.4), default settings ==")
+    print(HEADER)
+    print("-" * len(HEADER))
+    bunny = parts_dir / "bunny_45k.ply"
+    pairs = [
+        ("bunny as read", bunny, PlanConfig().updated(mesh={"max_edge_mm": "off"})),
+        ("bunny 0.85 mm", bunny, PlanConfig().updated(mesh={"max_edge_mm": 0.85})),
+        ("turbineblade_40k", parts_dir / "turbineblade_40k.ply", PlanConfig()),
+        ("turbineblade_199k", parts_dir / "turbineblade_199k.ply", PlanConfig()),
+    ]
+    res = {}
+    for label, path, cfg in pairs:
+        run = _plan(path, {"units": "mm"}, out / "resolution", cfg)
+        res[label] = run
+        print(_row(label, "mm", run), flush=True)
+    for a, b in (("bunny as read", "bunny 0.85 mm"), ("turbineblade_40k", "turbineblade_199k")):
+        ra, rb = res[a], res[b]
+        if ra.exit_code == 0 and rb.exit_code == 0:
+            ca, cb = ra.summary["selected_count"], rb.summary["selected_count"]
+            print(f"{b} / {a}: time x{rb.wall_s / ra.wall_s:.2f} (target <= 2), selected {cb} vs {ca} "
+                  f"({100 * (cb - ca) / ca:+.1f} %, target within 5 %)")
+    return {k: {"wall_s": v.wall_s, "peak_mb": v.peak_mb, "summary": v.summary} for k, v in res.items()}
+
+
+def synthetic(parts_dir: Path, out: Path, results: dict) -> None:
+    """The ~5 M-face part (`SYNTHETIC`) on threads, then on a 4-worker Dask cluster; adds both to ``results``."""
+    from viewplan.config import PlanConfig
+
+    name, edge = SYNTHETIC
+    print()
+    print(f"== Synthetic large part: {name} refined to max_edge_mm = {edge} ==")
+    cfg = PlanConfig().updated(mesh={"max_edge_mm": edge})
+    run = _plan(parts_dir / name, {"units": "mm"}, out / "synthetic", cfg)
+    print(HEADER)
+    print(_row(f"{name} @{edge}", "mm", run), flush=True)
+    if run.exit_code == 0:
+        print("stage times s: " + ", ".join(f"{k} {v:.1f}" for k, v in run.summary["stage_seconds"].items()))
+        print(f"targets: <= {SYNTHETIC_TARGET_S:.0f} s and <= {SYNTHETIC_TARGET_MB:.0f} MB")
+    results["synthetic"] = {"wall_s": run.wall_s, "peak_mb": run.peak_mb, "summary": run.summary, "error": run.error}
+    dask = _dask_run(parts_dir / name, cfg, out / "synthetic-dask")
+    if dask is not None:
+        print(_row(f"{name} @{edge} dask x4", "mm", dask), flush=True)
+        results["synthetic_dask"] = {"wall_s": dask.wall_s, "summary": dask.summary, "error": dask.error}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parse_args(argv)
     parts_dir = Path(args.parts)
     if not parts_dir.is_dir():
         print(f"parts folder not found: {parts_dir} (the benchmark needs ../shared/parts)", file=sys.stderr)
@@ -130,7 +212,6 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out or tempfile.mkdtemp(prefix="viewplan-bench-scale-")).resolve()
     out.mkdir(parents=True, exist_ok=True)
     print(f"benchmark runs in {out}", flush=True)
-    from viewplan.config import PlanConfig
 
     names = [n for n in args.only.split(",") if n]
     results: dict = {}
@@ -143,69 +224,11 @@ def main(argv: list[str] | None = None) -> int:
         print()
         if args.quality_only:
             return 0
-        print("== Every reference part and the NIST STEP files, default settings (refinement on, best selection) ==")
-        print(HEADER)
-        print("-" * len(HEADER), flush=True)
-        todo = [(n, PARTS[n]) for n in PARTS] + [(f"step/{n}", {"units": "mm"}) for n in STEP_FILES]
-        for name, spec in todo:
-            if names and Path(name).name not in names:
-                continue
-            path = parts_dir / name
-            if not path.is_file():
-                print(f"{name:28s} missing")
-                continue
-            run = _plan(path, spec, out / "parts")
-            results[name] = {"exit": run.exit_code, "wall_s": run.wall_s, "peak_mb": run.peak_mb, "summary": run.summary,
-                             "error": run.error}
-            print(_row(name, spec.get("units", "x" + str(spec.get("scale", ""))), run), flush=True)
-        planned = {k: r for k, r in results.items() if k != "quality"}
-        ok = [r for r in planned.values() if r["exit"] == 0]
-        worst_s = max((r["wall_s"] for r in ok), default=0.0)
-        worst_mb = max((r["peak_mb"] for r in ok), default=0.0)
-        print(f"targets: every part <= {TARGET_S:.0f} s and <= {TARGET_MB:.0f} MB: slowest {worst_s:.0f} s, "
-              f"largest {worst_mb:.0f} MB, failures {len(planned) - len(ok)}", flush=True)
-
+        every_part(parts_dir, out, names, results)
         if not args.no_resolution:
-            print()
-            print("== Resolution invariance (issue 9.4), default settings ==")
-            print(HEADER)
-            print("-" * len(HEADER))
-            bunny = parts_dir / "bunny_45k.ply"
-            pairs = [
-                ("bunny as read", bunny, PlanConfig().updated(mesh={"max_edge_mm": "off"})),
-                ("bunny 0.85 mm", bunny, PlanConfig().updated(mesh={"max_edge_mm": 0.85})),
-                ("turbineblade_40k", parts_dir / "turbineblade_40k.ply", PlanConfig()),
-                ("turbineblade_199k", parts_dir / "turbineblade_199k.ply", PlanConfig()),
-            ]
-            res = {}
-            for label, path, cfg in pairs:
-                run = _plan(path, {"units": "mm"}, out / "resolution", cfg)
-                res[label] = run
-                print(_row(label, "mm", run), flush=True)
-            for a, b in (("bunny as read", "bunny 0.85 mm"), ("turbineblade_40k", "turbineblade_199k")):
-                ra, rb = res[a], res[b]
-                if ra.exit_code == 0 and rb.exit_code == 0:
-                    ca, cb = ra.summary["selected_count"], rb.summary["selected_count"]
-                    print(f"{b} / {a}: time x{rb.wall_s / ra.wall_s:.2f} (target <= 2), selected {cb} vs {ca} "
-                          f"({100 * (cb - ca) / ca:+.1f} %, target within 5 %)")
-            results["resolution"] = {k: {"wall_s": v.wall_s, "peak_mb": v.peak_mb, "summary": v.summary} for k, v in res.items()}
-
+            results["resolution"] = resolution(parts_dir, out)
         if args.synthetic:
-            name, edge = SYNTHETIC
-            print()
-            print(f"== Synthetic large part: {name} refined to max_edge_mm = {edge} ==")
-            cfg = PlanConfig().updated(mesh={"max_edge_mm": edge})
-            run = _plan(parts_dir / name, {"units": "mm"}, out / "synthetic", cfg)
-            print(HEADER)
-            print(_row(f"{name} @{edge}", "mm", run), flush=True)
-            if run.exit_code == 0:
-                print("stage times s: " + ", ".join(f"{k} {v:.1f}" for k, v in run.summary["stage_seconds"].items()))
-                print(f"targets: <= {SYNTHETIC_TARGET_S:.0f} s and <= {SYNTHETIC_TARGET_MB:.0f} MB")
-            results["synthetic"] = {"wall_s": run.wall_s, "peak_mb": run.peak_mb, "summary": run.summary, "error": run.error}
-            dask = _dask_run(parts_dir / name, cfg, out / "synthetic-dask")
-            if dask is not None:
-                print(_row(f"{name} @{edge} dask x4", "mm", dask), flush=True)
-                results["synthetic_dask"] = {"wall_s": dask.wall_s, "summary": dask.summary, "error": dask.error}
+            synthetic(parts_dir, out, results)
     finally:
         server.stop()
     if args.json:

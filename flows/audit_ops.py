@@ -100,6 +100,8 @@ def _diagnose(path: Path, expected_hash: str) -> str:
         return f"unreadable ({type(exc).__name__}: {exc})"
     if not attrs.get("viewplan_complete"):
         return "incomplete (no completion marker)"
+    if not store._complete(attrs):
+        return "attributes edited (lineage or attrs differ from what the completion marker was written with)"
     recorded = attrs.get("lineage", {}).get("content_hash")
     if recorded != expected_hash:
         return f"its own lineage records hash {str(recorded)[:12]}, lineage.json {expected_hash[:12]}"

@@ -216,7 +216,9 @@ def _invoke(part: str, args: argparse.Namespace, flow_name: str) -> tuple[dict, 
     With no ``PREFECT_API_URL`` set, a private Prefect server (`flows.server`, its
     database in ``<out>/.viewplan/server``) is started as soon as the file and the
     configuration pass, so that its start overlaps the mesh check and the imports;
-    it is stopped when the flow ends.
+    it is stopped when the flow ends.  Once the mesh passes, the default plan's numba
+    kernels are compiled in a background thread beside that start
+    (`_warm_kernels_in_background`).
 
     Raises `viewplan.errors.InputError` for bad input (caught in `main`), which
     leaves no run folder: one the flow created before failing on its input is
@@ -238,6 +240,7 @@ def _invoke(part: str, args: argparse.Namespace, flow_name: str) -> tuple[dict, 
     flow_started = False
     try:
         config = preflight(part, args)
+        _warm_kernels_in_background(quiet=getattr(args, "quiet", False))  # input accepted: compile beside the server
         configure_environment(args.out)
         _live_options(args)
         from flows.log_filter import install_log_filters
@@ -250,7 +253,7 @@ def _invoke(part: str, args: argparse.Namespace, flow_name: str) -> tuple[dict, 
         from viewplan.errors import InputError
 
         before = _run_folders(part, args.out)
-        with _prefect_api(server):
+        with _prefect_api(server), _server_watchdog(os.environ.get("PREFECT_API_URL")):
             flow_started = True
             t0 = time.perf_counter()
             try:
@@ -269,6 +272,46 @@ def _invoke(part: str, args: argparse.Namespace, flow_name: str) -> tuple[dict, 
     finally:
         if server is not None:
             server.stop()
+
+
+#: what the console says while a first run compiles (`viewplan.warmup`)
+WARM_LINE = ("compiling viewplan's numba kernels in the background (once after an install or an update; "
+             "later runs load them from numba's cache)")
+
+
+def _warm_kernels_in_background(*, quiet: bool = False):
+    """Compile the default plan's numba kernels in a daemon thread (`viewplan.warmup`); the thread.
+
+    It overlaps the Prefect server's start, Prefect's imports and the first stages;
+    the plan finds its kernels compiled (or waits on numba's compiler lock for the
+    one being compiled).  A thread rather than a child process: on two cores (tried
+    here once) a child made the flow 19 s faster and the server's start 23 s slower.  When a kernel is
+    not in numba's cache, `WARM_LINE` goes to stderr once, unless ``quiet``.
+    Warming runs nothing, so it changes no result; a failure of it costs only the
+    time it would have saved.  None: nothing to warm.
+    """
+    import threading
+
+    from viewplan.warmup import load_kernels, warm_kernels
+
+    try:
+        kernels = load_kernels()  # here: the flow imports these modules anyway, and one thread imports at a time
+    except (ImportError, AttributeError):
+        return None
+
+    def say() -> None:
+        if not quiet:
+            print(WARM_LINE, file=sys.stderr, flush=True)
+
+    def warm() -> None:
+        try:
+            warm_kernels(kernels, on_compile=say)
+        except Exception:  # noqa: BLE001 (the plan compiles what is left itself)
+            pass
+
+    thread = threading.Thread(target=warm, name="viewplan-warm-kernels", daemon=True)
+    thread.start()
+    return thread
 
 
 def _drain_prefect_clients(timeout_s: float = 10.0) -> None:
@@ -309,13 +352,93 @@ def _prefect_api(server) -> Iterator[None]:
             os.environ["PREFECT_API_URL"] = previous
 
 
+#: seconds the Prefect server may stop answering before a plan gives up (env VIEWPLAN_SERVER_GRACE_S)
+SERVER_GRACE_S = 60.0
+
+
+def _server_lost(api_url: str | None) -> str:
+    return (f"error: the Prefect server at {api_url or 'PREFECT_API_URL'} stopped answering: the plan stops here, and "
+            "every stage it finished is kept; start the server again (or unset PREFECT_API_URL for a private one) "
+            "and run the same command")
+
+
+def _quit_now(message: str, code: int) -> None:
+    """Print the one line and end the process at once: Prefect's exit handlers would retry every queued
+    log and event against a server that is gone (minutes), and nothing of the plan is left unwritten
+    (artifacts and results are written before a stage ends; a kill at any point resumes)."""
+    print(message, file=sys.stderr, flush=True)
+    sys.stdout.flush()
+    os._exit(code)
+
+
+@contextlib.contextmanager
+def _server_watchdog(api_url: str | None, poll_s: float = 2.0) -> Iterator[None]:
+    """While the block runs, check ``<api_url>/health``; after `SERVER_GRACE_S` without an answer
+    end the plan with one line (exit 1) instead of letting Prefect's clients retry for many minutes.
+
+    A server that comes back within the grace period costs nothing."""
+    import threading
+    import urllib.request
+
+    if not api_url:
+        yield
+        return
+    grace_s = float(os.environ.get("VIEWPLAN_SERVER_GRACE_S", SERVER_GRACE_S))
+    stop = threading.Event()
+
+    def watch() -> None:
+        last_ok = time.monotonic()
+        while not stop.wait(poll_s):
+            try:
+                with urllib.request.urlopen(f"{api_url}/health", timeout=min(5.0, grace_s)) as r:  # noqa: S310
+                    if r.status == 200:
+                        last_ok = time.monotonic()
+                        continue
+            except OSError:
+                pass
+            if time.monotonic() - last_ok >= grace_s and not stop.is_set():
+                _quit_now(_server_lost(api_url), EXIT_FAILED)
+
+    thread = threading.Thread(target=watch, name="viewplan-server-watchdog", daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+
+
+def _environment_failure(exc: BaseException, args: argparse.Namespace) -> tuple[str, bool] | None:
+    """The one line for a failure of the machine rather than of the input or the code (a full disk,
+    a lost Prefect server) and whether to end at once; None for any other exception."""
+    import errno
+
+    seen: set[int] = set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
+            out = Path(getattr(args, "out", None) or ".").expanduser().resolve()
+            while not out.exists() and out != out.parent:
+                out = out.parent
+            try:
+                st = os.statvfs(out)
+                free = f"{st.f_bavail * st.f_frsize / 1e6:.1f} MB free"
+            except OSError:
+                free = "free space unknown"
+            return (f"error: no space left on device: the file system holding {out} is full ({free}); free some "
+                    "space and run the same command again: every stage already finished is kept"), False
+        if type(exc).__module__.startswith(("httpx", "httpcore")) and "Connect" in type(exc).__name__:
+            return _server_lost(os.environ.get("PREFECT_API_URL")), True
+        exc = exc.__cause__ or exc.__context__
+    return None
+
+
 def _live_options(args: argparse.Namespace) -> None:
     """``--quiet`` and ``--viewer``: the environment `tasks.progress` and `tasks.segments` read
     (in this process, and in Dask workers started with the same environment)."""
     if getattr(args, "quiet", False):
         os.environ["VIEWPLAN_QUIET"] = "1"  # tasks.progress.QUIET_ENV
     if getattr(args, "viewer", None) is not None:
-        from tasks.segments import VIEWER_ENV, live_viewer_url
+        from tasks.live import VIEWER_ENV, live_viewer_url
 
         os.environ[VIEWER_ENV] = live_viewer_url(args.viewer or None)
 
@@ -411,9 +534,21 @@ def _cmd_config(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from bench.run import main as bench_main
+    """``python -m bench.run REST`` in a child process; its exit status.
 
-    return bench_main(args.rest)
+    The benchmark sits above the command line (it drives ``viewplan plan`` in child
+    processes of its own), so the command line starts it as a program, never imports it.
+    """
+    import subprocess
+
+    rest = args.rest[1:] if args.rest[:1] == ["--"] else args.rest
+    proc = subprocess.Popen([sys.executable, "-m", "bench.run", *rest])
+    try:
+        code = proc.wait()
+    except KeyboardInterrupt:  # the benchmark got the same Ctrl-C: let it stop its servers and clusters
+        proc.wait()
+        raise
+    return code if code >= 0 else 128 - code  # killed by signal N: 128 + N, as a shell reports it
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
@@ -526,10 +661,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("rest", nargs=argparse.REMAINDER, help="options of python -m bench.run (see its --help)")
     p.set_defaults(func=_cmd_bench)
 
-    p = sub.add_parser("server", help="start a Prefect server on 127.0.0.1 with its database in a folder")
+    p = sub.add_parser("server", help="start a Prefect server and its web UI on 127.0.0.1, database in a folder")
     p.add_argument("--db", required=True, help="folder of the server's database and home")
     p.add_argument("--port", type=int, default=4200, help="TCP port (default 4200)")
-    p.add_argument("--ui", action="store_true", help="also serve Prefect's web UI")
+    p.add_argument("--ui", action=argparse.BooleanOptionalAction, default=True,
+                   help="serve Prefect's web UI at http://127.0.0.1:PORT (default: on; --no-ui turns it off)")
     p.set_defaults(func=_cmd_server)
 
     p = sub.add_parser("serve", help="plan every new part dropped into an inbox folder, on a schedule")
@@ -555,14 +691,26 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _bench_passthrough(argv: list[str]) -> list[str]:
+    """``bench OPTIONS`` read as ``bench -- OPTIONS``: every option goes to ``python -m bench.run``.
+
+    argparse's ``REMAINDER`` does not take an option as its first word (``viewplan bench
+    --only ordering`` would be refused); ``viewplan bench --help`` stays this command's help.
+    """
+    if len(argv) > 1 and argv[0] == "bench" and argv[1] not in ("-h", "--help", "--"):
+        return ["bench", "--", *argv[1:]]
+    return argv
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``viewplan`` console script; returns the exit status.
 
     0 done; 2 bad input (one line on stderr naming the problem and the remedy);
-    1 internal error (one line on stderr naming the log file with the traceback).
+    1 failed: a full disk or a lost Prefect server (one line naming it and the remedy; a rerun
+    resumes), or an internal error (one line naming the log file with the traceback).
     """
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = build_parser().parse_args(argv)
+    args = build_parser().parse_args(_bench_passthrough(argv))
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
@@ -574,6 +722,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         if isinstance(exc, InputError):
             print(f"error: {_one_line(exc)}", file=sys.stderr)
             return EXIT_INPUT
+        failure = _environment_failure(exc, args)
+        if failure is not None:
+            message, at_once = failure
+            if at_once:
+                _quit_now(message, EXIT_FAILED)
+            print(message, file=sys.stderr)
+            return EXIT_FAILED
         try:
             where = f"the traceback is in {_write_error_log(args, argv, exc)}"
         except Exception:  # no log file could be written: the traceback goes to stderr after all

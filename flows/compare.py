@@ -15,10 +15,10 @@ from pathlib import Path
 from prefect import flow
 from prefect.task_runners import ThreadPoolTaskRunner
 
-from flows.plan import plan_viewpoints, task_runner_for
+from flows.plan import plan_viewpoints, record_stages, task_runner_for
 from tasks.compare import format_compare_table, write_compare_task
 from tasks.plots import plot_selection_task
-from tasks.recording import record_run_task
+from tasks.segments import record_run_task
 from tasks.report import prepare_run
 from tasks.selection import choose_selection_task
 from tasks.selection_exact import lower_bound_task, reduce_cover_task, select_exact_task
@@ -40,6 +40,7 @@ def compare_part(part: str, config: PlanConfig = PlanConfig(), out_dir: str = "r
         names the one ``chosen``)
     out_dir : folder holding one run folder per part
     """
+    record_stages()
     run = prepare_run(part, out_dir)
     run_dir = run["run_dir"]
     sel = config.selection

@@ -16,7 +16,9 @@ from tasks.masks import assemble_masks_task, mask_chunks, render_masks_task
 from tasks.part import load_part_task
 from tasks.plots import plot_selection_task
 from tasks.progress import gather
-from tasks.recording import record_run_task
+from tasks import segments
+from tasks._prefect import add_stage_listener
+from tasks.segments import record_run_task
 from tasks.report import prepare_run, write_run_files
 from tasks.robot import reach_task, robot_tour_task
 from tasks.run_artifacts import publish_run_artifacts_task
@@ -32,7 +34,14 @@ from viewplan.config import PlanConfig
 from viewplan.ordering.stops import stop_count
 from viewplan.coverage.visibility import ViewCriteria
 
-__all__ = ["plan_part", "plan_viewpoints", "plan_selection", "plan_ordering", "task_runner_for", "plan_part_for"]
+__all__ = ["plan_part", "plan_viewpoints", "plan_selection", "plan_ordering", "task_runner_for", "plan_part_for",
+           "record_stages"]
+
+
+def record_stages() -> None:
+    """Every stage this process runs writes its recording segment when it finishes or is found
+    cached (`tasks.segments` as a stage listener; Dask workers get the same from their plugin)."""
+    add_stage_listener(segments)
 
 
 def plan_viewpoints(run: dict, config: PlanConfig) -> dict:
@@ -179,6 +188,7 @@ def plan_part(part: str, config: PlanConfig = PlanConfig(), out_dir: str = "runs
     config : the plan's configuration (a form in the Prefect UI)
     out_dir : folder holding one run folder per part
     """
+    record_stages()
     run = prepare_run(part, out_dir)
     refs = plan_viewpoints(run, config)
     grid = submit_grid(run["run_dir"], refs["part"], config)
@@ -202,9 +212,9 @@ def task_runner_for(config: PlanConfig):
     """The task runner the configuration asks for: an existing Dask cluster, or local threads."""
     address = config.execution.dask_address
     if address:
-        from prefect_dask import DaskTaskRunner
+        from flows.dask_runner import RecordingDaskTaskRunner
 
-        return DaskTaskRunner(address=address)
+        return RecordingDaskTaskRunner(address=address)
     return ThreadPoolTaskRunner(max_workers=config.execution.local_workers)
 
 

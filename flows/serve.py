@@ -15,6 +15,11 @@ included) and lets bad input be told from a crash by its exception type; a
 deployment run would add a process start (3-20 s here) per part and report
 only a state.
 
+A lost Prefect server is nobody's part's fault: a plan that fails because the API
+stopped answering (`lost_server`) costs its part no attempt and ends the scan (the
+next one re-claims what is left), and `serve_inbox` waits for the server to answer
+again (it starts its own again) instead of ending with the runner's connection error.
+
 Wiring only: names, folders and numbers come from the caller (the CLI).
 """
 
@@ -41,13 +46,20 @@ from flows.inbox import (
 
 __all__ = [
     "DEPLOYMENT_NAME",
+    "RECONNECT_S",
+    "ServerLostError",
     "inbox_flow",
+    "lost_server",
     "plan_claim",
     "serve_inbox",
 ]
 
 #: the deployment `serve_inbox` serves (``inbox/inbox``)
 DEPLOYMENT_NAME = "inbox"
+#: how long `serve_inbox` waits for a lost Prefect server to answer again before it gives up, s
+RECONNECT_S = 600.0
+#: seconds between two health checks of a lost server
+_HEALTH_POLL_S = 2.0
 #: summary keys kept in the inbox's ledger
 _LEDGER_SUMMARY_KEYS = ("faces", "seed_faces", "valid_viewpoints", "method1_count", "measurable_area_fraction", "selected_count")
 
@@ -81,6 +93,8 @@ def plan_claim(inbox: str, claim: dict, out_dir: str, *, max_attempts: int = 3) 
         settle_claim(inbox, claim, {"state": "failed", "error": error, "retryable": False})
         return {"entry": claim["entry"], "state": "failed", "error": error}
     except Exception as exc:  # a crash, not the part's fault: retried by the next scan
+        if lost_server(exc):  # nor a crash of the plan: not an attempt, and the scan ends
+            return {"entry": claim["entry"], "state": "server lost", "error": f"{type(exc).__name__}: {exc}"}
         attempts = record_attempt(claim, exc)
         if attempts < max_attempts:
             return {"entry": claim["entry"], "state": "retry", "error": f"{type(exc).__name__}: {exc}"}
@@ -91,6 +105,32 @@ def plan_claim(inbox: str, claim: dict, out_dir: str, *, max_attempts: int = 3) 
     kept = {k: summary[k] for k in _LEDGER_SUMMARY_KEYS if k in summary}
     settle_claim(inbox, claim, {"state": "processed", "run_dir": summary["run_dir"], "summary": kept})
     return {"entry": claim["entry"], "state": "processed", "run_dir": summary["run_dir"]}
+
+
+class ServerLostError(RuntimeError):
+    """The Prefect server stopped answering and did not answer again in time."""
+
+
+def lost_server(exc: BaseException) -> bool:
+    """Whether ``exc`` is a lost connection to the Prefect API, itself or through what it wraps.
+
+    Looks through ``__cause__``, ``__context__`` and the members of exception groups
+    (the runner raises its poll's ``httpx.ConnectError`` inside a task group's) for an
+    ``httpx.TransportError`` (connection refused or reset, a timeout) or a ``ConnectionError``.
+    """
+    import httpx
+
+    seen: set[int] = set()
+    stack: list[BaseException] = [exc]
+    while stack and len(seen) < 1000:
+        e = stack.pop()
+        if id(e) in seen:
+            continue
+        seen.add(id(e))
+        if isinstance(e, (httpx.TransportError, ConnectionError)):
+            return True
+        stack += [x for x in (*getattr(e, "exceptions", ()), e.__cause__, e.__context__) if x is not None]
+    return False
 
 
 def _inbox_message(message: str, claim: dict) -> str:
@@ -140,6 +180,8 @@ def inbox_flow(
             result = plan_claim(inbox, claim, out_dir, max_attempts=max_attempts)
             print(f"{claim['entry']}: {result['state']} {result.get('run_dir') or result.get('error', '')}")
             results.append(result)
+            if result["state"] == "server lost":
+                break  # the other claims wait for the next scan, none spending an attempt
     finally:
         release_leases(claims)  # a claim left unsettled is retried by the next scan
     return {"claimed": len(claims), "results": results}
@@ -154,6 +196,7 @@ def serve_inbox(
     min_age_s: float = 2.0,
     max_attempts: int = 3,
     name: str = DEPLOYMENT_NAME,
+    reconnect_s: float = RECONNECT_S,
 ) -> None:
     """Serve `inbox_flow` as a deployment on an interval schedule until interrupted (``viewplan serve``).
 
@@ -163,32 +206,83 @@ def serve_inbox(
     turn on restart, each finding little to do.  The schedule is not paused on
     shutdown, since restarts are expected.  Call
     `flows.cli.configure_environment` first.
+
+    When the server stops answering, serving waits for it (one line says so; a
+    server started here is started again on its port and database) and goes on
+    once it answers; after ``reconnect_s`` of one outage without an answer it ends
+    with `ServerLostError`, for a service manager to restart it.
     """
     inbox = str(Path(inbox).expanduser().resolve())
     out_dir = str(Path(out_dir).expanduser().resolve())
     Path(inbox).mkdir(parents=True, exist_ok=True)
     if default_config is not None:
         default_config = str(Path(default_config).expanduser().resolve())
+    parameters = {"inbox": inbox, "out_dir": out_dir, "default_config": default_config,
+                  "min_age_s": float(min_age_s), "max_attempts": int(max_attempts)}
     server = None
     if not os.environ.get("PREFECT_API_URL"):
         server = start_server(Path(out_dir) / ".viewplan" / "server")
         os.environ["PREFECT_API_URL"] = server.api_url
         print(f"started a Prefect server at {server.api_url} (set PREFECT_API_URL to use another)", flush=True)
+    url = os.environ["PREFECT_API_URL"]
     try:
-        from prefect.settings import PREFECT_API_URL, temporary_settings
-        from prefect.deployments.runner import EntrypointType
-
-        with temporary_settings(updates={PREFECT_API_URL: os.environ["PREFECT_API_URL"]}):
-            inbox_flow.serve(
-                name=name,
-                interval=float(interval_s),
-                parameters={"inbox": inbox, "out_dir": out_dir, "default_config": default_config,
-                            "min_age_s": float(min_age_s), "max_attempts": int(max_attempts)},
-                limit=1,
-                pause_on_shutdown=False,
-                print_starting_message=True,
-                entrypoint_type=EntrypointType.MODULE_PATH,
-            )
+        for outage in range(1, 10**9):  # one pass per outage of the server; ends by interrupt or ServerLostError
+            try:
+                _serve_deployment(name, float(interval_s), parameters)
+                return
+            except Exception as exc:
+                if not lost_server(exc):
+                    raise
+                print(f"lost the Prefect server at {url} ({type(exc).__name__}); waiting up to {reconnect_s:.0f} s "
+                      f"for it to answer (outage {outage})", flush=True)
+                if server is not None and server.process.poll() is not None:
+                    server = _restart_server(server, reconnect_s)
+                if not _wait_for_server(url, reconnect_s):
+                    raise ServerLostError(f"the Prefect server at {url} has not answered for {reconnect_s:.0f} s; "
+                                          "start it again, then viewplan serve") from exc
+                print(f"the Prefect server at {url} answers again: serving the inbox", flush=True)
     finally:
         if server is not None:
             server.stop()
+
+
+def _serve_deployment(name: str, interval_s: float, parameters: dict) -> None:
+    """`inbox_flow`'s deployment served from this process until interrupted (raises what the runner raises)."""
+    from prefect.deployments.runner import EntrypointType
+    from prefect.settings import PREFECT_API_URL, temporary_settings
+
+    with temporary_settings(updates={PREFECT_API_URL: os.environ["PREFECT_API_URL"]}):
+        inbox_flow.serve(
+            name=name,
+            interval=interval_s,
+            parameters=parameters,
+            limit=1,
+            pause_on_shutdown=False,
+            print_starting_message=True,
+            entrypoint_type=EntrypointType.MODULE_PATH,
+        )
+
+
+def _wait_for_server(api_url: str, timeout_s: float) -> bool:
+    """Poll ``/health`` every `_HEALTH_POLL_S` until it answers (True) or ``timeout_s`` has passed (False)."""
+    import urllib.request
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            with urllib.request.urlopen(f"{api_url}/health", timeout=_HEALTH_POLL_S) as r:  # noqa: S310 (loopback)
+                if r.status == 200:
+                    return True
+        except OSError:
+            pass
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(min(_HEALTH_POLL_S, max(0.0, deadline - time.monotonic())))
+
+
+def _restart_server(server: Any, timeout_s: float) -> Any:
+    """Start the server this process started (and lost) again, on its port and database."""
+    server.kill()
+    port = int(server.api_url.rsplit(":", 1)[1].split("/", 1)[0])
+    print(f"starting the Prefect server again on port {port}", flush=True)
+    return start_server(server.db_dir, port=port, timeout_s=timeout_s)

@@ -2,7 +2,8 @@
 
     start_server(db_dir, wait=...)   ``prefect server start`` on 127.0.0.1 in the background,
                                      database, home and log in ``db_dir``; a `ServerHandle`
-    run_server(db_dir, port)         ``viewplan server``: the same in the foreground
+    run_server(db_dir, port)         ``viewplan server``: the same in the foreground, its web UI on
+                                     by default (``--no-ui`` turns it off)
     PLAN_SERVER_SETTINGS             the services a private server of one plan can do without
 
 A plan started from the command line with no ``PREFECT_API_URL`` gets a private
@@ -38,6 +39,7 @@ __all__ = [
     "PLAN_SERVER_SETTINGS",
     "SCHEMA_ENV",
     "ServerHandle",
+    "api_url",
     "free_port",
     "run_server",
     "schema_template_path",
@@ -64,13 +66,20 @@ PLAN_SERVER_SETTINGS: dict[str, str] = {
 }
 
 
-def server_environment(db_dir: str | Path, *, ui: bool = False, base: dict[str, str] | None = None) -> dict[str, str]:
-    """The environment of a ``prefect server start`` whose state lives in ``db_dir``.
+def server_environment(
+    db_dir: str | Path, *, port: int = DEFAULT_PORT, ui: bool = False, base: dict[str, str] | None = None,
+) -> dict[str, str]:
+    """The environment of a ``prefect server start`` on ``port`` whose state lives in ``db_dir``.
 
     ``PREFECT_HOME`` is ``db_dir/home``, the SQLite database ``db_dir/prefect.db``;
     analytics and telemetry are off.  Other ``PREFECT_*`` variables of ``base``
     (default: this process's environment) are dropped, so a client's settings
     (an API URL, a profile) cannot leak into the server.
+
+    ``PREFECT_SERVER_UI_API_URL`` is the server's own API on ``port``: the URL its
+    ``/ui-settings`` hands the web UI.  Without it Prefect derives that URL from
+    ``PREFECT_SERVER_API_PORT`` (4200), not from ``--port``, and a UI served on
+    another port calls a server that is not there ("Oops. Something went wrong.").
     """
     db = Path(db_dir).expanduser().resolve()
     (db / "home").mkdir(parents=True, exist_ok=True)
@@ -81,6 +90,7 @@ def server_environment(db_dir: str | Path, *, ui: bool = False, base: dict[str, 
         PREFECT_SERVER_ANALYTICS_ENABLED="false",
         PREFECT_UI_ENABLED="true" if ui else "false",
         PREFECT_SERVER_UI_ENABLED="true" if ui else "false",
+        PREFECT_SERVER_UI_API_URL=api_url(port),
         PREFECT_LOGGING_LEVEL=os.environ.get("PREFECT_LOGGING_LEVEL", "WARNING"),
         DO_NOT_TRACK="1",
     )
@@ -93,6 +103,11 @@ def server_command(port: int, *, ui: bool = False) -> list[str]:
     head = [str(exe)] if exe.is_file() else [sys.executable, "-m", "prefect"]
     return [*head, "server", "start", "--host", "127.0.0.1", "--port", str(int(port)),
             "--analytics-off", "--ui" if ui else "--no-ui"]
+
+
+def api_url(port: int) -> str:
+    """The API URL of a server of this module on ``port`` (loopback)."""
+    return f"http://127.0.0.1:{int(port)}/api"
 
 
 def free_port() -> int:
@@ -245,20 +260,27 @@ def start_server(
     port = free_port() if port is None else int(port)
     log_path = db / "server.log"
     log = open(log_path, "ab")  # noqa: SIM115 (closed by ServerHandle.stop)
-    env = {**server_environment(db, ui=ui), **(settings or {})}
+    env = {**server_environment(db, port=port, ui=ui), **(settings or {})}
     proc = subprocess.Popen(server_command(port, ui=ui), env=env, cwd=db,
                             stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-    handle = ServerHandle(proc, f"http://127.0.0.1:{port}/api", log_path, db, seeded, log)
+    handle = ServerHandle(proc, api_url(port), log_path, db, seeded, log)
     return handle.wait_ready(timeout_s) if wait else handle
 
 
-def run_server(db_dir: str | Path, *, port: int = DEFAULT_PORT, ui: bool = False) -> int:
-    """Run a Prefect server in the foreground until interrupted (``viewplan server``); returns its exit code."""
+def run_server(db_dir: str | Path, *, port: int = DEFAULT_PORT, ui: bool = True) -> int:
+    """Run a Prefect server in the foreground until interrupted (``viewplan server``); returns its exit code.
+
+    With ``ui`` (the default) it also serves Prefect's web UI at ``http://127.0.0.1:<port>``,
+    which calls this server's API whatever the port.
+    """
     db = Path(db_dir).expanduser().resolve()
     db.mkdir(parents=True, exist_ok=True)
-    proc = subprocess.Popen(server_command(port, ui=ui), env=server_environment(db, ui=ui), cwd=db)
+    _seed_database(db)  # a new database from the schema template, as `start_server` does
+    proc = subprocess.Popen(server_command(port, ui=ui), env=server_environment(db, port=port, ui=ui), cwd=db)
     print(f"Prefect server on http://127.0.0.1:{port} (database {db / 'prefect.db'})", flush=True)
-    print(f"point clients at it with: export PREFECT_API_URL=http://127.0.0.1:{port}/api", flush=True)
+    if ui:
+        print(f"web UI: http://127.0.0.1:{port} (turn it off with --no-ui)", flush=True)
+    print(f"point clients at it with: export PREFECT_API_URL={api_url(port)}", flush=True)
     # SIGTERM (a service manager, `kill`) stops the server as Ctrl-C does, never leaving it orphaned
     previous = signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     try:

@@ -19,14 +19,15 @@ import sys
 import threading
 import uuid
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, Protocol
 
 from prefect import task
 from prefect.cache_policies import CachePolicy
 
 from tasks import store
 
-__all__ = ["split_arguments", "call_key", "current_key", "current_code", "stage_code_version", "stage_task", "ArtifactCachePolicy"]
+__all__ = ["split_arguments", "call_key", "current_key", "current_code", "stage_code_version", "stage_task", "ArtifactCachePolicy",
+           "StageListener", "add_stage_listener", "remove_stage_listener"]
 
 def _is_ref(value: Any) -> bool:
     return isinstance(value, dict) and {"stage", "key", "path", "hash"} <= value.keys()
@@ -169,7 +170,7 @@ class ArtifactCachePolicy(CachePolicy):
         folder = store.hash_bytes(str(Path(run_dir).expanduser().resolve()).encode())[:8]
         base = f"{self.stage}-{key}-{folder}"
         if lineage_ok:
-            _segment_hook("stage_cached", self.stage, inputs, ref)
+            _tell_listeners("stage_cached", self.stage, inputs, ref)
             return base
         # artifact missing or damaged: if a cached reference to it exists, a key nobody has
         # cached forces a recompute (which rewrites the same artifact); otherwise compute
@@ -182,14 +183,40 @@ class ArtifactCachePolicy(CachePolicy):
         return f"{base}-redo-{uuid.uuid4().hex}" if recorded else base
 
 
-def _segment_hook(name: str, *args: Any) -> None:
-    """Tell `tasks.segments` that a stage finished (or was found cached): it writes and shows
-    the stage's recording segment.  Imported by name, so that the recording code is no input
-    of any stage's code version (the segment writers catch their own errors: a recording
-    never fails a stage)."""
-    import importlib
+class StageListener(Protocol):
+    """What hears of every stage call in a process (`tasks.segments` is one: it writes and shows
+    the stage's recording segment).  A listener catches its own errors: it never fails a stage."""
 
-    getattr(importlib.import_module("tasks.segments"), name)(*args)
+    def stage_finished(self, stage: str, arguments: Mapping[str, Any], result: Any) -> None: ...
+
+    def stage_cached(self, stage: str, arguments: Mapping[str, Any], ref: dict) -> None: ...
+
+
+#: the listeners of this process, filled by the flows (and, on Dask workers, by their worker plugin):
+#: the stages never import them, so the recording code is no input of any stage's code version
+_LISTENERS: list[StageListener] = []
+_LISTENERS_LOCK = threading.Lock()
+
+
+def add_stage_listener(listener: StageListener) -> None:
+    """Tell ``listener`` of every stage that finishes or is found cached in this process (idempotent)."""
+    with _LISTENERS_LOCK:
+        if all(existing is not listener for existing in _LISTENERS):
+            _LISTENERS.append(listener)
+
+
+def remove_stage_listener(listener: StageListener) -> None:
+    """Stop telling ``listener`` (no error if it was not listening)."""
+    with _LISTENERS_LOCK:
+        _LISTENERS[:] = [existing for existing in _LISTENERS if existing is not listener]
+
+
+def _tell_listeners(name: str, *args: Any) -> None:
+    """Tell every listener that a stage finished (``stage_finished``) or was found cached (``stage_cached``)."""
+    with _LISTENERS_LOCK:
+        listeners = list(_LISTENERS)
+    for listener in listeners:
+        getattr(listener, name)(*args)
 
 
 def stage_task(stage: str, *, retries: int = 0, **task_kwargs: Any) -> Callable:
@@ -207,7 +234,7 @@ def stage_task(stage: str, *, retries: int = 0, **task_kwargs: Any) -> Callable:
             call = store.StageCall(stage, store.stage_key(stage, params, inputs, code), code, params, inputs)
             with store.stage_call(call):
                 result = fn(*args, **kwargs)
-            _segment_hook("stage_finished", stage, bound.arguments, result)
+            _tell_listeners("stage_finished", stage, bound.arguments, result)
             return result
 
         # importable under its own name, so that Dask pickles it by reference

@@ -183,21 +183,20 @@ class Progress:
             self._stream_live(i, values)
 
     def _stream_live(self, i: int, values: Mapping[str, Any]) -> None:
-        url = os.environ.get("VIEWPLAN_VIEWER_URL")  # tasks.segments.VIEWER_ENV
+        from tasks.live import VIEWER_ENV, live_stream  # (small: no stage logger behind it)
+
+        url = os.environ.get(VIEWER_ENV)
         now = time.perf_counter()
         if not url or now - self._last_live < 0.2 or self._live is False:
             return
         self._last_live = now
         try:
-            import importlib
-
-            live = importlib.import_module("tasks.segments")
             if self._run_dir is None:
                 self._live = False
                 return
             import rerun as rr
 
-            rec = live.live_stream(url, self._run_dir)
+            rec = live_stream(url, self._run_dir)
             rec.set_time(self.timeline, sequence=int(i))
             from rerun_blueprints.paths import Paths
 

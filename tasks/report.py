@@ -24,8 +24,11 @@ def atomic_write_text(path: Path, text: str) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)  # a full disk leaves no half-written file behind
 
 
 def _safe_stem(name: str) -> str:
@@ -85,15 +88,15 @@ def stage_seconds(refs: dict[str, dict | list[dict]]) -> dict[str, float]:
     return out
 
 
-def build_summary(run: dict, refs: dict, recording: str | None) -> dict:
-    """The run's figures for people (CLI table) and scripts (``summary.json``)."""
+def _base_summary(run: dict, refs: dict, recording: str | None) -> dict:
+    """The figures every run has: the part, its candidates, measurability and Method 1."""
     part = store.read_attrs(refs["part"])["attrs"]
     seeds = store.read_attrs(refs["seeds"])["attrs"]
     validity = store.read_attrs(refs["validity"])["attrs"]
     vis = store.read_attrs(refs["visibility"])["attrs"]
     greedy = store.read_attrs(refs["select_greedy"])["attrs"]
     p = int(vis["viewpoints"])
-    summary = {
+    return {
         "part": run["part_path"],
         "part_sha256": run["file_hash"],
         "run_dir": run["run_dir"],
@@ -116,6 +119,10 @@ def build_summary(run: dict, refs: dict, recording: str | None) -> dict:
         "recording": recording,
         "code_version": store.code_version(),
     }
+
+
+def _add_selection(summary: dict, refs: dict) -> None:
+    """Add the selection's figures, the top-up's, the stages that stepped aside and the exact cover's."""
     if refs.get("selection") is not None:
         sel = store.read_attrs(refs["selection"])["attrs"]
         summary["selection_method"] = sel.get("method", refs["selection"]["stage"].removeprefix("select_"))
@@ -139,6 +146,10 @@ def build_summary(run: dict, refs: dict, recording: str | None) -> dict:
         a = store.read_attrs(refs["select_exact"])["attrs"]
         summary["exact_status"] = a.get("info", {}).get("status")
         summary["exact_limit"] = a.get("limit")
+
+
+def _add_ordering(summary: dict, refs: dict) -> None:
+    """Add the tour's, the tool path's and the masks' figures."""
     if refs.get("tour") is not None:
         tour = store.read_attrs(refs["tour"])["attrs"]
         summary["tour_length_mm"] = float(tour["length_mm"])
@@ -153,20 +164,36 @@ def build_summary(run: dict, refs: dict, recording: str | None) -> dict:
                 summary[key] = tp[key]
     if refs.get("masks") is not None:
         summary["masks"] = int(store.read_attrs(refs["masks"])["attrs"]["count"])
+
+
+def _add_diagnosis(summary: dict, diagnosis: dict) -> None:
+    """Add what stays uncovered and what would help, from the ``diagnosis`` artifact."""
+    diag = store.read_attrs(diagnosis)["attrs"]
+    summary["uncovered_area_fraction"] = diag["uncovered_area_pct"] / 100.0
+    summary["uncovered"] = [
+        {k: r[k] for k in ("slug", "name", "faces", "area_mm2", "area_pct", "near_mm", "near_share", "region",
+                           "label", "label_share", "sentence") if k in r}
+        for r in diag["summary"]
+    ]
+    summary["what_would_help"] = [
+        {k: h[k] for k in ("change", "value", "faces", "area_pct", "bound", "sentence")}
+        for h in diag["what_would_help"] if h["area_pct"] > 0
+    ]
+
+
+def build_summary(run: dict, refs: dict, recording: str | None) -> dict:
+    """The run's figures for people (CLI table) and scripts (``summary.json``).
+
+    Keys in a fixed order: the part and its measurability, the selection, the ordering,
+    the robot, the diagnosis (each only when its stage ran).
+    """
+    summary = _base_summary(run, refs, recording)
+    _add_selection(summary, refs)
+    _add_ordering(summary, refs)
     if refs.get("reach") is not None:
         summary["robot"] = robot_summary(run["run_dir"], refs["reach"], refs.get("robot_tour"))
     if refs.get("diagnosis") is not None:
-        diag = store.read_attrs(refs["diagnosis"])["attrs"]
-        summary["uncovered_area_fraction"] = diag["uncovered_area_pct"] / 100.0
-        summary["uncovered"] = [
-            {k: r[k] for k in ("slug", "name", "faces", "area_mm2", "area_pct", "near_mm", "near_share", "region",
-                               "label", "label_share", "sentence") if k in r}
-            for r in diag["summary"]
-        ]
-        summary["what_would_help"] = [
-            {k: h[k] for k in ("change", "value", "faces", "area_pct", "bound", "sentence")}
-            for h in diag["what_would_help"] if h["area_pct"] > 0
-        ]
+        _add_diagnosis(summary, refs["diagnosis"])
     return summary
 
 

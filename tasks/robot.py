@@ -22,11 +22,12 @@ import time
 import numpy as np
 
 from tasks import store
-from tasks._io import Stopwatch, load_mesh
+from tasks._cell import cell_for
+from tasks._io import Stopwatch
 from tasks._prefect import current_key, run_logger, stage_task
 from viewplan.constants import REASON_VALID, ROBOT_REASON_NAMES
 from viewplan.robot.collision import motion_valid
-from viewplan.robot.config import RobotConfig, build_cell
+from viewplan.robot.config import RobotConfig
 from viewplan.robot.pipeline import plan_robot_tour
 from viewplan.robot.program import program_csv, program_json, program_urscript
 from viewplan.robot.reach import compute_reach, reach_summary, rolls_for_fov
@@ -36,20 +37,6 @@ __all__ = ["reach_task", "robot_tour_task", "robot_rolls", "LEG_STATUS_CODES", "
 
 #: leg status -> uint8 code stored in the ``robot_tour`` artifact
 LEG_STATUS_CODES = {"direct": 0, "retract": 1, "rrt": 2, "failed": 3}
-
-_CELLS: dict[tuple, object] = {}
-
-
-def cell_for(part: dict, robot: dict):
-    """The frozen cell of a ``[robot]`` section and a ``part`` artifact (one per process and pair)."""
-    config = RobotConfig(**robot)
-    key = (part["hash"], config.model_dump_json())
-    if key not in _CELLS:
-        mesh = load_mesh(part)
-        _CELLS.clear()
-        _CELLS[key] = build_cell(config, np.asarray(mesh.vertices), np.asarray(mesh.faces))
-    return _CELLS[key]
-
 
 def _rolls(config: RobotConfig, fov_h_deg: float, fov_v_deg: float) -> tuple[float, ...]:
     return rolls_for_fov(fov_h_deg, fov_v_deg) if config.rolls == "auto" else (0.0,)
@@ -114,6 +101,132 @@ def _bytes(text: str) -> np.ndarray:
     return np.frombuffer(text.encode(), dtype=np.uint8)
 
 
+def _selected_configs(cell, visibility: dict, selection: dict, reach: dict) -> tuple[np.ndarray, dict, np.ndarray, np.ndarray]:
+    """The selected viewpoints' configurations from the ``reach`` artifact.
+
+    Returns ``ids`` (k,) int64 candidate index per selected viewpoint, the ``reach`` arrays
+    read (``candidate``, ``q``, ``reason``, ``config_roll_deg``, ``config_turn_deg``),
+    ``configs`` (k, c, d) rad (d = 7 with a turntable, last axis the table; 0 where not
+    valid) and ``valid`` (k, c) bool.
+
+    Raises
+    ------
+    RuntimeError
+        A selected viewpoint is not in the reach artifact, or has no valid configuration.
+    """
+    candidate = store.read_artifact(visibility, ["viewpoint_candidate"])["viewpoint_candidate"]
+    selected = store.read_artifact(selection, ["selected_index"])["selected_index"]
+    ids = np.asarray(candidate[selected], np.int64)  # (k,) candidate index per selected viewpoint
+    r = store.read_artifact(reach, ["candidate", "q", "reason", "config_roll_deg", "config_turn_deg"])
+    row = np.searchsorted(r["candidate"], ids)
+    if np.any(row >= r["candidate"].size) or np.any(r["candidate"][np.minimum(row, r["candidate"].size - 1)] != ids):
+        raise RuntimeError("a selected viewpoint is not in the reach artifact (reach and visibility disagree)")
+    valid = r["reason"][row] == REASON_VALID  # (k, c)
+    if not valid.any(axis=1).all():
+        raise RuntimeError("a selected viewpoint has no valid configuration: selection must see reachable candidates only")
+    q = r["q"][row]
+    if cell.turntable is not None:
+        turn = np.broadcast_to(np.radians(r["config_turn_deg"])[None, :, None], q.shape[:2] + (1,))
+        q = np.concatenate([q, turn], axis=2)
+    configs = np.where(valid[..., None], q, 0.0)
+    return ids, r, configs, valid
+
+
+def _home_q(config: RobotConfig, turntable: bool) -> np.ndarray | None:
+    """(d,) rad: the home configuration (table angle 0 with a turntable); None when the cell has none."""
+    if config.home_joints_deg is None:
+        return None
+    home = np.radians(np.asarray(config.home_joints_deg, float))
+    return np.r_[home, 0.0] if turntable else home
+
+
+def _plan_and_recheck(cell, config: RobotConfig, configs: np.ndarray, valid: np.ndarray, ids: np.ndarray,
+                      order0: np.ndarray, home: np.ndarray | None):
+    """`plan_robot_tour`, then every exported leg re-checked; (tour, recheck (l,) bool, plan s, stopwatch)."""
+    t0 = time.perf_counter()
+    with Stopwatch() as sw:
+        rt = plan_robot_tour(
+            cell, configs, valid, ids, cartesian_order=order0, home=home, closed=config.closed_tour,
+            dwell_s=config.dwell_s, retract_mm=config.retract_mm, seed=config.planner_seed,
+            iterations=config.planner_iterations,
+        )
+        plan_seconds = time.perf_counter() - t0
+        # every exported leg re-checked with the one MotionValidator at the stated resolution
+        recheck = np.ones(len(rt.legs), bool)
+        for li, leg in enumerate(rt.legs):
+            wp = np.asarray(leg.waypoints, float)
+            recheck[li] = all(motion_valid(cell, a, b)[0] for a, b in zip(wp[:-1], wp[1:]))
+    return rt, recheck, plan_seconds, sw
+
+
+def _leg_status(cell, rt, recheck: np.ndarray) -> tuple[np.ndarray, int]:
+    """(l,) uint8 `LEG_STATUS_CODES` of the legs and how many could not be planned (logged).
+
+    Raises
+    ------
+    RuntimeError
+        A leg was planned but fails the motion re-check.
+    """
+    status = np.asarray([LEG_STATUS_CODES[leg.status] for leg in rt.legs], np.uint8)
+    bad = np.flatnonzero(~recheck & (status != LEG_STATUS_CODES["failed"]))
+    if bad.size:
+        raise RuntimeError(f"legs {bad.tolist()} were planned but fail the motion re-check at {cell.resolution_deg} deg")
+    unplannable = int((status == LEG_STATUS_CODES["failed"]).sum())
+    if unplannable:
+        run_logger().warning("%d legs could not be planned collision-free (reported in robot_program.json)", unplannable)
+    return status, unplannable
+
+
+def _tour_summary(config: RobotConfig, cell, rt, k: int, recheck: np.ndarray, unplannable: int,
+                  plan_seconds: float) -> dict:
+    """The ``robot_tour`` figures (its attrs and the reference's ``meta``)."""
+    return {
+        "model": config.model,
+        "stops": int(k),
+        "cycle_time_s": float(rt.chosen.cycle_time_s),
+        "motion_time_s": float(rt.chosen.motion_time_s),
+        "dwell_s": float(rt.chosen.dwell_time_s),
+        "replanned_legs": int(sum(leg.replanned for leg in rt.legs)),
+        "unplannable_legs": unplannable,
+        "legs": len(rt.legs),
+        "recheck_failed_legs": int((~recheck).sum()),
+        "resolution_deg": float(cell.resolution_deg),
+        "cartesian_greedy_cycle_time_s": float(rt.greedy.cycle_time_s),
+        "cartesian_dp_cycle_time_s": float(rt.dp.cycle_time_s),
+        "joint_space_estimate_cycle_time_s": float(rt.joint_space.cycle_time_s),
+        "ordering_seconds": float(plan_seconds),
+    }
+
+
+def _tour_arrays(config: RobotConfig, rt, r: dict, k: int, d: int, status: np.ndarray,
+                 recheck: np.ndarray) -> dict[str, np.ndarray]:
+    """The ``robot_tour`` arrays: stops, rolls per viewpoint, waypoints of every leg joined, export bytes."""
+    # roll (and table angle) per selected viewpoint, selection order
+    roll = np.zeros(k)
+    turn_deg = np.zeros(k)
+    roll[rt.chosen.order] = r["config_roll_deg"][rt.chosen.config_index]
+    turn_deg[rt.chosen.order] = r["config_turn_deg"][rt.chosen.config_index]
+    program = rt.program
+    script = ""
+    if program["robot"]["family"] == "ur":
+        script = program_urscript(program, trigger_line=config.trigger_line, trigger_reset_line=config.trigger_reset_line,
+                                  dwell_s=config.dwell_s)
+    wps = [np.asarray(leg.waypoints, float).reshape(-1, d) for leg in rt.legs]
+    times = [np.r_[0.0, np.cumsum(leg.segment_time_s)] for leg in rt.legs]
+    indptr = np.r_[0, np.cumsum([w.shape[0] for w in wps])].astype(np.int64)
+    return {
+        "order": np.asarray(rt.chosen.order, np.int64), "config_index": np.asarray(rt.chosen.config_index, np.int64),
+        "viewpoint_id": np.asarray(rt.viewpoint_ids, np.int64), "stop_q": np.asarray(rt.stops_q, float).reshape(-1, d),
+        "roll_deg": roll, "turn_deg": turn_deg,
+        "waypoints": np.concatenate(wps) if wps else np.zeros((0, d)), "waypoint_indptr": indptr,
+        "waypoint_time_s": np.concatenate(times) if times else np.zeros(0),
+        "leg_time_s": np.asarray([leg.time_s for leg in rt.legs], float), "leg_status": status,
+        "leg_recheck_ok": recheck, "trace_cycle_time_s": np.asarray(rt.chosen.trace_cycle_time_s, float),
+        "program_json": _bytes(program_json(program)), "program_csv": _bytes(program_csv(program)),
+        "program_script": _bytes(script),
+    }
+
+
 @stage_task("robot_tour")
 def robot_tour_task(
     run_dir: str, part: dict, visibility: dict, selection: dict, tour: dict, reach: dict, robot: dict
@@ -133,90 +246,16 @@ def robot_tour_task(
     """
     config = RobotConfig(**robot)
     cell = cell_for(part, robot)
-    candidate = store.read_artifact(visibility, ["viewpoint_candidate"])["viewpoint_candidate"]
-    selected = store.read_artifact(selection, ["selected_index"])["selected_index"]
-    ids = np.asarray(candidate[selected], np.int64)  # (k,) candidate index per selected viewpoint
-    r = store.read_artifact(reach, ["candidate", "q", "reason", "config_roll_deg", "config_turn_deg"])
-    row = np.searchsorted(r["candidate"], ids)
-    if np.any(row >= r["candidate"].size) or np.any(r["candidate"][np.minimum(row, r["candidate"].size - 1)] != ids):
-        raise RuntimeError("a selected viewpoint is not in the reach artifact (reach and visibility disagree)")
-    valid = r["reason"][row] == REASON_VALID  # (k, c)
-    if not valid.any(axis=1).all():
-        raise RuntimeError("a selected viewpoint has no valid configuration: selection must see reachable candidates only")
-    q = r["q"][row]
-    turntable = cell.turntable is not None
-    if turntable:
-        turn = np.broadcast_to(np.radians(r["config_turn_deg"])[None, :, None], q.shape[:2] + (1,))
-        q = np.concatenate([q, turn], axis=2)
-    configs = np.where(valid[..., None], q, 0.0)
+    ids, r, configs, valid = _selected_configs(cell, visibility, selection, reach)
     k = ids.size
     order0 = camera_stops(store.read_artifact(tour, ["order"])["order"], k)
-    home = None
-    if config.home_joints_deg is not None:
-        home = np.radians(np.asarray(config.home_joints_deg, float))
-        if turntable:
-            home = np.r_[home, 0.0]
-    t0 = time.perf_counter()
-    with Stopwatch() as sw:
-        rt = plan_robot_tour(
-            cell, configs, valid, ids, cartesian_order=order0, home=home, closed=config.closed_tour,
-            dwell_s=config.dwell_s, retract_mm=config.retract_mm, seed=config.planner_seed,
-            iterations=config.planner_iterations,
-        )
-        plan_seconds = time.perf_counter() - t0
-        # every exported leg re-checked with the one MotionValidator at the stated resolution
-        recheck = np.ones(len(rt.legs), bool)
-        for li, leg in enumerate(rt.legs):
-            wp = np.asarray(leg.waypoints, float)
-            recheck[li] = all(motion_valid(cell, a, b)[0] for a, b in zip(wp[:-1], wp[1:]))
-    status = np.asarray([LEG_STATUS_CODES[leg.status] for leg in rt.legs], np.uint8)
-    bad = np.flatnonzero(~recheck & (status != LEG_STATUS_CODES["failed"]))
-    if bad.size:
-        raise RuntimeError(f"legs {bad.tolist()} were planned but fail the motion re-check at {cell.resolution_deg} deg")
-    unplannable = int((status == LEG_STATUS_CODES["failed"]).sum())
-    if unplannable:
-        run_logger().warning("%d legs could not be planned collision-free (reported in robot_program.json)", unplannable)
-    # roll (and table angle) per selected viewpoint, selection order
-    roll = np.zeros(k)
-    turn_deg = np.zeros(k)
-    roll[rt.chosen.order] = r["config_roll_deg"][rt.chosen.config_index]
-    turn_deg[rt.chosen.order] = r["config_turn_deg"][rt.chosen.config_index]
-    program = rt.program
-    script = ""
-    if program["robot"]["family"] == "ur":
-        script = program_urscript(program, trigger_line=config.trigger_line, trigger_reset_line=config.trigger_reset_line,
-                                  dwell_s=config.dwell_s)
-    d = configs.shape[2]
-    wps = [np.asarray(leg.waypoints, float).reshape(-1, d) for leg in rt.legs]
-    times = [np.r_[0.0, np.cumsum(leg.segment_time_s)] for leg in rt.legs]
-    indptr = np.r_[0, np.cumsum([w.shape[0] for w in wps])].astype(np.int64)
-    summary = {
-        "model": config.model,
-        "stops": int(k),
-        "cycle_time_s": float(rt.chosen.cycle_time_s),
-        "motion_time_s": float(rt.chosen.motion_time_s),
-        "dwell_s": float(rt.chosen.dwell_time_s),
-        "replanned_legs": int(sum(leg.replanned for leg in rt.legs)),
-        "unplannable_legs": unplannable,
-        "legs": len(rt.legs),
-        "recheck_failed_legs": int((~recheck).sum()),
-        "resolution_deg": float(cell.resolution_deg),
-        "cartesian_greedy_cycle_time_s": float(rt.greedy.cycle_time_s),
-        "cartesian_dp_cycle_time_s": float(rt.dp.cycle_time_s),
-        "joint_space_estimate_cycle_time_s": float(rt.joint_space.cycle_time_s),
-        "ordering_seconds": float(plan_seconds),
-    }
+    home = _home_q(config, cell.turntable is not None)
+    rt, recheck, plan_seconds, sw = _plan_and_recheck(cell, config, configs, valid, ids, order0, home)
+    status, unplannable = _leg_status(cell, rt, recheck)
+    summary = _tour_summary(config, cell, rt, k, recheck, unplannable, plan_seconds)
+    arrays = _tour_arrays(config, rt, r, k, configs.shape[2], status, recheck)
     ref = store.write_artifact(
-        run_dir, "robot_tour", current_key(),
-        {"order": np.asarray(rt.chosen.order, np.int64), "config_index": np.asarray(rt.chosen.config_index, np.int64),
-         "viewpoint_id": np.asarray(rt.viewpoint_ids, np.int64), "stop_q": np.asarray(rt.stops_q, float).reshape(-1, d),
-         "roll_deg": roll, "turn_deg": turn_deg,
-         "waypoints": np.concatenate(wps) if wps else np.zeros((0, d)), "waypoint_indptr": indptr,
-         "waypoint_time_s": np.concatenate(times) if times else np.zeros(0),
-         "leg_time_s": np.asarray([leg.time_s for leg in rt.legs], float), "leg_status": status,
-         "leg_recheck_ok": recheck, "trace_cycle_time_s": np.asarray(rt.chosen.trace_cycle_time_s, float),
-         "program_json": _bytes(program_json(program)), "program_csv": _bytes(program_csv(program)),
-         "program_script": _bytes(script)},
+        run_dir, "robot_tour", current_key(), arrays,
         attrs={**summary, "leg_details": [leg.detail for leg in rt.legs if leg.status != "direct"], **sw.attrs()},
     )
     ref["meta"] = summary

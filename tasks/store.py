@@ -225,7 +225,9 @@ def write_artifact(
                 "attrs": json.loads(_canonical(attrs or {})),
             }
         )
-        group.attrs[_MARKER] = True
+        # the marker, written last, holds the hash of the attribute document as written (read back):
+        # an edited lineage or attribute (a count, a report) makes the artifact absent, as edited bytes do
+        group.attrs[_MARKER] = _attributes_hash(zarr.open_group(str(tmp), mode="r").attrs)
         try:
             os.rename(tmp, final)
         except OSError:
@@ -240,6 +242,23 @@ def write_artifact(
             shutil.rmtree(tmp, ignore_errors=True)
     record_stat(ref)
     return ref
+
+
+def _attributes_hash(attrs: Mapping[str, Any]) -> str:
+    """Hash of an artifact's attribute document (``lineage`` and ``attrs``), which its content hash does not cover."""
+    return hash_bytes(json.dumps({"lineage": attrs.get("lineage"), "attrs": attrs.get("attrs")}, sort_keys=True,
+                                 separators=(",", ":")).encode())
+
+
+def _complete(attrs: Mapping[str, Any]) -> bool:
+    """Whether the completion marker is there and the attributes are the ones it was written with.
+
+    A marker ``True`` (artifacts written before the marker held a hash) is accepted as complete.
+    """
+    marker = attrs.get(_MARKER)
+    if isinstance(marker, str):
+        return marker == _attributes_hash(attrs)
+    return marker is True
 
 
 def _stat_path(path: Path) -> Path:
@@ -301,8 +320,8 @@ def read_artifact(ref: ArtifactRef, names: list[str] | None = None) -> dict[str,
     if not path.exists():
         raise FileNotFoundError(f"artifact {ref['stage']} missing: {path}")
     group = zarr.open_group(str(path), mode="r")
-    if not group.attrs.get(_MARKER):
-        raise FileNotFoundError(f"artifact {ref['stage']} is incomplete: {path}")
+    if not _complete(group.attrs):
+        raise FileNotFoundError(f"artifact {ref['stage']} is incomplete or its attributes were edited: {path}")
     keys = names if names is not None else sorted(group.array_keys())
     return {k: np.asarray(group[k][...]) for k in keys}
 
@@ -314,7 +333,7 @@ def verify_artifact(ref: ArtifactRef, *, deep: bool = True) -> bool:
         return False
     try:
         group = zarr.open_group(str(path), mode="r")
-        if not group.attrs.get(_MARKER):
+        if not _complete(group.attrs):
             return False
         lineage = group.attrs.get("lineage", {})
         if lineage.get("content_hash") != ref["hash"]:

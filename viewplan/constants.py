@@ -26,11 +26,15 @@ REASON_VALID = 0
 REASON_COLLISION = 1
 REASON_INSIDE = 2
 REASON_OCCLUDED = 3
+#: the origin is in a sealed void of the part (a closed inner cavity): no path from the
+#: outside air reaches it (issue 20); decided after ``inside``, before occlusion; code 9, after the robot's
+REASON_ENCLOSED = 9
 REASON_NAMES = {
     REASON_VALID: "valid",
     REASON_COLLISION: "camera sphere collides",
     REASON_INSIDE: "origin inside the part",
     REASON_OCCLUDED: "seed face occluded",
+    REASON_ENCLOSED: "origin in a sealed void",
 }
 #: why the robot cannot take a candidate (reach stage, issue 11; `viewplan.robot.reach`):
 #: codes continue the ones above, in the order the reach stage checks them last to first
@@ -60,6 +64,8 @@ ALL_REASON_NAMES = {**REASON_NAMES, **{k: v for k, v in ROBOT_REASON_NAMES.items
 class MeshTolerances:
     #: vertices closer than this (mm) are welded into one when a mesh file is read
     merge_mm: float = 1e-5
+    #: a coordinate larger than this in magnitude (in the file's unit) marks a corrupt file (no part is 10^9 km)
+    coordinate_max: float = 1e12
     #: STEP: per-face tessellations are welded with this fraction of the linear tolerance
     step_weld_fraction: float = 0.01
     #: a body whose |volume| is below this fraction of its bounding-box volume is "zero volume"
@@ -109,13 +115,17 @@ DIAGNOSIS_UNREACHABLE = 7
 DIAGNOSIS_JOINT_LIMITS = 8
 DIAGNOSIS_SINGULAR = 9
 DIAGNOSIS_ARM_COLLIDES = 10
-#: candidate reason (REASON_* 4..8) -> diagnosis code of a face only such candidates measure
+#: measurable only from poses in a sealed void (issue 20): a cavity's inner wall
+DIAGNOSIS_ENCLOSED = 11
+#: candidate reason (REASON_* 4..9) -> diagnosis code of a face only such candidates measure:
+#: the robot's reasons, and a sealed void (a pose the camera could take but nothing can reach)
 DIAGNOSIS_OF_ROBOT_REASON = {
     REASON_TOOL_COLLIDES: DIAGNOSIS_TOOL_COLLIDES,
     REASON_UNREACHABLE: DIAGNOSIS_UNREACHABLE,
     REASON_JOINT_LIMITS: DIAGNOSIS_JOINT_LIMITS,
     REASON_SINGULAR: DIAGNOSIS_SINGULAR,
     REASON_ARM_COLLIDES: DIAGNOSIS_ARM_COLLIDES,
+    REASON_ENCLOSED: DIAGNOSIS_ENCLOSED,
 }
 #: code -> words used in summaries ("3.1 % of the surface is <name>")
 DIAGNOSIS_NAMES = {
@@ -130,6 +140,7 @@ DIAGNOSIS_NAMES = {
     DIAGNOSIS_JOINT_LIMITS: "measurable only from poses beyond the arm's joint limits",
     DIAGNOSIS_SINGULAR: "measurable only from poses where the arm is near a singularity",
     DIAGNOSIS_ARM_COLLIDES: "measurable only from poses where the arm collides",
+    DIAGNOSIS_ENCLOSED: "measurable only from poses inside a sealed void (no way in from outside)",
 }
 #: code -> entity name under ``world/diagnosis`` (Rerun) and key in summaries
 DIAGNOSIS_SLUGS = {
@@ -144,6 +155,7 @@ DIAGNOSIS_SLUGS = {
     DIAGNOSIS_JOINT_LIMITS: "joint_limits",
     DIAGNOSIS_SINGULAR: "singular",
     DIAGNOSIS_ARM_COLLIDES: "arm_collides",
+    DIAGNOSIS_ENCLOSED: "sealed_void",
 }
 
 

@@ -9,6 +9,7 @@ that stops them, in the order
     frustum (1) < depth of view (2) < glance (3) < occlusion (4) < pose collides (5)
     < the arm cannot take the pose (6..10, with a robot cell: tool_collides, unreachable,
       joint_limits, singular, arm_collides; `viewplan.constants.DIAGNOSIS_OF_ROBOT_REASON`)
+    < measurable only from poses in a sealed void (11: a closed inner cavity's wall)
 
 The poses examined per uncovered face are
 
@@ -51,6 +52,7 @@ from scipy.spatial import cKDTree
 
 from viewplan.constants import (
     DIAGNOSIS_COLLISION,
+    DIAGNOSIS_ENCLOSED,
     DIAGNOSIS_COVERED,
     DIAGNOSIS_DOV,
     DIAGNOSIS_FRUSTUM,
@@ -61,6 +63,7 @@ from viewplan.constants import (
     DIAGNOSIS_SLUGS,
     REASON_COLLISION,
     REASON_INSIDE,
+    REASON_ENCLOSED,
     REASON_OCCLUDED,
     REASON_VALID,
     diagnosis_tol,
@@ -150,6 +153,161 @@ def _neighbour_pairs(
 # ---------------------------------------------------------------- the diagnosis
 
 
+def _checked_inputs(
+    f: int,
+    candidate_poses: np.ndarray,
+    candidate_reason: np.ndarray,
+    seed_index: np.ndarray,
+    measurable_face: np.ndarray,
+    neighbours: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`diagnose_uncovered`'s inputs as arrays, shapes checked against f faces and s candidates.
+
+    Returns poses (s, 4, 4) float64, candidate_reason (s,) uint8, measurable_face (f,) bool.
+    """
+    poses = np.asarray(candidate_poses, dtype=np.float64)
+    if poses.ndim != 3 or poses.shape[1:] != (4, 4):
+        raise ValueError(f"candidate_poses must be (s, 4, 4), got {poses.shape}")
+    s = poses.shape[0]
+    candidate_reason = np.asarray(candidate_reason, dtype=np.uint8)
+    seed_index = np.asarray(seed_index, dtype=np.int64)
+    if candidate_reason.shape != (s,):
+        raise ValueError(f"candidate_reason must be (s,) = ({s},), got {candidate_reason.shape}")
+    if seed_index.shape != (s,):
+        raise ValueError(f"seed_index must be (s,) = ({s},), got {seed_index.shape}")
+    measurable_face = np.asarray(measurable_face, dtype=bool)
+    if measurable_face.shape != (f,):
+        raise ValueError(f"measurable_face must be (f,) = ({f},), got {measurable_face.shape}")
+    if neighbours < 1:
+        raise ValueError(f"neighbours must be >= 1, got {neighbours}")
+    return poses, candidate_reason, measurable_face
+
+
+def _empty_detail(uncovered_index: np.ndarray) -> dict[str, Any]:
+    """`diagnose_uncovered`'s detail before any pair is examined (u uncovered faces, no pairs)."""
+    u = uncovered_index.size
+    empty = np.zeros(0, np.int64)
+    return {
+        "uncovered_index": uncovered_index,
+        "best_candidate": np.full(u, NO_CANDIDATE, np.int64),
+        "own_pose_sees": np.zeros(u, bool),
+        "own_pose_reason": np.zeros(u, np.uint8),
+        "pair_face": empty, "pair_candidate": empty, "pair_valid": np.zeros(0, bool), "pair_robot": np.zeros(0, bool),
+        "pair_code": np.zeros(0, np.uint8), "pair_visible": np.zeros(0, bool),
+        "stats": {"pairs": 0, "rays": 0, "inconsistent": 0, "seconds": 0.0},
+    }
+
+
+def _robot_codes() -> np.ndarray:
+    """(256,) uint8: the `DIAGNOSIS_*` code of each reach reason (4..8), 0 for every other reason."""
+    robot_code = np.zeros(256, np.uint8)
+    for r_, d_ in DIAGNOSIS_OF_ROBOT_REASON.items():
+        robot_code[r_] = d_
+    return robot_code
+
+
+def _examined_pairs(
+    origins: np.ndarray,
+    candidate_reason: np.ndarray,
+    robot_code: np.ndarray,
+    queries: list[np.ndarray],
+    uncovered_index: np.ndarray,
+    neighbours: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The (face, candidate) pairs examined: nearby valid, colliding and arm-rejected candidates.
+
+    Returns pair_face, pair_cand (r,) int64 (valid pairs first, then colliding, then
+    arm-rejected), pair_valid (r,) bool and pair_robot (r,) bool.
+    """
+    # (r,) pairs with nearby valid candidates, and with nearby candidates dropped for collision
+    valid_pool = np.flatnonzero(candidate_reason == REASON_VALID)
+    blocked_pool = np.flatnonzero((candidate_reason == REASON_COLLISION) | (candidate_reason == REASON_INSIDE))
+    # with a robot cell: candidates the camera could take but the arm cannot (reach reasons 4..8)
+    robot_pool = np.flatnonzero(robot_code[candidate_reason] > 0)
+    vf, vc = _neighbour_pairs(origins, valid_pool, queries, uncovered_index, neighbours)
+    bf, bc = _neighbour_pairs(origins, blocked_pool, queries, uncovered_index, neighbours)
+    rf, rc = _neighbour_pairs(origins, robot_pool, queries, uncovered_index, neighbours)
+    pair_face = np.concatenate([vf, bf, rf])
+    pair_cand = np.concatenate([vc, bc, rc])
+    pair_valid = np.r_[np.ones(vf.size, bool), np.zeros(bf.size + rf.size, bool)]
+    pair_robot = np.r_[np.zeros(vf.size + bf.size, bool), np.ones(rf.size, bool)]
+    return pair_face, pair_cand, pair_valid, pair_robot
+
+
+def _pair_stages(
+    code: np.ndarray, visible: np.ndarray, pair_valid: np.ndarray, pair_robot: np.ndarray, pair_robot_code: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The diagnosis stage each pair reaches, (r,) uint8, and the inconsistent pairs, (r,) bool.
+
+    ``pair_robot_code`` (r,) uint8 is the `DIAGNOSIS_*` code of each pair's reach reason
+    (`_robot_codes`).  Inconsistent pairs: a valid candidate that would measure its face.
+    """
+    passes = code == CODE_PASS
+    # stage each pair reaches: 1-3 geometric, 4 passes but ray blocked, 5 would measure but pose collides
+    stage = code.astype(np.uint8)
+    stage[passes] = DIAGNOSIS_OCCLUDED
+    inconsistent_pair = passes & visible & pair_valid
+    stage[passes & visible & ~pair_valid] = DIAGNOSIS_COLLISION
+    # ... or would measure but the arm cannot take the pose: the reach stage's reason
+    robot_sees = passes & visible & pair_robot
+    stage[robot_sees] = pair_robot_code[robot_sees]
+    # a colliding candidate that fails a test, or whose ray is blocked, says nothing about this face
+    stage[~pair_valid & ~(passes & visible)] = 0
+    return stage, inconsistent_pair
+
+
+def _best_pair_per_face(
+    stage: np.ndarray, pair_face: np.ndarray, pair_cand: np.ndarray, uncovered_index: np.ndarray, f: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per uncovered face, the highest stage of its pairs, (u,) uint8, and that pair's candidate, (u,) int64.
+
+    Ties go to the first pair, i.e. the lowest candidate id; ``NO_CANDIDATE`` where no pair gets past 0.
+    """
+    u = uncovered_index.size
+    # position of each uncovered face in uncovered_index
+    slot = np.full(f, -1, np.int64)
+    slot[uncovered_index] = np.arange(u)
+    best_stage = np.zeros(u, np.uint8)
+    best_cand = np.full(u, NO_CANDIDATE, np.int64)
+    if stage.size:
+        # per face, the pair with the highest stage (ties: the first, i.e. the lowest candidate id)
+        ps = slot[pair_face]
+        order = np.lexsort((pair_cand, -stage.astype(np.int64), ps))
+        first = np.r_[True, ps[order][1:] != ps[order][:-1]]
+        top = order[first]
+        best_stage[ps[top]] = stage[top]
+        best_cand[ps[top]] = np.where(stage[top] > 0, pair_cand[top], NO_CANDIDATE)
+    return best_stage, best_cand
+
+
+def _own_pose_stages(
+    mesh: trimesh.Trimesh,
+    scene: PartScene,
+    uncovered_index: np.ndarray,
+    criteria: ViewCriteria,
+    *,
+    scan_distance_mm: float,
+    sphere_radius_mm: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The faces' own would-be poses (as if each had been a seed): how far each gets.
+
+    Returns own_stage (u,) uint8 `DIAGNOSIS_*` (0: no verdict), own_reason (u,)
+    `REASON_*` of the pose, own_sees (u,) bool (valid, and the face is in its DoV).
+    """
+    own_poses = compute_poses(mesh, uncovered_index, scan_distance_mm=scan_distance_mm)
+    own_reason = check_pose_validity(scene, mesh, own_poses, uncovered_index, sphere_radius_mm=sphere_radius_mm)
+    own_in_dov = criteria.dov_min_mm <= scan_distance_mm <= criteria.dov_max_mm  # head-on: depth = distance = d
+    own_stage = np.zeros(uncovered_index.size, np.uint8)
+    if own_in_dov:
+        own_stage[(own_reason == REASON_COLLISION) | (own_reason == REASON_INSIDE)] = DIAGNOSIS_COLLISION
+        own_stage[own_reason == REASON_OCCLUDED] = DIAGNOSIS_OCCLUDED
+        own_stage[own_reason == REASON_ENCLOSED] = DIAGNOSIS_ENCLOSED  # a cavity's wall: only a pose in the void sees it
+    else:
+        own_stage[own_reason == REASON_VALID] = DIAGNOSIS_DOV
+    own_sees = own_in_dov & (own_reason == REASON_VALID)
+    return own_stage, own_reason, own_sees
+
+
 def diagnose_uncovered(
     mesh: trimesh.Trimesh,
     scene: PartScene,
@@ -207,36 +365,14 @@ def diagnose_uncovered(
         labelled occluded), seconds.
     """
     t0 = time.perf_counter()
-    poses = np.asarray(candidate_poses, dtype=np.float64)
     f = len(mesh.faces)
-    if poses.ndim != 3 or poses.shape[1:] != (4, 4):
-        raise ValueError(f"candidate_poses must be (s, 4, 4), got {poses.shape}")
-    s = poses.shape[0]
-    candidate_reason = np.asarray(candidate_reason, dtype=np.uint8)
-    seed_index = np.asarray(seed_index, dtype=np.int64)
-    if candidate_reason.shape != (s,):
-        raise ValueError(f"candidate_reason must be (s,) = ({s},), got {candidate_reason.shape}")
-    if seed_index.shape != (s,):
-        raise ValueError(f"seed_index must be (s,) = ({s},), got {seed_index.shape}")
-    measurable_face = np.asarray(measurable_face, dtype=bool)
-    if measurable_face.shape != (f,):
-        raise ValueError(f"measurable_face must be (f,) = ({f},), got {measurable_face.shape}")
-    if neighbours < 1:
-        raise ValueError(f"neighbours must be >= 1, got {neighbours}")
-
+    poses, candidate_reason, measurable_face = _checked_inputs(
+        f, candidate_poses, candidate_reason, seed_index, measurable_face, neighbours
+    )
     reason = np.zeros(f, dtype=np.uint8)
     uncovered_index = np.flatnonzero(~measurable_face).astype(np.int64)
     u = uncovered_index.size
-    empty = np.zeros(0, np.int64)
-    detail: dict[str, Any] = {
-        "uncovered_index": uncovered_index,
-        "best_candidate": np.full(u, NO_CANDIDATE, np.int64),
-        "own_pose_sees": np.zeros(u, bool),
-        "own_pose_reason": np.zeros(u, np.uint8),
-        "pair_face": empty, "pair_candidate": empty, "pair_valid": np.zeros(0, bool), "pair_robot": np.zeros(0, bool),
-        "pair_code": np.zeros(0, np.uint8), "pair_visible": np.zeros(0, bool),
-        "stats": {"pairs": 0, "rays": 0, "inconsistent": 0, "seconds": 0.0},
-    }
+    detail = _empty_detail(uncovered_index)
     if u == 0:
         detail["stats"]["seconds"] = time.perf_counter() - t0
         return reason, detail
@@ -247,62 +383,24 @@ def diagnose_uncovered(
     own_origin = centroids[uncovered_index] + scan_distance_mm * normals[uncovered_index]  # (u, 3)
     queries = [centroids[uncovered_index], own_origin]
 
-    # (r,) pairs with nearby valid candidates, and with nearby candidates dropped for collision
-    valid_pool = np.flatnonzero(candidate_reason == REASON_VALID)
-    blocked_pool = np.flatnonzero((candidate_reason == REASON_COLLISION) | (candidate_reason == REASON_INSIDE))
-    # with a robot cell: candidates the camera could take but the arm cannot (reach reasons 4..8)
-    robot_code = np.zeros(256, np.uint8)
-    for r_, d_ in DIAGNOSIS_OF_ROBOT_REASON.items():
-        robot_code[r_] = d_
-    robot_pool = np.flatnonzero(robot_code[candidate_reason] > 0)
-    vf, vc = _neighbour_pairs(origins, valid_pool, queries, uncovered_index, neighbours)
-    bf, bc = _neighbour_pairs(origins, blocked_pool, queries, uncovered_index, neighbours)
-    rf, rc = _neighbour_pairs(origins, robot_pool, queries, uncovered_index, neighbours)
-    pair_face = np.concatenate([vf, bf, rf])
-    pair_cand = np.concatenate([vc, bc, rc])
-    pair_valid = np.r_[np.ones(vf.size, bool), np.zeros(bf.size + rf.size, bool)]
-    pair_robot = np.r_[np.zeros(vf.size + bf.size, bool), np.ones(rf.size, bool)]
+    # (r,) pairs with nearby valid, colliding and (with a robot cell) arm-rejected candidates
+    robot_code = _robot_codes()
+    pair_face, pair_cand, pair_valid, pair_robot = _examined_pairs(
+        origins, candidate_reason, robot_code, queries, uncovered_index, neighbours
+    )
     code = _pair_codes(poses, centroids, normals, pair_cand, pair_face, criteria)  # (r,)
     passes = code == CODE_PASS
     visible = np.zeros(code.size, bool)
     visible[passes] = _pair_visible(scene, origins, centroids, pair_cand[passes], pair_face[passes])
 
-    # stage each pair reaches: 1-3 geometric, 4 passes but ray blocked, 5 would measure but pose collides
-    stage = code.astype(np.uint8)
-    stage[passes] = DIAGNOSIS_OCCLUDED
-    inconsistent_pair = passes & visible & pair_valid
-    stage[passes & visible & ~pair_valid] = DIAGNOSIS_COLLISION
-    # ... or would measure but the arm cannot take the pose: the reach stage's reason
-    robot_sees = passes & visible & pair_robot
-    stage[robot_sees] = robot_code[candidate_reason[pair_cand[robot_sees]]]
-    # a colliding candidate that fails a test, or whose ray is blocked, says nothing about this face
-    stage[~pair_valid & ~(passes & visible)] = 0
-
-    # position of each uncovered face in uncovered_index
-    slot = np.full(f, -1, np.int64)
-    slot[uncovered_index] = np.arange(u)
-    best_stage = np.zeros(u, np.uint8)
-    best_cand = np.full(u, NO_CANDIDATE, np.int64)
-    if stage.size:
-        # per face, the pair with the highest stage (ties: the first, i.e. the lowest candidate id)
-        ps = slot[pair_face]
-        order = np.lexsort((pair_cand, -stage.astype(np.int64), ps))
-        first = np.r_[True, ps[order][1:] != ps[order][:-1]]
-        top = order[first]
-        best_stage[ps[top]] = stage[top]
-        best_cand[ps[top]] = np.where(stage[top] > 0, pair_cand[top], NO_CANDIDATE)
-
-    # the faces' own would-be poses (as if each had been a seed)
-    own_poses = compute_poses(mesh, uncovered_index, scan_distance_mm=scan_distance_mm)
-    own_reason = check_pose_validity(scene, mesh, own_poses, uncovered_index, sphere_radius_mm=sphere_radius_mm)
-    own_in_dov = criteria.dov_min_mm <= scan_distance_mm <= criteria.dov_max_mm  # head-on: depth = distance = d
-    own_stage = np.zeros(u, np.uint8)
-    if own_in_dov:
-        own_stage[(own_reason == REASON_COLLISION) | (own_reason == REASON_INSIDE)] = DIAGNOSIS_COLLISION
-        own_stage[own_reason == REASON_OCCLUDED] = DIAGNOSIS_OCCLUDED
-    else:
-        own_stage[own_reason == REASON_VALID] = DIAGNOSIS_DOV
-    own_sees = own_in_dov & (own_reason == REASON_VALID)
+    # the stage each pair reaches, and per face the furthest; then the faces' own would-be poses
+    stage, inconsistent_pair = _pair_stages(
+        code, visible, pair_valid, pair_robot, robot_code[candidate_reason[pair_cand]]
+    )
+    best_stage, best_cand = _best_pair_per_face(stage, pair_face, pair_cand, uncovered_index, f)
+    own_stage, own_reason, own_sees = _own_pose_stages(
+        mesh, scene, uncovered_index, criteria, scan_distance_mm=scan_distance_mm, sphere_radius_mm=sphere_radius_mm
+    )
     take_own = own_stage > best_stage
     best_stage = np.maximum(best_stage, own_stage)
     best_cand[take_own] = OWN_POSE
@@ -450,6 +548,107 @@ def summarise_diagnosis(
 # ---------------------------------------------------------------- what would help
 
 
+def _help_entry(
+    change: str, value: Any, faces: np.ndarray, phrase: str, area: np.ndarray, total: float, bound: str = "lower"
+) -> dict[str, Any]:
+    """One `what_would_help` entry: the faces (r,) gained (repeats allowed), their area, a sentence.
+
+    ``area`` (f,) is the faces' area, mm^2, ``total`` its sum.
+    """
+    faces = np.unique(faces)
+    n, a = int(faces.size), float(area[faces].sum())
+    pct = 100.0 * a / total
+    more = "up to " if bound == "upper" else ""
+    return {"change": change, "value": value, "faces": n, "area_mm2": a, "area_pct": pct, "bound": bound,
+            "sentence": f"{phrase} would cover {more}{_fmt_pct(pct)} % more of the surface"}
+
+
+def _camera_changes(
+    c: ViewCriteria, dov_widen_mm: float, glance_widen_deg: float, fov_widen_deg: float
+) -> list[tuple[str, Any, ViewCriteria, str]]:
+    """The camera settings `what_would_help` tests, each widened alone.
+
+    Returns (change, value, changed criteria, phrase) for the depth of view, then the
+    glance limit (unless already 90 deg) and the fields of view (unless both at the 179 deg cap).
+    """
+    dov = ViewCriteria(c.fov_h_deg, c.fov_v_deg, max(0.0, c.dov_min_mm - dov_widen_mm), c.dov_max_mm + dov_widen_mm,
+                       c.glance_max_deg, c.radial)
+    out = [("camera.dov_min_mm/dov_max_mm", [dov.dov_min_mm, dov.dov_max_mm], dov,
+            f"a depth of view of [{_fmt(dov.dov_min_mm)}, {_fmt(dov.dov_max_mm)}] mm")]
+    if c.glance_max_deg < 90:
+        g = dataclasses.replace(c, glance_max_deg=min(90.0, c.glance_max_deg + glance_widen_deg))
+        out.append(("camera.glance_max_deg", g.glance_max_deg, g, f"a glance limit of {_fmt(g.glance_max_deg)} deg"))
+    fov_cap = 179.0
+    if c.fov_h_deg < fov_cap or c.fov_v_deg < fov_cap:
+        fv = dataclasses.replace(c, fov_h_deg=min(fov_cap, c.fov_h_deg + fov_widen_deg),
+                                 fov_v_deg=min(fov_cap, c.fov_v_deg + fov_widen_deg))
+        out.append(("camera.fov_h_deg/fov_v_deg", [fv.fov_h_deg, fv.fov_v_deg], fv,
+                    f"fields of view of {_fmt(fv.fov_h_deg)} x {_fmt(fv.fov_v_deg)} deg"))
+    return out
+
+
+def _faces_measured_with(
+    scene: PartScene,
+    poses: np.ndarray,
+    centroids: np.ndarray,
+    normals: np.ndarray,
+    origins: np.ndarray,
+    face: np.ndarray,
+    cand: np.ndarray,
+    code0: np.ndarray,
+    vis0: np.ndarray,
+    changed: ViewCriteria,
+) -> np.ndarray:
+    """Faces a valid nearby candidate measures under the changed camera.
+
+    ``face``, ``cand`` (r,) are the valid pairs, ``code0`` (r,) uint8 and ``vis0`` (r,)
+    bool their codes and rays under the original camera (a ray already cast is reused).
+    Returns (g,) int64 face indices, with repeats.
+    """
+    code = _pair_codes(poses, centroids, normals, cand, face, changed)
+    passes = code == CODE_PASS
+    known = passes & (code0 == CODE_PASS)  # ray already cast
+    vis = np.zeros(code.size, bool)
+    vis[known] = vis0[known]
+    new = passes & ~known
+    vis[new] = _pair_visible(scene, origins, centroids, cand[new], face[new])
+    return face[passes & vis]
+
+
+def _smaller_sphere_faces(
+    scene: PartScene,
+    mesh: trimesh.Trimesh,
+    poses: np.ndarray,
+    candidate_reason: np.ndarray,
+    seed_index: np.ndarray,
+    pf: np.ndarray,
+    pc: np.ndarray,
+    pv: np.ndarray,
+    code0: np.ndarray,
+    vis0: np.ndarray,
+    sphere_radius_mm: float,
+    sphere_factors: tuple[float, ...],
+) -> list[tuple[float, np.ndarray]]:
+    """Per tested sphere radius (mm), the faces (with repeats) nearby colliding candidates would then measure.
+
+    Only candidates dropped for collision whose pair passes every test with a clear ray
+    are re-checked (`check_pose_validity` with the smaller radius).
+    """
+    would = ~pv & (code0 == CODE_PASS) & vis0
+    cand = np.unique(pc[would])
+    cand = cand[np.asarray(candidate_reason)[cand] == REASON_COLLISION]
+    seeds = np.asarray(seed_index, dtype=np.int64)
+    out = []
+    for factor in sphere_factors:
+        radius = float(sphere_radius_mm) * float(factor)
+        ok = np.zeros(poses.shape[0], bool)
+        if cand.size:
+            r = check_pose_validity(scene, mesh, poses[cand], seeds[cand], sphere_radius_mm=radius)
+            ok[cand[r == REASON_VALID]] = True
+        out.append((radius, pf[would & ok[pc]]))
+    return out
+
+
 def what_would_help(
     mesh: trimesh.Trimesh,
     scene: PartScene,
@@ -513,66 +712,26 @@ def what_would_help(
     pv = np.asarray(detail["pair_valid"], dtype=bool)
     code0 = np.asarray(detail["pair_code"], dtype=np.uint8)
     vis0 = np.asarray(detail["pair_visible"], dtype=bool)
-
-    def gained(faces: np.ndarray) -> tuple[int, float]:
-        faces = np.unique(faces)
-        return int(faces.size), float(area[faces].sum())
-
     out: list[dict[str, Any]] = []
 
-    def add(change: str, value: Any, faces: np.ndarray, phrase: str, bound: str = "lower") -> None:
-        n, a = gained(faces)
-        pct = 100.0 * a / total
-        more = "up to " if bound == "upper" else ""
-        out.append({"change": change, "value": value, "faces": n, "area_mm2": a, "area_pct": pct, "bound": bound,
-                    "sentence": f"{phrase} would cover {more}{_fmt_pct(pct)} % more of the surface"})
-
-    def with_criteria(changed: ViewCriteria) -> np.ndarray:
-        """Faces a valid nearby candidate measures under the changed camera."""
-        f_, c_ = pf[pv], pc[pv]
-        code = _pair_codes(poses, centroids, normals, c_, f_, changed)
-        passes = code == CODE_PASS
-        known = passes & (code0[pv] == CODE_PASS)  # ray already cast
-        vis = np.zeros(code.size, bool)
-        vis[known] = vis0[pv][known]
-        new = passes & ~known
-        vis[new] = _pair_visible(scene, origins, centroids, c_[new], f_[new])
-        return f_[passes & vis]
-
-    c = criteria
-    dov = ViewCriteria(c.fov_h_deg, c.fov_v_deg, max(0.0, c.dov_min_mm - dov_widen_mm), c.dov_max_mm + dov_widen_mm,
-                       c.glance_max_deg, c.radial)
-    add("camera.dov_min_mm/dov_max_mm", [dov.dov_min_mm, dov.dov_max_mm], with_criteria(dov),
-        f"a depth of view of [{_fmt(dov.dov_min_mm)}, {_fmt(dov.dov_max_mm)}] mm")
-    if c.glance_max_deg < 90:
-        g = dataclasses.replace(c, glance_max_deg=min(90.0, c.glance_max_deg + glance_widen_deg))
-        add("camera.glance_max_deg", g.glance_max_deg, with_criteria(g),
-            f"a glance limit of {_fmt(g.glance_max_deg)} deg")
-    fov_cap = 179.0
-    if c.fov_h_deg < fov_cap or c.fov_v_deg < fov_cap:
-        fv = dataclasses.replace(c, fov_h_deg=min(fov_cap, c.fov_h_deg + fov_widen_deg),
-                                 fov_v_deg=min(fov_cap, c.fov_v_deg + fov_widen_deg))
-        add("camera.fov_h_deg/fov_v_deg", [fv.fov_h_deg, fv.fov_v_deg], with_criteria(fv),
-            f"fields of view of {_fmt(fv.fov_h_deg)} x {_fmt(fv.fov_v_deg)} deg")
+    # wider depth of view, glance limit, fields of view: the valid pairs re-tested
+    for change, value, changed, phrase in _camera_changes(criteria, dov_widen_mm, glance_widen_deg, fov_widen_deg):
+        faces = _faces_measured_with(scene, poses, centroids, normals, origins, pf[pv], pc[pv], code0[pv], vis0[pv],
+                                     changed)
+        out.append(_help_entry(change, value, faces, phrase, area, total))
 
     # smaller sphere: colliding nearby candidates that would measure a face, re-checked
-    would = ~pv & (code0 == CODE_PASS) & vis0
-    cand = np.unique(pc[would])
-    cand = cand[np.asarray(candidate_reason)[cand] == REASON_COLLISION]
-    seeds = np.asarray(seed_index, dtype=np.int64)
-    for factor in sphere_factors:
-        radius = float(sphere_radius_mm) * float(factor)
-        ok = np.zeros(poses.shape[0], bool)
-        if cand.size:
-            r = check_pose_validity(scene, mesh, poses[cand], seeds[cand], sphere_radius_mm=radius)
-            ok[cand[r == REASON_VALID]] = True
-        add("camera.sphere_radius_mm", radius, pf[would & ok[pc]], f"a camera sphere radius of {_fmt(radius)} mm")
+    for radius, faces in _smaller_sphere_faces(scene, mesh, poses, candidate_reason, seed_index, pf, pc, pv, code0,
+                                               vis0, sphere_radius_mm, sphere_factors):
+        phrase = f"a camera sphere radius of {_fmt(radius)} mm"
+        out.append(_help_entry("camera.sphere_radius_mm", radius, faces, phrase, area, total))
 
     own = np.asarray(detail["own_pose_sees"], dtype=bool)
     if own_pose_ok is not None:
         own = own & np.asarray(own_pose_ok, dtype=bool)
-    add("sampling.seed_fraction", "more seeds", uncovered[own],
+    out.append(_help_entry(
+        "sampling.seed_fraction", "more seeds", uncovered[own],
         "seeding the uncovered faces whose own pose is free (sampling.topup = true; under the study's rule, "
-        "a larger sampling.seed_fraction)", bound="upper")
+        "a larger sampling.seed_fraction)", area, total, bound="upper"))
     out.sort(key=lambda d: -d["area_mm2"])
     return out

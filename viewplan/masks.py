@@ -218,6 +218,34 @@ def _candidate_pixels(pose: np.ndarray, triangles: np.ndarray | None, intr: dict
     return _cover(np.ascontiguousarray(uv.reshape(-1, 3, 2)), h, w, COVER_MARGIN_PX)
 
 
+def _mask_jobs(
+    poses: np.ndarray,
+    measurable_face_index: Sequence[np.ndarray],
+    vertices: np.ndarray | None,
+    faces: np.ndarray | None,
+    intr: dict,
+) -> list[tuple[int, np.ndarray, np.ndarray]]:
+    """The rays to cast: per pose with measurable faces, its candidate pixels.
+
+    Returns (pose index, (p,) flat pixel indices, (m,) unique measurable faces) for
+    every pose with at least one candidate pixel, in pose order.
+    """
+    n_faces = None if faces is None else len(faces)
+    jobs: list[tuple[int, np.ndarray, np.ndarray]] = []
+    for i in range(len(poses)):
+        pose = _check_pose(poses[i])
+        idx = np.unique(np.asarray(measurable_face_index[i], dtype=np.int64).ravel())
+        if idx.size == 0:
+            continue
+        if n_faces is not None and (idx.min() < 0 or idx.max() >= n_faces):
+            raise ValueError(f"measurable_face_index[{i}] has face indices outside [0, {n_faces})")
+        tris = vertices[faces[idx]] if (vertices is not None and faces is not None) else None
+        pix = np.flatnonzero(_candidate_pixels(pose, tris, intr))  # (p,) flat pixel indices
+        if pix.size:
+            jobs.append((i, pix, idx))
+    return jobs
+
+
 def render_masks(
     scene_or_mesh,
     poses: np.ndarray,
@@ -279,18 +307,7 @@ def render_masks(
     raw = np.zeros((k, h, w), dtype=bool)
 
     # per pose: the candidate pixels, then their rays in the part frame
-    jobs: list[tuple[int, np.ndarray, np.ndarray]] = []
-    for i in range(k):
-        pose = _check_pose(poses[i])
-        idx = np.unique(np.asarray(measurable_face_index[i], dtype=np.int64).ravel())
-        if idx.size == 0:
-            continue
-        if n_faces is not None and (idx.min() < 0 or idx.max() >= n_faces):
-            raise ValueError(f"measurable_face_index[{i}] has face indices outside [0, {n_faces})")
-        tris = vertices[faces[idx]] if (vertices is not None and faces is not None) else None
-        pix = np.flatnonzero(_candidate_pixels(pose, tris, intr))  # (p,) flat pixel indices
-        if pix.size:
-            jobs.append((i, pix, idx))
+    jobs = _mask_jobs(poses, measurable_face_index, vertices, faces, intr)
 
     lookup = np.zeros((n_faces if n_faces is not None else 0) + 1, dtype=bool)
     raw_flat = raw.reshape(k, h * w)  # a view: writes land in raw

@@ -273,3 +273,115 @@ def test_serving_stopped_mid_plan_and_restarted_loses_and_repeats_nothing(api, t
     assert before and all(created[name] == when for name, when in before.items()), (before, created)
     record = json.loads(next((inbox / ".ledger").glob("*.json")).read_text())
     assert record["state"] == "processed" and record["names"] == ["served.stl"]
+
+
+# ---------------------------------------------------------------- a lost Prefect server (found by bench.soak)
+
+
+class _FakePlan:
+    """Stands for `flows.plan.plan_part`: ``with_options(...)`` gives a plan that raises ``exc``."""
+
+    def __init__(self, exc: BaseException) -> None:
+        self.exc, self.calls = exc, 0
+
+    def with_options(self, **_):
+        def plan(**__):
+            self.calls += 1
+            raise self.exc
+
+        return plan
+
+
+def test_a_plan_that_loses_the_server_costs_no_attempt_and_ends_the_scan(tmp_path, monkeypatch):
+    """Soak defect: every scan during a server outage cost each claimed part an attempt, so three
+    outages settled good parts in failed/ ("planning failed 3 times; last: ConnectError")."""
+    import httpx
+
+    import flows.plan
+    from flows.serve import inbox_flow, lost_server, plan_claim
+
+    inbox, out = tmp_path / "inbox", tmp_path / "runs"
+    inbox.mkdir()
+    write_block(inbox / "a.stl")
+    write_block(inbox / "b.stl", size=(16.0, 12.0, 6.0))
+    lost = _FakePlan(httpx.ConnectError("All connection attempts failed"))
+    monkeypatch.setattr(flows.plan, "plan_part", lost)
+    for _ in range(4):  # more outages than max_attempts: nothing is settled, nothing counted
+        result = inbox_flow.fn(str(inbox), str(out), min_age_s=0.0, max_attempts=3)
+        assert [r["state"] for r in result["results"]] == ["server lost"] and result["claimed"] == 2, result
+    assert lost.calls == 4
+    status = ib.inbox_status(inbox)
+    assert len(status["claimed"]) == 2 and status["failed"] == [] and status["processed"] == []
+    assert not list((inbox / ib.CLAIMED).glob("*/attempts.json"))
+
+    # a crash of the plan itself still counts
+    claims = ib.claim_parts(str(inbox), [])
+    try:
+        monkeypatch.setattr(flows.plan, "plan_part", _FakePlan(RuntimeError("a bug")))
+        assert plan_claim(str(inbox), claims[0], str(out), max_attempts=3)["state"] == "retry"
+        assert json.loads((Path(claims[0]["dir"]) / "attempts.json").read_text())[0]["error"] == "RuntimeError: a bug"
+    finally:
+        ib.release_leases(claims)
+    # what a lost server looks like: the runner's poll error inside a task group, a wrapped reset
+    assert lost_server(ExceptionGroup("unhandled errors in a TaskGroup", [httpx.ConnectError("refused")]))
+    wrapped = RuntimeError("state update failed")
+    wrapped.__cause__ = ConnectionResetError()
+    assert lost_server(wrapped) and not lost_server(RuntimeError("a bug")) and not lost_server(ValueError())
+
+
+def _health_server():
+    """A stand-in Prefect server on 127.0.0.1 answering ``/api/health`` (thread; ``.shutdown()`` ends it)."""
+    import http.server
+    import threading
+
+    class Health(http.server.BaseHTTPRequestHandler):
+        def do_GET(self):  # noqa: N802 (the stdlib's name)
+            self.send_response(200 if self.path == "/api/health" else 404)
+            self.end_headers()
+            self.wfile.write(b"true")
+
+        def log_message(self, *_):
+            pass
+
+    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Health)
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    return httpd
+
+
+def test_serving_waits_for_a_lost_server_then_goes_on(tmp_path, monkeypatch, capsys):
+    """Soak defect: ``viewplan serve`` ended with exit 1 ("internal error: ExceptionGroup") the moment
+    its Prefect server went away, and again on every start until the server was back."""
+    import httpx
+
+    import flows.serve as serve
+
+    calls: list[float] = []
+
+    def deployment(name, interval_s, parameters):
+        calls.append(time.monotonic())
+        if len(calls) <= 2:
+            raise ExceptionGroup("unhandled errors in a TaskGroup", [httpx.ConnectError("All connection attempts failed")])
+
+    monkeypatch.setattr(serve, "_serve_deployment", deployment)
+    httpd = _health_server()
+    try:
+        monkeypatch.setenv("PREFECT_API_URL", f"http://127.0.0.1:{httpd.server_address[1]}/api")
+        serve.serve_inbox(tmp_path / "inbox", tmp_path / "runs", reconnect_s=30)
+    finally:
+        httpd.shutdown()
+    assert len(calls) == 3
+    said = capsys.readouterr().out
+    assert said.count("lost the Prefect server") == 2 and "answers again" in said
+
+    # a server that never answers again: one bounded wait, then a clear error (a service manager restarts it)
+    monkeypatch.setenv("PREFECT_API_URL", "http://127.0.0.1:9/api")
+    calls.clear()
+    t0 = time.monotonic()
+    with pytest.raises(serve.ServerLostError, match="has not answered for 1 s"):
+        serve.serve_inbox(tmp_path / "inbox", tmp_path / "runs", reconnect_s=1.0)
+    assert len(calls) == 1 and time.monotonic() - t0 < 10
+
+    # any other error is not waited out
+    monkeypatch.setattr(serve, "_serve_deployment", lambda *a: (_ for _ in ()).throw(ValueError("bad deployment")))
+    with pytest.raises(ValueError, match="bad deployment"):
+        serve.serve_inbox(tmp_path / "inbox", tmp_path / "runs", reconnect_s=1.0)

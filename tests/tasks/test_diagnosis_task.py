@@ -9,7 +9,8 @@ import pytest
 import rerun as rr
 import trimesh
 
-from tasks import recording, store
+from tasks import store
+from tasks.recording import diagnosis as recording
 from tasks.diagnosis import diagnose_task
 from tasks.part import load_part_task
 from tasks.viewpoints import check_validity_task, compute_poses_task, sample_surface_task, select_seeds_task

@@ -12,7 +12,9 @@ import trimesh
 from rerun.chunk import RrdReader
 
 from rerun_blueprints import DEFAULT_RBL, METHODS, Paths, Timelines, plan_blueprint, save_plan_blueprint
-from tasks import recording, segments, store
+from tasks import segments, store
+from viewplan.constants import DIAGNOSIS_SLUGS
+from tasks.recording import _common
 
 SCAN_MM = 20.0
 K_SA_TRACE = 50_000  # longer than the decimation limit
@@ -165,7 +167,7 @@ def blueprint_views(path: str | Path) -> list[tuple[str, str, str]]:
 def recorded(tmp_path_factory) -> tuple[Path, dict, str]:
     run_dir = tmp_path_factory.mktemp("run")
     refs = build_run(run_dir)
-    return run_dir, refs, recording.record_run(str(run_dir), refs)
+    return run_dir, refs, segments.record_run(str(run_dir), refs)
 
 
 def _e(path: str) -> str:
@@ -209,7 +211,7 @@ def test_recording_has_expected_entities_and_timelines(recorded):
     # diagnosis: a layer for every reason present
     reason = store.read_artifact(refs["diagnosis"], ["reason"])["reason"]
     for code in np.unique(reason):
-        assert _e(Paths.diagnosis(recording.DIAGNOSIS_SLUGS[int(code)])) in timelines
+        assert _e(Paths.diagnosis(DIAGNOSIS_SLUGS[int(code)])) in timelines
     # methods never run leave nothing behind
     assert not any(e.startswith(_e(Paths.selected("pso"))) for e in timelines)
 
@@ -239,7 +241,7 @@ def test_recording_id_is_the_run_folder_s():
 
 def test_missing_keys_are_skipped(tmp_path):
     refs = build_run(tmp_path, with_later=False)
-    path = recording.record_run(str(tmp_path), {"part": refs["part"], "unknown": 3})
+    path = segments.record_run(str(tmp_path), {"part": refs["part"], "unknown": 3})
     timelines, _ = read_back(path)
     assert _e(Paths.PART) in timelines
     assert not any(e.startswith(_e(Paths.CANDIDATES)) or e.startswith(_e(Paths.SELECTED)) for e in timelines)
@@ -247,11 +249,11 @@ def test_missing_keys_are_skipped(tmp_path):
 
 def test_a_failed_recording_keeps_the_previous_one(tmp_path):
     refs = build_run(tmp_path, with_later=False)
-    good = recording.record_run(str(tmp_path), refs)
+    good = segments.record_run(str(tmp_path), refs)
     before = Path(good).read_bytes()
     broken = dict(refs, select_greedy=dict(refs["select_greedy"], path=str(tmp_path / "gone.zarr")))
     with pytest.raises(FileNotFoundError):
-        recording.record_run(str(tmp_path), broken)
+        segments.record_run(str(tmp_path), broken)
     assert Path(good).read_bytes() == before
     assert not list(tmp_path.glob(".recording-*"))
 
@@ -259,7 +261,7 @@ def test_a_failed_recording_keeps_the_previous_one(tmp_path):
 def test_tour_without_masks_or_legs_draws_straight_legs(tmp_path):
     refs = build_run(tmp_path)
     refs = {k: v for k, v in refs.items() if k not in ("masks", "toolpath")}
-    timelines, rows = read_back(recording.record_run(str(tmp_path), refs))
+    timelines, rows = read_back(segments.record_run(str(tmp_path), refs))
     n = store.read_artifact(refs["tour"], ["order"])["order"].size
     assert rows[_e(Paths.TOUR_LEG)] == n + 1
     assert _e(Paths.CAMERA_MASK) not in timelines
@@ -273,7 +275,7 @@ def test_quaternions_match_rotation_matrices():
     rot = q_ * np.sign(np.linalg.det(q_))[:, None, None]  # proper rotations
     rot = np.concatenate([rot, np.eye(3)[None], np.diag([1.0, -1, -1])[None], np.diag([-1.0, 1, -1])[None],
                           np.diag([-1.0, -1, 1])[None]])
-    q = recording._quaternions_xyzw(rot)
+    q = _common._quaternions_xyzw(rot)
     x, y, z, w = q.T
     back = np.stack([
         np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
@@ -287,10 +289,10 @@ def test_decimation_keeps_extremes():
     values = np.zeros(100_000)
     values[12_345] = 7.0
     values[77_777] = -3.0
-    idx, vals = recording._decimate(values, max_points=1000)
+    idx, vals = _common._decimate(values, max_points=1000)
     assert idx.size <= 1002 and np.all(np.diff(idx) > 0)
     assert 12_345 in idx and 77_777 in idx and vals.max() == 7.0 and vals.min() == -3.0
-    short_idx, short = recording._decimate(np.arange(10.0), max_points=1000)
+    short_idx, short = _common._decimate(np.arange(10.0), max_points=1000)
     np.testing.assert_array_equal(short, np.arange(10.0))
 
 
@@ -326,7 +328,7 @@ def test_grid_shows_the_boundary_of_the_occupied_cells(tmp_path):
     occupied = np.zeros((7, 7, 7), dtype=bool)
     occupied[1:6, 1:6, 1:6] = True  # a 5^3 block: 98 boundary cells around a 3^3 core
     grid = _write(tmp_path, "grid", {"occupied": occupied}, attrs={"origin_mm": [10.0, 0.0, 0.0], "spacing_mm": 2.0})
-    path = recording.record_run(str(tmp_path), {"grid": grid})
+    path = segments.record_run(str(tmp_path), {"grid": grid})
     pts = _positions(path, Paths.GRID_OCCUPIED)
     assert pts.shape == (98, 3)
     assert pts.min(axis=0).tolist() == [12.0, 2.0, 2.0] and pts.max(axis=0).tolist() == [20.0, 10.0, 10.0]
@@ -337,7 +339,7 @@ def test_grid_shows_the_boundary_of_the_occupied_cells(tmp_path):
 def test_grid_without_its_placement_is_refused(tmp_path):
     grid = _write(tmp_path, "grid", {"occupied": np.ones((3, 3, 3), dtype=bool)})
     with pytest.raises(KeyError, match="origin_mm"):
-        recording.record_run(str(tmp_path), {"grid": grid})
+        segments.record_run(str(tmp_path), {"grid": grid})
     assert not (tmp_path / "recording.rrd").exists() and not list(tmp_path.glob(".recording-*"))
 
 
@@ -347,7 +349,7 @@ def test_masks_that_disagree_with_their_intrinsics_are_refused(tmp_path):
     refs["masks"] = _write(tmp_path, "masks", {"masks": masks}, params={"other": 1},
                            attrs={"intrinsics": {"fx": 1.0, "fy": 1.0, "cx": 0.0, "cy": 0.0, "width": 640, "height": 480}})
     with pytest.raises(ValueError, match="intrinsics"):
-        recording.record_run(str(tmp_path), refs)
+        segments.record_run(str(tmp_path), refs)
 
 
 # ---------------------------------------------------------------- per-stage segments (issue 12)
@@ -359,7 +361,7 @@ def _docs(path) -> list[dict]:
 
 def test_assembly_writes_a_segment_per_artifact_and_holds_each_once(tmp_path):
     refs = build_run(tmp_path)
-    path = recording.record_run(str(tmp_path), refs)
+    path = segments.record_run(str(tmp_path), refs)
     artifacts = [r for v in refs.values() for r in (v if isinstance(v, list) else [v]) if isinstance(r, dict) and "hash" in r]
     for ref in artifacts:
         seg = segments.segment_path(ref)
@@ -379,11 +381,11 @@ def test_assembly_writes_a_segment_per_artifact_and_holds_each_once(tmp_path):
 
 def test_existing_segments_are_reused_and_a_missing_one_is_rewritten(tmp_path):
     refs = build_run(tmp_path)
-    first = read_back(recording.record_run(str(tmp_path), refs))
+    first = read_back(segments.record_run(str(tmp_path), refs))
     segs = {p: p.stat().st_mtime_ns for p in (tmp_path / "artifacts").glob("*.rrd")}
     gone = segments.segment_path(refs["grid"])
     gone.unlink()
-    again = read_back(recording.record_run(str(tmp_path), refs))
+    again = read_back(segments.record_run(str(tmp_path), refs))
     assert again == first
     assert gone.is_file()
     assert all(p.stat().st_mtime_ns == t for p, t in segs.items() if p != gone)
@@ -417,7 +419,7 @@ def test_stage_hook_never_fails_a_stage(tmp_path, caplog):
 
 def test_check_segments_names_missing_and_foreign_segments(tmp_path):
     refs = build_run(tmp_path, with_later=False)
-    recording.record_run(str(tmp_path), refs)
+    segments.record_run(str(tmp_path), refs)
     lineage = {"artifacts": [{"task": r["stage"], "key": r["key"], "content_hash": r["hash"],
                               "path": str(Path(r["path"]).relative_to(tmp_path))}
                              for k, r in refs.items() if isinstance(r, dict)]}

@@ -16,11 +16,13 @@ import trimesh
 
 from viewplan.constants import (
     REASON_COLLISION,
+    REASON_ENCLOSED,
     REASON_INSIDE,
     REASON_OCCLUDED,
     REASON_VALID,
     tol,
 )
+from viewplan.geometry.mesh import body_labels
 from viewplan.geometry.raycast import PartScene
 
 __all__ = [
@@ -30,6 +32,7 @@ __all__ = [
     "compute_poses",
     "seed_points_of",
     "check_pose_validity",
+    "in_sealed_void",
 ]
 
 
@@ -202,7 +205,8 @@ def check_pose_validity(
     Returns
     -------
     (s,) uint8 reason codes (`viewplan.constants.REASON_*`): valid, the camera
-    sphere reaches the surface, the origin is inside the part, or the segment
+    sphere reaches the surface, the origin is inside the part, the origin is in a
+    sealed void (`in_sealed_void`: no path from outside reaches it), or the segment
     from the origin to the seed centroid hits another face first.
     """
     poses = np.asarray(poses, dtype=np.float64)
@@ -214,6 +218,8 @@ def check_pose_validity(
     inside = scene.inside(origin) & ~collides
     reason[collides] = REASON_COLLISION
     reason[inside] = REASON_INSIDE
+    free = reason == REASON_VALID
+    reason[np.flatnonzero(free)[in_sealed_void(mesh, origin[free])]] = REASON_ENCLOSED
     # occlusion of the seed: first hit along the ray must be the seed face itself
     target = seed_points_of(mesh, seed_index, seed_point)
     ray = target - origin
@@ -222,3 +228,46 @@ def check_pose_validity(
     reached = (hit_face == seed_index) | (t_hit >= dist * (1.0 - tol.occlusion_rel) - tol.ray_hit_eps)
     reason[(reason == REASON_VALID) & ~reached] = REASON_OCCLUDED
     return reason
+
+
+def in_sealed_void(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
+    """Whether each point outside the material lies in a sealed void (a closed inner cavity).
+
+    A cleaned part's cavities are its bodies of negative volume (wound inward,
+    `viewplan.geometry.mesh.load_part`).  A point outside the material is in a void
+    when the solid bodies alone (cavities left out) enclose it: then no path from the
+    outside air reaches it, so neither a camera nor a tour can get there.  A part
+    without cavities (the usual case) costs one pass over its faces.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        Closed part, mm, every body outward and every cavity inward.
+    points : (q, 3) float, mm
+        Points outside the material (``PartScene.inside`` False).
+
+    Returns
+    -------
+    (q,) bool
+        Inside a solid body's outer shell, i.e. in one of its cavities.  Decided by
+        the parity of the solid bodies, so a void inside a solid inside a void
+        inside a solid (three levels of nesting) is not recognised.
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    faces = np.asarray(mesh.faces, dtype=np.int64)
+    out = np.zeros(len(points), dtype=bool)
+    if len(points) == 0 or len(faces) == 0:
+        return out
+    labels = body_labels(faces)
+    nb = int(labels.max()) + 1
+    if nb == 1:
+        return out
+    vertices = np.asarray(mesh.vertices, dtype=np.float64)
+    tri = vertices[faces] - vertices.min(axis=0)  # (f, 3, 3)
+    per_face = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])) / 6.0
+    volume = np.bincount(labels, weights=per_face, minlength=nb)  # (b,) mm^3, cavities negative
+    if not (volume < 0).any():
+        return out
+    solid = (volume > 0)[labels]  # (f,) faces of the solid bodies
+    shells = trimesh.Trimesh(vertices, faces[solid], process=False)
+    return PartScene(shells).inside(points)

@@ -271,6 +271,100 @@ def _surface_marks(mesh: trimesh.Trimesh, step_mm: float, lo: np.ndarray, spacin
     return np.stack(np.unravel_index(flat, dims), axis=1).astype(np.int64)
 
 
+def _surface_band(
+    near: np.ndarray, spacing: np.ndarray, shape: np.ndarray, *, reach: float, step: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The grid points that may lie within ``reach`` (mm) of the surface, on a crop of the grid.
+
+    ``near`` (s, 3) are the marked grid points (`_surface_marks`, lattice step ``step`` mm).
+    Returns the crop's first index c_lo (3,) and end index c_hi (3,), and the band,
+    a bool array of the crop's shape.
+    """
+    # every point within `reach` of the surface is within `band_mm` of a marked point:
+    # |g - mark| <= d(g) + step + half a cell diagonal
+    band_mm = reach + step + 0.5 * float(np.linalg.norm(spacing)) + 1e-9
+    pad = np.ceil(band_mm / spacing).astype(np.int64) + 1
+    c_lo = np.maximum(near.min(axis=0) - pad, 0)
+    c_hi = np.minimum(near.max(axis=0) + pad + 1, shape)
+    crop_shape = tuple(int(s) for s in (c_hi - c_lo))
+    mark = np.ones(crop_shape, dtype=bool)  # False where marked (EDT measures to zeros)
+    rel = near - c_lo
+    mark[rel[:, 0], rel[:, 1], rel[:, 2]] = False
+    dist_to_mark = ndi.distance_transform_edt(mark, sampling=spacing)
+    band = dist_to_mark <= band_mm
+    return c_lo, c_hi, band
+
+
+def _band_occupied(scene: "o3d.t.geometry.RaycastingScene", band_xyz: np.ndarray, clearance_mm: float) -> np.ndarray:
+    """(m,) bool: band points closer than the clearance to the surface, or inside the part.
+
+    ``band_xyz`` (m, 3) float32, mm.  The inside/outside vote (``INSIDE_RAYS`` rays) runs
+    only for the points the distance leaves undecided.
+    """
+    if clearance_mm > 0:
+        band_occupied = scene.compute_distance(o3d.core.Tensor(band_xyz)).numpy() < clearance_mm
+    else:
+        band_occupied = np.zeros(len(band_xyz), dtype=bool)
+    undecided = np.flatnonzero(~band_occupied)
+    if undecided.size:
+        inside = scene.compute_occupancy(o3d.core.Tensor(band_xyz[undecided]), nsamples=INSIDE_RAYS).numpy() > 0.5
+        band_occupied[undecided] = inside
+    return band_occupied
+
+
+def _components_inside(
+    scene: "o3d.t.geometry.RaycastingScene",
+    labels: np.ndarray,
+    n_comp: int,
+    lo: np.ndarray,
+    spacing: np.ndarray,
+    c_lo: np.ndarray,
+    c_hi: np.ndarray,
+    shape: np.ndarray,
+) -> np.ndarray:
+    """(n_comp + 1,) bool: which 6-connected components of the band's complement are inside the part.
+
+    ``labels`` is the crop's component labelling (0 = band).  A component touching a
+    side of the crop that is not the grid's edge reaches beyond the part's box and is
+    outside; every other one is decided by a majority vote of ``COMPONENT_PROBES`` members.
+    """
+    crop_shape = labels.shape
+    border = np.zeros(crop_shape, dtype=bool)
+    for a in range(3):
+        sl = [slice(None)] * 3
+        if c_lo[a] > 0:
+            sl[a] = 0
+            border[tuple(sl)] = True
+        if c_hi[a] < shape[a]:
+            sl[a] = -1
+            border[tuple(sl)] = True
+    outer = np.zeros(n_comp + 1, dtype=bool)
+    outer[labels[border]] = True
+    flat = labels.ravel()
+    order = np.argsort(flat, kind="stable")
+    starts = np.searchsorted(flat[order], np.arange(1, n_comp + 1))
+    ends = np.searchsorted(flat[order], np.arange(1, n_comp + 1), side="right")
+    comp_inside = np.zeros(n_comp + 1, dtype=bool)
+    probe_index, probe_comp = [], []
+    for comp in range(1, n_comp + 1):
+        if outer[comp]:
+            continue  # reaches the region beyond the part's box: outside
+        members = order[starts[comp - 1] : ends[comp - 1]]
+        pick = members[np.linspace(0, len(members) - 1, min(COMPONENT_PROBES, len(members))).astype(np.int64)]
+        probe_index.append(pick)
+        probe_comp.append(np.full(len(pick), comp))
+    if probe_index:
+        pick = np.concatenate(probe_index)
+        comp_of = np.concatenate(probe_comp)
+        xyz = (lo + (np.stack(np.unravel_index(pick, crop_shape), axis=1) + c_lo) * spacing).astype(np.float32)
+        inside = scene.compute_occupancy(o3d.core.Tensor(xyz), nsamples=INSIDE_RAYS).numpy() > 0.5
+        votes = np.bincount(comp_of, weights=inside, minlength=n_comp + 1)
+        totals = np.bincount(comp_of, minlength=n_comp + 1)
+        comp_inside = votes * 2 > np.maximum(totals, 1)
+    comp_inside[0] = False
+    return comp_inside
+
+
 def build_occupancy_grid(
     mesh: trimesh.Trimesh,
     *,
@@ -321,75 +415,21 @@ def build_occupancy_grid(
     step = SURFACE_STEP_FRACTION * float(spacing.min())
     near = _surface_marks(mesh, step, lo, spacing, shape)  # (s, 3) marked grid points
 
-    # every point within `reach` of the surface is within `band_mm` of a marked point:
-    # |g - mark| <= d(g) + step + half a cell diagonal
-    reach = max(float(clearance_mm), h_max)
-    band_mm = reach + step + 0.5 * float(np.linalg.norm(spacing)) + 1e-9
-    pad = np.ceil(band_mm / spacing).astype(np.int64) + 1
-    c_lo = np.maximum(near.min(axis=0) - pad, 0)
-    c_hi = np.minimum(near.max(axis=0) + pad + 1, shape)
-    crop_shape = tuple(int(s) for s in (c_hi - c_lo))
-    mark = np.ones(crop_shape, dtype=bool)  # False where marked (EDT measures to zeros)
-    rel = near - c_lo
-    mark[rel[:, 0], rel[:, 1], rel[:, 2]] = False
-
-    # 2. band = points within band_mm of a marked point (exact EDT, anisotropic)
-    dist_to_mark = ndi.distance_transform_edt(mark, sampling=spacing)
-    band = dist_to_mark <= band_mm
-    del dist_to_mark
-
+    # 2. band = points within band_mm of a marked point (exact EDT, anisotropic), on a crop of the grid
+    c_lo, c_hi, band = _surface_band(near, spacing, shape, reach=max(float(clearance_mm), h_max), step=step)
+    crop_shape = band.shape
     occupied_crop = np.zeros(crop_shape, dtype=bool)
 
     # 3. band points: distance; the side (majority vote of rays) only where the distance
     #    alone does not decide (closer than the clearance is occupied either way)
     band_index = np.argwhere(band)
     band_xyz = (lo + (band_index + c_lo) * spacing).astype(np.float32)
-    if clearance_mm > 0:
-        band_occupied = scene.compute_distance(o3d.core.Tensor(band_xyz)).numpy() < clearance_mm
-    else:
-        band_occupied = np.zeros(len(band_xyz), dtype=bool)
-    undecided = np.flatnonzero(~band_occupied)
-    if undecided.size:
-        inside = scene.compute_occupancy(o3d.core.Tensor(band_xyz[undecided]), nsamples=INSIDE_RAYS).numpy() > 0.5
-        band_occupied[undecided] = inside
-    occupied_crop[band_index[:, 0], band_index[:, 1], band_index[:, 2]] = band_occupied
+    occupied_crop[band_index[:, 0], band_index[:, 1], band_index[:, 2]] = _band_occupied(scene, band_xyz, clearance_mm)
 
     # 4. the band's complement: one decision per 6-connected component
     labels, n_comp = ndi.label(~band)
     if n_comp:
-        border = np.zeros(crop_shape, dtype=bool)
-        for a in range(3):
-            sl = [slice(None)] * 3
-            if c_lo[a] > 0:
-                sl[a] = 0
-                border[tuple(sl)] = True
-            if c_hi[a] < shape[a]:
-                sl[a] = -1
-                border[tuple(sl)] = True
-        outer = np.zeros(n_comp + 1, dtype=bool)
-        outer[labels[border]] = True
-        flat = labels.ravel()
-        order = np.argsort(flat, kind="stable")
-        starts = np.searchsorted(flat[order], np.arange(1, n_comp + 1))
-        ends = np.searchsorted(flat[order], np.arange(1, n_comp + 1), side="right")
-        comp_inside = np.zeros(n_comp + 1, dtype=bool)
-        probe_index, probe_comp = [], []
-        for comp in range(1, n_comp + 1):
-            if outer[comp]:
-                continue  # reaches the region beyond the part's box: outside
-            members = order[starts[comp - 1] : ends[comp - 1]]
-            pick = members[np.linspace(0, len(members) - 1, min(COMPONENT_PROBES, len(members))).astype(np.int64)]
-            probe_index.append(pick)
-            probe_comp.append(np.full(len(pick), comp))
-        if probe_index:
-            pick = np.concatenate(probe_index)
-            comp_of = np.concatenate(probe_comp)
-            xyz = (lo + (np.stack(np.unravel_index(pick, crop_shape), axis=1) + c_lo) * spacing).astype(np.float32)
-            inside = scene.compute_occupancy(o3d.core.Tensor(xyz), nsamples=INSIDE_RAYS).numpy() > 0.5
-            votes = np.bincount(comp_of, weights=inside, minlength=n_comp + 1)
-            totals = np.bincount(comp_of, minlength=n_comp + 1)
-            comp_inside = votes * 2 > np.maximum(totals, 1)
-        comp_inside[0] = False
+        comp_inside = _components_inside(scene, labels, n_comp, lo, spacing, c_lo, c_hi, shape)
         occupied_crop |= comp_inside[labels]
 
     occupied = np.zeros(tuple(int(s) for s in shape), dtype=bool)

@@ -16,14 +16,16 @@ Glossary: v vertices, f faces, b bodies, e edges.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
+import logging
 import math
 import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 import scipy.sparse as sp
@@ -154,21 +156,26 @@ def load_part(
         step_info = None
         source_format = suffix.lstrip(".") or "unknown"
     read_s = time.perf_counter() - t0
-    return _finish(
-        vertices,
-        faces,
-        source=str(p),
-        source_format=source_format,
-        units="mm" if step_info is not None else units,
-        scale=scale,
-        repair=repair,
-        max_edge_mm=max_edge_mm,
-        scan_distance_mm=scan_distance_mm,
-        implausible_size=implausible_size,
-        warnings=warnings,
-        step_info=step_info,
-        read_s=read_s,
-    )
+    try:
+        return _finish(
+            vertices,
+            faces,
+            source=str(p),
+            source_format=source_format,
+            units="mm" if step_info is not None else units,
+            scale=scale,
+            repair=repair,
+            max_edge_mm=max_edge_mm,
+            scan_distance_mm=scan_distance_mm,
+            implausible_size=implausible_size,
+            warnings=warnings,
+            step_info=step_info,
+            read_s=read_s,
+        )
+    except PartError as exc:
+        if step_info and step_info.get("reader_errors"):  # a broken file, not a broken solid: say so
+            raise PartError(f"{exc} (OpenCASCADE: {step_info['reader_errors']} in the file; or export it again)") from None
+        raise
 
 
 def load_mesh_bytes(
@@ -326,6 +333,27 @@ def _one_line(text: str) -> str:
     return " ".join(text.split())
 
 
+@contextlib.contextmanager
+def _trimesh_quiet() -> Iterator[None]:
+    """Keep trimesh's own log records off the console while it parses a file.
+
+    trimesh logs what it skips with a traceback (an ASCII STL whose normal lines hold
+    ``1.#QNAN``: "failed to extract face_normals", 15 lines through Python's last-resort
+    handler before any logging is set up); what it skips is recomputed or checked
+    here (normals are recomputed from the winding, everything else is refused by name).
+    """
+    names = ["trimesh", *(n for n in logging.root.manager.loggerDict if n.startswith("trimesh."))]
+    loggers = [logging.getLogger(n) for n in names]  # trimesh logs as "trimesh.util"
+    disabled = [lg.disabled for lg in loggers]
+    for lg in loggers:
+        lg.disabled = True
+    try:
+        yield
+    finally:
+        for lg, was in zip(loggers, disabled):
+            lg.disabled = was
+
+
 def _stl_truncation(file_obj: Any) -> str | None:
     """What is wrong with a binary STL shorter than its header says (None: not that).
 
@@ -357,7 +385,7 @@ def _parse_mesh(file_obj: Any, file_type: str, name: str) -> tuple[np.ndarray, n
         raise PartError(f"cannot tell the format of {name}: the file has no suffix (name it .stl, .obj, .ply, ...)")
     try:
         # NaN/inf coordinates make trimesh's normals warn; they are refused by name later
-        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"), _trimesh_quiet():
             loaded = trimesh.load(file_obj, file_type=file_type, process=False)
     except Exception as exc:  # trimesh raises many types for bad input
         msg = _one_line(str(exc)) or type(exc).__name__
@@ -769,6 +797,9 @@ def _finish(
     vertices, faces, collapsed = _weld_and_deduplicate(vertices, faces, source=source, report=report)
     faces, winding_ok, winding_flipped = _orient_faces(vertices, faces)
     faces, flipped_faces = _remove_zero_area(vertices, faces, winding_flipped, collapsed=collapsed, report=report)
+    degenerate, duplicate = report["degenerate_faces_removed"], report["duplicate_faces_removed"]
+    if degenerate or duplicate:
+        warnings.append(f"removed {degenerate} degenerate (zero-area) and {duplicate} duplicate faces")
     vertices, faces = _drop_unreferenced(vertices, faces, report=report)
     vertices, faces, flipped_faces = _close(
         vertices, faces, flipped_faces, source=source, repair=repair, report=report, warnings=warnings
@@ -819,6 +850,14 @@ def _check_arrays(vertices: np.ndarray, faces: np.ndarray, *, source: str) -> No
         raise PartError(
             f"part {source} has {bad} vertices with NaN or infinite coordinates; "
             f"fix them in the mesh tool or {_REEXPORT}"
+        )
+    # finite but absurd (1e308): the distances of the weld and the size check would overflow
+    huge = np.abs(vertices[used]).max(axis=1) > mesh_tol.coordinate_max
+    if huge.any():
+        biggest = float(np.abs(vertices[used]).max())
+        raise PartError(
+            f"part {source} is corrupt: {int(huge.sum())} vertices with coordinates as large as {biggest:.3g} "
+            f"(beyond {mesh_tol.coordinate_max:.0e}, larger than any part); {_REEXPORT}"
         )
 
 

@@ -501,6 +501,75 @@ def polish_tour(
     return out
 
 
+def _check_aco_arguments(
+    n: int, ants: int, iterations: int, alpha: float, beta: float, rho: float, q: float, start_index: int | None
+) -> int | None:
+    """Check `order_tour_aco`'s parameters for n stops; returns ``start_index`` as an int (or None)."""
+    for name, value, lo in (("ants", ants, 1), ("iterations", iterations, 1)):
+        if int(value) < lo:
+            raise ValueError(f"{name} must be >= {lo}, got {value}")
+    if not 0 < rho <= 1:
+        raise ValueError(f"rho must be in (0, 1], got {rho}")
+    if q <= 0:
+        raise ValueError(f"q must be > 0, got {q}")
+    if alpha < 0 or beta < 0:
+        raise ValueError("alpha and beta must be >= 0")
+    if start_index is not None and not 0 <= int(start_index) < max(n, 1):
+        raise ValueError(f"start_index must lie in [0, {n}), got {start_index}")
+    return None if start_index is None else int(start_index)
+
+
+def _trivial_tour(d: np.ndarray, iterations: int, closed: bool, start_index: int | None) -> TourResult:
+    """The only tour of n <= 2 stops (``d`` (n, n)), from ``start_index`` when given."""
+    n = len(d)
+    if n == 0:
+        return TourResult(np.zeros(0, dtype=np.int64), 0.0, {}, {"closed": closed})
+    order = np.arange(n, dtype=np.int64)
+    if start_index is not None:
+        order = np.roll(order, -start_index)
+    length = tour_length(d, order, closed=closed)
+    return TourResult(order, length, {"best_length": np.full(iterations, length)}, {"closed": closed, "aco_length": length})
+
+
+def _heuristic(d: np.ndarray, beta: float) -> np.ndarray:
+    """(n, n) eta**beta of the transition rule, eta = shortest leg / d (0 on the diagonal)."""
+    n = len(d)
+    off = d[~np.eye(n, dtype=bool)]
+    d_floor = max(float(off[off > 0].min()) if np.any(off > 0) else 1.0, 1e-12)
+    # heuristic scaled by the shortest leg so eta**beta stays representable
+    eta = d_floor / np.maximum(d, d_floor)
+    np.fill_diagonal(eta, 0.0)
+    return eta**beta
+
+
+def _final_order(
+    d: np.ndarray,
+    best_order: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    polish: bool,
+    kicks: int | None,
+    closed: bool,
+    start_index: int | None,
+) -> tuple[np.ndarray, int]:
+    """The colony's best tour, oriented from ``start_index``, polished (iterated local search) when asked.
+
+    Returns the (n,) int64 order and the number of kicks of the polish; the polish's
+    seed is the next draw of ``rng``.
+    """
+    n = len(d)
+    order = np.ascontiguousarray(best_order, dtype=np.int64)
+    if start_index is not None and not closed and order[0] != start_index:
+        order = order[::-1].copy()
+    n_kicks = 0
+    if polish:
+        n_kicks = KICKS_PER_STOP * n if kicks is None else int(kicks)
+        order = polish_tour(d, order, closed=closed, start_index=start_index, kicks=n_kicks, seed=int(rng.integers(2**32)))
+    if start_index is not None and closed:
+        order = np.roll(order, -int(np.flatnonzero(order == start_index)[0]))
+    return order, n_kicks
+
+
 def order_tour_aco(
     distance: np.ndarray,
     *,
@@ -551,34 +620,12 @@ def order_tour_aco(
     t0 = time.perf_counter()
     d = _check_distance(distance)
     n = len(d)
-    for name, value, lo in (("ants", ants, 1), ("iterations", iterations, 1)):
-        if int(value) < lo:
-            raise ValueError(f"{name} must be >= {lo}, got {value}")
-    if not 0 < rho <= 1:
-        raise ValueError(f"rho must be in (0, 1], got {rho}")
-    if q <= 0:
-        raise ValueError(f"q must be > 0, got {q}")
-    if alpha < 0 or beta < 0:
-        raise ValueError("alpha and beta must be >= 0")
-    if start_index is not None and not 0 <= int(start_index) < max(n, 1):
-        raise ValueError(f"start_index must lie in [0, {n}), got {start_index}")
-    start_index = None if start_index is None else int(start_index)
-    if n == 0:
-        return TourResult(np.zeros(0, dtype=np.int64), 0.0, {}, {"closed": closed})
+    start_index = _check_aco_arguments(n, ants, iterations, alpha, beta, rho, q, start_index)
     if n <= 2:
-        order = np.arange(n, dtype=np.int64)
-        if start_index is not None:
-            order = np.roll(order, -start_index)
-        length = tour_length(d, order, closed=closed)
-        return TourResult(order, length, {"best_length": np.full(iterations, length)}, {"closed": closed, "aco_length": length})
+        return _trivial_tour(d, iterations, closed, start_index)
 
     rng = np.random.default_rng(seed)
-    off = d[~np.eye(n, dtype=bool)]
-    d_floor = max(float(off[off > 0].min()) if np.any(off > 0) else 1.0, 1e-12)
-    # heuristic scaled by the shortest leg so eta**beta stays representable
-    eta = d_floor / np.maximum(d, d_floor)
-    np.fill_diagonal(eta, 0.0)
-    eta_beta = eta**beta
+    eta_beta = _heuristic(d, beta)
     nn_order = _nearest_neighbour(d, 0 if start_index is None else start_index)
     nn_len = tour_length(d, nn_order, closed=closed)
     tau = np.full((n, n), ants * q / max(nn_len, 1e-300))
@@ -589,6 +636,7 @@ def order_tour_aco(
     eps = GAIN_EPS * max(float(np.mean(d)), 1e-300)
     no_kicks = (np.zeros(0, dtype=np.int64), np.zeros((0, 3), dtype=np.int64))
 
+    # the colony: each iteration's best ant (polished) is kept if shortest, then every ant lays pheromone
     best_order, best_len = nn_order, nn_len
     trace_best = np.empty(iterations)
     trace_iter = np.empty(iterations)
@@ -617,15 +665,7 @@ def order_tour_aco(
             on_iteration(it, {"best_length": best_len, "iteration_best": float(lengths[k])})
 
     aco_len = best_len
-    order = np.ascontiguousarray(best_order, dtype=np.int64)
-    if start_index is not None and not closed and order[0] != start_index:
-        order = order[::-1].copy()
-    n_kicks = 0
-    if polish:
-        n_kicks = KICKS_PER_STOP * n if kicks is None else int(kicks)
-        order = polish_tour(d, order, closed=closed, start_index=start_index, kicks=n_kicks, seed=int(rng.integers(2**32)))
-    if start_index is not None and closed:
-        order = np.roll(order, -int(np.flatnonzero(order == start_index)[0]))
+    order, n_kicks = _final_order(d, best_order, rng, polish=polish, kicks=kicks, closed=closed, start_index=start_index)
     length = tour_length(d, order, closed=closed)
     info = {
         "closed": bool(closed),

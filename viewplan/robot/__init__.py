@@ -11,3 +11,6 @@ Pure library code (numpy, scipy, Open3D): no Prefect, Zarr or Rerun.  Entry poin
 * :func:`viewplan.robot.pipeline.plan_robot_tour` - tours (a)/(b)/(c), legs, program;
 * :mod:`viewplan.robot.program` - robot_program.json (schema), URScript, CSV.
 """
+
+__all__ = ["models", "kinematics", "config", "collision", "reach", "motion", "timing", "ordering", "pipeline",
+           "program", "help"]

@@ -344,6 +344,52 @@ def _two_opt_order(W: np.ndarray, order: np.ndarray, fixed_first: bool, closed: 
     return order
 
 
+def _nearest_neighbour_order(costs: _Costs, W: np.ndarray, home) -> np.ndarray:
+    """(n,) int64 nearest-neighbour order on the stop costs ``W`` (n, n), s.
+
+    It starts at stop 0, or with a ``home`` (d,) at the stop whose configurations come nearest to it.
+    """
+    n = W.shape[0]
+    if home is not None:
+        first = int(np.argmin([costs.from_home(home, j).min() for j in range(n)]))
+    else:
+        first = 0
+    seen = np.zeros(n, bool)
+    order = [first]
+    seen[first] = True
+    for _ in range(n - 1):
+        row = np.where(seen, _INF, W[order[-1]])
+        nxt = int(np.argmin(row))
+        order.append(nxt)
+        seen[nxt] = True
+    return np.asarray(order, np.int64)
+
+
+def _two_opt_with_configs(costs: _Costs, order, conf, home, closed, max_moves: int) -> np.ndarray:
+    """The (n,) order 2-opt gives on the leg times of the chosen configurations ``conf`` (overrides applied).
+
+    Leg times are symmetric, so a reversed stretch keeps its cost; a ``home`` is a fixed
+    first stop (and the last when ``closed``).
+    """
+    n = len(order)
+    Q = costs.configs[order, conf]  # (n, d)
+    Wq = pairwise_leg_times(Q, Q, costs.v, costs.a)
+    for (si, ci, sj, cj), t in costs.overrides.items():
+        pi = np.flatnonzero((order == si) & (conf == ci))
+        pj = np.flatnonzero((order == sj) & (conf == cj))
+        if pi.size and pj.size:
+            Wq[pi[0], pj[0]] = Wq[pj[0], pi[0]] = t
+    if home is None:
+        perm = _two_opt_order(Wq, np.arange(n), fixed_first=False, closed=closed, max_moves=max_moves)
+    else:
+        Wh = np.zeros((n + 1, n + 1))
+        Wh[1:, 1:] = Wq
+        th = leg_time(home[None, :], Q, costs.v, costs.a)
+        Wh[0, 1:] = Wh[1:, 0] = th
+        perm = _two_opt_order(Wh, np.arange(n + 1), fixed_first=True, closed=closed, max_moves=max_moves)[1:] - 1
+    return order[perm]
+
+
 def tour_joint_space(
     configs,
     valid,
@@ -373,20 +419,8 @@ def tour_joint_space(
     n = costs.configs.shape[0]
     home = None if home is None else np.asarray(home, float)
     W = stop_cost_matrix(costs.configs, costs.valid, costs.v, costs.a)
-    # nearest-neighbour order on W from stop 0 (or from the stop nearest home)
-    if home is not None:
-        first = int(np.argmin([costs.from_home(home, j).min() for j in range(n)]))
-    else:
-        first = 0
-    seen = np.zeros(n, bool)
-    order = [first]
-    seen[first] = True
-    for _ in range(n - 1):
-        row = np.where(seen, _INF, W[order[-1]])
-        nxt = int(np.argmin(row))
-        order.append(nxt)
-        seen[nxt] = True
-    order = np.asarray(order, np.int64)
+    # nearest-neighbour order on W from stop 0 (or from the stop nearest home), then 2-opt
+    order = _nearest_neighbour_order(costs, W, home)
     order = _two_opt_order(W, order, fixed_first=home is not None, closed=closed, max_moves=max_moves)
     starts = [order]
     if initial_order is not None:
@@ -402,24 +436,8 @@ def tour_joint_space(
     trace = [current]
     for _ in range(max_rounds):
         improved = False
-        # 2-opt with the chosen configurations (symmetric leg times: the reversed inside is unchanged)
-        Q = costs.configs[order, conf]  # (n, d)
-        Wq = pairwise_leg_times(Q, Q, costs.v, costs.a)
-        for (si, ci, sj, cj), t in costs.overrides.items():
-            pi = np.flatnonzero((order == si) & (conf == ci))
-            pj = np.flatnonzero((order == sj) & (conf == cj))
-            if pi.size and pj.size:
-                Wq[pi[0], pj[0]] = Wq[pj[0], pi[0]] = t
-        if home is None:
-            perm = _two_opt_order(Wq, np.arange(n), fixed_first=False, closed=closed, max_moves=max_moves)
-            cand_order, cand_conf = order[perm], conf[perm]
-        else:
-            Wh = np.zeros((n + 1, n + 1))
-            Wh[1:, 1:] = Wq
-            th = leg_time(home[None, :], Q, costs.v, costs.a)
-            Wh[0, 1:] = Wh[1:, 0] = th
-            perm = _two_opt_order(Wh, np.arange(n + 1), fixed_first=True, closed=closed, max_moves=max_moves)[1:] - 1
-            cand_order, cand_conf = order[perm], conf[perm]
+        # 2-opt with the chosen configurations, then the DP for the new order
+        cand_order = _two_opt_with_configs(costs, order, conf, home, closed, max_moves)
         cand_conf = _dp(costs, cand_order, home, closed)
         r = _result(costs, cand_order, cand_conf, home, closed, dwell_s, "joint_space")
         if r.cycle_time_s < current - 1e-9:

@@ -77,6 +77,57 @@ def _counts_of(sel, col_ptr, col_idx, f):
 
 
 @numba.njit(cache=True, nogil=True)
+def _initial_missing(counts, area_q, total_q):
+    """Missing area (fixed point) of the selection whose per-face counts are ``counts``."""
+    missing = total_q
+    for face in range(area_q.shape[0]):
+        if counts[face] > 0:
+            missing -= area_q[face]
+    return missing
+
+
+@numba.njit(cache=True, nogil=True)
+def _schedule(it, temperature0, swaps0, decay, max_swap):
+    """Temperature and swap count of iteration ``it`` (study eq. 3.6); n_swap in [1, max_swap]."""
+    g = math.exp(-decay * it)
+    temperature = temperature0 * g
+    n_swap = int(round(swaps0 * g))
+    if n_swap < 1:
+        n_swap = 1
+    if n_swap > max_swap:
+        n_swap = max_swap
+    return temperature, n_swap
+
+
+@numba.njit(cache=True, nogil=True)
+def _metropolis(diff, temperature, rng):
+    """Accept a cost change ``diff``: always if it is no worse, else with probability exp(-diff / T)."""
+    accept = diff <= 0.0
+    if not accept:
+        accept = rng.random() < math.exp(-diff / temperature) if temperature > 0.0 else False
+    return accept
+
+
+@numba.njit(cache=True, nogil=True)
+def _trace_arrays(n_trace):
+    """Empty trace arrays: iteration, new cost, current cost, best cost, temperature, n_swap."""
+    return (np.empty(n_trace, dtype=np.int64), np.empty(n_trace), np.empty(n_trace), np.empty(n_trace),
+            np.empty(n_trace), np.empty(n_trace, dtype=np.int64))
+
+
+@numba.njit(cache=True, nogil=True)
+def _record_trace(trace, k, it, new_cost, current_cost, best_cost, temperature, n_swap):
+    """Write trace sample ``k``."""
+    tr_it, tr_new, tr_cur, tr_best, tr_temp, tr_swap = trace
+    tr_it[k] = it
+    tr_new[k] = new_cost
+    tr_cur[k] = current_cost
+    tr_best[k] = best_cost
+    tr_temp[k] = temperature
+    tr_swap[k] = n_swap
+
+
+@numba.njit(cache=True, nogil=True)
 def _anneal_kernel(
     col_ptr,
     col_idx,
@@ -97,38 +148,22 @@ def _anneal_kernel(
     Returns (best selection, best missing, current missing, iterations run,
     trace arrays: iteration, new cost, current cost, best cost, temperature, n_swap).
     """
-    f = area_q.shape[0]
-    n = sel.shape[0]
-    u = unused.shape[0]
-    counts = _counts_of(sel, col_ptr, col_idx, f)
-    missing = total_q
-    for face in range(f):
-        if counts[face] > 0:
-            missing -= area_q[face]
-    current = missing
-    best = missing
+    counts = _counts_of(sel, col_ptr, col_idx, area_q.shape[0])
+    current = _initial_missing(counts, area_q, total_q)
+    best = current
     best_sel = sel.copy()
     inv_total = 1.0 / total_q
     n_trace = iterations // trace_every + 1
-    tr_it = np.empty(n_trace, dtype=np.int64)
-    tr_new = np.empty(n_trace)
-    tr_cur = np.empty(n_trace)
-    tr_best = np.empty(n_trace)
-    tr_temp = np.empty(n_trace)
-    tr_swap = np.empty(n_trace, dtype=np.int64)
+    trace = _trace_arrays(n_trace)
     k = 0
+    n = sel.shape[0]
+    u = unused.shape[0]
     max_swap = min(n, u)
     it = 0
     while it < iterations:
         if stop_at_zero and best == 0:
             break
-        g = math.exp(-decay * it)
-        temperature = temperature0 * g
-        n_swap = int(round(swaps0 * g))
-        if n_swap < 1:
-            n_swap = 1
-        if n_swap > max_swap:
-            n_swap = max_swap
+        temperature, n_swap = _schedule(it, temperature0, swaps0, decay, max_swap)
         # partial Fisher-Yates: the first n_swap entries of sel / unused are the swapped ones
         for t in range(n_swap):
             r = t + rng.integers(0, n - t)
@@ -141,11 +176,7 @@ def _anneal_kernel(
         for t in range(n_swap):
             new = _remove_faces(sel[t], col_ptr, col_idx, counts, area_q, new)
         diff = (new - current) * inv_total
-        accept = diff <= 0.0
-        if not accept:
-            # Metropolis: a worse solution with probability exp(-diff / T)
-            accept = rng.random() < math.exp(-diff / temperature) if temperature > 0.0 else False
-        if accept:
+        if _metropolis(diff, temperature, rng):
             for t in range(n_swap):
                 sel[t], unused[t] = unused[t], sel[t]
             current = new
@@ -158,14 +189,10 @@ def _anneal_kernel(
             for t in range(n_swap):
                 _remove_faces(unused[t], col_ptr, col_idx, counts, area_q, new)
         if it % trace_every == 0 and k < n_trace:
-            tr_it[k] = it
-            tr_new[k] = new * inv_total
-            tr_cur[k] = current * inv_total
-            tr_best[k] = best * inv_total
-            tr_temp[k] = temperature
-            tr_swap[k] = n_swap
+            _record_trace(trace, k, it, new * inv_total, current * inv_total, best * inv_total, temperature, n_swap)
             k += 1
         it += 1
+    tr_it, tr_new, tr_cur, tr_best, tr_temp, tr_swap = trace
     return best_sel, best, current, it, tr_it[:k], tr_new[:k], tr_cur[:k], tr_best[:k], tr_temp[:k], tr_swap[:k]
 
 
@@ -375,6 +402,137 @@ def _trial_seed(base: int, n0: int) -> np.random.SeedSequence:
     return np.random.SeedSequence([base, n0])
 
 
+def _next_sizes(
+    tried: dict[int, tuple[AnnealingTrial, int]],
+    failed_below: int,
+    best_count: int,
+    *,
+    first: int | None,
+    step: int,
+    workers: int,
+    p: int,
+    max_trials: int,
+) -> list[int]:
+    """The next round's trial sizes, untried and strictly between ``failed_below`` and ``best_count``.
+
+    The first round starts at ``first`` (if given) and goes down by ``step``; until a trial below
+    the best count fails, sizes go down from the best count by ``step``; after that, the gap is
+    split into ``workers + 1`` equal parts.  At most ``max_trials`` trials in all.
+    """
+    lo, hi = failed_below, best_count  # try sizes strictly between
+    if hi - lo <= 1:
+        return []
+    if first is not None and not tried:
+        start = min(first, hi - 1)
+        sizes = [start - i * step for i in range(workers)]
+    elif not any(not t.valid and t.n0 < best_count for t, _ in tried.values()):
+        sizes = [hi - (i + 1) * step for i in range(workers)]
+    else:
+        sizes = [lo + round((hi - lo) * (i + 1) / (workers + 1)) for i in range(workers)]
+    out = []
+    for s in sizes:
+        s = int(min(max(s, lo + 1), hi - 1))
+        if 1 <= s < p and s not in tried and s not in out:
+            out.append(s)
+    return out[: max(0, max_trials - len(tried))]
+
+
+def _run_trials(
+    problem: CoverageProblem,
+    run: Callable[[int], AnnealingTrial],
+    best_sel: np.ndarray,
+    *,
+    limit: float,
+    first: int | None,
+    step: int,
+    workers: int,
+    max_trials: int,
+    on_iteration: Callable[[int, dict], None] | None,
+) -> tuple[np.ndarray, AnnealingTrial | None, dict[int, tuple[AnnealingTrial, int]], list[int]]:
+    """Rounds of up to ``workers`` concurrent trials (``run(n0)``) from the sizes `_next_sizes` picks.
+
+    Each valid trial is pruned by `remove_redundant`; ``best_sel`` (Method 1's selection) is
+    replaced by any smaller pruned one.  Returns (best selection, its trial or None, tried:
+    n0 -> (trial, pruned count or -1), n0 in trial order).
+    """
+    best_trial: AnnealingTrial | None = None
+    best_count = best_sel.size
+    failed_below = 0  # largest n0 < best_count known to fail
+    tried: dict[int, tuple[AnnealingTrial, int]] = {}
+    order: list[int] = []
+    with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
+        while len(tried) < max_trials:
+            sizes = _next_sizes(tried, failed_below, best_count, first=first, step=step, workers=workers,
+                                p=problem.shape[1], max_trials=max_trials)
+            if not sizes:
+                break
+            for trial in pool.map(run, sizes):
+                count = -1
+                if trial.valid:
+                    pruned = remove_redundant(problem, trial.selected_index, limit_area=limit)
+                    count = int(pruned.size)
+                    if count < best_count:
+                        best_count, best_sel, best_trial = count, pruned, trial
+                tried[trial.n0] = (trial, count)
+                order.append(trial.n0)
+                if on_iteration is not None:
+                    on_iteration(
+                        len(order) - 1,
+                        {
+                            "n0": trial.n0,
+                            "valid": trial.valid,
+                            "missing_area": trial.missing_area,
+                            "count": count,
+                            "iterations": trial.iterations,
+                            "seconds": trial.seconds,
+                        },
+                    )
+            fails = [t.n0 for t, _ in tried.values() if not t.valid and t.n0 < best_count]
+            failed_below = max(fails, default=0)
+    return best_sel, best_trial, tried, order
+
+
+def _annealing_result(
+    problem: CoverageProblem,
+    best_sel: np.ndarray,
+    best_trial: AnnealingTrial | None,
+    tried: dict[int, tuple[AnnealingTrial, int]],
+    order: list[int],
+    *,
+    limit: float,
+    count1: int,
+    iterations: int,
+    t0: float,
+    seed: int | None,
+) -> SelectionResult:
+    """`select_annealing`'s result: the chosen trial's trace, the per-trial arrays and the info."""
+    missing = problem.missing_q(best_sel) * problem.unit_area
+    trace = dict(best_trial.trace) if best_trial is not None else {}
+    trace.update(
+        trial_n0=np.asarray(order, dtype=np.int64),
+        trial_missing_area=np.asarray([tried[s][0].missing_area for s in order], dtype=np.float64),
+        trial_valid=np.asarray([tried[s][0].valid for s in order], dtype=bool),
+        trial_count=np.asarray([tried[s][1] for s in order], dtype=np.int64),
+    )
+    return SelectionResult(
+        selected_index=best_sel.astype(np.int64),
+        trace=trace,
+        info={
+            "count": int(best_sel.size),
+            "valid": bool(missing <= limit + problem.unit_area),
+            "missing_area": float(missing),
+            "limit_area": limit,
+            "n0": best_trial.n0 if best_trial is not None else None,
+            "greedy_count": count1,
+            "trials": len(order),
+            "fallback": best_trial is None,
+            "iterations": int(iterations),
+            "seconds": time.perf_counter() - t0,
+            "seed": seed,
+        },
+    )
+
+
 def select_annealing(
     measurable: sp.sparray,
     face_area: np.ndarray,
@@ -440,40 +598,12 @@ def select_annealing(
     """
     t0 = time.perf_counter()
     problem = CoverageProblem(measurable, face_area)
-    p = problem.shape[1]
     if greedy is None:
         greedy = select_greedy_area(measurable, face_area)
     count1 = int(greedy.info["count"])
     limit = float(greedy.trace["area_added"][-1]) if count1 > 0 else 0.0
     step = n0_step if n0_step > 0 else max(1, round(0.025 * count1))
     base = int(np.random.SeedSequence(seed).entropy) if seed is None else int(seed)
-
-    best_sel = np.sort(np.asarray(greedy.selected_index, dtype=np.int64))
-    best_trial: AnnealingTrial | None = None
-    best_count = best_sel.size
-    failed_below = 0  # largest n0 < best_count known to fail
-    tried: dict[int, tuple[AnnealingTrial, int]] = {}
-    order: list[int] = []
-    first = n0
-
-    def next_sizes() -> list[int]:
-        lo, hi = failed_below, best_count  # try sizes strictly between
-        if hi - lo <= 1:
-            return []
-        if first is not None and not tried:
-            start = min(first, hi - 1)
-            sizes = [start - i * step for i in range(workers)]
-        elif not any(not t.valid and t.n0 < best_count for t, _ in tried.values()):
-            sizes = [hi - (i + 1) * step for i in range(workers)]
-        else:
-            sizes = [lo + round((hi - lo) * (i + 1) / (workers + 1)) for i in range(workers)]
-        out = []
-        for s in sizes:
-            s = int(min(max(s, lo + 1), hi - 1))
-            if 1 <= s < p and s not in tried and s not in out:
-                out.append(s)
-        return out[: max(0, max_trials - len(tried))]
-
     run = lambda s: anneal_trial(  # noqa: E731
         problem,
         s,
@@ -485,57 +615,8 @@ def select_annealing(
         trace_points=trace_points,
         seed=_trial_seed(base, s),
     )
-    with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
-        while len(tried) < max_trials:
-            sizes = next_sizes()
-            if not sizes:
-                break
-            for trial in pool.map(run, sizes):
-                count = -1
-                if trial.valid:
-                    pruned = remove_redundant(problem, trial.selected_index, limit_area=limit)
-                    count = int(pruned.size)
-                    if count < best_count:
-                        best_count, best_sel, best_trial = count, pruned, trial
-                tried[trial.n0] = (trial, count)
-                order.append(trial.n0)
-                if on_iteration is not None:
-                    on_iteration(
-                        len(order) - 1,
-                        {
-                            "n0": trial.n0,
-                            "valid": trial.valid,
-                            "missing_area": trial.missing_area,
-                            "count": count,
-                            "iterations": trial.iterations,
-                            "seconds": trial.seconds,
-                        },
-                    )
-            fails = [t.n0 for t, _ in tried.values() if not t.valid and t.n0 < best_count]
-            failed_below = max(fails, default=0)
-
-    missing = problem.missing_q(best_sel) * problem.unit_area
-    trace = dict(best_trial.trace) if best_trial is not None else {}
-    trace.update(
-        trial_n0=np.asarray(order, dtype=np.int64),
-        trial_missing_area=np.asarray([tried[s][0].missing_area for s in order], dtype=np.float64),
-        trial_valid=np.asarray([tried[s][0].valid for s in order], dtype=bool),
-        trial_count=np.asarray([tried[s][1] for s in order], dtype=np.int64),
-    )
-    return SelectionResult(
-        selected_index=best_sel.astype(np.int64),
-        trace=trace,
-        info={
-            "count": int(best_sel.size),
-            "valid": bool(missing <= limit + problem.unit_area),
-            "missing_area": float(missing),
-            "limit_area": limit,
-            "n0": best_trial.n0 if best_trial is not None else None,
-            "greedy_count": count1,
-            "trials": len(order),
-            "fallback": best_trial is None,
-            "iterations": int(iterations),
-            "seconds": time.perf_counter() - t0,
-            "seed": seed,
-        },
-    )
+    best_sel, best_trial, tried, order = _run_trials(
+        problem, run, np.sort(np.asarray(greedy.selected_index, dtype=np.int64)), limit=limit, first=n0, step=step,
+        workers=workers, max_trials=max_trials, on_iteration=on_iteration)
+    return _annealing_result(problem, best_sel, best_trial, tried, order, limit=limit, count1=count1,
+                             iterations=iterations, t0=t0, seed=seed)

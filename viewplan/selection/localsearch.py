@@ -141,28 +141,87 @@ def _touch_neighbours(j, nb_ptr, nb_idx, can_add):
 
 
 @numba.njit(cache=True, nogil=True)
-def _rwls(col_ptr, col_idx, row_ptr, row_idx, nb_ptr, nb_idx, start, steps, work_limit, stall, seed):
+def _start_state(col_ptr, col_idx, row_ptr, row_idx, start):
+    """Search state with the columns of ``start`` in the cover: (cover (r,), in_s (c,), score (c,),
+    w (r,), uncovered_pos (r,), uncovered (r,), n_unc); adding the start counts no work."""
     r = row_ptr.shape[0] - 1
     c = col_ptr.shape[0] - 1
     cover = np.zeros(r, dtype=np.int64)
     in_s = np.zeros(c, dtype=np.bool_)
     score = np.zeros(c, dtype=np.int64)
     w = np.ones(r, dtype=np.int64)
-    stamp = np.zeros(c, dtype=np.int64)
-    can_add = np.ones(c, dtype=np.bool_)
     uncovered = np.arange(r)
     uncovered_pos = np.arange(r)
     n_unc = r
     # every column starts with the gain of all its rows
     for j in range(c):
         score[j] = col_ptr[j + 1] - col_ptr[j]
-    work = 0
     for a in range(start.shape[0]):
         n_unc, dw = _add(start[a], col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncovered_pos, uncovered, n_unc)
+    return cover, in_s, score, w, uncovered_pos, uncovered, n_unc
+
+
+@numba.njit(cache=True, nogil=True)
+def _seed_state(seed):
+    """The xorshift state (1,) uint64 of ``seed`` (never zero)."""
     state = np.empty(1, dtype=np.uint64)
     state[0] = np.uint64(seed) * np.uint64(2654435761) + np.uint64(0x9E3779B97F4A7C15)
     if state[0] == 0:
         state[0] = np.uint64(1)
+    return state
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _cheapest(in_s, score, stamp, tabu):
+    """The cover's column (other than ``tabu``) whose removal loses the least weight, ties to the
+    one unchanged for longest, then the lowest index; -1 if there is none."""
+    pick = -1
+    for j in range(in_s.shape[0]):
+        if in_s[j] and j != tabu and (pick < 0 or score[j] > score[pick] or (score[j] == score[pick] and stamp[j] < stamp[pick])):
+            pick = j
+    return pick
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _repair_column(i, row_ptr, row_idx, can_add, score, stamp):
+    """Row ``i``'s column of largest gain among those allowed to come back (ties: unchanged for
+    longest); if none is allowed, the best of all its columns."""
+    add = -1
+    for q in range(row_ptr[i], row_ptr[i + 1]):
+        k = row_idx[q]
+        if not can_add[k]:
+            continue
+        if add < 0 or score[k] > score[add] or (score[k] == score[add] and stamp[k] < stamp[add]):
+            add = k
+    if add < 0:  # every column of the row was just dropped: take the best regardless
+        for q in range(row_ptr[i], row_ptr[i + 1]):
+            k = row_idx[q]
+            if add < 0 or score[k] > score[add] or (score[k] == score[add] and stamp[k] < stamp[add]):
+                add = k
+    return add
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _weigh_uncovered(uncovered, n_unc, w, row_ptr, row_idx, score):
+    """Add one to the weight of every uncovered row (and to its columns' gains); returns the work."""
+    work = 0
+    for a in range(n_unc):
+        e = uncovered[a]
+        w[e] += 1
+        work += row_ptr[e + 1] - row_ptr[e]
+        for q in range(row_ptr[e], row_ptr[e + 1]):
+            score[row_idx[q]] += 1
+    return work
+
+
+@numba.njit(cache=True, nogil=True)
+def _rwls(col_ptr, col_idx, row_ptr, row_idx, nb_ptr, nb_idx, start, steps, work_limit, stall, seed):
+    c = col_ptr.shape[0] - 1
+    cover, in_s, score, w, uncovered_pos, uncovered, n_unc = _start_state(col_ptr, col_idx, row_ptr, row_idx, start)
+    stamp = np.zeros(c, dtype=np.int64)
+    can_add = np.ones(c, dtype=np.bool_)
+    work = 0
+    state = _seed_state(seed)
     best = np.flatnonzero(in_s)
     best_found = 0
     size = best.shape[0]
@@ -177,10 +236,7 @@ def _rwls(col_ptr, col_idx, row_ptr, row_idx, nb_ptr, nb_idx, start, steps, work
             if size < best.shape[0] or best_found == 0:
                 best = np.flatnonzero(in_s)
                 best_found = step
-            pick = -1
-            for j in range(c):
-                if in_s[j] and (pick < 0 or score[j] > score[pick] or (score[j] == score[pick] and stamp[j] < stamp[pick])):
-                    pick = j
+            pick = _cheapest(in_s, score, stamp, -1)
             if pick < 0:
                 break
             n_unc, dw = _remove(pick, col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncovered_pos, uncovered, n_unc)
@@ -191,10 +247,7 @@ def _rwls(col_ptr, col_idx, row_ptr, row_idx, nb_ptr, nb_idx, start, steps, work
         if n_unc == 0:
             break
         # drop the cheapest column (not the one just added)
-        pick = -1
-        for j in range(c):
-            if in_s[j] and j != tabu and (pick < 0 or score[j] > score[pick] or (score[j] == score[pick] and stamp[j] < stamp[pick])):
-                pick = j
+        pick = _cheapest(in_s, score, stamp, tabu)
         if pick >= 0:
             n_unc, dw = _remove(pick, col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncovered_pos, uncovered, n_unc)
             work += dw + c + _touch_neighbours(pick, nb_ptr, nb_idx, can_add)
@@ -203,30 +256,14 @@ def _rwls(col_ptr, col_idx, row_ptr, row_idx, nb_ptr, nb_idx, start, steps, work
             size -= 1
         # repair one random uncovered row with its best allowed column
         i = uncovered[int(_xorshift(state) % np.uint64(n_unc))]
-        add = -1
-        for q in range(row_ptr[i], row_ptr[i + 1]):
-            k = row_idx[q]
-            if not can_add[k]:
-                continue
-            if add < 0 or score[k] > score[add] or (score[k] == score[add] and stamp[k] < stamp[add]):
-                add = k
-        if add < 0:  # every column of the row was just dropped: take the best regardless
-            for q in range(row_ptr[i], row_ptr[i + 1]):
-                k = row_idx[q]
-                if add < 0 or score[k] > score[add] or (score[k] == score[add] and stamp[k] < stamp[add]):
-                    add = k
+        add = _repair_column(i, row_ptr, row_idx, can_add, score, stamp)
         n_unc, dw = _add(add, col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncovered_pos, uncovered, n_unc)
         work += dw + (row_ptr[i + 1] - row_ptr[i]) + _touch_neighbours(add, nb_ptr, nb_idx, can_add)
         stamp[add] = step
         tabu = add
         size += 1
         # rows still uncovered weigh more
-        for a in range(n_unc):
-            e = uncovered[a]
-            w[e] += 1
-            work += row_ptr[e + 1] - row_ptr[e]
-            for q in range(row_ptr[e], row_ptr[e + 1]):
-                score[row_idx[q]] += 1
+        work += _weigh_uncovered(uncovered, n_unc, w, row_ptr, row_idx, score)
     if n_unc == 0 and size < best.shape[0]:
         best = np.flatnonzero(in_s)
         best_found = done

@@ -53,6 +53,8 @@ __all__ = [
 
 #: an LP optimum within this of an integer still rounds down to it when taking the ceiling
 _LP_INTEGRAL_TOL = 1e-6
+#: a row the LP solution covers by less than 1 minus this is violated (row generation adds it)
+_LP_COVER_TOL = 1e-6
 
 
 @numba.njit(cache=True, nogil=True)
@@ -416,52 +418,95 @@ def _lp_bound(a: sp.csc_array, *, ipm_iteration_limit: int, time_limit_s: float 
     return float(y.sum()) / max(1.0, worst), np.asarray(sol.col_value, dtype=np.float64), True, h.modelStatusToString(status)
 
 
+@dataclass(frozen=True)
+class LpOutcome:
+    """The bound's LP as solved: its value (incl. the forced columns) and how it was reached.
+
+    ``rounds`` LP solves on ``rows`` of the ``rows_total`` reduced rows (all of them without
+    row generation); ``converged``: no row is left uncovered, so the value is the full LP's;
+    ``round_rows`` and ``round_values``, per solve, the rows it had and the bound it proved.
+    """
+
+    value: float
+    solved: bool
+    seconds: float
+    status: str
+    rounds: int = 0
+    rows: int = 0
+    rows_total: int = 0
+    converged: bool = False
+    round_rows: tuple[int, ...] = ()
+    round_values: tuple[float, ...] = ()
+
+
+def _violated_rows(csr: sp.csr_array, x: np.ndarray, active: np.ndarray) -> np.ndarray:
+    """Rows outside ``active`` that ``x`` (c,) leaves uncovered, the most violated first (ties by
+    index): (u,) int64, (0,) when ``x`` covers every row."""
+    slack = 1.0 - csr @ x  # (r,) > 0 where a row is not covered
+    index = np.flatnonzero((~active) & (slack > _LP_COVER_TOL))
+    return index[np.argsort(-slack[index], kind="stable")].astype(np.int64)
+
+
 def _solve_lp(
     red: SetCoverReduction, *, ipm_iteration_limit: int, time_limit_s: float | None = None, seed: int = 0,
-    rows_start: float = 0.3, row_rounds: int = 1, row_generation_nnz: int = 1_000_000,
-) -> tuple[float, bool, float, str]:
-    """LP relaxation of the reduced instance: (objective incl. fixed, solved?, seconds, status).
+    rows_start: float = 0.3, max_rounds: int = 20, rows_per_round: int | None = None,
+    row_generation_nnz: int = 1_000_000,
+) -> LpOutcome:
+    """LP relaxation of the reduced instance, on all its rows or by row generation.
 
-    On instances above ``row_generation_nnz`` nonzeros the LP is solved on a subset of its rows
-    (row generation): first the ``rows_start`` fraction of the rows with the fewest columns
-    (the hardest to cover), then, up to ``row_rounds`` times, again with every row the last
-    solution leaves uncovered added.  The LP of any subset of the rows bounds the cover from
-    below, so the value is a proven bound at every round; with no row left uncovered it is the
-    full LP's.  On the refined bunny (72k rows, 3.4 M nonzeros) one round ends with 38k rows
-    and the full LP's bound (136) in a third of its time.  Deterministic: the subset depends on
-    the instance only.
+    On instances above ``row_generation_nnz`` nonzeros the LP is solved on a subset of its rows:
+    first the ``rows_start`` fraction of the rows with the fewest columns (the hardest to
+    cover), then again with the rows the last solution leaves uncovered added (all of them, or
+    the ``rows_per_round`` most violated), until it covers every row: its LP optimum is then the
+    full LP's.  ``max_rounds`` LP solves in all is the work limit that may stop it first.  The
+    LP of any subset of the rows bounds the cover from below, so every round's value is a
+    proven bound; the best is kept.  Deterministic: the subsets depend on the instance only.
     """
     t0 = time.perf_counter()
     a = red.matrix
-    if a.shape[0] == 0:
-        return float(red.fixed_index.size), True, 0.0, "empty"
-    fixed = float(red.fixed_index.size)
+    fixed, r = float(red.fixed_index.size), int(a.shape[0])
+    if r == 0:
+        return LpOutcome(fixed, True, 0.0, "empty", converged=True)
     if a.nnz <= row_generation_nnz or rows_start >= 1.0:
         value, _, optimal, status = _lp_bound(a, ipm_iteration_limit=ipm_iteration_limit, time_limit_s=time_limit_s, seed=seed)
-        return value + fixed, optimal, time.perf_counter() - t0, status
+        return LpOutcome(value + fixed, optimal, time.perf_counter() - t0, status, rounds=1, rows=r, rows_total=r,
+                         converged=optimal, round_rows=(r,), round_values=(value + fixed,))
     csr = sp.csr_array(a)
-    degree = np.diff(csr.indptr)
-    active = np.zeros(a.shape[0], dtype=bool)
-    active[np.argsort(degree, kind="stable")[: max(1, int(rows_start * a.shape[0]))]] = True
-    value, status, solves = float("nan"), "not solved", 0
-    for _ in range(int(row_rounds) + 1):
+    active = np.zeros(r, dtype=bool)
+    active[np.argsort(np.diff(csr.indptr), kind="stable")[: max(1, int(rows_start * r))]] = True
+    value, st, left, converged = float("nan"), "not solved", -1, False
+    round_rows: list[int] = []
+    round_values: list[float] = []
+    while len(round_rows) < max(1, int(max_rounds)):
         rows = np.flatnonzero(active)
         v, x, optimal, st = _lp_bound(sp.csc_array(csr[rows]), ipm_iteration_limit=ipm_iteration_limit,
                                       time_limit_s=time_limit_s, seed=seed)
-        solves += 1
+        round_rows.append(int(rows.size))
         if not optimal:
-            status = st
             break
+        round_values.append(v + fixed)
         value = v if math.isnan(value) else max(value, v)  # each round's LP is a bound; keep the best
-        uncovered = (~active) & (csr @ x < 1.0 - 1e-6)
-        left = int(uncovered.sum())
-        status = (f"{st} (row generation: {rows.size:,} of {a.shape[0]:,} rows in {solves} LP solve"
-                  f"{'s' if solves > 1 else ''}{', the full LP' if left == 0 else f', {left:,} rows left out'})")
-        if left == 0:
+        violated = _violated_rows(csr, x, active)
+        left, converged = int(violated.size), violated.size == 0
+        if converged:
             break
-        active |= uncovered
-    solved = not math.isnan(value)  # a bound from at least one solved LP
-    return value + fixed, solved, time.perf_counter() - t0, status
+        active[violated[:rows_per_round]] = True
+    status = _row_generation_status(st, round_rows, r, left, converged, len(round_values) == len(round_rows))
+    return LpOutcome(value + fixed, not math.isnan(value), time.perf_counter() - t0, status,
+                     rounds=len(round_rows), rows=round_rows[-1], rows_total=r, converged=converged,
+                     round_rows=tuple(round_rows), round_values=tuple(round_values))
+
+
+def _row_generation_status(st: str, round_rows: list[int], rows_total: int, left: int, converged: bool,
+                           last_solved: bool) -> str:
+    """One line: how the row-generated LP ended (the solver's status of its last solve first)."""
+    n = len(round_rows)
+    head = f"{st} (row generation: {round_rows[-1]:,} of {rows_total:,} rows in {n} LP solve{'s' if n > 1 else ''}"
+    if converged:
+        return head + ", converged: the full LP's optimum)"
+    if not last_solved:
+        return head + ", the last one unsolved: the bound is the best earlier round's)" if n > 1 else head + ")"
+    return head + f", stopped by exact.lp_max_rounds with {left:,} rows left uncovered: below the full LP's)"
 
 
 def _ceil_bound(value: float) -> int:
@@ -493,7 +538,8 @@ def compute_lower_bound(
     reduction: SetCoverReduction | None = None,
     ipm_iteration_limit: int = 400,
     lp_rows_start: float = 0.3,
-    lp_row_rounds: int = 1,
+    lp_max_rounds: int = 20,
+    lp_rows_per_round: int | None = None,
     lp_row_generation_nnz: int = 1_000_000,
     lp_max_nnz: int | None = 5_000_000,
     lagrangian_iterations: int = 1000,
@@ -506,8 +552,10 @@ def compute_lower_bound(
     viewpoints (HiGHS's interior point, stopped by an iteration limit, not by
     time; the value is that of its duals scaled to feasibility, so it is a bound
     whatever the solver's tolerances), on instances of at most ``lp_max_nnz`` nonzeros;
-    above ``lp_row_generation_nnz`` on a generated subset of the rows (`_solve_lp`:
-    ``lp_rows_start``, ``lp_row_rounds``), which is still a proven bound.  Above
+    above ``lp_row_generation_nnz`` by row generation (`_solve_lp`: from the ``lp_rows_start``
+    fraction of the rows, adding the rows left uncovered, ``lp_rows_per_round`` at most (None:
+    all), until none is, the full LP's optimum, or ``lp_max_rounds`` LP solves), a proven
+    bound at every round.  Above
     that, or if the LP stops unsolved, the bound is the Lagrangian one
     (`viewplan.selection.lagrangian`): weaker, still proven, and just as deterministic; its
     iterations are at most ``lagrangian_iterations`` and at most
@@ -517,21 +565,27 @@ def compute_lower_bound(
     -------
     dict
         ``lower_bound`` (int), ``method`` ("lp" or "lagrangian"), ``lp_value``,
-        ``lp_optimal``, ``lp_status``, ``lp_seconds``, ``time_limited``.
+        ``lp_optimal``, ``lp_status``, ``lp_seconds``, ``time_limited``; how the LP was
+        reached: ``lp_rounds`` (LP solves), ``lp_rows`` of ``lp_rows_total`` reduced rows in
+        the last, ``lp_converged`` (True: its value is the full LP's), ``lp_round_rows`` and
+        ``lp_round_values`` (per solve: its rows and the bound it proved).
     """
     from viewplan.selection.lagrangian import solve_lagrangian
 
     red = reduction if reduction is not None else reduce_set_cover(measurable)
     nnz = int(red.matrix.nnz)
     if lp_max_nnz is None or nnz <= lp_max_nnz:
-        value, optimal, seconds, status = _solve_lp(
+        lp = _solve_lp(
             red, ipm_iteration_limit=ipm_iteration_limit, time_limit_s=time_limit_s, rows_start=lp_rows_start,
-            row_rounds=lp_row_rounds, row_generation_nnz=lp_row_generation_nnz)
+            max_rounds=lp_max_rounds, rows_per_round=lp_rows_per_round, row_generation_nnz=lp_row_generation_nnz)
     else:
-        value, optimal, seconds, status = float("nan"), False, 0.0, f"not run: {nnz:,} nonzeros above lp_max_nnz"
-    out = {"lp_value": value, "lp_optimal": bool(optimal), "lp_status": status, "lp_seconds": seconds,
-           "time_limited": status == "Time limit reached"}
-    if optimal:
+        lp = LpOutcome(float("nan"), False, 0.0, f"not run: {nnz:,} nonzeros above lp_max_nnz",
+                       rows_total=int(red.matrix.shape[0]))
+    out = {"lp_value": lp.value, "lp_optimal": bool(lp.solved), "lp_status": lp.status, "lp_seconds": lp.seconds,
+           "time_limited": lp.status.startswith("Time limit reached"), "lp_rounds": lp.rounds, "lp_rows": lp.rows,
+           "lp_rows_total": lp.rows_total, "lp_converged": bool(lp.converged),
+           "lp_round_rows": list(lp.round_rows), "lp_round_values": list(lp.round_values)}
+    if lp.solved:
         return {**out, "lower_bound": _ceil_bound(value), "method": "lp"}
     iterations = max(1, min(int(lagrangian_iterations), int(lagrangian_work) // max(nnz, 1)))
     lag = solve_lagrangian(red.matrix, iterations=iterations)
@@ -550,6 +604,146 @@ def lower_bound(
     """`compute_lower_bound`'s bound alone (``face_area`` is ignored: every measurable face counts)."""
     return int(compute_lower_bound(measurable, reduction=reduction, ipm_iteration_limit=ipm_iteration_limit,
                                    time_limit_s=time_limit_s)["lower_bound"])
+
+
+def _start_bound(m: sp.csc_array, red: SetCoverReduction, *, bound: int | None, compute_bound: bool,
+                 time_limit_s: float | None) -> tuple[int, float]:
+    """The lower bound the search starts from and the LP value behind it (NaN if none was solved):
+    ``bound`` if given, else `compute_lower_bound`'s, else the forced columns (plus one if any row is left)."""
+    if bound is None and compute_bound:
+        lb = compute_lower_bound(m, reduction=red, time_limit_s=time_limit_s)
+        return int(lb["lower_bound"]), float(lb["lp_value"])
+    if bound is None:
+        return int(red.fixed_index.size) + (1 if red.matrix.shape[0] > 0 else 0), float("nan")
+    return int(bound), float("nan")
+
+
+def _warm_start(red: SetCoverReduction, warm_start: np.ndarray | Sequence[np.ndarray] | None) -> np.ndarray:
+    """The smallest of the given selections and a greedy, each repaired to a full cover of the
+    reduced rows (reduced-column positions; empty when no row is left)."""
+    a = red.matrix
+    starts = []
+    if warm_start is not None:
+        ws = [warm_start] if isinstance(warm_start, np.ndarray) and warm_start.ndim == 1 else list(warm_start)
+        starts = [_repair(a, red.map_cover(np.asarray(s, dtype=np.int64))) for s in ws]
+    if a.shape[0] > 0:
+        starts.append(_repair(a, _greedy_cover(a)))
+    return min(starts, key=len) if starts else np.zeros(0, dtype=np.int64)
+
+
+def _local_search_phase(red: SetCoverReduction, start: np.ndarray, lp_bound: int, *, steps: int, work: int,
+                        stall: int | None, seed: int) -> tuple[np.ndarray, int, int, int]:
+    """`improve_cover` from ``start`` unless it already meets ``lp_bound`` (or there is nothing to do):
+    (cover, step it was found at, steps done, work spent)."""
+    a = red.matrix
+    if a.shape[0] > 0 and steps > 0 and len(start) + red.fixed_index.size > lp_bound:
+        ls = improve_cover(a, start, steps=steps, work=work, seed=seed, stall=stall)
+        return ls.cover, ls.best_step, ls.steps, ls.work
+    return start, 0, 0, 0
+
+
+@dataclass
+class _MipOutcome:
+    """What the MIP phase of `select_set_cover` ends with (``chosen``: reduced-column positions)."""
+
+    chosen: np.ndarray
+    status: str = "optimal"
+    nodes: int = 0
+    dual_bound: float = 0.0
+    time_limited: bool = False
+    limit: str | None = None
+
+
+def _solve_mip(
+    a: sp.csc_array,
+    red: SetCoverReduction,
+    start: np.ndarray,
+    lp_bound: int,
+    *,
+    time_limit_s: float | None,
+    node_limit: int | None,
+    mip_rel_gap: float,
+    lp_iteration_limit: int | None,
+    seed: int,
+) -> _MipOutcome:
+    """HiGHS's MIP on the reduced instance from the incumbent ``start``; its cover replaces
+    ``start`` only if it is a full cover and no larger."""
+    import highspy
+
+    c = a.shape[1]
+    h = _highs(a, integer=True, time_limit_s=time_limit_s, node_limit=node_limit, mip_rel_gap=mip_rel_gap, seed=seed,
+               simplex_iteration_limit=lp_iteration_limit)
+    sol = highspy.HighsSolution()
+    x0 = np.zeros(c)
+    x0[start] = 1.0
+    sol.col_value = x0
+    sol.value_valid = True
+    h.setSolution(sol)
+    h.run()
+    status = h.getModelStatus()
+    out = _MipOutcome(chosen=start, status=h.modelStatusToString(status), dual_bound=float(lp_bound))
+    info = h.getInfo()
+    out.nodes = int(info.mip_node_count)
+    if info.mip_dual_bound == info.mip_dual_bound:  # not NaN
+        out.dual_bound = max(out.dual_bound, float(info.mip_dual_bound) + red.fixed_index.size)
+    x = np.asarray(h.getSolution().col_value)
+    if x.size == c:
+        cand = np.flatnonzero(x > 0.5)
+        cover = np.asarray(a[:, cand].sum(axis=1)).ravel() if cand.size else np.zeros(a.shape[0])
+        if np.all(cover > 0) and cand.size <= len(start):
+            out.chosen = cand
+    out.time_limited = status == highspy.HighsModelStatus.kTimeLimit
+    out.limit = {
+        highspy.HighsModelStatus.kTimeLimit: "time",
+        highspy.HighsModelStatus.kIterationLimit: "lp_iterations",
+        highspy.HighsModelStatus.kSolutionLimit: "nodes",
+    }.get(status)
+    if out.limit is None and status != highspy.HighsModelStatus.kOptimal and out.nodes >= (node_limit or 1 << 62):
+        out.limit = "nodes"
+    return out
+
+
+def _mip_phase(
+    red: SetCoverReduction,
+    start: np.ndarray,
+    lp_bound: int,
+    *,
+    mip_max_nnz: int | None,
+    time_limit_s: float | None,
+    t0: float,
+    node_limit: int | None,
+    mip_rel_gap: float,
+    lp_iteration_limit: int | None,
+    seed: int,
+) -> _MipOutcome:
+    """`_solve_mip` where the start is above the bound and the instance within ``mip_max_nnz``;
+    else the start, with a status saying why (``time_limit_s`` counts from ``t0``)."""
+    a = red.matrix
+    above = a.shape[0] > 0 and len(start) + red.fixed_index.size > lp_bound
+    if above and not (mip_max_nnz is None or a.nnz <= mip_max_nnz):
+        return _MipOutcome(chosen=start, dual_bound=float(lp_bound), limit="mip_max_nnz", status=(
+            f"local search (MIP not run: {a.nnz:,} nonzeros above exact.mip_max_nnz = {mip_max_nnz:,})"))
+    if above:
+        remaining = None if time_limit_s is None else max(1.0, time_limit_s - (time.perf_counter() - t0))
+        return _solve_mip(a, red, start, lp_bound, time_limit_s=remaining, node_limit=node_limit,
+                          mip_rel_gap=mip_rel_gap, lp_iteration_limit=lp_iteration_limit, seed=seed)
+    status = "optimal (warm start meets the LP bound)" if a.shape[0] > 0 else "optimal"
+    return _MipOutcome(chosen=start, status=status, dual_bound=float(lp_bound))
+
+
+def _cover_outcome(m: sp.csc_array, red: SetCoverReduction, chosen: np.ndarray, lp_bound: int,
+                   dual_bound: float) -> tuple[np.ndarray, int, int, bool, float]:
+    """The selection (viewpoints, ascending), its count, the proven bound (at most the count),
+    whether it covers every measurable face, and the gap."""
+    selected = np.sort(np.concatenate([red.fixed_index, red.column_index[chosen]])).astype(np.int64)
+    bound = max(lp_bound, _ceil_bound(dual_bound))
+    count = int(selected.size)
+    bound = min(bound, count)
+    counts = np.asarray(m[:, selected].sum(axis=1)).ravel() if count else np.zeros(m.shape[0])
+    measurable_rows = np.diff(sp.csr_array(m).indptr) > 0
+    valid = bool(np.all(counts[measurable_rows] > 0))
+    gap = (count - bound) / count if count else 0.0
+    return selected, count, bound, valid, gap
 
 
 def select_set_cover(
@@ -624,8 +818,6 @@ def select_set_cover(
         ``nodes``, ``warm_start_count``, reduction sizes, ``seconds``.
         ``trace``: empty (phase times are in ``info``: reduce_seconds, lp_seconds, mip_seconds).
     """
-    import highspy
-
     t0 = time.perf_counter()
     m = as_measurable(measurable)
     _check(m, face_area)
@@ -634,94 +826,32 @@ def select_set_cover(
     t_red = time.perf_counter() - t0
     if on_iteration is not None:
         on_iteration(0, {"phase": "reduce", **red.stats})
-    a = red.matrix
-    c = a.shape[1]
 
     # lower bound
     t_lp0 = time.perf_counter()
-    if bound is None and compute_bound:
-        lb = compute_lower_bound(m, reduction=red, time_limit_s=time_limit_s)
-        lp_bound, lp_value = int(lb["lower_bound"]), float(lb["lp_value"])
-    elif bound is None:
-        lp_bound, lp_value = int(red.fixed_index.size) + (1 if red.matrix.shape[0] > 0 else 0), float("nan")
-    else:
-        lp_bound, lp_value = int(bound), float("nan")
+    lp_bound, lp_value = _start_bound(m, red, bound=bound, compute_bound=compute_bound, time_limit_s=time_limit_s)
     t_lp = time.perf_counter() - t_lp0
     if on_iteration is not None:
         on_iteration(1, {"phase": "lp", "lp_value": lp_value, "lower_bound": lp_bound, "seconds": t_lp})
 
     # warm start: best of the given selections and a greedy, as full covers of the reduced rows
-    starts = []
-    if warm_start is not None:
-        ws = [warm_start] if isinstance(warm_start, np.ndarray) and warm_start.ndim == 1 else list(warm_start)
-        starts = [_repair(a, red.map_cover(np.asarray(s, dtype=np.int64))) for s in ws]
-    if a.shape[0] > 0:
-        starts.append(_repair(a, _greedy_cover(a)))
-    start = min(starts, key=len) if starts else np.zeros(0, dtype=np.int64)
+    start = _warm_start(red, warm_start)
     warm_count = int(len(start) + red.fixed_index.size)
+    # local search from it, unless it already meets the bound
     t_ls0 = time.perf_counter()
-    ls_found = ls_steps = ls_work = 0
-    if a.shape[0] > 0 and local_search_steps > 0 and len(start) + red.fixed_index.size > lp_bound:
-        ls = improve_cover(a, start, steps=local_search_steps, work=local_search_work, seed=seed,
-                           stall=local_search_stall)
-        start, ls_found, ls_steps, ls_work = ls.cover, ls.best_step, ls.steps, ls.work
+    start, ls_found, ls_steps, ls_work = _local_search_phase(red, start, lp_bound, steps=local_search_steps,
+                                                             work=local_search_work, stall=local_search_stall, seed=seed)
     t_ls = time.perf_counter() - t_ls0
     if on_iteration is not None:
         on_iteration(2, {"phase": "local_search", "count": int(len(start) + red.fixed_index.size), "seconds": t_ls})
-    chosen = start
-    status_name = "optimal"
-    nodes = 0
-    dual_bound = float(lp_bound)
-    time_limited = False
-    limit = None
+
+    # MIP from the best cover so far
     t_mip0 = time.perf_counter()
-    run_mip = mip_max_nnz is None or a.nnz <= mip_max_nnz
-    if a.shape[0] > 0 and len(start) + red.fixed_index.size > lp_bound and not run_mip:
-        status_name = f"local search (MIP not run: {a.nnz:,} nonzeros above exact.mip_max_nnz = {mip_max_nnz:,})"
-        limit = "mip_max_nnz"
-    elif a.shape[0] > 0 and len(start) + red.fixed_index.size > lp_bound:
-        remaining = None if time_limit_s is None else max(1.0, time_limit_s - (time.perf_counter() - t0))
-        h = _highs(a, integer=True, time_limit_s=remaining, node_limit=node_limit, mip_rel_gap=mip_rel_gap, seed=seed,
-                   simplex_iteration_limit=lp_iteration_limit)
-        sol = highspy.HighsSolution()
-        x0 = np.zeros(c)
-        x0[start] = 1.0
-        sol.col_value = x0
-        sol.value_valid = True
-        h.setSolution(sol)
-        h.run()
-        status = h.getModelStatus()
-        status_name = h.modelStatusToString(status)
-        info = h.getInfo()
-        nodes = int(info.mip_node_count)
-        if info.mip_dual_bound == info.mip_dual_bound:  # not NaN
-            dual_bound = max(dual_bound, float(info.mip_dual_bound) + red.fixed_index.size)
-        x = np.asarray(h.getSolution().col_value)
-        if x.size == c:
-            cand = np.flatnonzero(x > 0.5)
-            cover = np.asarray(a[:, cand].sum(axis=1)).ravel() if cand.size else np.zeros(a.shape[0])
-            if np.all(cover > 0) and cand.size <= len(start):
-                chosen = cand
-        time_limited = status == highspy.HighsModelStatus.kTimeLimit
-        limit = {
-            highspy.HighsModelStatus.kTimeLimit: "time",
-            highspy.HighsModelStatus.kIterationLimit: "lp_iterations",
-            highspy.HighsModelStatus.kSolutionLimit: "nodes",
-        }.get(status)
-        if limit is None and status != highspy.HighsModelStatus.kOptimal and nodes >= (node_limit or 1 << 62):
-            limit = "nodes"
-    elif a.shape[0] > 0:
-        status_name = "optimal (warm start meets the LP bound)"
+    mip = _mip_phase(red, start, lp_bound, mip_max_nnz=mip_max_nnz, time_limit_s=time_limit_s, t0=t0,
+                     node_limit=node_limit, mip_rel_gap=mip_rel_gap, lp_iteration_limit=lp_iteration_limit, seed=seed)
     t_mip = time.perf_counter() - t_mip0
 
-    selected = np.sort(np.concatenate([red.fixed_index, red.column_index[chosen]])).astype(np.int64)
-    bound = max(lp_bound, _ceil_bound(dual_bound))
-    count = int(selected.size)
-    bound = min(bound, count)
-    counts = np.asarray(m[:, selected].sum(axis=1)).ravel() if count else np.zeros(m.shape[0])
-    measurable_rows = np.diff(sp.csr_array(m).indptr) > 0
-    valid = bool(np.all(counts[measurable_rows] > 0))
-    gap = (count - bound) / count if count else 0.0
+    selected, count, bound, valid, gap = _cover_outcome(m, red, mip.chosen, lp_bound, mip.dual_bound)
     if on_iteration is not None:
         on_iteration(3, {"phase": "mip", "count": count, "lower_bound": bound, "gap": gap, "seconds": t_mip})
     return SelectionResult(
@@ -734,10 +864,10 @@ def select_set_cover(
             "lp_value": float(lp_value),
             "gap": float(gap),
             "optimal": bool(count == bound),
-            "status": status_name,
-            "time_limited": bool(time_limited),
-            "limit": limit,
-            "nodes": nodes,
+            "status": mip.status,
+            "time_limited": bool(mip.time_limited),
+            "limit": mip.limit,
+            "nodes": mip.nodes,
             "warm_start_count": warm_count,
             "local_search_steps": int(ls_steps),
             "local_search_work": int(ls_work),

@@ -7,6 +7,7 @@ import pytest
 import trimesh
 
 from viewplan.constants import (
+    REASON_ENCLOSED,
     DIAGNOSIS_ARM_COLLIDES,
     DIAGNOSIS_OF_ROBOT_REASON,
     DIAGNOSIS_SLUGS,
@@ -37,9 +38,12 @@ def block():
 
 
 def test_codes_follow_the_reach_reasons():
-    assert set(DIAGNOSIS_OF_ROBOT_REASON) == set(ROBOT_REASON_NAMES) - {REASON_VALID}
-    for reason, code in DIAGNOSIS_OF_ROBOT_REASON.items():
+    robot = {r: c for r, c in DIAGNOSIS_OF_ROBOT_REASON.items() if r != REASON_ENCLOSED}
+    assert set(robot) == set(ROBOT_REASON_NAMES) - {REASON_VALID}
+    for reason, code in robot.items():
         assert DIAGNOSIS_SLUGS[code] == ROBOT_REASON_NAMES[reason]
+    # the other pose the camera could take but nothing reaches: one in a sealed void (issue 20)
+    assert DIAGNOSIS_SLUGS[DIAGNOSIS_OF_ROBOT_REASON[REASON_ENCLOSED]] == "sealed_void"
 
 
 def test_faces_only_arm_rejected_candidates_measure_get_their_reason(block):

@@ -1,6 +1,6 @@
-"""The robot cell in the run's Rerun recording (issue 11): reach per candidate and the arm along the tour.
+"""Recording of the robot cell (issue 11): reach per candidate and the arm along the tour.
 
-Follows `tasks.recording`'s conventions: ``log_<stage>(rec, ...)`` functions read artifacts
+Follows the conventions of the other stage families: ``log_<stage>(rec, ...)`` functions read artifacts
 (references), log under `rerun_blueprints.paths.Paths`, bulk data as columns, styling static.
 The world is the part frame (mm), as everywhere in the recording; the arm's base hangs in it
 at ``inv(T_base_part)`` (``world/robot/base``), the table and the arm's capsules below it.
@@ -8,7 +8,7 @@ at ``inv(T_base_part)`` (``world/robot/base``), the table and the arm's capsules
     log_reach(rec, poses, reach)             candidates by reach reason, reach per candidate
     log_robot_tour(rec, part, reach, tour)   the arm's capsules on the ``robot_time`` timeline (s)
 
-Segments: `tasks.segments` calls them for the ``reach`` and ``robot_tour`` stages.
+Segments: `LOGGERS` names them for the ``reach`` and ``robot_tour`` stages.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ import rerun as rr
 
 from rerun_blueprints.paths import Paths, Timelines
 from tasks import store
+from tasks.recording.context import with_stages
 from viewplan.constants import REASON_VALID, ROBOT_REASON_NAMES
 
 __all__ = ["ROBOT_REASON_COLORS", "ANIMATION_HZ", "log_reach", "log_robot_tour", "tour_timeline", "robot_rolls"]
@@ -171,7 +172,7 @@ def log_robot_tour(rec: rr.RecordingStream, part: Ref, reach: Ref, robot_tour: R
     in orange) at their radii; with a turntable ``world/robot/base`` turns against the
     part (the world stays the part frame).  ``plots/robot/joints/q<j>`` are the angles in deg.
     """
-    from tasks.robot import cell_for
+    from tasks._cell import cell_for
     from viewplan.robot.collision import T_base_part_at, arm_capsules_mm
 
     robot = _lineage_params(robot_tour).get("robot") or _lineage_params(reach).get("robot")
@@ -197,3 +198,10 @@ def log_robot_tour(rec: rr.RecordingStream, part: Ref, reach: Ref, robot_tour: R
             translation=T_part_base[:, :3, 3].astype(np.float32),
             quaternion=np.asarray([_quaternion_xyzw(R) for R in T_part_base[:, :3, :3]], np.float32),
         ), strict=True)
+
+
+#: stage -> logger(rec, ref, context)
+LOGGERS = {
+    "reach": with_stages("poses", fn=log_reach),
+    "robot_tour": with_stages("part", "reach", fn=log_robot_tour),
+}

@@ -1,0 +1,50 @@
+"""`viewplan.warmup`: the kernels a default plan compiles, named so that they can be compiled ahead.
+
+Compiling them all takes 20 s or more with an empty cache, so these tests check
+the list without compiling: every entry is a cached numba kernel, its argument
+types parse and have the kernel's arity, and the stages' own calls use those
+types (a kernel called by a tiny case compiles no other signature than the
+listed one: checked for the cheap kernels of the sampling stage).
+"""
+
+from __future__ import annotations
+
+import inspect
+
+import numpy as np
+import trimesh
+
+from viewplan.warmup import DEFAULT_PLAN_KERNELS, WarmReport, kernel_signature, load_kernels, warm_kernels
+
+
+def test_every_listed_kernel_is_a_cached_numba_kernel_of_that_arity():
+    pairs = load_kernels()
+    assert len(pairs) == len(DEFAULT_PLAN_KERNELS)
+    for (module, name, _), (dispatcher, signature) in zip(DEFAULT_PLAN_KERNELS, pairs):
+        assert hasattr(dispatcher, "compile") and dispatcher.py_func.__name__ == name, (module, name)
+        assert dispatcher.stats.cache_path is not None, f"{module}.{name} has no cache=True"
+        assert len(signature) == len(inspect.signature(dispatcher.py_func).parameters), (module, name)
+
+
+def test_signatures_are_what_a_call_gives():
+    import numba
+
+    sig = kernel_signature("float64[:, ::1], int64, boolean[::1]")
+    assert sig == (numba.typeof(np.zeros((2, 3))), numba.int64, numba.typeof(np.zeros(2, dtype=bool)))
+
+
+def test_the_sampling_stage_calls_its_kernels_with_the_listed_types():
+    from viewplan.coverage import sampling
+
+    names = ("_cell_keys", "_max_turn", "_poisson_thin")
+    listed = {name: kernel_signature(types) for _, name, types in DEFAULT_PLAN_KERNELS if name in names}
+    report = warm_kernels([(getattr(sampling, n), listed[n]) for n in names])
+    assert isinstance(report, WarmReport) and report.loaded + report.compiled == len(names)
+    before = {n: set(getattr(sampling, n).signatures) for n in names}
+    mesh = trimesh.creation.box((20.0, 14.0, 8.0))
+    spacing = sampling.SurfaceSpacing(flat_mm=6.0, curved_mm=3.0, turn_full_deg=30.0)
+    _, faces, _ = sampling.sample_candidate_points(mesh, spacing, seed=0)
+    sampling.thin_faces(mesh, faces, 4.0, seed=0)  # the visibility stage's call of _poisson_thin
+    for n in names:
+        assert set(getattr(sampling, n).signatures) - before[n] == set(), f"{n} compiled a signature not listed"
+        assert listed[n] in before[n]

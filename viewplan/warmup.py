@@ -1,0 +1,130 @@
+"""Compile ahead: the numba kernels of a default plan, compiled before the plan reaches them.
+
+A fresh install has an empty numba cache, and the first plan compiles its kernels
+as it meets them (16 kernels, 27 compiled functions with their callees: tens of
+seconds of silence, most of it in the first stages).  `warm_kernels` compiles them
+in pipeline order for the argument types the stages pass (`DEFAULT_PLAN_KERNELS`),
+so that the command line can do it in a background thread while its Prefect
+server starts.
+
+Nothing is run: ``Dispatcher.compile(types)`` loads a kernel from numba's on-disk
+cache (every kernel here has ``cache=True``; the cache is ``NUMBA_CACHE_DIR``, else
+``__pycache__`` beside the module) or compiles it and saves it there, so that
+processes started later (the distance rows' workers, Dask workers, the next run)
+load it in milliseconds.  No result can change.  A kernel the plan calls while it
+is being warmed waits for numba's compiler lock and then finds it compiled; one
+it calls first it compiles itself, and warming then finds it done: no kernel is
+compiled twice in one process (a worker process started before its kernel was
+saved compiles its own).  The signatures are given as tuples of numba types, as a call
+gives them, since numba's cache index is keyed by the signature as passed.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, Sequence
+
+__all__ = ["DEFAULT_PLAN_KERNELS", "WarmReport", "kernel_signature", "load_kernels", "warm_kernels"]
+
+_C1F, _C2F, _C3F = "float64[::1]", "float64[:, ::1]", "float64[:, :, ::1]"
+_C1I, _C2I = "int64[::1]", "int64[:, ::1]"
+_C1B, _C3B = "boolean[::1]", "boolean[:, :, ::1]"
+
+#: (module, kernel, argument types) of every kernel a default plan calls from Python, in
+#: the order of its stages; their callees (``_los``, ``_reverse``, ...) compile with them
+DEFAULT_PLAN_KERNELS: tuple[tuple[str, str, str], ...] = (
+    # samples: candidate points (sample_candidate_points, thin_faces)
+    ("viewplan.coverage.sampling", "_cell_keys", f"{_C2F}, {_C1F}, float64, {_C1I}"),
+    ("viewplan.coverage.sampling", "_max_turn", f"{_C2F}, {_C2F}, {_C1I}, {_C1I}, {_C1I}, float64, float64"),
+    ("viewplan.coverage.sampling", "_poisson_thin", f"{_C2F}, {_C1F}, {_C1I}, {_C1F}, float64, {_C1I}"),
+    # visibility chunks: candidate (pose, face) pairs before the ray casts
+    ("viewplan.coverage.visibility", "_candidates",
+     f"{_C2F}, {_C3F}, {_C2F}, {_C2F}, {_C1F}, {_C1I}, {_C2F}, {_C1F}, {_C1I}, {_C2F}, {_C1F}, int64"),
+    # visibility: the element merge of the measurability matrix
+    ("viewplan.coverage.reduction", "_accumulate",
+     f"{_C1I}, {_C1I}, int64, uint64, uint64[::1], uint64[::1], {_C1I}"),
+    ("viewplan.coverage.reduction", "_reduced_rows",
+     f"{_C1I}, {_C1I}, {_C1I}, {_C1I}, {_C1I}, int64, {_C1I}, int32[::1], int64"),
+    # diagnosis: the criteria of the faces nobody covers
+    ("viewplan.coverage.visibility", "_codes_kernel", f"{_C2F}, {_C3F}, {_C2F}, {_C2F}, {_C1F}"),
+    # lower bound and exact cover: the set-cover reductions
+    ("viewplan.selection.setcover", "_superset_rows_part",
+     f"{_C1I}, {_C1I}, {_C1I}, {_C1I}, {_C1I}, {_C1B}, int64, int64, {_C1B}"),
+    ("viewplan.selection.setcover", "_dominated_columns", f"{_C1I}, {_C1I}, {_C1I}, {_C1I}"),
+    # distance rows: straight legs and detours through the occupancy grid
+    ("viewplan.ordering.distances", "_los_batch", f"{_C3B}, {_C1F}, {_C1F}, float64, {_C2F}, {_C2F}"),
+    ("viewplan.ordering.distances", "_detour_paths",
+     f"float32[:, :, ::1], int64, {_C1F}, {_C3B}, {_C1F}, {_C1F}, float64, {_C1F}, {_C1F}, {_C2F}, {_C2F}, "
+     f"{_C2I}, int64, int64, int64, float64"),
+    # tour: ant colony, 2-opt / Or-opt local search
+    ("viewplan.ordering.tour", "_construct", f"{_C2F}, {_C2F}, {_C2I}, {_C1I}, {_C2F}"),
+    ("viewplan.ordering.tour", "_lengths", f"{_C2F}, {_C2I}, boolean"),
+    ("viewplan.ordering.tour", "_iterated_local_search", f"{_C1I}, {_C2F}, {_C2I}, float64, {_C1I}, {_C2I}"),
+    ("viewplan.ordering.tour", "_deposit", f"{_C2F}, {_C2I}, {_C1F}, float64, boolean"),
+    # masks
+    ("viewplan.masks", "_cover", f"{_C3F}, int64, int64, float64"),
+)
+
+
+@dataclass(frozen=True)
+class WarmReport:
+    """What `warm_kernels` did: kernels loaded from numba's cache, compiled, and its time (s)."""
+
+    loaded: int
+    compiled: int
+    seconds: float
+
+
+def kernel_signature(types: str) -> tuple:
+    """The tuple of numba types a call with these argument types gives, e.g. ``"float64[::1], int64"``."""
+    from numba.core import sigutils
+
+    args, _ = sigutils.normalize_signature(f"({types},)")
+    return tuple(args)
+
+
+def load_kernels(kernels: Sequence[tuple[str, str, str]] = DEFAULT_PLAN_KERNELS) -> list[tuple[Any, tuple]]:
+    """Import the modules of ``kernels``; (numba dispatcher, argument types) pairs for `warm_kernels`.
+
+    Done apart from the compiling, so that a caller can import in its own thread
+    (two threads importing one package at once can see it half initialised).
+    """
+    from viewplan import masks
+    from viewplan.coverage import reduction, sampling, visibility
+    from viewplan.ordering import distances, tour
+    from viewplan.selection import setcover
+
+    modules = {m.__name__: m for m in (sampling, visibility, reduction, setcover, distances, tour, masks)}
+    return [(getattr(modules[module], name), kernel_signature(types)) for module, name, types in kernels]
+
+
+def warm_kernels(
+    kernels: Sequence[tuple[Any, tuple]] | None = None, *, on_compile: Callable[[], None] | None = None,
+) -> WarmReport:
+    """Load or compile ``kernels`` for their argument types, in order, without running them.
+
+    Parameters
+    ----------
+    kernels : (dispatcher, argument types) pairs from `load_kernels` (default: those of
+        `DEFAULT_PLAN_KERNELS`)
+    on_compile : called once, when the first kernel turns out not to be in numba's cache
+        (the command line prints what it is doing then)
+
+    Returns
+    -------
+    WarmReport
+    """
+    t0 = time.perf_counter()
+    loaded = compiled = 0
+    for dispatcher, signature in load_kernels() if kernels is None else kernels:
+        misses = sum(dispatcher.stats.cache_misses.values())
+        dispatcher.compile(signature)
+        if sum(dispatcher.stats.cache_misses.values()) > misses:
+            compiled += 1
+            if compiled == 1 and on_compile is not None:
+                on_compile()
+        else:
+            loaded += 1
+    return WarmReport(loaded, compiled, time.perf_counter() - t0)
+
