@@ -183,7 +183,9 @@ def preflight(part: str, args: argparse.Namespace):
     format), the configuration (file and command-line overrides), the mesh itself
     (parsed, cleaned and checked as the ``part`` stage will, without the refinement:
     corrupt or truncated data, NaN/inf coordinates, an open mesh without
-    ``--repair``, implausible units).  Imports neither Prefect nor the tasks.
+    ``--repair``, implausible units), then the plan's size (`viewplan.estimate`: refused
+    above ``execution.memory_gb`` or ``execution.max_rays``; within them, the estimate is
+    one line on stderr unless ``--quiet``).  Imports neither Prefect nor the tasks.
 
     Raises
     ------
@@ -197,7 +199,7 @@ def preflight(part: str, args: argparse.Namespace):
     from viewplan.geometry.mesh import load_part
 
     mesh = config.mesh
-    load_part(
+    loaded = load_part(
         part,
         units=mesh.units,
         repair=mesh.repair,
@@ -207,6 +209,11 @@ def preflight(part: str, args: argparse.Namespace):
         scan_distance_mm=config.camera.scan_distance_mm,
         implausible_size=mesh.implausible_size,
     )
+    from viewplan.estimate import check_plan_size
+
+    estimate = check_plan_size(loaded.mesh, config)  # the size guard: refuses above the budget
+    if not getattr(args, "quiet", False):
+        print(estimate.describe(), file=sys.stderr, flush=True)
     return config
 
 

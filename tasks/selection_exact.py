@@ -149,7 +149,9 @@ def lower_bound_task(run_dir: str, measurable: dict, reduction: dict, exact: dic
     dict : reference of ``lower_bound``: array ``lower_bound`` (1,) int64 (-1 when it
         stepped aside); attributes ``method`` ("lp", "lagrangian", or "skipped"),
         ``skipped`` (the reason, or None), ``reduction`` (sizes), ``lp_value``,
-        ``lp_status``, ``time_limited``, ``seconds``
+        ``lp_status`` (with row generation: rows, LP solves, converged or stopped),
+        ``lp_rounds``, ``lp_rows``, ``lp_rows_total``, ``lp_converged`` (the full LP's
+        optimum), ``lp_round_rows``, ``lp_round_values``, ``time_limited``, ``seconds``
     """
     key = current_key()
     red_problem = load_reduced(measurable)
@@ -161,7 +163,8 @@ def lower_bound_task(run_dir: str, measurable: dict, reduction: dict, exact: dic
         if skipped is None:
             info = compute_lower_bound(
                 m, reduction=red, ipm_iteration_limit=int(exact["ipm_iteration_limit"]),
-                lp_rows_start=float(exact.get("lp_rows_start", 0.3)), lp_row_rounds=int(exact.get("lp_row_rounds", 1)),
+                lp_rows_start=float(exact.get("lp_rows_start", 0.3)), lp_max_rounds=int(exact.get("lp_max_rounds", 20)),
+                lp_rows_per_round=exact.get("lp_rows_per_round"), lp_full_fraction=float(exact.get("lp_full_fraction", 0.5)),
                 lp_row_generation_nnz=int(exact.get("lp_row_generation_nnz", 1_000_000)),
                 lp_max_nnz=lp_max,
                 lagrangian_iterations=int(exact["lagrangian_iterations"]),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import threading
 
 import numpy as np
@@ -21,6 +22,13 @@ __all__ = ["visibility_chunks", "cast_visibility_chunk_task", "topup_candidates_
 def visibility_chunks(count: int, chunk: int, start: int = 0) -> list[list[int]]:
     """[start, stop) ranges of valid viewpoints ``start..count``, one per mapped task."""
     return [[s, min(s + chunk, count)] for s in range(start, count, chunk)] or ([[start, start]] if start == 0 else [])
+
+
+def _test_threads() -> int:
+    """Threads of a chunk's geometric tests: two, or one in a process pinned to one core (a Dask worker
+    started with ``taskset -c N``: one compute thread; the result does not depend on it)."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return min(2, cores)
 
 
 _BLOCKS: dict[str, object] = {}
@@ -48,7 +56,8 @@ def cast_visibility_chunk_task(
     valid_index = store.read_artifact(validity, ["valid_index"])["valid_index"][span[0] : span[1]]
     pose = store.read_artifact(poses, ["poses"])["poses"][valid_index]
     with Stopwatch() as sw:
-        indptr, indices, stats = cast_visibility_chunk(scene, pose, blocks, ViewCriteria(**criteria))
+        indptr, indices, stats = cast_visibility_chunk(scene, pose, blocks, ViewCriteria(**criteria),
+                                                       threads=_test_threads())
     run_logger().info(
         "viewpoints %d-%d: %d rays cast, %d measurable pairs, %.2f s",
         span[0], span[1], stats["candidates"], stats["measurable"], sw.seconds,

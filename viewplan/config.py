@@ -264,13 +264,24 @@ class ExactConfig(_Strict):
     lp_row_generation_nnz: int = Field(
         1_000_000, ge=0,
         description="above this many nonzeros the bound's LP is solved on generated rows: the hardest rows "
-        "first, then the rows its solution leaves uncovered (count); any subset's LP is a proven bound",
+        "first, then the rows its solution leaves uncovered, until none is (count); any subset's LP is a proven bound",
     )
     lp_rows_start: float = Field(
         0.3, gt=0, le=1, description="fraction of the rows (fewest columns first) of the first row-generation LP"
     )
-    lp_row_rounds: int = Field(
-        1, ge=0, description="row-generation rounds after the first LP (count; each adds the rows left uncovered)"
+    lp_max_rounds: int = Field(
+        20, ge=1,
+        description="LP solves the bound's row generation may spend in all (count; a deterministic work limit): "
+        "each adds the rows the last left uncovered, until none is and the bound is the full LP's",
+    )
+    lp_rows_per_round: int | None = Field(
+        None, ge=1,
+        description="rows a row-generation round adds at most, the most uncovered first (count; None: all)",
+    )
+    lp_full_fraction: float = Field(
+        0.5, gt=0, le=1,
+        description="a row-generation round that would have more than this fraction of the rows solves the full "
+        "LP instead (fraction, 0-1; 1: only when every row is needed)",
     )
     lagrangian_iterations: int = Field(
         1000, ge=1, description="subgradient iterations of the Lagrangian bound, used where the LP stops unsolved (count)"
@@ -281,6 +292,17 @@ class ExactConfig(_Strict):
     mip_rel_gap: float = Field(
         0.0, ge=0, le=1, description="relative optimality gap at which the MIP solve stops (fraction, 0-1)"
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _renamed(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "lp_row_rounds" in data:
+            raise ValueError(
+                "exact.lp_row_rounds was replaced by exact.lp_max_rounds, the LP solves in all (the first "
+                "included; default 20): the bound's rows are now generated until none is left uncovered, and "
+                "lp_row_rounds = n is lp_max_rounds = n + 1"
+            )
+        return data
 
 
 class SelectionConfig(_Strict):
@@ -372,7 +394,13 @@ class ExecutionConfig(_Strict):
     memory_gb: float = Field(
         6.0, gt=0, le=4096,
         description="memory a stage may use (GiB; default suits an 8 GB machine): a stage whose estimate exceeds "
-        "it steps aside with a reason instead of running out of memory",
+        "it steps aside with a reason instead of running out of memory; a plan whose estimated peak "
+        "(viewplan.estimate) exceeds it is refused before it starts",
+    )
+    max_rays: int | None = Field(
+        20_000_000_000, ge=1,
+        description="a plan whose visibility stage is estimated to cast more rays than this is refused before it "
+        "starts (count, a work limit: about 50 min of casting on 2 cores; unset: no limit)",
     )
 
 

@@ -396,8 +396,12 @@ def _highs(
 def _lp_bound(a: sp.csc_array, *, ipm_iteration_limit: int, time_limit_s: float | None, seed: int):
     """One interior-point solve of the cover LP of ``a``: (bound, primal x (c,), optimal?, status).
 
-    Weak duality: any y >= 0 scaled so that A^T y <= 1 bounds the cover from below; the
-    interior point's row duals, so scaled, give a bound that holds whatever its tolerances.
+    Weak duality, for any row duals y >= 0 whatever the solver's tolerances: every cover x in
+    [0, 1]^c has sum(x) >= sum(y) - sum(max(0, A^T y - 1)) (the dual objective of the LP with its
+    x <= 1 bounds), and sum(x) >= sum(y) / max(A^T y) (y scaled to A^T y <= 1).  The bound is
+    the larger of the two.  The first is the one that holds its strength: where columns sit at
+    x = 1, their reduced costs push A^T y above 1 there (on NIST CTC-05's LP max(A^T y) = 1.84 on
+    24 columns), and scaling alone gave 252 where the LP's optimum is 462.4; the first gives 462.4.
     """
     import highspy
 
@@ -413,9 +417,11 @@ def _lp_bound(a: sp.csc_array, *, ipm_iteration_limit: int, time_limit_s: float 
     if status != highspy.HighsModelStatus.kOptimal:
         return float("nan"), None, False, h.modelStatusToString(status)
     sol = h.getSolution()
-    y = np.maximum(np.asarray(sol.row_dual, dtype=np.float64), 0.0)
-    worst = float((sp.csr_array(a).T @ y).max()) if y.size else 0.0
-    return float(y.sum()) / max(1.0, worst), np.asarray(sol.col_value, dtype=np.float64), True, h.modelStatusToString(status)
+    y = np.maximum(np.asarray(sol.row_dual, dtype=np.float64), 0.0)  # (r,)
+    load = sp.csr_array(a).T @ y if y.size else np.zeros(a.shape[1])  # (c,) A^T y
+    worst = float(load.max()) if load.size else 0.0
+    bound = max(float(y.sum()) / max(1.0, worst), float(y.sum() - np.maximum(load - 1.0, 0.0).sum()))
+    return bound, np.asarray(sol.col_value, dtype=np.float64), True, h.modelStatusToString(status)
 
 
 @dataclass(frozen=True)
@@ -424,7 +430,9 @@ class LpOutcome:
 
     ``rounds`` LP solves on ``rows`` of the ``rows_total`` reduced rows (all of them without
     row generation); ``converged``: no row is left uncovered, so the value is the full LP's;
-    ``round_rows`` and ``round_values``, per solve, the rows it had and the bound it proved.
+    ``full_bound``: the bound (the value's ceiling) is the full LP's, converged or proven by
+    ``upper``, an upper bound on the full LP's value; ``round_rows`` and ``round_values``, per
+    solve, the rows it had and the bound it proved.
     """
 
     value: float
@@ -435,6 +443,8 @@ class LpOutcome:
     rows: int = 0
     rows_total: int = 0
     converged: bool = False
+    full_bound: bool = False
+    upper: float = math.inf
     round_rows: tuple[int, ...] = ()
     round_values: tuple[float, ...] = ()
 
@@ -447,10 +457,30 @@ def _violated_rows(csr: sp.csr_array, x: np.ndarray, active: np.ndarray) -> np.n
     return index[np.argsort(-slack[index], kind="stable")].astype(np.int64)
 
 
+def _repaired_value(csr: sp.csr_array, x: np.ndarray) -> float:
+    """An upper bound on the full LP's optimum: the sum of ``x`` (c,), clipped to [0, 1] and
+    repaired to cover every row.  Each row it leaves short names the one of its columns in most
+    short rows (ties: larger x), which is raised by the most any of its rows lacks, so that one
+    raise serves every short row sharing that column; the result is scaled by its least coverage
+    (1 up to rounding) and clipped to 1, which keeps every row covered."""
+    xr = np.clip(x, 0.0, 1.0)
+    lack = 1.0 - csr @ xr  # (r,)
+    short = np.flatnonzero(lack > 0.0)
+    if short.size:
+        sub = csr[short]
+        in_short = np.bincount(sub.indices, minlength=csr.shape[1])  # (c,) short rows per column, >= 1 here
+        weight = sp.csr_array((in_short[sub.indices] + 0.5 * xr[sub.indices], sub.indices, sub.indptr), shape=sub.shape)
+        raise_by = np.zeros_like(xr)
+        np.maximum.at(raise_by, np.asarray(weight.argmax(axis=1)).ravel(), lack[short])
+        xr = np.minimum(xr + raise_by, 1.0)
+    least = min(1.0, float((csr @ xr).min()))  # 1 but for rounding: scaled by it, xr covers every row
+    return float(np.minimum(xr / least, 1.0).sum()) if least > 0.0 else math.inf
+
+
 def _solve_lp(
     red: SetCoverReduction, *, ipm_iteration_limit: int, time_limit_s: float | None = None, seed: int = 0,
     rows_start: float = 0.3, max_rounds: int = 20, rows_per_round: int | None = None,
-    row_generation_nnz: int = 1_000_000,
+    row_generation_nnz: int = 1_000_000, full_fraction: float = 0.5, until_converged: bool = False,
 ) -> LpOutcome:
     """LP relaxation of the reduced instance, on all its rows or by row generation.
 
@@ -458,23 +488,29 @@ def _solve_lp(
     first the ``rows_start`` fraction of the rows with the fewest columns (the hardest to
     cover), then again with the rows the last solution leaves uncovered added (all of them, or
     the ``rows_per_round`` most violated), until it covers every row: its LP optimum is then the
-    full LP's.  ``max_rounds`` LP solves in all is the work limit that may stop it first.  The
-    LP of any subset of the rows bounds the cover from below, so every round's value is a
-    proven bound; the best is kept.  Deterministic: the subsets depend on the instance only.
+    full LP's.  It stops before (unless ``until_converged``) once the bound's ceiling is proven
+    the full LP's: its solution, repaired to cover every row (`_repaired_value`), bounds the full
+    LP from above by at most that ceiling.  Where a round would have more than ``full_fraction``
+    of the rows, it has them all (the full LP): an interior point's time grows faster than its
+    rows, and rounds at that size each cost about as much as the full LP (NIST CTC-05: the full
+    LP 21 s, converging from 80 % of the rows 64 s; the refined bunny: 47 s, and 94 s from 52 %).
+    ``max_rounds`` LP solves in all is the work limit that may stop it first.  The LP of any
+    subset of the rows bounds the cover from below, so every round's value is a proven bound;
+    the best is kept.  Deterministic: the subsets depend on the instance only.
     """
     t0 = time.perf_counter()
     a = red.matrix
     fixed, r = float(red.fixed_index.size), int(a.shape[0])
     if r == 0:
-        return LpOutcome(fixed, True, 0.0, "empty", converged=True)
+        return LpOutcome(fixed, True, 0.0, "empty", converged=True, full_bound=True, upper=fixed)
     if a.nnz <= row_generation_nnz or rows_start >= 1.0:
         value, _, optimal, status = _lp_bound(a, ipm_iteration_limit=ipm_iteration_limit, time_limit_s=time_limit_s, seed=seed)
         return LpOutcome(value + fixed, optimal, time.perf_counter() - t0, status, rounds=1, rows=r, rows_total=r,
-                         converged=optimal, round_rows=(r,), round_values=(value + fixed,))
+                         converged=optimal, full_bound=optimal, round_rows=(r,), round_values=(value + fixed,) if optimal else ())
     csr = sp.csr_array(a)
     active = np.zeros(r, dtype=bool)
     active[np.argsort(np.diff(csr.indptr), kind="stable")[: max(1, int(rows_start * r))]] = True
-    value, st, left, converged = float("nan"), "not solved", -1, False
+    value, st, left, converged, full_bound, upper = float("nan"), "not solved", -1, False, False, math.inf
     round_rows: list[int] = []
     round_values: list[float] = []
     while len(round_rows) < max(1, int(max_rounds)):
@@ -488,25 +524,34 @@ def _solve_lp(
         value = v if math.isnan(value) else max(value, v)  # each round's LP is a bound; keep the best
         violated = _violated_rows(csr, x, active)
         left, converged = int(violated.size), violated.size == 0
-        if converged:
+        upper = min(upper, _repaired_value(csr, x) + fixed)
+        # the full LP's value is in [value, upper]: once upper is at most the bound's ceiling, so is
+        # the full LP's ceiling, and no further round can raise the bound
+        full_bound = converged or upper <= _ceil_bound(value + fixed) + _LP_INTEGRAL_TOL
+        if converged or (full_bound and not until_converged):
             break
         active[violated[:rows_per_round]] = True
-    status = _row_generation_status(st, round_rows, r, left, converged, len(round_values) == len(round_rows))
+        if active.sum() > full_fraction * r:  # as large as the full LP, and more rounds to come
+            active[:] = True
+    status = _row_generation_status(st, round_rows, r, left, converged, full_bound, upper,
+                                    len(round_values) == len(round_rows))
     return LpOutcome(value + fixed, not math.isnan(value), time.perf_counter() - t0, status,
                      rounds=len(round_rows), rows=round_rows[-1], rows_total=r, converged=converged,
-                     round_rows=tuple(round_rows), round_values=tuple(round_values))
+                     full_bound=full_bound, upper=upper, round_rows=tuple(round_rows), round_values=tuple(round_values))
 
 
 def _row_generation_status(st: str, round_rows: list[int], rows_total: int, left: int, converged: bool,
-                           last_solved: bool) -> str:
+                           full_bound: bool, upper: float, last_solved: bool) -> str:
     """One line: how the row-generated LP ended (the solver's status of its last solve first)."""
     n = len(round_rows)
     head = f"{st} (row generation: {round_rows[-1]:,} of {rows_total:,} rows in {n} LP solve{'s' if n > 1 else ''}"
     if converged:
         return head + ", converged: the full LP's optimum)"
+    if full_bound:
+        return head + f", {left:,} rows left uncovered, but the full LP is at most {upper:,.3f}: the same bound)"
     if not last_solved:
         return head + ", the last one unsolved: the bound is the best earlier round's)" if n > 1 else head + ")"
-    return head + f", stopped by exact.lp_max_rounds with {left:,} rows left uncovered: below the full LP's)"
+    return head + f", stopped by exact.lp_max_rounds with {left:,} rows left uncovered: at most the full LP's)"
 
 
 def _ceil_bound(value: float) -> int:
@@ -541,6 +586,8 @@ def compute_lower_bound(
     lp_max_rounds: int = 20,
     lp_rows_per_round: int | None = None,
     lp_row_generation_nnz: int = 1_000_000,
+    lp_full_fraction: float = 0.5,
+    lp_until_converged: bool = False,
     lp_max_nnz: int | None = 5_000_000,
     lagrangian_iterations: int = 1000,
     lagrangian_work: int = 2_000_000_000,
@@ -553,10 +600,12 @@ def compute_lower_bound(
     time; the value is that of its duals scaled to feasibility, so it is a bound
     whatever the solver's tolerances), on instances of at most ``lp_max_nnz`` nonzeros;
     above ``lp_row_generation_nnz`` by row generation (`_solve_lp`: from the ``lp_rows_start``
-    fraction of the rows, adding the rows left uncovered, ``lp_rows_per_round`` at most (None:
-    all), until none is, the full LP's optimum, or ``lp_max_rounds`` LP solves), a proven
-    bound at every round.  Above
-    that, or if the LP stops unsolved, the bound is the Lagrangian one
+    fraction of the rows, adding those left uncovered, at most ``lp_rows_per_round`` (None:
+    all) a round, all of them once a round would have more than ``lp_full_fraction`` of them,
+    until none is left, which is the full LP's optimum, or (unless
+    ``lp_until_converged``) until the bound is proven the full LP's, or ``lp_max_rounds`` LP
+    solves were spent), a proven bound at every round.  Above ``lp_max_nnz``, or if the first
+    LP stops unsolved, the bound is the Lagrangian one
     (`viewplan.selection.lagrangian`): weaker, still proven, and just as deterministic; its
     iterations are at most ``lagrangian_iterations`` and at most
     ``lagrangian_work`` nonzero visits in all (a work limit, not a time limit).
@@ -567,7 +616,9 @@ def compute_lower_bound(
         ``lower_bound`` (int), ``method`` ("lp" or "lagrangian"), ``lp_value``,
         ``lp_optimal``, ``lp_status``, ``lp_seconds``, ``time_limited``; how the LP was
         reached: ``lp_rounds`` (LP solves), ``lp_rows`` of ``lp_rows_total`` reduced rows in
-        the last, ``lp_converged`` (True: its value is the full LP's), ``lp_round_rows`` and
+        the last, ``lp_converged`` (True: its value is the full LP's), ``lp_full_bound`` (True:
+        the bound is the full LP's, converged or proven by ``lp_upper``, an upper bound on the
+        full LP's value, None if not computed), ``lp_round_rows`` and
         ``lp_round_values`` (per solve: its rows and the bound it proved).
     """
     from viewplan.selection.lagrangian import solve_lagrangian
@@ -577,16 +628,18 @@ def compute_lower_bound(
     if lp_max_nnz is None or nnz <= lp_max_nnz:
         lp = _solve_lp(
             red, ipm_iteration_limit=ipm_iteration_limit, time_limit_s=time_limit_s, rows_start=lp_rows_start,
-            max_rounds=lp_max_rounds, rows_per_round=lp_rows_per_round, row_generation_nnz=lp_row_generation_nnz)
+            max_rounds=lp_max_rounds, rows_per_round=lp_rows_per_round, row_generation_nnz=lp_row_generation_nnz,
+            full_fraction=lp_full_fraction, until_converged=lp_until_converged)
     else:
         lp = LpOutcome(float("nan"), False, 0.0, f"not run: {nnz:,} nonzeros above lp_max_nnz",
                        rows_total=int(red.matrix.shape[0]))
     out = {"lp_value": lp.value, "lp_optimal": bool(lp.solved), "lp_status": lp.status, "lp_seconds": lp.seconds,
            "time_limited": lp.status.startswith("Time limit reached"), "lp_rounds": lp.rounds, "lp_rows": lp.rows,
-           "lp_rows_total": lp.rows_total, "lp_converged": bool(lp.converged),
+           "lp_rows_total": lp.rows_total, "lp_converged": bool(lp.converged), "lp_full_bound": bool(lp.full_bound),
+           "lp_upper": lp.upper if math.isfinite(lp.upper) else None,
            "lp_round_rows": list(lp.round_rows), "lp_round_values": list(lp.round_values)}
     if lp.solved:
-        return {**out, "lower_bound": _ceil_bound(value), "method": "lp"}
+        return {**out, "lower_bound": _ceil_bound(lp.value), "method": "lp"}
     iterations = max(1, min(int(lagrangian_iterations), int(lagrangian_work) // max(nnz, 1)))
     lag = solve_lagrangian(red.matrix, iterations=iterations)
     return {**out, "lower_bound": int(red.fixed_index.size) + lag.lower_bound, "method": "lagrangian",

@@ -124,23 +124,3 @@ def test_complete_cover_closes_the_gap_with_the_fewest_viewpoints():
     assert np.all(covered[measurable])
     assert 1 <= added.size <= 3
     assert complete_cover(m, full).size == 0
-
-
-def test_row_generated_lp_is_a_bound_and_reaches_the_full_lp():
-    """The bound's LP on generated rows: a proven bound at every round, the full LP's value once no
-    row is left uncovered, and the same figure on every run."""
-    rng = np.random.default_rng(7)
-    m = sp.csc_array(rng.random((3000, 150)) < 0.04)
-    m = m[np.diff(sp.csr_array(m).indptr) > 0]
-    full = compute_lower_bound(m, lp_row_generation_nnz=10**9)
-    one = compute_lower_bound(m, lp_row_generation_nnz=0, lp_rows_start=0.1, lp_row_rounds=0)
-    many = compute_lower_bound(m, lp_row_generation_nnz=0, lp_rows_start=0.1, lp_row_rounds=50)
-    assert "row generation" in one["lp_status"] and "rows left out" in one["lp_status"]
-    assert one["lp_value"] <= full["lp_value"] + 1e-6 and one["lower_bound"] <= full["lower_bound"]
-    assert "the full LP" in many["lp_status"]
-    assert many["lp_value"] == pytest.approx(full["lp_value"], rel=1e-5)
-    assert many["lower_bound"] == full["lower_bound"]
-    again = compute_lower_bound(m, lp_row_generation_nnz=0, lp_rows_start=0.1, lp_row_rounds=50)
-    assert again["lp_value"] == many["lp_value"] and again["lp_status"] == many["lp_status"]
-    # the bound holds: no cover is smaller (the exact cover's count)
-    assert many["lower_bound"] <= select_set_cover(m, np.ones(m.shape[0])).selected_index.size

@@ -1,0 +1,63 @@
+"""The size guard through the real command line (issue 17 item 7).
+
+A part whose estimated plan exceeds ``execution.memory_gb`` is refused in seconds, in one line
+with the estimate and the remedy, exit 2, before Prefect is imported and with no run folder; a
+part just under the budget plans and says its estimate in one console line.
+"""
+
+from __future__ import annotations
+
+import pytest
+import trimesh
+
+from tests.flows.test_cli_errors import assert_refused, run_viewplan
+from viewplan.config import PlanConfig
+from viewplan.estimate import estimate_plan_for_mesh
+from viewplan.geometry.mesh import load_part
+
+
+def _budget_toml(tmp_path, memory_gb: float):
+    path = tmp_path / "budget.toml"
+    path.write_text(f"[execution]\nmemory_gb = {memory_gb:.3f}\n")
+    return path
+
+
+def _small_sphere(tmp_path):
+    path = tmp_path / "ball.stl"
+    trimesh.creation.icosphere(subdivisions=2, radius=30.0).export(path)
+    return path, estimate_plan_for_mesh(load_part(path).mesh, PlanConfig()).peak_gib
+
+
+def test_an_18_m_sphere_is_refused_in_seconds_with_its_estimate(tmp_path):
+    part = tmp_path / "sphere_18m.stl"
+    trimesh.creation.icosphere(subdivisions=3, radius=9000.0).export(part)  # 1,280 faces, 18 m across
+    out = tmp_path / "runs"
+    proc, marker, seconds = run_viewplan(["plan", str(part), "--out", str(out)], tmp_path)
+    line = assert_refused(proc, "plan too large")
+    for phrase in ("1,280 faces", "M faces", "rays", "GiB", "execution.memory_gb = 6", "mesh.max_edge_mm"):
+        assert phrase in line, (phrase, line)
+    assert not out.exists() and marker == {"prefect": False}
+    assert seconds < 8.0, seconds  # a second or two on an idle machine; was 5 minutes until killed
+
+
+def test_a_part_just_over_its_budget_is_refused(tmp_path):
+    part, peak_gib = _small_sphere(tmp_path)
+    out = tmp_path / "runs"
+    config = _budget_toml(tmp_path, peak_gib - 0.01)
+    proc, _, _ = run_viewplan(["plan", str(part), "--config", str(config), "--out", str(out)], tmp_path)
+    assert_refused(proc, "execution.memory_gb")
+    assert not out.exists()
+
+
+@pytest.mark.slow
+def test_a_part_just_under_its_budget_plans_and_says_its_estimate(tmp_path):
+    part, peak_gib = _small_sphere(tmp_path)
+    out = tmp_path / "runs"
+    config = _budget_toml(tmp_path, peak_gib + 0.01)
+    proc, _, _ = run_viewplan(["plan", str(part), "--config", str(config), "--out", str(out)], tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    (line,) = [x for x in proc.stderr.splitlines() if x.startswith("estimate: ")]
+    assert "GiB" in line and "within execution.memory_gb" in line
+    assert "viewplan summary" in proc.stdout
+    quiet, _, _ = run_viewplan(["plan", str(part), "--config", str(config), "--out", str(out), "--quiet"], tmp_path)
+    assert quiet.returncode == 0 and "estimate: " not in quiet.stderr, quiet.stderr[-3000:]
