@@ -228,14 +228,6 @@ def schedule(parts: list[SoakPart], *, drop_window_s: float, kills: int, seed: i
 # ---------------------------------------------------------------- the processes
 
 
-def _healthy(api_url: str, timeout_s: float = 2.0) -> bool:
-    try:
-        with urllib.request.urlopen(f"{api_url}/health", timeout=timeout_s) as r:  # noqa: S310 (loopback)
-            return r.status == 200
-    except OSError:
-        return False
-
-
 class Managed:
     """A child process in a process group of its own: started, SIGKILLed whole, started again.
 
@@ -324,11 +316,13 @@ def serve_process(inbox: Path, out: Path, api_url: str, interval_s: float, log: 
 
 def wait_healthy(api_url: str, server: Managed, timeout_s: float) -> float:
     """Seconds until ``/api/health`` answers (RuntimeError after ``timeout_s`` or if it ended)."""
+    from flows.server import server_healthy
+
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout_s:
         if not server.alive():
             break
-        if _healthy(api_url):
+        if server_healthy(api_url):
             return time.monotonic() - t0
         time.sleep(0.2)
     raise RuntimeError(f"the soak's server at {api_url} did not answer in {timeout_s:.0f} s (log: {server.log})")

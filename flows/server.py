@@ -45,6 +45,7 @@ __all__ = [
     "schema_template_path",
     "server_command",
     "server_environment",
+    "server_healthy",
     "start_server",
 ]
 
@@ -117,7 +118,8 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _healthy(api_url: str, timeout_s: float = 2.0) -> bool:
+def server_healthy(api_url: str, timeout_s: float = 2.0) -> bool:
+    """Whether the Prefect server at ``api_url`` answers ``/health`` within ``timeout_s``."""
     try:
         with urllib.request.urlopen(f"{api_url}/health", timeout=timeout_s) as r:  # noqa: S310 (loopback)
             return r.status == 200
@@ -196,7 +198,7 @@ class ServerHandle:
         while time.monotonic() < deadline:
             if self.process.poll() is not None:
                 break
-            if _healthy(self.api_url):
+            if server_healthy(self.api_url):
                 if not self.seeded:
                     threading.Thread(target=_save_template, args=(self.db_dir,), daemon=True).start()
                 return self
