@@ -85,7 +85,7 @@ CAMPAIGN_CONFIG = """\
 [mesh]
 max_edge_mm = "off"
 [visibility]
-chunk_viewpoints = 16
+chunk_viewpoints = 64
 [distances]
 chunk_sources = 4
 [masks]

@@ -27,7 +27,19 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-__all__ = ["PipelineRun", "peak_mb", "run_pipeline", "artifacts", "artifact_attrs", "stage_attrs", "read_array"]
+__all__ = ["PipelineRun", "benchmark_server", "peak_mb", "run_pipeline", "artifacts", "artifact_attrs", "stage_attrs", "read_array"]
+
+
+def benchmark_server(out: Path):
+    """A Prefect server for the benchmark's runs (so no run pays the ephemeral server's start); its handle
+    (``.stop()``).  Sets ``PREFECT_API_URL`` for the child runs."""
+    import os
+
+    from flows.server import start_server
+
+    handle = start_server(Path(out) / "server", timeout_s=300)
+    os.environ["PREFECT_API_URL"] = handle.api_url
+    return handle
 
 
 def peak_mb() -> float:

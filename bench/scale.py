@@ -1,18 +1,21 @@
-"""Benchmark (issue 9): every reference part and the NIST STEP files with the default settings.
+"""Benchmark (issues 9, 17): every reference part and the NIST STEP files with the default settings.
 
-    python -m bench.scale [--parts DIR] [--only NAME,NAME] [--out DIR] [--synthetic] [--json FILE]
+    python -m bench.scale [--parts DIR] [--only NAME,NAME] [--out DIR] [--synthetic] [--no-faces-rule] [--json FILE]
     python -m bench.run --only scale
 
 Each part is one ``viewplan plan`` in a child process (`bench.pipeline.run_pipeline`: the
 CLI, flows, tasks and stage bodies a user runs; peak resident memory VmHWM is that run's
-alone) with the default configuration: refinement on (``mesh.max_edge_mm = "auto"``),
-candidates by surface density with the top-up, ``best`` selection, the whole ordering and
-the masks.  Units follow ``../shared/parts/README.md`` (`bench.parts.PARTS`).  A Prefect
-server started for the benchmark serves every run (a cold CLI run into a new folder starts
-its own, 8-17 s overlapped with the command line's checks: the ``trust`` line times one).  Then: the resolution table (the bunny
-as read and refined to ``max_edge_mm = 0.85``; the turbine blade at 40k and 199k faces),
-and with ``--synthetic`` a part of about 5 M faces (the 286k NIST frame refined to
-``max_edge_mm = 0.47``), with its stage times, and the same part on a local Dask cluster of
+alone) with the default configuration: coverage on surface samples (``coverage.unit =
+"samples"``, the mesh as read, no refinement), candidates by surface density with the
+tilted top-up, ``best`` selection, the whole ordering and the masks; beside each, unless
+``--no-faces-rule``, the study's per-face rule as the defaults had it before issue 17
+(``coverage.unit = "faces"`` with ``mesh.max_edge_mm = "auto"``), labelled ``faces``.
+Then the coverage tables of `bench.coverage` (convergence, invariance, tilt).  Units follow
+``../shared/parts/README.md`` (`bench.parts.PARTS`).  A Prefect server started for the benchmark
+serves every run (a cold CLI run into a new folder starts its own, 8-17 s overlapped with the
+command line's checks: the ``trust`` line times one).  With ``--synthetic`` a part of about 5 M
+faces (the 286k NIST frame refined to ``max_edge_mm = 0.47``), with its stage times, and the same
+part on a local Dask cluster of
 4 worker processes.  Times are wall-clock on this machine (2 cores).
 """
 
@@ -28,7 +31,7 @@ import time
 from pathlib import Path
 
 from bench.parts import PARTS, _input_file
-from bench.pipeline import run_pipeline
+from bench.pipeline import benchmark_server, run_pipeline
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_PARTS = ROOT.parent / "shared" / "parts"
@@ -38,8 +41,16 @@ TARGET_S, TARGET_MB = 600.0, 6 * 1024.0
 SYNTHETIC = ("nist_ftc08_frame_286k.ply", 0.47)
 SYNTHETIC_TARGET_S, SYNTHETIC_TARGET_MB = 1200.0, 8 * 1024.0
 
-HEADER = (f"{'part':28s} {'read as':7s} {'faces':>10s} {'cand.':>7s} {'valid':>7s} {'elements':>9s} "
-          f"{'pairs':>12s} {'red. nnz':>10s} {'sel.':>5s} {'bound':>5s} {'time s':>7s} {'peak MB':>8s}  slowest stages")
+HEADER = (f"{'part':28s} {'unit':7s} {'faces':>10s} {'units':>9s} {'cand.':>7s} {'valid':>7s} {'elements':>9s} "
+          f"{'pairs':>12s} {'sel.':>5s} {'bound':>5s} {'gap %':>6s} {'meas. %':>8s} {'time s':>7s} {'peak MB':>8s}"
+          "  slowest stages")
+
+
+def faces_rule():
+    """The study's per-face rule as the defaults had it before issue 17 (refinement on)."""
+    from viewplan.config import PlanConfig
+
+    return PlanConfig().updated(coverage={"unit": "faces"}, mesh={"max_edge_mm": "auto"})
 
 
 def _row(name: str, read_as: str, run) -> str:
@@ -48,10 +59,12 @@ def _row(name: str, read_as: str, run) -> str:
     s = run.summary
     stages = sorted(s.get("stage_seconds", {}).items(), key=lambda kv: -kv[1])[:3]
     slow = ", ".join(f"{k} {v:.0f}" for k, v in stages)
-    bound = s.get("lower_bound")
-    return (f"{name:28s} {read_as:7s} {s['faces']:>10,} {s['candidates']:>7,} {s['valid_viewpoints']:>7,} "
-            f"{s.get('reduced_elements', 0):>9,} {s.get('measurable_pairs', 0):>12,} {s.get('reduced_nnz', 0):>10,} "
-            f"{s.get('selected_count', 0):>5} {'-' if bound is None else bound:>5} {run.wall_s:>7.1f} {run.peak_mb:>8.0f}  {slow}")
+    bound, count = s.get("lower_bound"), s.get("selected_count", 0)
+    gap = "-" if not bound or not count else f"{100 * (count - bound) / count:.1f}"
+    return (f"{name:28s} {s.get('coverage_unit', read_as):7s} {s['faces']:>10,} {s.get('coverage_units', s['faces']):>9,} "
+            f"{s['candidates']:>7,} {s['valid_viewpoints']:>7,} {s.get('reduced_elements', 0):>9,} "
+            f"{s.get('measurable_pairs', 0):>12,} {count:>5} {'-' if bound is None else bound:>5} {gap:>6} "
+            f"{100 * s.get('measurable_area_fraction', 0.0):>8.3f} {run.wall_s:>7.1f} {run.peak_mb:>8.0f}  {slow}")
 
 
 def _plan(path: Path, spec: dict, out: Path, config=None, extra: tuple[str, ...] = ()):
@@ -65,13 +78,6 @@ def _plan(path: Path, spec: dict, out: Path, config=None, extra: tuple[str, ...]
     return run_pipeline("plan", _input_file(path, spec, out), config or PlanConfig(), out, extra_args=tuple(args))
 
 
-def _server(out: Path):
-    """A Prefect server for the benchmark's runs (so no run pays the ephemeral server's start)."""
-    from flows.server import start_server
-
-    handle = start_server(out / "server", timeout_s=300)
-    os.environ["PREFECT_API_URL"] = handle.api_url
-    return handle
 
 
 def _cold_cli_seconds(part: Path, out: Path) -> tuple[float, int]:
@@ -119,18 +125,21 @@ def _parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--only", default="", help="comma-separated file names (default: every part and STEP file)")
     ap.add_argument("--out", default=None)
     ap.add_argument("--synthetic", action="store_true", help="also the ~5 M-face part, and on a 4-worker Dask cluster")
-    ap.add_argument("--no-resolution", action="store_true", help="skip the resolution table")
+    ap.add_argument("--no-coverage", action="store_true", help="skip the coverage tables (convergence, invariance, tilt)")
+    ap.add_argument("--no-faces-rule", action="store_true", help="skip the faces-rule runs beside the defaults")
     ap.add_argument("--quality-only", action="store_true", help="only the bunny's default-vs-study-rule table")
     ap.add_argument("--json", help="write the summaries to this file")
     return ap.parse_args(argv)
 
 
-def every_part(parts_dir: Path, out: Path, names: list[str], results: dict) -> None:
-    """Every reference part and STEP file (only ``names`` when given) with the defaults, against the targets.
+def every_part(parts_dir: Path, out: Path, names: list[str], results: dict, with_faces_rule: bool = True) -> None:
+    """Every reference part and STEP file (only ``names`` when given) with the defaults, against the targets,
+    and beside each the faces rule (labelled ``faces``; not counted against the targets).
 
-    Adds one entry per planned part to ``results``.
+    Adds one entry per planned part to ``results`` (the faces rule's under ``<name> faces``).
     """
-    print("== Every reference part and the NIST STEP files, default settings (refinement on, best selection) ==")
+    print("== Every reference part and the NIST STEP files, default settings (samples, no refinement, best "
+          "selection); beside each the faces rule (unit faces, refinement auto) ==")
     print(HEADER)
     print("-" * len(HEADER), flush=True)
     todo = [(n, PARTS[n]) for n in PARTS] + [(f"step/{n}", {"units": "mm"}) for n in STEP_FILES]
@@ -145,41 +154,17 @@ def every_part(parts_dir: Path, out: Path, names: list[str], results: dict) -> N
         results[name] = {"exit": run.exit_code, "wall_s": run.wall_s, "peak_mb": run.peak_mb, "summary": run.summary,
                          "error": run.error}
         print(_row(name, spec.get("units", "x" + str(spec.get("scale", ""))), run), flush=True)
-    planned = {k: r for k, r in results.items() if k != "quality"}
+        if with_faces_rule:
+            old = _plan(path, spec, out / "parts-faces", faces_rule())
+            results[f"{name} faces"] = {"exit": old.exit_code, "wall_s": old.wall_s, "peak_mb": old.peak_mb,
+                                        "summary": old.summary, "error": old.error, "faces_rule": True}
+            print(_row(name, "faces", old), flush=True)
+    planned = {k: r for k, r in results.items() if k != "quality" and not r.get("faces_rule")}
     ok = [r for r in planned.values() if r["exit"] == 0]
     worst_s = max((r["wall_s"] for r in ok), default=0.0)
     worst_mb = max((r["peak_mb"] for r in ok), default=0.0)
     print(f"targets: every part <= {TARGET_S:.0f} s and <= {TARGET_MB:.0f} MB: slowest {worst_s:.0f} s, "
           f"largest {worst_mb:.0f} MB, failures {len(planned) - len(ok)}", flush=True)
-
-
-def resolution(parts_dir: Path, out: Path) -> dict:
-    """Issue 9.4: the bunny as read and refined, the turbine blade at two resolutions; their figures."""
-    from viewplan.config import PlanConfig
-
-    print()
-    print("== Resolution invariance (issue 9.4), default settings ==")
-    print(HEADER)
-    print("-" * len(HEADER))
-    bunny = parts_dir / "bunny_45k.ply"
-    pairs = [
-        ("bunny as read", bunny, PlanConfig().updated(mesh={"max_edge_mm": "off"})),
-        ("bunny 0.85 mm", bunny, PlanConfig().updated(mesh={"max_edge_mm": 0.85})),
-        ("turbineblade_40k", parts_dir / "turbineblade_40k.ply", PlanConfig()),
-        ("turbineblade_199k", parts_dir / "turbineblade_199k.ply", PlanConfig()),
-    ]
-    res = {}
-    for label, path, cfg in pairs:
-        run = _plan(path, {"units": "mm"}, out / "resolution", cfg)
-        res[label] = run
-        print(_row(label, "mm", run), flush=True)
-    for a, b in (("bunny as read", "bunny 0.85 mm"), ("turbineblade_40k", "turbineblade_199k")):
-        ra, rb = res[a], res[b]
-        if ra.exit_code == 0 and rb.exit_code == 0:
-            ca, cb = ra.summary["selected_count"], rb.summary["selected_count"]
-            print(f"{b} / {a}: time x{rb.wall_s / ra.wall_s:.2f} (target <= 2), selected {cb} vs {ca} "
-                  f"({100 * (cb - ca) / ca:+.1f} %, target within 5 %)")
-    return {k: {"wall_s": v.wall_s, "peak_mb": v.peak_mb, "summary": v.summary} for k, v in res.items()}
 
 
 def synthetic(parts_dir: Path, out: Path, results: dict) -> None:
@@ -218,15 +203,18 @@ def main(argv: list[str] | None = None) -> int:
     cold_s, cold_rc = _cold_cli_seconds(parts_dir / "bunny_45k.ply", out)
     print(f"trust: cold `viewplan plan bunny_45k.ply` (new folder, the CLI's own server, defaults): {cold_s:.1f} s, exit {cold_rc} "
           f"(target <= 60 s)", flush=True)
-    server = _server(out)
+    server = benchmark_server(out)
     try:
         results["quality"] = quality(parts_dir, out)
         print()
         if args.quality_only:
             return 0
-        every_part(parts_dir, out, names, results)
-        if not args.no_resolution:
-            results["resolution"] = resolution(parts_dir, out)
+        every_part(parts_dir, out, names, results, with_faces_rule=not args.no_faces_rule)
+        if not args.no_coverage:
+            from bench import coverage
+
+            for section, fn in coverage.SECTIONS.items():
+                results[section] = fn(parts_dir, out / "coverage")
         if args.synthetic:
             synthetic(parts_dir, out, results)
     finally:

@@ -611,7 +611,7 @@ def _add_plan_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--units", choices=["mm", "m", "cm", "in"], help="units of the part file (default mm)")
     p.add_argument("--repair", action="store_true", help="fill the holes of an open mesh instead of refusing it")
     p.add_argument("--max-edge-mm", type=_edge_arg, dest="max_edge_mm",
-                   help="refine faces to this edge length (mm) first; 'auto' (default: from the camera) or 'off'")
+                   help="refine faces to this edge length (mm) first; 'off' (default: the mesh as read) or 'auto' (from the camera)")
     p.add_argument("--dov-mode", choices=["axial", "radial"], help="depth of view along the axis or from the camera")
     p.add_argument("--seed", type=int, help="random seed (overrides the configuration)")
     p.add_argument("--dask-address", dest="dask_address", help="run mapped chunk tasks on this Dask scheduler (tcp://host:port)")

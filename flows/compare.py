@@ -51,7 +51,8 @@ def compare_part(part: str, config: PlanConfig = PlanConfig(), out_dir: str = "r
     memory_gb = config.execution.memory_gb
     refs["cover_reduction"] = reduce_cover_task(run_dir, vis, memory_gb)
     refs["lower_bound"] = lower_bound_task(run_dir, vis, refs["cover_reduction"], sel.exact.model_dump(), memory_gb)
-    refs["select_pso"] = select_pso_task(run_dir, part_ref, vis, sel.pso.model_dump(), config.seed)
+    units = {"units": refs["coverage_samples"]} if refs.get("coverage_samples") is not None else {}
+    refs["select_pso"] = select_pso_task(run_dir, part_ref, vis, sel.pso.model_dump(), config.seed, **units)
     refs["select_sa"] = select_sa_task(run_dir, part_ref, vis, greedy, sel.sa.model_dump(), config.seed)
     refs["select_exact"] = select_exact_task(
         run_dir, part_ref, vis, refs["cover_reduction"], [greedy, refs["select_sa"], refs["select_pso"]], sel.exact.model_dump(),

@@ -13,6 +13,7 @@ from tasks.distances import assemble_distances_task, distance_chunks, distance_r
 from tasks.export import export_files_task
 from tasks.grid import build_grid_task
 from tasks.masks import assemble_masks_task, mask_chunks, render_masks_task
+from tasks.coverage_samples import sample_coverage_task
 from tasks.part import load_part_task
 from tasks.plots import plot_selection_task
 from tasks.progress import gather
@@ -55,30 +56,40 @@ def plan_viewpoints(run: dict, config: PlanConfig) -> dict:
     seeds = select_seeds_task(run_dir, part, samples, sampling.rule)
     poses = compute_poses_task(run_dir, part, seeds, cam.scan_distance_mm)
     validity = check_validity_task(run_dir, part, seeds, poses, cam.sphere_radius_mm)
-    first: dict = {}
+    # what a viewpoint measures: coverage samples (default), or the faces by their centroids (the study)
+    spacing = config.sample_spacing_mm()
+    units = (sample_coverage_task(run_dir, part, spacing, config.curved_sample_spacing_mm(), config.coverage.turn_deg,
+                                  config.seed) if spacing is not None else None)
+    unit = {"units": units} if units is not None else {}
+    first: dict = {"coverage_samples": units} if units is not None else {}
     spans = visibility_chunks(validity["meta"]["valid"], config.visibility.chunk_viewpoints)
     criteria = ViewCriteria.from_camera(cam).__dict__
     chunks = gather(cast_visibility_chunk_task.map(
-        unmapped(run_dir), unmapped(part), unmapped(poses), unmapped(validity), spans, unmapped(criteria)
+        unmapped(run_dir), unmapped(part), unmapped(poses), unmapped(validity), spans, unmapped(criteria),
+        **{k: unmapped(v) for k, v in unit.items()},
     ), "visibility chunks")
     if sampling.topup:
-        # every face no candidate measures gets its own candidate; the combined artifact stands for all three
+        # every point no candidate measures gets its own candidate (tilted where its normal pose is invalid);
+        # the combined artifact stands for all three
+        tilt = ({"tilt_deg": sampling.tilt_deg, "glance_max_deg": cam.glance_max_deg, "rings": sampling.tilt_rings,
+                 "azimuths": sampling.tilt_azimuths} if sampling.tilt_deg > 0 else None)
         topup = topup_candidates_task(
             run_dir, part, seeds, poses, validity, chunks, config.topup_spacing_mm(), cam.scan_distance_mm,
-            cam.sphere_radius_mm, config.seed,
+            cam.sphere_radius_mm, config.seed, tilt=tilt, **unit,
         )
         extra = visibility_chunks(topup["meta"]["valid"], config.visibility.chunk_viewpoints, start=validity["meta"]["valid"])
         if extra:
             chunks = list(chunks) + list(gather(cast_visibility_chunk_task.map(
-                unmapped(run_dir), unmapped(part), unmapped(topup), unmapped(topup), extra, unmapped(criteria)
+                unmapped(run_dir), unmapped(part), unmapped(topup), unmapped(topup), extra, unmapped(criteria),
+                **{k: unmapped(v) for k, v in unit.items()},
             ), "top-up visibility chunks"))
-        first = {"seeds_first": seeds, "poses_first": poses, "validity_first": validity, "topup": topup}
+        first = {**first, "seeds_first": seeds, "poses_first": poses, "validity_first": validity, "topup": topup}
         seeds = poses = validity = topup
     robot: dict = {}
     if config.robot.model != "none":
         # the arm's reach of every valid candidate; selection then sees reachable ones only
         robot["reach"] = reach_task(run_dir, part, poses, validity, config.robot.model_dump(), cam.fov_h_deg, cam.fov_v_deg)
-    visibility = assemble_visibility_task(run_dir, part, validity, chunks, **robot)
+    visibility = assemble_visibility_task(run_dir, part, validity, chunks, **robot, **unit)
     greedy = select_greedy_task(run_dir, part, visibility)
     # needed only at the end: runs beside the selection
     diagnosis = diagnose_task.submit(
@@ -106,7 +117,8 @@ def plan_selection(run_dir: str, refs: dict, config: PlanConfig) -> dict:
     part, vis, greedy = refs["part"], refs["visibility"], refs["select_greedy"]
     out: dict = {}
     if "pso" in wanted:
-        out["select_pso"] = select_pso_task(run_dir, part, vis, sel.pso.model_dump(), config.seed)
+        units = {"units": refs["coverage_samples"]} if refs.get("coverage_samples") is not None else {}
+        out["select_pso"] = select_pso_task(run_dir, part, vis, sel.pso.model_dump(), config.seed, **units)
     if "sa" in wanted:
         out["select_sa"] = select_sa_task(run_dir, part, vis, greedy, sel.sa.model_dump(), config.seed)
     memory_gb = config.execution.memory_gb

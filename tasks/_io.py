@@ -13,7 +13,7 @@ from tasks import store
 from viewplan.geometry.raycast import PartScene
 from viewplan.coverage.reduction import ReducedProblem
 
-__all__ = ["load_mesh", "load_scene", "load_reduced", "load_measurable", "load_columns", "Stopwatch"]
+__all__ = ["load_mesh", "load_scene", "load_reduced", "load_measurable", "load_columns", "load_column_faces", "Stopwatch"]
 
 
 @lru_cache(maxsize=4)
@@ -40,22 +40,45 @@ def load_scene(part: store.ArtifactRef) -> PartScene:
 def load_reduced(measurable: store.ArtifactRef) -> ReducedProblem:
     """The reduced coverage problem of a ``visibility`` artifact (elements x viewpoints)."""
     a = store.read_artifact(
-        measurable, ["element_indptr", "element_indices", "face_element", "element_area", "element_face"]
+        measurable, ["element_indptr", "element_indices", "unit_element", "element_area", "element_unit"]
     )
     e, p = int(a["element_area"].size), int(a["element_indptr"].size - 1)
     data = np.ones(a["element_indices"].size, dtype=bool)
     matrix = sp.csc_array((data, a["element_indices"], a["element_indptr"]), shape=(e, p))
-    return ReducedProblem(matrix, a["face_element"], a["element_area"], a["element_face"])
+    return ReducedProblem(matrix, a["unit_element"], a["element_area"], a["element_unit"])
 
 
 def load_measurable(measurable: store.ArtifactRef) -> sp.csc_array:
-    """The unreduced (f, p) bool measurability matrix of a ``visibility`` artifact (expanded: small parts)."""
+    """The unreduced (u, p) bool measurability matrix of a ``visibility`` artifact (expanded: small parts);
+    its rows are the units (faces, or coverage samples)."""
     return load_reduced(measurable).expand()
 
 
 def load_columns(measurable: store.ArtifactRef, columns: np.ndarray) -> list[np.ndarray]:
-    """The faces each given viewpoint (column) measures, as arrays of face indices."""
+    """The units (faces, or coverage samples) each given viewpoint (column) measures, as index arrays."""
     return load_reduced(measurable).expand_columns(np.asarray(columns, dtype=np.int64))
+
+
+def load_column_faces(measurable: store.ArtifactRef, columns: np.ndarray) -> list[np.ndarray]:
+    """The faces each given viewpoint measures, (m_i,) int64 increasing.
+
+    With coverage samples: the faces of the samples it measures, and every face whose
+    largest share (``face_unit``) is one of them (so a face smaller than the spacing,
+    with no sample of its own, is in it when its sample is).
+    """
+    cols = load_columns(measurable, columns)
+    a = store.read_artifact(measurable, ["unit_face", "face_unit"])
+    unit_face, face_unit = np.asarray(a["unit_face"], np.int64), np.asarray(a["face_unit"], np.int64)
+    if unit_face.size == face_unit.size and np.array_equal(face_unit, np.arange(face_unit.size)):
+        return cols  # the units are the faces
+    order = np.argsort(face_unit, kind="stable")
+    sorted_units = face_unit[order]
+    out = []
+    for units in cols:
+        lo, hi = np.searchsorted(sorted_units, units, "left"), np.searchsorted(sorted_units, units, "right")
+        held = order[np.concatenate([np.arange(a, b) for a, b in zip(lo, hi)])] if units.size else np.zeros(0, np.int64)
+        out.append(np.union1d(unit_face[units], held).astype(np.int64))
+    return out
 
 
 class Stopwatch:

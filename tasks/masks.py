@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from tasks import store
-from tasks._io import Stopwatch, load_columns, load_mesh
+from tasks._io import Stopwatch, load_column_faces, load_mesh
 from tasks._prefect import current_key, run_logger, stage_task
 from tasks._stops import part_scene, selected_poses, selected_viewpoint_ids
 from viewplan.masks import camera_intrinsics, render_masks
@@ -37,7 +37,7 @@ def render_masks_task(
     sel_poses = selected_poses(poses, visibility, selection, robot_tour)
     stops = _camera_stops(tour, len(sel_poses))[span[0] : span[1]]
     selected = store.read_artifact(selection, ["selected_index"])["selected_index"]
-    faces = load_columns(visibility, selected[stops])
+    faces = load_column_faces(visibility, selected[stops])
     with Stopwatch() as sw:
         out = render_masks(
             part_scene(part), sel_poses[stops], faces, fov_h_deg=fov_h_deg, fov_v_deg=fov_v_deg,

@@ -113,6 +113,10 @@ def _base_summary(run: dict, refs: dict, recording: str | None) -> dict:
         "reduced_elements": int(vis.get("elements", 0)),
         "reduced_nnz": int(vis.get("element_nnz", 0)),
         "candidate_rule": store.read_attrs(refs["samples"])["attrs"].get("rule", "faces"),
+        "coverage_unit": vis.get("unit", "faces"),
+        "coverage_units": int(vis.get("units", part["faces"])),
+        "sample_spacing_mm": (float(store.read_attrs(refs["coverage_samples"])["attrs"]["spacing_mm"])
+                              if refs.get("coverage_samples") is not None else None),
         "method1_count": int(greedy["count"]),
         "method1_reduction": float(1.0 - greedy["count"] / p) if p else 0.0,
         "stage_seconds": stage_seconds({k: v for k, v in refs.items() if k not in ("selection", "tour_selection")}),
@@ -136,7 +140,9 @@ def _add_selection(summary: dict, refs: dict) -> None:
             lb = int(store.read_artifact(refs["lower_bound"], ["lower_bound"])["lower_bound"][0])
             summary["lower_bound"] = lb if lb >= 0 else None
     if refs.get("topup") is not None:
-        summary["topup_candidates"] = int(store.read_attrs(refs["topup"])["attrs"]["topup_valid"])
+        t = store.read_attrs(refs["topup"])["attrs"]
+        summary["topup_candidates"] = int(t["topup_valid"])
+        summary["topup_tilted"] = int(t.get("topup_tilted_valid", 0))
     for stage in ("lower_bound", "select_exact"):
         if refs.get(stage) is not None:
             a = store.read_attrs(refs[stage])["attrs"]

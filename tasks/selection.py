@@ -82,8 +82,12 @@ def _write_selection(
     sw: Stopwatch,
     *,
     extra: Mapping[str, Any] | None = None,
+    face_unit: np.ndarray | None = None,
 ) -> dict:
     """Write one selection artifact (layout in the module docstring) and return its reference.
+
+    ``face_unit`` (f,): the unit (coverage sample) holding each face's largest share
+    (`read_face_unit`); the face's times seen is that unit's.  None: the units are the faces.
 
     ``valid`` means one thing for every method: the selection covers every
     measurable face (no measurable area unseen).  A method's own relaxed verdict
@@ -93,6 +97,8 @@ def _write_selection(
     m, area = red.matrix, red.element_area
     element_counts = coverage_counts(m, result.selected_index)
     counts = red.face_counts(element_counts)
+    if face_unit is not None:
+        counts = counts[face_unit]
     missing = float(area[element_counts == 0].sum())
     arrays = {"selected_index": np.asarray(result.selected_index, dtype=np.int64), "coverage_count": counts}
     arrays.update({f"trace_{k}": np.asarray(v) for k, v in result.trace.items()})
@@ -121,6 +127,15 @@ def _write_selection(
     return ref
 
 
+def read_face_unit(visibility: Mapping[str, Any]) -> np.ndarray | None:
+    """``face_unit`` (f,) of a ``visibility`` artifact, or None where the units are the faces."""
+    a = store.read_artifact(visibility, ["face_unit", "unit_face"])
+    fu = np.asarray(a["face_unit"], dtype=np.int64)
+    if a["unit_face"].size == fu.size and np.array_equal(fu, np.arange(fu.size)):
+        return None
+    return fu
+
+
 def read_greedy_result(greedy: Mapping[str, Any]) -> SelectionResult:
     """Method 1's result back from its artifact (what Method 3 and the exact cover start from)."""
     a = store.read_artifact(greedy, ["selected_index", "trace_area_added", "trace_missing_area"])
@@ -139,7 +154,8 @@ def select_greedy_task(run_dir: str, part: dict, measurable: dict) -> dict:
     red = load_reduced(measurable)
     with Stopwatch() as sw:
         result = select_greedy_area(red.matrix, red.element_area)
-    return _write_selection(run_dir, "select_greedy", key, result, red, {}, {"part": part["hash"], "measurable": measurable["hash"]}, sw)
+    return _write_selection(run_dir, "select_greedy", key, result, red, {}, {"part": part["hash"], "measurable": measurable["hash"]}, sw,
+                            face_unit=read_face_unit(measurable))
 
 
 def selection_summary(selections: Sequence[Mapping[str, Any]]) -> dict[str, dict]:

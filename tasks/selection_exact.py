@@ -21,7 +21,7 @@ from tasks import store
 from tasks._io import Stopwatch, load_reduced
 from tasks._prefect import current_key, stage_task
 from tasks.progress import Progress
-from tasks.selection import _order_by_area_added, _write_selection, read_lower_bound
+from tasks.selection import read_face_unit, _order_by_area_added, _write_selection, read_lower_bound
 from viewplan.selection.greedy import SelectionResult
 from viewplan.selection.setcover import (
     SetCoverReduction,
@@ -250,4 +250,5 @@ def select_exact_task(run_dir: str, part: dict, measurable: dict, reduction: dic
          **({"bound": bound["hash"]} if bound is not None else {})}, sw,
         extra={"reduction": dict(result.info.get("reduction", {})), "warm_methods": [r["stage"] for r in warm],
                "skipped": skipped, "limit": result.info.get("limit")},
+        face_unit=read_face_unit(measurable),
     )

@@ -11,14 +11,15 @@ import numpy as np
 from tasks._io import Stopwatch, load_mesh, load_reduced
 from viewplan.coverage.reduction import quantize_area
 from tasks._prefect import current_key, stage_task
-from tasks.selection import _write_selection
+from tasks import store
+from tasks.selection import _write_selection, read_face_unit
 from viewplan.selection.weighted import select_pso_weighted
 
 __all__ = ["select_pso_task"]
 
 
 @stage_task("select_pso")
-def select_pso_task(run_dir: str, part: dict, measurable: dict, pso: dict, seed: int) -> dict:
+def select_pso_task(run_dir: str, part: dict, measurable: dict, pso: dict, seed: int, units: dict | None = None) -> dict:
     """Method 2: ``selected_index`` (k,) in pick order, ``coverage_count`` (f,) and traces.
 
     Parameters
@@ -37,16 +38,29 @@ def select_pso_task(run_dir: str, part: dict, measurable: dict, pso: dict, seed:
     """
     key = current_key()
     red = load_reduced(measurable)
-    mesh = load_mesh(part)
-    area = quantize_area(np.asarray(mesh.area_faces))
+    triangles, area = _unit_shapes(part, units)
     with Stopwatch() as sw:
         result = select_pso_weighted(
-            red.matrix, area, triangles=np.asarray(mesh.triangles), face_row=red.face_element,
+            red.matrix, area, triangles=triangles, face_row=red.face_element,
             evaluations=int(pso["evaluations"]),
             workers=int(pso.get("workers", 2)), seed=seed,
         )
     return _write_selection(
         run_dir, "select_pso", key, result, red, {"pso": pso, "seed": seed},
         {"part": part["hash"], "measurable": measurable["hash"]}, sw,
-        extra={"weights": [float(w) for w in result.info["weights"]]},
+        extra={"weights": [float(w) for w in result.info["weights"]]}, face_unit=read_face_unit(measurable),
     )
+
+
+def _unit_shapes(part: dict, units: dict | None) -> tuple[np.ndarray, np.ndarray]:
+    """The units' shapes for the PCA features: (u, 3, 3) triangles and (u,) quantized areas.
+
+    Faces are their triangles; a coverage sample is a point mass (a triangle with its three
+    corners at the sample: its moments are its area at that point), carrying its area share.
+    """
+    if units is None:
+        mesh = load_mesh(part)
+        return np.asarray(mesh.triangles), quantize_area(np.asarray(mesh.area_faces))
+    u = store.read_artifact(units, ["point", "area"])
+    point = np.asarray(u["point"], dtype=np.float64)
+    return np.repeat(point[:, None, :], 3, axis=1), quantize_area(np.asarray(u["area"], dtype=np.float64))

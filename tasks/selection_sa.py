@@ -10,7 +10,7 @@ import numpy as np
 from tasks._io import Stopwatch, load_reduced
 from tasks._prefect import current_key, stage_task
 from tasks.progress import Progress
-from tasks.selection import _order_by_area_added, _write_selection, read_greedy_result
+from tasks.selection import read_face_unit, _order_by_area_added, _write_selection, read_greedy_result
 from viewplan.selection.annealing import select_annealing
 
 __all__ = ["select_sa_task"]
@@ -61,4 +61,5 @@ def select_sa_task(run_dir: str, part: dict, measurable: dict, greedy: dict, sa:
     return _write_selection(
         run_dir, "select_sa", key, result, red, {"sa": sa, "seed": seed},
         {"part": part["hash"], "measurable": measurable["hash"], "greedy": greedy["hash"]}, sw,
+        face_unit=read_face_unit(measurable),
     )

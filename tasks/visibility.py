@@ -10,10 +10,10 @@ import numpy as np
 from tasks import store
 from tasks._io import Stopwatch, load_mesh, load_scene
 from tasks._prefect import current_key, run_logger, stage_task
-from viewplan.coverage import viewpoints as vp
+from tasks.coverage_samples import read_units
 from viewplan.constants import REASON_NAMES, REASON_VALID
 from viewplan.coverage.reduction import reduce_chunks
-from viewplan.coverage.sampling import thin_faces
+from viewplan.coverage.samples import face_values
 from viewplan.coverage.visibility import ViewCriteria, build_face_blocks, cast_visibility_chunk
 
 __all__ = ["visibility_chunks", "cast_visibility_chunk_task", "topup_candidates_task", "assemble_visibility_task"]
@@ -35,24 +35,31 @@ _BLOCKS: dict[str, object] = {}
 _BLOCKS_LOCK = threading.Lock()
 
 
-def _blocks(part: dict):
-    """The part's face blocks, built once per process; safe under the thread runner."""
+def _blocks(part: dict, units: dict | None):
+    """The blocks of what a viewpoint measures (faces, or samples), built once per process; safe under the
+    thread runner."""
+    name = part["hash"] + ("" if units is None else units["hash"])
     with _BLOCKS_LOCK:
-        if part["hash"] not in _BLOCKS:
-            mesh = load_mesh(part)
+        if name not in _BLOCKS:
             _BLOCKS.clear()
-            _BLOCKS[part["hash"]] = build_face_blocks(mesh.triangles_center, mesh.face_normals)
-        return _BLOCKS[part["hash"]]
+            if units is None:
+                mesh = load_mesh(part)
+                _BLOCKS[name] = build_face_blocks(mesh.triangles_center, mesh.face_normals)
+            else:
+                u = read_units(part, units)
+                _BLOCKS[name] = build_face_blocks(u["point"], u["normal"], face=u["face"])
+        return _BLOCKS[name]
 
 
 @stage_task("visibility_chunk", retries=2)
 def cast_visibility_chunk_task(
-    run_dir: str, part: dict, poses: dict, validity: dict, span: list[int], criteria: dict
+    run_dir: str, part: dict, poses: dict, validity: dict, span: list[int], criteria: dict, units: dict | None = None
 ) -> dict:
-    """Measurable faces of valid viewpoints ``span[0]:span[1]``: CSR ``indptr``, ``indices``."""
+    """What valid viewpoints ``span[0]:span[1]`` measure: CSR ``indptr``, ``indices`` (faces, or with ``units``
+    the coverage samples)."""
     key = current_key()
     scene = load_scene(part)
-    blocks = _blocks(part)
+    blocks = _blocks(part, units)
     valid_index = store.read_artifact(validity, ["valid_index"])["valid_index"][span[0] : span[1]]
     pose = store.read_artifact(poses, ["poses"])["poses"][valid_index]
     with Stopwatch() as sw:
@@ -85,56 +92,65 @@ def _chunk_stream(chunks: list[dict]):
 def topup_candidates_task(
     run_dir: str, part: dict, seeds: dict, poses: dict, validity: dict, chunks: list[dict],
     spacing_mm: float, scan_distance_mm: float, sphere_radius_mm: float, seed: int,
+    units: dict | None = None, tilt: dict | None = None,
 ) -> dict:
-    """Every face no candidate measures gets a candidate of its own; all candidates in one artifact.
+    """Every point (face, or with ``units`` coverage sample) no candidate measures gets a candidate of its own.
 
-    The faces the chunks leave unmeasured are thinned to ``spacing_mm`` apart
-    (`viewplan.coverage.sampling.thin_faces`), each gets its study-rule pose (centroid +
-    scanning distance along the normal) and its validity.  The artifact
-    ``candidates`` holds every candidate, first round then top-up, in the layouts
-    of the ``seeds``, ``poses`` and ``validity`` artifacts (``seed_index``,
-    ``seed_point``, ``poses``, ``reason``, ``valid_index``), so it stands for all
-    three downstream (the artifact of stage ``topup``); its first ``valid_initial`` valid viewpoints are the
-    columns the first-round chunks already cast.
+    `viewplan.coverage.topup.topup_candidates`: the unmeasured points thinned to ``spacing_mm``,
+    each with its study-rule pose and, where that is invalid and ``tilt`` (``tilt_deg``,
+    ``glance_max_deg``, ``rings``, ``azimuths``) allows, a tilted pose aimed at the same point.  The
+    artifact ``candidates`` holds every candidate, first round then top-up, in the layouts of the
+    ``seeds``, ``poses`` and ``validity`` artifacts (``seed_index``, ``seed_point``, ``poses``,
+    ``reason``, ``valid_index``; ``tilted`` (n,) bool), so it stands for all three downstream (the
+    artifact of stage ``topup``); its first ``valid_initial`` valid viewpoints are the columns the
+    first-round chunks already cast.
     """
+    from viewplan.coverage.topup import topup_candidates
+
     key = current_key()
     mesh, scene = load_mesh(part), load_scene(part)
     s = store.read_artifact(seeds, ["seed_index", "seed_point"])
     pose = store.read_artifact(poses, ["poses"])["poses"]
     v = store.read_artifact(validity, ["reason", "valid_index"])
+    u = read_units(part, units, mesh)
+    tilt = tilt or {}
     with Stopwatch() as sw:
-        count = np.zeros(len(mesh.faces), dtype=np.int64)
+        count = np.zeros(u["face"].size, dtype=np.int64)
         for _, indices in _chunk_stream(chunks)():
             count += np.bincount(indices, minlength=count.size)
         unmeasured = np.flatnonzero(count == 0)
-        extra = thin_faces(mesh, unmeasured, spacing_mm, seed=seed)
-        extra_point = vp.seed_points_of(mesh, extra)
-        extra_pose = vp.compute_poses(mesh, extra, scan_distance_mm=scan_distance_mm)
-        extra_reason = vp.check_pose_validity(scene, mesh, extra_pose, extra, sphere_radius_mm=sphere_radius_mm)
+        extra = topup_candidates(
+            scene, mesh, u["point"][unmeasured], u["normal"][unmeasured], u["face"][unmeasured], spacing_mm=spacing_mm,
+            scan_distance_mm=scan_distance_mm, sphere_radius_mm=sphere_radius_mm, seed=seed,
+            tilt_deg=float(tilt.get("tilt_deg", 0.0)), glance_max_deg=float(tilt.get("glance_max_deg", 90.0)),
+            tilt_rings=int(tilt.get("rings", 2)), tilt_azimuths=int(tilt.get("azimuths", 6)),
+        )
     first = int(s["seed_index"].size)
-    extra_valid = np.flatnonzero(extra_reason == REASON_VALID).astype(np.int64)
+    extra_valid = np.flatnonzero(extra.reason == REASON_VALID).astype(np.int64)
     arrays = {
-        "seed_index": np.concatenate([s["seed_index"], extra]).astype(np.int64),
-        "seed_point": np.concatenate([s["seed_point"], extra_point]),
-        "poses": np.concatenate([pose, extra_pose]),
-        "reason": np.concatenate([v["reason"], extra_reason]).astype(np.uint8),
+        "seed_index": np.concatenate([s["seed_index"], extra.seed_index]).astype(np.int64),
+        "seed_point": np.concatenate([s["seed_point"], extra.seed_point]),
+        "poses": np.concatenate([pose, extra.poses]),
+        "reason": np.concatenate([v["reason"], extra.reason]).astype(np.uint8),
         "valid_index": np.concatenate([v["valid_index"], first + extra_valid]).astype(np.int64),
+        "tilted": np.concatenate([np.zeros(first, dtype=bool), extra.tilted]),
     }
+    if units is None and not tilt:
+        del arrays["tilted"]  # the study's layout, unchanged
     reason = arrays["reason"]
     counts = {REASON_NAMES[c]: int((reason == c).sum()) for c in REASON_NAMES}
+    tilted_valid = int(extra.tilted.sum())
     ref = store.write_artifact(
         run_dir, "topup", key, arrays,
-        params={"spacing_mm": spacing_mm, "scan_distance_mm": scan_distance_mm, "sphere_radius_mm": sphere_radius_mm,
-                "seed": seed},
-        inputs={"part": part["hash"], "seeds": seeds["hash"], "poses": poses["hash"], "validity": validity["hash"],
-                "chunks": "".join(c["hash"] for c in chunks)},
-        attrs={"count": int(arrays["seed_index"].size), "unmeasured_faces": int(unmeasured.size), "topup_candidates": int(extra.size),
-               "topup_valid": int(extra_valid.size), "first_round_candidates": first,
+        inputs={"chunks": "".join(c["hash"] for c in chunks)},
+        attrs={"count": int(arrays["seed_index"].size), "unmeasured_faces" if units is None else "unmeasured_samples":
+               int(unmeasured.size), "topup_points": extra.points, "topup_candidates": int(extra.reason.size),
+               "topup_valid": int(extra_valid.size), "topup_tilted_valid": tilted_valid, "first_round_candidates": first,
                "valid_initial": int(v["valid_index"].size), "counts": counts, **sw.attrs()},
         chunks={"poses": (4096, 4, 4)},
     )
     ref["meta"] = {"valid": int(arrays["valid_index"].size), "valid_initial": int(v["valid_index"].size),
-                   "topup_valid": int(extra_valid.size), "counts": counts}
+                   "topup_valid": int(extra_valid.size), "topup_tilted_valid": tilted_valid, "counts": counts}
     return ref
 
 
@@ -156,19 +172,23 @@ def _keep_rows(reopen, keep: np.ndarray):
 
 @stage_task("visibility")
 def assemble_visibility_task(
-    run_dir: str, part: dict, validity: dict, chunks: list[dict], reach: dict | None = None
+    run_dir: str, part: dict, validity: dict, chunks: list[dict], reach: dict | None = None, units: dict | None = None
 ) -> dict:
-    """The measurability matrix, reduced: faces with the same measuring viewpoints merged into elements.
+    """The measurability matrix, reduced: points with the same measuring viewpoints merged into elements.
 
-    Streams over the chunks (never holding the faces x viewpoints matrix) with
-    `viewplan.coverage.reduction.reduce_chunks`.  Arrays: ``element_indptr`` (p+1,),
-    ``element_indices`` (nnz_e,) int32 (the (e, p) element matrix, CSC; column j is
-    valid viewpoint j, i.e. candidate ``viewpoint_candidate[j]``),
-    ``face_element`` (f,) int32 (-1: no viewpoint measures the face),
-    ``element_area`` (e,) mm^2 (exact sums of quantized face areas),
-    ``element_face`` (e,) (lowest face of each element), ``viewpoint_candidate``
-    (p,), ``measurable_face`` (f,) bool.  The unreduced matrix is
-    ``M[f, j] = E[face_element[f], j]`` (`tasks._io.load_measurable`).
+    The points (units) are the faces by their centroids, or with ``units`` the coverage
+    samples (`tasks.coverage_samples`).  Streams over the chunks (never holding the units x
+    viewpoints matrix) with `viewplan.coverage.reduction.reduce_chunks`.  Arrays:
+    ``element_indptr`` (p+1,), ``element_indices`` (nnz_e,) int32 (the (e, p) element matrix,
+    CSC; column j is valid viewpoint j, i.e. candidate ``viewpoint_candidate[j]``),
+    ``unit_element`` (u,) int32 (-1: no viewpoint measures the unit), ``element_area`` (e,)
+    mm^2 (exact sums of quantized unit areas), ``element_unit`` (e,) (lowest unit of each
+    element), ``viewpoint_candidate`` (p,), ``measurable_unit`` (u,) bool, ``unit_face`` (u,)
+    (the face of each unit), and per face, derived by area: ``face_unit`` (f,) (the unit holding
+    the largest share of the face: the face's times seen and diagnosis read it),
+    ``face_measured_area`` (f,) mm^2, ``measurable_face`` (f,) bool (its ``face_unit`` is
+    measurable).  The unreduced matrix is ``M[u, j] = E[unit_element[u], j]``
+    (`tasks._io.load_measurable`).
 
     With a ``reach`` artifact (a robot cell, `tasks.robot.reach_task`) the rows of valid
     viewpoints the arm cannot reach are dropped while streaming: every column is then a
@@ -177,38 +197,26 @@ def assemble_visibility_task(
     key = current_key()
     mesh = load_mesh(part)
     with Stopwatch() as sw:
-        area = np.asarray(mesh.area_faces, dtype=np.float64)
-        stream = _chunk_stream(chunks)
-        valid_index = store.read_artifact(validity, ["valid_index"])["valid_index"]
-        nnz = None
-        if reach is not None:
-            keep = store.read_artifact(reach, ["reachable"])["reachable"]
-            if keep.size != valid_index.size:
-                raise RuntimeError(f"reach covers {keep.size} viewpoints, validity {valid_index.size}")
-            stream = _keep_rows(stream, keep)
-            valid_index = valid_index[keep]
-            nnz = int(sum(ind.size for _, ind in stream()))
-        red = reduce_chunks(stream, faces=len(mesh.faces), face_area=area)
+        u = read_units(part, units, mesh)
+        area = np.asarray(u["area"], dtype=np.float64)
+        stream, valid_index, nnz = _reachable_stream(chunks, validity, reach)
+        red = reduce_chunks(stream, faces=area.size, face_area=area)
         if valid_index.size != red.matrix.shape[1]:
             raise RuntimeError(f"chunks hold {red.matrix.shape[1]} viewpoints, validity {valid_index.size}")
         seen = red.face_element >= 0
-    chunk_attrs = [store.read_attrs(c)["attrs"] for c in chunks]
-    stats = {
-        "rays_cast": int(sum(a["candidates"] for a in chunk_attrs)),
-        "test_seconds": float(sum(a["test_seconds"] for a in chunk_attrs)),
-        "cast_seconds": float(sum(a["cast_seconds"] for a in chunk_attrs)),
-        "chunk_seconds": float(sum(a["seconds"] for a in chunk_attrs)),
-        "span_seconds": float(max(a["finished"] for a in chunk_attrs) - min(a["started"] for a in chunk_attrs)),
-    }
+        per_face = _per_face(mesh, units, seen)
+    stats = _chunk_stats(chunks)
+    chunk_nnz = stats.pop("nnz")
     m = red.matrix
     ref = store.write_artifact(
         run_dir, "visibility", key,
         {"element_indptr": m.indptr.astype(np.int64), "element_indices": m.indices.astype(np.int32),
-         "face_element": red.face_element, "element_area": red.element_area, "element_face": red.representative,
-         "viewpoint_candidate": valid_index, "measurable_face": seen},
-        params={}, inputs={"part": part["hash"], "validity": validity["hash"], "chunks": "".join(c["hash"] for c in chunks)},
-        attrs={"faces": int(len(mesh.faces)), "viewpoints": int(m.shape[1]),
-               "nnz": int(sum(a["measurable"] for a in chunk_attrs)) if nnz is None else nnz,
+         "unit_element": red.face_element, "element_area": red.element_area, "element_unit": red.representative,
+         "viewpoint_candidate": valid_index, "measurable_unit": seen, "unit_face": np.asarray(u["face"], np.int64),
+         **per_face},
+        inputs={"chunks": "".join(c["hash"] for c in chunks)},
+        attrs={"unit": "faces" if units is None else "samples", "units": int(area.size), "faces": int(len(mesh.faces)),
+               "viewpoints": int(m.shape[1]), "nnz": chunk_nnz if nnz is None else nnz,
                "elements": int(m.shape[0]), "element_nnz": int(m.nnz),
                "measurable_area_mm2": float(area[seen].sum()), "area_mm2": float(area.sum()), **stats, **sw.attrs()},
         chunks={"element_indices": (1 << 20,)},
@@ -216,3 +224,42 @@ def assemble_visibility_task(
     ref["meta"] = {"viewpoints": int(m.shape[1]), "elements": int(m.shape[0]),
                    "measurable_area_fraction": float(area[seen].sum() / area.sum())}
     return ref
+
+
+def _reachable_stream(chunks: list[dict], validity: dict, reach: dict | None):
+    """The chunks' stream, the valid viewpoints it holds (p,), and its nnz (None: the chunks' own)."""
+    stream = _chunk_stream(chunks)
+    valid_index = store.read_artifact(validity, ["valid_index"])["valid_index"]
+    if reach is None:
+        return stream, valid_index, None
+    keep = store.read_artifact(reach, ["reachable"])["reachable"]
+    if keep.size != valid_index.size:
+        raise RuntimeError(f"reach covers {keep.size} viewpoints, validity {valid_index.size}")
+    stream = _keep_rows(stream, keep)
+    return stream, valid_index[keep], int(sum(ind.size for _, ind in stream()))
+
+
+def _per_face(mesh, units: dict | None, seen: np.ndarray) -> dict:
+    """Per-face figures from the units' measurability, by area: ``face_unit``, ``face_measured_area``,
+    ``measurable_face``."""
+    face_area = np.asarray(mesh.area_faces, dtype=np.float64)
+    if units is None:
+        return {"face_unit": np.arange(face_area.size, dtype=np.int64), "face_measured_area": face_area * seen,
+                "measurable_face": seen}
+    w = store.read_artifact(units, ["face_unit", "face_indptr", "face_sample", "face_weight"])
+    measured = face_values(w["face_indptr"], w["face_sample"], w["face_weight"], seen)
+    face_unit = np.asarray(w["face_unit"], dtype=np.int64)
+    return {"face_unit": face_unit, "face_measured_area": measured, "measurable_face": seen[face_unit]}
+
+
+def _chunk_stats(chunks: list[dict]) -> dict:
+    """Rays cast, test and cast seconds, the chunks' own time and span, and their nnz."""
+    chunk_attrs = [store.read_attrs(c)["attrs"] for c in chunks]
+    return {
+        "nnz": int(sum(a["measurable"] for a in chunk_attrs)),
+        "rays_cast": int(sum(a["candidates"] for a in chunk_attrs)),
+        "test_seconds": float(sum(a["test_seconds"] for a in chunk_attrs)),
+        "cast_seconds": float(sum(a["cast_seconds"] for a in chunk_attrs)),
+        "chunk_seconds": float(sum(a["seconds"] for a in chunk_attrs)),
+        "span_seconds": float(max(a["finished"] for a in chunk_attrs) - min(a["started"] for a in chunk_attrs)),
+    }

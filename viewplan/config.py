@@ -104,8 +104,10 @@ class MeshConfig(_Strict):
     )
     repair: bool = Field(False, description="fill holes of an open mesh instead of refusing it (true/false)")
     max_edge_mm: float | Literal["auto", "off"] = Field(
-        "auto",
-        description="refine faces until no edge is longer than this (mm); 'auto' derives it from the camera, 'off' keeps the mesh",
+        "off",
+        description="refine faces until no edge is longer than this (mm); 'off' (default) keeps the mesh as read, "
+        "'auto' derives the length from the camera (for coverage.unit 'faces': the study's per-face rule needs "
+        "faces smaller than the footprint)",
     )
     step_linear_tol_mm: float = Field(0.05, gt=0, description="STEP tessellation: largest chordal deviation (mm)")
     step_angular_tol_deg: float = Field(
@@ -160,6 +162,17 @@ class SamplingConfig(_Strict):
         "pose, thinned to the curved spacing) and cast those too",
     )
 
+    tilt_deg: float = Field(
+        45.0, ge=0, lt=90,
+        description="top-up: where a point's normal pose is invalid (its camera collides, its point is occluded), "
+        "try poses aimed at the same point from directions up to this far from the normal (deg, within "
+        "camera.glance_max_deg; 0: normal poses only)",
+    )
+    tilt_rings: int = Field(3, ge=1, le=8, description="top-up tilt: cone angles tried, evenly up to tilt_deg (count)")
+    tilt_azimuths: int = Field(
+        8, ge=1, le=36, description="top-up tilt: azimuths tried per cone angle, at a seeded phase per point (count)"
+    )
+
     @model_validator(mode="after")
     def _ordered(self) -> "SamplingConfig":
         if self.curved_spacing_fraction > self.flat_spacing_fraction:
@@ -167,6 +180,49 @@ class SamplingConfig(_Strict):
                 f"sampling.curved_spacing_fraction ({self.curved_spacing_fraction}) must not exceed "
                 f"sampling.flat_spacing_fraction ({self.flat_spacing_fraction})"
             )
+        return self
+
+
+class CoverageConfig(_Strict):
+    """What a viewpoint measures: samples of the surface (default) or faces by their centroid (the study).
+
+    ``unit = "samples"`` samples the surface at ``sample_spacing_mm`` (blue noise, seeded,
+    `viewplan.coverage.samples`), independent of the tessellation; each sample stands for the
+    area around it and is measured with the same frustum, depth, glance and occlusion tests as
+    a centroid.  ``unit = "faces"`` is the study's rule: a face is measured when its centroid is.
+    """
+
+    unit: Literal["samples", "faces"] = Field(
+        "samples",
+        description="'samples': the surface sampled at sample_spacing_mm (plans alike at any tessellation); "
+        "'faces': the study's rule, a face is measured when its centroid is",
+    )
+    sample_spacing_mm: float | Literal["auto"] = Field(
+        "auto",
+        description="unit 'samples': least distance between two samples where the surface is flat (mm); 'auto' is "
+        "spacing_fraction of the camera footprint (0.866 mm for the study's camera)",
+    )
+    spacing_fraction: float = Field(
+        0.0125, gt=0, le=1.0,
+        description="unit 'samples', spacing 'auto': the flat spacing as a fraction of the camera footprint side "
+        "(dimensionless)",
+    )
+    curved_ratio: float = Field(
+        0.5, gt=0, le=1.0,
+        description="unit 'samples': the spacing where the surface turns (normals turn_deg apart within twice the "
+        "flat spacing), as a fraction of the flat spacing (dimensionless; 1: one spacing everywhere)",
+    )
+    turn_deg: float = Field(
+        3.0, ge=0, le=180,
+        description="unit 'samples': normal turn within twice the flat spacing above which the curved spacing "
+        "applies (deg)",
+    )
+
+    @model_validator(mode="after")
+    def _positive_spacing(self) -> "CoverageConfig":
+        v = self.sample_spacing_mm
+        if not isinstance(v, str) and not (math.isfinite(v) and v > 0):
+            raise ValueError(f"coverage.sample_spacing_mm must be positive or 'auto', got {v}")
         return self
 
 
@@ -411,6 +467,7 @@ class PlanConfig(_Strict):
     camera: CameraConfig = CameraConfig()
     mesh: MeshConfig = MeshConfig()
     sampling: SamplingConfig = SamplingConfig()
+    coverage: CoverageConfig = CoverageConfig()
     visibility: VisibilityConfig = VisibilityConfig()
     selection: SelectionConfig = SelectionConfig()
     grid: GridConfig = GridConfig()
@@ -419,6 +476,15 @@ class PlanConfig(_Strict):
     masks: MaskConfig = MaskConfig()
     execution: ExecutionConfig = ExecutionConfig()
     robot: RobotConfig = RobotConfig()
+
+    @model_validator(mode="after")
+    def _tilt_within_glance(self) -> "PlanConfig":
+        if self.sampling.tilt_deg > self.camera.glance_max_deg:
+            raise ValueError(
+                f"sampling.tilt_deg ({self.sampling.tilt_deg}) must not exceed camera.glance_max_deg "
+                f"({self.camera.glance_max_deg}): a pose tilted further sees its own point beyond the glance limit"
+            )
+        return self
 
     @model_validator(mode="after")
     def _clearance_below_scan_distance(self) -> "PlanConfig":
@@ -456,9 +522,28 @@ class PlanConfig(_Strict):
             "crease_deg": s.crease_deg,
         }
 
+    def sample_spacing_mm(self) -> float | None:
+        """Coverage sample spacing in mm (None: coverage.unit 'faces')."""
+        c = self.coverage
+        if c.unit == "faces":
+            return None
+        if c.sample_spacing_mm == "auto":
+            from viewplan.coverage.samples import coverage_spacing_mm
+
+            return coverage_spacing_mm(self.footprint_mm(), c.spacing_fraction)
+        return float(c.sample_spacing_mm)
+
+    def curved_sample_spacing_mm(self) -> float | None:
+        """Coverage sample spacing where the surface turns, mm (None: coverage.unit 'faces')."""
+        flat = self.sample_spacing_mm()
+        return None if flat is None else flat * self.coverage.curved_ratio
+
     def topup_spacing_mm(self) -> float:
-        """Spacing of the top-up candidates (half the curved spacing), mm."""
-        return 0.5 * self.sampling.curved_spacing_fraction * self.footprint_mm()
+        """Spacing of the top-up candidates, mm: with coverage samples the flat sample spacing (0.866 mm for the
+        study's camera); with the faces rule half the curved candidate spacing (1.21 mm)."""
+        faces = 0.5 * self.sampling.curved_spacing_fraction * self.footprint_mm()
+        flat = self.sample_spacing_mm()
+        return faces if flat is None else min(faces, flat)
 
     def resolved_max_edge_mm(self) -> float | None:
         """The refinement edge length in mm (None: no refinement)."""

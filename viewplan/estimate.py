@@ -88,6 +88,10 @@ _GRID_BYTES_PER_VOXEL = 24
 _BYTES_PER_FACE = 1300
 #: per ray of a batch in flight (Open3D's inputs and outputs, candidate indices, the sort key)
 _BYTES_PER_RAY = 100
+#: a coverage sample while the plan holds it (points, normals, areas, blocks, face weights, element index)
+_BYTES_PER_SAMPLE = 400
+#: a dense point while the samples are made (`viewplan.coverage.samples`: points, faces, owners, the tree query)
+_BYTES_PER_DENSE_POINT = 120
 #: per measurable pair (int32 chunk results, streamed; the element matrix after the merge, an eighth of them)
 _BYTES_PER_PAIR = 0.5
 
@@ -116,7 +120,7 @@ class PlanEstimate:
     area_mm2 : float, surface area
     max_edge_mm : float or None, the refinement limit (None: no refinement)
     refined_faces : int, faces after refinement
-    elements : int, coverage elements before the merge (refined faces)
+    elements : int, coverage units before the merge (coverage samples, or refined faces for unit 'faces')
     candidates : int, candidate poses (top-up included)
     rays : int, rays the visibility stage casts
     pairs : int, measurable (viewpoint, element) pairs, at most ``rays``
@@ -146,7 +150,8 @@ class PlanEstimate:
         refine = (f"{self.faces:,} faces refined to {self.max_edge_mm:g} mm -> ~{_count(self.refined_faces)} faces"
                   if self.max_edge_mm is not None and self.refined_faces > self.faces
                   else f"{self.faces:,} faces")
-        return (f"{refine}, ~{_count(self.candidates)} candidates, ~{_count(self.rays)} rays, "
+        units = f", ~{_count(self.elements)} coverage samples" if self.elements != self.refined_faces else ""
+        return (f"{refine}{units}, ~{_count(self.candidates)} candidates, ~{_count(self.rays)} rays, "
                 f"~{_count(self.pairs)} measurable pairs, peak ~{self.peak_gib:,.1f} GiB")
 
     def describe(self) -> str:
@@ -168,7 +173,7 @@ class PlanEstimate:
         remedy = ("a coarser mesh.max_edge_mm (or 'off'), " if self.max_edge_mm is not None
                   and self.refined_faces > self.faces else "")
         return (f"plan too large for its budget: {self.figures()}, {' and '.join(over)}; use "
-                f"{remedy}a coarser candidate spacing (sampling.flat_spacing_fraction, "
+                f"{remedy}a coarser coverage.sample_spacing_mm, a coarser candidate spacing (sampling.flat_spacing_fraction, "
                 "sampling.curved_spacing_fraction), a larger footprint (camera.scan_distance_mm, fov), "
                 "the right --units, or raise execution.memory_gb / execution.max_rays if the machine has them")
 
@@ -254,13 +259,19 @@ def estimate_plan(
     """
     from viewplan.coverage.visibility import RAY_BATCH
 
+    from viewplan.coverage.samples import DENSE_MAX, DENSE_PER_SAMPLE, estimate_sample_count
+
     faces = int(np.asarray(face_area).size)
     max_edge = config.resolved_max_edge_mm()
     refined = estimate_refined_faces(face_area, longest_edge, max_edge)
     candidates = estimate_candidates(config, area_mm2, refined)
-    mean_face_mm2 = area_mm2 / max(refined, 1)
+    spacing = config.sample_spacing_mm()
+    # samples: at most the curved spacing's count (all of the surface turning), the memory's worst case
+    units = refined if spacing is None else estimate_sample_count(area_mm2, config.curved_sample_spacing_mm())
+    dense = 0 if spacing is None else min(DENSE_MAX, DENSE_PER_SAMPLE * units)
+    mean_unit_mm2 = area_mm2 / max(units, 1)
     fp = config.footprint_mm()
-    per_view = min(float(refined), _SEEN_FOOTPRINT_FRACTION * fp * fp / max(mean_face_mm2, 1e-300))
+    per_view = min(float(units), _SEEN_FOOTPRINT_FRACTION * fp * fp / max(mean_unit_mm2, 1e-300))
     rays = int(math.ceil(candidates * per_view))
     pairs = rays
     ex = config.execution
@@ -269,11 +280,13 @@ def estimate_plan(
         _BASE_GIB * (1 << 30)
         + _GRID_BYTES_PER_VOXEL * float(config.grid.points_per_axis) ** 3
         + _BYTES_PER_FACE * float(refined)
+        + _BYTES_PER_SAMPLE * float(units if spacing is not None else 0)
+        + _BYTES_PER_DENSE_POINT * float(dense)
         + _BYTES_PER_RAY * chunk_rays * min(ex.local_workers, max(1, math.ceil(candidates / config.visibility.chunk_viewpoints)))
         + _BYTES_PER_PAIR * float(pairs)
     )
     return PlanEstimate(
-        faces=faces, area_mm2=float(area_mm2), max_edge_mm=max_edge, refined_faces=refined, elements=refined,
+        faces=faces, area_mm2=float(area_mm2), max_edge_mm=max_edge, refined_faces=refined, elements=units,
         candidates=candidates, rays=rays, pairs=pairs, peak_gib=peak_bytes / (1 << 30),
         memory_gb=float(ex.memory_gb), max_rays=getattr(ex, "max_rays", None),
     )

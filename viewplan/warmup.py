@@ -38,6 +38,10 @@ DEFAULT_PLAN_KERNELS: tuple[tuple[str, str, str], ...] = (
     ("viewplan.coverage.sampling", "_cell_keys", f"{_C2F}, {_C1F}, float64, {_C1I}"),
     ("viewplan.coverage.sampling", "_max_turn", f"{_C2F}, {_C2F}, {_C1I}, {_C1I}, {_C1I}, float64, float64"),
     ("viewplan.coverage.sampling", "_poisson_thin", f"{_C2F}, {_C1F}, {_C1I}, {_C1F}, float64, {_C1I}"),
+    # coverage samples: the hashed grid, the Poisson-disk thinning and the owners
+    ("viewplan.coverage.samples", "_cell_table", f"{_C1I}, int64, int64"),
+    ("viewplan.coverage.samples", "_thin_and_assign",
+     f"{_C2F}, {_C2F}, float64, {_C1F}, {_C1I}, {_C2I}, {_C1I}, {_C1I}, int64, {_C1I}, int64"),
     # visibility chunks: candidate (pose, face) pairs before the ray casts
     ("viewplan.coverage.visibility", "_candidates",
      f"{_C2F}, {_C3F}, {_C2F}, {_C2F}, {_C1F}, {_C1I}, {_C2F}, {_C1F}, {_C1I}, {_C2F}, {_C1F}, int64"),
@@ -91,11 +95,11 @@ def load_kernels(kernels: Sequence[tuple[str, str, str]] = DEFAULT_PLAN_KERNELS)
     (two threads importing one package at once can see it half initialised).
     """
     from viewplan import masks
-    from viewplan.coverage import reduction, sampling, visibility
+    from viewplan.coverage import reduction, samples, sampling, visibility
     from viewplan.ordering import distances, tour
     from viewplan.selection import setcover
 
-    modules = {m.__name__: m for m in (sampling, visibility, reduction, setcover, distances, tour, masks)}
+    modules = {m.__name__: m for m in (sampling, samples, visibility, reduction, setcover, distances, tour, masks)}
     return [(getattr(modules[module], name), kernel_signature(types)) for module, name, types in kernels]
 
 

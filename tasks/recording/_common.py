@@ -12,6 +12,7 @@ import numpy as np
 import rerun as rr
 
 from tasks import store
+import tasks.recording.display as display  # the module: the budgets are read when a logger runs
 
 Ref = Mapping[str, Any]
 
@@ -88,12 +89,44 @@ def _soup(
     """Triangle-soup positions (3m, 3) float32 and flat normals (3m, 3) of the chosen faces.
 
     Rerun colours meshes per vertex; one vertex per face corner makes the
-    colours per face.
+    colours per face.  More than `display.DISPLAY_FACES` chosen faces (a
+    one-colour layer of a large part) are drawn vertex-clustered
+    (`display.display_mesh`); a caller colouring per face reduces its mesh with
+    `_display_soup` first, which keeps its colours.
     """
-    tri = np.asarray(vertices, dtype=np.float64)[faces if face_index is None else faces[face_index]]
+    chosen = faces if face_index is None else faces[face_index]
+    if chosen.shape[0] > display.DISPLAY_FACES:
+        vertices, chosen, _, _ = display.display_mesh(vertices, chosen, np.zeros(chosen.shape[0], dtype=bool),
+                                                      max_faces=display.DISPLAY_FACES, prefer="first")
+    tri = np.asarray(vertices, dtype=np.float64)[chosen]
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
     return tri.reshape(-1, 3).astype(np.float32), np.repeat(n, 3, axis=0).astype(np.float32)
+
+
+def _display_soup(
+    vertices: np.ndarray, faces: np.ndarray, face_values: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The soup (`_soup`) of a whole-part mesh coloured per face, within `display.DISPLAY_FACES` faces.
+
+    Up to the budget, every face as it is; above it, the vertex-clustered mesh of
+    `display.display_mesh`, each drawn face standing for the least of the faces
+    merged into it (``face_values``, e.g. times seen: an uncovered spot stays visible).
+
+    Returns
+    -------
+    positions, normals : (3m, 3) float32
+    face_map : (m,) int64, the original face whose value each drawn face shows (``arange(f)`` up to the budget)
+    """
+    v, drawn, _, face_map = display.display_mesh(vertices, faces, face_values, max_faces=display.DISPLAY_FACES)
+    pos, nrm = _soup(v, drawn)
+    return pos, nrm, face_map
+
+
+def _log_display_note(rec: rr.RecordingStream, path: str, *, shown: int, total: int, what: str) -> None:
+    """Say on the entity itself that it draws ``shown`` of ``total`` (static ``display_*`` components)."""
+    rec.log(path, rr.AnyValues(display_shown=int(shown), display_total=int(total),
+                               display_note=f"display budget: {shown} of {total} {what}"), static=True, strict=True)
 
 
 def _point_radius(face_area: np.ndarray) -> float:

@@ -7,7 +7,9 @@ import rerun as rr
 
 from rerun_blueprints.paths import Paths
 from tasks import store
-from tasks.recording._common import Ref, _UNMEASURABLE_COLOR, _point_radius, _scan_distance, _soup
+from tasks.recording._common import (
+    Ref, _UNMEASURABLE_COLOR, _display_soup, _log_display_note, _point_radius, _scan_distance,
+)
 from tasks.recording.context import with_stages
 from viewplan.constants import REASON_COLLISION, REASON_ENCLOSED, REASON_INSIDE, REASON_OCCLUDED, REASON_VALID
 
@@ -102,9 +104,26 @@ def log_candidates(
     log_validity(rec, poses, validity, arrow_mm=arrow_mm)
 
 
+def _measurable_face(visibility: Ref) -> np.ndarray:
+    """``measurable_face`` (f,) bool of a visibility artifact, else from its element matrix's rows
+    (a face is measurable when the unit holding its largest share, ``face_unit``, is)."""
+    names = set(store.array_names(visibility))
+    if "measurable_face" in names:
+        return np.asarray(store.read_artifact(visibility, ["measurable_face"])["measurable_face"], dtype=bool)
+    row = "unit_element" if "unit_element" in names else "face_element"
+    seen = np.asarray(store.read_artifact(visibility, [row])[row]) >= 0
+    if "face_unit" in names:
+        seen = seen[np.asarray(store.read_artifact(visibility, ["face_unit"])["face_unit"], dtype=np.int64)]
+    return seen
+
+
 def log_measurable(rec: rr.RecordingStream, part: Ref, visibility: Ref) -> None:
     """Which faces some valid viewpoint measures: a static mesh at ``world/measurable``
     (measurable light green, never measurable dark grey).
+
+    Above `display.DISPLAY_FACES` faces the mesh is vertex-clustered and a drawn face
+    is grey when any face it stands for is never measurable (`display.display_mesh`);
+    the entity then carries ``display_*`` components saying so.
 
     Parameters
     ----------
@@ -113,11 +132,15 @@ def log_measurable(rec: rr.RecordingStream, part: Ref, visibility: Ref) -> None:
     visibility : the ``visibility`` artifact (``measurable_face`` (f,) bool, else from the matrix)
     """
     p = store.read_artifact(part, ["vertices", "faces"])
-    measurable = np.asarray(store.read_artifact(visibility, ["measurable_face"])["measurable_face"], dtype=bool)
-    colors = np.where(measurable[:, None], np.array([(150, 215, 150)]), np.array([_UNMEASURABLE_COLOR])).astype(np.uint8)
-    pos, nrm = _soup(p["vertices"], p["faces"])
+    measurable = _measurable_face(visibility)
+    pos, nrm, face_map = _display_soup(p["vertices"], p["faces"], measurable)  # min: unmeasurable shows
+    shown = measurable[face_map]
+    colors = np.where(shown[:, None], np.array([(150, 215, 150)]), np.array([_UNMEASURABLE_COLOR])).astype(np.uint8)
     rec.log(Paths.MEASURABLE, rr.Mesh3D(vertex_positions=pos, vertex_normals=nrm,
                                         vertex_colors=np.repeat(colors, 3, axis=0)), static=True, strict=True)
+    if face_map.size < measurable.size:
+        _log_display_note(rec, Paths.MEASURABLE, shown=face_map.size, total=measurable.size,
+                          what="faces (vertex-clustered; grey where any of a drawn face's faces is never measurable)")
 
 
 #: stage -> logger(rec, ref, context)

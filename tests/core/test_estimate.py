@@ -23,6 +23,10 @@ def sphere(radius_mm: float, subdivisions: int = 3) -> trimesh.Trimesh:
     return trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius_mm)
 
 
+#: the study's coverage rule with the refinement it needs (faces smaller than the footprint)
+FACES = PlanConfig().updated(coverage={"unit": "faces"}, mesh={"max_edge_mm": "auto"})
+
+
 def test_the_18_m_sphere_is_refused_in_a_second_with_the_estimate_and_the_remedy():
     mesh = sphere(9000.0)  # 1,280 faces, 18 m across: under the implausible-size limit of 1,000 scan distances
     assert len(mesh.faces) == 1280
@@ -32,8 +36,17 @@ def test_the_18_m_sphere_is_refused_in_a_second_with_the_estimate_and_the_remedy
     assert time.perf_counter() - t0 < 1.0
     text = str(info.value)
     assert isinstance(info.value, InputError) and "\n" not in text
-    for phrase in ("1,280 faces", "M faces", "candidates", "rays", "GiB", "execution.memory_gb = 6",
-                   "mesh.max_edge_mm", "spacing", "footprint"):
+    for phrase in ("1,280 faces", "M coverage samples", "candidates", "rays", "GiB", "execution.memory_gb = 6",
+                   "coverage.sample_spacing_mm", "spacing", "footprint"):
+        assert phrase in text, (phrase, text)
+    assert "mesh.max_edge_mm" not in text  # no refinement by default: nothing to coarsen there
+
+
+def test_the_18_m_sphere_under_the_faces_rule_names_the_refinement():
+    with pytest.raises(PlanTooLargeError) as info:
+        check_plan_size(sphere(9000.0), FACES)
+    text = str(info.value)
+    for phrase in ("1,280 faces", "M faces", "mesh.max_edge_mm", "footprint"):
         assert phrase in text, (phrase, text)
 
 
@@ -54,7 +67,7 @@ def test_the_work_limit_refuses_on_its_own():
 
 def test_estimate_scales_with_area():
     """Twice the radius (4x the area): about 4x the refined faces, candidates, rays and per-face memory."""
-    small, big = (estimate_plan_for_mesh(sphere(r), PlanConfig()) for r in (200.0, 400.0))
+    small, big = (estimate_plan_for_mesh(sphere(r), FACES) for r in (200.0, 400.0))
     assert small.refined_faces > len(sphere(200.0).faces)  # refined: the faces are longer than 2.4 mm
     for name in ("refined_faces", "candidates", "rays"):
         ratio = getattr(big, name) / getattr(small, name)
@@ -64,7 +77,7 @@ def test_estimate_scales_with_area():
 
 def test_estimate_scales_with_spacing():
     """Half the curved spacing: 4x the candidates and rays; a coarser refinement: fewer faces."""
-    base = PlanConfig()
+    base = FACES
     fine = base.updated(sampling={"curved_spacing_fraction": base.sampling.curved_spacing_fraction / 2})
     mesh = sphere(200.0)
     a, b = estimate_plan_for_mesh(mesh, base), estimate_plan_for_mesh(mesh, fine)

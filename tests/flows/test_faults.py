@@ -157,7 +157,8 @@ def test_torn_artifacts_are_absent_to_the_cache_and_reported_by_the_audit(server
     states = faults.task_states(res.log)
     for stage in ("select_greedy", "tour", "distances", "masks"):
         assert states[stage] == ["Completed"], (stage, states)  # recomputed, not taken from the cache
-    assert sorted(states["visibility_chunk"]) == ["Cached", "Cached", "Completed"], states
+    chunk_states = sorted(states["visibility_chunk"])
+    assert chunk_states.count("Completed") == 1 and set(chunk_states) == {"Cached", "Completed"}, states
     for stage in ("part", "samples", "visibility", "grid", "toolpath"):
         assert states[stage] == ["Cached"], (stage, states)
     assert not faults.fingerprint(run_dir).differences(before)

@@ -69,7 +69,7 @@ def test_a_batch_ends_planned_once_or_failed_with_a_report(api, tmp_path):
     write_block(inbox / "block.stl")
     shutil.copy(inbox / "block.stl", inbox / "block_copy.stl")  # a renamed copy
     write_block(inbox / "small.stl", size=(16.0, 12.0, 6.0))
-    (inbox / "small.toml").write_text("[visibility]\nchunk_viewpoints = 16\n")  # its own configuration
+    (inbox / "small.toml").write_text("[visibility]\nchunk_viewpoints = 64\n")  # its own configuration
     (inbox / "junk.stl").write_bytes(b"solid x\n facet normal 0 0 1\n garbage\n" * 3)
     write_open_mesh(inbox / "open.stl")
     write_block(inbox / "bad.stl", size=(18.0, 12.0, 6.0))
@@ -97,7 +97,7 @@ def test_a_batch_ends_planned_once_or_failed_with_a_report(api, tmp_path):
     for run_dir in (block, small):
         assert plans.get(f"plan-{run_dir.name}") == ["COMPLETED"], plans
     # the configuration beside a part is the one planned with; the others get the defaults
-    assert "chunk_viewpoints = 16" in (small / "config.toml").read_text()
+    assert "chunk_viewpoints = 64" in (small / "config.toml").read_text()
     assert "chunk_viewpoints = 1024" in (block / "config.toml").read_text()
     assert (inbox / "processed" / f"{small.name}.toml").is_file() and not (inbox / "small.toml").exists()
 
@@ -237,7 +237,7 @@ def test_serving_stopped_mid_plan_and_restarted_loses_and_repeats_nothing(api, t
     inbox, out, log = tmp_path / "inbox", tmp_path / "runs", tmp_path / "serve.log"
     inbox.mkdir()
     write_block(inbox / "served.stl", size=(22.0, 10.0, 7.0))
-    (inbox / "served.toml").write_text("[visibility]\nchunk_viewpoints = 8\n")
+    (inbox / "served.toml").write_text("[visibility]\nchunk_viewpoints = 32\n")
 
     def planning() -> bool:  # claimed, leased, and the plan's first artifacts are on disk
         claims = [p for p in (inbox / ib.CLAIMED).glob("*") if not p.name.startswith(".")] if (inbox / ib.CLAIMED).is_dir() else []
@@ -263,7 +263,7 @@ def test_serving_stopped_mid_plan_and_restarted_loses_and_repeats_nothing(api, t
     assert status["claimed"] == [] and status["failed"] == [] and len(status["processed"]) == 1, status
     (run_dir,) = [p for p in out.glob("served-*") if p.is_dir()]
     assert (inbox / "processed" / f"{run_dir.name}.run").read_text().strip() == str(run_dir)
-    assert "chunk_viewpoints = 8" in (run_dir / "config.toml").read_text()
+    assert "chunk_viewpoints = 32" in (run_dir / "config.toml").read_text()
     # the plan was finished once: one Completed plan_part run (the interrupted one is not Completed)
     states = _plan_runs(api)[f"plan-{run_dir.name}"]
     assert states.count("COMPLETED") == 1, states

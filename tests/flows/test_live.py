@@ -39,7 +39,7 @@ def server(request):
 def part_and_config(tmp_path_factory) -> tuple[Path, Path]:
     d = tmp_path_factory.mktemp("live-part")
     cfg = d / "plan.toml"
-    cfg.write_text("[visibility]\nchunk_viewpoints = 16\n")
+    cfg.write_text("[visibility]\nchunk_viewpoints = 64\n")
     return write_block(d / "block.stl"), cfg
 
 

@@ -16,7 +16,8 @@ from tests.flows.conftest import run_cli
 FAST_SELECTION = "[selection.sa]\niterations = 20000\nmax_trials = 3\n[selection.exact]\ntime_limit_s = 20.0\n"
 
 STAGES = [
-    "part", "samples", "seeds", "poses", "validity", "visibility_chunk", "topup", "visibility", "select_greedy",
+    "part", "samples", "seeds", "poses", "validity", "coverage_samples", "visibility_chunk", "topup", "visibility",
+    "select_greedy",
     "grid", "distance_rows", "distances", "tour", "toolpath", "mask_chunk", "masks",
 ]
 
@@ -61,6 +62,8 @@ def test_plan_then_cached_rerun_in_a_new_process(tmp_path, demo_part, prefect_se
     top = next(a for a in lineage["artifacts"] if a["task"] == "topup")  # all candidates, first round + top-up
     assert val["content_hash"] in top["inputs"].values() and top["content_hash"] in vis["inputs"].values()
 
+    _covers_every_measurable_sample(run_dir, lineage, summary)
+
     second = run_cli(["plan", str(demo_part), "--out", str(out), "--config", str(fast)], state, api_url=prefect_server)
     assert second.returncode == 0, second.stderr[-3000:]
     states2 = _states(second.stderr + second.stdout)
@@ -75,6 +78,32 @@ def test_plan_then_cached_rerun_in_a_new_process(tmp_path, demo_part, prefect_se
     states3 = _states(third.stderr + third.stdout)
     assert all(states3.get(s) == {"Cached"} for s in ["part", "samples", "seeds", "poses", "validity"]), states3
     assert all(states3.get(s) == {"Completed"} for s in ["visibility_chunk", "visibility", "select_greedy"]), states3
+
+
+def _covers_every_measurable_sample(run_dir: Path, lineage: dict, summary: dict) -> None:
+    """Issue 17: with the default unit every selection covers every measurable sample, and the per-face
+    figures recomputed from the samples by area agree with the summary."""
+    from tasks import store
+    from tasks._io import load_measurable
+    from viewplan.coverage.samples import face_values
+
+    refs = {a["task"]: {"stage": a["task"], "key": a["key"], "path": str(run_dir / a["path"]), "hash": a["content_hash"]}
+            for a in lineage["artifacts"]}
+    assert summary["coverage_unit"] == "samples" and summary["sample_spacing_mm"] > 0
+    vis, units = refs["visibility"], refs["coverage_samples"]
+    m = load_measurable(vis)  # (samples, viewpoints)
+    u = store.read_artifact(units)
+    assert m.shape[0] == u["area"].size == summary["coverage_units"]
+    measurable = np.asarray(m.sum(axis=1)).ravel() > 0
+    for name in [k for k in refs if k.startswith("select_")]:
+        sel = store.read_artifact(refs[name], ["selected_index", "coverage_count"])["selected_index"]
+        seen = np.asarray(m[:, sel].sum(axis=1)).ravel() > 0
+        assert np.array_equal(seen, measurable), name  # every measurable sample, no more
+    face_area = store.read_artifact(refs["part"], ["face_area"])["face_area"]
+    per_face = face_values(u["face_indptr"], u["face_sample"], u["face_weight"], measurable)
+    assert per_face.sum() / face_area.sum() == pytest.approx(summary["measurable_area_fraction"], rel=1e-9)
+    assert np.allclose(per_face, store.read_artifact(vis, ["face_measured_area"])["face_measured_area"])
+    assert np.all(per_face <= face_area * (1 + 1e-9))
 
 
 def _write(path: Path, data: bytes) -> Path:

@@ -34,7 +34,8 @@ def test_an_18_m_sphere_is_refused_in_seconds_with_its_estimate(tmp_path):
     out = tmp_path / "runs"
     proc, marker, seconds = run_viewplan(["plan", str(part), "--out", str(out)], tmp_path)
     line = assert_refused(proc, "plan too large")
-    for phrase in ("1,280 faces", "M faces", "rays", "GiB", "execution.memory_gb = 6", "mesh.max_edge_mm"):
+    for phrase in ("1,280 faces", "M coverage samples", "rays", "GiB", "execution.memory_gb = 6",
+                   "coverage.sample_spacing_mm"):
         assert phrase in line, (phrase, line)
     assert not out.exists() and marker == {"prefect": False}
     assert seconds < 8.0, seconds  # a second or two on an idle machine; was 5 minutes until killed

@@ -20,10 +20,11 @@ def test_step_file_plans_with_the_default_settings(tmp_path, prefect_server):
     assert run.returncode == 0, run.stderr[-3000:]
     (run_dir,) = [p for p in out.iterdir() if not p.name.startswith(".")]
     summary = json.loads((run_dir / "summary.json").read_text())
-    # defaults: refined, candidates by surface density, reduced problem, a full cover fed to the tour
-    assert summary["candidate_rule"] == "surface"
-    assert summary["load_report"]["refinement"] is not None and summary["faces"] > 500  # tessellated, then refined
-    assert 0 < summary["reduced_elements"] < summary["faces"]
+    # defaults: the tessellation as read (no refinement), coverage samples, candidates by surface density,
+    # reduced problem, a full cover fed to the tour
+    assert summary["candidate_rule"] == "surface" and summary["coverage_unit"] == "samples"
+    assert summary["load_report"]["refinement"] is None and summary["coverage_units"] > summary["faces"]
+    assert 0 < summary["reduced_elements"] < summary["coverage_units"]
     assert summary["reduced_nnz"] <= summary["measurable_pairs"]
     assert summary["selection_valid"] and summary["selection_missing_area_mm2"] == 0.0
     assert summary["lower_bound"] <= summary["selected_count"]

@@ -90,9 +90,10 @@ def build_run(run_dir: Path, *, with_later: bool = True) -> dict:
     face_element[measurable] = np.arange(int(measurable.sum()), dtype=np.int32)
     refs["visibility"] = _write(run_dir, "visibility", {
         "element_indptr": indptr, "element_indices": face_element[np.concatenate(cols)].astype(np.int32),
-        "face_element": face_element, "element_area": np.asarray(mesh.area_faces)[measurable],
-        "element_face": np.flatnonzero(measurable).astype(np.int64),
-        "viewpoint_candidate": valid_index, "measurable_face": measurable,
+        "unit_element": face_element, "element_area": np.asarray(mesh.area_faces)[measurable],
+        "element_unit": np.flatnonzero(measurable).astype(np.int64),
+        "viewpoint_candidate": valid_index, "measurable_unit": measurable, "measurable_face": measurable,
+        "unit_face": np.arange(f, dtype=np.int64), "face_unit": np.arange(f, dtype=np.int64),
     }, attrs={"faces": f, "viewpoints": int(valid_index.size)})
     refs["visibility_chunk"] = [_write(run_dir, "visibility_chunk", {"indptr": indptr, "indices": np.concatenate(cols)},
                                        params={"span": [0, int(valid_index.size)],

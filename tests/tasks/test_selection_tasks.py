@@ -60,8 +60,9 @@ def build_run(run_dir: Path, *, viewpoints: int = 40, seed: int = 3) -> dict:
     red = reduce_matrix(m, area)
     vis = _write(run_dir, "visibility", {
         "element_indptr": red.matrix.indptr.astype(np.int64), "element_indices": red.matrix.indices.astype(np.int32),
-        "face_element": red.face_element, "element_area": red.element_area, "element_face": red.representative,
-        "viewpoint_candidate": seed_face.astype(np.int64), "measurable_face": seen,
+        "unit_element": red.face_element, "element_area": red.element_area, "element_unit": red.representative,
+        "viewpoint_candidate": seed_face.astype(np.int64), "measurable_unit": seen, "measurable_face": seen,
+        "unit_face": np.arange(f, dtype=np.int64), "face_unit": np.arange(f, dtype=np.int64),
     }, attrs={"faces": f, "viewpoints": viewpoints, "measurable_area_mm2": float(area[seen].sum()),
               "area_mm2": float(area.sum()), "nnz": int(m.nnz), "elements": int(red.matrix.shape[0])})
     return {"part": part, "visibility": vis, "matrix": m, "area": area, "seen": seen}

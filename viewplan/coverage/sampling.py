@@ -32,7 +32,7 @@ import numba
 import numpy as np
 import trimesh
 
-__all__ = ["SurfaceSpacing", "footprint_side_mm", "surface_spacing_for", "sample_candidate_points", "thin_faces"]
+__all__ = ["SurfaceSpacing", "footprint_side_mm", "surface_spacing_for", "sample_candidate_points", "thin_faces", "thin_points"]
 
 #: dense pre-sample: this many points per square of the curved spacing
 _DENSE_PER_CELL = 4.0
@@ -311,8 +311,27 @@ def thin_faces(
     if not spacing_mm > 0:
         raise ValueError(f"spacing_mm must be positive, got {spacing_mm}")
     points = np.asarray(mesh.triangles_center, dtype=np.float64)[face_index]
+    return face_index[thin_points(points, spacing_mm, seed=seed)]
+
+
+def thin_points(points: np.ndarray, spacing_mm: float, *, seed: int | None = None) -> np.ndarray:
+    """Which points to keep so that no two kept are closer than ``spacing_mm`` (Poisson-disk, seeded order).
+
+    Parameters
+    ----------
+    points : (m, 3) float, mm
+    spacing_mm : float, > 0
+
+    Returns
+    -------
+    (m,) bool
+    """
+    points = np.asarray(points, dtype=np.float64)
+    if points.shape[0] == 0:
+        return np.zeros(0, dtype=bool)
+    if not spacing_mm > 0:
+        raise ValueError(f"spacing_mm must be positive, got {spacing_mm}")
     rng = np.random.default_rng(seed)
     origin, cell, dims = _grid(points, float(spacing_mm))
     local = np.full(points.shape[0], float(spacing_mm))
-    kept = _poisson_thin(points, local, rng.permutation(points.shape[0]), origin, cell, dims)
-    return face_index[kept]
+    return _poisson_thin(points, local, rng.permutation(points.shape[0]), origin, cell, dims)

@@ -248,6 +248,11 @@ class FaceBlocks:
     group_ptr : (g + 1,) int64, blocks of each group of consecutive blocks
     group_centre : (g, 3) float64
     group_radius : (g,) float64, bounding every centroid of the group's blocks
+    face : (u,) int64 or None
+        The face each sorted point lies on, when the points are coverage samples
+        (`viewplan.coverage.samples`); None when the points are the faces' centroids
+        (then the face of sorted position i is ``order[i]``).  The occlusion test
+        accepts a ray whose first hit is this face.
     """
 
     order: np.ndarray
@@ -259,6 +264,11 @@ class FaceBlocks:
     group_ptr: np.ndarray
     group_centre: np.ndarray
     group_radius: np.ndarray
+    face: np.ndarray | None = None
+
+    def face_of(self, sorted_index: np.ndarray) -> np.ndarray:
+        """The faces of sorted positions: the samples' faces, or the faces themselves."""
+        return self.order[sorted_index] if self.face is None else self.face[sorted_index]
 
 
 def _bounding_spheres(ptr: np.ndarray, centre: np.ndarray, radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -287,13 +297,17 @@ def _morton_order(points: np.ndarray) -> np.ndarray:
 
 
 def build_face_blocks(
-    centroids: np.ndarray, normals: np.ndarray, *, block_size: int = 8, group_size: int = 32
+    centroids: np.ndarray, normals: np.ndarray, *, face: np.ndarray | None = None, block_size: int = 8,
+    group_size: int = 32,
 ) -> FaceBlocks:
-    """Group faces for the visibility kernel.
+    """Group the points a viewpoint measures (faces' centroids, or coverage samples) for the visibility kernel.
 
     Parameters
     ----------
-    centroids, normals : (f, 3) float
+    centroids, normals : (u, 3) float
+        The points (mm) and their faces' outward unit normals.
+    face : (u,) int, optional
+        The face each point lies on (coverage samples); omitted, point i is face i's centroid.
     block_size : int
         Faces per block.
     group_size : int
@@ -324,7 +338,9 @@ def build_face_blocks(
     centre = np.ascontiguousarray(centre)
     group_ptr = np.append(np.arange(0, starts.size, group_size, dtype=np.int64), starts.size)
     group_centre, group_radius = _bounding_spheres(group_ptr, centre, radius)
-    return FaceBlocks(order.astype(np.int64), c, n, block_ptr, centre, radius, group_ptr, group_centre, group_radius)
+    face_sorted = None if face is None else np.ascontiguousarray(np.asarray(face, dtype=np.int64)[order])
+    return FaceBlocks(order.astype(np.int64), c, n, block_ptr, centre, radius, group_ptr, group_centre, group_radius,
+                      face_sorted)
 
 
 def _candidate_pairs(origins, rots, blocks: FaceBlocks, prm, threads: int):
@@ -361,7 +377,8 @@ def _cast_batch(scene: PartScene, origins, rots, blocks: FaceBlocks, centroids32
     t0 = time.perf_counter()
     counts, cand_sorted = _candidate_pairs(origins, rots, blocks, prm, threads)
     cand_view = np.repeat(np.arange(origins.shape[0]), counts)  # (r,)
-    cand_face = blocks.order[cand_sorted]  # (r,) face ids
+    cand_unit = blocks.order[cand_sorted]  # (r,) point ids (faces, or samples)
+    cand_face = blocks.face_of(cand_sorted)  # (r,) the face each point lies on
     t1 = time.perf_counter()
 
     # occlusion: one ray per candidate pair, from the camera to the centroid
@@ -373,13 +390,13 @@ def _cast_batch(scene: PartScene, origins, rots, blocks: FaceBlocks, centroids32
     t_hit, hit_face = scene.cast(ray_origin, ray)
     del ray_origin, ray
     visible = (hit_face == cand_face) | (t_hit >= dist * (1.0 - tol.occlusion_rel) - tol.ray_hit_eps)
-    del t_hit, hit_face, dist
+    del t_hit, hit_face, dist, cand_face
     t2 = time.perf_counter()
 
     f = blocks.order.size
-    key = np.sort(cand_view[visible] * f + cand_face[visible])  # viewpoint-major, faces sorted
+    key = np.sort(cand_view[visible] * f + cand_unit[visible])  # viewpoint-major, points sorted
     n = np.bincount(key // f, minlength=origins.shape[0])
-    return n, (key % f).astype(np.int32), int(cand_face.size), t1 - t0, t2 - t1
+    return n, (key % f).astype(np.int32), int(cand_unit.size), t1 - t0, t2 - t1
 
 
 def cast_visibility_chunk(
