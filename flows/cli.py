@@ -126,11 +126,19 @@ def format_summary(summary: dict) -> str:
     add(f"{'part':34s} {Path(summary['part']).name}")
     add(f"{'faces':34s} {summary['faces']:,}")
     add(f"{'surface area':34s} {summary['area_mm2']:,.1f} mm^2")
+    if summary.get("coverage_unit") == "samples":
+        add(f"{'coverage unit':34s} surface samples, {summary['coverage_units']:,} "
+            f"{summary['sample_spacing_mm']:.3g} mm apart ({summary['sample_curved_spacing_mm']:.3g} mm where the "
+            "surface turns)")
+    else:
+        add(f"{'coverage unit':34s} faces by their centroids (the study's rule)")
     add(f"{'seed faces (candidate poses)':34s} {summary['seed_faces']:,}")
     add(f"{'valid viewpoints':34s} {summary['valid_viewpoints']:,}")
     for reason, n in summary.get("dropped", {}).items():
         add(f"{'  dropped: ' + reason:34s} {n:,}")
     add(f"{'measurable area':34s} {100 * summary['measurable_area_fraction']:.2f} %")
+    if summary.get("topup_tilted"):
+        add(f"{'  tilted top-up views':34s} {summary['topup_tilted']:,} (aimed off the normal, within the glance limit)")
     add(f"{'Method 1 (greedy area)':34s} {summary['method1_count']:,} viewpoints "
         f"({100 * summary['method1_reduction']:.2f} % reduction)")
     for item in summary.get("uncovered", []):

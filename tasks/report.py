@@ -115,14 +115,21 @@ def _base_summary(run: dict, refs: dict, recording: str | None) -> dict:
         "candidate_rule": store.read_attrs(refs["samples"])["attrs"].get("rule", "faces"),
         "coverage_unit": vis.get("unit", "faces"),
         "coverage_units": int(vis.get("units", part["faces"])),
-        "sample_spacing_mm": (float(store.read_attrs(refs["coverage_samples"])["attrs"]["spacing_mm"])
-                              if refs.get("coverage_samples") is not None else None),
+        **_spacing(refs),
         "method1_count": int(greedy["count"]),
         "method1_reduction": float(1.0 - greedy["count"] / p) if p else 0.0,
         "stage_seconds": stage_seconds({k: v for k, v in refs.items() if k not in ("selection", "tour_selection")}),
         "recording": recording,
         "code_version": store.code_version(),
     }
+
+
+def _spacing(refs: dict) -> dict:
+    """``sample_spacing_mm`` and ``sample_curved_spacing_mm`` of the coverage samples (None: the faces rule)."""
+    if refs.get("coverage_samples") is None:
+        return {"sample_spacing_mm": None, "sample_curved_spacing_mm": None}
+    a = store.read_attrs(refs["coverage_samples"])["attrs"]
+    return {"sample_spacing_mm": float(a["spacing_mm"]), "sample_curved_spacing_mm": float(a["curved_spacing_mm"])}
 
 
 def _add_selection(summary: dict, refs: dict) -> None:
