@@ -15,7 +15,7 @@ default settings a user gets except the one setting a row names:
   the default chord tolerance vs 4x finer (``mesh.step_linear_tol_mm`` 0.05 -> 0.0125).
   Targets: best counts within 2 %, the finer at most 1.3x the coarser's time.
 - **tilt**: the bunny, the gear set, the feature-type part and CTC-03 with the default
-  tilted top-up (``sampling.tilt_deg = 45``) and without (``tilt_deg = 0``): count, time,
+  tilted top-up (``sampling.tilt_deg = 50``) and without (``tilt_deg = 0``): count, time,
   area left unmeasured and the tilted candidates kept.  Target: on the gears and the
   feature-type part the unmeasured area at most half of the faces rule's (issue 17: 46.3 %
   and 18.4 %), without raising the bunny's count.
@@ -132,7 +132,8 @@ def tilt(parts_dir: Path, out: Path) -> dict:
             print(f"{name:34s} missing")
             continue
         for label, cfg in (("tilt", base), ("no tilt", base.updated(sampling={"tilt_deg": 0.0}))):
-            run = _plan(path, cfg, out / "tilt", extra)
+            # a folder each: neither row's time includes stages the other computed
+            run = _plan(path, cfg, out / label.replace(" ", "-"), extra)
             res[f"{name} {label}"] = run
             print(_row(f"{Path(name).name} {label}", run), flush=True)
         a, b = res.get(f"{name} tilt"), res.get(f"{name} no tilt")

@@ -163,7 +163,7 @@ class SamplingConfig(_Strict):
     )
 
     tilt_deg: float = Field(
-        45.0, ge=0, lt=90,
+        50.0, ge=0, lt=90,
         description="top-up: where a point's normal pose is invalid (its camera collides, its point is occluded), "
         "try poses aimed at the same point from directions up to this far from the normal (deg, within "
         "camera.glance_max_deg; 0: normal poses only)",
