@@ -173,8 +173,10 @@ def synthetic(parts_dir: Path, out: Path, results: dict) -> None:
 
     name, edge = SYNTHETIC
     print()
-    print(f"== Synthetic large part: {name} refined to max_edge_mm = {edge} ==")
-    cfg = PlanConfig().updated(mesh={"max_edge_mm": edge})
+    print(f"== Synthetic large part: {name} refined to max_edge_mm = {edge} (execution.memory_gb = 12) ==")
+    # labelled: the size guard's budget raised to 12 GiB (its estimate, 9.8 GiB, is above the default 6), so the
+    # run measures the peak against the 8 GB target instead of stepping aside
+    cfg = PlanConfig().updated(mesh={"max_edge_mm": edge}, execution={"memory_gb": 12.0})
     run = _plan(parts_dir / name, {"units": "mm"}, out / "synthetic", cfg)
     print(HEADER)
     print(_row(f"{name} @{edge}", "mm", run), flush=True)
