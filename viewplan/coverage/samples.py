@@ -48,12 +48,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import scipy.sparse as sp
 import trimesh
 from scipy.spatial import cKDTree
-
-import numba
 
 __all__ = [
     "DENSE_PER_SAMPLE",
