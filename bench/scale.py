@@ -138,8 +138,9 @@ def every_part(parts_dir: Path, out: Path, names: list[str], results: dict, with
 
     Adds one entry per planned part to ``results`` (the faces rule's under ``<name> faces``).
     """
-    print("== Every reference part and the NIST STEP files, default settings (samples, no refinement, best "
-          "selection); beside each the faces rule (unit faces, refinement auto) ==")
+    beside = "; beside each the faces rule (unit faces, refinement auto)" if with_faces_rule else ""
+    print(f"== Every reference part and the NIST STEP files, default settings (samples, no refinement, best "
+          f"selection){beside} ==")
     print(HEADER)
     print("-" * len(HEADER), flush=True)
     todo = [(n, PARTS[n]) for n in PARTS] + [(f"step/{n}", {"units": "mm"}) for n in STEP_FILES]
