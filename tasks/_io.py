@@ -67,10 +67,10 @@ def load_column_faces(measurable: store.ArtifactRef, columns: np.ndarray) -> lis
     with no sample of its own, is in it when its sample is).
     """
     cols = load_columns(measurable, columns)
+    if store.read_attrs(measurable)["attrs"].get("unit", "faces") == "faces":
+        return cols  # the units are the faces
     a = store.read_artifact(measurable, ["unit_face", "face_unit"])
     unit_face, face_unit = np.asarray(a["unit_face"], np.int64), np.asarray(a["face_unit"], np.int64)
-    if unit_face.size == face_unit.size and np.array_equal(face_unit, np.arange(face_unit.size)):
-        return cols  # the units are the faces
     order = np.argsort(face_unit, kind="stable")
     sorted_units = face_unit[order]
     out = []

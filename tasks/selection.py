@@ -129,11 +129,9 @@ def _write_selection(
 
 def read_face_unit(visibility: Mapping[str, Any]) -> np.ndarray | None:
     """``face_unit`` (f,) of a ``visibility`` artifact, or None where the units are the faces."""
-    a = store.read_artifact(visibility, ["face_unit", "unit_face"])
-    fu = np.asarray(a["face_unit"], dtype=np.int64)
-    if a["unit_face"].size == fu.size and np.array_equal(fu, np.arange(fu.size)):
+    if store.read_attrs(visibility)["attrs"].get("unit", "faces") == "faces":
         return None
-    return fu
+    return np.asarray(store.read_artifact(visibility, ["face_unit"])["face_unit"], dtype=np.int64)
 
 
 def read_greedy_result(greedy: Mapping[str, Any]) -> SelectionResult:

@@ -267,7 +267,7 @@ def test_faces_added_follow_the_columns_faces_with_coverage_samples(tmp_path):
         "unit_element": unit_element, "element_area": np.ones(u), "element_unit": np.arange(u, dtype=np.int64),
         "viewpoint_candidate": np.arange(3, dtype=np.int64), "measurable_unit": np.ones(u, dtype=bool),
         "unit_face": unit_face, "face_unit": face_unit, "measurable_face": np.ones(f, dtype=bool),
-    })
+    }, attrs={"unit": "samples"})  # as the visibility stage writes it
     selected = np.array([1, 0, 2], dtype=np.int64)
     covered = np.zeros(f, dtype=bool)
     expected = []
