@@ -65,11 +65,14 @@ __all__ = [
     "main",
 ]
 
-#: the inbox's ``part.toml``: parts as they come (no refinement), greedy selection, small
-#: chunks (several tasks per stage, so a kill lands inside a plan), a coarse grid, small masks
+#: the inbox's ``part.toml``: parts as they come (no refinement), no floor on the candidates of
+#: these small parts, greedy selection, small chunks (several tasks per stage, so a kill lands
+#: inside a plan), a coarse grid, small masks
 SOAK_CONFIG = """\
 [mesh]
 max_edge_mm = "off"
+[sampling]
+min_candidates = 0
 [selection]
 method = "greedy"
 [visibility]

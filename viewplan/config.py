@@ -156,6 +156,11 @@ class SamplingConfig(_Strict):
         description="rule 'surface': normals further apart than this (deg) are a crease (a sharp edge whose sides "
         "are each seen from their own side, or a thin wall's far side), not a turn: they do not densify",
     )
+    min_candidates: int = Field(
+        3000, ge=0, le=10_000_000,
+        description="rule 'surface': at least this many candidate points on any part (count; 0: no floor); where "
+        "the spacings give fewer (a part a few footprints across), blue noise at one spacing fills the part up to it",
+    )
     topup: bool = Field(
         True,
         description="after visibility, give every face no candidate measures a candidate of its own (its study-rule "
@@ -520,6 +525,7 @@ class PlanConfig(_Strict):
             "curved_mm": s.curved_spacing_fraction * fp,
             "turn_full_deg": s.turn_full_deg,
             "crease_deg": s.crease_deg,
+            "min_count": s.min_candidates,
         }
 
     def sample_spacing_mm(self) -> float | None:

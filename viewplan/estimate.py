@@ -238,7 +238,7 @@ def estimate_candidates(config: Any, area_mm2: float, refined_faces: int) -> int
     spacing = config.candidate_spacing()
     # the sampler raises the curved spacing where its dense sample would exceed its cap
     curved = max(float(spacing["curved_mm"]), math.sqrt(_DENSE_PER_CELL * area_mm2 / _DENSE_MAX))
-    return max(1, int(math.ceil(_CANDIDATES_PER_CURVED_CELL * area_mm2 / curved**2)))
+    return max(1, int(s.min_candidates), int(math.ceil(_CANDIDATES_PER_CURVED_CELL * area_mm2 / curved**2)))
 
 
 def estimate_plan(

@@ -23,10 +23,10 @@ ROOT = Path(__file__).resolve().parents[2]
 #: stage runs as with the defaults, on coarser coverage samples (2 mm apart everywhere instead of 0.87,
 #: 0.43 where the surface turns), half as dense candidates where the surface turns, a coarser
 #: occupancy grid, fewer ant-colony iterations and small masks (the demo part: ~140 candidates and
-#: ~500 samples instead of ~570 and ~10,600)
+#: ~500 samples instead of ~3,500 and ~10,600; no floor on the candidates, `sampling.min_candidates`)
 SMALL_PLAN = {
     "coverage": {"sample_spacing_mm": 2.0, "curved_ratio": 1.0},
-    "sampling": {"curved_spacing_fraction": 0.07},
+    "sampling": {"curved_spacing_fraction": 0.07, "min_candidates": 0},
     "grid": {"points_per_axis": 64},
     "tour": {"iterations": 40},
     "masks": {"width_px": 64, "height_px": 48},

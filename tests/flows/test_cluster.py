@@ -116,8 +116,9 @@ def setup(tmp_path_factory) -> tuple[Path, Path]:
     d = tmp_path_factory.mktemp("cluster-part")
     cfg = d / "plan.toml"
     # small chunks: a dozen visibility chunks and one task per distance row chunk / mask stop
+    # (the engine, not the candidates' density: the block's candidates without the small-part floor)
     cfg.write_text('[selection]\nmethod = "greedy"\n[visibility]\nchunk_viewpoints = 32\n'
-                   "[distances]\nchunk_sources = 2\n[masks]\nchunk_stops = 2\n")
+                   "[distances]\nchunk_sources = 2\n[masks]\nchunk_stops = 2\n[sampling]\nmin_candidates = 0\n")
     return write_block(d / "block.stl"), cfg
 
 

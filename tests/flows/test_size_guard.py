@@ -16,16 +16,20 @@ from viewplan.estimate import estimate_plan_for_mesh
 from viewplan.geometry.mesh import load_part
 
 
+#: the guard's estimate against its budget, not the candidates' density: no small-part floor
+NO_FLOOR = {"min_candidates": 0}
+
+
 def _budget_toml(tmp_path, memory_gb: float):
     path = tmp_path / "budget.toml"
-    path.write_text(f"[execution]\nmemory_gb = {memory_gb:.3f}\n")
+    path.write_text(f"[execution]\nmemory_gb = {memory_gb:.3f}\n[sampling]\nmin_candidates = 0\n")
     return path
 
 
 def _small_sphere(tmp_path):
     path = tmp_path / "ball.stl"
     trimesh.creation.icosphere(subdivisions=2, radius=30.0).export(path)
-    return path, estimate_plan_for_mesh(load_part(path).mesh, PlanConfig()).peak_gib
+    return path, estimate_plan_for_mesh(load_part(path).mesh, PlanConfig().updated(sampling=NO_FLOOR)).peak_gib
 
 
 def test_an_18_m_sphere_is_refused_in_seconds_with_its_estimate(tmp_path):

@@ -39,7 +39,8 @@ def run(tmp_path_factory) -> dict:
     step = trimesh.creation.box(extents=(12, 30, 4), transform=trimesh.transformations.translation_matrix((9, 0, 8)))
     path = tmp / "stepped_block.stl"
     block.union(step, engine="manifold").export(path)
-    cfg = PlanConfig().updated(robot={"model": "ur5e"}, mesh={"max_edge_mm": 4.0})
+    # the robot stages' logic, not the candidates' density: no small-part floor (`sampling.min_candidates`)
+    cfg = PlanConfig().updated(robot={"model": "ur5e"}, mesh={"max_edge_mm": 4.0}, sampling={"min_candidates": 0})
     cam, s = cfg.camera, cfg.sampling
     run_dir = str(tmp / "run")
     mesh = {**cfg.mesh.model_dump(), "max_edge_mm_resolved": cfg.resolved_max_edge_mm()}

@@ -60,12 +60,17 @@ class SurfaceSpacing:
         Neighbours whose normals differ by more than this are across a crease (a
         sharp edge, each side seen from its own side, or the far side of a thin
         wall), not a turn of the surface: they do not count.
+    min_count : int
+        At least this many candidate points on any part (0: no floor): where the
+        spacings give fewer, blue noise at one spacing fills the part up to this
+        count around the points they give (`sample_candidate_points`).
     """
 
     flat_mm: float
     curved_mm: float
     turn_full_deg: float
     crease_deg: float = 180.0
+    min_count: int = 0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.flat_mm) and math.isfinite(self.curved_mm)) or not 0 < self.curved_mm <= self.flat_mm:
@@ -76,6 +81,8 @@ class SurfaceSpacing:
             raise ValueError(f"turn_full_deg must be in (0, 180], got {self.turn_full_deg}")
         if not 0 < self.crease_deg <= 180:
             raise ValueError(f"crease_deg must be in (0, 180], got {self.crease_deg}")
+        if int(self.min_count) != self.min_count or self.min_count < 0:
+            raise ValueError(f"min_count must be a non-negative integer, got {self.min_count}")
 
 
 def footprint_side_mm(scan_distance_mm: float, fov_h_deg: float, fov_v_deg: float, glance_max_deg: float) -> float:
@@ -240,6 +247,13 @@ def sample_candidate_points(
 ) -> tuple[np.ndarray, np.ndarray, dict]:
     """Candidate points on the surface at a spacing set by the camera and the curvature.
 
+    Where the spacings give fewer than ``spacing.min_count`` points (a part a few
+    footprints across), the part is filled up to that count with blue noise at one
+    spacing, ``fill_mm``, around the points already kept (`_fill_to`): on a small
+    part the candidates, not the coverage samples, decide the count (the 2,694 mm^2
+    turbine blade: 203 candidates select 22-26 viewpoints by seed, about 3,000 select
+    17-18 on either tessellation), and there the extra candidates cost little.
+
     Parameters
     ----------
     mesh : trimesh.Trimesh, mm, outward normals
@@ -251,10 +265,67 @@ def sample_candidate_points(
     points : (s, 3) float64, mm, on the surface
     face_index : (s,) int64, the face each point lies on
     info : dict
-        ``dense`` (points of the dense sample), ``curved_mm`` (the curved
-        spacing used: raised if the dense sample would exceed its cap),
-        ``density_per_mm2`` (s / area), ``turn_deg_median``.
+        ``dense`` (points of the dense sample), ``curved_mm`` / ``flat_mm`` (the
+        spacings used: the curved one raised if the dense sample would exceed its
+        cap), ``density_per_mm2`` (s / area), ``turn_deg_median``, ``min_count``,
+        ``fill_mm`` (spacing of the fill; 0.0 without one) and ``filled`` (its points).
     """
+    points, face_index, local, info = _sample_at(mesh, spacing, seed)
+    floor = int(spacing.min_count)
+    fill_mm, filled = 0.0, 0
+    if face_index.size < floor:
+        before = face_index.size
+        points, face_index, fill_mm = _fill_to(mesh, points, face_index, local, floor, seed)
+        filled = int(face_index.size - before)
+        area = float(mesh.area)
+        info["density_per_mm2"] = float(face_index.size / area) if area > 0 else 0.0
+    info.update(min_count=floor, fill_mm=fill_mm, filled=filled)
+    return points, face_index, info
+
+
+#: blue noise at spacing r fills about this many points per r^2 of surface (random sequential packing, 2-D)
+_FILL_PER_R2 = 0.69
+#: tries at a smaller fill spacing to meet ``SurfaceSpacing.min_count``; each aims this much below the last count's
+_FLOOR_TRIES = 4
+_FLOOR_MARGIN = 0.95
+
+
+def _fill_to(
+    mesh: trimesh.Trimesh, points: np.ndarray, face_index: np.ndarray, local: np.ndarray, floor: int,
+    seed: int | None,
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """``points`` (k, 3) with spacings ``local`` (k,) mm, filled with blue noise to at least ``floor`` points.
+
+    An area-uniform pool at `_DENSE_PER_CELL` points per fill cell is thinned after
+    the kept points (which all stay: they already keep their spacings), every pool
+    point at the one spacing ``fill``, first from the count the area asks for, then
+    smaller by the square root of the shortfall.  Returns the points, their faces
+    and ``fill`` in mm.
+    """
+    area = float(mesh.area)
+    fill = math.sqrt(_FILL_PER_R2 * area / floor) * _FLOOR_MARGIN
+    k = face_index.size
+    for attempt in range(_FLOOR_TRIES):
+        rng = np.random.default_rng(None if seed is None else [int(seed), 1, attempt])
+        count = int(min(_DENSE_MAX, max(floor, math.ceil(_DENSE_PER_CELL * area / fill**2))))
+        pool, pool_face = _sample_area_uniform(mesh, count, rng)
+        allp = np.concatenate([points, pool])
+        # a kept point's spacing above the fill's changes no test (every pair with a pool point takes the smaller),
+        # so cap it: the grid's cell is then the fill spacing
+        spacing = np.concatenate([np.minimum(local, fill), np.full(count, fill)])
+        visit = np.concatenate([np.arange(k), k + rng.permutation(count)]).astype(np.int64)
+        origin, cell, dims = _grid(allp, fill)
+        keep = np.flatnonzero(_poisson_thin(allp, spacing, visit, origin, cell, dims))
+        if keep.size >= floor or attempt == _FLOOR_TRIES - 1:
+            break
+        fill *= math.sqrt(keep.size / floor) * _FLOOR_MARGIN
+    return allp[keep], np.concatenate([face_index, pool_face])[keep], fill
+
+
+def _sample_at(
+    mesh: trimesh.Trimesh, spacing: SurfaceSpacing, seed: int | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
+    """The curvature-adaptive sampling of `sample_candidate_points`: points, faces, their spacings (mm), info."""
     rng = np.random.default_rng(seed)
     area = float(mesh.area)
     curved = float(spacing.curved_mm)
@@ -287,7 +358,7 @@ def sample_candidate_points(
         "density_per_mm2": float(keep.size / area) if area > 0 else 0.0,
         "turn_deg_median": float(np.degrees(np.median(turn))) if turn.size else 0.0,
     }
-    return points[keep], face_index[keep], info
+    return points[keep], face_index[keep], local[keep], info
 
 
 def thin_faces(

@@ -77,3 +77,40 @@ def test_thin_faces_keeps_them_apart():
 def test_bad_spacing_is_refused():
     with pytest.raises(ValueError, match="curved"):
         SurfaceSpacing(flat_mm=2.0, curved_mm=3.0, turn_full_deg=60.0)
+
+
+def test_a_small_part_gets_at_least_the_floor_and_a_large_one_is_untouched():
+    small = trimesh.creation.box(extents=(30.0, 20.0, 10.0))  # about 110 candidates at SPACING (its edges)
+    floored = SurfaceSpacing(flat_mm=12.0, curved_mm=3.0, turn_full_deg=60.0, min_count=600)
+    plain = sample_candidate_points(small, SPACING, seed=2)
+    pts, face_index, info = sample_candidate_points(small, floored, seed=2)
+    assert plain[0].shape[0] < 200
+    assert face_index.size >= 600 and pts.shape == (face_index.size, 3)
+    assert info["min_count"] == 600 and info["filled"] == face_index.size - plain[1].size
+    assert 0 < info["fill_mm"] < SPACING.curved_mm
+    # the points the spacings gave all stay, first; the fill is on the surface, on the faces it names
+    assert np.array_equal(pts[: plain[1].size], plain[0]) and np.array_equal(face_index[: plain[1].size], plain[1])
+    on_face = trimesh.triangles.closest_point(small.triangles[face_index], pts)
+    assert np.max(np.linalg.norm(on_face - pts, axis=1)) < 1e-6
+    # blue noise: no fill point closer than the fill spacing to any other point
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(pts).query(pts[plain[1].size:], k=2)
+    assert d[:, 1].min() >= info["fill_mm"] - 1e-9
+    # spread over the part by area: each of the six sides holds its share within a third
+    share = np.bincount(np.argmax(np.abs(small.face_normals[face_index]), axis=1), minlength=3) / face_index.size
+    expected = np.array([2 * 200.0, 2 * 300.0, 2 * 600.0]) / small.area  # faces normal to x, y, z
+    assert np.all(np.abs(share - expected) < expected / 3), (share, expected)
+    # same seed, same bytes
+    again = sample_candidate_points(small, floored, seed=2)
+    assert np.array_equal(again[0], pts) and np.array_equal(again[1], face_index)
+    # a part that already has the floor's count samples exactly as without it
+    box = _box()
+    a = sample_candidate_points(box, SPACING, seed=3)
+    b = sample_candidate_points(box, SurfaceSpacing(12.0, 3.0, 60.0, min_count=a[1].size), seed=3)
+    assert np.array_equal(a[0], b[0]) and b[2]["filled"] == 0 and b[2]["fill_mm"] == 0.0
+
+
+def test_a_negative_floor_is_refused():
+    with pytest.raises(ValueError, match="min_count"):
+        SurfaceSpacing(flat_mm=12.0, curved_mm=3.0, turn_full_deg=60.0, min_count=-1)
