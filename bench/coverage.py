@@ -1,6 +1,6 @@
 """Benchmark (issue 17): coverage on surface samples, and views from more than the normal.
 
-    python -m bench.coverage [--parts DIR] [--out DIR] [--only convergence,invariance,tilt] [--json FILE]
+    python -m bench.coverage [--parts DIR] [--out DIR] [--only convergence,invariance,seeds,tilt] [--json FILE]
     python -m bench.run --only scale          (runs these tables after the part table)
 
 Three tables, every run one ``viewplan plan`` in a child process (`bench.pipeline`) with the
@@ -14,6 +14,9 @@ default settings a user gets except the one setting a row names:
   ``mesh.max_edge_mm = 0.85``, the turbine blade at 40k vs 199k faces, NIST CTC-01 from STEP at
   the default chord tolerance vs 4x finer (``mesh.step_linear_tol_mm`` 0.05 -> 0.0125).
   Targets: best counts within 2 %, the finer at most 1.3x the coarser's time.
+- **seeds**: the turbine blade's two tessellations at seeds 0-4 (``seed``): the count per seed
+  and its mean on each, since at about 18 viewpoints one viewpoint is 5 % and a single seed's
+  pair cannot show a 2 % difference either way.
 - **tilt**: the bunny, the gear set, the feature-type part and CTC-03 with the default
   tilted top-up (``sampling.tilt_deg = 50``) and without (``tilt_deg = 0``): count, time,
   area left unmeasured and the tilted candidates kept.  Target: on the gears and the
@@ -41,7 +44,9 @@ TILT_PARTS = (("bunny_45k.ply", ()), ("gears_7body.stl", ()), ("featuretype_inch
 HEADER = (f"{'run':34s} {'samples':>9s} {'cand.':>7s} {'valid':>7s} {'sel.':>5s} {'bound':>5s} {'gap %':>6s} "
           f"{'meas. %':>8s} {'tilted':>6s} {'time s':>7s} {'peak MB':>8s}")
 
-__all__ = ["convergence", "invariance", "tilt", "main"]
+__all__ = ["convergence", "invariance", "seeds", "tilt", "main"]
+#: seeds of the ``seeds`` table
+SEEDS = (0, 1, 2, 3, 4)
 
 
 def _row(label: str, run) -> str:
@@ -119,6 +124,42 @@ def invariance(parts_dir: Path, out: Path) -> dict:
     return {k: {"wall_s": v.wall_s, "peak_mb": v.peak_mb, "summary": v.summary} for k, v in res.items()}
 
 
+def seeds(parts_dir: Path, out: Path) -> dict:
+    """The turbine blade at 40k and 199k faces, default settings at each seed of `SEEDS`."""
+    from viewplan.config import PlanConfig
+
+    print()
+    print("== Seeds: the turbine blade's two tessellations, default settings, seeds "
+          f"{SEEDS[0]}-{SEEDS[-1]} (issue 17.3) ==")
+    head = f"{'mesh':24s} {'cand. (seed 0)':>14s}  " + " ".join(f"{'s' + str(k):>4s}" for k in SEEDS)
+    print(f"{head} {'mean':>6s} {'bounds':>20s} {'mean time s':>11s}")
+    print("-" * (len(head) + 40), flush=True)
+    res: dict = {}
+    for name in ("turbineblade_40k.ply", "turbineblade_199k.ply"):
+        path = parts_dir / name
+        if not path.is_file():
+            print(f"{name:24s} missing: {path}")
+            continue
+        runs = [_plan(path, PlanConfig().updated(seed=k), out / "seeds") for k in SEEDS]
+        if any(r.exit_code != 0 for r in runs):
+            print(f"{name:24s} failed: {next(r.error for r in runs if r.exit_code != 0)}")
+            continue
+        counts = [r.summary["selected_count"] for r in runs]
+        bounds = " ".join(str(r.summary.get("lower_bound") or "-") for r in runs)
+        mean_s = sum(r.wall_s for r in runs) / len(runs)
+        res[name] = {"counts": counts, "mean": sum(counts) / len(counts), "mean_wall_s": mean_s,
+                     "candidates": runs[0].summary["candidates"]}
+        print(f"{name:24s} {runs[0].summary['candidates']:>14,}  " + " ".join(f"{c:>4}" for c in counts)
+              + f" {res[name]['mean']:>6.1f} {bounds:>20s} {mean_s:>11.1f}", flush=True)
+    a, b = res.get("turbineblade_40k.ply"), res.get("turbineblade_199k.ply")
+    if a and b:
+        print(f"199k / 40k: mean selected {b['mean']:.1f} vs {a['mean']:.1f} "
+              f"({100 * (b['mean'] - a['mean']) / a['mean']:+.1f} %), seed {SEEDS[0]} {b['counts'][0]} vs "
+              f"{a['counts'][0]} ({100 * (b['counts'][0] - a['counts'][0]) / a['counts'][0]:+.1f} %; target within 2 %), "
+              f"mean time x{b['mean_wall_s'] / a['mean_wall_s']:.2f} (target <= 1.3)")
+    return res
+
+
 def tilt(parts_dir: Path, out: Path) -> dict:
     """Each tilt part with the default tilted top-up and without it."""
     from viewplan.config import PlanConfig
@@ -147,7 +188,7 @@ def tilt(parts_dir: Path, out: Path) -> dict:
     return {k: {"wall_s": v.wall_s, "peak_mb": v.peak_mb, "summary": v.summary} for k, v in res.items()}
 
 
-SECTIONS = {"convergence": convergence, "invariance": invariance, "tilt": tilt}
+SECTIONS = {"convergence": convergence, "invariance": invariance, "seeds": seeds, "tilt": tilt}
 
 
 def main(argv: list[str] | None = None) -> int:
