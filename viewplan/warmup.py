@@ -1,7 +1,7 @@
 """Compile ahead: the numba kernels of a default plan, compiled before the plan reaches them.
 
 A fresh install has an empty numba cache, and the first plan compiles its kernels
-as it meets them (16 kernels, 27 compiled functions with their callees: tens of
+as it meets them (19 kernels with their callees: tens of
 seconds of silence, most of it in the first stages).  `warm_kernels` compiles them
 in pipeline order for the argument types the stages pass (`DEFAULT_PLAN_KERNELS`),
 so that the command line can do it in a background thread while its Prefect
@@ -35,10 +35,14 @@ _C1B, _C3B = "boolean[::1]", "boolean[:, :, ::1]"
 #: (module, kernel, argument types) of every kernel a default plan calls from Python, in
 #: the order of its stages; their callees (``_los``, ``_reverse``, ...) compile with them
 DEFAULT_PLAN_KERNELS: tuple[tuple[str, str, str], ...] = (
+    # samples: the dense points tied to space (candidates and coverage samples alike)
+    ("viewplan.coverage.lattice", "_band", f"{_C3F}, {_C2F}, float64, uint64, int64"),
+    ("viewplan.coverage.lattice", "_project", f"uint64[::1], {_C1I}, {_C3F}, float64, uint64"),
     # samples: candidate points (sample_candidate_points, thin_faces)
     ("viewplan.coverage.sampling", "_cell_keys", f"{_C2F}, {_C1F}, float64, {_C1I}"),
     ("viewplan.coverage.sampling", "_max_turn", f"{_C2F}, {_C2F}, {_C1I}, {_C1I}, {_C1I}, float64, float64"),
     ("viewplan.coverage.sampling", "_poisson_thin", f"{_C2F}, {_C1F}, {_C1I}, {_C1F}, float64, {_C1I}"),
+    ("viewplan.coverage.lattice", "_cell_priority", f"{_C2F}, float64, uint64"),
     # coverage samples: the hashed grid, the Poisson-disk thinning and the owners
     ("viewplan.coverage.samples", "_cell_table", f"{_C1I}, int64, int64"),
     ("viewplan.coverage.samples", "_thin_and_assign",
@@ -127,11 +131,12 @@ def load_kernels(kernels: Sequence[tuple[str, str, str]] = DEFAULT_PLAN_KERNELS)
     (two threads importing one package at once can see it half initialised).
     """
     from viewplan import masks
-    from viewplan.coverage import reduction, samples, sampling, visibility
+    from viewplan.coverage import lattice, reduction, samples, sampling, visibility
     from viewplan.ordering import distances, tour
     from viewplan.selection import setcover
 
-    modules = {m.__name__: m for m in (sampling, samples, visibility, reduction, setcover, distances, tour, masks)}
+    modules = {m.__name__: m for m in (lattice, sampling, samples, visibility, reduction, setcover, distances, tour,
+                                       masks)}
     if any(module.startswith("viewplan.robot.") for module, _, _ in kernels):
         from viewplan.robot import kinematics, ordering
 

@@ -34,19 +34,21 @@ def test_signatures_are_what_a_call_gives():
 
 
 def test_the_sampling_stage_calls_its_kernels_with_the_listed_types():
-    from viewplan.coverage import sampling
+    from viewplan.coverage import lattice, sampling
 
-    names = ("_cell_keys", "_max_turn", "_poisson_thin")
+    modules = {"_band": lattice, "_project": lattice, "_cell_keys": sampling, "_max_turn": sampling,
+               "_poisson_thin": sampling}
+    names = tuple(modules)
     listed = {name: kernel_signature(types) for _, name, types in DEFAULT_PLAN_KERNELS if name in names}
-    report = warm_kernels([(getattr(sampling, n), listed[n]) for n in names])
+    report = warm_kernels([(getattr(modules[n], n), listed[n]) for n in names])
     assert isinstance(report, WarmReport) and report.loaded + report.compiled == len(names)
-    before = {n: set(getattr(sampling, n).signatures) for n in names}
+    before = {n: set(getattr(modules[n], n).signatures) for n in names}
     mesh = trimesh.creation.box((20.0, 14.0, 8.0))
     spacing = sampling.SurfaceSpacing(flat_mm=6.0, curved_mm=3.0, turn_full_deg=30.0)
     _, faces, _ = sampling.sample_candidate_points(mesh, spacing, seed=0)
     sampling.thin_faces(mesh, faces, 4.0, seed=0)  # the visibility stage's call of _poisson_thin
     for n in names:
-        assert set(getattr(sampling, n).signatures) - before[n] == set(), f"{n} compiled a signature not listed"
+        assert set(getattr(modules[n], n).signatures) - before[n] == set(), f"{n} compiled a signature not listed"
         assert listed[n] in before[n]
 
 

@@ -9,19 +9,21 @@ occlusion tests as a centroid, at the sample's point with its face's normal).
 
 How the samples are made (`sample_coverage`):
 
-1. a dense, area-uniform, stratified sample of the surface: about
-   ``DENSE_PER_SAMPLE`` points per sample, each face getting its expected
-   share (the floor of ``area_f / A * N`` plus one with the remaining
-   probability), uniform inside the face; each dense point carries
+1. a dense, area-uniform sample of the surface tied to space, not to the
+   faces (`viewplan.coverage.lattice`: a seeded jittered lattice, its nodes
+   within half a cell of the surface projected on it): about
+   ``DENSE_PER_SAMPLE`` points per sample, the same points on any
+   tessellation of the same surface; each dense point carries
    ``area_f / n_f`` of its face's area (n_f points on face f), so the
    dense points carry every face's area exactly (a face that draws none is
    handled in step 4);
-2. Poisson-disk thinning of the dense points in a seeded random order to
-   ``spacing_mm`` apart: the kept points are the samples (blue noise: no two
-   closer than the spacing, no gap much wider), each on one face, with that
-   face's outward normal.  A point is dropped only by a kept point on its own
-   side (normals less than 90 deg apart), so the two sides of a wall thinner
-   than the spacing keep their samples;
+2. Poisson-disk thinning of the dense points to ``spacing_mm`` apart, in the
+   order of their lattice priorities (a seeded hash of each point's node: the
+   same order on any tessellation): the kept points are the samples (blue
+   noise: no two closer than the spacing, no gap much wider), each on one
+   face, with that face's outward normal.  A point is dropped only by a kept
+   point on its own side (normals less than 90 deg apart), so the two sides of
+   a wall thinner than the spacing keep their samples;
 2b. where the surface turns (a sample's normal and a neighbour's within twice
    the spacing more than ``turn_deg`` apart: fillets, holes, creases, the
    bunny's every curve), the dense points of those samples are thinned again to
@@ -53,6 +55,8 @@ import numpy as np
 import scipy.sparse as sp
 import trimesh
 from scipy.spatial import cKDTree
+
+from viewplan.coverage.lattice import lattice_points
 
 __all__ = [
     "DENSE_PER_SAMPLE",
@@ -238,14 +242,13 @@ def _thin_and_assign(points, normals, spacing, lo, dims, offsets, table_key, tab
     return kept, owner
 
 
-def _thin(points: np.ndarray, normals: np.ndarray, spacing: float, rng: np.random.Generator):
-    """Thin ``points`` to ``spacing`` (seeded random order) and give each its owner: (n,) bool, (n,) int64.
+def _thin(points: np.ndarray, normals: np.ndarray, spacing: float, visit: np.ndarray):
+    """Thin ``points`` to ``spacing`` in the order ``visit`` and give each its owner: (n,) bool, (n,) int64.
 
-    The points are visited in a seeded random order (copied into that order, so the kernel
-    reads them in sequence); cells of side ``spacing`` live in a hash table of the occupied
-    ones (two slots per point), so memory is O(n) whatever the part's extent.
+    The points are visited in the order ``visit`` (a permutation; copied into that order,
+    so the kernel reads them in sequence); cells of side ``spacing`` live in a hash table of
+    the occupied ones (two slots per point), so memory is O(n) whatever the part's extent.
     """
-    visit = rng.permutation(points.shape[0])
     pts = np.ascontiguousarray(points[visit])
     nrm = np.ascontiguousarray(normals[visit])
     lo = pts.min(axis=0)
@@ -265,25 +268,17 @@ def _thin(points: np.ndarray, normals: np.ndarray, spacing: float, rng: np.rando
     return kept, owner
 
 
-def _dense_points(mesh: trimesh.Trimesh, count: int, rng: np.random.Generator):
-    """Stratified area-uniform points: (d, 3) points, (d,) face, (d,) area carried, (f,) points per face."""
+def _dense_points(mesh: trimesh.Trimesh, count: int, seed: int):
+    """Area-uniform points tied to space, not to the faces (`viewplan.coverage.lattice`).
+
+    Returns (d, 3) points, (d,) face, (d,) area carried (``area_f / n_f``: each face's
+    area exactly), (f,) points per face and (d,) the thinning's visiting order.
+    """
+    points, face, visit = lattice_points(mesh, count, seed=seed)
     area = np.asarray(mesh.area_faces, dtype=np.float64)
-    total = float(area.sum())
-    expected = area * (count / total)
-    per_face = np.floor(expected).astype(np.int64)
-    per_face += rng.random(area.size) < (expected - per_face)
-    face = np.repeat(np.arange(area.size, dtype=np.int64), per_face)
-    uv = rng.random((face.size, 2))
-    fold = uv.sum(axis=1) > 1.0
-    uv[fold] = 1.0 - uv[fold]
-    tri = np.asarray(mesh.triangles, dtype=np.float64)
-    points = np.empty((face.size, 3))
-    for lo in range(0, face.size, _BATCH):  # (batch, 3, 3) triangles at a time
-        t = tri[face[lo : lo + _BATCH]]
-        w = uv[lo : lo + _BATCH]
-        points[lo : lo + _BATCH] = t[:, 0] + w[:, :1] * (t[:, 1] - t[:, 0]) + w[:, 1:] * (t[:, 2] - t[:, 0])
+    per_face = np.bincount(face, minlength=area.size).astype(np.int64)
     carried = (area / np.maximum(per_face, 1))[face]
-    return points, face, carried, per_face
+    return points, face, carried, per_face, visit
 
 
 def _nearest_same_side(tree: cKDTree, sample_normal: np.ndarray, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
@@ -339,13 +334,14 @@ def _turn_deg(point: np.ndarray, normal: np.ndarray, radius: float) -> np.ndarra
     return out
 
 
-def _adaptive_samples(points, d_normal, spacing, curved, turn_deg, rng):
+def _adaptive_samples(points, d_normal, spacing, curved, turn_deg, visit):
     """Samples (indices into the dense points) and each dense point's owner (a dense index).
 
-    Thinned to ``spacing``; where a sample's normal turns by ``turn_deg`` or more within twice
-    the spacing, the dense points it owns are thinned again to ``curved`` instead.
+    Thinned to ``spacing`` in the order ``visit``; where a sample's normal turns by
+    ``turn_deg`` or more within twice the spacing, the dense points it owns are thinned
+    again to ``curved`` instead, in the same order.
     """
-    kept_mask, owner = _thin(points, d_normal, float(spacing), rng)
+    kept_mask, owner = _thin(points, d_normal, float(spacing), visit)
     if curved >= spacing:
         return np.flatnonzero(kept_mask), owner
     coarse = np.flatnonzero(kept_mask)
@@ -354,7 +350,10 @@ def _adaptive_samples(points, d_normal, spacing, curved, turn_deg, rng):
     region = np.flatnonzero(is_curved[owner])  # dense points of the curved samples
     if region.size == 0:
         return coarse, owner
-    fine_mask, fine_owner = _thin(points[region], d_normal[region], float(curved), rng)
+    rank = np.empty(points.shape[0], dtype=np.int64)
+    rank[visit] = np.arange(points.shape[0])
+    fine_mask, fine_owner = _thin(points[region], d_normal[region], float(curved),
+                                  np.argsort(rank[region], kind="stable"))
     owner = owner.copy()
     owner[region] = region[fine_owner]
     kept = np.zeros(points.shape[0], dtype=bool)
@@ -377,7 +376,8 @@ def sample_coverage(
         The spacing where the normal turns by ``turn_deg`` or more within twice ``spacing_mm``
         (None: ``spacing_mm`` everywhere).
     turn_deg : float, deg
-    seed : int, the random stream (same seed, mesh and spacing: same samples, byte for byte)
+    seed : int, the lattice's jitter and priorities (same seed, surface and spacing: same samples,
+        byte for byte; the same surface at another tessellation: the same samples within its chord deviation)
 
     Returns
     -------
@@ -396,12 +396,11 @@ def sample_coverage(
     total = float(area.sum())
     if not (math.isfinite(total) and total > 0):
         raise ValueError("the mesh has no surface area to sample")
-    rng = np.random.default_rng(seed)
     count = int(min(DENSE_MAX, max(64, math.ceil(DENSE_PER_SAMPLE * estimate_sample_count(total, curved)))))
-    points, face, carried, per_face = _dense_points(mesh, count, rng)
+    points, face, carried, per_face, visit = _dense_points(mesh, count, seed)
     normals_f = np.asarray(mesh.face_normals, dtype=np.float64)
     # 2. Poisson-disk thinning in a seeded order; 3. every dense point to the nearest sample on its side
-    kept, owner_d = _adaptive_samples(points, normals_f[face], float(spacing_mm), curved, float(turn_deg), rng)
+    kept, owner_d = _adaptive_samples(points, normals_f[face], float(spacing_mm), curved, float(turn_deg), visit)
     renumber = np.full(points.shape[0], -1, dtype=np.int64)
     renumber[kept] = np.arange(kept.size)
     owner = renumber[owner_d]

@@ -12,13 +12,16 @@ same.  Here the candidates are set per unit area instead:
    towards ``spacing_curved_mm``: the turn is the largest angle between a
    point's normal and the normals of the surface within half the flat spacing
    around it (a resolution-independent measure, found on a dense area-uniform
-   sample, not on the faces), and the spacing falls geometrically from the flat
-   to the curved value as the turn grows from 0 to ``turn_full_deg``;
-3. a variable-radius Poisson-disk thinning of the dense sample (in a seeded
-   random order) keeps points no closer than the smaller of their two spacings.
+   sample tied to space, `viewplan.coverage.lattice`, not on the faces), and
+   the spacing falls geometrically from the flat to the curved value as the
+   turn grows from 0 to ``turn_full_deg``;
+3. a variable-radius Poisson-disk thinning of the dense sample (in the order
+   of its lattice priorities, a seeded hash of each point's node) keeps points
+   no closer than the smaller of their two spacings.
 
-The result depends on the geometry and the camera only (within sampling noise):
-the same part at two resolutions gets the same candidate density per unit area.
+The result depends on the geometry, the camera and the seed only: the same
+surface at two tessellations gets the same candidates (within the chord
+deviation between them; exactly, to rounding, where one refines the other).
 
 Glossary: n dense samples, s candidate points.
 """
@@ -31,6 +34,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 import trimesh
+
+from viewplan.coverage.lattice import lattice_points, spatial_order
 
 __all__ = ["SurfaceSpacing", "footprint_side_mm", "surface_spacing_for", "sample_candidate_points", "thin_faces", "thin_points"]
 
@@ -228,20 +233,6 @@ def _grid(points: np.ndarray, cell: float) -> tuple[np.ndarray, float, np.ndarra
         cell *= 1.5
 
 
-def _sample_area_uniform(mesh: trimesh.Trimesh, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    area = np.asarray(mesh.area_faces, dtype=np.float64)
-    cdf = np.cumsum(area)
-    if not np.isfinite(cdf[-1]) or cdf[-1] <= 0:
-        raise ValueError("mesh has no surface area to sample")
-    face_index = np.minimum(np.searchsorted(cdf, rng.random(count) * cdf[-1], side="right"), len(area) - 1)
-    uv = rng.random((count, 2))
-    fold = uv.sum(axis=1) > 1.0
-    uv[fold] = 1.0 - uv[fold]
-    tri = np.asarray(mesh.triangles, dtype=np.float64)[face_index]  # (n, 3, 3)
-    points = tri[:, 0] + uv[:, :1] * (tri[:, 1] - tri[:, 0]) + uv[:, 1:] * (tri[:, 2] - tri[:, 0])
-    return points, face_index.astype(np.int64)
-
-
 def sample_candidate_points(
     mesh: trimesh.Trimesh, spacing: SurfaceSpacing, *, seed: int | None = None
 ) -> tuple[np.ndarray, np.ndarray, dict]:
@@ -306,14 +297,14 @@ def _fill_to(
     fill = math.sqrt(_FILL_PER_R2 * area / floor) * _FLOOR_MARGIN
     k = face_index.size
     for attempt in range(_FLOOR_TRIES):
-        rng = np.random.default_rng(None if seed is None else [int(seed), 1, attempt])
         count = int(min(_DENSE_MAX, max(floor, math.ceil(_DENSE_PER_CELL * area / fill**2))))
-        pool, pool_face = _sample_area_uniform(mesh, count, rng)
+        pool, pool_face, pool_visit = lattice_points(mesh, count, seed=seed, stream=1 + attempt)
+        count = pool_face.size
         allp = np.concatenate([points, pool])
         # a kept point's spacing above the fill's changes no test (every pair with a pool point takes the smaller),
         # so cap it: the grid's cell is then the fill spacing
         spacing = np.concatenate([np.minimum(local, fill), np.full(count, fill)])
-        visit = np.concatenate([np.arange(k), k + rng.permutation(count)]).astype(np.int64)
+        visit = np.concatenate([np.arange(k), k + pool_visit]).astype(np.int64)
         origin, cell, dims = _grid(allp, fill)
         keep = np.flatnonzero(_poisson_thin(allp, spacing, visit, origin, cell, dims))
         if keep.size >= floor or attempt == _FLOOR_TRIES - 1:
@@ -326,7 +317,6 @@ def _sample_at(
     mesh: trimesh.Trimesh, spacing: SurfaceSpacing, seed: int | None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
     """The curvature-adaptive sampling of `sample_candidate_points`: points, faces, their spacings (mm), info."""
-    rng = np.random.default_rng(seed)
     area = float(mesh.area)
     curved = float(spacing.curved_mm)
     count = int(math.ceil(_DENSE_PER_CELL * area / curved**2))
@@ -335,7 +325,8 @@ def _sample_at(
         count = _DENSE_MAX
     flat = max(float(spacing.flat_mm), curved)
     count = max(count, 1)
-    points, face_index = _sample_area_uniform(mesh, count, rng)
+    points, face_index, visit = lattice_points(mesh, count, seed=seed)
+    count = face_index.size
     normals = np.asarray(mesh.face_normals, dtype=np.float64)[face_index]
     # (n,) normal turn within half the flat spacing
     radius = flat / 2.0
@@ -347,7 +338,6 @@ def _sample_at(
     # spacing falls geometrically from flat to curved as the turn reaches turn_full_deg
     t = np.clip(np.degrees(turn) / spacing.turn_full_deg, 0.0, 1.0)
     local = flat * (curved / flat) ** t  # (n,) mm
-    visit = rng.permutation(count)
     origin, cell, dims = _grid(points, flat)
     kept = _poisson_thin(points, local, visit, origin, cell, dims)
     keep = np.flatnonzero(kept)
@@ -388,6 +378,11 @@ def thin_faces(
 def thin_points(points: np.ndarray, spacing_mm: float, *, seed: int | None = None) -> np.ndarray:
     """Which points to keep so that no two kept are closer than ``spacing_mm`` (Poisson-disk, seeded order).
 
+    The order is a seeded hash of the cell (side ``spacing_mm / 8``) each point lies in,
+    ties in the order given: the same points, moved a little or given in another order
+    (the unmeasured samples of the same surface at another tessellation), are visited
+    alike, and a point that moves to another cell changes its own place only.
+
     Parameters
     ----------
     points : (m, 3) float, mm
@@ -402,7 +397,6 @@ def thin_points(points: np.ndarray, spacing_mm: float, *, seed: int | None = Non
         return np.zeros(0, dtype=bool)
     if not spacing_mm > 0:
         raise ValueError(f"spacing_mm must be positive, got {spacing_mm}")
-    rng = np.random.default_rng(seed)
     origin, cell, dims = _grid(points, float(spacing_mm))
     local = np.full(points.shape[0], float(spacing_mm))
-    return _poisson_thin(points, local, rng.permutation(points.shape[0]), origin, cell, dims)
+    return _poisson_thin(points, local, spatial_order(points, spacing_mm / 8.0, seed=seed), origin, cell, dims)
