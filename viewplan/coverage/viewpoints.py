@@ -254,20 +254,36 @@ def in_sealed_void(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
         inside a solid (three levels of nesting) is not recognised.
     """
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    faces = np.asarray(mesh.faces, dtype=np.int64)
     out = np.zeros(len(points), dtype=bool)
-    if len(points) == 0 or len(faces) == 0:
+    if len(points) == 0 or len(mesh.faces) == 0:
         return out
+    shells = _solid_shells(mesh)
+    return out if shells is None else shells.inside(points)
+
+
+#: `_solid_shells` of the last meshes asked (the top-up validates its tilted poses slot by slot, up to 24 calls
+#: on one mesh: on the 199k-face turbine blade the bodies cost 0.15 s a call)
+_SHELLS: dict[tuple, PartScene | None] = {}
+
+
+def _solid_shells(mesh: trimesh.Trimesh) -> PartScene | None:
+    """A scene of the solid bodies of a part that has cavities, else None; kept for the same mesh (same arrays)."""
+    key = (id(mesh), hash(mesh.faces), hash(mesh.vertices))
+    if key in _SHELLS:
+        return _SHELLS[key]
+    faces = np.asarray(mesh.faces, dtype=np.int64)
     labels = body_labels(faces)
     nb = int(labels.max()) + 1
-    if nb == 1:
-        return out
-    vertices = np.asarray(mesh.vertices, dtype=np.float64)
-    tri = vertices[faces] - vertices.min(axis=0)  # (f, 3, 3)
-    per_face = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])) / 6.0
-    volume = np.bincount(labels, weights=per_face, minlength=nb)  # (b,) mm^3, cavities negative
-    if not (volume < 0).any():
-        return out
-    solid = (volume > 0)[labels]  # (f,) faces of the solid bodies
-    shells = trimesh.Trimesh(vertices, faces[solid], process=False)
-    return PartScene(shells).inside(points)
+    shells = None
+    if nb > 1:
+        vertices = np.asarray(mesh.vertices, dtype=np.float64)
+        tri = vertices[faces] - vertices.min(axis=0)  # (f, 3, 3)
+        per_face = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])) / 6.0
+        volume = np.bincount(labels, weights=per_face, minlength=nb)  # (b,) mm^3, cavities negative
+        if (volume < 0).any():
+            solid = (volume > 0)[labels]  # (f,) faces of the solid bodies
+            shells = PartScene(trimesh.Trimesh(vertices, faces[solid], process=False))
+    if len(_SHELLS) >= 2:
+        _SHELLS.pop(next(iter(_SHELLS)))
+    _SHELLS[key] = shells
+    return shells
