@@ -99,15 +99,28 @@ def _stage_doc(ref: Ref) -> dict:
 
 @contextmanager
 def _saving(final: Path, app_id: str, recording_id: str, tmp: Path | None = None):
-    """A recording stream saved beside ``final`` (at ``tmp``) and renamed into place when the
-    block ends without error (removed otherwise): a reader sees the old file or the whole new one."""
+    """A recording stream written beside ``final`` (at ``tmp``) and renamed into place when the
+    block ends without error (removed otherwise): a reader sees the old file or the whole new one.
+
+    Rerun's file sink (``RecordingStream.save``) cannot fail: when the disk fills it logs an
+    error, and ``flush`` then waits for ever, ``disconnect`` too (measured with rerun-sdk 0.47 on
+    a full tmpfs: the plan hung instead of failing).  So the stream goes to a
+    `rerun.BinaryStream` and its bytes are written with Python's own file I/O, whose `OSError`
+    (no space left) fails the stage like any other write.  They are read once, at the end: a
+    stream read in pieces gives a file whose footer does not match its body (rerun-sdk 0.47), so
+    a recording is held in memory until it is written (the segments are small; the bunny's whole
+    recording is 120 MB).
+    """
     tmp = tmp or final.with_name(f".tmp-{final.name}-{uuid.uuid4().hex[:8]}")
     rec = rr.RecordingStream(app_id, recording_id=recording_id)
+    stream = rec.binary_stream()
     try:
-        rec.save(tmp)
         yield rec
-        rec.flush()
         rec.disconnect()
+        data = stream.read(flush=True) or b""
+        with open(tmp, "wb") as f:
+            f.write(data)
+        del data
         os.replace(tmp, final)
     except BaseException:
         rec.disconnect()

@@ -259,6 +259,30 @@ def test_a_failed_recording_keeps_the_previous_one(tmp_path):
     assert not list(tmp_path.glob(".recording-*"))
 
 
+def test_a_full_disk_fails_the_recording_with_its_error_not_a_hang(tmp_path, monkeypatch):
+    """Rerun's file sink waits for ever when the disk fills; the recording's bytes are written by Python instead."""
+    import builtins
+    import errno
+
+    refs = build_run(tmp_path, with_later=False)
+    good = segments.record_run(str(tmp_path), refs)
+    before = Path(good).read_bytes()
+    real_open = builtins.open
+
+    def full(path, mode="r", *args, **kwargs):
+        if "w" in mode and Path(str(path)).name.startswith(".recording-"):
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        return real_open(path, mode, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "open", full)
+    with pytest.raises(OSError, match="No space left"):
+        segments.record_run(str(tmp_path), refs)
+    monkeypatch.undo()
+    assert Path(good).read_bytes() == before
+    assert not list(tmp_path.glob(".recording-*"))
+    assert sum(1 for _ in RrdReader(good).stream()) > 0
+
+
 def test_tour_without_masks_or_legs_draws_straight_legs(tmp_path):
     refs = build_run(tmp_path)
     refs = {k: v for k, v in refs.items() if k not in ("masks", "toolpath")}
