@@ -129,6 +129,34 @@ def _node(base, salt, i, j, k, h):
     return x, y, z
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _row_span(t, u, v, lo, hi):
+    """The range of coordinate ``v`` over the part of triangle ``t`` (3, 3) whose coordinate ``u``
+    lies in [lo, hi] (projected along the third axis); (inf, -inf) if none does."""
+    vmin = np.inf
+    vmax = -np.inf
+    for e in range(3):
+        pu, pv = t[e, u], t[e, v]
+        qu, qv = t[(e + 1) % 3, u], t[(e + 1) % 3, v]
+        du = qu - pu
+        if du == 0.0:
+            if lo <= pu <= hi:
+                vmin = min(vmin, pv, qv)
+                vmax = max(vmax, pv, qv)
+            continue
+        a = (lo - pu) / du
+        b = (hi - pu) / du
+        t0 = max(0.0, min(a, b))
+        t1 = min(1.0, max(a, b))
+        if t0 > t1:
+            continue
+        v0 = pv + t0 * (qv - pv)
+        v1 = pv + t1 * (qv - pv)
+        vmin = min(vmin, v0, v1)
+        vmax = max(vmax, v0, v1)
+    return vmin, vmax
+
+
 @numba.njit(cache=True, nogil=True)
 def _band(tri, normals, h, salt, cap):
     """Nodes within h/2 of the faces: per (node, side) the closest face and its distance.
@@ -166,7 +194,12 @@ def _band(tri, normals, h, salt, cap):
         off = n[0] * t[0, 0] + n[1] * t[0, 1] + n[2] * t[0, 2]
         reach = r / abs(nw) if abs(nw) > 1e-12 else 1e300
         for iu in range(lo_c[u], hi_c[u] + 1):
-            for iv in range(lo_c[v], hi_c[v] + 1):
+            # only the columns over the face's own shadow on this row (a long sliver's box is mostly empty)
+            vmin, vmax = _row_span(t, u, v, iu * h - r, (iu + 1) * h + r)
+            if vmin > vmax:
+                continue
+            for iv in range(max(lo_c[v], int(math.floor((vmin - r) / h))),
+                            min(hi_c[v], int(math.floor((vmax + r) / h))) + 1):
                 # the plane's coordinate along w over this column's square, widened by the band
                 zmin = 1e300
                 zmax = -1e300
