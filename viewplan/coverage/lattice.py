@@ -57,7 +57,11 @@ def lattice_spacing_mm(area_mm2: float, count: int) -> float:
 
 @numba.njit(cache=True, nogil=True, inline="always")
 def _mix(x):
-    """splitmix64's finaliser: a well-spread 64-bit hash of ``x`` (uint64)."""
+    """splitmix64's finaliser: a well-spread 64-bit hash of ``x`` (uint64).
+
+    `viewplan.coverage.reduction._splitmix64` is the same finaliser after its golden-ratio step
+    (``_splitmix64(x) == _mix(x + 0x9E3779B97F4A7C15)``); kept apart so that neither module's
+    hashes, and the plans they order, change with the other's."""
     x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
     x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
     return x ^ (x >> np.uint64(31))
@@ -340,6 +344,7 @@ def lattice_points(
 
 @numba.njit(cache=True, nogil=True)
 def _cell_priority(points, cell, salt):
+    """(m,) uint64: a seeded hash of the cell of side ``cell`` each point lies in (any coordinate range)."""
     out = np.empty(points.shape[0], dtype=np.uint64)
     for s in range(points.shape[0]):
         i = np.int64(math.floor(points[s, 0] / cell))
