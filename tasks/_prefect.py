@@ -69,8 +69,13 @@ def _module_file(name: str) -> Path | None:
     return None
 
 
-def _project_imports(name: str, path: Path) -> set[str]:
-    """Project modules imported anywhere in a module's source (static, so independent of run state)."""
+@functools.lru_cache(maxsize=None)
+def _project_imports(name: str, path: Path) -> frozenset[str]:
+    """Project modules imported anywhere in a module's source (static, so independent of run state).
+
+    Parsed once per (module, file) in a process: every stage's code version walks the same
+    modules (about 1,500 parses a plan, 2 s of a small plan's 12, before this was kept).
+    """
     out: set[str] = set()
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
     for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
@@ -88,7 +93,7 @@ def _project_imports(name: str, path: Path) -> set[str]:
         for n in names:
             if n.split(".")[0] in _PROJECT_PACKAGES and _module_file(n) is not None:
                 out.add(n)
-    return out
+    return frozenset(out)
 
 
 #: CPython 3.11's parser is not safe to enter from two threads at once ("AST constructor
@@ -130,7 +135,13 @@ def _stage_code_version(module_name: str) -> str:
 
 
 
-stage_code_version.cache_clear = _stage_code_version.cache_clear  # type: ignore[attr-defined]
+def _clear_code_versions() -> None:
+    """Forget the code versions and the parsed imports (tests that edit a module's source)."""
+    _stage_code_version.cache_clear()
+    _project_imports.cache_clear()
+
+
+stage_code_version.cache_clear = _clear_code_versions  # type: ignore[attr-defined]
 
 def call_key(stage: str, arguments: Mapping[str, Any], code: str | None = None) -> str:
     """The artifact key of one stage call."""

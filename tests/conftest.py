@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import fcntl
+import os
 from pathlib import Path
 
 import pytest
@@ -50,15 +51,24 @@ def numba_kernels_compiled_once(tmp_path_factory):
 
     On a fresh clone the cache is empty: without this, both workers and every planning process
     they start compile the same kernels at once (and a process that exits while its warm-up thread
-    is still compiling can die in LLVM). One worker compiles, under a lock the other waits on
-    and then loads them from the cache in a second or two (`viewplan.warmup.warm_kernels`).
+    is still compiling can die in LLVM). Each kernel is compiled once, under a lock of its own: the
+    workers take the list from opposite ends (gw0 from the first, gw1 from the last, and so on), so
+    that the two cores compile different kernels (35 s on one core with an empty cache) and each
+    then loads the other's from the cache (`viewplan.warmup.warm_kernels`).
     """
-    from viewplan.warmup import warm_kernels
+    from viewplan.warmup import load_kernels, warm_kernels
 
-    lock = tmp_path_factory.getbasetemp().parent / "numba-warmup.lock"  # one per run, shared by the workers
-    with open(lock, "w") as fh:
-        fcntl.flock(fh, fcntl.LOCK_EX)
-        warm_kernels()
+    kernels = load_kernels()
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
+    order = list(range(len(kernels)))
+    if worker[2:].isdigit() and int(worker[2:]) % 2:
+        order.reverse()
+    locks = tmp_path_factory.getbasetemp().parent / "numba-warmup"  # one per run, shared by the workers
+    locks.mkdir(exist_ok=True)
+    for i in order:
+        with open(locks / f"{i}.lock", "w") as fh:
+            fcntl.flock(fh, fcntl.LOCK_EX)
+            warm_kernels([kernels[i]])
 
 
 @pytest.fixture(scope="session")

@@ -24,6 +24,7 @@ from pathlib import Path
 import pytest
 
 from tasks.segments import segment_docs
+from tests.flows.conftest import SMALL_PLAN, plan_toml
 from tests.flows.prefect_server import ROOT, client_env, lineage_hashes, session_server, write_block
 
 pytestmark = pytest.mark.slow
@@ -115,10 +116,11 @@ def server(request):
 def setup(tmp_path_factory) -> tuple[Path, Path]:
     d = tmp_path_factory.mktemp("cluster-part")
     cfg = d / "plan.toml"
-    # small chunks: a dozen visibility chunks and one task per distance row chunk / mask stop
-    # (the engine, not the candidates' density: the block's candidates without the small-part floor)
-    cfg.write_text('[selection]\nmethod = "greedy"\n[visibility]\nchunk_viewpoints = 32\n'
-                   "[distances]\nchunk_sources = 2\n[masks]\nchunk_stops = 2\n[sampling]\nmin_candidates = 0\n")
+    # the engine, not the density: the small plan's samples, grid, tour and masks (the block's ~120
+    # candidates, no small-part floor), in small chunks: a dozen visibility chunks and one task per
+    # distance row chunk / mask stop
+    cfg.write_text(plan_toml(SMALL_PLAN, {"selection": {"method": "greedy"}, "visibility": {"chunk_viewpoints": 10},
+                                          "distances": {"chunk_sources": 2}, "masks": {"chunk_stops": 2}}))
     return write_block(d / "block.stl"), cfg
 
 
