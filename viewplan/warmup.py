@@ -44,9 +44,11 @@ DEFAULT_PLAN_KERNELS: tuple[tuple[str, str, str], ...] = (
     ("viewplan.coverage.sampling", "_poisson_thin", f"{_C2F}, {_C1F}, {_C1I}, {_C1F}, float64, {_C1I}"),
     ("viewplan.coverage.lattice", "_cell_priority", f"{_C2F}, float64, uint64"),
     # coverage samples: the hashed grid, the Poisson-disk thinning and the owners
+    ("viewplan.coverage.samples", "_gather_keys", f"{_C2F}, {_C2F}, {_C1I}, {_C1F}, {_C1I}, float64"),
     ("viewplan.coverage.samples", "_cell_table", f"{_C1I}, int64, int64"),
+    ("viewplan.coverage.samples", "_neighbour_lists", f"{_C1I}, {_C1I}, {_C2I}"),
     ("viewplan.coverage.samples", "_thin_and_assign",
-     f"{_C2F}, {_C2F}, float64, {_C1F}, {_C1I}, {_C2I}, {_C1I}, {_C1I}, int64, {_C1I}, int64"),
+     f"{_C2F}, {_C2F}, float64, {_C1F}, {_C2I}, {_C1I}, {_C1I}, int32[::1], uint8[::1]"),
     # visibility chunks: candidate (pose, face) pairs before the ray casts
     ("viewplan.coverage.visibility", "_candidates",
      f"{_C2F}, {_C3F}, {_C2F}, {_C2F}, {_C1F}, {_C1I}, {_C2F}, {_C1F}, {_C1I}, {_C2F}, {_C1F}, int64"),

@@ -192,53 +192,147 @@ _OFFSETS = np.array(sorted(((x, y, z) for x in (-1, 0, 1) for y in (-1, 0, 1) fo
 
 
 @numba.njit(cache=True, nogil=True)
-def _first_near(points, normals, i, q, dims, offsets, table_key, table_cell, shift, head, nxt, spacing2):  # pragma: no cover
-    """A kept point closer than sqrt(spacing2) to point i on its side (normals < 90 deg apart), searched from
-    its own cell outwards; -1 if none."""
-    for o in range(offsets.shape[0]):
-        jx, jy, jz = q[0] + offsets[o, 0], q[1] + offsets[o, 1], q[2] + offsets[o, 2]
-        if jx < 0 or jy < 0 or jz < 0 or jx >= dims[0] or jy >= dims[1] or jz >= dims[2]:
-            continue
-        slot = _table_slot(table_key, (jx * dims[1] + jy) * dims[2] + jz, shift)
-        if table_key[slot] == -1:
-            continue
-        j = head[table_cell[slot]]
-        while j >= 0:
-            d0 = points[j, 0] - points[i, 0]
-            d1 = points[j, 1] - points[i, 1]
-            d2 = points[j, 2] - points[i, 2]
-            if d0 * d0 + d1 * d1 + d2 * d2 < spacing2:
-                if normals[j, 0] * normals[i, 0] + normals[j, 1] * normals[i, 1] + normals[j, 2] * normals[i, 2] > 0.0:
-                    return j
-            j = nxt[j]
-    return -1
+def _gather_keys(points, normals, visit, lo, dims, spacing):  # pragma: no cover - compiled
+    """The points and normals in the order ``visit`` (contiguous copies) and each one's cell key, in one pass."""
+    n = visit.size
+    pts = np.empty((n, 3), dtype=np.float64)
+    nrm = np.empty((n, 3), dtype=np.float64)
+    keys = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        v = visit[i]
+        for k in range(3):
+            pts[i, k] = points[v, k]
+            nrm[i, k] = normals[v, k]
+        qx = np.int64(np.floor((pts[i, 0] - lo[0]) / spacing))
+        qy = np.int64(np.floor((pts[i, 1] - lo[1]) / spacing))
+        qz = np.int64(np.floor((pts[i, 2] - lo[2]) / spacing))
+        keys[i] = (qx * dims[1] + qy) * dims[2] + qz
+    return pts, nrm, keys
 
 
 @numba.njit(cache=True, nogil=True)
-def _thin_and_assign(points, normals, spacing, lo, dims, offsets, table_key, table_cell, shift, cell_of,
-                     cells):  # pragma: no cover - compiled
+def _neighbour_lists(cell_key, dims, offsets):  # pragma: no cover - compiled
+    """The occupied neighbours of every occupied cell, in the order of ``offsets``: CSR over cells.
+
+    ``cell_key`` (c,) sorted, distinct.  One merge sweep per offset (a key plus a constant is
+    monotonic in the sorted order), so no hash probe: (c+1,) indptr, neighbour cells (e,) int32,
+    the offset index of each (e,) uint8.
+    """
+    c, m = cell_key.size, offsets.shape[0]
+    d1, d2 = dims[1], dims[2]
+    delta = np.empty(m, dtype=np.int64)
+    for o in range(m):
+        delta[o] = (offsets[o, 0] * d1 + offsets[o, 1]) * d2 + offsets[o, 2]
+    indptr = np.zeros(c + 1, dtype=np.int64)
+    for fill in range(2):
+        if fill == 1:
+            for r in range(c):
+                indptr[r + 1] += indptr[r]
+            nbr = np.empty(indptr[c], dtype=np.int32)
+            off = np.empty(indptr[c], dtype=np.uint8)
+        else:
+            nbr = np.empty(0, dtype=np.int32)
+            off = np.empty(0, dtype=np.uint8)
+        ptr = np.zeros(m, dtype=np.int64)
+        for r in range(c):
+            key = cell_key[r]
+            qz = key % d2
+            qy = (key // d2) % d1
+            qx = key // (d1 * d2)
+            e = indptr[r]
+            for o in range(m):
+                jx, jy, jz = qx + offsets[o, 0], qy + offsets[o, 1], qz + offsets[o, 2]
+                if jx < 0 or jy < 0 or jz < 0 or jx >= dims[0] or jy >= d1 or jz >= d2:
+                    continue
+                target = key + delta[o]
+                p = ptr[o]
+                while p < c and cell_key[p] < target:
+                    p += 1
+                ptr[o] = p
+                if p < c and cell_key[p] == target:
+                    if fill == 0:
+                        indptr[r + 1] += 1
+                    else:
+                        nbr[e] = p
+                        off[e] = o
+                        e += 1
+    return indptr, nbr, off
+
+
+@numba.njit(cache=True, nogil=True)
+def _thin_and_assign(points, normals, spacing, lo, offsets, cell_of, indptr, nbr, off):  # pragma: no cover - compiled
     """Poisson-disk thinning to ``spacing`` in the points' order: a point is dropped by a kept point closer
     than the spacing on its side (the two sides of a wall thinner than the spacing keep their own samples),
-    and that point owns it (a kept point owns itself).  Returns kept (n,) bool, owner (n,) int64."""
+    and that point owns it (a kept point owns itself).  Returns kept (n,) bool, owner (n,) int64.
+
+    ``cell_of`` (n,) is each point's cell, ``indptr``/``nbr``/``off`` the cells' occupied
+    neighbours (`_neighbour_lists`).  The neighbours are searched in the order of ``offsets``
+    (own cell first), a cell's kept points most recent first; a neighbour whose nearest side
+    is a spacing or more away is skipped (1e-6 of margin against rounding: it cannot hold a
+    point within the spacing).  The kept points' coordinates and normals are copied into one
+    record each (48 bytes, in the order kept), so a cell's walk reads them together.
+    """
     n = points.shape[0]
-    head = np.full(cells, -1, dtype=np.int64)
-    nxt = np.full(n, -1, dtype=np.int64)
+    cells = indptr.size - 1
+    head = np.full(cells, -1, dtype=np.int32)
+    rec = np.empty((max(1, n // 4), 6), dtype=np.float64)
+    rec_next = np.empty(rec.shape[0], dtype=np.int32)
+    rec_id = np.empty(rec.shape[0], dtype=np.int64)
+    m = 0
     kept = np.zeros(n, dtype=np.bool_)
     owner = np.empty(n, dtype=np.int64)
-    q = np.empty(3, dtype=np.int64)
+    frac = np.empty(3, dtype=np.float64)
     s2 = spacing * spacing
     for i in range(n):
+        px, py, pz = points[i, 0], points[i, 1], points[i, 2]
+        nx, ny, nz = normals[i, 0], normals[i, 1], normals[i, 2]
         for k in range(3):
-            q[k] = int((points[i, k] - lo[k]) / spacing)
-        j = _first_near(points, normals, i, q, dims, offsets, table_key, table_cell, shift, head, nxt, s2)
-        if j < 0:
+            x = (points[i, k] - lo[k]) / spacing
+            frac[k] = min(1.0, max(0.0, x - int(x)))
+        c = cell_of[i]
+        found = -1
+        for e in range(indptr[c], indptr[c + 1]):
+            o = off[e]
+            gap2 = 0.0
+            for k in range(3):
+                if offsets[o, k] < 0:
+                    gap2 += frac[k] * frac[k]
+                elif offsets[o, k] > 0:
+                    gap2 += (1.0 - frac[k]) * (1.0 - frac[k])
+            if gap2 > 1.000001:
+                continue
+            j = head[nbr[e]]
+            while j >= 0:
+                d0 = rec[j, 0] - px
+                d1 = rec[j, 1] - py
+                d2 = rec[j, 2] - pz
+                if d0 * d0 + d1 * d1 + d2 * d2 < s2 and rec[j, 3] * nx + rec[j, 4] * ny + rec[j, 5] * nz > 0.0:
+                    found = j
+                    break
+                j = rec_next[j]
+            if found >= 0:
+                break
+        if found < 0:
+            if m == rec.shape[0]:
+                grown = np.empty((2 * m, 6), dtype=np.float64)
+                grown[:m] = rec
+                rec = grown
+                g_next = np.empty(2 * m, dtype=np.int32)
+                g_next[:m] = rec_next
+                rec_next = g_next
+                g_id = np.empty(2 * m, dtype=np.int64)
+                g_id[:m] = rec_id
+                rec_id = g_id
+            rec[m, 0], rec[m, 1], rec[m, 2] = px, py, pz
+            rec[m, 3], rec[m, 4], rec[m, 5] = nx, ny, nz
+            rec_id[m] = i
+            rec_next[m] = head[c]
+            head[c] = m
+            m += 1
             kept[i] = True
             owner[i] = i
-            c = cell_of[i]
-            nxt[i] = head[c]
-            head[c] = i
         else:
-            owner[i] = j
+            owner[i] = rec_id[found]
     return kept, owner
 
 
@@ -246,21 +340,32 @@ def _thin(points: np.ndarray, normals: np.ndarray, spacing: float, visit: np.nda
     """Thin ``points`` to ``spacing`` in the order ``visit`` and give each its owner: (n,) bool, (n,) int64.
 
     The points are visited in the order ``visit`` (a permutation; copied into that order,
-    so the kernel reads them in sequence); cells of side ``spacing`` live in a hash table of
-    the occupied ones (two slots per point), so memory is O(n) whatever the part's extent.
+    so the kernel reads them in sequence).  The occupied cells of side ``spacing`` are found
+    with a hash table (two slots per point, so memory is O(n) whatever the part's extent),
+    then numbered in key order and given the lists of their occupied neighbours (about 12
+    on a surface, 5 bytes each), so the thinning probes no table: it reads a cell's list and
+    its neighbours' kept points, most of which stay in the cache.
     """
-    pts = np.ascontiguousarray(points[visit])
-    nrm = np.ascontiguousarray(normals[visit])
-    lo = pts.min(axis=0)
-    dims = np.floor((pts.max(axis=0) - lo) / spacing).astype(np.int64) + 1
-    q = np.floor((pts - lo) / spacing).astype(np.int64)
-    keys = (q[:, 0] * dims[1] + q[:, 1]) * dims[2] + q[:, 2]
-    del q
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    normals = np.ascontiguousarray(normals, dtype=np.float64)
+    visit = np.ascontiguousarray(visit, dtype=np.int64)
+    lo = points.min(axis=0)
+    dims = np.floor((points.max(axis=0) - lo) / spacing).astype(np.int64) + 1
+    pts, nrm, keys = _gather_keys(points, normals, visit, lo, dims, float(spacing))
     bits = int(max(4, math.ceil(math.log2(_TABLE_LOAD * points.shape[0] + 1))))  # at most one cell per point
     table_key, table_cell, cell_of, cells = _cell_table(keys, 1 << bits, 64 - bits)
     del keys
-    kept_v, owner_v = _thin_and_assign(pts, nrm, float(spacing), lo, dims, _OFFSETS, table_key, table_cell, 64 - bits,
-                                       cell_of, cells)
+    cell_key = np.empty(cells, dtype=np.int64)
+    used = table_cell >= 0
+    cell_key[table_cell[used]] = table_key[used]
+    del table_key, table_cell, used
+    order = np.argsort(cell_key, kind="stable")
+    rank = np.empty(cells, dtype=np.int64)
+    rank[order] = np.arange(cells)
+    cell_of = rank[cell_of]
+    indptr, nbr, off = _neighbour_lists(cell_key[order], dims, _OFFSETS)
+    del rank, order, cell_key
+    kept_v, owner_v = _thin_and_assign(pts, nrm, float(spacing), lo, _OFFSETS, cell_of, indptr, nbr, off)
     kept = np.zeros(points.shape[0], dtype=bool)
     kept[visit] = kept_v
     owner = np.empty(points.shape[0], dtype=np.int64)

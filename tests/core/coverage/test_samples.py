@@ -101,3 +101,36 @@ def test_the_default_spacing_is_tied_to_the_camera():
     wide = c.updated(camera={"scan_distance_mm": 40.0, "dov_min_mm": 36.0, "dov_max_mm": 44.0, "sphere_radius_mm": 4.0})
     assert wide.sample_spacing_mm() == pytest.approx(2 * c.sample_spacing_mm())
     assert c.updated(coverage={"unit": "faces"}).sample_spacing_mm() is None
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_thinning_keeps_exactly_the_points_no_earlier_kept_point_drops(seed):
+    """`samples._thin` (cell lists, pruned neighbours, a record per kept point) against a brute force:
+    visited in order, a point is kept iff no kept point before it lies closer than the spacing on
+    its side; a dropped point's owner is such a point. Points on a lattice of the spacing itself put
+    many of them on cell faces, where the neighbour pruning's rounding margin matters."""
+    from viewplan.coverage.samples import _thin
+
+    rng = np.random.default_rng(seed)
+    spacing = 0.7
+    grid = np.stack(np.meshgrid(*[np.arange(6) * spacing] * 3, indexing="ij"), -1).reshape(-1, 3)
+    points = np.concatenate([rng.uniform(0, 6, (1500, 3)), grid + 1e-13 * rng.standard_normal(grid.shape)])
+    normals = rng.standard_normal(points.shape)
+    normals /= np.linalg.norm(normals, axis=1)[:, None]
+    visit = rng.permutation(points.shape[0])
+    kept, owner = _thin(points, normals, spacing, visit)
+
+    tree = cKDTree(points)
+    expect = np.zeros(points.shape[0], dtype=bool)
+    for i in visit:
+        near = np.asarray(tree.query_ball_point(points[i], spacing), dtype=np.int64)
+        near = near[expect[near]]
+        close = np.einsum("ij,ij->i", points[near] - points[i], points[near] - points[i]) < spacing * spacing
+        expect[i] = not np.any(close & (normals[near] @ normals[i] > 0.0))
+    assert np.array_equal(kept, expect)
+    assert np.array_equal(owner[kept], np.flatnonzero(kept))
+    dropped = np.flatnonzero(~kept)
+    assert kept[owner[dropped]].all()
+    d2 = np.einsum("ij,ij->i", points[owner[dropped]] - points[dropped], points[owner[dropped]] - points[dropped])
+    assert (d2 < spacing * spacing).all()
+    assert (np.einsum("ij,ij->i", normals[owner[dropped]], normals[dropped]) > 0).all()
