@@ -58,14 +58,16 @@ def plan_viewpoints(run: dict, config: PlanConfig) -> dict:
     mesh = {**config.mesh.model_dump(), "max_edge_mm_resolved": config.resolved_max_edge_mm()}
     part = load_part_task(run_dir, run["part_path"], run["file_hash"], mesh, cam.scan_distance_mm)
     sampling = config.sampling
+    # what a viewpoint measures: coverage samples (default), or the faces by their centroids (the study);
+    # they depend on the part alone, so they are made beside the candidates (each on one core)
+    spacing = config.sample_spacing_mm()
+    pending = (sample_coverage_task.submit(run_dir, part, spacing, config.curved_sample_spacing_mm(),
+                                           config.coverage.turn_deg, config.seed) if spacing is not None else None)
     samples = sample_surface_task(run_dir, part, sampling.rule, sampling.seed_fraction, config.candidate_spacing(), config.seed)
     seeds = select_seeds_task(run_dir, part, samples, sampling.rule)
     poses = compute_poses_task(run_dir, part, seeds, cam.scan_distance_mm)
     validity = check_validity_task(run_dir, part, seeds, poses, cam.sphere_radius_mm)
-    # what a viewpoint measures: coverage samples (default), or the faces by their centroids (the study)
-    spacing = config.sample_spacing_mm()
-    units = (sample_coverage_task(run_dir, part, spacing, config.curved_sample_spacing_mm(), config.coverage.turn_deg,
-                                  config.seed) if spacing is not None else None)
+    units = pending.result() if pending is not None else None
     unit = {"units": units} if units is not None else {}
     first: dict = {"coverage_samples": units} if units is not None else {}
     spans = visibility_chunks(validity["meta"]["valid"], config.visibility.chunk_viewpoints)
@@ -215,7 +217,8 @@ def plan_ordering(run: dict, config: PlanConfig, refs: dict, grid: dict | None =
             for i in range(1, len(rpy))]}
     else:
         extra = {}
-    toolpath = export_toolpath_task(
+    # the tool path and the masks both follow the tour and not each other: the path is made beside the masks
+    toolpath = export_toolpath_task.submit(
         run_dir, part, grid, poses, visibility, selection, distances, tour, home, config.tour.closed, **robot
     )
     mask_params = config.masks.model_dump()
@@ -226,6 +229,7 @@ def plan_ordering(run: dict, config: PlanConfig, refs: dict, grid: dict | None =
         **{k: unmapped(v) for k, v in robot.items()},
     ), "masks")
     masks = assemble_masks_task(run_dir, visibility, selection, tour, chunks, mask_params, cam.fov_h_deg, cam.fov_v_deg)
+    toolpath = toolpath.result()
     return {
         "grid": grid, "distance_rows": list(rows), "distances": distances, "tour": tour, "toolpath": toolpath,
         "mask_chunk": list(chunks), "masks": masks, **robot, **extra,
