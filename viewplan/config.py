@@ -175,7 +175,7 @@ class SamplingConfig(_Strict):
     )
     tilt_rings: int = Field(3, ge=1, le=8, description="top-up tilt: cone angles tried, evenly up to tilt_deg (count)")
     tilt_azimuths: int = Field(
-        8, ge=1, le=36, description="top-up tilt: azimuths tried per cone angle, at a seeded phase per point (count)"
+        12, ge=1, le=36, description="top-up tilt: azimuths tried per cone angle, at a seeded phase per point (count)"
     )
 
     @model_validator(mode="after")
