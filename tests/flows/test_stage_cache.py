@@ -11,17 +11,31 @@ import pytest
 
 
 def _task_states(flow_state) -> dict[str, set[str]]:
-    """Stage name -> the final state names of its task runs in one flow run."""
+    """Stage name -> the final state names of its task runs in one flow run.
+
+    Prefect 3 records task-run states from events, after the flow has returned: a run read at once
+    may have no state yet (``state is None``) or a running one. The server is read again until
+    every task run of the flow is final and two reads agree (at most 60 s: a bound, not a timing).
+    """
+    import time
+
     from prefect.client.orchestration import get_client
     from prefect.client.schemas.filters import FlowRunFilter, FlowRunFilterId
 
     flow_run_id = flow_state.state_details.flow_run_id
+    previous: dict[str, set[str]] | None = None
+    deadline = time.monotonic() + 60.0
     with get_client(sync_client=True) as client:
-        runs = client.read_task_runs(flow_run_filter=FlowRunFilter(id=FlowRunFilterId(any_=[flow_run_id])), limit=200)
-    out: dict[str, set[str]] = {}
-    for r in runs:
-        out.setdefault(r.name.rsplit("-", 1)[0], set()).add(r.state.name)
-    return out
+        while True:
+            runs = client.read_task_runs(flow_run_filter=FlowRunFilter(id=FlowRunFilterId(any_=[flow_run_id])), limit=200)
+            final = all(r.state is not None and r.state.is_final() for r in runs)
+            out: dict[str, set[str]] = {}
+            for r in runs:
+                out.setdefault(r.name.rsplit("-", 1)[0], set()).add(r.state.name if r.state is not None else "None")
+            if (final and out == previous) or time.monotonic() > deadline:
+                return out
+            previous = out if final else None
+            time.sleep(0.2)
 
 
 def _edit_tour_source(monkeypatch, tmp_path: Path, text: str) -> None:
