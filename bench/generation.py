@@ -89,10 +89,10 @@ def measure_generation(part: str, dov_mode: str, out_dir: str | Path, *, seed: i
         "viewpoints": s["valid_viewpoints"],
         "dropped": s["dropped"],
         "measurable_area_pct": 100.0 * s["measurable_area_fraction"],
-        "method1_count": s["method1_count"],
-        "method1_reduction_pct": 100.0 * s["method1_reduction"],
+        "greedy_count": s["greedy_count"],
+        "greedy_reduction_pct": 100.0 * s["greedy_reduction"],
         "seconds": {"load": st.get("part", 0.0), "candidates": candidates_s, "visibility": visibility_s,
-                    "method1": st.get("select_greedy", 0.0)},
+                    "greedy": st.get("select_greedy", 0.0)},
         "generation_s": candidates_s + visibility_s,
         "rays": rays,
         "ray_only_s": ray_s,
@@ -120,15 +120,15 @@ def format_generation_table(rows: list[dict]) -> str:
     row("seed faces", f"{study('seed_faces'):,}", "seed_faces", ",")
     row("valid viewpoints", f"{study('viewpoints'):,}", "viewpoints", ",")
     row("measurable area %", f"{study('measurable_area_pct'):.2f}", "measurable_area_pct", ".2f")
-    row("Method 1 viewpoints", f"{study('greedy_count')}", "method1_count", ",")
-    row("Method 1 reduction %", f"{study('greedy_reduction_pct'):.2f}", "method1_reduction_pct", ".2f")
+    row("Method 1 viewpoints", f"{study('greedy_count')}", "greedy_count", ",")
+    row("Method 1 reduction %", f"{study('greedy_reduction_pct'):.2f}", "greedy_reduction_pct", ".2f")
     row("generation incl. visibility s", f"{study('generation_s'):.0f}", None, lambda r: f"{r['generation_s']:.2f}", "<= 10")
     row("  of which visibility s", "-", None, lambda r: f"{r['seconds']['visibility']:.2f}")
     row("  geometric tests s / ray casting s", "-", None, lambda r: f"{r['test_s']:.2f}/{r['cast_s']:.2f}")
     row("rays cast (visibility)", "-", "rays", ",")
     row("same rays, Open3D alone s", "-", None, lambda r: f"{r['ray_only_s']:.2f}")
     row("visibility / ray-only time", "-", None, lambda r: f"{r['visibility_over_rays']:.2f}", "<= 1.5")
-    row("Method 1 s", study("greedy_time"), None, lambda r: f"{r['seconds']['method1']:.3f}", "<= 1")
+    row("Method 1 s", study("greedy_time"), None, lambda r: f"{r['seconds']['greedy']:.3f}", "<= 1")
     row("peak memory of the run MB", "-", None, lambda r: f"{r['peak_mb']:.0f}", "<= 4096")
     row("whole plan, wall s", "-", None, lambda r: f"{r['run_wall_s']:.1f}")
     return "\n".join(out)

@@ -85,7 +85,7 @@ def plan_part_row(path: Path, spec: dict, out_dir: Path, *, repair: bool = False
         "candidates": int(s["seed_faces"]),
         "valid": int(s["valid_viewpoints"]),
         "measurable_area_pct": 100.0 * float(s["measurable_area_fraction"]),
-        "method1_count": int(s["method1_count"]),
+        "greedy_count": int(s["greedy_count"]),
         "uncovered": s.get("uncovered", []),
         "what_would_help": s.get("what_would_help", []),
         "seconds": {"load": st.get("part", 0.0), "diagnosis": st.get("diagnosis", 0.0)},
@@ -118,7 +118,7 @@ def format_parts_table(rows: list[dict]) -> str:
             continue
         out.append(
             f"{r['part']:28s} {read_as:9s} {r['faces']:>8,} {r['candidates']:>7,} {r['valid']:>7,} "
-            f"{r['measurable_area_pct']:>8.2f} {r['method1_count']:>5,} {r['total_s']:>7.1f} {r['peak_mb']:>8.0f}  "
+            f"{r['measurable_area_pct']:>8.2f} {r['greedy_count']:>5,} {r['total_s']:>7.1f} {r['peak_mb']:>8.0f}  "
             f"{_top_reason(r)}"
         )
     return "\n".join(out)
@@ -136,7 +136,7 @@ def format_refine_table(plain: dict, refined: dict) -> str:
         ("candidates (seed faces)", lambda r: f"{r['candidates']:,}"),
         ("valid viewpoints", lambda r: f"{r['valid']:,}"),
         ("measurable area %", lambda r: f"{r['measurable_area_pct']:.2f}"),
-        ("Method 1 viewpoints", lambda r: f"{r['method1_count']:,}"),
+        ("Method 1 viewpoints", lambda r: f"{r['greedy_count']:,}"),
         ("load (incl. refinement) s", lambda r: f"{r['seconds']['load']:.1f}"),
         ("time s (all stages)", lambda r: f"{r['total_s']:.1f}"),
         ("peak memory MB", lambda r: f"{r['peak_mb']:.0f}"),

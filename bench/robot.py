@@ -26,13 +26,13 @@ and the exact stage with its default, deterministic limits; the smallest full co
 Cartesian order of the best selection comes from the tour stage's solver (ACO + local search,
 `viewplan.ordering.tour.order_tour_aco`, the configuration's defaults) on the Euclidean distances
 between the camera origins (the benchmark skips the occupancy grid the pipeline routes on);
-then `viewplan.robot.pipeline.plan_robot_tour`: (a) Cartesian order + greedy nearest
-configuration, (b) Cartesian order + dynamic programming over configurations, (c) the
-joint-space ordering (DP + local search over order and configurations), its legs planned and
+then `viewplan.robot.pipeline.plan_robot_tour`: ``cartesian_nearest`` (the Cartesian order, the
+nearest next configuration), ``cartesian_dp`` (the Cartesian order, configurations by dynamic
+programming), ``joint_space`` (the joint-space ordering (DP + local search over order and configurations)), its legs planned and
 replanned, with the real leg times of the chosen tour.  Each cycle time is given twice: the
 trapezoid model's estimate the ordering optimises ("est"), and the real one after every leg of
-that tour is planned collision-free (retract/RRT detours included, "planned"; the legs of (a)
-and (b) are planned the same way, `viewplan.robot.motion.plan_legs`).  Times are wall-clock on this
+that tour is planned collision-free (retract/RRT detours included, "planned"; the legs of the two
+Cartesian-order tours are planned the same way, `viewplan.robot.motion.plan_legs`).  Times are wall-clock on this
 machine (2 cores, shared).
 """
 
@@ -98,7 +98,8 @@ class _Candidates:
 def _selections(c: _Candidates, reach: dict | None, config) -> tuple[dict, int, int, dict]:
     """The reduced matrix, Method 1's count, the best full cover's count and its artifact."""
     from tasks import store
-    from tasks.selection import choose_selection_task, select_greedy_task
+    from tasks.selection import choose_selection_task
+    from tasks.selection_greedy import select_greedy_task
     from tasks.selection_exact import lower_bound_task, reduce_cover_task, select_exact_task
     from tasks.visibility import assemble_visibility_task
 
@@ -165,7 +166,7 @@ def run_case(label: str, c: _Candidates, robot: dict, config, no_arm: tuple[int,
     statuses = [leg.status for leg in rt.legs]
     # the baselines' legs planned the same way, for their real cycle times
     real = {}
-    for name, t in (("a", rt.greedy), ("b", rt.dp)):
+    for name, t in (("cartesian_nearest", rt.cartesian_nearest), ("cartesian_dp", rt.cartesian_dp)):
         legs = plan_legs(cell, configs[t.order, t.config_index], closed=True, retract_mm=cfg.robot.retract_mm,
                          seed=cfg.robot.planner_seed, iterations=cfg.robot.planner_iterations)
         real[name] = sum(leg.time_s for leg in legs) + cfg.robot.dwell_s * len(t.order)
@@ -174,11 +175,11 @@ def run_case(label: str, c: _Candidates, robot: dict, config, no_arm: tuple[int,
         "reachable_pct": 100.0 * ra["reachable_fraction"], "by_reason": ra["by_reason"],
         "configs_per_candidate": int(ra["configurations_per_candidate"]),
         "reach_s": float(ra["reach_seconds"]), "reach_task_s": reach_wall,
-        "method1_no_arm": no_arm[0], "best_no_arm": no_arm[1], "method1_arm": m1, "best_arm": best_n,
+        "greedy_no_arm": no_arm[0], "best_no_arm": no_arm[1], "greedy_arm": m1, "best_arm": best_n,
         "measurable_pct_arm": 100.0 * vis["meta"]["measurable_area_fraction"],
-        "cycle_a_s": rt.greedy.cycle_time_s, "cycle_b_s": rt.dp.cycle_time_s,
-        "cycle_a_planned_s": real["a"], "cycle_b_planned_s": real["b"], "cycle_c_est_s": rt.joint_space.cycle_time_s,
-        "cycle_c_s": rt.chosen.cycle_time_s, "motion_c_s": rt.chosen.motion_time_s, "ordering_s": ordering_s,
+        "cycle_nearest_s": rt.cartesian_nearest.cycle_time_s, "cycle_dp_s": rt.cartesian_dp.cycle_time_s,
+        "cycle_nearest_planned_s": real["cartesian_nearest"], "cycle_dp_planned_s": real["cartesian_dp"],
+        "cycle_joint_est_s": rt.joint_space.cycle_time_s, "cycle_joint_s": rt.chosen.cycle_time_s, "motion_joint_s": rt.chosen.motion_time_s, "ordering_s": ordering_s,
         "plan_s": plan_s, "legs": len(statuses), "replanned": sum(s in ("retract", "rrt") for s in statuses),
         "unplannable": statuses.count("failed"),
     }
@@ -209,17 +210,17 @@ def format_table(rows: list[dict], extra: dict[str, dict]) -> str:
         add(f"  rejected: {reason}", lambda r, k=reason: f"{r['by_reason'].get(k, 0):,}")
     add("reach stage (s; target <= 5 for the bunny)", lambda r: f"{r['reach_s']:.2f}")
     add("measurable area with the arm (%)", lambda r: f"{r['measurable_pct_arm']:.1f}")
-    add("Method 1 without / with the arm", lambda r: f"{r['method1_no_arm']} / {r['method1_arm']}")
+    add("greedy (Method 1) without / with the arm", lambda r: f"{r['greedy_no_arm']} / {r['greedy_arm']}")
     add("best selection without / with the arm", lambda r: f"{r['best_no_arm']} / {r['best_arm']}")
-    add("cycle (a) Cartesian + greedy config: est / planned (s)",
-        lambda r: f"{r['cycle_a_s']:.1f} / {r['cycle_a_planned_s']:.1f}")
-    add("cycle (b) Cartesian + DP: est / planned (s)", lambda r: f"{r['cycle_b_s']:.1f} / {r['cycle_b_planned_s']:.1f}")
-    add("cycle (c) joint-space: est / planned (s)", lambda r: f"{r['cycle_c_est_s']:.1f} / {r['cycle_c_s']:.1f}")
-    add("  (c) / (a), est / planned (target <= 0.85)",
-        lambda r: f"{r['cycle_c_est_s'] / r['cycle_a_s']:.3f} / {r['cycle_c_s'] / r['cycle_a_planned_s']:.3f}")
-    add("  (c) <= (b), est / planned",
-        lambda r: ("yes" if r["cycle_c_est_s"] <= r["cycle_b_s"] + 1e-9 else "NO") + " / "
-        + ("yes" if r["cycle_c_s"] <= r["cycle_b_planned_s"] + 1e-9 else "NO"))
+    add("cycle cartesian_nearest: est / planned (s)",
+        lambda r: f"{r['cycle_nearest_s']:.1f} / {r['cycle_nearest_planned_s']:.1f}")
+    add("cycle cartesian_dp: est / planned (s)", lambda r: f"{r['cycle_dp_s']:.1f} / {r['cycle_dp_planned_s']:.1f}")
+    add("cycle joint_space: est / planned (s)", lambda r: f"{r['cycle_joint_est_s']:.1f} / {r['cycle_joint_s']:.1f}")
+    add("  joint_space / cartesian_nearest, est / planned (target <= 0.85)",
+        lambda r: f"{r['cycle_joint_est_s'] / r['cycle_nearest_s']:.3f} / {r['cycle_joint_s'] / r['cycle_nearest_planned_s']:.3f}")
+    add("  joint_space <= cartesian_dp, est / planned",
+        lambda r: ("yes" if r["cycle_joint_est_s"] <= r["cycle_dp_s"] + 1e-9 else "NO") + " / "
+        + ("yes" if r["cycle_joint_s"] <= r["cycle_dp_planned_s"] + 1e-9 else "NO"))
     add("joint-space ordering (s)", lambda r: f"{r['ordering_s']:.2f}")
     add("ordering + leg planning (s)", lambda r: f"{r['plan_s']:.2f}")
     add("legs replanned / unplannable / all", lambda r: f"{r['replanned']} / {r['unplannable']} / {r['legs']}")

@@ -24,7 +24,7 @@ from bench import fuzz, generation, ordering, orchestration, parts, robot, scale
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_PART = ROOT.parent / "shared" / "parts" / "bunny_45k.ply"
-SECTIONS = ("generation", "selection", "ordering", "orchestration", "parts", "robot", "scale", "fuzz", "soak", "faults", "scaling", "firstrun")
+SECTIONS = ("generation", "selection", "ordering", "orchestration", "parts", "robot", "scale", "fuzz", "soak", "faults", "workers", "firstrun")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -37,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
                          "fuzz (issue 20: seeded mutations of every reader and the configuration through the CLI), "
                          "soak (issue 20: the inbox unattended, its serving process and server killed at random), "
                          "faults (issue 20: SIGKILL at seeded points, a full disk, a dying server, two plans at once), "
-                         "scaling (issue 20: two Dask workers pinned one a core over one, the refined bunny), "
+                         "workers (issue 20: two Dask workers pinned one a core over one, the refined bunny), "
                          "firstrun (issue 20: the README's first command and the first bunny plan on a fresh clone, "
                          "first vs second run)")
     ap.add_argument("--out", default=None, help="output folder of the benchmark's runs (default: a temporary folder)")
@@ -85,11 +85,11 @@ def main(argv: list[str] | None = None) -> int:
         from bench import faults
 
         results["faults"] = faults.run_section(out / "faults")
-    if "scaling" in sections:
-        from bench import scaling
+    if "workers" in sections:
+        from bench import workers
 
-        results["scaling"] = scaling.run_section(args.part, out / "scaling", cores=[0, 1],
-                                                 max_edge_mm=scaling.HEAVY_EDGE_MM)
+        results["workers"] = workers.run_section(args.part, out / "workers", cores=[0, 1],
+                                                 max_edge_mm=workers.HEAVY_EDGE_MM)
     if "firstrun" in sections:
         from bench import firstrun
 

@@ -17,41 +17,41 @@ import time
 from pathlib import Path
 
 from bench.pipeline import run_pipeline
-from bench.selection import format_table, selection_rows
+from bench.selection_table import format_table, selection_rows
 from viewplan.study import study
 
 __all__ = ["TARGETS", "run_section", "check_targets", "format_targets"]
 
 #: issue 4's targets on a 2-core machine
 TARGETS = {
-    "pso_seconds": 300.0,  # Method 2, 500 evaluations
-    "sa_trial_seconds": 30.0,  # Method 3, 1,000,000 iterations per trial
-    "sa_vs_greedy": 0.92,  # Method 3's count at most this times Method 1's
+    "weighted_seconds": 300.0,  # Method 2, 500 evaluations
+    "annealing_trial_seconds": 30.0,  # Method 3, 1,000,000 iterations per trial
+    "annealing_vs_greedy": 0.92,  # Method 3's count at most this times Method 1's
     "exact_gap": 0.01,  # proven gap of the exact cover ...
     "exact_seconds": 300.0,  # ... within this time
 }
 
 
-def check_targets(rows: list[dict], *, sa_workers: int = 2) -> list[dict]:
+def check_targets(rows: list[dict], *, annealing_workers: int = 2) -> list[dict]:
     """One entry per target: ``name``, ``target``, ``value`` (what was reached), ``ok``.
 
-    Method 3's time per trial is the wall time of a batch of ``sa_workers``
-    concurrent trials: its total over ``ceil(trials / sa_workers)``.
+    Method 3's time per trial is the wall time of a batch of ``annealing_workers``
+    concurrent trials: its total over ``ceil(trials / annealing_workers)``.
     """
     by = {r["method"]: r for r in rows}
-    g, pso, sa, ex = by["greedy"], by["pso"], by["sa"], by["exact"]
-    trials = max(1, int(sa["info"].get("trials", 1)))
-    per_trial = sa["seconds"] / math.ceil(trials / max(1, sa_workers))
+    g, weighted, annealing, ex = by["greedy"], by["weighted"], by["annealing"], by["exact"]
+    trials = max(1, int(annealing["info"].get("trials", 1)))
+    per_trial = annealing["seconds"] / math.ceil(trials / max(1, annealing_workers))
     gap = ex["gap"] if ex["gap"] is not None else float("inf")
     return [
-        {"name": "Method 2 time (500 evaluations)", "target": f"<= {TARGETS['pso_seconds']:.0f} s",
-         "value": f"{pso['seconds']:.1f} s", "ok": pso["seconds"] <= TARGETS["pso_seconds"]},
-        {"name": "Method 2 count <= Method 1", "target": f"<= {g['count']}", "value": str(pso["count"]),
-         "ok": pso["count"] <= g["count"]},
-        {"name": "Method 3 time per trial (1M iterations)", "target": f"<= {TARGETS['sa_trial_seconds']:.0f} s",
-         "value": f"{per_trial:.1f} s ({trials} trials, {sa['seconds']:.1f} s)", "ok": per_trial <= TARGETS["sa_trial_seconds"]},
-        {"name": "Method 3 count <= 0.92 x Method 1", "target": f"<= {TARGETS['sa_vs_greedy'] * g['count']:.1f}",
-         "value": str(sa["count"]), "ok": sa["count"] <= TARGETS["sa_vs_greedy"] * g["count"]},
+        {"name": "Method 2 time (500 evaluations)", "target": f"<= {TARGETS['weighted_seconds']:.0f} s",
+         "value": f"{weighted['seconds']:.1f} s", "ok": weighted["seconds"] <= TARGETS["weighted_seconds"]},
+        {"name": "Method 2 count <= Method 1", "target": f"<= {g['count']}", "value": str(weighted["count"]),
+         "ok": weighted["count"] <= g["count"]},
+        {"name": "Method 3 time per trial (1M iterations)", "target": f"<= {TARGETS['annealing_trial_seconds']:.0f} s",
+         "value": f"{per_trial:.1f} s ({trials} trials, {annealing['seconds']:.1f} s)", "ok": per_trial <= TARGETS["annealing_trial_seconds"]},
+        {"name": "Method 3 count <= 0.92 x Method 1", "target": f"<= {TARGETS['annealing_vs_greedy'] * g['count']:.1f}",
+         "value": str(annealing["count"]), "ok": annealing["count"] <= TARGETS["annealing_vs_greedy"] * g["count"]},
         {"name": "exact proven gap", "target": f"<= {100 * TARGETS['exact_gap']:.0f} % in {TARGETS['exact_seconds']:.0f} s",
          "value": f"{100 * gap:.2f} % in {ex['seconds']:.0f} s (count {ex['count']}, bound {ex['lower_bound']}, "
                   f"status {ex['status']}{', time-limited' if ex['time_limited'] else ''})",
@@ -72,7 +72,7 @@ def run_section(part_path: str, out_dir: str | Path, *, dov_mode: str = "axial",
 
     Returns
     -------
-    dict : ``instance`` (sizes), ``rows`` (`bench.selection.selection_rows`), ``targets``, ``seconds``
+    dict : ``instance`` (sizes), ``rows`` (`bench.selection_table.selection_rows`), ``targets``, ``seconds``
     """
     from viewplan.config import PlanConfig
 
@@ -84,7 +84,7 @@ def run_section(part_path: str, out_dir: str | Path, *, dov_mode: str = "axial",
         return {"error": run.error}
     c = run.compare
     rows = selection_rows(c, run.run_dir)
-    checks = check_targets(rows, sa_workers=2)
+    checks = check_targets(rows, annealing_workers=2)
     instance = {"part": part_path, "dov_mode": dov_mode, "faces": int(c["faces"]), "candidates": int(c["candidates"]),
                 "run_wall_s": run.wall_s, "peak_mb": run.peak_mb}
     print(f"== Viewpoint selection (issue 4): {c['faces']:,} faces x {c['candidates']:,} candidates "

@@ -281,6 +281,6 @@ def compare_summaries(from_recording: dict, summary: dict) -> list[str]:
         if rk in from_recording and sk in summary and int(from_recording[rk]) != int(summary[sk]):
             problems.append(f"{sk}: recording {from_recording[rk]}, summary.json {summary[sk]}")
     greedy = from_recording.get("selected", {}).get("greedy")
-    if greedy is not None and "method1_count" in summary and int(greedy) != int(summary["method1_count"]):
-        problems.append(f"method1_count: recording {greedy}, summary.json {summary['method1_count']}")
+    if greedy is not None and "greedy_count" in summary and int(greedy) != int(summary["greedy_count"]):
+        problems.append(f"greedy_count: recording {greedy}, summary.json {summary['greedy_count']}")
     return problems

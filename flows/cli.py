@@ -183,8 +183,8 @@ def format_summary(summary: dict) -> str:
     add(f"{'measurable area':34s} {100 * summary['measurable_area_fraction']:.2f} %")
     if summary.get("topup_tilted"):
         add(f"{'  tilted top-up views':34s} {summary['topup_tilted']:,} (aimed off the normal, within the glance limit)")
-    add(f"{'Method 1 (greedy area)':34s} {summary['method1_count']:,} viewpoints "
-        f"({100 * summary['method1_reduction']:.2f} % reduction)")
+    add(f"{'greedy selection':34s} {summary['greedy_count']:,} viewpoints "
+        f"({100 * summary['greedy_reduction']:.2f} % reduction)")
     for item in summary.get("uncovered", []):
         add(f"{'  not covered':34s} {item['sentence']}")
     for h in summary.get("what_would_help", [])[:3]:

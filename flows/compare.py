@@ -1,7 +1,7 @@
 """The compare flow: every selection method on one part, with the proven lower bound (study Table 5.1).
 
 Wiring only: the generation stages are `flows.plan.plan_viewpoints` (cached, so a
-part already planned starts at the selection), then Methods 2, 3, the exact
+part already planned starts at the selection), then the weighted and annealing selections, the exact
 cover and the LP bound, the choice of ``selection.method``, the PNG plots, a
 Rerun recording with all four methods (``<run>/compare/recording.rrd``, so the
 plan's own ``recording.rrd`` is left alone) and ``compare.json``.  The caller
@@ -22,8 +22,8 @@ from tasks.segments import record_run_task
 from tasks.report import prepare_run
 from tasks.selection import choose_selection_task
 from tasks.selection_exact import lower_bound_task, reduce_cover_task, select_exact_task
-from tasks.selection_pso import select_pso_task
-from tasks.selection_sa import select_sa_task
+from tasks.selection_weighted import select_weighted_task
+from tasks.selection_annealing import select_annealing_task
 from viewplan.config import PlanConfig
 
 __all__ = ["compare_part", "compare_part_for", "format_compare_table"]
@@ -36,7 +36,7 @@ def compare_part(part: str, config: PlanConfig = PlanConfig(), out_dir: str = "r
     Parameters
     ----------
     part : path of the mesh or STEP file
-    config : the plan's configuration (``selection.pso``, ``.sa``, ``.exact``; ``selection.method``
+    config : the plan's configuration (``selection.weighted``, ``.annealing``, ``.exact``; ``selection.method``
         names the one ``chosen``)
     out_dir : folder holding one run folder per part
     """
@@ -52,13 +52,13 @@ def compare_part(part: str, config: PlanConfig = PlanConfig(), out_dir: str = "r
     refs["cover_reduction"] = reduce_cover_task(run_dir, vis, memory_gb)
     refs["lower_bound"] = lower_bound_task(run_dir, vis, refs["cover_reduction"], sel.exact.model_dump(), memory_gb)
     units = {"units": refs["coverage_samples"]} if refs.get("coverage_samples") is not None else {}
-    refs["select_pso"] = select_pso_task(run_dir, part_ref, vis, sel.pso.model_dump(), config.seed, **units)
-    refs["select_sa"] = select_sa_task(run_dir, part_ref, vis, greedy, sel.sa.model_dump(), config.seed)
+    refs["select_weighted"] = select_weighted_task(run_dir, part_ref, vis, sel.weighted.model_dump(), config.seed, **units)
+    refs["select_annealing"] = select_annealing_task(run_dir, part_ref, vis, greedy, sel.annealing.model_dump(), config.seed)
     refs["select_exact"] = select_exact_task(
-        run_dir, part_ref, vis, refs["cover_reduction"], [greedy, refs["select_sa"], refs["select_pso"]], sel.exact.model_dump(),
+        run_dir, part_ref, vis, refs["cover_reduction"], [greedy, refs["select_annealing"], refs["select_weighted"]], sel.exact.model_dump(),
         refs["lower_bound"], memory_gb, config.seed,
     )
-    selections = [refs[f"select_{m}"] for m in ("greedy", "pso", "sa", "exact")]
+    selections = [refs[f"select_{m}"] for m in ("greedy", "weighted", "annealing", "exact")]
     # the choice a plan with this configuration would make
     pool = [r for r in selections if sel.method != "best" or r["stage"].removeprefix("select_") in sel.best_of]
     refs["selection"] = choose_selection_task(

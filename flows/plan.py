@@ -24,10 +24,11 @@ from tasks.report import prepare_run, write_run_files
 from tasks.robot import reach_task, reach_topup_task, robot_tour_task
 from tasks.run_artifacts import publish_run_artifacts_task
 from tasks.setups import placed_robot, placement_task, setup_robot, setup_tour_task, setups_task
-from tasks.selection import choose_selection_task, select_greedy_task
+from tasks.selection import choose_selection_task
+from tasks.selection_greedy import select_greedy_task
 from tasks.selection_exact import lower_bound_task, reduce_cover_task, select_exact_task
-from tasks.selection_pso import select_pso_task
-from tasks.selection_sa import select_sa_task
+from tasks.selection_weighted import select_weighted_task
+from tasks.selection_annealing import select_annealing_task
 from tasks.toolpath import export_toolpath_task
 from tasks.tour import order_tour_task
 from tasks.viewpoints import check_validity_task, compute_poses_task, sample_surface_task, select_seeds_task
@@ -139,8 +140,8 @@ def plan_viewpoints(run: dict, config: PlanConfig) -> dict:
 def plan_selection(run_dir: str, refs: dict, config: PlanConfig) -> dict:
     """Wire the selection methods the configuration asks for, the lower bound and the choice.
 
-    ``selection.method = "best"`` computes ``selection.best_of`` (Method 1 always runs, in
-    `plan_viewpoints`: Method 3 starts from it) and the LP lower bound; a method name computes
+    ``selection.method = "best"`` computes ``selection.best_of`` (the greedy selection always runs, in
+    `plan_viewpoints`: the annealing starts from it) and the LP lower bound; a method name computes
     that one.  Returns the new refs: ``select_<method>``, ``lower_bound`` (with "best"),
     ``selection`` (its ``meta`` has the chosen ``method`` and ``count``).
     """
@@ -148,11 +149,11 @@ def plan_selection(run_dir: str, refs: dict, config: PlanConfig) -> dict:
     wanted = set(sel.best_of) if sel.method == "best" else {sel.method}
     part, vis, greedy = refs["part"], refs["visibility"], refs["select_greedy"]
     out: dict = {}
-    if "pso" in wanted:
+    if "weighted" in wanted:
         units = {"units": refs["coverage_samples"]} if refs.get("coverage_samples") is not None else {}
-        out["select_pso"] = select_pso_task(run_dir, part, vis, sel.pso.model_dump(), config.seed, **units)
-    if "sa" in wanted:
-        out["select_sa"] = select_sa_task(run_dir, part, vis, greedy, sel.sa.model_dump(), config.seed)
+        out["select_weighted"] = select_weighted_task(run_dir, part, vis, sel.weighted.model_dump(), config.seed, **units)
+    if "annealing" in wanted:
+        out["select_annealing"] = select_annealing_task(run_dir, part, vis, greedy, sel.annealing.model_dump(), config.seed)
     memory_gb = config.execution.memory_gb
     # the bound and the exact cover are independent: side by side, each on one core
     bound = exact = None
@@ -161,7 +162,7 @@ def plan_selection(run_dir: str, refs: dict, config: PlanConfig) -> dict:
         out["cover_reduction"] = reduction
         bound = lower_bound_task.submit(run_dir, vis, reduction, sel.exact.model_dump(), memory_gb)
     if "exact" in wanted:
-        warm = [greedy] + [out[k] for k in ("select_sa", "select_pso") if k in out]
+        warm = [greedy] + [out[k] for k in ("select_annealing", "select_weighted") if k in out]
         exact = select_exact_task.submit(run_dir, part, vis, out["cover_reduction"], warm, sel.exact.model_dump(), None,
                                          memory_gb, config.seed)
     # the bound chooses nothing: it finishes beside the ordering (`plan_part` resolves it)
@@ -170,7 +171,7 @@ def plan_selection(run_dir: str, refs: dict, config: PlanConfig) -> dict:
     if exact is not None:
         out["select_exact"] = exact.result()
     computed = {"select_greedy": greedy, **out}
-    pool = [computed[f"select_{m}"] for m in ("greedy", "pso", "sa", "exact") if m in wanted or m == sel.method]
+    pool = [computed[f"select_{m}"] for m in ("greedy", "weighted", "annealing", "exact") if m in wanted or m == sel.method]
     out["selection"] = choose_selection_task(
         run_dir, vis, pool, sel.method, None, sel.exact.model_dump(), config.seed
     )
@@ -253,7 +254,7 @@ def plan_part(part: str, config: PlanConfig = PlanConfig(), out_dir: str = "runs
     refs.update(plan_selection(run["run_dir"], refs, config))
     refs["diagnosis"] = refs["diagnosis"].result()
     refs["tour_selection"] = refs["select_" + refs["selection"]["meta"]["method"]]
-    methods = [refs[k] for k in ("select_greedy", "select_pso", "select_sa", "select_exact") if k in refs]
+    methods = [refs[k] for k in ("select_greedy", "select_weighted", "select_annealing", "select_exact") if k in refs]
     plots = plot_selection_task.submit(run["run_dir"], refs["part"], refs["visibility"], methods, config.seed)
     refs.update(plan_ordering(run, config, refs, grid=grid.result()))
     plots.result()

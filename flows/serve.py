@@ -61,7 +61,7 @@ RECONNECT_S = 600.0
 #: seconds between two health checks of a lost server
 _HEALTH_POLL_S = 2.0
 #: summary keys kept in the inbox's ledger
-_LEDGER_SUMMARY_KEYS = ("faces", "seed_faces", "valid_viewpoints", "method1_count", "measurable_area_fraction", "selected_count")
+_LEDGER_SUMMARY_KEYS = ("faces", "seed_faces", "valid_viewpoints", "greedy_count", "measurable_area_fraction", "selected_count")
 
 
 # ---------------------------------------------------------------- the inbox

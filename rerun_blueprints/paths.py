@@ -50,7 +50,7 @@ from __future__ import annotations
 __all__ = ["Paths", "Timelines", "METHODS"]
 
 #: selection methods, in the order the study presents them
-METHODS: tuple[str, ...] = ("greedy", "pso", "sa", "exact")
+METHODS: tuple[str, ...] = ("greedy", "weighted", "annealing", "exact")
 
 
 class Timelines:

@@ -38,7 +38,7 @@ APP_ID = "viewplan"
 #: the committed blueprint file
 DEFAULT_RBL = Path(__file__).with_name("plan.rbl")
 
-_TITLES = {"greedy": "Method 1 (greedy)", "pso": "Method 2 (PSO)", "sa": "Method 3 (SA)", "exact": "Set cover (exact)"}
+_TITLES = {"greedy": "greedy", "weighted": "weighted (PSO)", "annealing": "annealing", "exact": "exact (set cover)"}
 
 
 def _title(method: str) -> str:

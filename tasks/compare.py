@@ -5,14 +5,14 @@
     {"part", "run_dir", "faces", "candidates", "measurable_area_fraction",
      "lower_bound", "lower_bound_seconds", "chosen",
      "methods": {<method>: {"count", "valid", "lower_bound", "gap", "seconds", "time_limited",
-                            "reduction_vs_candidates", "vs_method1", "missing_area_mm2",
+                            "reduction_vs_candidates", "vs_greedy", "missing_area_mm2",
                             "covered_area_mm2", "artifact", "info"}},
      "study": {...}}
 
 ``lower_bound`` is the best proven bound: the LP bound of the ``lower_bound``
 stage, raised to the exact cover's MIP dual bound when that is higher.  ``gap``
-is ``(count - lower_bound) / count``; Method 3's relaxed validity (it may miss as
-much area as Method 1's last viewpoint added) allows a count below the bound, so
+is ``(count - lower_bound) / count``; the annealing's relaxed validity (it may miss as
+much area as the greedy selection's last viewpoint added) allows a count below the bound, so
 its gap can be negative.
 """
 
@@ -39,15 +39,15 @@ STUDY: dict[str, Any] = {
     "candidates": study("viewpoints"),
     "methods": {
         "greedy": {"count": study("greedy_count"), "time": study("greedy_time"), "seconds": 600.0},
-        "pso": {"count": study("pso_count"), "time": study("pso_time"), "seconds": 3.5 * 86400.0},
-        "sa": {"count": study("sa_count"), "time": study("sa_time"), "seconds": 8.5 * 3600.0},
+        "weighted": {"count": study("weighted_count"), "time": study("weighted_time"), "seconds": 3.5 * 86400.0},
+        "annealing": {"count": study("annealing_count"), "time": study("annealing_time"), "seconds": 8.5 * 3600.0},
         "exact": {"count": study("exact_count"), "time": "-", "seconds": None},
     },
 }
-_LABELS = {"greedy": "Method 1 (greedy area)", "pso": "Method 2 (PSO features)", "sa": "Method 3 (annealing)",
+_LABELS = {"greedy": "greedy (Method 1)", "weighted": "weighted (Method 2)", "annealing": "annealing (Method 3)",
            "exact": "Exact set cover (HiGHS)"}
 #: rows of the table, in the study's order
-_TABLE_ORDER = ("greedy", "pso", "sa", "exact")
+_TABLE_ORDER = ("greedy", "weighted", "annealing", "exact")
 
 
 def build_compare(run_dir: str, measurable: Mapping[str, Any], selections: Sequence[Mapping[str, Any]],
@@ -88,7 +88,7 @@ def build_compare(run_dir: str, measurable: Mapping[str, Any], selections: Seque
             "seconds": float(a["seconds"]),
             "time_limited": bool(a.get("time_limited", False)),
             "reduction_vs_candidates": 1.0 - count / p if p else 0.0,
-            "vs_method1": None if not count1 else count / count1 - 1.0,
+            "vs_greedy": None if not count1 else count / count1 - 1.0,
             "missing_area_mm2": float(a.get("missing_area_mm2", 0.0)),
             "covered_area_mm2": float(a.get("covered_area_mm2", 0.0)),
             "own_lower_bound": a.get("lower_bound"),
@@ -159,7 +159,7 @@ def format_compare_table(compare: Mapping[str, Any]) -> str:
         time_s = _seconds(r["seconds"]) + ("*" if r.get("time_limited") else "")
         lines.append(
             f"{_LABELS.get(name, name):26s} {r['count']:6d} {_pct(r['reduction_vs_candidates']):>7s} "
-            f"{_pct(r['vs_method1'], True):>8s} {bound:>6s} {_pct(r['gap']):>7s} {time_s:>8s} {str(r['valid']):>5s} | "
+            f"{_pct(r['vs_greedy'], True):>8s} {bound:>6s} {_pct(r['gap']):>7s} {time_s:>8s} {str(r['valid']):>5s} | "
             f"{'-' if stc is None else stc:>6} {'-' if stc is None else f'{100 * (1 - stc / sc):.2f}':>7s} "
             f"{'-' if stc is None else f'{100 * (stc / s1 - 1):+.2f}':>8s} {st.get('time', '-'):>8s}"
         )
@@ -170,8 +170,8 @@ def format_compare_table(compare: Mapping[str, Any]) -> str:
                      f" in {_seconds(compare.get('lower_bound_seconds'))}); gap = (count - bound) / count")
     if any(r.get("time_limited") for r in methods.values()):
         notes.append("* stopped at its time limit: the gap is what it proved by then")
-    if "sa" in methods:
-        notes.append("Method 3 is valid when it misses at most the area Method 1's last viewpoint added, "
+    if "annealing" in methods:
+        notes.append("the annealing is valid when it misses at most the area the greedy selection's last viewpoint added, "
                      "so it may go below the bound of a full cover")
     notes.append(f"used for the tour: {compare.get('chosen')} (selection.method = {compare.get('requested')})")
     return "\n".join(lines + notes)

@@ -4,8 +4,8 @@ Figures (the study's numbering):
 
     area_added.png        area added per step and missing area, each method (Figure 4.5 top)
     times_seen.png        histogram of times each measurable face is seen, each method (4.5 bottom)
-    pso_cost.png          Method 2: viewpoints per evaluation and best so far (4.7)
-    sa_cost.png           Method 3: cost and best cost per iteration, temperature and n_swap
+    weighted_cost.png          weighted: viewpoints per evaluation and best so far (4.7)
+    annealing_cost.png           annealing: cost and best cost per iteration, temperature and n_swap
                           schedules (4.10, 4.11), and the trials over n0
     coverage_<method>.png the faces coloured by times seen, four views
 
@@ -35,9 +35,9 @@ from tasks.selection import method_of
 __all__ = ["plot_selection", "plot_selection_task", "PLOT_DIR"]
 
 PLOT_DIR = "plots"
-_LABELS = {"greedy": "Method 1 (greedy area)", "pso": "Method 2 (PSO features)", "sa": "Method 3 (annealing)",
+_LABELS = {"greedy": "greedy", "weighted": "weighted (PSO)", "annealing": "annealing",
            "exact": "Exact set cover"}
-_COLORS = {"greedy": "tab:blue", "pso": "tab:orange", "sa": "tab:green", "exact": "tab:red"}
+_COLORS = {"greedy": "tab:blue", "weighted": "tab:orange", "annealing": "tab:green", "exact": "tab:red"}
 #: face centroids drawn per view at most (a random subsample above it)
 _MAX_POINTS = 200_000
 #: pixels along the longer side of one coverage view
@@ -118,7 +118,7 @@ def _plot_times_seen(plt, data: dict, measurable: np.ndarray, path: Path) -> str
     return out
 
 
-def _plot_pso(plt, d: Mapping[str, np.ndarray], path: Path) -> str | None:
+def _plot_weighted(plt, d: Mapping[str, np.ndarray], path: Path) -> str | None:
     if "trace_cost" not in d:
         return None
     cost = d["trace_cost"]
@@ -126,10 +126,10 @@ def _plot_pso(plt, d: Mapping[str, np.ndarray], path: Path) -> str | None:
     fig, ax = plt.subplots(figsize=(9, 4.5))
     ax.plot(ev, cost, ".", ms=3, color="tab:orange", label="viewpoints of the evaluation")
     ax.plot(ev, d["trace_best_cost"], "-", color="k", lw=1.2, label="best so far")
-    ax.axhline(cost[0], color="tab:blue", ls="--", lw=0.8, label=f"Method 1 weights (1,0,0,0,0,0): {int(cost[0])}")
+    ax.axhline(cost[0], color="tab:blue", ls="--", lw=0.8, label=f"greedy weights (1,0,0,0,0,0): {int(cost[0])}")
     ax.set_xlabel("evaluation")
     ax.set_ylabel("viewpoints")
-    ax.set_title("Method 2: PSO cost per evaluation (study Fig. 4.7)")
+    ax.set_title("weighted: PSO cost per evaluation (study Fig. 4.7)")
     ax.legend(fontsize=8)
     _layout(fig)
     out = _save(fig, path)
@@ -137,10 +137,10 @@ def _plot_pso(plt, d: Mapping[str, np.ndarray], path: Path) -> str | None:
     return out
 
 
-def _plot_sa(plt, d: Mapping[str, np.ndarray], path: Path) -> str | None:
+def _plot_annealing(plt, d: Mapping[str, np.ndarray], path: Path) -> str | None:
     """Cost, best cost, schedules of the chosen trial, and every trial over n0.
 
-    When no trial was valid (Method 1's selection is kept) only the trials are drawn.
+    When no trial was valid (the greedy selection is kept) only the trials are drawn.
     """
     if "trace_trial_n0" not in d and "trace_iteration" not in d:
         return None
@@ -156,7 +156,7 @@ def _plot_sa(plt, d: Mapping[str, np.ndarray], path: Path) -> str | None:
             ax.set_yscale("log")
         ax.set_xlabel("iteration")
         ax.set_ylabel("missing area (% of measurable)")
-        ax.set_title("Method 3: cost per iteration, chosen trial (study Fig. 4.10)")
+        ax.set_title("annealing: cost per iteration, chosen trial (study Fig. 4.10)")
         ax.legend(fontsize=8)
         ax = axes[0, 1]
         ax.plot(it, d["trace_temperature"], color="tab:red")
@@ -171,7 +171,7 @@ def _plot_sa(plt, d: Mapping[str, np.ndarray], path: Path) -> str | None:
     else:
         for ax in (axes[0, 0], axes[0, 1], axes[1, 0]):
             ax.axis("off")
-        axes[0, 0].text(0.0, 0.5, "no valid trial: Method 1's selection is kept", fontsize=12)
+        axes[0, 0].text(0.0, 0.5, "no valid trial: the greedy selection is kept", fontsize=12)
     ax = axes[1, 1]
     if "trace_trial_n0" in d and d["trace_trial_n0"].size:
         n0 = d["trace_trial_n0"]
@@ -292,8 +292,8 @@ def plot_selection(run_dir: str, part: Mapping[str, Any], measurable: Mapping[st
     rng = np.random.default_rng(seed)
     for name, fn in (("area_added", lambda: _plot_area_added(plt, data, folder / "area_added.png")),
                      ("times_seen", lambda: _plot_times_seen(plt, data, seen, folder / "times_seen.png")),
-                     ("pso_cost", lambda: _plot_pso(plt, data["pso"], folder / "pso_cost.png") if "pso" in data else None),
-                     ("sa_cost", lambda: _plot_sa(plt, data["sa"], folder / "sa_cost.png") if "sa" in data else None)):
+                     ("weighted_cost", lambda: _plot_weighted(plt, data["weighted"], folder / "weighted_cost.png") if "weighted" in data else None),
+                     ("annealing_cost", lambda: _plot_annealing(plt, data["annealing"], folder / "annealing_cost.png") if "annealing" in data else None)):
         path = fn()
         if path is not None:
             out[name] = path

@@ -15,7 +15,7 @@ from tasks import store
 from viewplan.errors import check_part_file
 from viewplan.config import PlanConfig, dump_toml
 
-__all__ = ["prepare_run", "build_summary", "robot_summary", "write_run_files", "atomic_write_text", "stage_seconds"]
+__all__ = ["prepare_run", "build_summary", "robot_summary", "write_run_files", "with_deprecated_keys", "DEPRECATED_SUMMARY_KEYS", "atomic_write_text", "stage_seconds"]
 
 
 
@@ -89,7 +89,7 @@ def stage_seconds(refs: dict[str, dict | list[dict]]) -> dict[str, float]:
 
 
 def _base_summary(run: dict, refs: dict, recording: str | None) -> dict:
-    """The figures every run has: the part, its candidates, measurability and Method 1."""
+    """The figures every run has: the part, its candidates, measurability and the greedy selection."""
     part = store.read_attrs(refs["part"])["attrs"]
     seeds = store.read_attrs(refs["seeds"])["attrs"]
     validity = store.read_attrs(refs["validity"])["attrs"]
@@ -116,8 +116,8 @@ def _base_summary(run: dict, refs: dict, recording: str | None) -> dict:
         "coverage_unit": vis.get("unit", "faces"),
         "coverage_units": int(vis.get("units", part["faces"])),
         **_spacing(refs),
-        "method1_count": int(greedy["count"]),
-        "method1_reduction": float(1.0 - greedy["count"] / p) if p else 0.0,
+        "greedy_count": int(greedy["count"]),
+        "greedy_reduction": float(1.0 - greedy["count"] / p) if p else 0.0,
         "stage_seconds": stage_seconds({k: v for k, v in refs.items() if k not in ("selection", "tour_selection")}),
         "recording": recording,
         "code_version": store.code_version(),
@@ -296,13 +296,30 @@ def robot_summary(run_dir: str, reach: dict, robot_tour: dict | None, visibility
             "unplannable_legs": int(t["unplannable_legs"]),
             "halted_before_leg": t.get("halted_before_leg"),
             "legs": int(t["legs"]),
-            "cartesian_greedy_cycle_time_s": float(t["cartesian_greedy_cycle_time_s"]),
+            "cartesian_nearest_cycle_time_s": float(t["cartesian_nearest_cycle_time_s"]),
             "cartesian_dp_cycle_time_s": float(t["cartesian_dp_cycle_time_s"]),
             "ordering_seconds": float(t["ordering_seconds"]),
             "robot_program": str(run / "robot_program.json"),
             "robot_program_csv": str(run / "robot_program.csv"),
             "robot_script": str(run / "program.script") if r["model"].startswith("ur") else None,
         })
+    return out
+
+
+#: summary.json keys that were renamed, old name -> new name: the old name is still written beside
+#: the new one, with the same value, for one release (scripts reading it have that long to move)
+DEPRECATED_SUMMARY_KEYS: dict[str, str] = {"method1_count": "greedy_count", "method1_reduction": "greedy_reduction"}
+DEPRECATED_ROBOT_KEYS: dict[str, str] = {"cartesian_greedy_cycle_time_s": "cartesian_nearest_cycle_time_s"}
+
+
+def with_deprecated_keys(summary: dict) -> dict:
+    """``summary`` with the deprecated aliases of renamed keys added (`DEPRECATED_SUMMARY_KEYS`)."""
+    out = dict(summary)
+    out.update({old: out[new] for old, new in DEPRECATED_SUMMARY_KEYS.items() if new in out})
+    if isinstance(out.get("robot"), dict):
+        robot = dict(out["robot"])
+        robot.update({old: robot[new] for old, new in DEPRECATED_ROBOT_KEYS.items() if new in robot})
+        out["robot"] = robot
     return out
 
 
@@ -344,5 +361,5 @@ def write_run_files(run: dict, config: PlanConfig, refs: dict, recording: str | 
         run_dir / "lineage.json",
         json.dumps({"part_sha256": run["file_hash"], "code_version": store.code_version(), "artifacts": lineage}, indent=2) + "\n",
     )
-    atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
+    atomic_write_text(run_dir / "summary.json", json.dumps(with_deprecated_keys(summary), indent=2) + "\n")
     return summary

@@ -7,8 +7,8 @@ angle).  `tasks.visibility.assemble_visibility_task` then drops the unreachable 
 every selection method sees reachable viewpoints only.
 
 ``robot_tour`` runs after the Cartesian tour: `viewplan.robot.pipeline.plan_robot_tour`
-with the selected stops' configurations (the Cartesian order seeds tours (a), (b) and the
-joint-space search (c)), every exported leg re-checked with
+with the selected stops' configurations (the Cartesian order seeds the ``cartesian_nearest`` and ``cartesian_dp`` tours and the
+``joint_space`` search), every exported leg re-checked with
 `viewplan.robot.collision.motion_valid` at the cell's resolution, and the bytes of
 ``robot_program.json``, ``program.script`` (UR arms) and ``robot_program.csv``, which
 `tasks.export.export_files_task` writes into the run folder.  Its ``roll_deg`` array (one
@@ -163,7 +163,7 @@ def reach_topup_task(
     ``arm_alternative`` (n,) bool; it stands for all three downstream.  Its first
     ``valid_initial`` valid viewpoints are the rows already cast and reached.
     """
-    from viewplan.coverage.sampling import thin_points
+    from viewplan.coverage.candidate_points import thin_points
     from viewplan.robot.alternatives import arm_alternatives, dov_standoffs
 
     config = RobotConfig(**robot)
@@ -324,8 +324,8 @@ def _tour_summary(config: RobotConfig, cell, rt, k: int, recheck: np.ndarray, un
         "legs": len(rt.legs),
         "recheck_failed_legs": int((~recheck).sum()),
         "resolution_deg": float(cell.resolution_deg),
-        "cartesian_greedy_cycle_time_s": float(rt.greedy.cycle_time_s),
-        "cartesian_dp_cycle_time_s": float(rt.dp.cycle_time_s),
+        "cartesian_nearest_cycle_time_s": float(rt.cartesian_nearest.cycle_time_s),
+        "cartesian_dp_cycle_time_s": float(rt.cartesian_dp.cycle_time_s),
         "joint_space_estimate_cycle_time_s": float(rt.joint_space.cycle_time_s),
         "ordering_seconds": float(plan_seconds),
         "halted_before_leg": rt.program.get("halted_before_leg"),

@@ -19,8 +19,8 @@ from tasks import store
 
 __all__ = ["summary_markdown", "selection_table", "artifact_keys", "publish_run_artifacts_task"]
 
-_METHOD_NAMES = {"greedy": "Method 1 (greedy area)", "pso": "Method 2 (PSO weights)",
-                 "sa": "Method 3 (simulated annealing)", "exact": "exact set cover (HiGHS)"}
+_METHOD_NAMES = {"greedy": "greedy (area added)", "weighted": "weighted (PSO feature weights)",
+                 "annealing": "annealing (simulated)", "exact": "exact set cover (HiGHS)"}
 
 
 def artifact_keys(run_dir: str | Path) -> dict[str, str]:
@@ -50,7 +50,7 @@ def summary_markdown(summary: Mapping[str, Any]) -> str:
     rows += [(f"dropped: {k}", v) for k, v in summary.get("dropped", {}).items()]
     if "measurable_area_fraction" in summary:
         rows.append(("measurable area", f"{100 * summary['measurable_area_fraction']:.2f} %"))
-    rows.append(("Method 1 (greedy area)", summary.get("method1_count")))
+    rows.append(("greedy selection", summary.get("greedy_count")))
     for key, label in (("selection_method", "selection used"), ("selected_count", "selected viewpoints")):
         if key in summary:
             rows.append((label, summary[key]))

@@ -336,7 +336,7 @@ def record_run(run_dir: str, refs: dict[str, Any], *, app_id: str = APP_ID) -> s
     ----------
     run_dir : the run folder
     refs : artifact references by stage: ``part``, ``samples``, ``seeds``, ``poses``,
-        ``validity``, ``visibility``, ``select_greedy``, ``select_pso``, ``select_sa``,
+        ``validity``, ``visibility``, ``select_greedy``, ``select_weighted``, ``select_annealing``,
         ``select_exact``, ``grid``, ``distances``, ``tour``, ``toolpath``, ``masks``,
         ``diagnosis``; optional ``visibility_chunk`` (list; gives the camera's field of
         view), ``tour_selection`` (the selection the tour orders, default: found by

@@ -1,12 +1,12 @@
-"""Tasks: Method 1, the artifact layout every selection method shares, and the choice of one.
+"""Tasks: the artifact layout every selection method shares, and the choice of one.
 
 Every ``select_<method>`` artifact holds ``selected_index`` (k,) (in selection
 order), ``coverage_count`` (f,) (times each face is seen, recounted from the
 matrix) and the method's ``trace_*`` series; its attributes hold ``count``,
 ``valid``, ``lower_bound``, ``gap``, ``seconds``, ``time_limited``,
-``missing_area_mm2`` (recounted) and the method's scalar ``info``.  Methods 2, 3
-and the exact cover live in their own modules (`tasks.selection_pso`,
-`tasks.selection_sa`, `tasks.selection_exact`) so that a change in one
+``missing_area_mm2`` (recounted) and the method's scalar ``info``.  Each method's
+task lives in its own module (`tasks.selection_greedy`, `tasks.selection_weighted`,
+`tasks.selection_annealing`, `tasks.selection_exact`) so that a change in one
 algorithm's code invalidates only that method's cache.
 """
 
@@ -21,26 +21,24 @@ from tasks import store
 from tasks._io import Stopwatch, load_reduced
 from tasks._prefect import current_key, stage_task
 from viewplan.coverage.reduction import ReducedProblem
-from viewplan.selection.greedy import SelectionResult, coverage_counts, select_greedy_area
-from viewplan.selection.setcover import complete_cover
+from viewplan.selection.greedy import SelectionResult, coverage_counts, select_greedy
+from viewplan.selection.exact import complete_cover
 
 __all__ = [
     "METHOD_ORDER",
     "method_of",
-    "read_greedy_result",
     "read_lower_bound",
     "selection_summary",
     "pick_method",
-    "select_greedy_task",
     "choose_selection_task",
 ]
 
 #: tie-break order of ``method = "best"``: the simplest method wins a tie
-METHOD_ORDER: tuple[str, ...] = ("greedy", "sa", "exact", "pso")
+METHOD_ORDER: tuple[str, ...] = ("greedy", "annealing", "exact", "weighted")
 
 
 def method_of(ref: Mapping[str, Any]) -> str:
-    """Method name of a ``select_<method>`` reference (``select_sa`` -> ``sa``)."""
+    """Method name of a ``select_<method>`` reference (``select_annealing`` -> ``annealing``)."""
     stage = str(ref["stage"])
     if not stage.startswith("select_"):
         raise ValueError(f"not a selection artifact: stage {stage!r}")
@@ -52,7 +50,7 @@ def _scalars(info: Mapping[str, Any]) -> dict:
 
 
 def _order_by_area_added(m: sp.csc_array, area: np.ndarray, selected: np.ndarray) -> tuple[np.ndarray, dict]:
-    """A selection without an order of its own (SA, exact) in Method 1's order among its members.
+    """A selection without an order of its own (annealing, exact) in the greedy selection's order among its members.
 
     The viewpoints are ordered by area added (greedy on the selected columns
     only), those that add nothing go last, so that the ``area_added`` and
@@ -61,7 +59,7 @@ def _order_by_area_added(m: sp.csc_array, area: np.ndarray, selected: np.ndarray
     sel = np.asarray(selected, dtype=np.int64)
     if sel.size == 0:
         return sel, {"area_added": np.zeros(0), "missing_area": np.zeros(0)}
-    sub = select_greedy_area(m[:, sel], area)
+    sub = select_greedy(m[:, sel], area)
     order = sel[sub.selected_index]
     rest = np.setdiff1d(sel, order, assume_unique=False)
     measurable = np.zeros(m.shape[0], dtype=bool)
@@ -91,7 +89,7 @@ def _write_selection(
 
     ``valid`` means one thing for every method: the selection covers every
     measurable face (no measurable area unseen).  A method's own relaxed verdict
-    (the study's rule for Method 3) is kept as ``within_tolerance`` beside the
+    (the study's rule for the annealing) is kept as ``within_tolerance`` beside the
     ``missing_area_mm2`` it leaves, never as ``valid``.
     """
     m, area = red.matrix, red.element_area
@@ -132,28 +130,6 @@ def read_face_unit(visibility: Mapping[str, Any]) -> np.ndarray | None:
     if store.read_attrs(visibility)["attrs"].get("unit", "faces") == "faces":
         return None
     return np.asarray(store.read_artifact(visibility, ["face_unit"])["face_unit"], dtype=np.int64)
-
-
-def read_greedy_result(greedy: Mapping[str, Any]) -> SelectionResult:
-    """Method 1's result back from its artifact (what Method 3 and the exact cover start from)."""
-    a = store.read_artifact(greedy, ["selected_index", "trace_area_added", "trace_missing_area"])
-    k = int(a["selected_index"].size)
-    return SelectionResult(
-        selected_index=a["selected_index"].astype(np.int64),
-        trace={"area_added": a["trace_area_added"], "missing_area": a["trace_missing_area"]},
-        info={"count": k, "valid": True},
-    )
-
-
-@stage_task("select_greedy")
-def select_greedy_task(run_dir: str, part: dict, measurable: dict) -> dict:
-    """Method 1 (greedy area): ``selected_index`` (k,), traces, ``coverage_count`` (f,)."""
-    key = current_key()
-    red = load_reduced(measurable)
-    with Stopwatch() as sw:
-        result = select_greedy_area(red.matrix, red.element_area)
-    return _write_selection(run_dir, "select_greedy", key, result, red, {}, {"part": part["hash"], "measurable": measurable["hash"]}, sw,
-                            face_unit=read_face_unit(measurable))
 
 
 def selection_summary(selections: Sequence[Mapping[str, Any]]) -> dict[str, dict]:
@@ -203,9 +179,9 @@ def choose_selection_task(
 ) -> dict:
     """The selection that feeds the tour: a full cover of the measurable area.
 
-    Every candidate selection that leaves measurable area unseen (Method 3 under
+    Every candidate selection that leaves measurable area unseen (the annealing under
     the study's relaxed rule, a method stopped early) is first completed with the
-    fewest viewpoints that close it (`viewplan.selection.setcover.complete_cover`, on the
+    fewest viewpoints that close it (`viewplan.selection.exact.complete_cover`, on the
     uncovered elements only); ``best`` then takes the smallest full cover.
 
     Parameters

@@ -1,11 +1,11 @@
 """Tasks: the cover instance's reduction, the LP lower bound, and the exact set cover (HiGHS)
 warm-started from the heuristics.
 
-The reduction (`viewplan.selection.setcover.reduce_set_cover`) is a stage of its own, ``cover_reduction``:
+The reduction (`viewplan.selection.exact.reduce_set_cover`) is a stage of its own, ``cover_reduction``:
 the bound and the exact cover both start from it and run side by side, so it is computed once
 (on the refined bunny it is 10-20 s of the two cores, which the two stages did twice at once).
 
-In their own module so that their cache code version covers `viewplan.selection.setcover` (and
+In their own module so that their cache code version covers `viewplan.selection.exact` (and
 `viewplan.selection.lagrangian`) only.  Both stop on deterministic limits (iterations, nodes);
 a wall-clock limit is an option, recorded as ``time_limited`` when it stops a solve.
 Both estimate their model's memory first and step aside, with a one-line reason,
@@ -23,12 +23,12 @@ from tasks._prefect import current_key, stage_task
 from tasks.progress import Progress
 from tasks.selection import read_face_unit, _order_by_area_added, _write_selection, read_lower_bound
 from viewplan.selection.greedy import SelectionResult
-from viewplan.selection.setcover import (
+from viewplan.selection.exact import (
     SetCoverReduction,
     compute_lower_bound,
     estimate_cover_bytes,
     reduce_set_cover,
-    select_set_cover,
+    select_exact,
 )
 
 __all__ = ["reduce_cover_task", "load_cover_reduction", "lower_bound_task", "select_exact_task", "memory_budget_bytes"]
@@ -207,7 +207,7 @@ def select_exact_task(run_dir: str, part: dict, measurable: dict, reduction: dic
 
     Returns
     -------
-    dict : reference of ``select_exact``; ``selected_index`` in Method 1's order
+    dict : reference of ``select_exact``; ``selected_index`` in the greedy selection's order
         among its members; traces ``area_added``, ``missing_area`` (k,),
         attributes ``lower_bound``, ``gap``, ``time_limited``, ``skipped`` (a
         one-line reason when the model would not fit in memory: then the
@@ -225,7 +225,7 @@ def select_exact_task(run_dir: str, part: dict, measurable: dict, reduction: dic
             reduction, memory_gb,
             lambda nnz: ("local_search",) + (("mip",) if mip_max is None or nnz <= mip_max else ()))
         if skipped is None:
-            result = select_set_cover(
+            result = select_exact(
                 m, area, node_limit=exact.get("node_limit"), lp_iteration_limit=exact.get("lp_iteration_limit"),
                 time_limit_s=exact.get("time_limit_s"), mip_rel_gap=float(exact.get("mip_rel_gap", 0.0)),
                 warm_start=starts or None, reduction=red, bound=lb["lower_bound"] if lb["lower_bound"] >= 0 else None,

@@ -241,7 +241,7 @@ def _default_anchor_mm(config: RobotConfig, vertices: np.ndarray) -> np.ndarray:
 class _PlacementScore:
     """``evaluate(position_mm, yaw_deg) -> (measured area mm^2, cycle time estimate s)`` of one part's candidates:
     the arm's reach of every valid candidate at that placement, the area its reachable ones measure, and
-    Method 1's count on them times the seconds per stop."""
+    The greedy selection's count on them times the seconds per stop."""
 
     def __init__(self, part: dict, robot: dict, poses: np.ndarray, rows: sp.csr_matrix, area: np.ndarray,
                  rolls, seconds_per_stop: float) -> None:
@@ -249,7 +249,7 @@ class _PlacementScore:
         self.rolls, self.seconds_per_stop = rolls, seconds_per_stop
 
     def __call__(self, position_mm, yaw_deg: float) -> tuple[float, float]:
-        from viewplan.selection.greedy import select_greedy_area
+        from viewplan.selection.greedy import select_greedy
 
         rpy = RobotConfig(**self.robot).part_rpy_deg
         placed = {**self.robot, "part_position_mm": tuple(float(x) for x in position_mm),
@@ -260,7 +260,7 @@ class _PlacementScore:
         seen[sub.indices] = True
         if not seen.any():
             return 0.0, float("inf")
-        count = select_greedy_area(sp.csc_array(sub.T.astype(bool)), self.area).selected_index.size
+        count = select_greedy(sp.csc_array(sub.T.astype(bool)), self.area).selected_index.size
         return float(self.area[seen].sum()), float(count * self.seconds_per_stop)
 
 
@@ -285,7 +285,7 @@ def placement_task(
     Over a rectangle of ``robot.placement_range_mm`` about the default placement (in front of
     the arm) and the yaws ``robot.placement_yaws_deg``, at most ``robot.placement_evaluations``
     placements (a work limit, deterministic): the most area the reachable candidates measure,
-    then the least cycle time estimate (Method 1's count on them x (dwell + 1 s)).  Arrays:
+    then the least cycle time estimate (the greedy selection's count on them x (dwell + 1 s)).  Arrays:
     ``trial_position_mm`` (e, 3), ``trial_yaw_deg``, ``trial_area_mm2``, ``trial_cycle_s`` (e,);
     attrs ``best`` and ``default`` (position, yaw, area, cycle).
     """

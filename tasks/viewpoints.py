@@ -9,7 +9,7 @@ from tasks._io import Stopwatch, load_mesh, load_scene
 from tasks._prefect import current_key, stage_task
 from viewplan.coverage import viewpoints as vp
 from viewplan.constants import REASON_NAMES, REASON_VALID
-from viewplan.coverage.sampling import SurfaceSpacing, sample_candidate_points
+from viewplan.coverage.candidate_points import SurfaceSpacing, sample_candidate_points
 
 __all__ = ["sample_surface_task", "select_seeds_task", "compute_poses_task", "check_validity_task"]
 
@@ -18,7 +18,7 @@ __all__ = ["sample_surface_task", "select_seeds_task", "compute_poses_task", "ch
 def sample_surface_task(run_dir: str, part: dict, rule: str, seed_fraction: float, spacing: dict | None, seed: int) -> dict:
     """Candidate points on the surface: ``points`` (n, 3) mm, ``face_index`` (n,).
 
-    Rule ``"surface"`` spaces them by ``spacing`` (`viewplan.coverage.sampling.SurfaceSpacing`
+    Rule ``"surface"`` spaces them by ``spacing`` (`viewplan.coverage.candidate_points.SurfaceSpacing`
     fields: ``flat_mm``, ``curved_mm``, ``turn_full_deg``; from
     `viewplan.config.PlanConfig.candidate_spacing`); rule ``"faces"`` samples
     ``seed_fraction`` of the face count uniformly by area (the study).

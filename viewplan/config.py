@@ -24,7 +24,7 @@ __all__ = [
     "SamplingConfig",
     "VisibilityConfig",
     "GreedyConfig",
-    "PsoConfig",
+    "WeightedConfig",
     "AnnealingConfig",
     "ExactConfig",
     "SelectionConfig",
@@ -124,7 +124,7 @@ class SamplingConfig(_Strict):
     """Candidate positions on the surface (study 3.2.1 steps 1-2).
 
     ``rule = "surface"`` (default) sets the candidates per unit area from the camera's
-    footprint and the surface's curvature (`viewplan.coverage.sampling`), so their number follows
+    footprint and the surface's curvature (`viewplan.coverage.candidate_points`), so their number follows
     the area to cover, not the face count; ``rule = "faces"`` is the study's rule (samples
     as a fraction of the face count, one candidate per sampled face).
     """
@@ -240,11 +240,11 @@ class VisibilityConfig(_Strict):
 
 
 class GreedyConfig(_Strict):
-    """Method 1 has no parameters; kept for symmetry and future options."""
+    """The greedy selection by area added (the study's Method 1) has no parameters."""
 
 
-class PsoConfig(_Strict):
-    """Method 2: PSO over the six feature weights (study 3.2.2.2)."""
+class WeightedConfig(_Strict):
+    """The weighted selection: greedy on PSO-weighted PCA features (the study's Method 2, 3.2.2.2)."""
 
     evaluations: int = Field(500, ge=1, le=100_000, description="cost evaluations of the PSO budget (count)")
     workers: int = Field(
@@ -255,7 +255,7 @@ class PsoConfig(_Strict):
 
 
 class AnnealingConfig(_Strict):
-    """Method 3: simulated annealing (study 3.2.2.3)."""
+    """The annealing selection: simulated annealing (the study's Method 3, 3.2.2.3)."""
 
     temperature0: float = Field(
         10.0, gt=0,
@@ -268,7 +268,7 @@ class AnnealingConfig(_Strict):
     )
     iterations: int = Field(1_000_000, ge=1, description="iterations of each trial (count)")
     n0: int | None = Field(
-        None, ge=1, description="size of the first trial (viewpoints; unset: Method 1's count minus the step)"
+        None, ge=1, description="size of the first trial (viewpoints; unset: the greedy selection's count minus the step)"
     )
     n0_step: int = Field(0, ge=0, description="decrement of n0 between trials (viewpoints); 0 picks one automatically")
     max_trials: int = Field(12, ge=1, description="trials of different sizes at most (count)")
@@ -366,20 +366,40 @@ class ExactConfig(_Strict):
         return data
 
 
+#: former names of the selection methods -> their names (refused with the new name)
+_RENAMED_METHODS = {"pso": "weighted", "sa": "annealing"}
+
+
 class SelectionConfig(_Strict):
     """Viewpoint selection (study 3.2.2)."""
 
-    method: Literal["best", "greedy", "pso", "sa", "exact"] = Field(
+    method: Literal["best", "greedy", "weighted", "annealing", "exact"] = Field(
         "best",
         description="which selection feeds the tour; 'best' = the smallest full cover among best_of (no unit: a choice)",
     )
-    best_of: tuple[Literal["greedy", "pso", "sa", "exact"], ...] = Field(
+    best_of: tuple[Literal["greedy", "weighted", "annealing", "exact"], ...] = Field(
         ("greedy", "exact"),
         min_length=1,
-        description="methods computed when method = 'best', each once (list of names); Method 3 ('sa') and "
-        "Method 2 ('pso') are left out by default: the exact stage's local search beats both on every "
+        description="methods computed when method = 'best', each once (list of names); 'annealing' and "
+        "'weighted' are left out by default: the exact stage's local search beats both on every "
         "reference part, in less time",
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _renamed_methods(cls, data: Any) -> Any:
+        """Refuse the methods' former names in one line naming the current one."""
+        if not isinstance(data, dict):
+            return data
+        for old, new in _RENAMED_METHODS.items():
+            if old in data:
+                raise ValueError(f"[selection.{old}] is now [selection.{new}] (the same settings)")
+        best_of = data.get("best_of")
+        named = [data.get("method"), *(best_of if isinstance(best_of, (list, tuple)) else [])]
+        for old, new in _RENAMED_METHODS.items():
+            if old in named:
+                raise ValueError(f"the selection method {old!r} is now {new!r}")
+        return data
 
     @field_validator("best_of")
     @classmethod
@@ -389,8 +409,8 @@ class SelectionConfig(_Strict):
             raise ValueError(f"names {', '.join(repeated)} more than once; list each method once")
         return value
     greedy: GreedyConfig = GreedyConfig()
-    pso: PsoConfig = PsoConfig()
-    sa: AnnealingConfig = AnnealingConfig()
+    weighted: WeightedConfig = WeightedConfig()
+    annealing: AnnealingConfig = AnnealingConfig()
     exact: ExactConfig = ExactConfig()
 
 
@@ -509,7 +529,7 @@ class PlanConfig(_Strict):
 
     def footprint_mm(self) -> float:
         """Side of the square the camera measures on a plane facing it at the scanning distance, mm."""
-        from viewplan.coverage.sampling import footprint_side_mm
+        from viewplan.coverage.candidate_points import footprint_side_mm
 
         c = self.camera
         return footprint_side_mm(c.scan_distance_mm, c.fov_h_deg, c.fov_v_deg, c.glance_max_deg)

@@ -28,7 +28,7 @@ coverage elements
 candidates
     rule ``faces``: ``seed_fraction`` of the refined faces; rule ``surface``: one per
     square of the curved spacing (`_CANDIDATES_PER_CURVED_CELL`), the spacing raised as
-    `viewplan.coverage.sampling` raises it for its dense-sample cap, plus the top-up.
+    `viewplan.coverage.candidate_points` raises it for its dense-sample cap, plus the top-up.
     Measured per square of the curved spacing: demo part 0.88, bunny 0.41, NIST
     CTC-01 1.17 (valid candidates, top-up included).
 rays
@@ -230,7 +230,7 @@ def estimate_candidates(config: Any, area_mm2: float, refined_faces: int) -> int
     -------
     int
     """
-    from viewplan.coverage.sampling import _DENSE_MAX, _DENSE_PER_CELL
+    from viewplan.coverage.candidate_points import _DENSE_MAX, _DENSE_PER_CELL
 
     s = config.sampling
     if s.rule == "faces":

@@ -39,9 +39,9 @@ DEFAULT_PLAN_KERNELS: tuple[tuple[str, str, str], ...] = (
     ("viewplan.coverage.lattice", "_band", f"{_C3F}, {_C2F}, float64, uint64, int64"),
     ("viewplan.coverage.lattice", "_project", f"uint64[::1], {_C1I}, {_C3F}, float64, uint64"),
     # samples: candidate points (sample_candidate_points, thin_faces)
-    ("viewplan.coverage.sampling", "_cell_keys", f"{_C2F}, {_C1F}, float64, {_C1I}"),
-    ("viewplan.coverage.sampling", "_max_turn", f"{_C2F}, {_C2F}, {_C1I}, {_C1I}, {_C1I}, float64, float64"),
-    ("viewplan.coverage.sampling", "_poisson_thin", f"{_C2F}, {_C1F}, {_C1I}, {_C1F}, float64, {_C1I}"),
+    ("viewplan.coverage.candidate_points", "_cell_keys", f"{_C2F}, {_C1F}, float64, {_C1I}"),
+    ("viewplan.coverage.candidate_points", "_max_turn", f"{_C2F}, {_C2F}, {_C1I}, {_C1I}, {_C1I}, float64, float64"),
+    ("viewplan.coverage.candidate_points", "_poisson_thin", f"{_C2F}, {_C1F}, {_C1I}, {_C1F}, float64, {_C1I}"),
     ("viewplan.coverage.lattice", "_cell_priority", f"{_C2F}, float64, uint64"),
     # coverage samples: the hashed grid, the Poisson-disk thinning and the owners
     ("viewplan.coverage.samples", "_gather_keys", f"{_C2F}, {_C2F}, {_C1I}, {_C1F}, {_C1I}, float64"),
@@ -60,9 +60,9 @@ DEFAULT_PLAN_KERNELS: tuple[tuple[str, str, str], ...] = (
     # diagnosis: the criteria of the faces nobody covers
     ("viewplan.coverage.visibility", "_codes_kernel", f"{_C2F}, {_C3F}, {_C2F}, {_C2F}, {_C1F}"),
     # lower bound and exact cover: the set-cover reductions
-    ("viewplan.selection.setcover", "_superset_rows_part",
+    ("viewplan.selection.exact", "_superset_rows_part",
      f"{_C1I}, {_C1I}, {_C1I}, {_C1I}, {_C1I}, {_C1B}, int64, int64, {_C1B}"),
-    ("viewplan.selection.setcover", "_dominated_columns", f"{_C1I}, {_C1I}, {_C1I}, {_C1I}"),
+    ("viewplan.selection.exact", "_dominated_columns", f"{_C1I}, {_C1I}, {_C1I}, {_C1I}"),
     # distance rows: straight legs and detours through the occupancy grid
     ("viewplan.ordering.distances", "_los_batch", f"{_C3B}, {_C1F}, {_C1F}, float64, {_C2F}, {_C2F}"),
     ("viewplan.ordering.distances", "_detour_paths",
@@ -133,11 +133,11 @@ def load_kernels(kernels: Sequence[tuple[str, str, str]] = DEFAULT_PLAN_KERNELS)
     (two threads importing one package at once can see it half initialised).
     """
     from viewplan import masks
-    from viewplan.coverage import lattice, reduction, samples, sampling, visibility
+    from viewplan.coverage import candidate_points, lattice, reduction, samples, visibility
     from viewplan.ordering import distances, tour
-    from viewplan.selection import setcover
+    from viewplan.selection import exact
 
-    modules = {m.__name__: m for m in (lattice, sampling, samples, visibility, reduction, setcover, distances, tour,
+    modules = {m.__name__: m for m in (lattice, candidate_points, samples, visibility, reduction, exact, distances, tour,
                                        masks)}
     if any(module.startswith("viewplan.robot.") for module, _, _ in kernels):
         from viewplan.robot import kinematics, ordering

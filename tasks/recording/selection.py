@@ -206,7 +206,7 @@ def log_selection(
     ----------
     rec : the run's recording stream
     part, visibility, selection : artifact references
-    name : method name, used in entity paths (``greedy``, ``pso``, ``sa``, ``exact``)
+    name : method name, used in entity paths (``greedy``, ``weighted``, ``annealing``, ``exact``)
     poses : the ``poses`` artifact; without it no pose or frustum is logged
     fov_deg : horizontal and vertical field of view of the frustum, degrees
     """

@@ -46,14 +46,14 @@ def test_toml_round_trip(tmp_path):
         ("[camera]\ndov_min_mm = 20\ndov_max_mm = 20\n", "camera.dov_min_mm"),
         ("[camera]\nscan_distance_mm = inf\n", "camera.scan_distance_mm"),
         ("[camera]\nfov_h_deg = nan\n", "camera.fov_h_deg"),
-        ("[selection.sa]\ntemperature0 = inf\n", "selection.sa.temperature0"),
+        ("[selection.annealing]\ntemperature0 = inf\n", "selection.annealing.temperature0"),
         ("[tour]\nhome_mm = [0.0, nan, 1.0]\n", "tour.home_mm"),
         ("[mesh]\nmax_edge_mm = inf\n", "mesh.max_edge_mm"),
         ("[grid]\nclearance_mm = inf\n", "grid.clearance_mm"),
         ("[grid]\nclearance_mm = 20.0\n", "grid.clearance_mm"),
         ("[grid]\nclearance_mm = 25.0\n", "grid.clearance_mm"),
-        ('[selection]\nbest_of = ["greedy", "sa", "greedy"]\n', "selection.best_of"),
-        ("[selection.sa]\nn0 = 0\n", "selection.sa.n0"),
+        ('[selection]\nbest_of = ["greedy", "annealing", "greedy"]\n', "selection.best_of"),
+        ("[selection.annealing]\nn0 = 0\n", "selection.annealing.n0"),
         ('[mesh]\nimplausible_size = "maybe"\n', "mesh.implausible_size"),
     ],
 )
@@ -126,6 +126,6 @@ def test_descriptions_reach_the_json_schema_of_the_ui_form():
 
 def test_options_the_tasks_read_can_be_set(tmp_path):
     p = tmp_path / "c.toml"
-    p.write_text("[selection.sa]\nn0 = 40\nworkers = 1\ntrace_points = 50\n")
-    sa = load_config(p).selection.sa
+    p.write_text("[selection.annealing]\nn0 = 40\nworkers = 1\ntrace_points = 50\n")
+    sa = load_config(p).selection.annealing
     assert (sa.n0, sa.workers, sa.trace_points) == (40, 1, 50)

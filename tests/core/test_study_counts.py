@@ -1,7 +1,7 @@
 """The study's configuration keeps the study's counts (issue 17: the faces rule stays the study's benchmark).
 
 The core stages of a plan with `data/study_bunny.toml` on the bunny, without Prefect: 4,246 valid
-viewpoints and Method 1's 214.  Skips without ``../shared/parts``.
+viewpoints and the greedy selection's 214.  Skips without ``../shared/parts``.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from viewplan.coverage.reduction import reduce_matrix
 from viewplan.coverage.visibility import ViewCriteria, assemble_measurable, build_face_blocks, cast_visibility_chunk
 from viewplan.geometry.mesh import load_part
 from viewplan.geometry.raycast import PartScene
-from viewplan.selection.greedy import select_greedy_area
+from viewplan.selection.greedy import select_greedy
 
 ROOT = Path(__file__).resolve().parents[2]
 BUNNY = ROOT.parent / "shared" / "parts" / "bunny_45k.ply"
@@ -45,4 +45,4 @@ def test_the_study_config_gives_the_study_counts():
     indptr, indices, _ = cast_visibility_chunk(scene, poses[valid], blocks, ViewCriteria.from_camera(cam))
     m = assemble_measurable([(indptr, indices)], len(mesh.faces))
     red = reduce_matrix(m, np.asarray(mesh.area_faces))
-    assert select_greedy_area(red.matrix, red.element_area).selected_index.size == 214
+    assert select_greedy(red.matrix, red.element_area).selected_index.size == 214

@@ -33,20 +33,20 @@ def test_signatures_are_what_a_call_gives():
     assert sig == (numba.typeof(np.zeros((2, 3))), numba.int64, numba.typeof(np.zeros(2, dtype=bool)))
 
 
-def test_the_sampling_stage_calls_its_kernels_with_the_listed_types():
-    from viewplan.coverage import lattice, sampling
+def test_the_candidate_points_stage_calls_its_kernels_with_the_listed_types():
+    from viewplan.coverage import candidate_points, lattice
 
-    modules = {"_band": lattice, "_project": lattice, "_cell_keys": sampling, "_max_turn": sampling,
-               "_poisson_thin": sampling}
+    modules = {"_band": lattice, "_project": lattice, "_cell_keys": candidate_points, "_max_turn": candidate_points,
+               "_poisson_thin": candidate_points}
     names = tuple(modules)
     listed = {name: kernel_signature(types) for _, name, types in DEFAULT_PLAN_KERNELS if name in names}
     report = warm_kernels([(getattr(modules[n], n), listed[n]) for n in names])
     assert isinstance(report, WarmReport) and report.loaded + report.compiled == len(names)
     before = {n: set(getattr(modules[n], n).signatures) for n in names}
     mesh = trimesh.creation.box((20.0, 14.0, 8.0))
-    spacing = sampling.SurfaceSpacing(flat_mm=6.0, curved_mm=3.0, turn_full_deg=30.0)
-    _, faces, _ = sampling.sample_candidate_points(mesh, spacing, seed=0)
-    sampling.thin_faces(mesh, faces, 4.0, seed=0)  # the visibility stage's call of _poisson_thin
+    spacing = candidate_points.SurfaceSpacing(flat_mm=6.0, curved_mm=3.0, turn_full_deg=30.0)
+    _, faces, _ = candidate_points.sample_candidate_points(mesh, spacing, seed=0)
+    candidate_points.thin_faces(mesh, faces, 4.0, seed=0)  # the visibility stage's call of _poisson_thin
     for n in names:
         assert set(getattr(modules[n], n).signatures) - before[n] == set(), f"{n} compiled a signature not listed"
         assert listed[n] in before[n]

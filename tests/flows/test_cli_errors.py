@@ -290,7 +290,7 @@ def test_an_internal_error_exits_1_and_names_its_log_file(tmp_path):
         ("[camera]\ndov_min_mm = 20.0\ndov_max_mm = 20.0\nscan_distance_mm = 20.0\n", "camera.dov_min_mm"),
         ("[grid]\nclearance_mm = 20.0\n", "grid.clearance_mm"),
         ('[selection]\nbest_of = ["greedy", "exact", "exact"]\n', "selection.best_of"),
-        ("[selection.sa]\ntrace_point = 10\n", "selection.sa.trace_point"),
+        ("[selection.annealing]\ntrace_point = 10\n", "selection.annealing.trace_point"),
     ],
 )
 def test_config_check_names_the_field(tmp_path, capsys, text, field):
@@ -318,7 +318,7 @@ def test_config_check_prints_a_good_file_resolved(tmp_path, capsys):
     from flows.cli import main
 
     cfg = tmp_path / "c.toml"
-    cfg.write_text("[selection.sa]\nn0 = 50\n")
+    cfg.write_text("[selection.annealing]\nn0 = 50\n")
     assert main(["config", "--check", str(cfg)]) == 0
     assert "\nn0 = 50  # " in capsys.readouterr().out
 

@@ -23,7 +23,7 @@ def _hashes(out) -> dict[tuple[str, str], str]:
 def test_plan_is_identical_on_one_busy_core_and_two_idle_cores(tmp_path, demo_part, prefect_server):
     # the default configuration (best selection: local search, bound, MIP), SA included for its trials
     cfg = tmp_path / "c.toml"
-    cfg.write_text('[selection]\nbest_of = ["greedy", "sa", "exact"]\n[selection.sa]\niterations = 20000\nmax_trials = 3\n')
+    cfg.write_text('[selection]\nbest_of = ["greedy", "annealing", "exact"]\n[selection.annealing]\niterations = 20000\nmax_trials = 3\n')
     idle = run_cli(["plan", str(demo_part), "--out", str(tmp_path / "idle"), "--config", str(cfg), "--quiet"],
                    tmp_path / "p1", api_url=prefect_server)
     assert idle.returncode == 0, idle.stderr[-3000:]

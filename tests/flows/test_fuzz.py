@@ -81,7 +81,7 @@ def test_nan_in_the_normal_lines_plans_without_a_traceback(tmp_path):
 
 
 #: the void's diagnosis, not the defaults' density: the small plan, the selection's budgets small
-SEALED_VOID_CONFIG = plan_toml(SMALL_PLAN, {"selection.sa": {"iterations": 20000, "max_trials": 3},
+SEALED_VOID_CONFIG = plan_toml(SMALL_PLAN, {"selection.annealing": {"iterations": 20000, "max_trials": 3},
                                             "selection.exact": {"time_limit_s": 20.0}})
 
 

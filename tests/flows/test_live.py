@@ -256,7 +256,7 @@ def test_prefect_ui_gets_progress_and_summary_artifacts(server, first_run):
         rows = json.loads(table.data) if isinstance(table.data, str) else table.data
         chosen = [r for r in rows if r["chosen"]]
         assert len(chosen) == 1 and chosen[0]["count"] == summary["selected_count"]
-        assert any(r["method"].startswith("Method 1") and r["count"] == summary["method1_count"] for r in rows)
+        assert any(r["method"].startswith("greedy") and r["count"] == summary["greedy_count"] for r in rows)
         run_arts = client.read_artifacts(
             flow_run_filter=FlowRunFilter(id=FlowRunFilterId(any_=[md.flow_run_id])), limit=100)
         progress = {a.description.split(":")[0]: a for a in run_arts if a.type == "progress"}

@@ -13,7 +13,7 @@ import trimesh
 from tests.flows.conftest import SMALL_PLAN, run_cli
 
 #: the selection methods with small budgets, so that a flow test takes seconds, not minutes
-FAST_SELECTION = "[selection.sa]\niterations = 20000\nmax_trials = 3\n[selection.exact]\ntime_limit_s = 20.0\n"
+FAST_SELECTION = "[selection.annealing]\niterations = 20000\nmax_trials = 3\n[selection.exact]\ntime_limit_s = 20.0\n"
 
 STAGES = [
     "part", "samples", "seeds", "poses", "validity", "coverage_samples", "visibility_chunk", "topup", "visibility",
@@ -42,9 +42,9 @@ def test_plan_then_cached_rerun_in_a_new_process(tmp_path, demo_part, prefect_se
 
     (run_dir,) = [p for p in out.iterdir() if not p.name.startswith(".")]
     summary = json.loads((run_dir / "summary.json").read_text())
-    for key in ("faces", "seed_faces", "valid_viewpoints", "measurable_area_fraction", "method1_count", "stage_seconds", "recording"):
+    for key in ("faces", "seed_faces", "valid_viewpoints", "measurable_area_fraction", "greedy_count", "stage_seconds", "recording"):
         assert key in summary
-    assert 0 < summary["method1_count"] <= summary["valid_viewpoints"] <= summary["seed_faces"]
+    assert 0 < summary["greedy_count"] <= summary["valid_viewpoints"] <= summary["seed_faces"]
     assert set(STAGES) <= set(summary["stage_seconds"])
     assert Path(summary["recording"]).is_file()
 
@@ -68,7 +68,7 @@ def test_plan_then_cached_rerun_in_a_new_process(tmp_path, demo_part, prefect_se
     assert second.returncode == 0, second.stderr[-3000:]
     states2 = _states(second.stderr + second.stdout)
     assert all(states2.get(s) == {"Cached"} for s in STAGES), states2
-    assert json.loads((run_dir / "summary.json").read_text())["method1_count"] == summary["method1_count"]
+    assert json.loads((run_dir / "summary.json").read_text())["greedy_count"] == summary["greedy_count"]
 
     # a camera change that leaves the footprint and the refinement (so the candidates) alone reruns visibility onwards only
     cfg = tmp_path / "c.toml"

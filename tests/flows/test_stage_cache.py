@@ -97,3 +97,63 @@ def test_a_tour_change_reruns_tour_toolpath_masks_only(tmp_path, prefect_harness
     assert third["tour"] == {"Completed"}, third
     for stage in ("grid", "distance_rows", "distances", "toolpath", "mask_chunk", "masks"):
         assert third[stage] == {"Cached"}, (stage, third)
+
+
+#: the stages whose names changed with the selection methods' names, new -> former
+FORMER_STAGE_NAMES = {"select_annealing": "select_sa", "select_weighted": "select_pso"}
+
+
+def _as_former_names(run_dir: Path) -> list[Path]:
+    """Leave a run folder as the code before the renames did: the renamed stages' artifacts under their
+    former names (``<stage>-<key>.zarr``, the lineage's ``stage`` too); returns the moved folders."""
+    import json
+
+    moved = []
+    for new, old in FORMER_STAGE_NAMES.items():
+        for path in sorted((run_dir / "artifacts").glob(f"{new}-*.zarr")):
+            target = path.with_name(old + path.name.removeprefix(new))
+            path.rename(target)
+            meta = target / "zarr.json"
+            doc = json.loads(meta.read_text())
+            doc["attributes"]["lineage"]["stage"] = old
+            meta.write_text(json.dumps(doc))
+            moved.append(target)
+    return moved
+
+
+@pytest.mark.slow
+def test_a_plan_cached_under_the_former_stage_names_is_recomputed_once(tmp_path, prefect_harness, demo_part):
+    """The cache key and the artifact's path start with the stage's name: a run folder left by the code
+    before the selection methods were renamed (``select_sa``, ``select_pso``) is never read under the
+    new names; the renamed stages are computed once, then cached under their new names."""
+    import json
+
+    from flows.plan import plan_part_for
+    from viewplan.config import PlanConfig
+
+    from tests.flows.conftest import SMALL_PLAN
+
+    config = PlanConfig().updated(**SMALL_PLAN).updated(
+        selection={"method": "annealing", "annealing": {"iterations": 20000, "max_trials": 3}})
+    out = str(tmp_path / "runs")
+    flow = plan_part_for(config)
+    first = _task_states(flow(part=str(demo_part), config=config, out_dir=out, return_state=True))
+    assert first["select_annealing"] == {"Completed"}, first
+    (run_dir,) = (tmp_path / "runs").iterdir()
+    moved = _as_former_names(run_dir)
+    assert moved and all(p.name.startswith("select_sa-") for p in moved)
+    stamps = {p: (p / "zarr.json").stat().st_mtime_ns for p in moved}
+
+    second = _task_states(flow(part=str(demo_part), config=config, out_dir=out, return_state=True))
+    assert second["select_annealing"] == {"Completed"}, second  # recomputed under its name
+    for stage in ("part", "visibility", "select_greedy", "grid", "distances"):
+        assert second[stage] == {"Cached"}, (stage, second)
+    lineage = json.loads((run_dir / "lineage.json").read_text())["artifacts"]
+    assert not any(a["task"] in FORMER_STAGE_NAMES.values() or "select_sa-" in a["path"] for a in lineage)
+    assert {p: (p / "zarr.json").stat().st_mtime_ns for p in moved} == stamps  # never opened for writing
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["selection_method"] == "annealing"
+    assert summary["method1_count"] == summary["greedy_count"]  # the deprecated alias, for one release
+
+    third = _task_states(flow(part=str(demo_part), config=config, out_dir=out, return_state=True))
+    assert third["select_annealing"] == {"Cached"}, third  # once only

@@ -107,7 +107,7 @@ def build_run(run_dir: Path, *, with_later: bool = True) -> dict:
         "selected_index": order, "coverage_count": counts, "trace_area_added": added, "trace_missing_area": missing,
     }, attrs={"count": int(order.size)})
     sa_order = rng.permutation(order)
-    refs["select_sa"] = _write(run_dir, "select_sa", {
+    refs["select_annealing"] = _write(run_dir, "select_annealing", {
         "selected_index": sa_order, "coverage_count": counts,
         "trace_cost": rng.random(K_SA_TRACE), "trace_temperature": 10 * np.exp(-5e-5 * np.arange(K_SA_TRACE)),
     }, attrs={"count": int(order.size)})
@@ -186,13 +186,13 @@ def test_recording_has_expected_entities_and_timelines(recorded):
     _, refs, path = recorded
     timelines, rows = read_back(path)
     static = [Paths.PART, Paths.SAMPLES, Paths.SEEDS, Paths.CANDIDATES_VALID, Paths.rejected("collision"),
-              Paths.rejected("inside"), Paths.rejected("occluded"), Paths.coverage("greedy"), Paths.coverage("sa"),
+              Paths.rejected("inside"), Paths.rejected("occluded"), Paths.coverage("greedy"), Paths.coverage("annealing"),
               Paths.times_seen("greedy"), Paths.GRID_OCCUPIED, Paths.GRID_BOUNDS, Paths.TOUR_PATH, Paths.TOUR_STOPS,
               Paths.CAMERA_IMAGE, Paths.DISTANCE_MATRIX, Paths.DIAGNOSIS_PLOT]
     for p in static:
         assert _e(p) in timelines, p
     k = store.read_artifact(refs["select_greedy"], ["selected_index"])["selected_index"].size
-    for method in ("greedy", "sa"):
+    for method in ("greedy", "annealing"):
         for p in (Paths.faces_added(method), Paths.selected_poses(method), Paths.selected_camera(method)):
             assert Timelines.SELECTION_STEP in timelines[_e(p)], p
     # one row per selection step (plus the static styling row)
@@ -201,8 +201,8 @@ def test_recording_has_expected_entities_and_timelines(recorded):
         assert Timelines.SELECTION_STEP in timelines[_e(Paths.plot("greedy", series))]
     # traces that are not per step get the method's own timeline, decimated
     for series in ("cost", "temperature"):
-        entity = _e(Paths.plot("sa", series))
-        assert Timelines.iteration("sa") in timelines[entity]
+        entity = _e(Paths.plot("annealing", series))
+        assert Timelines.iteration("annealing") in timelines[entity]
         assert 2 <= rows[entity] - 1 <= 20_002 < K_SA_TRACE
     n = store.read_artifact(refs["tour"], ["order"])["order"].size
     for p in (Paths.CAMERA, Paths.CAMERA_MASK, Paths.TOUR_LEG):
@@ -214,7 +214,7 @@ def test_recording_has_expected_entities_and_timelines(recorded):
     for code in np.unique(reason):
         assert _e(Paths.diagnosis(DIAGNOSIS_SLUGS[int(code)])) in timelines
     # methods never run leave nothing behind
-    assert not any(e.startswith(_e(Paths.selected("pso"))) for e in timelines)
+    assert not any(e.startswith(_e(Paths.selected("weighted"))) for e in timelines)
 
 
 def test_recording_carries_the_default_blueprint(recorded):
@@ -227,10 +227,10 @@ def test_recording_carries_the_default_blueprint(recorded):
     views = blueprint_views(path)
     names = {name for _, name, _ in views}
     assert {"Candidates", "Tour", "Mask at this stop", "Distance matrix (tour order)"} <= names
-    assert any(name.startswith("Method 1 (greedy)") for name in names)
-    assert any(name.startswith("Method 3 (SA)") for name in names)
-    assert not any(name.startswith("Method 2 (PSO)") for name in names)  # not run
-    assert ("TimeSeries", "Method 1 (greedy): traces", Paths.plots("greedy")) in views
+    assert any(name.startswith("greedy") for name in names)
+    assert any(name.startswith("annealing") for name in names)
+    assert not any(name.startswith("weighted") for name in names)  # not run
+    assert ("TimeSeries", "greedy: traces", Paths.plots("greedy")) in views
     assert ("2D", "Mask at this stop", Paths.CAMERA_IMAGE) in views
 
 

@@ -172,7 +172,7 @@ def _record(path: Path, log) -> dict[str, dict[str, list]]:
 
 def _log_all(refs: dict):
     def log(rec):
-        for method in ("greedy", "sa"):
+        for method in ("greedy", "annealing"):
             selection.log_selection(rec, refs["part"], refs["visibility"], refs[f"select_{method}"], method,
                                     poses=refs["poses"])
         coverage.log_measurable(rec, refs["part"], refs["visibility"])
@@ -193,7 +193,7 @@ def test_loggers_draw_the_whole_part_below_the_budget(run):
     run_dir, refs = run
     f = store.read_artifact(refs["part"], ["faces"])["faces"].shape[0]
     logged = _record(run_dir / "small.rrd", _log_all(refs))
-    for path in (Paths.coverage("greedy"), Paths.coverage("sa"), Paths.MEASURABLE):
+    for path in (Paths.coverage("greedy"), Paths.coverage("annealing"), Paths.MEASURABLE):
         assert _mesh_vertices(logged, path) == 3 * f
         assert "display_note" not in logged["/" + path]
     measurable = store.read_artifact(refs["visibility"], ["measurable_face"])["measurable_face"]
@@ -208,7 +208,7 @@ def test_loggers_keep_within_the_budget_and_say_so(run, monkeypatch):
     monkeypatch.setattr(display, "DISPLAY_FACES", budget_faces)
     monkeypatch.setattr(display, "DISPLAY_POINTS", budget_points)
     logged = _record(run_dir / "big.rrd", _log_all(refs))
-    for path in (Paths.coverage("greedy"), Paths.coverage("sa"), Paths.MEASURABLE):
+    for path in (Paths.coverage("greedy"), Paths.coverage("annealing"), Paths.MEASURABLE):
         n = _mesh_vertices(logged, path)
         assert 0 < n <= 3 * budget_faces and n % 3 == 0
         (total,) = logged["/" + path]["display_total"]

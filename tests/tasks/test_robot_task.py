@@ -19,7 +19,7 @@ from tasks._stops import selected_poses
 from tasks.export import export_files_task
 from tasks.part import load_part_task
 from tasks.robot import LEG_STATUS_CODES, cell_for, reach_task, robot_tour_task
-from tasks.selection import select_greedy_task
+from tasks.selection_greedy import select_greedy_task
 from tasks.viewpoints import check_validity_task, compute_poses_task, sample_surface_task, select_seeds_task
 from tasks.visibility import assemble_visibility_task, cast_visibility_chunk_task, visibility_chunks
 from viewplan.config import PlanConfig

@@ -15,14 +15,15 @@ import trimesh
 from tasks import store
 from tasks.compare import COMPARE_FILE, build_compare, format_compare_table, write_compare_task
 from tasks.plots import plot_selection_task
-from tasks.selection import choose_selection_task, pick_method, select_greedy_task
+from tasks.selection import choose_selection_task, pick_method
+from tasks.selection_greedy import select_greedy_task
 from tasks.selection_exact import lower_bound_task, reduce_cover_task, select_exact_task
-from tasks.selection_pso import select_pso_task
-from tasks.selection_sa import select_sa_task
+from tasks.selection_weighted import select_weighted_task
+from tasks.selection_annealing import select_annealing_task
 from viewplan.coverage.reduction import quantize_area, reduce_matrix
 
-PSO = {"evaluations": 6, "workers": 2}
-SA = {"temperature0": 1.0, "swaps0": 2.0, "decay": 1e-3, "iterations": 3000, "n0_step": 1, "max_trials": 4,
+WEIGHTED = {"evaluations": 6, "workers": 2}
+ANNEALING = {"temperature0": 1.0, "swaps0": 2.0, "decay": 1e-3, "iterations": 3000, "n0_step": 1, "max_trials": 4,
       "trace_points": 100}
 EXACT = {"node_limit": 500, "lp_iteration_limit": 20_000, "ipm_iteration_limit": 400, "lagrangian_iterations": 500,
          "time_limit_s": None, "mip_rel_gap": 0.0}
@@ -75,17 +76,17 @@ def run(tmp_path_factory) -> dict:
     r["run_dir"] = str(run_dir)
     part, vis = r["part"], r["visibility"]
     r["select_greedy"] = select_greedy_task.fn(str(run_dir), part, vis)
-    r["select_pso"] = select_pso_task.fn(str(run_dir), part, vis, PSO, 0)
-    r["select_sa"] = select_sa_task.fn(str(run_dir), part, vis, r["select_greedy"], SA, 0)
+    r["select_weighted"] = select_weighted_task.fn(str(run_dir), part, vis, WEIGHTED, 0)
+    r["select_annealing"] = select_annealing_task.fn(str(run_dir), part, vis, r["select_greedy"], ANNEALING, 0)
     r["cover_reduction"] = reduce_cover_task.fn(str(run_dir), vis, MEMORY_GB)
     r["lower_bound"] = lower_bound_task.fn(str(run_dir), vis, r["cover_reduction"], EXACT, MEMORY_GB)
     r["select_exact"] = select_exact_task.fn(
-        str(run_dir), part, vis, r["cover_reduction"], [r["select_greedy"], r["select_sa"], r["select_pso"]], EXACT, r["lower_bound"], MEMORY_GB, 0
+        str(run_dir), part, vis, r["cover_reduction"], [r["select_greedy"], r["select_annealing"], r["select_weighted"]], EXACT, r["lower_bound"], MEMORY_GB, 0
     )
     return r
 
 
-METHODS = ("greedy", "pso", "sa", "exact")
+METHODS = ("greedy", "weighted", "annealing", "exact")
 
 
 def _missing(r: dict, selected: np.ndarray) -> float:
@@ -112,7 +113,7 @@ def test_each_method_writes_its_artifact_and_covers_what_it_claims(run, method):
     assert attrs["missing_area_mm2"] == pytest.approx(missing, abs=1e-9)
     # one meaning of valid: a full cover of the measurable area
     assert attrs["valid"] == (missing == 0.0)
-    if method == "sa":
+    if method == "annealing":
         greedy = store.read_artifact(run["select_greedy"], ["trace_area_added"])["trace_area_added"]
         assert attrs["within_tolerance"] == (missing <= greedy[-1] * (1 + 1e-9))  # the study's relaxed rule, reported
         assert attrs["count"] <= store.read_attrs(run["select_greedy"])["attrs"]["count"]
@@ -124,31 +125,31 @@ def test_each_method_writes_its_artifact_and_covers_what_it_claims(run, method):
 
 
 def test_method_traces(run):
-    pso = store.read_artifact(run["select_pso"])
-    assert pso["trace_cost"].size == PSO["evaluations"]
-    assert pso["trace_best_cost"][-1] == store.read_attrs(run["select_pso"])["attrs"]["count"]
-    assert pso["trace_cost"][0] == store.read_attrs(run["select_greedy"])["attrs"]["count"]  # Method 1's weights first
-    sa = store.read_artifact(run["select_sa"])
+    weighted = store.read_artifact(run["select_weighted"])
+    assert weighted["trace_cost"].size == WEIGHTED["evaluations"]
+    assert weighted["trace_best_cost"][-1] == store.read_attrs(run["select_weighted"])["attrs"]["count"]
+    assert weighted["trace_cost"][0] == store.read_attrs(run["select_greedy"])["attrs"]["count"]  # the greedy's weights (1, 0, ..., 0) first
+    annealing = store.read_artifact(run["select_annealing"])
     for key in ("trace_cost", "trace_best_cost", "trace_temperature", "trace_n_swap", "trace_trial_n0"):
-        assert key in sa, key
+        assert key in annealing, key
 
 
 def test_bound_below_every_full_cover_and_exact_proves_it(run):
     bound = int(store.read_artifact(run["lower_bound"])["lower_bound"][0])
     counts = {m: store.read_attrs(run[f"select_{m}"])["attrs"]["count"] for m in METHODS}
-    for m in ("greedy", "pso", "exact"):
+    for m in ("greedy", "weighted", "exact"):
         assert bound <= counts[m], m
     exact = store.read_attrs(run["select_exact"])["attrs"]
     assert exact["lower_bound"] >= bound
     assert exact["count"] == exact["lower_bound"] and exact["gap"] == 0.0  # tiny instance: proven optimal
-    assert exact["count"] <= min(counts["greedy"], counts["pso"])
+    assert exact["count"] <= min(counts["greedy"], counts["weighted"])
 
 
 def test_same_seed_same_result(run, tmp_path):
     again = build_run(tmp_path)
     greedy = select_greedy_task.fn(str(tmp_path), again["part"], again["visibility"])
-    for task, args, name in ((select_pso_task, (PSO, 0), "select_pso"), (select_sa_task, (SA, 0), "select_sa")):
-        extra = (greedy,) if name == "select_sa" else ()
+    for task, args, name in ((select_weighted_task, (WEIGHTED, 0), "select_weighted"), (select_annealing_task, (ANNEALING, 0), "select_annealing")):
+        extra = (greedy,) if name == "select_annealing" else ()
         ref = task.fn(str(tmp_path), again["part"], again["visibility"], *extra, *args)
         np.testing.assert_array_equal(store.read_artifact(ref, ["selected_index"])["selected_index"],
                                       store.read_artifact(run[name], ["selected_index"])["selected_index"])
@@ -167,18 +168,18 @@ def test_choose_picks_the_smallest_full_cover(run):
     chosen = store.read_artifact(ref)["selected_index"]
     assert _missing(run, chosen) == 0.0
     assert attrs["lower_bound"] == int(store.read_artifact(run["lower_bound"])["lower_bound"][0])
-    named = _choose(run, refs, "pso")
-    assert store.read_attrs(named)["attrs"]["method"] == "pso"
+    named = _choose(run, refs, "weighted")
+    assert store.read_attrs(named)["attrs"]["method"] == "weighted"
     with pytest.raises(ValueError, match="only"):
         _choose(run, refs[:2], "exact")
 
 
 def test_a_selection_leaving_area_unseen_is_completed_before_the_tour(run, tmp_path):
-    """Method 3 under the study's relaxed rule may leave area unseen: the tour still gets a full cover."""
+    """The annealing under the study's relaxed rule may leave area unseen: the tour still gets a full cover."""
     full = store.read_artifact(run["select_exact"], ["selected_index"])["selected_index"]
     short = full[:-2]
     m = run["matrix"]
-    fake = _write(Path(run["run_dir"]), "select_sa", {"selected_index": short.astype(np.int64)},
+    fake = _write(Path(run["run_dir"]), "select_annealing", {"selected_index": short.astype(np.int64)},
                   attrs={"count": int(short.size), "valid": False, "within_tolerance": True,
                          "missing_area_mm2": _missing(run, short)}, params={"fake": 1})
     assert _missing(run, short) > 0
@@ -218,14 +219,14 @@ def test_exact_cover_steps_aside_when_its_model_exceeds_the_memory_budget(run):
 
 
 def test_pick_method_order_and_validity():
-    a = {"pso": {"count": 5, "valid": True}, "exact": {"count": 5, "valid": True},
-         "sa": {"count": 4, "valid": False}, "greedy": {"count": 6, "valid": True}}
-    assert pick_method(a, "best") == "exact"  # tie: exact before pso; sa is smaller but invalid
-    a["sa"]["valid"] = True
-    assert pick_method(a, "best") == "sa"
+    a = {"weighted": {"count": 5, "valid": True}, "exact": {"count": 5, "valid": True},
+         "annealing": {"count": 4, "valid": False}, "greedy": {"count": 6, "valid": True}}
+    assert pick_method(a, "best") == "exact"  # tie: exact before weighted; annealing is smaller but invalid
+    a["annealing"]["valid"] = True
+    assert pick_method(a, "best") == "annealing"
     a["greedy"]["count"] = 4
     assert pick_method(a, "best") == "greedy"  # tie: greedy first
-    assert pick_method({"pso": {"count": 9, "valid": False}}, "best") == "pso"  # nothing valid: smallest anyway
+    assert pick_method({"weighted": {"count": 9, "valid": False}}, "best") == "weighted"  # nothing valid: smallest anyway
     with pytest.raises(ValueError):
         pick_method({}, "best")
 
@@ -239,11 +240,11 @@ def test_compare_json_has_the_keys(run):
     assert set(compare["methods"]) == set(METHODS)
     greedy_count = compare["methods"]["greedy"]["count"]
     for m, r in compare["methods"].items():
-        for key in ("count", "lower_bound", "gap", "seconds", "valid", "reduction_vs_candidates", "vs_method1"):
+        for key in ("count", "lower_bound", "gap", "seconds", "valid", "reduction_vs_candidates", "vs_greedy"):
             assert key in r, (m, key)
         assert r["lower_bound"] == compare["lower_bound"]
         assert r["reduction_vs_candidates"] == pytest.approx(1 - r["count"] / compare["candidates"])
-        assert r["vs_method1"] == pytest.approx(r["count"] / greedy_count - 1)
+        assert r["vs_greedy"] == pytest.approx(r["count"] / greedy_count - 1)
     assert compare["chosen"] == store.read_attrs(choice)["attrs"]["method"]
     table = format_compare_table(compare)
     for text in ("Method 1", "Method 2", "Method 3", "Exact", "402", "428", "382", "3.5 days", "9 h", "4,552"):
@@ -254,7 +255,7 @@ def test_compare_json_has_the_keys(run):
 def test_plots_are_written_once_and_redrawn_when_deleted(run):
     refs = [run[f"select_{m}"] for m in METHODS]
     plots = plot_selection_task.fn(run["run_dir"], run["part"], run["visibility"], refs)
-    expected = {"area_added", "times_seen", "pso_cost", "sa_cost", *(f"coverage_{m}" for m in METHODS)}
+    expected = {"area_added", "times_seen", "weighted_cost", "annealing_cost", *(f"coverage_{m}" for m in METHODS)}
     assert set(plots) == expected
     for path in plots.values():
         assert Path(path).is_file() and Path(path).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -262,9 +263,9 @@ def test_plots_are_written_once_and_redrawn_when_deleted(run):
     time.sleep(0.01)
     assert plot_selection_task.fn(run["run_dir"], run["part"], run["visibility"], refs) == plots
     assert {k: os.stat(p).st_mtime_ns for k, p in plots.items()} == stamp  # same inputs: nothing redrawn
-    Path(plots["sa_cost"]).unlink()
+    Path(plots["annealing_cost"]).unlink()
     plot_selection_task.fn(run["run_dir"], run["part"], run["visibility"], refs)
-    assert Path(plots["sa_cost"]).is_file()
+    assert Path(plots["annealing_cost"]).is_file()
 
 
 def test_coverage_splat_keeps_the_nearest_face():

@@ -5,4 +5,4 @@ unmeasured point, tilted where its normal pose is invalid), and the merge of sam
 the same viewpoints into weighted elements (the coverage problem the selection solves).
 """
 
-__all__ = ["sampling", "samples", "viewpoints", "tilt", "topup", "visibility", "reduction"]
+__all__ = ["candidate_points", "samples", "viewpoints", "tilt", "topup", "visibility", "reduction"]

@@ -144,7 +144,7 @@ def coverage_spacing_mm(footprint_mm: float, fraction: float = SPACING_FRACTION)
     Parameters
     ----------
     footprint_mm : float, the side of the square a camera measures on a facing plane
-        (`viewplan.coverage.sampling.footprint_side_mm`; 69.3 mm for the study's camera)
+        (`viewplan.coverage.candidate_points.footprint_side_mm`; 69.3 mm for the study's camera)
     fraction : float, dimensionless
     """
     if not (math.isfinite(footprint_mm) and footprint_mm > 0 and fraction > 0):
@@ -422,7 +422,7 @@ def _turn_deg(point: np.ndarray, normal: np.ndarray, radius: float) -> np.ndarra
     """(s,) deg: the largest normal turn from each sample to another within ``radius`` on its side.
 
     Neighbours more than 120 deg apart are the far side of a thin wall, not a turn (as in
-    `viewplan.coverage.sampling`).
+    `viewplan.coverage.candidate_points`).
     """
     out = np.zeros(point.shape[0])
     if point.shape[0] < 2:

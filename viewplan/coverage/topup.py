@@ -20,7 +20,7 @@ import trimesh
 
 from viewplan.constants import REASON_VALID
 from viewplan.coverage import viewpoints as vp
-from viewplan.coverage.sampling import thin_points
+from viewplan.coverage.candidate_points import thin_points
 from viewplan.geometry.raycast import PartScene
 
 __all__ = ["TopUp", "topup_candidates"]

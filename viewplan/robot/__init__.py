@@ -8,7 +8,7 @@ Pure library code (numpy, scipy, Open3D; matplotlib for the sheet): no Prefect, 
 * :func:`viewplan.robot.reach.compute_reach` - every IK configuration of every candidate
   with a reason code (4 unreachable, 5 joint_limits, 6 singular, 7 arm_collides,
   8 tool_collides; 0 valid);
-* :func:`viewplan.robot.pipeline.plan_robot_tour` - tours (a)/(b)/(c), legs, program;
+* :func:`viewplan.robot.pipeline.plan_robot_tour` - the tours (``cartesian_nearest``, ``cartesian_dp``, ``joint_space``), legs, program;
 * :mod:`viewplan.robot.program` - robot_program.json (schema 2.0: the part's pose and setup,
   the halt before a leg that could not be planned), URScript, CSV;
 * :func:`viewplan.robot.sheet.render_setup_sheet` - the setup sheet PNG an operator places

@@ -10,11 +10,11 @@ the motion time plus ``dwell_s`` per stop.
 
 Methods (RoboTSP's decomposition, Suarez-Ruiz et al.):
 
-* :func:`tour_greedy` (a): a given (Cartesian) order, each next configuration the nearest
+* :func:`tour_cartesian_nearest`: a given (Cartesian) order, each next configuration the nearest
   in time to the current one;
-* :func:`tour_dp` (b): a given order, the configurations by dynamic programming (optimal
+* :func:`tour_cartesian_dp`: a given order, the configurations by dynamic programming (optimal
   for that order: min-plus products over the c x c leg-time matrices);
-* :func:`tour_joint_space` (c): an order from the joint-space costs between stops (the
+* :func:`tour_joint_space`: an order from the joint-space costs between stops (the
   least leg time over their configuration pairs: nearest neighbour, then 2-opt), the DP,
   then local search that alternates 2-opt and Or-opt moves (with the moved stop's
   configuration re-chosen) and the DP, accepting only strict improvements, for at most
@@ -31,7 +31,7 @@ import numpy as np
 
 from viewplan.robot.timing import leg_time, pairwise_leg_times
 
-__all__ = ["TourResult", "tour_greedy", "tour_dp", "tour_joint_space", "tour_cost", "stop_cost_matrix"]
+__all__ = ["TourResult", "tour_cartesian_nearest", "tour_cartesian_dp", "tour_joint_space", "tour_cost", "stop_cost_matrix"]
 
 _INF = np.inf
 
@@ -185,8 +185,8 @@ def _check_order(order, n):
     return order
 
 
-def tour_greedy(configs, valid, order, v_max, a_max, *, home=None, closed=True, dwell_s=0.0, overrides=None) -> TourResult:
-    """(a) Fixed order, nearest next configuration.
+def tour_cartesian_nearest(configs, valid, order, v_max, a_max, *, home=None, closed=True, dwell_s=0.0, overrides=None) -> TourResult:
+    """Fixed order, nearest next configuration.
 
     The first stop's configuration is the one nearest to ``home``, or without a home the one
     nearest (in time) to any configuration of the second stop.
@@ -204,7 +204,7 @@ def tour_greedy(configs, valid, order, v_max, a_max, *, home=None, closed=True, 
         conf[0] = int(np.flatnonzero(costs.valid[order[0]])[0])
     for k in range(1, n):
         conf[k] = int(np.argmin(costs.matrix(order[k - 1], order[k])[conf[k - 1]]))
-    return _result(costs, order, conf, home, closed, dwell_s, "greedy")
+    return _result(costs, order, conf, home, closed, dwell_s, "cartesian_nearest")
 
 
 def _dp(costs: _Costs, order, home, closed) -> np.ndarray:
@@ -264,13 +264,13 @@ def _dp(costs: _Costs, order, home, closed) -> np.ndarray:
     return conf
 
 
-def tour_dp(configs, valid, order, v_max, a_max, *, home=None, closed=True, dwell_s=0.0, overrides=None) -> TourResult:
-    """(b) Fixed order, configurations by dynamic programming (optimal for the order)."""
+def tour_cartesian_dp(configs, valid, order, v_max, a_max, *, home=None, closed=True, dwell_s=0.0, overrides=None) -> TourResult:
+    """Fixed order, configurations by dynamic programming (optimal for the order)."""
     costs = _Costs(configs, valid, v_max, a_max, overrides)
     order = _check_order(order, costs.configs.shape[0])
     home = None if home is None else np.asarray(home, float)
     conf = _dp(costs, order, home, closed)
-    return _result(costs, order, conf, home, closed, dwell_s, "dp")
+    return _result(costs, order, conf, home, closed, dwell_s, "cartesian_dp")
 
 
 @numba.njit(cache=True, nogil=True)
@@ -404,7 +404,7 @@ def tour_joint_space(
     max_rounds: int = 20,
     max_moves: int = 2000,
 ) -> TourResult:
-    """(c) Joint-space order, DP configurations, then local search that never worsens.
+    """Joint-space order, DP configurations, then local search that never worsens.
 
     Parameters
     ----------

@@ -1,12 +1,13 @@
 """One entry point for the robot half of a plan: reach result + selection -> tours, legs, program.
 
 :func:`plan_robot_tour` takes the reach stage's configurations of the selected viewpoints,
-builds the three tours of issue 11 ((a) Cartesian order + greedy configurations, (b)
-Cartesian order + DP, (c) joint-space ordering with local search), plans every leg of the
+builds three tours (``cartesian_nearest``: the Cartesian order with the nearest next
+configuration; ``cartesian_dp``: the Cartesian order with configurations by dynamic
+programming; ``joint_space``: the order searched in joint space with local search), plans every leg of the
 best one (:mod:`viewplan.robot.motion`), feeds the real times of replanned or failed legs
 back into the joint-space search as ``overrides`` (``feedback_rounds`` times, keeping a
 round's result only if its real cycle time is lower), and returns the chosen tour with its
-legs and the ``robot_program.json`` document.  Times reported for (a) and (b) are their
+legs and the ``robot_program.json`` document.  Times reported for the two Cartesian-order tours are their
 trapezoidal estimates; the chosen tour's are the planned legs' real times.
 """
 
@@ -18,7 +19,7 @@ import numpy as np
 
 from viewplan.robot.collision import Cell
 from viewplan.robot.motion import LegPlan, axis_limits, plan_legs
-from viewplan.robot.ordering import TourResult, tour_dp, tour_greedy, tour_joint_space
+from viewplan.robot.ordering import TourResult, tour_cartesian_dp, tour_cartesian_nearest, tour_joint_space
 from viewplan.robot.program import build_program
 from viewplan.robot.reach import ReachResult
 
@@ -45,7 +46,7 @@ class RobotTour:
 
     Attributes
     ----------
-    greedy, dp, joint_space : TourResult (estimates from the trapezoid model)
+    cartesian_nearest, cartesian_dp, joint_space : TourResult (estimates from the trapezoid model)
     chosen : TourResult, the joint-space tour after feedback (real leg times)
     legs : list of LegPlan for ``chosen``
     stops_q : (k, d) float, rad, in visiting order
@@ -53,8 +54,8 @@ class RobotTour:
     program : dict, the robot_program.json document
     """
 
-    greedy: TourResult
-    dp: TourResult
+    cartesian_nearest: TourResult
+    cartesian_dp: TourResult
     joint_space: TourResult
     chosen: TourResult
     legs: list[LegPlan]
@@ -80,7 +81,8 @@ def plan_robot_tour(
     max_rounds: int = 20,
     setup: dict | None = None,
 ) -> RobotTour:
-    """Tours (a), (b), (c), motion planning of (c) with feedback, and the program.
+    """The three tours (Cartesian order with nearest or DP configurations, joint-space order), the
+    joint-space tour's motion planning with feedback, and the program.
 
     Parameters
     ----------
@@ -95,8 +97,8 @@ def plan_robot_tour(
     _, _, v, a = axis_limits(cell, d)
     order0 = np.arange(k) if cartesian_order is None else np.asarray(cartesian_order, np.int64)
     kw = dict(home=home, closed=closed, dwell_s=dwell_s)
-    greedy = tour_greedy(configs, valid, order0, v, a, **kw)
-    dp = tour_dp(configs, valid, order0, v, a, **kw)
+    nearest = tour_cartesian_nearest(configs, valid, order0, v, a, **kw)
+    dp = tour_cartesian_dp(configs, valid, order0, v, a, **kw)
     js = tour_joint_space(configs, valid, v, a, initial_order=order0, max_rounds=max_rounds, **kw)
 
     def realise(t: TourResult):
@@ -150,4 +152,4 @@ def plan_robot_tour(
     )
     ids = np.asarray(viewpoint_ids, np.int64)[best_t.order]
     program = build_program(cell, ids, best_q, best_legs, home=home, closed=closed, dwell_s=dwell_s, **(setup or {}))
-    return RobotTour(greedy, dp, js, chosen, best_legs, best_q, ids, program)
+    return RobotTour(nearest, dp, js, chosen, best_legs, best_q, ids, program)

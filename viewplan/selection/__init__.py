@@ -1,7 +1,8 @@
 """Which viewpoints to keep: every method takes the measurability matrix and returns selected
-viewpoint indices plus a trace.  Method 1 (greedy area), Method 2 (PSO-weighted greedy on PCA
-shape features), Method 3 (simulated annealing), the exact set cover with row-weighting local
-search, and the proven lower bounds (LP, Lagrangian).
+viewpoint indices plus a trace.  ``greedy`` (area added, the study's Method 1), ``weighted``
+(greedy on PSO-weighted PCA shape features, Method 2), ``annealing`` (simulated annealing,
+Method 3), ``exact`` (the set cover with row-weighting local search and a MIP), and the proven
+lower bounds (LP, Lagrangian).
 """
 
-__all__ = ["greedy", "features", "weighted", "annealing", "setcover", "localsearch", "lagrangian"]
+__all__ = ["greedy", "features", "weighted", "annealing", "exact", "localsearch", "lagrangian"]

@@ -1,4 +1,4 @@
-"""Method 3 (study 3.2.2.3): viewpoint selection by simulated annealing.
+"""Viewpoint selection by simulated annealing (the study's Method 3, 3.2.2.3).
 
 A trial keeps ``n0`` viewpoints.  Each iteration swaps ``n_swap`` of them with
 unused ones; the cost of a solution is its missing area as a fraction of the area
@@ -12,9 +12,9 @@ iteration touches only the faces of the swapped viewpoints.  Areas are summed in
 64-bit fixed point, so the running missing area is exact (no drift over 10^6
 iterations) and equals a full recount.
 
-A solution is *valid* when its missing area is at most the area Method 1's last
+A solution is *valid* when its missing area is at most the area the greedy selection's last
 viewpoint added (the study's relaxed criterion).  `select_annealing` lowers
-``n0`` from below Method 1's count until a trial fails (what the study did by
+``n0`` from below the greedy selection's count until a trial fails (what the study did by
 hand), keeps the smallest valid solution and removes viewpoints that became
 redundant.
 
@@ -33,7 +33,7 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 
-from viewplan.selection.greedy import SelectionResult, _check, as_measurable, select_greedy_area
+from viewplan.selection.greedy import SelectionResult, _check, as_measurable, select_greedy
 
 __all__ = [
     "AnnealingTrial",
@@ -451,7 +451,7 @@ def _run_trials(
 ) -> tuple[np.ndarray, AnnealingTrial | None, dict[int, tuple[AnnealingTrial, int]], list[int]]:
     """Rounds of up to ``workers`` concurrent trials (``run(n0)``) from the sizes `_next_sizes` picks.
 
-    Each valid trial is pruned by `remove_redundant`; ``best_sel`` (Method 1's selection) is
+    Each valid trial is pruned by `remove_redundant`; ``best_sel`` (the greedy selection) is
     replaced by any smaller pruned one.  Returns (best selection, its trial or None, tried:
     n0 -> (trial, pruned count or -1), n0 in trial order).
     """
@@ -550,17 +550,17 @@ def select_annealing(
     seed: int | None = None,
     on_iteration: Callable[[int, dict], None] | None = None,
 ) -> SelectionResult:
-    """Method 3: simulated annealing, with the study's manual search over ``n0`` automated.
+    """Simulated annealing, with the study's manual search over ``n0`` automated.
 
-    Method 1 gives the validity limit (the area its last viewpoint added) and the
+    The greedy selection gives the validity limit (the area its last viewpoint added) and the
     starting size.  Trials run at ``n0 = best - step, best - 2 step, ...`` (best =
-    smallest valid count so far, starting at Method 1's) until one fails, then the
+    smallest valid count so far, starting at the greedy selection's) until one fails, then the
     gap between the largest failed ``n0`` and the best count is bisected, until
     ``max_trials`` trials ran or no size is left to try.  Each valid trial's
     solution is pruned by `remove_redundant` (within the same limit).  Up to
     ``workers`` trials run at once in threads (the kernel releases the GIL); each
     trial's randomness depends only on ``(seed, n0)``, so the result does not
-    depend on scheduling.  If no trial is valid the result is Method 1's selection
+    depend on scheduling.  If no trial is valid the result is the greedy selection
     (``info["fallback"] = True``).
 
     Parameters
@@ -570,14 +570,14 @@ def select_annealing(
     temperature0, swaps0, decay, iterations
         Annealing schedules of every trial (study: 10, 4, 5e-5, 1,000,000); see `anneal_trial`.
     n0 : int, optional
-        First trial size (default: Method 1's count minus the step).
+        First trial size (default: the greedy selection's count minus the step).
     n0_step : int
         Decrement between trials; 0 picks ``max(1, round(0.025 * count1))``.
     max_trials : int
     workers : int
         Trials run concurrently.
     greedy : SelectionResult, optional
-        Method 1's result, if already computed.
+        the greedy selection's result, if already computed.
     trace_points : int
         Trace samples per trial (keeps the trace small).
     seed : int, optional
@@ -599,7 +599,7 @@ def select_annealing(
     t0 = time.perf_counter()
     problem = CoverageProblem(measurable, face_area)
     if greedy is None:
-        greedy = select_greedy_area(measurable, face_area)
+        greedy = select_greedy(measurable, face_area)
     count1 = int(greedy.info["count"])
     limit = float(greedy.trace["area_added"][-1]) if count1 > 0 else 0.0
     step = n0_step if n0_step > 0 else max(1, round(0.025 * count1))

@@ -1,4 +1,4 @@
-"""Viewpoint selection over the measurability matrix: shared types and Method 1.
+"""Viewpoint selection over the measurability matrix: shared types and the greedy selection.
 
 Every selection method has the same shape of signature::
 
@@ -26,7 +26,7 @@ __all__ = [
     "as_measurable",
     "coverage_counts",
     "covered_area",
-    "select_greedy_area",
+    "select_greedy",
 ]
 
 
@@ -94,14 +94,14 @@ def covered_area(measurable: sp.sparray, face_area: np.ndarray, selected_index: 
     return float(np.asarray(face_area, dtype=np.float64)[counts > 0].sum())
 
 
-def select_greedy_area(
+def select_greedy(
     measurable: sp.sparray,
     face_area: np.ndarray,
     *,
     seed: int | None = None,
     on_iteration: Callable[[int, dict], None] | None = None,
 ) -> SelectionResult:
-    """Method 1 (greedy area, study 3.2.2.1), with lazy evaluation.
+    """Greedy selection by area added (the study's Method 1, 3.2.2.1), with lazy evaluation.
 
     Repeatedly picks the viewpoint whose still-unmeasured faces have the largest
     area, then removes those faces from every viewpoint, until no viewpoint adds

@@ -1,4 +1,4 @@
-"""Method 2 (study 3.2.2.2): greedy selection by weighted PCA features, weights searched by PSO.
+"""Greedy selection by weighted PCA features (the study's Method 2, 3.2.2.2), weights searched by PSO.
 
 The greedy picks, again and again, the viewpoint maximising ``W . F_j`` where
 ``F_j`` are the six features (`viewplan.selection.features`) of the surface viewpoint j would
@@ -12,15 +12,15 @@ costs about ``nnz`` updates in total rather than a recount per pick.  The sums a
 kept in 64-bit fixed point (each moment component scaled by a power of two), so
 the subtraction is exact and order independent: two viewpoints with the same
 remaining faces have bit-identical features, and ties go to the lowest index as
-in Method 1.  With weights (1, 0, 0, 0, 0, 0) the run is Method 1
-(`viewplan.selection.greedy.select_greedy_area`): same picks, same order, provided no
+in the greedy selection.  With weights (1, 0, 0, 0, 0, 0) the run is the greedy selection
+(`viewplan.selection.greedy.select_greedy`): same picks, same order, provided no
 two different face sets have areas equal to within float rounding (~1e-15
 relative), where the two methods' different summation orders may break a
 near-tie differently.
 
 The PSO (nevergrad's ``PSO``, the library the study used) searches W in [0, 1]^6
-minimising the number of viewpoints; Method 1's weights are the first particle
-(``optimizer.suggest``), so the result is never worse than Method 1.
+minimising the number of viewpoints; the greedy selection's weights are the first particle
+(``optimizer.suggest``), so the result is never worse than the greedy selection.
 
 Glossary: f faces, p candidate viewpoints, k selected viewpoints, e evaluations.
 """
@@ -41,11 +41,11 @@ from viewplan.selection.greedy import SelectionResult, _check, as_measurable
 __all__ = [
     "GREEDY_AREA_WEIGHTS",
     "WeightedGreedyProblem",
-    "select_weighted_greedy",
-    "select_pso_weighted",
+    "select_with_weights",
+    "select_weighted",
 ]
 
-#: Method 1 as a particular case of Method 2
+#: The greedy selection as a particular case of the weighted selection
 GREEDY_AREA_WEIGHTS: tuple[float, ...] = (1.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 #: fixed-point headroom: |sum of a moment component over all faces| stays below 2**_FIXED_BITS
@@ -237,7 +237,7 @@ def _result(problem: WeightedGreedyProblem, order, added, feats, weights) -> Sel
     )
 
 
-def select_weighted_greedy(
+def select_with_weights(
     measurable: sp.sparray,
     face_area: np.ndarray,
     *,
@@ -247,7 +247,7 @@ def select_weighted_greedy(
     seed: int | None = None,
     on_iteration: Callable[[int, dict], None] | None = None,
 ) -> SelectionResult:
-    """Greedy selection maximising ``W . F`` (Method 2 with fixed weights).
+    """Greedy selection maximising ``W . F`` (the weighted selection with fixed weights).
 
     Parameters
     ----------
@@ -259,7 +259,7 @@ def select_weighted_greedy(
         Row of each face when the rows are merged faces (`viewplan.coverage.reduction`;
         -1 for unmeasured faces); ``face_area`` is then per face.
     weights : (6,) float in [0, 1]
-        Weights of `viewplan.selection.features.FEATURE_NAMES`; (1, 0, 0, 0, 0, 0) is Method 1.
+        Weights of `viewplan.selection.features.FEATURE_NAMES`; (1, 0, 0, 0, 0, 0) is the greedy selection.
     seed : ignored (deterministic); accepted for the common signature
     on_iteration : callable(step, values), optional
         Called after the run, once per pick, with ``{"viewpoint", "area_added", "missing_area"}``.
@@ -282,7 +282,7 @@ def select_weighted_greedy(
     return res
 
 
-def select_pso_weighted(
+def select_weighted(
     measurable: sp.sparray,
     face_area: np.ndarray,
     *,
@@ -293,10 +293,10 @@ def select_pso_weighted(
     seed: int | None = None,
     on_iteration: Callable[[int, dict], None] | None = None,
 ) -> SelectionResult:
-    """Method 2: PSO over the feature weights, objective = number of viewpoints.
+    """PSO over the feature weights of the weighted greedy, objective = number of viewpoints.
 
     The swarm is nevergrad's ``PSO`` (SPSO-2011 style, population max(40, workers))
-    on ``Array(6)`` bounded to [0, 1].  The first particle is Method 1's weights
+    on ``Array(6)`` bounded to [0, 1].  The first particle is the greedy selection's weights
     (1, 0, 0, 0, 0, 0) via ``optimizer.suggest``.  Candidates are asked in batches
     of ``workers``, evaluated in a thread pool (the greedy releases the GIL) and told
     in asking order, so the run depends on ``seed`` only, not on thread timing.
@@ -308,7 +308,7 @@ def select_pso_weighted(
     face_area : (f,) float, mm^2
     triangles : (f, 3, 3) float, mm
     face_row : (f,) int, optional
-        Row of each face when the rows are merged faces (see `select_weighted_greedy`).
+        Row of each face when the rows are merged faces (see `select_with_weights`).
     evaluations : int
         Budget of weighted-greedy runs (the study: 500).
     workers : int
@@ -326,7 +326,7 @@ def select_pso_weighted(
         evaluation, ``best_cost`` (e,), ``weight_<name>`` (e,) the evaluated
         weights, and the best run's ``area_added``, ``missing_area``, ``score`` and
         ``feature_<name>`` (k,).  ``info``: ``count``, ``valid``, ``weights``,
-        ``evaluations``, ``greedy_area_count`` (the first evaluation: Method 1),
+        ``evaluations``, ``greedy_area_count`` (the first evaluation: the greedy selection),
         ``seconds``.
     """
     import nevergrad as ng

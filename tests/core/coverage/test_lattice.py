@@ -8,7 +8,7 @@ import trimesh
 
 from viewplan.coverage.lattice import lattice_points, lattice_spacing_mm
 from viewplan.coverage.samples import sample_coverage
-from viewplan.coverage.sampling import SurfaceSpacing, sample_candidate_points
+from viewplan.coverage.candidate_points import SurfaceSpacing, sample_candidate_points
 from viewplan.geometry.refine import refine_mesh
 
 

@@ -8,9 +8,9 @@ import scipy.sparse as sp
 
 from viewplan.selection.annealing import select_annealing
 from viewplan.coverage.reduction import SignatureAccumulator, quantize_area, reduce_chunks, reduce_matrix
-from viewplan.selection.greedy import coverage_counts, select_greedy_area
-from viewplan.selection.weighted import select_weighted_greedy
-from viewplan.selection.setcover import compute_lower_bound, complete_cover, select_set_cover
+from viewplan.selection.greedy import coverage_counts, select_greedy
+from viewplan.selection.weighted import select_with_weights
+from viewplan.selection.exact import compute_lower_bound, complete_cover, select_exact
 
 
 def _instance(seed: int = 0, faces: int = 1500, groups: int = 160, viewpoints: int = 120, density: float = 0.06):
@@ -93,7 +93,7 @@ def test_every_method_gives_the_unreduced_answer(seed):
     red = reduce_matrix(m, area)
     r, ra = red.matrix, red.element_area
 
-    g_full, g_red = select_greedy_area(m, area), select_greedy_area(r, ra)
+    g_full, g_red = select_greedy(m, area), select_greedy(r, ra)
     assert np.array_equal(g_full.selected_index, g_red.selected_index)
     assert np.array_equal(g_full.trace["area_added"], g_red.trace["area_added"])
 
@@ -102,11 +102,11 @@ def test_every_method_gives_the_unreduced_answer(seed):
     assert np.array_equal(np.sort(sa_full.selected_index), np.sort(sa_red.selected_index))
 
     w = (0.6, 0.1, 0.1, 0.1, 0.05, 0.05)
-    p_full = select_weighted_greedy(m, area, triangles=triangles, weights=w)
-    p_red = select_weighted_greedy(r, area, triangles=triangles, face_row=red.face_element, weights=w)
+    p_full = select_with_weights(m, area, triangles=triangles, weights=w)
+    p_red = select_with_weights(r, area, triangles=triangles, face_row=red.face_element, weights=w)
     assert np.array_equal(p_full.selected_index, p_red.selected_index)
 
-    e_full, e_red = select_set_cover(m, area), select_set_cover(r, ra)
+    e_full, e_red = select_exact(m, area), select_exact(r, ra)
     assert e_full.selected_index.size == e_red.selected_index.size
     assert np.array_equal(e_full.selected_index, e_red.selected_index)
     assert compute_lower_bound(m)["lower_bound"] == compute_lower_bound(r)["lower_bound"]
@@ -116,7 +116,7 @@ def test_every_method_gives_the_unreduced_answer(seed):
 
 def test_complete_cover_closes_the_gap_with_the_fewest_viewpoints():
     m, area, _ = _instance(seed=2)
-    full = select_set_cover(m, area).selected_index
+    full = select_exact(m, area).selected_index
     partial = full[:-3]
     added = complete_cover(m, partial)
     covered = coverage_counts(m, np.concatenate([partial, added])) > 0

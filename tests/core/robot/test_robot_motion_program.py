@@ -64,7 +64,7 @@ def test_every_leg_rechecked_at_the_resolution(planned):
     # real times enter the cycle time
     assert math.isclose(tour.chosen.motion_time_s, sum(leg.time_s for leg in tour.legs))
     assert tour.chosen.cycle_time_s == pytest.approx(tour.chosen.motion_time_s + 0.5 * len(tour.stops_q))
-    assert tour.joint_space.cycle_time_s <= tour.dp.cycle_time_s + 1e-9
+    assert tour.joint_space.cycle_time_s <= tour.cartesian_dp.cycle_time_s + 1e-9
 
 
 def test_blocked_leg_is_replanned_and_checked():

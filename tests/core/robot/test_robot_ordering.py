@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from viewplan.robot.ordering import stop_cost_matrix, tour_cost, tour_dp, tour_greedy, tour_joint_space
+from viewplan.robot.ordering import stop_cost_matrix, tour_cost, tour_cartesian_dp, tour_cartesian_nearest, tour_joint_space
 from viewplan.robot.timing import leg_time, pairwise_leg_times, path_time, synchronised_speed, trapezoid_time
 
 V = np.full(6, math.pi)
@@ -46,7 +46,7 @@ def test_dp_is_optimal_against_brute_force(closed, with_home):
     Q, valid = _instance(11, n, c)
     home = np.zeros(6) if with_home else None
     order = np.array([2, 0, 5, 1, 4, 3])
-    dp = tour_dp(Q, valid, order, V, A, home=home, closed=closed)
+    dp = tour_cartesian_dp(Q, valid, order, V, A, home=home, closed=closed)
     # brute force over all 8^6 choices, vectorised: total[c_0, ..., c_5] by broadcasting
     mats = []
     for k in range(n - 1):
@@ -75,7 +75,7 @@ def test_dp_is_optimal_against_brute_force(closed, with_home):
     assert math.isclose(tour_cost(Q, valid, order, combo, V, A, home=home, closed=closed).motion_time_s, best, rel_tol=1e-12)
     assert math.isclose(dp.motion_time_s, best, rel_tol=1e-12, abs_tol=1e-12)
     assert valid[dp.order, dp.config_index].all()
-    greedy = tour_greedy(Q, valid, order, V, A, home=home, closed=closed)
+    greedy = tour_cartesian_nearest(Q, valid, order, V, A, home=home, closed=closed)
     assert greedy.motion_time_s >= dp.motion_time_s - 1e-12
 
 
@@ -85,7 +85,7 @@ def test_joint_space_search_never_worsens(closed, with_home):
     Q, valid = _instance(5, 40, 8)
     home = np.zeros(6) if with_home else None
     order = np.arange(40)
-    dp = tour_dp(Q, valid, order, V, A, home=home, closed=closed, dwell_s=0.5)
+    dp = tour_cartesian_dp(Q, valid, order, V, A, home=home, closed=closed, dwell_s=0.5)
     js = tour_joint_space(Q, valid, V, A, home=home, closed=closed, dwell_s=0.5, initial_order=order)
     trace = js.trace_cycle_time_s
     assert np.all(np.diff(trace) <= 1e-12)
@@ -105,17 +105,17 @@ def test_joint_space_search_never_worsens(closed, with_home):
 def test_overrides_enter_the_cost_and_bad_inputs():
     Q, valid = _instance(3, 5, 4)
     order = np.arange(5)
-    dp = tour_dp(Q, valid, order, V, A)
+    dp = tour_cartesian_dp(Q, valid, order, V, A)
     k = (int(dp.order[0]), int(dp.config_index[0]), int(dp.order[1]), int(dp.config_index[1]))
     slow = tour_cost(Q, valid, dp.order, dp.config_index, V, A, overrides={k: 100.0})
     assert math.isclose(slow.leg_time_s[0], 100.0)
-    dp2 = tour_dp(Q, valid, order, V, A, overrides={k: 100.0})
+    dp2 = tour_cartesian_dp(Q, valid, order, V, A, overrides={k: 100.0})
     assert dp2.motion_time_s < slow.motion_time_s
     W = stop_cost_matrix(Q, valid, V, A)
     assert np.allclose(W, W.T) and np.all(np.diag(W) == 0)
     bad = valid.copy()
     bad[2] = False
     with pytest.raises(ValueError, match="no valid configuration"):
-        tour_dp(Q, bad, order, V, A)
+        tour_cartesian_dp(Q, bad, order, V, A)
     with pytest.raises(ValueError, match="permutation"):
-        tour_dp(Q, valid, np.array([0, 0, 1, 2, 3]), V, A)
+        tour_cartesian_dp(Q, valid, np.array([0, 0, 1, 2, 3]), V, A)

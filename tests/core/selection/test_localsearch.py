@@ -8,7 +8,7 @@ import scipy.sparse as sp
 
 from viewplan.selection.lagrangian import solve_lagrangian
 from viewplan.selection.localsearch import improve_cover
-from viewplan.selection.setcover import _greedy_cover, _repair, compute_lower_bound, select_set_cover
+from viewplan.selection.exact import _greedy_cover, _repair, compute_lower_bound, select_exact
 
 
 def _random_cover(seed: int, rows: int = 400, cols: int = 120, density: float = 0.05) -> sp.csc_array:
@@ -34,7 +34,7 @@ def test_local_search_never_worsens_and_keeps_a_cover(seed):
 
 def test_local_search_reaches_the_proven_optimum_of_a_small_instance():
     a = _random_cover(7, rows=150, cols=40, density=0.08)
-    exact = select_set_cover(a, np.ones(a.shape[0]), local_search_steps=0)  # the MIP alone
+    exact = select_exact(a, np.ones(a.shape[0]), local_search_steps=0)  # the MIP alone
     assert exact.info["optimal"]
     res = improve_cover(a, _repair(a, _greedy_cover(a)), steps=20_000, seed=0)
     assert res.cover.size == exact.selected_index.size
@@ -58,6 +58,6 @@ def test_lagrangian_bound_is_below_the_lp_and_any_cover():
 
 def test_exact_stage_above_the_mip_size_limit_reports_local_search():
     a = _random_cover(4)
-    res = select_set_cover(a, np.ones(a.shape[0]), mip_max_nnz=10, local_search_steps=2000)
+    res = select_exact(a, np.ones(a.shape[0]), mip_max_nnz=10, local_search_steps=2000)
     assert "local search" in res.info["status"] and res.info["limit"] == "mip_max_nnz"
     assert res.info["valid"] and res.info["lower_bound"] <= res.info["count"]

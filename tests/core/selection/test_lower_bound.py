@@ -9,7 +9,7 @@ import scipy.sparse as sp
 from scipy.optimize import linprog
 
 from viewplan.config import ExactConfig, PlanConfig
-from viewplan.selection.setcover import _lp_bound, compute_lower_bound, reduce_set_cover, select_set_cover
+from viewplan.selection.exact import _lp_bound, compute_lower_bound, reduce_set_cover, select_exact
 
 
 def _band_cover(seed: int = 2, rows: int = 700, cols: int = 40, reach: int = 6) -> sp.csc_array:
@@ -31,7 +31,7 @@ def instance() -> dict:
     red = reduce_set_cover(m)
     assert red.matrix.shape[0] > 200  # enough rows left for row generation to matter
     full = compute_lower_bound(m, reduction=red, lp_row_generation_nnz=10**9)  # the full LP, one solve
-    exact = select_set_cover(m, np.ones(m.shape[0]), reduction=red)
+    exact = select_exact(m, np.ones(m.shape[0]), reduction=red)
     assert exact.info["optimal"]
     return {"m": m, "red": red, "full": full, "optimum": int(exact.selected_index.size)}
 

@@ -10,9 +10,9 @@ import scipy.sparse as sp
 
 from viewplan.selection.annealing import CoverageProblem, _add_faces, _counts_of, _remove_faces, anneal_trial, remove_redundant, select_annealing
 from viewplan.selection.features import face_moments, patch_features, viewpoint_features
-from viewplan.selection.greedy import coverage_counts, select_greedy_area
-from viewplan.selection.weighted import GREEDY_AREA_WEIGHTS, select_pso_weighted, select_weighted_greedy
-from viewplan.selection.setcover import lower_bound, reduce_set_cover, select_set_cover
+from viewplan.selection.greedy import coverage_counts, select_greedy
+from viewplan.selection.weighted import GREEDY_AREA_WEIGHTS, select_weighted, select_with_weights
+from viewplan.selection.exact import lower_bound, reduce_set_cover, select_exact
 
 
 # ---------------------------------------------------------------- instances
@@ -74,11 +74,11 @@ def _sa_kwargs(iterations: int = 20_000) -> dict:
 
 def _methods():
     return {
-        "greedy": lambda m, a, t, s: select_greedy_area(m, a, seed=s),
-        "weighted": lambda m, a, t, s: select_weighted_greedy(m, a, triangles=t, weights=(0.7, 0.1, 0.3, 0.2, 0.1, 0.5), seed=s),
-        "pso": lambda m, a, t, s: select_pso_weighted(m, a, triangles=t, evaluations=16, workers=2, seed=s),
-        "sa": lambda m, a, t, s: select_annealing(m, a, seed=s, **_sa_kwargs()),
-        "exact": lambda m, a, t, s: select_set_cover(m, a, time_limit_s=30, seed=s),
+        "greedy": lambda m, a, t, s: select_greedy(m, a, seed=s),
+        "weighted": lambda m, a, t, s: select_with_weights(m, a, triangles=t, weights=(0.7, 0.1, 0.3, 0.2, 0.1, 0.5), seed=s),
+        "weighted": lambda m, a, t, s: select_weighted(m, a, triangles=t, evaluations=16, workers=2, seed=s),
+        "annealing": lambda m, a, t, s: select_annealing(m, a, seed=s, **_sa_kwargs()),
+        "exact": lambda m, a, t, s: select_exact(m, a, time_limit_s=30, seed=s),
     }
 
 
@@ -96,7 +96,7 @@ def test_every_method_covers_what_it_claims(name, seed):
     counts = coverage_counts(m, sel)
     measurable_faces = np.asarray(m.sum(axis=1)).ravel() > 0
     missing = float(area[measurable_faces & (counts == 0)].sum())
-    if name == "sa":
+    if name == "annealing":
         assert res.info["valid"] == (missing <= res.info["limit_area"] + 1e-9)
         assert res.info["missing_area"] == pytest.approx(missing, abs=1e-9)
     else:
@@ -105,7 +105,7 @@ def test_every_method_covers_what_it_claims(name, seed):
         assert np.all(counts[positive] > 0)
     # never below the proven bound (SA may, within its relaxed area limit, miss faces)
     lb = lower_bound(m)
-    if name != "sa" or missing == 0:
+    if name != "annealing" or missing == 0:
         assert sel.size >= lb
 
 
@@ -116,7 +116,7 @@ def test_every_method_covers_what_it_claims(name, seed):
 def test_exact_finds_and_proves_the_optimum(seed):
     m, area, _ = make_instance(seed)
     best = brute_force_optimum(m)
-    res = select_set_cover(m, area, time_limit_s=30)
+    res = select_exact(m, area, time_limit_s=30)
     assert res.info["count"] == best
     assert res.info["lower_bound"] == best
     assert res.info["gap"] == 0.0 and res.info["optimal"]
@@ -141,44 +141,44 @@ def test_reduction_keeps_the_optimum(seed):
 
 def test_exact_warm_start_and_empty_rows():
     m, area, _ = make_instance(3)
-    greedy = select_greedy_area(m, area)
-    res = select_set_cover(m, area, warm_start=[greedy.selected_index], node_limit=1000)
+    greedy = select_greedy(m, area)
+    res = select_exact(m, area, warm_start=[greedy.selected_index], node_limit=1000)
     assert res.info["warm_start_count"] <= greedy.info["count"]
     assert res.info["count"] == brute_force_optimum(m)
     empty = sp.csc_array((4, 3), dtype=bool)
-    res = select_set_cover(empty, np.ones(4))
+    res = select_exact(empty, np.ones(4))
     assert res.info["count"] == 0 and res.info["valid"] and lower_bound(empty) == 0
 
 
 def test_bad_inputs_name_what_is_wrong():
     m, area, tri = make_instance(0)
     with pytest.raises(ValueError, match="face_area"):
-        select_set_cover(m, area[:-1])
+        select_exact(m, area[:-1])
     with pytest.raises(ValueError, match="triangles"):
-        select_weighted_greedy(m, area, triangles=tri[:-1])
+        select_with_weights(m, area, triangles=tri[:-1])
     with pytest.raises(ValueError, match="weights"):
-        select_weighted_greedy(m, area, triangles=tri, weights=(1.0, -1.0, 0, 0, 0, 0))
+        select_with_weights(m, area, triangles=tri, weights=(1.0, -1.0, 0, 0, 0, 0))
     with pytest.raises(ValueError, match="n0"):
         anneal_trial(CoverageProblem(m, area), 0, limit_area=0.0)
 
 
-# ---------------------------------------------------------------- Method 1 and 2
+# ---------------------------------------------------------------- greedy and weighted
 
 
 @pytest.mark.parametrize("seed", SEEDS)
 def test_greedy_and_weighted_never_below_the_optimum(seed):
     m, area, tri = make_instance(seed)
     best = brute_force_optimum(m)
-    assert select_greedy_area(m, area).info["count"] >= best
+    assert select_greedy(m, area).info["count"] >= best
     for w in [(0.0, 1.0, 0.0, 0.0, 0.0, 0.0), (0.2, 0.0, 1.0, 0.3, 0.0, 1.0), (0, 0, 0, 0, 0, 0)]:
-        assert select_weighted_greedy(m, area, triangles=tri, weights=w).info["count"] >= best
+        assert select_with_weights(m, area, triangles=tri, weights=w).info["count"] >= best
 
 
 @pytest.mark.parametrize("seed", SEEDS + [100, 101])
-def test_area_weights_reproduce_method_1(seed):
+def test_area_weights_reproduce_the_greedy(seed):
     m, area, tri = make_instance(seed, n=8, p=40)
-    g = select_greedy_area(m, area)
-    w = select_weighted_greedy(m, area, triangles=tri, weights=GREEDY_AREA_WEIGHTS)
+    g = select_greedy(m, area)
+    w = select_with_weights(m, area, triangles=tri, weights=GREEDY_AREA_WEIGHTS)
     np.testing.assert_array_equal(w.selected_index, g.selected_index)
     np.testing.assert_allclose(w.trace["area_added"], g.trace["area_added"], rtol=1e-12)
 
@@ -188,21 +188,21 @@ def test_area_weights_break_ties_by_lowest_index():
     dense = np.array([[1, 1, 1, 0], [1, 0, 1, 0], [0, 1, 0, 1], [0, 0, 0, 1]], dtype=bool)
     area = np.ones(4)
     tri = _grid_mesh(2, np.random.default_rng(0))[:4]
-    g = select_greedy_area(sp.csc_array(dense), area)
-    w = select_weighted_greedy(sp.csc_array(dense), area, triangles=tri)
+    g = select_greedy(sp.csc_array(dense), area)
+    w = select_with_weights(sp.csc_array(dense), area, triangles=tri)
     np.testing.assert_array_equal(w.selected_index, g.selected_index)
     assert g.selected_index[0] == 0
 
 
-def test_pso_is_deterministic_and_no_worse_than_method_1():
+def test_weighted_is_deterministic_and_no_worse_than_greedy():
     m, area, tri = make_instance(4, n=8, p=40)
-    a = select_pso_weighted(m, area, triangles=tri, evaluations=24, workers=2, seed=7)
-    b = select_pso_weighted(m, area, triangles=tri, evaluations=24, workers=2, seed=7)
+    a = select_weighted(m, area, triangles=tri, evaluations=24, workers=2, seed=7)
+    b = select_weighted(m, area, triangles=tri, evaluations=24, workers=2, seed=7)
     np.testing.assert_array_equal(a.selected_index, b.selected_index)
     np.testing.assert_array_equal(a.trace["cost"], b.trace["cost"])
     assert a.info["weights"] == b.info["weights"]
-    g = select_greedy_area(m, area).info["count"]
-    assert a.trace["cost"][0] == g  # the first particle is Method 1
+    g = select_greedy(m, area).info["count"]
+    assert a.trace["cost"][0] == g  # the first particle is the greedy's weights
     assert a.info["count"] <= g
     assert np.all(np.diff(a.trace["best_cost"]) <= 0)
     assert a.trace["cost"].size == 24 and a.trace["weight_area"].size == 24
@@ -273,7 +273,7 @@ def test_viewpoint_features_leave_covered_faces_out():
 def test_incremental_features_match_direct_during_greedy():
     m, area, tri = make_instance(5, n=8, p=40)
     w = (0.5, 0.2, 0.7, 0.1, 0.4, 0.9)
-    res = select_weighted_greedy(m, area, triangles=tri, weights=w)
+    res = select_with_weights(m, area, triangles=tri, weights=w)
     covered = np.zeros(m.shape[0], dtype=bool)
     for step, j in enumerate(res.selected_index):
         direct = viewpoint_features(m, tri, area, covered=covered)
@@ -286,7 +286,7 @@ def test_incremental_features_match_direct_during_greedy():
         covered |= m[:, [j]].toarray().ravel()
 
 
-# ---------------------------------------------------------------- Method 3
+# ---------------------------------------------------------------- annealing
 
 
 def test_incremental_coverage_equals_recount():

@@ -1,4 +1,4 @@
-"""Task: Method 2, greedy selection by PSO-weighted PCA features (study 3.2.2.2).
+"""Task: the weighted selection, greedy by PSO-weighted PCA features (the study's Method 2, 3.2.2.2).
 
 In its own module so that its cache code version covers `viewplan.selection.weighted`
 (and `viewplan.selection.features`) but not the annealing or the set cover.
@@ -13,25 +13,25 @@ from viewplan.coverage.reduction import quantize_area
 from tasks._prefect import current_key, stage_task
 from tasks import store
 from tasks.selection import _write_selection, read_face_unit
-from viewplan.selection.weighted import select_pso_weighted
+from viewplan.selection.weighted import select_weighted
 
-__all__ = ["select_pso_task"]
+__all__ = ["select_weighted_task"]
 
 
-@stage_task("select_pso")
-def select_pso_task(run_dir: str, part: dict, measurable: dict, pso: dict, seed: int, units: dict | None = None) -> dict:
-    """Method 2: ``selected_index`` (k,) in pick order, ``coverage_count`` (f,) and traces.
+@stage_task("select_weighted")
+def select_weighted_task(run_dir: str, part: dict, measurable: dict, weighted: dict, seed: int, units: dict | None = None) -> dict:
+    """The weighted selection's ``selected_index`` (k,) in pick order, ``coverage_count`` (f,) and traces.
 
     Parameters
     ----------
     run_dir : the run folder
     part, measurable : the ``part`` and ``visibility`` artifacts
-    pso : `viewplan.config.PsoConfig` as a dict (``evaluations``, ``workers``)
+    weighted : `viewplan.config.WeightedConfig` as a dict (``evaluations``, ``workers``)
     seed : the plan's random seed
 
     Returns
     -------
-    dict : reference of ``select_pso``; traces ``cost`` (e,) and ``best_cost`` (e,)
+    dict : reference of ``select_weighted``; traces ``cost`` (e,) and ``best_cost`` (e,)
         per evaluation, ``weight_<feature>`` (e,), and the best run's
         ``area_added``, ``missing_area``, ``score``, ``feature_<feature>`` (k,);
         attributes also hold the best ``weights``.
@@ -40,13 +40,13 @@ def select_pso_task(run_dir: str, part: dict, measurable: dict, pso: dict, seed:
     red = load_reduced(measurable)
     triangles, area = _unit_shapes(part, units)
     with Stopwatch() as sw:
-        result = select_pso_weighted(
+        result = select_weighted(
             red.matrix, area, triangles=triangles, face_row=red.face_element,
-            evaluations=int(pso["evaluations"]),
-            workers=int(pso.get("workers", 2)), seed=seed,
+            evaluations=int(weighted["evaluations"]),
+            workers=int(weighted.get("workers", 2)), seed=seed,
         )
     return _write_selection(
-        run_dir, "select_pso", key, result, red, {"pso": pso, "seed": seed},
+        run_dir, "select_weighted", key, result, red, {"weighted": weighted, "seed": seed},
         {"part": part["hash"], "measurable": measurable["hash"]}, sw,
         extra={"weights": [float(w) for w in result.info["weights"]]}, face_unit=read_face_unit(measurable),
     )

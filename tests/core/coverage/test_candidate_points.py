@@ -7,7 +7,7 @@ import pytest
 import trimesh
 
 from viewplan.geometry.refine import refine_mesh
-from viewplan.coverage.sampling import SurfaceSpacing, footprint_side_mm, sample_candidate_points, thin_faces
+from viewplan.coverage.candidate_points import SurfaceSpacing, footprint_side_mm, sample_candidate_points, thin_faces
 from viewplan.coverage.viewpoints import sample_surface_points, select_seed_faces
 
 SPACING = SurfaceSpacing(flat_mm=12.0, curved_mm=3.0, turn_full_deg=60.0)

@@ -47,7 +47,7 @@ __all__ = [
     "estimate_cover_bytes",
     "compute_lower_bound",
     "lower_bound",
-    "select_set_cover",
+    "select_exact",
     "complete_cover",
 ]
 
@@ -697,7 +697,7 @@ def _local_search_phase(red: SetCoverReduction, start: np.ndarray, lp_bound: int
 
 @dataclass
 class _MipOutcome:
-    """What the MIP phase of `select_set_cover` ends with (``chosen``: reduced-column positions)."""
+    """What the MIP phase of `select_exact` ends with (``chosen``: reduced-column positions)."""
 
     chosen: np.ndarray
     status: str = "optimal"
@@ -799,7 +799,7 @@ def _cover_outcome(m: sp.csc_array, red: SetCoverReduction, chosen: np.ndarray, 
     return selected, count, bound, valid, gap
 
 
-def select_set_cover(
+def select_exact(
     measurable: sp.sparray,
     face_area: np.ndarray,
     *,
@@ -946,7 +946,7 @@ def complete_cover(
     """The fewest viewpoints to add so that ``selected_index`` covers every measurable row.
 
     The rows the selection leaves uncovered form a small cover instance of their
-    own, solved by `select_set_cover` (deterministic limits: with them the
+    own, solved by `select_exact` (deterministic limits: with them the
     result is minimal where HiGHS proves it, and a greedy-repaired cover
     otherwise).
 
@@ -969,7 +969,7 @@ def complete_cover(
     if open_rows.size == 0:
         return np.zeros(0, dtype=np.int64)
     residual = sp.csc_array(sp.csr_array(m)[open_rows])
-    res = select_set_cover(
+    res = select_exact(
         residual, np.ones(open_rows.size), node_limit=node_limit, lp_iteration_limit=lp_iteration_limit, seed=seed
     )
     return np.sort(res.selected_index).astype(np.int64)

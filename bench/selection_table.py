@@ -14,7 +14,7 @@ from viewplan.study import study
 
 __all__ = ["LABELS", "selection_rows", "format_table"]
 
-LABELS = {"greedy": "Method 1 (greedy area)", "pso": "Method 2 (PSO features)", "sa": "Method 3 (annealing)",
+LABELS = {"greedy": "greedy (Method 1)", "weighted": "weighted (Method 2)", "annealing": "annealing (Method 3)",
           "exact": "Exact set cover"}
 
 
@@ -28,13 +28,13 @@ def selection_rows(compare: dict, run_dir: str | Path) -> list[dict]:
     from tasks import store
 
     rows: list[dict] = []
-    for name in ("greedy", "pso", "sa", "exact"):
+    for name in ("greedy", "weighted", "annealing", "exact"):
         m = compare["methods"].get(name)
         if m is None:
             continue
         row = {
             "method": name, "count": int(m["count"]), "reduction_pct": 100.0 * m["reduction_vs_candidates"],
-            "vs_greedy_pct": 100.0 * m["vs_method1"], "lower_bound": m["lower_bound"], "gap": m["gap"],
+            "vs_greedy_pct": 100.0 * m["vs_greedy"], "lower_bound": m["lower_bound"], "gap": m["gap"],
             "seconds": float(m["seconds"]), "valid": bool(m["valid"]), "missing_area": float(m.get("missing_area_mm2", 0.0)),
             "info": m.get("info", {}),
         }

@@ -1,7 +1,7 @@
 """Benchmark section ``scaling`` (issue 20, item 6): two pinned Dask workers over one, as a cluster runs.
 
-    python -m bench.scaling [--part ../shared/parts/bunny_45k.ply] [--max-edge-mm 0.85] [--cores 0,1]
-    python -m bench.scaling --demo          # the demo part as read: a quick check of the harness
+    python -m bench.workers [--part ../shared/parts/bunny_45k.ply] [--max-edge-mm 0.85] [--cores 0,1]
+    python -m bench.workers --demo          # the demo part as read: a quick check of the harness
     python -m bench.run --only scaling
 
 A cluster gives each worker a core of its own.  Here every ``dask worker --nthreads 1
@@ -346,7 +346,7 @@ def print_figures(figures: dict) -> None:
 
 
 def _parse_args(argv: list[str] | None) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(prog="python -m bench.scaling", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m bench.workers", description=__doc__.split("\n\n")[0])
     ap.add_argument("--part", default=str(DEFAULT_PART))
     ap.add_argument("--max-edge-mm", type=float, default=HEAVY_EDGE_MM, help="refine the part (mm; default %(default)s)")
     ap.add_argument("--demo", action="store_true", help="the demo part as read (a quick check of the harness)")
