@@ -674,7 +674,7 @@ def _add_plan_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dov-mode", choices=["axial", "radial"], help="depth of view along the axis or from the camera")
     p.add_argument("--seed", type=int, help="random seed (overrides the configuration)")
     p.add_argument("--dask-address", dest="dask_address", help="run mapped chunk tasks on this Dask scheduler (tcp://host:port)")
-    p.add_argument("--robot", choices=["none", "ur5e", "ur10e", "irb2400_10", "kr6_r700_sixx"],
+    p.add_argument("--robot", choices=["none", "ur5e", "ur10e", "irb2400_10", "kr6_r700_sixx", "m10ia"],
                    help="plan for this arm in its default cell (shortcut for [robot] model = ...)")
     p.add_argument("--json", action="store_true", help="also print summary.json")
     p.add_argument("--viewer", nargs="?", const="", default=None, metavar="URL|PORT",

@@ -43,6 +43,7 @@ DEFAULT_PART_POSITION_MM = {
     "ur10e": (-650.0, 0.0, 0.0),
     "irb2400_10": (900.0, 0.0, 0.0),
     "kr6_r700_sixx": (450.0, 0.0, 0.0),
+    "m10ia": (800.0, 0.0, 0.0),
 }
 
 
@@ -101,7 +102,7 @@ class TurntableConfig(_Strict):
 class RobotConfig(_Strict):
     """The robot cell (``[robot]``): arm, part placement, table, keep-out boxes, tool, turntable, timing."""
 
-    model: Literal["none", "ur5e", "ur10e", "irb2400_10", "kr6_r700_sixx"] = Field(
+    model: Literal["none", "ur5e", "ur10e", "irb2400_10", "kr6_r700_sixx", "m10ia"] = Field(
         "none", description="arm model; 'none' plans without a robot (the study's pipeline unchanged)"
     )
     part_position_mm: tuple[float, float, float] | None = Field(

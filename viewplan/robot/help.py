@@ -29,7 +29,7 @@ __all__ = ["PLACEMENT_SHIFT_MM", "alternative_cells", "robot_what_would_help", "
 #: how far "another placement" moves the part towards / away from the base, mm
 PLACEMENT_SHIFT_MM = 150.0
 
-_OTHER_ARM = {"ur5e": "ur10e", "ur10e": "ur5e", "irb2400_10": "ur10e", "kr6_r700_sixx": "ur10e"}
+_OTHER_ARM = {"ur5e": "ur10e", "ur10e": "ur5e", "irb2400_10": "ur10e", "kr6_r700_sixx": "ur10e", "m10ia": "ur10e"}
 
 
 def _fmt_pct(pct: float) -> str:

@@ -41,6 +41,7 @@ __all__ = [
     "UR10E",
     "IRB2400_10",
     "KR6_R700_SIXX",
+    "M10IA",
     "MODELS",
     "get_model",
 ]
@@ -294,8 +295,36 @@ KR6_R700_SIXX = OPWModel(
     self_collision_pairs=_OPW_PAIRS,
 )
 
+#: FANUC M-10iA: a1 0.150, a2 -0.200, b 0, c1 0.450, c2 0.600, c3 0.640, c4 0.100 m, offset
+#: of joint 3 -pi/2, sign corrections (1, 1, -1, -1, -1, -1), read off ROS-Industrial's
+#: ``fanuc_m10ia_support/urdf/m10ia_macro.xacro`` (joint origins and axes z, y, -y, -x, -y,
+#: -x).  Joint 3 here is the decoupled (serial) angle of that description; the controller's
+#: J3 is against the horizontal, ``J3 = q3 - q2`` (see :mod:`viewplan.robot.post.conventions`).
+#: Limits and speeds are that description's (J1 +-180, J2 -90..160, decoupled J3 -180..264,
+#: J4 +-190, J5 +-190, J6 +-360 deg; 210, 190, 210, 400, 400, 600 deg/s); FANUC's own data
+#: sheet was not at hand to check them, and the controller's J2/J3 interference limit is not
+#: modelled.  Accelerations chosen: 400 deg/s^2 (axes 1-3), 800 (wrist).
+M10IA = OPWModel(
+    name="m10ia",
+    a1_m=0.150,
+    a2_m=-0.200,
+    b_m=0.0,
+    c1_m=0.450,
+    c2_m=0.600,
+    c3_m=0.640,
+    c4_m=0.100,
+    offsets_rad=(0.0, 0.0, -math.pi / 2, 0.0, 0.0, 0.0),
+    sign_corrections=(1, 1, -1, -1, -1, -1),
+    q_min_rad=_deg(-180, -90, -180, -190, -190, -360),
+    q_max_rad=_deg(180, 160, 264, 190, 190, 360),
+    qd_max_rad_s=_deg(210, 190, 210, 400, 400, 600),
+    qdd_max_rad_s2=_deg(400, 400, 400, 800, 800, 800),
+    link_capsules=_opw_capsules(0.16, 0.09, 0.07, 0.05),
+    self_collision_pairs=_OPW_PAIRS,
+)
+
 #: every model by name
-MODELS: dict[str, RobotModel] = {m.name: m for m in (UR5E, UR10E, IRB2400_10, KR6_R700_SIXX)}
+MODELS: dict[str, RobotModel] = {m.name: m for m in (UR5E, UR10E, IRB2400_10, KR6_R700_SIXX, M10IA)}
 
 
 def get_model(name: str) -> RobotModel:

@@ -1,0 +1,116 @@
+"""Each controller's joint convention: zero, signs, units and coupling, with sources.
+
+viewplan plans in the joint values of :mod:`viewplan.robot.models` (radians).  A controller
+shows and accepts its own values: ``to_controller_deg`` maps the planner's joints to them,
+``from_controller_deg`` back.  For UR, ABB and KUKA arms the planner's joints already are the
+controller's (the OPW offsets and sign corrections of ``opw_kinematics`` exist to map them),
+so only the unit changes.  FANUC's controller couples joints 2 and 3: its J3 is the forearm's
+angle against the horizontal, not against the upper arm, so ``J3 = q3 - q2`` where q3 is the
+decoupled (serial) angle the planner uses.
+
+References
+----------
+Universal Robots, "DH parameters for calculations of kinematics and dynamics" (the joint
+values of URScript's ``movej`` are the DH angles; PolyScope's default Home is the upright
+pose, 0, -90, 0, -90, 0, 0 deg).
+ABB, "Product specification IRB 2400" (axis directions and the calibration position, all
+axes 0 deg, the forearm horizontal); ROS-Industrial ``abb_irb2400_support`` (joint axes).
+KUKA, "KR AGILUS sixx" specification and KSS's default ``$H_POS`` = {A1 0, A2 -90, A3 90,
+A4 0, A5 0, A6 0}; ROS-Industrial ``kuka_experimental`` / ``opw_kinematics`` (sign
+corrections -1 on A1, A4, A6, the -90 deg offset on A2).
+FANUC: ROS-Industrial ``fanuc_m10ia_support`` (joint axes z, y, -y, -x, -y, -x and the
+decoupled joint 3 of the ROS description) and ``fanuc_driver``'s ``J23_factor`` (the joint
+2/3 coupling compensated between the ROS and the controller's values).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Convention", "CONVENTIONS", "convention_for", "SLOW_FRACTION"]
+
+#: the one move whose start is unknown (to home) runs at this fraction of the axis limits
+SLOW_FRACTION = 0.1
+
+
+@dataclass(frozen=True)
+class Convention:
+    """How one model's controller reads joint values.
+
+    Attributes
+    ----------
+    model : str, the viewplan model name
+    vendor : str, "ur", "abb", "kuka" or "fanuc"
+    native_format : str, the program format the controller loads
+    joint_names : (6,) str, the ROS-Industrial description's joint names
+    home_deg : (6,) float, deg, the default home in the controller's convention
+    coupled_j23 : bool, FANUC's J3 against the horizontal (``J3 = q3 - q2``)
+    zero : str, what the arm looks like with every controller joint at 0
+    source : str, where the convention is stated
+    """
+
+    model: str
+    vendor: str
+    native_format: str
+    joint_names: tuple[str, ...]
+    home_deg: tuple[float, ...]
+    coupled_j23: bool
+    zero: str
+    source: str
+
+    def to_controller_deg(self, q_rad) -> np.ndarray:
+        """(..., 6) planner joints, rad -> (..., 6) the controller's values, deg."""
+        q = np.degrees(np.asarray(q_rad, float)[..., :6])
+        if self.coupled_j23:
+            q = q.copy()
+            q[..., 2] = q[..., 2] - q[..., 1]
+        return q
+
+    def from_controller_deg(self, v_deg) -> np.ndarray:
+        """(..., 6) the controller's values, deg -> (..., 6) planner joints, rad."""
+        v = np.asarray(v_deg, float)[..., :6].copy()
+        if self.coupled_j23:
+            v[..., 2] = v[..., 2] + v[..., 1]
+        return np.radians(v)
+
+    @property
+    def home_rad(self) -> np.ndarray:
+        """(6,) the default home in planner joints, rad."""
+        return self.from_controller_deg(np.asarray(self.home_deg, float))
+
+
+_UR_NAMES = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint", "wrist_3_joint")
+_UR = dict(vendor="ur", native_format="urscript", joint_names=_UR_NAMES, home_deg=(0.0, -90.0, 0.0, -90.0, 0.0, 0.0),
+           coupled_j23=False, zero="arm stretched out horizontally along the base's -x (DH zero)",
+           source="Universal Robots DH parameters; PolyScope's default Home (upright)")
+
+CONVENTIONS: dict[str, Convention] = {
+    "ur5e": Convention(model="ur5e", **_UR),
+    "ur10e": Convention(model="ur10e", **_UR),
+    "irb2400_10": Convention(
+        model="irb2400_10", vendor="abb", native_format="rapid",
+        joint_names=tuple(f"joint_{i}" for i in range(1, 7)), home_deg=(0.0, 0.0, 0.0, 0.0, 30.0, 0.0),
+        coupled_j23=False, zero="upper arm vertical, forearm horizontal (ABB's calibration position)",
+        source="ABB IRB 2400 product specification; opw_kinematics makeIrb2400_10 (offset -90 deg on axis 3)"),
+    "kr6_r700_sixx": Convention(
+        model="kr6_r700_sixx", vendor="kuka", native_format="krl",
+        joint_names=tuple(f"joint_a{i}" for i in range(1, 7)), home_deg=(0.0, -90.0, 90.0, 0.0, 0.0, 0.0),
+        coupled_j23=False, zero="A2 = 0: upper arm horizontal, pointing forward; A1, A4, A6 positive clockwise",
+        source="KSS default $H_POS; kuka_experimental / opw_kinematics (signs -1 on A1, A4, A6, A2 offset -90 deg)"),
+    "m10ia": Convention(
+        model="m10ia", vendor="fanuc", native_format="tp",
+        joint_names=tuple(f"joint_{i}" for i in range(1, 7)), home_deg=(0.0, 0.0, 0.0, 0.0, -90.0, 0.0),
+        coupled_j23=True, zero="upper arm vertical, forearm horizontal; J3 is measured against the horizontal",
+        source="ROS-Industrial fanuc_m10ia_support (axes z, y, -y, -x, -y, -x); fanuc_driver J23_factor"),
+}
+
+
+def convention_for(model: str) -> Convention:
+    """The convention of ``model``; ValueError naming the models that have one."""
+    try:
+        return CONVENTIONS[model]
+    except KeyError:
+        raise ValueError(f"no controller convention for robot model {model!r}; known: {sorted(CONVENTIONS)}") from None
+
