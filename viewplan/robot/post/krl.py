@@ -41,8 +41,10 @@ def _header(name: str) -> list[str]:
     return ["&ACCESS RVP", "&REL 1", f"DEF {name}( )"]
 
 
-_VEL_PROC = ["", "DEF VP_VEL(PCT :IN)", "  DECL INT PCT", "  DECL INT I", "  FOR I = 1 TO 6", "    $VEL_AXIS[I] = PCT",
-             "    $ACC_AXIS[I] = PCT", "  ENDFOR", "END"]
+#: a local subroutine in every module: all six axes' speed and acceleration in % of their limits
+#: (indented as krllint checks: the DEF body at column 0, three spaces per block)
+_VEL_PROC = ["", "DEF VP_VEL(PCT :IN)", "DECL INT PCT", "DECL INT I", "FOR I = 1 TO 6", "   $VEL_AXIS[I] = PCT",
+             "   $ACC_AXIS[I] = PCT", "ENDFOR", "END"]
 
 
 class _Module:
@@ -70,7 +72,7 @@ class KRLPost(PostProcessor):
         self.turntable = program["stops"] and program["stops"][0]["turntable_deg"] is not None
 
     def _line(self, text: str) -> None:
-        self.current.src.append("  " + text)
+        self.current.src.append(text)
 
     def start(self) -> None:
         t = self.program["totals"]
@@ -79,7 +81,7 @@ class KRLPost(PostProcessor):
         self.comment("axes in degrees, KUKA's convention; exact stops as the motions were checked")
 
     def comment(self, text: str) -> None:
-        self._line(f";{ascii_text(text, forbidden='')}")
+        self._line(f";{ascii_text(text)}")
 
     def tool(self, T_flange_cam_mm) -> None:
         self._line(f"$TOOL = {_frame(T_flange_cam_mm)}")
@@ -95,7 +97,7 @@ class KRLPost(PostProcessor):
     def _new_part(self) -> None:
         part = _Module(f"{self.name}_{len(self.parts) + 1}")
         self.parts.append(part)
-        self.main.src.append(f"  {part.name}( )")
+        self.main.src.append(f"{part.name}( )")
         self.current = part
 
     def speed_zone(self, move: Move) -> None:
