@@ -658,6 +658,15 @@ def _cmd_audit(args: argparse.Namespace) -> int:
     return run_audit(args.run_dir, as_json=args.json)
 
 
+def _cmd_program(args: argparse.Namespace) -> int:
+    from tasks.programs import write_run_programs
+
+    for setup, paths in write_run_programs(args.run_dir, args.format).items():
+        for fmt, files in paths.items():
+            print(f"setup {setup} {fmt}: " + ", ".join(files))
+    return 0
+
+
 def _cmd_replay(args: argparse.Namespace) -> int:
     from flows.audit import replay
 
@@ -749,6 +758,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run_dir", help="a run folder (<out>/<stem>-<sha12>)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=_cmd_audit)
+
+    p = sub.add_parser("program", help="write a run's robot programs in another format, without planning again")
+    p.add_argument("run_dir", help="a run folder of a plan with a robot")
+    p.add_argument("--format", action="append", required=True,
+                   choices=["urscript", "rapid", "krl", "tp", "ros2", "json", "csv"],
+                   help="program format (repeat for several): urscript (UR), rapid (ABB), krl (KUKA), tp (FANUC), "
+                        "ros2 (JointTrajectory YAML, any arm), json, csv")
+    p.set_defaults(func=_cmd_program)
 
     p = sub.add_parser("replay", help="open a run's recording in the Rerun viewer")
     p.add_argument("run_dir", help="a run folder")

@@ -261,7 +261,8 @@ def plan_part(part: str, config: PlanConfig = PlanConfig(), out_dir: str = "runs
     if "lower_bound" in refs:
         refs["lower_bound"] = refs["lower_bound"].result()
     tours = [refs["robot_tour"], *refs.get("setup_tour", [])] if refs.get("robot_tour") is not None else None
-    exports = export_files_task(run["run_dir"], refs["toolpath"], refs["masks"], tours)
+    programs = {"robot": config.robot.model_dump(), "part_path": run["part_path"]} if tours else None
+    exports = export_files_task(run["run_dir"], refs["toolpath"], refs["masks"], tours, programs)
     recording = record_run_task(run["run_dir"], refs)
     summary = write_run_files(run, config, refs, recording, exports)
     publish_run_artifacts_task(summary, refs)  # the summary and the methods compared, in the Prefect UI

@@ -24,7 +24,9 @@ from PIL import Image
 from prefect import task
 
 from tasks import store
+from tasks.programs import part_name_of, remove_unchosen, resolved_formats, write_setup_programs
 from tasks.report import atomic_write_text
+from viewplan.robot.config import RobotConfig
 
 __all__ = ["export_files_task", "mask_png_name", "setup_dir_name", "SETUP_FILES", "TOP_LEVEL_ROBOT_FILES"]
 
@@ -78,16 +80,33 @@ def _remove_stale_setups(run: Path, count: int) -> None:
         if folder.is_dir() and suffix.isdigit() and int(suffix) > count:
             for name in SETUP_FILES:
                 (folder / name).unlink(missing_ok=True)
+            remove_unchosen(folder, ())
             if not any(folder.iterdir()):
                 folder.rmdir()
 
 
-def _export_robot(run: Path, refs: Sequence[Mapping[str, Any]]) -> list[dict]:
+def _programs_of(files: dict[str, bytes], folder: Path, programs: Mapping[str, Any]) -> tuple[dict[str, bytes], dict]:
+    """The chosen formats written from the setup's ``robot_program.json``; the files left to copy, and the paths."""
+    config = RobotConfig(**programs["robot"])
+    formats = resolved_formats(config)
+    doc = json.loads(files["robot_program.json"].decode())
+    paths = write_setup_programs(folder, doc, formats, config, part_name_of(programs.get("part_path")))
+    remove_unchosen(folder, formats)
+    return {k: v for k, v in files.items() if k == "setup_sheet.png"}, paths
+
+
+def _export_robot(run: Path, refs: Sequence[Mapping[str, Any]], programs: Mapping[str, Any] | None = None) -> list[dict]:
     """Write every setup's files (and the first setup's at the top); returns their paths per setup."""
     setups = []
     for k, ref in enumerate(refs, start=1):
         files = _robot_files(ref)
         folder = run / setup_dir_name(k)
+        paths: dict = {}
+        if programs is not None:
+            files, paths = _programs_of(files, folder, programs)
+            for name in TOP_LEVEL_ROBOT_FILES:
+                if (folder / name).is_file():
+                    files[name] = (folder / name).read_bytes()
         for name in SETUP_FILES:
             if name in files:
                 _write_bytes(folder / name, files[name])
@@ -97,6 +116,8 @@ def _export_robot(run: Path, refs: Sequence[Mapping[str, Any]]) -> list[dict]:
             for name in TOP_LEVEL_ROBOT_FILES:
                 if name in files:
                     _write_bytes(run / name, files[name])
+                elif programs is not None:  # a format this plan does not write: no stale copy at the top
+                    (run / name).unlink(missing_ok=True)
         setups.append({
             "setup": k,
             "dir": str(folder),
@@ -104,6 +125,7 @@ def _export_robot(run: Path, refs: Sequence[Mapping[str, Any]]) -> list[dict]:
             "robot_program_csv": str(folder / "robot_program.csv"),
             "robot_script": str(folder / "program.script") if "program.script" in files else None,
             "setup_sheet": str(folder / "setup_sheet.png") if "setup_sheet.png" in files else None,
+            "programs": paths,
         })
     _remove_stale_setups(run, len(refs))
     return setups
@@ -111,7 +133,7 @@ def _export_robot(run: Path, refs: Sequence[Mapping[str, Any]]) -> list[dict]:
 
 @task(name="export_files", cache_policy=None, persist_result=False)
 def export_files_task(run_dir: str, toolpath: dict | None, masks: dict | None,
-                      robot_tour: dict | list[dict] | None = None) -> dict:
+                      robot_tour: dict | list[dict] | None = None, programs: dict | None = None) -> dict:
     """Write the exports; returns their paths.
 
     Parameters
@@ -123,6 +145,9 @@ def export_files_task(run_dir: str, toolpath: dict | None, masks: dict | None,
         ``robot_program.json``, ``robot_program.csv``, for UR arms ``program.script`` and,
         when the artifact holds one, ``setup_sheet.png``; the first setup's program files
         also at the top of the run folder (as before setups existed)
+    programs : None, or ``robot`` (the ``[robot]`` section) and ``part_path``: the setups'
+        programs in ``robot.program_formats`` (:mod:`tasks.programs`) written from their
+        ``robot_program.json``; None keeps the artifacts' JSON, CSV and URScript as stored
 
     Returns
     -------
@@ -136,7 +161,7 @@ def export_files_task(run_dir: str, toolpath: dict | None, masks: dict | None,
         refs = [robot_tour] if isinstance(robot_tour, Mapping) else list(robot_tour)
         if refs:
             # the top-level paths go into summary.json's ``robot`` object (tasks.report.build_summary)
-            out["robot_setup_files"] = _export_robot(run, refs)
+            out["robot_setup_files"] = _export_robot(run, refs, programs)
     if toolpath is not None:
         a = store.read_artifact(toolpath, ["toolpath_json", "toolpath_csv"])
         _write_bytes(run / "toolpath.json", a["toolpath_json"].tobytes())

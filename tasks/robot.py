@@ -29,9 +29,11 @@ from tasks.coverage_samples import read_units
 from tasks.visibility import chunk_stream
 from tasks._prefect import current_key, run_logger, stage_task
 from viewplan.constants import REASON_NAMES, REASON_VALID, ROBOT_REASON_NAMES
-from viewplan.robot.collision import motion_valid
+from viewplan.errors import InputError
+from viewplan.robot.collision import motion_valid, state_valid
 from viewplan.robot.config import RobotConfig
 from viewplan.robot.pipeline import plan_robot_tour
+from viewplan.robot.post import convention_for
 from viewplan.robot.program import program_csv, program_json, program_urscript
 from viewplan.robot.sheet import render_setup_sheet
 from viewplan.robot.reach import compute_reach, reach_summary, rolls_for_fov, tool_free_of_part
@@ -260,12 +262,30 @@ def _selected_configs(cell, visibility: dict, selection: dict, reach: dict) -> t
     return ids, r, configs, valid
 
 
-def _home_q(config: RobotConfig, turntable: bool) -> np.ndarray | None:
-    """(d,) rad: the home configuration (table angle 0 with a turntable); None when the cell has none."""
-    if config.home_joints_deg is None:
-        return None
-    home = np.radians(np.asarray(config.home_joints_deg, float))
-    return np.r_[home, 0.0] if turntable else home
+def _home_q(config: RobotConfig, cell) -> np.ndarray:
+    """(d,) rad: the home configuration in planner joints (table angle 0 with a turntable), checked.
+
+    ``robot.home_joints_deg`` is in the controller's convention (FANUC's J3 against the
+    horizontal); without it the model's default (:mod:`viewplan.robot.post.conventions`).
+
+    Raises
+    ------
+    InputError
+        Home is outside the joint limits or collides in this cell (the program's first checked
+        leg starts there).
+    """
+    conv = convention_for(config.model)
+    deg = conv.home_deg if config.home_joints_deg is None else config.home_joints_deg
+    home = conv.from_controller_deg(np.asarray(deg, float))
+    q = np.r_[home, 0.0] if cell.turntable is not None else home
+    lo, hi = np.asarray(cell.model.q_min_rad), np.asarray(cell.model.q_max_rad)
+    what = "robot.home_joints_deg" if config.home_joints_deg is not None else f"the default home of {config.model}"
+    if np.any(home < lo - 1e-9) or np.any(home > hi + 1e-9):
+        raise InputError(f"{what} {tuple(float(x) for x in deg)} deg is outside the joint limits; set robot.home_joints_deg")
+    if not bool(np.asarray(state_valid(cell, q[None]))[0]):
+        raise InputError(f"{what} {tuple(float(x) for x in deg)} deg collides in this cell (part, table or keep-out "
+                         "boxes); set robot.home_joints_deg to a free configuration")
+    return q
 
 
 def _plan_and_recheck(cell, config: RobotConfig, configs: np.ndarray, valid: np.ndarray, ids: np.ndarray,
@@ -405,7 +425,7 @@ def finish_tour(run_dir: str, cell, config: RobotConfig, ids: np.ndarray, r: dic
     if configs.shape[2] != (7 if cell.turntable is not None else 6):
         raise RuntimeError(f"configurations have {configs.shape[2]} axes; the cell needs "
                            f"{7 if cell.turntable is not None else 6} (the turntable's angle last)")
-    home = _home_q(config, cell.turntable is not None)
+    home = _home_q(config, cell)
     rt, recheck, plan_seconds, sw = _plan_and_recheck(cell, config, configs, valid, ids, order0, home, setup_index)
     status, unplannable = _leg_status(cell, rt, recheck)
     summary = {**_tour_summary(config, cell, rt, k, recheck, unplannable, plan_seconds), "setup": int(setup_index)}

@@ -13,6 +13,8 @@ Segments: `LOGGERS` names them for the ``reach`` and ``robot_tour`` stages.
 
 from __future__ import annotations
 
+import json
+
 from typing import Any, Mapping
 
 import numpy as np
@@ -128,7 +130,8 @@ def tour_timeline(robot_tour: Ref, *, hz: float = ANIMATION_HZ) -> tuple[np.ndar
     attrs = store.read_attrs(robot_tour)["attrs"]
     params = _lineage_params(robot_tour).get("robot", {})
     dwell = float(params.get("dwell_s", 0.0))
-    home = params.get("home_joints_deg") is not None
+    program = json.loads(store.read_artifact(robot_tour, ["program_json"])["program_json"].tobytes().decode())
+    home = program["robot"]["home_joints_rad"] is not None
     closed = bool(params.get("closed_tour", True))
     n = int(attrs["stops"])
     times: list[np.ndarray] = []

@@ -147,8 +147,9 @@ def test_exports_validate(run):
     assert sum(ln.strip() == trigger for ln in script) == len(doc["stops"])
     rows = (folder / "robot_program.csv").read_text().splitlines()
     assert rows[0].startswith("leg,waypoint,stop,viewpoint_id,time_s,q1_rad")
-    # one row per waypoint of every leg, plus the start at the first stop (no home)
-    assert len(rows) - 1 == len(store.read_artifact(run["robot_tour"], ["waypoints"])["waypoints"]) + 1
+    # one row per waypoint of every leg (the tour starts and ends at the default home)
+    assert doc["robot"]["home_joints_rad"] is not None
+    assert len(rows) - 1 == len(store.read_artifact(run["robot_tour"], ["waypoints"])["waypoints"])
 
 
 def test_recording_segments(run):
@@ -203,3 +204,41 @@ def test_a_bottom_the_table_hides_gets_a_second_setup_whose_program_measures_it(
     assert np.allclose(np.asarray(doc["T_base_part_mm"]), cell.T_base_part)
     with pytest.raises(ValueError, match="rests at rpy"):
         setup_tour_task.fn(run["run_dir"], run["part"], setups, 1, robot)
+
+
+def test_programs_of_a_real_plan_read_back_and_replay(run, tmp_path):
+    """The export's programs per format, and ``write_run_programs`` adding one to the run without planning."""
+    from tests.core.robot.test_robot_post import _expected_moves, _fk_m, read_ros2, read_urscript
+    from tasks.programs import write_run_programs
+
+    robot = {**run["cfg"].robot.model_dump(), "program_formats": ("urscript", "ros2", "json")}
+    out = export_files_task.fn(run["run_dir"], None, None, run["robot_tour"],
+                               {"robot": robot, "part_path": "/x/Pièce \"A\" 1.stl"})
+    folder = Path(run["run_dir"]) / "setup_1"
+    assert set(out["robot_setup_files"][0]["programs"]) == {"urscript", "ros2", "json"}
+    assert not (folder / "robot_program.csv").exists() and not (Path(run["run_dir"]) / "robot_program.csv").exists()
+    doc = json.loads((folder / "robot_program.json").read_text())
+    expected = _expected_moves(doc)
+    script = (folder / "program.script").read_text()
+    assert "Piece A 1: setup 1" in script and script.isascii()
+    for reader, files in ((read_urscript, {"program.script": script}),
+                          (read_ros2, {"trajectory.yaml": (folder / "ros2" / "trajectory.yaml").read_text()})):
+        moves = [np.asarray(v) for k, v in reader(files) if k == "move"]
+        assert len(moves) == len(expected) and np.allclose(moves, expected, atol=5e-9)
+    for s in doc["stops"]:  # every stop's joints replay through ur-analytic-ik to its camera pose
+        T = _fk_m("ur5e", np.asarray(s["joints_rad"]))
+        T[:3, 3] *= 1000.0
+        cam = T @ np.asarray(doc["robot"]["T_flange_cam_mm"])
+        assert np.linalg.norm(cam[:3, 3] - np.asarray(s["camera_pose_base_mm"])[:3, 3]) < 0.01
+    written = write_run_programs(run["run_dir"], ["csv"])
+    assert (folder / "robot_program.csv").is_file() and list(written) == [1]
+    assert (folder / "ros2" / "trajectory.yaml").is_file()  # another format stays
+    with pytest.raises(ValueError, match="KRL is for KUKA arms"):
+        write_run_programs(run["run_dir"], ["krl"])
+    from viewplan.errors import InputError
+
+    with pytest.raises(InputError, match="no setup_"):
+        write_run_programs(tmp_path, ["ros2"])
+    export_files_task.fn(run["run_dir"], None, None, run["robot_tour"],
+                         {"robot": run["cfg"].robot.model_dump(), "part_path": "p.stl"})
+    assert not (folder / "ros2").exists() and (folder / "robot_program.csv").is_file()  # back to the defaults

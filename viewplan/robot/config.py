@@ -140,13 +140,26 @@ class RobotConfig(_Strict):
     turntable: TurntableConfig | None = Field(None, description="optional turntable under the part")
     dwell_s: float = Field(0.5, ge=0, description="time at each stop for the image, s")
     home_joints_deg: tuple[float, float, float, float, float, float] | None = Field(
-        None, description="fixed start and end configuration of the tour, deg (None: the tour starts at its first stop)"
+        None, description="home: where every program starts (after a slow move from wherever the arm is) and ends, deg, "
+        "in the controller's convention (FANUC: J3 against the horizontal); None: the model's default home (README)"
     )
     closed_tour: bool = Field(True, description="return to the first stop (or home) at the end")
     trigger_line: str = Field("set_standard_digital_out(0, True)", description="URScript line that fires the camera at each stop")
     trigger_reset_line: str = Field(
         "set_standard_digital_out(0, False)", description="URScript line after the dwell (empty: none)"
     )
+    program_formats: tuple[Literal["urscript", "rapid", "krl", "tp", "ros2", "json", "csv"], ...] | None = Field(
+        None, description="programs written per setup: urscript (UR), rapid (ABB), krl (KUKA), tp (FANUC), ros2 "
+        "(a JointTrajectory, any arm), json, csv (None: the model's native program, json and csv; json is always written)",
+    )
+    trigger_output: int = Field(1, ge=1, le=4096, description="digital output that fires the camera in RAPID, KRL and "
+                                "FANUC TP programs ($OUT[n], DO[n])")
+    rapid_trigger_signal: str = Field("doCamTrigger", pattern=r"^[A-Za-z][A-Za-z0-9_]{0,31}$",
+                                      description="RAPID name of the camera's digital output")
+    camera_mass_kg: float = Field(1.0, gt=0, le=100, description="camera and bracket mass for RAPID's tooldata, kg "
+                                  "(set your tool's: the controller's load model uses it)")
+    krl_points_per_module: int = Field(1000, ge=2, le=100_000, description="most motion points in one KRL module; "
+                                       "longer tours are split into modules called from the main one")
     retract_mm: float = Field(60.0, gt=0, description="replanning: retract distance along the camera's -Z, mm")
     planner_seed: int = Field(0, ge=0, description="seed of the sampling-based replanner (RRT-Connect)")
     planner_iterations: int = Field(3000, ge=1, le=1_000_000, description="RRT-Connect iteration limit per leg")
@@ -197,6 +210,12 @@ class RobotConfig(_Strict):
             for i, (lo, hi) in enumerate(self.joint_limits_deg):
                 if not lo < hi or lo < -540 or hi > 540:
                     raise ValueError(f"robot.joint_limits_deg[{i}] = ({lo}, {hi}): need min < max within -540..540 deg")
+        vendor = {"urscript": ("ur5e", "ur10e"), "rapid": ("irb2400_10",), "krl": ("kr6_r700_sixx",), "tp": ("m10ia",)}
+        for fmt in self.program_formats or ():
+            if self.model != "none" and fmt in vendor and self.model not in vendor[fmt]:
+                raise ValueError(f"robot.program_formats: {fmt!r} is not a program for {self.model!r} "
+                                 f"(its controller loads {', '.join(k for k, v in vendor.items() if self.model in v)}; "
+                                 "'ros2', 'json' and 'csv' suit any arm)")
         return self
 
 
