@@ -82,6 +82,15 @@ def test_robot_plan_then_cached_rerun(tmp_path, demo_part, prefect_server):
         entities.setdefault(str(chunk.entity_path), set()).update(chunk.timeline_names)
     assert "robot_time" in entities["/world/setups/setup_2/base/arm"]
 
+    # another format for the finished run, without planning: every setup gets it; a KUKA program is refused
+    extra = run_cli(["program", str(run_dir), "--format", "ros2"], state, api_url=prefect_server)
+    assert extra.returncode == 0, extra.stderr[-3000:]
+    assert all((Path(r["program_dir"]) / "ros2" / "trajectory.yaml").is_file() for r in robot["setups"]["per_setup"])
+    assert "setup 2 ros2:" in extra.stdout
+    wrong = run_cli(["program", str(run_dir), "--format", "krl"], state, api_url=prefect_server)
+    assert wrong.returncode == 2 and "KRL is for KUKA arms" in wrong.stderr
+    assert not (run_dir / "setup_1" / "krl").exists()
+
     # the same cell from the --robot shortcut: everything cached
     plain = tmp_path / "plain.toml"
     plain.write_text(small)
