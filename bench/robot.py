@@ -14,7 +14,8 @@ Cells (every one the default cell of its ``[robot]`` section, `viewplan.robot.co
   for a UR5e: the arm's base on the table (z = 0), the part's bounding-box bottom centre on the
   table at (-450, 0, 0) mm in the DH base frame, camera 100 mm out along the flange's +Z, camera
   body a capsule of radius 25 mm from the flange to 25 mm behind the optical centre, no keep-out
-  boxes, dwell 0.5 s per image, closed tour without home;
+  boxes, dwell 0.5 s per image, closed tour (from and back to the default home in the CLI cases since the programs start there;
+  the in-process tour section below plans without home);
 * the same with a turntable (axis z through the part's bottom centre, 45 deg steps, 60 deg/s);
 * NIST CTC-03 (``nist_ctc03_bracket.stl``, 303 x 485 x 163 mm) for a UR10e (part at
   (-650, 0, 0) mm, moved out along x by the default placement rule if needed).

@@ -50,7 +50,9 @@ def test_robot_plan_then_cached_rerun(tmp_path, demo_part, prefect_server):
     jsonschema.validate(doc, PROGRAM_SCHEMA)
     assert len(doc["stops"]) == summary["selected_count"]
     lines = Path(robot["robot_script"]).read_text().splitlines()
-    assert lines[0] == "def viewplan_program():" and lines[-1] == "viewplan_program()"
+    name = re.fullmatch(r"def (\w+)\(\):", lines[0]).group(1)  # named for the part and setup
+    assert name == f"{demo_part.stem}_s1" and lines[-1] == f"{name}()"
+    assert "setup 1" in next(ln for ln in lines if "popup(" in ln)  # the setup message comes first
     moves = [ln for ln in lines if "movej" in ln]
     assert moves and all(_MOVEJ.match(ln) for ln in moves)
     assert all(math.isfinite(float(x)) for ln in moves for x in _MOVEJ.match(ln).groups())

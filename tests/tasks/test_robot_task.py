@@ -242,3 +242,19 @@ def test_programs_of_a_real_plan_read_back_and_replay(run, tmp_path):
     export_files_task.fn(run["run_dir"], None, None, run["robot_tour"],
                          {"robot": run["cfg"].robot.model_dump(), "part_path": "p.stl"})
     assert not (folder / "ros2").exists() and (folder / "robot_program.csv").is_file()  # back to the defaults
+
+
+def test_a_home_that_collides_is_refused_naming_the_setting():
+    from tasks.robot import _home_q
+    from viewplan.errors import InputError
+    from viewplan.robot.config import RobotConfig, build_cell
+
+    mesh = trimesh.creation.box(extents=(400, 400, 400))
+    config = RobotConfig(model="ur5e", home_joints_deg=(0, 0, 0, 0, 0, 0))  # stretched out through the part
+    cell = build_cell(config, mesh.vertices, mesh.faces)
+    with pytest.raises(InputError, match="robot.home_joints_deg"):
+        _home_q(config, cell)
+    fanuc = RobotConfig(model="m10ia", home_joints_deg=(0, 30, -20, 0, -90, 0))
+    small = trimesh.creation.box(extents=(50, 50, 50))
+    q = _home_q(fanuc, build_cell(fanuc, small.vertices, small.faces))
+    assert np.allclose(np.degrees(q), (0, 30, 10, 0, -90, 0))  # FANUC's J3 against the horizontal: q3 = J2 + J3

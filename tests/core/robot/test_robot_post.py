@@ -310,3 +310,38 @@ def test_vendor_languages_refuse_another_vendors_arm():
         write_format(prog, "krl")
     with pytest.raises(ValueError, match="unknown program format"):
         write_format(prog, "gcode")
+
+
+@pytest.mark.parametrize("model", ["ur5e", "ur10e", "irb2400_10", "kr6_r700_sixx", "m10ia"])
+def test_every_default_home_is_within_limits_and_free_in_the_default_cell(model):
+    from viewplan.demo import make_demo_part
+    from viewplan.robot.collision import state_valid
+    from viewplan.robot.post import convention_for
+
+    part = make_demo_part()
+    cell = build_cell(RobotConfig(model=model), part.vertices, part.faces)
+    home = convention_for(model).home_rad
+    assert np.all(home >= np.asarray(cell.model.q_min_rad)) and np.all(home <= np.asarray(cell.model.q_max_rad))
+    assert bool(np.asarray(state_valid(cell, home[None]))[0])
+
+
+
+@pytest.mark.parametrize("model,fmt,pattern", [("ur5e", "urscript", r"movel\(p\[0\.4000"),
+                                               ("irb2400_10", "rapid", r"MoveL pL\d+, \[50\.0"),
+                                               ("kr6_r700_sixx", "krl", r"LIN \{X 400\.0000,Y 0\.0000,Z 300\.0000")])
+def test_linear_move_verb(model, fmt, pattern):
+    from viewplan.robot.post import FORMATS
+
+    post = FORMATS[fmt](_program(model), PostOptions())
+    T = np.eye(4)
+    T[:3, 3] = (400.0, 0.0, 300.0)
+    post.linear_move(T, 50.0)
+    assert re.search(pattern, "\n".join(post.lines + getattr(post, "current", post).__dict__.get("src", [])))
+
+
+@pytest.mark.parametrize("model,fmt", [("m10ia", "tp"), ("ur5e", "ros2")])
+def test_linear_move_is_refused_where_it_is_not_written(model, fmt):
+    from viewplan.robot.post import FORMATS
+
+    with pytest.raises(NotImplementedError, match="joint moves only"):
+        FORMATS[fmt](_program(model), PostOptions()).linear_move(np.eye(4), 50.0)
