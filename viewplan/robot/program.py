@@ -24,14 +24,13 @@ and unplannable legs).  Schema 2.0 adds ``T_base_part_mm``, ``setup``,
 ``halted_before_leg``, ``reached`` and ``executable`` to 1.0; ``robot.T_base_part_mm``
 stays (the same matrix).
 
-``program.script`` (UR arms only): one ``movej`` per waypoint after the robot's current
-position with the speed and acceleration used for that segment (joint-synchronised, see
-:func:`viewplan.robot.timing.synchronised_speed`), and at every stop the trigger line, a
-``sleep`` of the dwell, and the optional reset line.  A tour without home starts with a
-``movej`` to the first stop.  At the first leg that could not be planned collision-free
-the script shows a blocking error ``popup`` naming the leg and ``halt`` s: nothing after
-it moves.  (Halting is safer than splitting the program there: a second program would
-start with a motion from wherever the operator left the arm, unchecked.)
+``program.script`` (UR arms) and the other controllers' programs are written from this
+document by :mod:`viewplan.robot.post` (one post-processor interface, one module per
+language): a blocking message naming the setup, the slow move of unknown start to home, one
+joint move per waypoint with exact stops, the trigger and dwell at every stop, and at the
+first leg that could not be planned collision-free a blocking message and a halt with nothing
+after it.  (Halting is safer than splitting the program there: a second program would start
+with a motion from wherever the operator left the arm, unchecked.)
 
 ``robot_program.csv``: one row per waypoint: ``leg, waypoint, stop, viewpoint_id, time_s,
 q1..q6 (rad), turntable_deg, action`` (``move``); at the first failed leg one row with

@@ -244,8 +244,8 @@ def write_program(program: dict, post: PostProcessor) -> dict[str, str]:
     post.frame(np.asarray(program["T_base_part_mm"], float))
     post.confirm(setup_message(program, post.options))
     first = unknown_start_move(program)
-    post.comment("the one move whose start is unknown: slowly to " + ("home" if first is not None and
-                 program["robot"]["home_joints_rad"] is not None else "the first stop"))
+    target = "home" if program["robot"]["home_joints_rad"] is not None else "the first stop"
+    post.comment(f"the one move whose start is unknown: slowly to {target}")
     post.speed_zone(first)
     post.joint_move(first)
     for leg, stop in legs_in_order(program):
