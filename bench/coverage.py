@@ -1,4 +1,4 @@
-"""Benchmark (issue 17): coverage on surface samples, and views from more than the normal.
+"""Benchmark: coverage on surface samples, and views from more than the normal.
 
     python -m bench.coverage [--parts DIR] [--out DIR] [--only convergence,invariance,seeds,tilt] [--json FILE]
     python -m bench.run --only scale          (runs these tables after the part table)
@@ -20,7 +20,7 @@ default settings a user gets except the one setting a row names:
 - **tilt**: the bunny, the gear set, the feature-type part and CTC-03 with the default
   tilted top-up (``sampling.tilt_deg = 50``) and without (``tilt_deg = 0``): count, time,
   area left unmeasured and the tilted candidates kept.  Target: on the gears and the
-  feature-type part the unmeasured area at most half of the faces rule's (issue 17: 46.3 %
+  feature-type part the unmeasured area at most half of the faces rule's (46.3 %
   and 18.4 %), without raising the bunny's count.
 """
 
@@ -36,7 +36,7 @@ from bench.pipeline import benchmark_server, run_pipeline
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_PARTS = ROOT.parent / "shared" / "parts"
-#: unmeasured area with the faces rule before this issue (issue 17's text), %
+#: unmeasured area with the study's faces rule (coverage.unit = "faces"), %
 FACES_RULE_UNMEASURED_PCT = {"gears_7body.stl": 46.3, "featuretype_inch.stl": 18.4}
 TILT_PARTS = (("bunny_45k.ply", ()), ("gears_7body.stl", ()), ("featuretype_inch.stl", ("--units", "in")),
               ("step/nist_ctc_03_asme1_rc.stp", ()))
@@ -77,7 +77,7 @@ def convergence(parts_dir: Path, out: Path) -> dict:
 
     base = PlanConfig()
     spacing = base.sample_spacing_mm()
-    _print_header(f"Convergence: the bunny, default settings, sample spacing {spacing:.3f} mm and finer (issue 17.3)")
+    _print_header(f"Convergence: the bunny, default settings, sample spacing {spacing:.3f} mm and finer")
     res = {}
     for label, factor in (("default", 1.0), ("half", 0.5), ("quarter", 0.25)):
         cfg = base.updated(coverage={"sample_spacing_mm": spacing * factor})
@@ -105,7 +105,7 @@ def invariance(parts_dir: Path, out: Path) -> dict:
         ("CTC-01 STEP, chord 0.0125 mm", parts_dir / "step" / "nist_ctc_01_asme1_rd.stp",
          base.updated(mesh={"step_linear_tol_mm": 0.0125})),
     ]
-    _print_header("Invariance: the same surface at two tessellations, default settings (issue 17.3)")
+    _print_header("Invariance: the same surface at two tessellations, default settings")
     res = {}
     for label, path, cfg in pairs:
         if not path.is_file():
@@ -130,7 +130,7 @@ def seeds(parts_dir: Path, out: Path) -> dict:
 
     print()
     print("== Seeds: the turbine blade's two tessellations, default settings, seeds "
-          f"{SEEDS[0]}-{SEEDS[-1]} (issue 17.3) ==")
+          f"{SEEDS[0]}-{SEEDS[-1]} ==")
     head = f"{'mesh':24s} {'cand. (seed 0)':>14s}  " + " ".join(f"{'s' + str(k):>4s}" for k in SEEDS)
     print(f"{head} {'mean':>6s} {'bounds':>20s} {'mean time s':>11s}")
     print("-" * (len(head) + 40), flush=True)
@@ -165,7 +165,7 @@ def tilt(parts_dir: Path, out: Path) -> dict:
     from viewplan.config import PlanConfig
 
     base = PlanConfig()
-    _print_header(f"Views from more than the normal: tilt_deg = {base.sampling.tilt_deg:g} (default) vs 0 (issue 17.4)")
+    _print_header(f"Views from more than the normal: tilt_deg = {base.sampling.tilt_deg:g} (default) vs 0")
     res = {}
     for name, extra in TILT_PARTS:
         path = parts_dir / name

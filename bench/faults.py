@@ -796,7 +796,7 @@ def run_section(out: Path, *, kills: int = 8, seed: int = 0) -> dict:
     server = start_server(out / "server", timeout_s=300)
     try:
         ref = reference_run(case, out / "reference", server.api_url)
-        print(f"== Faults at any point (issue 20): {len(ref.events)} events in the reference run "
+        print(f"== Faults at any point: {len(ref.events)} events in the reference run "
               f"({ref.result.wall_s:.1f} s) ==", flush=True)
         points = choose_kill_points(ref.events, kills, seed)
         results = []

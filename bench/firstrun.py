@@ -3,7 +3,7 @@
     python -m bench.firstrun [--out DIR] [--part ../shared/parts/bunny_45k.ply] [--suite]
     (also: python -m bench.run --only firstrun)
 
-Issue 20 item 5.  The repository's committed HEAD is cloned into a new folder (no
+The repository's committed HEAD is cloned into a new folder (no
 ``__pycache__``, so numba's kernel cache is empty), and every command runs there as a
 newcomer runs it, with ``VIEWPLAN_CACHE_DIR`` a new empty folder (no Prefect schema
 template either) and no ``PREFECT_*``, ``VIEWPLAN_*`` or ``NUMBA_*`` variable of the
@@ -38,9 +38,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_PART = ROOT.parent / "shared" / "parts" / "bunny_45k.ply"
-#: the issue's target: a first run within this factor of a second run's time
+#: the target: a first run within this factor of a second run's time
 RATIO_TARGET = 1.3
-#: the issue's target for the README's test command on a fresh clone, install included (s)
+#: the target for the README's test command on a fresh clone, install included (s)
 SUITE_TARGET_S = 12 * 60
 
 __all__ = ["Step", "readme_commands", "fresh_clone", "clean_env", "timed", "run_section", "format_table", "main"]
@@ -174,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"benchmark part not found: {part} (the benchmark needs ../shared/parts)", file=sys.stderr)
         return 2
     out = Path(args.out or tempfile.mkdtemp(prefix="viewplan-firstrun-")).resolve()
-    print(f"== A first run after a fresh install (issue 20.5): a fresh clone of HEAD, empty caches, "
+    print(f"== A first run after a fresh install: a fresh clone of HEAD, empty caches, "
           f"default settings; in {out} ==", flush=True)
     steps = run_section(out, part, suite=args.suite)
     print(format_table(steps), flush=True)

@@ -1,7 +1,17 @@
-"""Fuzz campaign: seeded mutations of valid part files and configurations through the command line (issue 20).
+"""Fuzz campaign: seeded mutations of valid part files and configurations through the command line.
 
     python -m bench.fuzz [--variants 6] [--seed 0] [--only stl_ascii,step,...] [--spawn] [--json F]
+    python -m bench.fuzz --settings only [--settings-sample N] [--plan-slice 24] [--combinations 40]
     python -m bench.run --only fuzz
+
+Two campaigns.  The settings campaign (`bench.settings_cases`) is generated from the
+configuration's own model: every field of every section, nested tables and list items
+included, set to non-finite, negative, zero, huge, wrong-type and wrong-length values and
+unknown keys, each alone and in seeded combinations; every case runs through ``viewplan
+config --check`` and a seeded slice of the refused ones through ``viewplan plan``, and each
+must be accepted (where the schema allows the value) or refused with exit 2 in one line
+naming the setting and what it accepts, with no run folder (`classify_setting`).  Its
+counts per kind are printed after the files' campaign.
 
 Every reader (STL ASCII and binary, OBJ, PLY ASCII and binary, OFF, GLB, STEP) gets
 seeded mutations of a valid file (`MUTATIONS`: bit flips, truncation at every length
@@ -59,6 +69,8 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
+
+from viewplan.config import toml_value
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -320,19 +332,8 @@ MUTATIONS: dict[str, Callable[..., tuple[str, bytes]]] = {
 
 
 def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, float):
-        return "nan" if v != v else ("inf" if v == float("inf") else "-inf" if v == -float("inf") else repr(v))
-    if isinstance(v, (int,)):
-        return str(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, list):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{" + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + "}"
-    raise TypeError(type(v))
+    """The configuration's own TOML writer, allowed to write the non-finite numbers a case needs."""
+    return toml_value(v, non_finite=True)
 
 
 def dump_tree(tree: dict, prefix: str = "") -> str:
@@ -674,6 +675,118 @@ def format_counts(results: list[CaseResult]) -> str:
     return "\n".join(lines)
 
 
+# ---------------------------------------------------------------------------------------- the settings campaign
+
+
+def classify_setting(case, rc: int | None, stdout: str, stderr: str, timed_out: bool, out_left: bool,
+                     *, plan: bool) -> tuple[str, str]:
+    """(outcome, why) of one settings case: ``accepted``, ``refused`` (one line naming the setting) or ``defect``."""
+    if timed_out:
+        return "defect", "hang (killed at the time bound)"
+    if "Traceback" in stdout + stderr or "internal error" in stderr:
+        return "defect", "internal error"
+    if rc == ACCEPTED or (rc == 0 and not plan):
+        if stderr.strip():
+            return "defect", "accepted with output on stderr"
+        return ("accepted", "") if case.expect == "valid" else ("defect", "accepted a value the schema refuses")
+    if rc != 2:
+        return "defect", f"exit status {rc}"
+    lines = stderr.splitlines()
+    if len(lines) != 1 or not lines[0].startswith("error: ") or stdout:
+        return "defect", f"refusal of {len(lines)} stderr lines" + (" with output on stdout" if stdout else "")
+    if out_left:
+        return "defect", "run folder left behind after a refusal"
+    if not any(_names(lines[0], name) for name in case.settings):
+        return "defect", "the refusal does not name the setting"
+    return "refused", ""
+
+
+def _names(line: str, setting: str) -> bool:
+    """Whether a refusal names ``setting``: its dotted path, or the table it is in and its own key
+    (a rule across a table's fields, ``robot.turntable: ... min_deg ...``)."""
+    table, _, key = setting.rpartition(".")
+    return setting in line or (bool(table) and f"{table}:" in line and key in line)
+
+
+def run_setting_case(case, work: Path, part: Path, *, plan: bool, timeout_s: float = 60.0) -> CaseResult:
+    """One settings case through ``viewplan config --check`` (or ``viewplan plan`` on ``part``), forked."""
+    work.mkdir(parents=True, exist_ok=True)
+    cfg = work / "plan.toml"
+    cfg.write_bytes(case.text)
+    out = work / "runs"
+    argv = ["plan", str(part), "--config", str(cfg), "--out", str(out), "--quiet"] if plan else \
+        ["config", "--check", str(cfg)]
+    t0 = time.perf_counter()
+    rc, stdout, stderr, timed_out = _run_forked(argv, work, timeout_s)
+    outcome, why = classify_setting(case, rc, stdout, stderr, timed_out, out.exists(), plan=plan)
+    return CaseResult(case.name, "plan" if plan else "check", case.kind, case.detail, outcome, why, rc,
+                      stderr[-2000:], time.perf_counter() - t0, {"expect": case.expect,
+                                                                   "states_range": "allowed:" in stderr or "must" in stderr})
+
+
+def run_settings_campaign(cases, *, plan_slice: int, seed: int, timeout_s: float = 60.0) -> tuple[list, list]:
+    """Every case through ``config --check``; a seeded slice of ``plan_slice`` refused-by-schema cases
+    through ``plan`` (on the demo part).  Returns (check results, plan results)."""
+    import flows.cli  # noqa: F401 (imported once, before the forks)
+    from viewplan.demo import make_demo_part
+
+    refused = [c for c in cases if c.expect == "refused"]
+    sliced = random.Random(f"plan-slice:{seed}").sample(refused, k=min(plan_slice, len(refused)))
+    check, planned = [], []
+    with tempfile.TemporaryDirectory(prefix="viewplan-settings-") as tmp:
+        part = Path(tmp) / "demo_part.stl"
+        part.write_bytes(make_demo_part().export(file_type="stl"))
+        for results, chosen, is_plan in ((check, cases, False), (planned, sliced, True)):
+            for i, case in enumerate(chosen):
+                work = Path(tmp) / f"{'plan' if is_plan else 'check'}-{i:05d}"
+                results.append(run_setting_case(case, work, part, plan=is_plan, timeout_s=timeout_s))
+                shutil.rmtree(work, ignore_errors=True)
+    return check, planned
+
+
+def format_setting_counts(check: list[CaseResult], planned: list[CaseResult]) -> str:
+    """Per kind: cases, accepted, refused (and how many refusals state the allowed range), defects; then the plan slice."""
+    lines = [f"{'kind':14s} {'cases':>6s} {'accepted':>9s} {'refused':>8s} {'w/ range':>9s} {'defect':>7s}"]
+    rows: dict[str, Counter] = {}
+    for r in check:
+        c = rows.setdefault(r.mutation, Counter())
+        c[r.outcome] += 1
+        c["range"] += r.outcome == "refused" and r.extra.get("states_range", False)
+    total = Counter()
+    for kind, c in [*rows.items(), ("all", None)]:
+        c = total if c is None else c
+        if kind != "all":
+            total.update(c)
+        n = c["accepted"] + c["refused"] + c["defect"]
+        lines.append(f"{kind:14s} {n:6d} {c['accepted']:9d} {c['refused']:8d} {c['range']:9d} {c['defect']:7d}")
+    p = Counter(r.outcome for r in planned)
+    lines.append(f"viewplan plan (seeded slice of refused cases): {len(planned)} cases, {p['refused']} refused in one "
+                 f"line with no run folder, {p['defect']} defects")
+    for r in [*check, *planned]:
+        if r.outcome == "defect":
+            last = (r.stderr.strip().splitlines() or [""])[-1][:200]
+            lines.append(f"  defect {r.fmt} {r.name} ({r.detail}): {r.why}: {last}")
+    return "\n".join(lines)
+
+
+def _settings_main(args) -> int:
+    """The settings campaign of ``main``: build, run, print the counts; 1 if any defect."""
+    from bench.settings_cases import build_setting_cases, leaves
+
+    t0 = time.perf_counter()
+    cases = build_setting_cases(seed=args.seed, combinations=args.combinations)
+    if args.settings_sample:
+        cases = random.Random(f"sample:{args.seed}").sample(cases, k=min(args.settings_sample, len(cases)))
+    check, planned = run_settings_campaign(cases, plan_slice=args.plan_slice, seed=args.seed, timeout_s=args.timeout)
+    print(f"== Settings campaign: {len(cases)} cases from the configuration's model ({len(leaves())} settings), "
+          f"seed {args.seed}, {time.perf_counter() - t0:.1f} s ==")
+    print(format_setting_counts(check, planned))
+    if args.json:
+        Path(args.json).write_text(json.dumps({"check": [r.__dict__ for r in check],
+                                               "plan": [r.__dict__ for r in planned]}, indent=1))
+    return 1 if any(r.outcome == "defect" for r in [*check, *planned]) else 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.fuzz", description=__doc__.split("\n\n")[0])
     ap.add_argument("--seed", type=int, default=0)
@@ -685,13 +798,23 @@ def main(argv: list[str] | None = None) -> int:
                     help="plan this many accepted mutants for real (a Prefect server each)")
     ap.add_argument("--json", help="write every case's result to this file")
     ap.add_argument("--verbose", action="store_true", help="one line per case")
+    ap.add_argument("--settings", choices=("with", "only", "skip"), default="with",
+                    help="the settings campaign (every field of the configuration's model): with the files' (default), "
+                         "alone, or not at all")
+    ap.add_argument("--settings-sample", type=int, default=0, dest="settings_sample",
+                    help="run a seeded sample of this many settings cases (0: all)")
+    ap.add_argument("--combinations", type=int, default=40, help="seeded combinations of settings cases")
+    ap.add_argument("--plan-slice", type=int, default=24, dest="plan_slice",
+                    help="refused settings cases also run through viewplan plan (seeded)")
     args = ap.parse_args(argv)
+    if args.settings == "only":
+        return _settings_main(args)
     formats = tuple(args.only.split(",")) if args.only else None
     t0 = time.perf_counter()
     cases = build_cases(seed=args.seed, variants=args.variants, formats=formats)
     show = (lambda r: print(f"{r.outcome:8s} {r.seconds:6.2f} s {r.name} ({r.detail})", flush=True)) if args.verbose else None
     results = run_campaign(cases, timeout_s=args.timeout, spawn=args.spawn, progress=show)
-    print(f"== Fuzz campaign (issue 20): {len(cases)} cases, seed {args.seed}, "
+    print(f"== Fuzz campaign: {len(cases)} cases, seed {args.seed}, "
           f"{time.perf_counter() - t0:.1f} s ==")
     print(format_counts(results))
     planned = plan_accepted(cases, results, args.plan_accepted) if args.plan_accepted else []
@@ -701,6 +824,8 @@ def main(argv: list[str] | None = None) -> int:
         Path(args.json).write_text(json.dumps({"results": [r.__dict__ for r in results], "planned": planned},
                                               indent=1))
     defects = sum(r.outcome == "defect" for r in results) + sum(p["returncode"] != 0 for p in planned)
+    if args.settings == "with":
+        defects += _settings_main(argparse.Namespace(**{**vars(args), "json": None}))
     return 1 if defects else 0
 
 

@@ -1,4 +1,4 @@
-"""Benchmark section of issue 2: viewpoint generation and Method 1 on the bunny, beside the study.
+"""Benchmark section ``generation``: viewpoint generation and Method 1 on the bunny, beside the study.
 
     python -m bench.run --only generation
 
@@ -106,7 +106,7 @@ def measure_generation(part: str, dov_mode: str, out_dir: str | Path, *, seed: i
 
 
 def format_generation_table(rows: list[dict]) -> str:
-    """Issue 2's table: counts, area, times, memory per reading, next to the study."""
+    """The generation table: counts, area, times, memory per reading, next to the study."""
     failed = [r for r in rows if "error" in r]
     rows = [r for r in rows if "error" not in r]
     head = f"{'quantity':40s} {'study (i7-9700)':>16s}" + "".join(f" {r['dov_mode'] + ' DoV':>14s}" for r in rows) + f" {'target':>12s}"

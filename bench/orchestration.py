@@ -1,4 +1,4 @@
-"""Benchmark section ``orchestration`` (issues 5 and 12): the bunny's plan through the orchestration.
+"""Benchmark section ``orchestration``: the bunny's plan through the orchestration.
 
     python -m bench.orchestration [--part ../shared/parts/bunny_45k.ply] [--skip-dask] [--skip-live]
     python -m bench.run --only orchestration
@@ -254,7 +254,7 @@ def _dask_runs(work: Path, args: argparse.Namespace, env: dict[str, str], walls:
 
 def _print_walls(walls: dict[str, float], cached_ephemeral: float) -> None:
     """The wall times of the runs (the table's header first)."""
-    print("== Orchestration (issues 5, 12): bunny, default settings (refinement on, best selection) unless a row "
+    print("== Orchestration: bunny, default settings (refinement on, best selection) unless a row "
           "says greedy ==")
     print(f"{'quantity':56s} {'measured':>12s} {'target':>10s}")
     print("-" * 80)

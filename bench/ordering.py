@@ -1,4 +1,4 @@
-"""Benchmark section of issue 3: grid, distance matrix, tour and masks on the bunny, beside the study (4.4, 4.5, 5.4).
+"""Benchmark section ``ordering``: grid, distance matrix, tour and masks on the bunny, beside the study (4.4, 4.5, 5.4).
 
     python -m bench.run --only ordering      (or: python -m bench.ordering [PART])
 
@@ -191,7 +191,7 @@ def run_section(part_path: str, out_dir: str | Path, *, dov_mode: str = "radial"
         res[f"matrix_mean_mm_{label}"] = float(d[iu].mean()) if iu[0].size else 0.0
         mc = config.masks
         res["mask_resolution"] = f"{mc.width_px}x{mc.height_px}"
-    print(f"== Ordering and masks (issue 3): Method 1 selection, {dov_mode} DoV, {res.get('viewpoints')} viewpoints "
+    print(f"== Ordering and masks: Method 1 selection, {dov_mode} DoV, {res.get('viewpoints')} viewpoints "
           f"(study: Method 3's {study('tour_viewpoints')}) ==")
     print(format_table(res))
     print()

@@ -183,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
         if spec.get("open") and "error" in row:
             rows.append(plan_part_row(parts_dir / name, spec, out, repair=True))
         print(format_parts_table(rows[-1:]).splitlines()[-1], file=sys.stderr, flush=True)
-    print("== Every reference part (issue 6), study camera, meshes as read (mesh.max_edge_mm = 'off') ==")
+    print("== Every reference part, study camera, meshes as read (mesh.max_edge_mm = 'off') ==")
     print(format_parts_table(rows))
     print()
     print(_details(rows))

@@ -1,8 +1,8 @@
-"""Benchmark section of issues 18 and 11: the cell's coverage with setups, and the robot in the loop.
+"""Benchmark section ``robot``: the cell's coverage with setups, and the robot in the loop.
 
     python -m bench.run --only robot          (or: python -m bench.robot)
 
-Issue 18's table plans every case end to end through the CLI (`viewplan plan part --config
+The cells' table plans every case end to end through the CLI (`viewplan plan part --config
 robot.toml`, the file holding only the case's ``[robot]`` section: every other setting is the
 default a user gets) and prints, from ``summary.json``: the area measured without the arm, with
 the arm in one setup and with setups, the tool-limited bounds (this table; any setup), setups
@@ -268,7 +268,7 @@ def run_cell_case(label: str, part: Path, robot: dict, out: Path) -> dict:
 
 
 def format_cell_table(rows: list[dict]) -> str:
-    """Issue 18's table: the area the cell measures in one setup and with setups, beside its limits."""
+    """The cells' table: the area the cell measures in one setup and with setups, beside its limits."""
     rows_ok = [r for r in rows if "error" not in r]
     lines, add = _side_by_side(rows, 52, 30)
 
@@ -300,7 +300,7 @@ def format_cell_table(rows: list[dict]) -> str:
 
 
 def run_cell_section(out: str | Path, parts_dir: str | Path = PARTS, cases=CASES) -> list[dict]:
-    """Issue 18: every case planned end to end with the defaults; prints the table."""
+    """The cells' table: every case planned end to end with the defaults; prints the table."""
     rows = []
     for label, name, robot in cases:
         path = Path(parts_dir) / name
@@ -309,14 +309,14 @@ def run_cell_section(out: str | Path, parts_dir: str | Path = PARTS, cases=CASES
             continue
         print(f"  {label} (viewplan plan, defaults) ...", flush=True)
         rows.append(run_cell_case(label, path, robot, Path(out) / "cells" / label.replace(" ", "_").replace("/", "")))
-    print("== The cell inspects the whole part (issue 18): default settings, `viewplan plan` with a [robot] section ==")
+    print("== The cell inspects the whole part: default settings, `viewplan plan` with a [robot] section ==")
     print(format_cell_table(rows))
     print(flush=True)
     return rows
 
 
 def run_section(out: str | Path, parts_dir: str | Path = PARTS, cases=CASES) -> list[dict]:
-    """Issue 18's table (end-to-end plans), then issue 11's (each part's candidates once, in-process)."""
+    """The cells' table (end-to-end plans), then the robot-in-the-loop table (each part's candidates once, in-process)."""
     run_cell_section(out, parts_dir, cases)
     return run_tour_section(out, parts_dir, cases)
 
@@ -343,7 +343,7 @@ def run_tour_section(out: str | Path, parts_dir: str | Path = PARTS, cases=CASES
         print(f"  {label} ...", flush=True)
         rows.append(run_case(label, c, robot, config, no_arm))
         extra[label] = {"candidates_s": c.seconds}
-    print("== Robot in the loop (issue 11) ==")
+    print("== Robot in the loop ==")
     print(format_table(rows, extra))
     print(flush=True)
     return rows
@@ -352,7 +352,7 @@ def run_tour_section(out: str | Path, parts_dir: str | Path = PARTS, cases=CASES
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.robot", description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default=None, help="output folder (default: a temporary folder)")
-    ap.add_argument("--cells-only", action="store_true", help="only issue 18's table (end-to-end plans)")
+    ap.add_argument("--cells-only", action="store_true", help="only the cells' table (end-to-end plans)")
     args = ap.parse_args(argv)
     out = args.out or tempfile.mkdtemp(prefix="viewplan-bench-robot-")
     (run_cell_section if args.cells_only else run_section)(out)

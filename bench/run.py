@@ -32,13 +32,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--part", default=str(DEFAULT_PART))
     ap.add_argument("--only", default=",".join(SECTIONS),
                     help="comma-separated sections: generation, selection, ordering, orchestration, parts (every reference part), "
-                         "robot (issue 11: reach, selection with the arm, joint-space tour), "
-                         "scale (issue 9: every part and STEP file with the defaults, resolution, a 5 M-face part), "
-                         "fuzz (issue 20: seeded mutations of every reader and the configuration through the CLI), "
-                         "soak (issue 20: the inbox unattended, its serving process and server killed at random), "
-                         "faults (issue 20: SIGKILL at seeded points, a full disk, a dying server, two plans at once), "
-                         "workers (issue 20: two Dask workers pinned one a core over one, the refined bunny), "
-                         "firstrun (issue 20: the README's first command and the first bunny plan on a fresh clone, "
+                         "robot (reach, selection with the arm, joint-space tour), "
+                         "scale (every part and STEP file with the defaults, resolution, a 5 M-face part), "
+                         "fuzz (seeded mutations of every reader and the configuration through the CLI, and the settings campaign: "
+                         "every field of the configuration's model through config --check and plan), "
+                         "soak (the inbox unattended, its serving process and server killed at random), "
+                         "faults (SIGKILL at seeded points, a full disk, a dying server, two plans at once), "
+                         "workers (two Dask workers pinned one a core over one, the refined bunny), "
+                         "firstrun (the README's first command and the first bunny plan on a fresh clone, "
                          "first vs second run)")
     ap.add_argument("--out", default=None, help="output folder of the benchmark's runs (default: a temporary folder)")
     ap.add_argument("--seeds", type=int, default=3, help="seeds of the tour comparison (ordering)")
@@ -60,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     if "generation" in sections:
         rows = [generation.measure_generation(args.part, mode, out) for mode in ("axial", "radial")]
         results["generation"] = rows
-        print("== Viewpoint generation and Method 1 (issue 2) ==")
+        print("== Viewpoint generation and the greedy selection (the study's Method 1) ==")
         print(generation.format_generation_table(rows))
         print(flush=True)
     if "selection" in sections:

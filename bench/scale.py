@@ -1,4 +1,4 @@
-"""Benchmark (issues 9, 17): every reference part and the NIST STEP files with the default settings.
+"""Benchmark: every reference part and the NIST STEP files with the default settings.
 
     python -m bench.scale [--parts DIR] [--only NAME,NAME] [--out DIR] [--synthetic] [--no-faces-rule] [--json FILE]
     python -m bench.run --only scale
@@ -8,7 +8,7 @@ CLI, flows, tasks and stage bodies a user runs; peak resident memory VmHWM is th
 alone) with the default configuration: coverage on surface samples (``coverage.unit =
 "samples"``, the mesh as read, no refinement), candidates by surface density with the
 tilted top-up, ``best`` selection, the whole ordering and the masks; beside each, unless
-``--no-faces-rule``, the study's per-face rule as the defaults had it before issue 17
+``--no-faces-rule``, the study's per-face rule with refinement
 (``coverage.unit = "faces"`` with ``mesh.max_edge_mm = "auto"``), labelled ``faces``.
 Then the coverage tables of `bench.coverage` (convergence, invariance, tilt).  Units follow
 ``../shared/parts/README.md`` (`bench.parts.PARTS`).  A Prefect server started for the benchmark
@@ -36,7 +36,7 @@ from bench.pipeline import benchmark_server, run_pipeline
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_PARTS = ROOT.parent / "shared" / "parts"
 STEP_FILES = ("nist_ctc_01_asme1_rd.stp", "nist_ctc_03_asme1_rc.stp", "nist_ctc_05_asme1_rd.stp", "nist_ftc_06_asme1_rd.stp")
-#: targets of issue 9 on this machine
+#: the targets on this machine
 TARGET_S, TARGET_MB = 600.0, 6 * 1024.0
 SYNTHETIC = ("nist_ftc08_frame_286k.ply", 0.47)
 SYNTHETIC_TARGET_S, SYNTHETIC_TARGET_MB = 1200.0, 8 * 1024.0
@@ -47,7 +47,7 @@ HEADER = (f"{'part':28s} {'unit':7s} {'faces':>10s} {'units':>9s} {'cand.':>7s} 
 
 
 def faces_rule():
-    """The study's per-face rule as the defaults had it before issue 17 (refinement on)."""
+    """The study's per-face rule with refinement on (``coverage.unit = "faces"``, ``mesh.max_edge_mm = "auto"``)."""
     from viewplan.config import PlanConfig
 
     return PlanConfig().updated(coverage={"unit": "faces"}, mesh={"max_edge_mm": "auto"})
@@ -69,7 +69,7 @@ def _row(name: str, read_as: str, run) -> str:
 
 
 def _legs_below(summary: dict, run_dir: Path | None) -> str:
-    """Tool-path legs below the promised clearance (issue 18.6: 0 on every part), '-' if not reported.
+    """Tool-path legs below the promised clearance (0 on every part), '-' if not reported.
 
     The count of the independent check (`independent_legs_below`: every leg of ``toolpath.json``
     sampled every 0.25 mm against the run's part mesh, no code shared with the planner's own
@@ -121,7 +121,7 @@ def _plan(path: Path, spec: dict, out: Path, config=None, extra: tuple[str, ...]
 
 def _cold_cli_seconds(part: Path, out: Path) -> tuple[float, int]:
     """A cold ``viewplan plan`` of the part into a new folder (the CLI starts its own server), end to end
-    (issue 10: <= 60 s)."""
+    (<= 60 s)."""
     env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
     folder = out / "cold"
     t0 = time.perf_counter()
@@ -131,7 +131,7 @@ def _cold_cli_seconds(part: Path, out: Path) -> tuple[float, int]:
 
 
 def quality(parts_dir: Path, out: Path) -> dict:
-    """Issue 9.1: the bunny's best selection with the default candidates against the study's rule."""
+    """The bunny's best selection with the default candidates against the study's rule."""
     from viewplan.config import PlanConfig
 
     bunny = parts_dir / "bunny_45k.ply"
@@ -139,7 +139,7 @@ def quality(parts_dir: Path, out: Path) -> dict:
         "default (surface density + top-up)": PlanConfig(),
         "study rule (10 % of the faces)": PlanConfig().updated(sampling={"rule": "faces", "topup": False}),
     }
-    print("== Candidates from the surface vs the study's rule: the bunny, best selection (issue 9.1) ==")
+    print("== Candidates from the surface vs the study's rule: the bunny, best selection ==")
     print(f"{'candidates':36s} {'cand.':>7s} {'valid':>7s} {'meas. %':>8s} {'best':>5s} {'method':>7s} {'bound':>5s} {'time s':>7s}")
     res = {}
     for label, cfg in runs.items():

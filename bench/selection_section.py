@@ -6,8 +6,8 @@ One ``viewplan compare`` run of the pipeline (`bench.pipeline.run_pipeline`) wit
 study's settings (the configuration's defaults, the axial depth of view): the same
 generation stages as the generation section (cached when it ran first in the same
 output folder), then Methods 1-3, the exact cover and the LP bound as the compare flow
-runs them; the figures come from its ``compare.json`` and the artifacts, and issue 4's
-targets are checked.
+runs them; the figures come from its ``compare.json`` and the artifacts, and the
+targets (`TARGETS`) are checked.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from viewplan.study import study
 
 __all__ = ["TARGETS", "run_section", "check_targets", "format_targets"]
 
-#: issue 4's targets on a 2-core machine
+#: the selection's targets on a 2-core machine
 TARGETS = {
     "weighted_seconds": 300.0,  # Method 2, 500 evaluations
     "annealing_trial_seconds": 30.0,  # Method 3, 1,000,000 iterations per trial
@@ -87,7 +87,7 @@ def run_section(part_path: str, out_dir: str | Path, *, dov_mode: str = "axial",
     checks = check_targets(rows, annealing_workers=2)
     instance = {"part": part_path, "dov_mode": dov_mode, "faces": int(c["faces"]), "candidates": int(c["candidates"]),
                 "run_wall_s": run.wall_s, "peak_mb": run.peak_mb}
-    print(f"== Viewpoint selection (issue 4): {c['faces']:,} faces x {c['candidates']:,} candidates "
+    print(f"== Viewpoint selection: {c['faces']:,} faces x {c['candidates']:,} candidates "
           f"({dov_mode} DoV; study: {study('viewpoints'):,} candidates) ==")
     print(format_table(rows))
     print()

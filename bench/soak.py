@@ -1,4 +1,4 @@
-"""The inbox unattended (issue 20, item 4): parts dropped over time, its processes killed at random.
+"""The inbox unattended: parts dropped over time, its processes killed at random.
 
     python -m bench.soak [--parts 36] [--kills 8] [--seed 0] [--minutes 10] [--out DIR]
     python -m bench.run --only soak
@@ -631,7 +631,7 @@ def run_section(out: str | Path | None = None, *, parts: int = 36, kills: int = 
     """The benchmark's soak: ``parts`` files dropped over a third of ``minutes``, ``kills`` kills; printed."""
     folder = Path(out) if out else Path(tempfile.mkdtemp(prefix="viewplan-soak-"))
     max_wall_s = 60.0 * minutes
-    print(f"== The inbox unattended (issue 20): {parts} parts, {kills} kills, seed {seed}, "
+    print(f"== The inbox unattended: {parts} parts, {kills} kills, seed {seed}, "
           f"at most {minutes:.0f} min, in {folder} ==", flush=True)
     result = run_soak(make_parts(parts, seed), folder, seed=seed, kills=kills, interval_s=interval_s,
                       drop_window_s=max_wall_s / 3, max_wall_s=max_wall_s)

@@ -79,7 +79,7 @@ def audit_run(run_dir: str | Path) -> dict:
     if summary_path.is_file() and from_recording:
         summary_problems = compare_summaries(from_recording, json.loads(summary_path.read_text(encoding="utf-8")))
     problems += [f"recording: {p}" for p in recording_problems] + [f"summary.json vs recording: {p}" for p in summary_problems]
-    from tasks.segments import check_segments  # per-stage segments (issue 12); imports Rerun
+    from tasks.segments import check_segments  # per-stage segments; imports Rerun
 
     segment_problems = check_segments(root, lineage)
     problems += [f"recording segment: {p}" for p in segment_problems]

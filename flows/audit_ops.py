@@ -219,7 +219,7 @@ def check_recording(lineage: dict, index: RecordingIndex) -> list[str]:
         elif expected and not any(_covers(entities, p) for p in expected):
             problems.append(f"stage {stage}: none of {', '.join(expected)} is in the recording")
     if index.meta is None:
-        problems.append(f"the recording has no {META_SUMMARY} document (recorded before issue 5?): hashes not checked")
+        problems.append(f"the recording has no {META_SUMMARY} document (a recording without the lineage summary, which older versions did not write): hashes not checked")
         return problems
     recorded = {(name, r["hash"]) for name, rs in index.meta.get("artifacts", {}).items() for r in rs}
     for a in lineage.get("artifacts", []):

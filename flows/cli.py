@@ -33,6 +33,8 @@ import traceback
 from pathlib import Path
 from typing import Any, Iterator, Sequence
 
+from viewplan._text import one_line
+
 __all__ = ["main", "build_parser", "configure_environment", "format_summary", "preflight", "DESCRIPTION"]
 
 EXIT_INPUT = 2
@@ -523,10 +525,6 @@ def _run_folders(part: str, out_dir: str) -> set[Path]:
     return {p for p in out.glob(f"*-{h.hexdigest()[:12]}") if p.is_dir() and not p.name.startswith(".")}
 
 
-def _one_line(text: str) -> str:
-    return " ".join(str(text).split())
-
-
 def _error_log_dir(args: argparse.Namespace) -> Path:
     """Where the traceback of an internal error goes: ``<out>/.viewplan/logs`` or a temporary folder."""
     out = getattr(args, "out", None)
@@ -696,7 +694,7 @@ class _Parser(argparse.ArgumentParser):
     """argparse with its usage errors on one line (the remedy: the command's ``--help``), exit status 2."""
 
     def error(self, message: str):  # type: ignore[override]
-        self.exit(EXIT_INPUT, f"error: {_one_line(message)} (see {self.prog} --help)\n")
+        self.exit(EXIT_INPUT, f"error: {one_line(message)} (see {self.prog} --help)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -803,7 +801,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from viewplan.errors import InputError
 
         if isinstance(exc, InputError):
-            print(f"error: {_one_line(exc)}", file=sys.stderr)
+            print(f"error: {one_line(exc)}", file=sys.stderr)
             return EXIT_INPUT
         failure = _environment_failure(exc, args)
         if failure is not None:
@@ -817,7 +815,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         except Exception:  # no log file could be written: the traceback goes to stderr after all
             traceback.print_exception(exc)
             where = "no log file could be written; traceback above"
-        print(f"internal error (not your input): {type(exc).__name__}: {_one_line(exc)[:300]}; {where}",
+        print(f"internal error (not your input): {type(exc).__name__}: {one_line(exc)[:300]}; {where}",
               file=sys.stderr)
         return EXIT_FAILED
 

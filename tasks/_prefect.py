@@ -74,7 +74,7 @@ def _project_imports(name: str, path: Path) -> frozenset[str]:
     """Project modules imported anywhere in a module's source (static, so independent of run state).
 
     Parsed once per (module, file) in a process: every stage's code version walks the same
-    modules (about 1,500 parses a plan, 2 s of a small plan's 12, before this was kept).
+    modules (about 1,500 parses a plan otherwise, 2 s of a small plan's 12).
     """
     out: set[str] = set()
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]

@@ -33,7 +33,7 @@ def diagnose_task(
     ----------
     camera : dict
         ``CameraConfig.model_dump()``: the camera the visibility stage used.
-    reach, robot : the ``reach`` artifact and the ``[robot]`` section (a robot cell, issue 11)
+    reach, robot : the ``reach`` artifact and the ``[robot]`` section (a robot cell)
         Candidates the arm cannot take carry the reach stage's reason (4..8): a face only
         they would measure gets it (6..10), and "what would help" also tries a turntable,
         other placements and the other arm (`viewplan.robot.help.robot_what_would_help`).

@@ -32,7 +32,7 @@ __all__ = ["export_files_task", "mask_png_name", "setup_dir_name", "SETUP_FILES"
 
 #: the files of one setup, in ``setup_<k>/``
 SETUP_FILES = ("robot_program.json", "robot_program.csv", "program.script", "setup_sheet.png")
-#: the first setup's files also written at the run folder's top (as before setups existed)
+#: the first setup's files also written at the run folder's top (where a plan of one setup keeps them)
 TOP_LEVEL_ROBOT_FILES = ("robot_program.json", "robot_program.csv", "program.script")
 
 
@@ -144,7 +144,7 @@ def export_files_task(run_dir: str, toolpath: dict | None, masks: dict | None,
         them, one per setup in setup order, or None: per setup k ``setup_<k>/`` with
         ``robot_program.json``, ``robot_program.csv``, for UR arms ``program.script`` and,
         when the artifact holds one, ``setup_sheet.png``; the first setup's program files
-        also at the top of the run folder (as before setups existed)
+        also at the top of the run folder (where a plan of one setup keeps them)
     programs : None, or ``robot`` (the ``[robot]`` section) and ``part_path``: the setups'
         programs in ``robot.program_formats`` (:mod:`tasks.programs`) written from their
         ``robot_program.json``; None keeps the artifacts' JSON, CSV and URScript as stored

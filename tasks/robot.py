@@ -1,4 +1,4 @@
-"""Tasks: the robot in the loop (issue 11) - reach of every valid candidate, and the joint-space tour.
+"""Tasks: the robot in the loop - reach of every valid candidate, and the joint-space tour.
 
 ``reach`` runs before selection on the artifact that stands for the candidates' validity
 (after the top-up): `viewplan.robot.reach.compute_reach` for every valid candidate, every

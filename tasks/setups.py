@@ -1,4 +1,4 @@
-"""Tasks: part setups (issue 18.2) - the part turned over between programs, and each setup's own tour.
+"""Tasks: part setups - the part turned over between programs, and each setup's own tour.
 
 ``setups`` runs after the first setup's robot tour (its real time per stop prices a
 viewpoint): what the plan without the arm measures and the first setup's reachable

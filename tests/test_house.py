@@ -255,3 +255,109 @@ def test_every_subpackage_says_what_it_owns(package):
     assert doc and len(doc) > 80, f"{package}/__init__.py needs a docstring saying what it owns"
     names = {t.id for n in tree.body if isinstance(n, ast.Assign) for t in n.targets if isinstance(t, ast.Name)}
     assert "__all__" in names, f"{package}/__init__.py needs an __all__ of what others may call"
+
+
+# ---------------------------------------------------------------------------------------- what the code says
+
+#: a line that tells history instead of what the code does: a tracker entry (an issue number, in any
+#: spelling) or a development step; the git log keeps that, a clone's reader has no tracker
+HISTORY = re.compile(r"\bissues?\s*#?\s*\d|\(issues?\b|\bbefore issue\b|\bthis issue\b|\bissue's\b|\bitem \d+(\.\d+)?:|"
+                     r"\b[Ss]tops? (1\d|[2-9]\d)\b", re.I)
+#: where the house rule holds: the code, its tests, help texts and messages (all in these trees)
+HISTORY_TREES = (*PACKAGES, "tests")
+
+
+def _history_lines(text: str) -> list[tuple[int, str]]:
+    return [(n, line.strip()) for n, line in enumerate(text.splitlines(), 1) if HISTORY.search(line)]
+
+
+def test_the_history_check_sees_history():
+    # a test that cannot fail is a defect
+    for line in ("# added in issue 17", '"""Known failure (b) of Issue 20."""', "help='section (issue 9: parts)'",
+                 "problems.append('recorded before issue 5?')", "# stop 23's figures", "see issues 5 and 12",
+                 "fixed for #25 (issue #25)"):
+        assert _history_lines(line), line
+    for line in ("the tour's stop 0", "a plan of 12 stops", "tissue 5 mm", "each issue of the recording"):
+        assert not _history_lines(line), line
+
+
+def test_no_line_of_code_tests_or_help_tells_history():
+    found = []
+    for tree in HISTORY_TREES:
+        for path in sorted((ROOT / tree).rglob("*.py")):
+            if path == Path(__file__).resolve():
+                continue  # this file holds the examples the check must see
+            found += [f"{path.relative_to(ROOT)}:{n}: {line[:120]}" for n, line in _history_lines(path.read_text(encoding="utf-8"))]
+    assert found == [], "say what the code does and why; the history is the git log's"
+
+
+def test_the_readme_tells_no_tracker_history():
+    lines = [f"README.md:{n}: {line[:120]}" for n, line in _history_lines((ROOT / "README.md").read_text(encoding="utf-8"))]
+    assert lines == [], "the README says what is, with its figures' machine and settings; the git log keeps the history"
+
+
+# ---------------------------------------------------------------------------------------- one strict base, one name
+
+
+def test_every_configuration_section_has_the_one_strict_base():
+    """Every pydantic model of the core derives from `viewplan._strict.StrictSettings` (no copy of its rules
+    elsewhere), and every section reachable from the plan's configuration refuses unknown keys and non-finite
+    numbers."""
+    import typing
+
+    from pydantic import BaseModel
+
+    from viewplan._strict import StrictSettings
+    from viewplan.config import PlanConfig
+
+    copies = []
+    for path in sorted((ROOT / "viewplan").rglob("*.py")):
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ClassDef) and any(getattr(b, "id", getattr(b, "attr", "")) == "BaseModel" for b in node.bases):
+                copies.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name}")
+            if isinstance(node, ast.Call) and getattr(node.func, "id", getattr(node.func, "attr", "")) == "ConfigDict":
+                copies.append(f"{path.relative_to(ROOT)}:{node.lineno} ConfigDict(...)")
+    assert copies == ["viewplan/_strict.py:17 StrictSettings", "viewplan/_strict.py:20 ConfigDict(...)"], copies
+
+    def sections(model, seen):
+        if model in seen:
+            return
+        seen.add(model)
+        for info in model.model_fields.values():
+            stack = [info.annotation]
+            while stack:
+                t = stack.pop()
+                stack += list(typing.get_args(t))
+                if isinstance(t, type) and issubclass(t, BaseModel):
+                    sections(t, seen)
+
+    found: set = set()
+    sections(PlanConfig, found)
+    assert len(found) > 15
+    for model in found:
+        assert issubclass(model, StrictSettings), model
+        assert model.model_config.get("allow_inf_nan") is False and model.model_config.get("extra") == "forbid", model
+
+
+def _twins(stems: list[str]) -> list[list[str]]:
+    """Module names of one folder that differ only by a suffix (``sampling``/``samples``, ``scale``/``scaling``)."""
+    groups: dict[str, list[str]] = {}
+    for stem in stems:
+        groups.setdefault(re.sub(r"(ings|ing|es|s|e)$", "", stem.lstrip("_")), []).append(stem)
+    return sorted(sorted(v) for v in groups.values() if len(v) > 1)
+
+
+def test_the_twin_check_sees_twins():
+    assert _twins(["sampling", "samples", "scale", "scaling", "tour", "masks", "grid"]) == [["samples", "sampling"],
+                                                                                           ["scale", "scaling"]]
+
+
+def test_no_two_modules_differ_by_a_suffix_alone():
+    found = []
+    for package in PACKAGES:
+        for folder in [ROOT / package, *[p for p in (ROOT / package).rglob("*") if p.is_dir() and (p / "__init__.py").is_file()]]:
+            stems = [p.stem for p in folder.glob("*.py") if p.stem != "__init__"]
+            stems += [p.name for p in folder.iterdir() if p.is_dir() and (p / "__init__.py").is_file()]
+            found += [f"{folder.relative_to(ROOT)}: {' / '.join(t)}" for t in _twins(stems)]
+    assert found == [], "name each module for what it makes"

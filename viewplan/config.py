@@ -8,13 +8,16 @@ study's bunny settings (chapter 4.1 and 4.4 of the reference study).
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
+import typing
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, Field, ValidationError, field_validator, model_validator
 
+from viewplan._strict import StrictSettings
 from viewplan.errors import InputError
 from viewplan.robot.config import RobotConfig
 
@@ -37,15 +40,12 @@ __all__ = [
     "ConfigError",
     "load_config",
     "dump_toml",
+    "toml_value",
+    "allowed_range",
 ]
 
 
-class _Strict(BaseModel):
-    # allow_inf_nan=False: TOML can spell inf and nan, no length, angle or count here may be either
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False)
-
-
-class CameraConfig(_Strict):
+class CameraConfig(StrictSettings):
     """Camera and scanning parameters (study 3.2.1, 4.1)."""
 
     scan_distance_mm: float = Field(
@@ -90,7 +90,7 @@ class CameraConfig(_Strict):
         return self
 
 
-class MeshConfig(_Strict):
+class MeshConfig(StrictSettings):
     """How the part file is read and cleaned."""
 
     @model_validator(mode="after")
@@ -120,7 +120,7 @@ class MeshConfig(_Strict):
     )
 
 
-class SamplingConfig(_Strict):
+class SamplingConfig(StrictSettings):
     """Candidate positions on the surface (study 3.2.1 steps 1-2).
 
     ``rule = "surface"`` (default) sets the candidates per unit area from the camera's
@@ -188,7 +188,7 @@ class SamplingConfig(_Strict):
         return self
 
 
-class CoverageConfig(_Strict):
+class CoverageConfig(StrictSettings):
     """What a viewpoint measures: samples of the surface (default) or faces by their centroid (the study).
 
     ``unit = "samples"`` samples the surface at ``sample_spacing_mm`` (blue noise, seeded,
@@ -231,7 +231,7 @@ class CoverageConfig(_Strict):
         return self
 
 
-class VisibilityConfig(_Strict):
+class VisibilityConfig(StrictSettings):
     """Chunking of the visibility stage."""
 
     chunk_viewpoints: int = Field(
@@ -239,11 +239,11 @@ class VisibilityConfig(_Strict):
     )
 
 
-class GreedyConfig(_Strict):
+class GreedyConfig(StrictSettings):
     """The greedy selection by area added (the study's Method 1) has no parameters."""
 
 
-class WeightedConfig(_Strict):
+class WeightedConfig(StrictSettings):
     """The weighted selection: greedy on PSO-weighted PCA features (the study's Method 2, 3.2.2.2)."""
 
     evaluations: int = Field(500, ge=1, le=100_000, description="cost evaluations of the PSO budget (count)")
@@ -254,7 +254,7 @@ class WeightedConfig(_Strict):
     )
 
 
-class AnnealingConfig(_Strict):
+class AnnealingConfig(StrictSettings):
     """The annealing selection: simulated annealing (the study's Method 3, 3.2.2.3)."""
 
     temperature0: float = Field(
@@ -278,7 +278,7 @@ class AnnealingConfig(_Strict):
     trace_points: int = Field(1000, ge=2, le=1_000_000, description="trace samples kept per trial (count)")
 
 
-class ExactConfig(_Strict):
+class ExactConfig(StrictSettings):
     """Exact set cover by integer programming, and the lower bound.
 
     Every default limit is deterministic (iterations, nodes): the same instance gives
@@ -370,7 +370,7 @@ class ExactConfig(_Strict):
 _RENAMED_METHODS = {"pso": "weighted", "sa": "annealing"}
 
 
-class SelectionConfig(_Strict):
+class SelectionConfig(StrictSettings):
     """Viewpoint selection (study 3.2.2)."""
 
     method: Literal["best", "greedy", "weighted", "annealing", "exact"] = Field(
@@ -414,7 +414,7 @@ class SelectionConfig(_Strict):
     exact: ExactConfig = ExactConfig()
 
 
-class GridConfig(_Strict):
+class GridConfig(StrictSettings):
     """Occupancy grid (study 3.2.3.1)."""
 
     points_per_axis: int = Field(
@@ -428,13 +428,13 @@ class GridConfig(_Strict):
     )
 
 
-class DistanceConfig(_Strict):
+class DistanceConfig(StrictSettings):
     """Collision-free distance matrix."""
 
     chunk_sources: int = Field(32, ge=1, le=10_000, description="source viewpoints per distance-matrix chunk (count)")
 
 
-class TourConfig(_Strict):
+class TourConfig(StrictSettings):
     """Ant colony optimisation and local-search polish (study 3.2.3.2)."""
 
     ants: int = Field(40, ge=1, description="ants per iteration (count)")
@@ -452,7 +452,7 @@ class TourConfig(_Strict):
     )
 
 
-class MaskConfig(_Strict):
+class MaskConfig(StrictSettings):
     """Per-viewpoint binary masks (study 3.2.4)."""
 
     width_px: int = Field(512, ge=8, le=8192, description="mask width (pixels)")
@@ -461,7 +461,7 @@ class MaskConfig(_Strict):
     chunk_stops: int = Field(32, ge=1, le=10_000, description="masks per mapped task (count)")
 
 
-class ExecutionConfig(_Strict):
+class ExecutionConfig(StrictSettings):
     """Where mapped chunk tasks run, and the memory a stage may use.
 
     ``dask_address`` and ``local_workers`` change no result (they are in no cache key);
@@ -485,7 +485,7 @@ class ExecutionConfig(_Strict):
     )
 
 
-class PlanConfig(_Strict):
+class PlanConfig(StrictSettings):
     """Everything a plan depends on besides the part itself."""
 
     seed: int = Field(0, ge=0, le=2**32 - 1, description="random seed of every stochastic stage (integer, 0 to 2^32-1)")
@@ -612,15 +612,74 @@ def _field_path(loc: tuple) -> str:
     return ".".join(parts) or "(root)"
 
 
+def _field_info(loc: tuple) -> Any:
+    """The pydantic field a validation error's location names (None: a section, a list item's own key)."""
+    model: Any = PlanConfig
+    info = None
+    for part in loc:
+        if isinstance(part, int) or not isinstance(part, str):
+            continue
+        fields = getattr(model, "model_fields", None) if isinstance(model, type) else None
+        if fields is None or part not in fields:
+            return None if part in ("float", "int", "str", "bool", "none", "tuple", "list") else info
+        info = fields[part]
+        model = next((t for t in _member_types(info.annotation) if isinstance(t, type) and issubclass(t, BaseModel)),
+                     None)
+    return info
+
+
+def _member_types(annotation: Any) -> list[Any]:
+    """The types an annotation admits, unions, optionals and tuples opened (``tuple[Box, ...]`` -> Box)."""
+    args = typing.get_args(annotation)
+    if not args:
+        return [annotation]
+    return [t for a in args for t in _member_types(a)]
+
+
+_BOUND_WORDS = (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<="), ("min_length", "at least"),
+                ("max_length", "at most"))
+
+
+def _kind(t: Any) -> list[str]:
+    """Words for what one type admits (``float`` -> a finite number, a fixed tuple -> a list of n ...)."""
+    origin, args = typing.get_origin(t), typing.get_args(t)
+    if t is type(None):
+        return ["unset"]
+    if origin is Literal:
+        return [repr(v) for v in args]
+    if origin is tuple:
+        items = " or ".join(dict.fromkeys(w for a in args if a is not Ellipsis for w in _kind(a)))
+        return [f"a list, each item {items}" if Ellipsis in args else f"a list of {len(args)} values, each {items}"]
+    if args:  # a union
+        return [w for a in args for w in _kind(a)]
+    if isinstance(t, type) and issubclass(t, BaseModel):
+        return ["a table"]
+    return [{bool: "true or false", int: "an integer", float: "a finite number", str: "text"}.get(t, str(t))]
+
+
+def allowed_range(info: Any) -> str:
+    """What a field accepts, in words: its kind (number, integer, one of ..., list) and its bounds."""
+    kinds = " or ".join(dict.fromkeys(_kind(info.annotation)))
+    bounds = [f"{word} {getattr(m, name)}" + (" items" if name.endswith("length") else "")
+              for m in info.metadata for name, word in _BOUND_WORDS if hasattr(m, name)]
+    return kinds + (", " + " and ".join(bounds) if bounds else "")
+
+
 def _format_validation(err: ValidationError) -> str:
-    """One line naming every wrong field and what it must be, then the remedy."""
+    """One line naming every wrong field, what is wrong and what it accepts, then the remedy."""
     by_field: dict[str, list[str]] = {}
+    ranges: dict[str, str] = {}
     for e in err.errors():
         msg = " ".join(e["msg"].removeprefix("Value error, ").split())
-        msgs = by_field.setdefault(_field_path(e["loc"]), [])
+        loc = _field_path(e["loc"])
+        msgs = by_field.setdefault(loc, [])
         if msg not in msgs:
             msgs.append(msg)
-    lines = [f"{loc}: {' or '.join(msgs)}" for loc, msgs in by_field.items()]
+        info = _field_info(tuple(e["loc"])) if e["type"] not in ("extra_forbidden", "value_error") else None
+        if info is not None and loc not in ranges:
+            ranges[loc] = allowed_range(info)
+    lines = [f"{loc}: {' or '.join(msgs)}" + (f" (allowed: {ranges[loc]})" if loc in ranges else "")
+             for loc, msgs in by_field.items()]
     return "invalid configuration: " + "; ".join(lines) + f" ({_CONFIG_REMEDY})"
 
 
@@ -662,22 +721,32 @@ def load_config(path: str | Path | None = None, **overrides: Any) -> PlanConfig:
         raise ConfigError(_format_validation(err)) from None
 
 
-def _toml_value(v: Any) -> str:
+def toml_value(v: Any, *, non_finite: bool = False) -> str:
+    """One value as TOML text (scalars, lists, inline tables from dicts or sections).
+
+    A non-finite float raises ValueError: no setting may hold one, and a configuration written
+    here must read back.  ``non_finite=True`` writes ``nan``, ``inf`` and ``-inf`` instead, for
+    a file meant to be refused (the settings campaign of ``bench.fuzz``).
+    """
     if isinstance(v, bool):
         return "true" if v else "false"
-    if isinstance(v, (int,)):
+    if isinstance(v, int):
         return str(v)
     if isinstance(v, float):
         if math.isfinite(v):
             return repr(v)
-        raise ValueError("TOML cannot hold non-finite floats")
+        if not non_finite:
+            raise ValueError("TOML cannot hold non-finite floats")
+        return "nan" if v != v else ("inf" if v > 0 else "-inf")
     if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        # JSON's string escapes are TOML's (control characters included); DEL TOML wants escaped too
+        return json.dumps(v, ensure_ascii=False).replace("\x7f", "\\u007f")
     if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+        return "[" + ", ".join(toml_value(x, non_finite=non_finite) for x in v) + "]"
     if isinstance(v, BaseModel):  # inline table, e.g. one robot.keep_out box
-        items = [f"{k} = {_toml_value(x)}" for k, x in v.model_dump().items() if x is not None]
-        return "{" + ", ".join(items) + "}"
+        v = {k: x for k, x in v.model_dump().items() if x is not None}
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{k} = {toml_value(x, non_finite=non_finite)}" for k, x in v.items()) + "}"
     raise TypeError(f"cannot write {type(v).__name__} to TOML")
 
 
@@ -700,7 +769,7 @@ def dump_toml(config: PlanConfig, *, comments: bool = True) -> str:
                 if value is None:
                     out.append(f"# {name} = (unset){note}")
                 else:
-                    out.append(f"{name} = {_toml_value(value)}{note}")
+                    out.append(f"{name} = {toml_value(value)}{note}")
         for name, _field, value in subs:
             emit(value, f"{prefix}.{name}" if prefix else name, out)
 

@@ -27,7 +27,7 @@ REASON_COLLISION = 1
 REASON_INSIDE = 2
 REASON_OCCLUDED = 3
 #: the origin is in a sealed void of the part (a closed inner cavity): no path from the
-#: outside air reaches it (issue 20); decided after ``inside``, before occlusion; code 9, after the robot's
+#: outside air reaches it; decided after ``inside``, before occlusion; code 9, after the robot's
 REASON_ENCLOSED = 9
 REASON_NAMES = {
     REASON_VALID: "valid",
@@ -36,7 +36,7 @@ REASON_NAMES = {
     REASON_OCCLUDED: "seed face occluded",
     REASON_ENCLOSED: "origin in a sealed void",
 }
-#: why the robot cannot take a candidate (reach stage, issue 11; `viewplan.robot.reach`):
+#: why the robot cannot take a candidate (reach stage; `viewplan.robot.reach`):
 #: codes continue the ones above, in the order the reach stage checks them last to first
 REASON_UNREACHABLE = 4
 REASON_JOINT_LIMITS = 5
@@ -44,7 +44,7 @@ REASON_SINGULAR = 6
 REASON_ARM_COLLIDES = 7
 REASON_TOOL_COLLIDES = 8
 #: code -> slug of the reach stage's reasons (0 = at least one configuration survives).
-#: Kept apart from REASON_NAMES so that a plan without a robot reports the same counts as before.
+#: Kept apart from REASON_NAMES so that a plan without a robot reports only the camera's reasons.
 ROBOT_REASON_NAMES = {
     REASON_VALID: "valid",
     REASON_UNREACHABLE: "unreachable",
@@ -98,7 +98,7 @@ UNIT_TO_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4}
 UNIT_NAMES = {"mm": "millimetres", "cm": "centimetres", "m": "metres", "in": "inches"}
 
 
-# --- diagnosis of uncovered faces (viewplan/diagnosis.py, issue 6) ---
+# --- diagnosis of uncovered faces (viewplan/diagnosis.py) ---
 
 #: why a face is not covered (stored as uint8 codes per face in Zarr), in the order
 #: of the criterion that excludes it: a later code means the face got further
@@ -108,14 +108,14 @@ DIAGNOSIS_DOV = 2
 DIAGNOSIS_GLANCE = 3
 DIAGNOSIS_OCCLUDED = 4
 DIAGNOSIS_COLLISION = 5
-#: with a robot cell (issue 11): measurable only from candidates the arm cannot take, by the
+#: with a robot cell: measurable only from candidates the arm cannot take, by the
 #: reach stage's reason of the candidate that got furthest (same order as its checks)
 DIAGNOSIS_TOOL_COLLIDES = 6
 DIAGNOSIS_UNREACHABLE = 7
 DIAGNOSIS_JOINT_LIMITS = 8
 DIAGNOSIS_SINGULAR = 9
 DIAGNOSIS_ARM_COLLIDES = 10
-#: measurable only from poses in a sealed void (issue 20): a cavity's inner wall
+#: measurable only from poses in a sealed void: a cavity's inner wall
 DIAGNOSIS_ENCLOSED = 11
 #: candidate reason (REASON_* 4..9) -> diagnosis code of a face only such candidates measure:
 #: the robot's reasons, and a sealed void (a pose the camera could take but nothing can reach)

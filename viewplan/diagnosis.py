@@ -1,4 +1,4 @@
-"""Why faces are not covered: a reason for every face no valid candidate measures (issue 6).
+"""Why faces are not covered: a reason for every face no valid candidate measures.
 
 A face is measured when some valid candidate passes, for it, the frustum, depth of
 view (DoV) and glance tests and the ray from the camera reaches it
@@ -72,6 +72,7 @@ from viewplan.constants import (
 from viewplan.geometry.raycast import PartScene
 from viewplan.coverage.viewpoints import check_pose_validity, compute_poses
 from viewplan.coverage.visibility import CODE_DOV, CODE_FRUSTUM, CODE_GLANCE, CODE_PASS, ViewCriteria, criteria_codes
+from viewplan._text import fmt_pct
 
 __all__ = ["diagnose_uncovered", "summarise_diagnosis", "what_would_help"]
 
@@ -431,13 +432,6 @@ def _fmt(x: float) -> str:
     return f"{x:g}"
 
 
-def _fmt_pct(pct: float) -> str:
-    """A percentage with enough digits to tell small values from zero."""
-    if pct >= 1.0 or pct == 0.0:
-        return f"{pct:.1f}"
-    return f"{pct:.2f}" if pct >= 0.01 else "< 0.01"
-
-
 def _region_words(point: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> str:
     """Where a point lies in the bounding box, by thirds per axis: e.g. "+x, -z side" or "centre"."""
     words = []
@@ -539,7 +533,7 @@ def summarise_diagnosis(
             item["label"] = (label_names or {}).get(key, f"body {key}")
             item["label_share"] = float(share[j])
             where += f", {100 * item['label_share']:.0f} % on {item['label']}"
-        item["sentence"] = f"{_fmt_pct(item['area_pct'])} % of the surface is {item['name']}, {where}"
+        item["sentence"] = f"{fmt_pct(item['area_pct'])} % of the surface is {item['name']}, {where}"
         out.append(item)
     out.sort(key=lambda d: -d["area_mm2"])
     return out
@@ -560,7 +554,7 @@ def _help_entry(
     pct = 100.0 * a / total
     more = "up to " if bound == "upper" else ""
     return {"change": change, "value": value, "faces": n, "area_mm2": a, "area_pct": pct, "bound": bound,
-            "sentence": f"{phrase} would cover {more}{_fmt_pct(pct)} % more of the surface"}
+            "sentence": f"{phrase} would cover {more}{fmt_pct(pct)} % more of the surface"}
 
 
 def _camera_changes(

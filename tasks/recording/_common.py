@@ -174,14 +174,19 @@ def _attrs(ref: Ref) -> dict:
     return store.read_attrs(ref).get("attrs", {})
 
 
-def _lineage_params(ref: Ref) -> dict:
-    return store.read_attrs(ref).get("lineage", {}).get("params", {})
+def lineage_params(ref: Ref) -> dict:
+    """The parameters an artifact was made with (its lineage's ``params``).
+
+    Every artifact has a lineage (`tasks.store.write_artifact` writes it), so one without is
+    damaged: a KeyError here, never defaults read as if they were the artifact's settings.
+    """
+    return store.read_attrs(ref)["lineage"]["params"]
 
 
 def _scan_distance(poses: Ref | None, default: float = 20.0) -> float:
     if poses is None:
         return default
-    return float(_lineage_params(poses).get("scan_distance_mm", default))
+    return float(lineage_params(poses).get("scan_distance_mm", default))
 
 
 def _pinhole(fx: float, fy: float, cx: float, cy: float, width: int, height: int, plane_mm: float,

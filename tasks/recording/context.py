@@ -10,7 +10,7 @@ import rerun as rr
 
 from rerun_blueprints.paths import METHODS
 from tasks import store
-from tasks.recording._common import Ref, _DEFAULT_FOV_DEG, _lineage_params
+from tasks.recording._common import Ref, _DEFAULT_FOV_DEG, lineage_params
 
 
 #: artifacts that stand for others downstream: the top-up's ``candidates`` holds every candidate in the
@@ -127,7 +127,7 @@ class Context:
         """The camera's field of view, from a visibility chunk's criteria (default: the study's)."""
         chunks = self.refs.get("visibility_chunk") or []
         for c in chunks if isinstance(chunks, list) else [chunks]:
-            crit = _lineage_params(c).get("criteria", {})
+            crit = lineage_params(c).get("criteria", {})
             if "fov_h_deg" in crit:
                 return float(crit["fov_h_deg"]), float(crit["fov_v_deg"])
         poses = self.get("poses")

@@ -1,4 +1,4 @@
-"""Recording of the robot cell (issue 11): reach per candidate and the arm along the tour.
+"""Recording of the robot cell: reach per candidate and the arm along the tour.
 
 Follows the conventions of the other stage families: ``log_<stage>(rec, ...)`` functions read artifacts
 (references), log under `rerun_blueprints.paths.Paths`, bulk data as columns, styling static.
@@ -22,7 +22,9 @@ import rerun as rr
 
 from rerun_blueprints.paths import Paths, Timelines
 from tasks import store
+from tasks.recording._common import lineage_params
 from tasks.recording.context import with_stages
+from tasks.robot import robot_rolls
 from viewplan.constants import REASON_VALID, ROBOT_REASON_NAMES
 
 __all__ = ["ROBOT_REASON_COLORS", "ANIMATION_HZ", "log_reach", "log_robot_tour", "tour_timeline", "robot_rolls"]
@@ -45,10 +47,6 @@ _TABLE_COLOR = (150, 120, 90, 90)
 ANIMATION_HZ = 10.0
 
 
-def _lineage_params(ref: Ref) -> dict:
-    return store.read_attrs(ref)["lineage"].get("params", {})
-
-
 def _quaternion_xyzw(R: np.ndarray) -> np.ndarray:
     from scipy.spatial.transform import Rotation
 
@@ -61,11 +59,6 @@ def _viridis(t: np.ndarray) -> np.ndarray:
     i = np.minimum(t.astype(int), len(stops) - 2)
     w = (t - i)[:, None]
     return ((1 - w) * stops[i] + w * stops[i + 1]).astype(np.uint8)
-
-
-def robot_rolls(robot_tour: Ref) -> np.ndarray:
-    """(k,) deg: the roll about the optical axis per selected viewpoint (selection order)."""
-    return store.read_artifact(robot_tour, ["roll_deg"])["roll_deg"]
 
 
 def log_reach(rec: rr.RecordingStream, poses: Ref, reach: Ref, *, arrow_mm: float | None = None) -> None:
@@ -82,7 +75,7 @@ def log_reach(rec: rr.RecordingStream, poses: Ref, reach: Ref, *, arrow_mm: floa
     r = store.read_artifact(reach, ["candidate", "best_reason", "valid_count", "reason"])
     attrs = store.read_attrs(reach)["attrs"]
     pose = store.read_artifact(poses, ["poses"])["poses"][r["candidate"]]
-    scan = float(_lineage_params(poses).get("scan_distance_mm", 20.0))
+    scan = float(lineage_params(poses).get("scan_distance_mm", 20.0))
     length = float(arrow_mm) if arrow_mm is not None else 0.25 * scan
     origins = pose[:, :3, 3].astype(np.float32)
     vectors = (pose[:, :3, 2] * length).astype(np.float32)
@@ -103,7 +96,7 @@ def log_reach(rec: rr.RecordingStream, poses: Ref, reach: Ref, *, arrow_mm: floa
     counts = np.array([int((best == c).sum()) for c in ROBOT_REASON_NAMES], dtype=np.float64)
     rec.log(Paths.ROBOT_REACH_PLOT, rr.BarChart(counts, color=(90, 110, 200)), static=True, strict=True)
     T_part_base = np.linalg.inv(np.asarray(attrs["T_base_part"], float))
-    robot = _lineage_params(reach).get("robot", {})
+    robot = lineage_params(reach).get("robot", {})
     base = rr.Transform3D(translation=T_part_base[:3, 3], mat3x3=T_part_base[:3, :3])
     rec.log(Paths.ROBOT_BASE, rr.TransformAxes3D(axis_length=100.0), static=True, strict=True)
     if robot.get("turntable") is None:
@@ -128,7 +121,7 @@ def tour_timeline(robot_tour: Ref, *, hz: float = ANIMATION_HZ) -> tuple[np.ndar
     """
     a = store.read_artifact(robot_tour, ["waypoints", "waypoint_indptr", "waypoint_time_s", "stop_q"])
     attrs = store.read_attrs(robot_tour)["attrs"]
-    params = _lineage_params(robot_tour).get("robot", {})
+    params = lineage_params(robot_tour).get("robot", {})
     dwell = float(params.get("dwell_s", 0.0))
     program = json.loads(store.read_artifact(robot_tour, ["program_json"])["program_json"].tobytes().decode())
     home = program["robot"]["home_joints_rad"] is not None
@@ -181,7 +174,7 @@ def log_robot_tour(rec: rr.RecordingStream, part: Ref, reach: Ref, robot_tour: R
     from tasks._cell import cell_for
     from viewplan.robot.collision import T_base_part_at, arm_capsules_mm
 
-    robot = _lineage_params(robot_tour).get("robot") or _lineage_params(reach).get("robot")
+    robot = lineage_params(robot_tour).get("robot") or lineage_params(reach).get("robot")
     cell = cell_for(part, robot)
     t, q = tour_timeline(robot_tour, hz=hz)
     if t.size == 0:

@@ -40,7 +40,7 @@ def test_toml_round_trip(tmp_path):
         ("[nonsense]\na = 1\n", "nonsense"),
         ("[sampling]\nseed_fraction = 0\n", "sampling.seed_fraction"),
         ("[tour]\nrho = 0\n", "tour.rho"),
-        # issue 10 item 2: what used to fail late, or not at all
+        # refused at once, not late in the plan
         ("[camera]\nscan_distance_mm = 30\n", "camera.scan_distance_mm"),
         ("[camera]\nscan_distance_mm = 10\nsphere_radius_mm = 2\n", "camera.scan_distance_mm"),
         ("[camera]\ndov_min_mm = 20\ndov_max_mm = 20\n", "camera.dov_min_mm"),

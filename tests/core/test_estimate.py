@@ -1,4 +1,4 @@
-"""The size guard's estimate (issue 17 item 7): what a plan will build, before building it."""
+"""The size guard's estimate: what a plan will build, before building it."""
 
 from __future__ import annotations
 

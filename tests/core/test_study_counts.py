@@ -1,4 +1,4 @@
-"""The study's configuration keeps the study's counts (issue 17: the faces rule stays the study's benchmark).
+"""The study's configuration keeps the study's counts (the faces rule stays the study's benchmark).
 
 The core stages of a plan with `data/study_bunny.toml` on the bunny, without Prefect: 4,246 valid
 viewpoints and the greedy selection's 214.  Skips without ``../shared/parts``.

@@ -27,7 +27,7 @@ def _run_folder(tmp_path: Path) -> tuple[Path, dict]:
     ]}
     (run / "lineage.json").write_text(json.dumps(lineage))
     (run / "part.json").write_text(json.dumps({"sha256": "f"}))
-    segments.write_segment(ref, {})  # the stage's recording segment (issue 12), as a run writes it
+    segments.write_segment(ref, {})  # the stage's recording segment, as a run writes it
     return run, ref
 
 

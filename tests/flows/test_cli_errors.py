@@ -1,10 +1,10 @@
-"""Refusals through the real command line (issue 10, items 1 and 2).
+"""Refusals through the real command line.
 
 Every user error: exit status 2, one line on stderr naming the problem and the
 remedy, no traceback anywhere, no run folder; what needs no planning is refused
 before Prefect is even imported.  An internal error: exit status 1 and one line
-naming the log file that holds its traceback.  Every configuration error of
-item 2: refused by ``viewplan config --check`` with the field named.
+naming the log file that holds its traceback.  Every configuration error is
+refused by ``viewplan config --check`` with the field named.
 
 The command runs in a new process exactly as the ``viewplan`` console script
 runs it (``sys.exit(flows.cli.main())``); the wrapper only records, at exit,
@@ -176,7 +176,7 @@ def make_case(kind: str, tmp_path: Path) -> tuple[list[str], str]:
     raise AssertionError(kind)
 
 
-#: the user errors of issue 10 item 1, each through the command line in a new process
+#: the user errors, each through the command line in a new process
 USER_ERRORS = [
     "missing", "unreadable", "empty", "unknown_format", "corrupt", "truncated_stl", "nan", "inf", "open",
     "units_small", "bad_config", "impossible_combination",
@@ -277,7 +277,7 @@ def test_an_internal_error_exits_1_and_names_its_log_file(tmp_path):
     assert [p for p in out.iterdir() if not p.name.startswith(".")] == []
 
 
-# ---------------------------------------------------------------------------------------- item 2
+# ---------------------------------------------------------------------------------------- configuration errors
 
 
 @pytest.mark.parametrize(

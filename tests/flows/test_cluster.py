@@ -1,4 +1,4 @@
-"""Issue 12: a real cluster of separate processes on 127.0.0.1.
+"""A real cluster of separate processes on 127.0.0.1.
 
 The session's Prefect server (`flows.server.start_server`, what ``viewplan
 server --db DIR`` runs), ``dask scheduler`` and two ``dask worker`` processes

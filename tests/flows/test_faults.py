@@ -1,4 +1,4 @@
-"""Faults at any point (issue 20, item 3), through the real command line on the demo part.
+"""Faults at any point, through the real command line on the demo part.
 
 Three seeded kill points (early, middle, late), a full disk, a Prefect server that dies,
 two plans into one folder at once, and torn artifacts: each ends in a defined way, and

@@ -1,4 +1,4 @@
-"""The fuzz campaign through the command line (issue 20, items 1 and 2): a seeded slice, and the defects it found.
+"""The fuzz campaign through the command line: a seeded slice, and the defects it found.
 
 The slice is `bench.fuzz` with one case per (format, mutation) and per configuration
 kind: 69 cases, run in a process of its own (it forks one child per case, which a
@@ -24,7 +24,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def test_a_seeded_slice_of_the_campaign_has_no_defect(tmp_path):
     out = tmp_path / "fuzz.json"
-    proc = subprocess.run([sys.executable, "-m", "bench.fuzz", "--variants", "1", "--seed", "20", "--json", str(out)],
+    proc = subprocess.run([sys.executable, "-m", "bench.fuzz", "--variants", "1", "--seed", "20", "--settings", "skip",
+                           "--json", str(out)],
                           cwd=ROOT, capture_output=True, text=True, timeout=600)
     results = json.loads(out.read_text())["results"]
     defects = [(r["name"], r["detail"], r["why"], r["stderr"][-300:]) for r in results if r["outcome"] == "defect"]
@@ -33,7 +34,7 @@ def test_a_seeded_slice_of_the_campaign_has_no_defect(tmp_path):
     assert len(results) == 8 * 8 + 5
     outcomes = {r["outcome"] for r in results}
     assert outcomes == {"planned", "refused"}
-    assert "== Fuzz campaign (issue 20): 69 cases, seed 20" in proc.stdout
+    assert "== Fuzz campaign: 69 cases, seed 20" in proc.stdout
 
 
 def test_the_campaign_is_the_same_for_the_same_seed():
@@ -68,7 +69,7 @@ def test_each_defect_found_now_plans_or_is_refused_in_one_line(tmp_path, name):
 
 
 def test_nan_in_the_normal_lines_plans_without_a_traceback(tmp_path):
-    """Known failure (b) of issue 20: the normals are recomputed, trimesh's traceback is gone."""
+    """NaN normals in an ASCII STL: the normals are recomputed, trimesh's traceback is gone."""
     import trimesh
 
     text = trimesh.creation.icosphere(subdivisions=2, radius=30.0).export(file_type="stl_ascii")
@@ -87,7 +88,7 @@ SEALED_VOID_CONFIG = plan_toml(SMALL_PLAN, {"selection.annealing": {"iterations"
 
 @pytest.mark.slow
 def test_a_sealed_void_plans_and_the_diagnosis_names_it(tmp_path, prefect_server):
-    """Known failure (a) of issue 20: it died in the tour with exit 1, "distance must be finite"."""
+    """A sealed void: it once died in the tour with exit 1, "distance must be finite"."""
     import trimesh
 
     from tests.core.geometry.test_broken_geometry import sealed_void
@@ -105,3 +106,66 @@ def test_a_sealed_void_plans_and_the_diagnosis_names_it(tmp_path, prefect_server
     assert summary["dropped"]["origin in a sealed void"] > 0
     assert any("sealed void" in item["sentence"] for item in summary["uncovered"]), summary["uncovered"]
     del trimesh
+
+
+def test_the_settings_campaign_reaches_every_setting_of_every_section():
+    """Generated from the configuration's model: every field of every section (nested tables and list
+    items included) gets its cases, and a [robot] case names an arm, so that the setting is used."""
+    from bench.settings_cases import build_setting_cases, leaves
+    from viewplan.config import PlanConfig
+
+    cases = build_setting_cases(seed=0, combinations=10)
+    named = {s for c in cases for s in c.settings}
+    assert {leaf.name for leaf in leaves()} <= named | {"robot.model"} and len(named) > 100
+    for section in PlanConfig.model_fields:
+        assert any(s == section or s.startswith(section + ".") for s in named), section
+    assert "robot.keep_out.0.max_mm" in named and "robot.turntable.step_deg" in named
+    assert all(b'model = "ur5e"' in c.text for c in cases if c.kind != "unknown_key" and c.settings[0].startswith("robot.")
+               and c.settings[0] != "robot.model" and len(c.settings) == 1)
+    kinds = {c.kind for c in cases}
+    assert kinds == {"non_finite", "negative", "zero", "huge", "wrong_type", "wrong_length", "unknown_key", "combination"}
+    assert [c.text for c in build_setting_cases(seed=0, combinations=10)] == [c.text for c in cases]
+
+
+def test_a_seeded_slice_of_the_settings_campaign_through_the_command_line(tmp_path):
+    """Every case through ``viewplan config --check`` and the refused ones' slice through ``viewplan plan``
+    (flows.cli.main in a forked child each): accepted, or exit 2 with one line naming the setting, and
+    no run folder; never an internal error."""
+    out = tmp_path / "settings.json"
+    proc = subprocess.run([sys.executable, "-m", "bench.fuzz", "--settings", "only", "--seed", "25", "--settings-sample",
+                           "90", "--combinations", "10", "--plan-slice", "8", "--json", str(out)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=600)
+    data = json.loads(out.read_text())
+    defects = [(r["fmt"], r["name"], r["detail"], r["why"], r["stderr"][-300:])
+               for r in data["check"] + data["plan"] if r["outcome"] == "defect"]
+    assert defects == [], defects
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert len(data["check"]) == 90 and len(data["plan"]) == 8
+    assert all(r["outcome"] == "refused" for r in data["plan"])
+    # a value of the wrong kind is refused with what the setting accepts (a rule across fields says its own rule)
+    refused = [r for r in data["check"] if r["outcome"] == "refused" and r["mutation"] in ("non_finite", "wrong_type")]
+    assert refused and all(r["extra"]["states_range"] for r in refused), [r["stderr"] for r in refused
+                                                                          if not r["extra"]["states_range"]]
+    assert "== Settings campaign: 90 cases" in proc.stdout and "viewplan plan (seeded slice" in proc.stdout
+
+
+@pytest.mark.parametrize("text,setting", [
+    ('[robot]\nmodel = "ur5e"\nclearance_mm = inf\n', "robot.clearance_mm"),
+    ('[robot]\nmodel = "ur5e"\ntool_xyz_mm = [0.0, 0.0, nan]\n', "robot.tool_xyz_mm"),
+    ('[robot]\nmodel = "ur5e"\n[robot.turntable]\nstep_deg = -inf\n', "robot.turntable.step_deg"),
+])
+def test_a_non_finite_robot_setting_is_refused_in_one_line_before_prefect(tmp_path, text, setting):
+    """Through the console script's code in a new process: ``config --check`` and ``plan`` both refuse it
+    naming the setting and what it accepts (no "internal error"), with no run folder, before Prefect."""
+    from tests.flows.test_cli_errors import assert_refused, run_viewplan
+    from viewplan.demo import write_demo_part
+
+    cfg, part, out = tmp_path / "cell.toml", tmp_path / "demo_part.stl", tmp_path / "runs"
+    cfg.write_text(text)
+    write_demo_part(part)
+    for args in (["config", "--check", str(cfg)], ["plan", str(part), "--config", str(cfg), "--out", str(out)]):
+        proc, marker, _ = run_viewplan(args, tmp_path)
+        line = assert_refused(proc, setting)
+        assert "allowed: " in line and "finite number" in line and "internal error" not in line, line
+        assert marker.get("prefect") is False, marker
+    assert not out.exists()

@@ -1,4 +1,4 @@
-"""Issue 12: per-stage recording segments, live streaming, progress and summary artifacts.
+"""Per-stage recording segments, live streaming, progress and summary artifacts.
 
 Every run is ``viewplan plan`` in its own process against the session's real
 Prefect server on 127.0.0.1 (`tests.flows.prefect_server.session_server`); the

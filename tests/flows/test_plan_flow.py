@@ -81,7 +81,7 @@ def test_plan_then_cached_rerun_in_a_new_process(tmp_path, demo_part, prefect_se
 
 
 def _covers_every_measurable_sample(run_dir: Path, lineage: dict, summary: dict) -> None:
-    """Issue 17: with the default unit every selection covers every measurable sample, and the per-face
+    """With the default unit every selection covers every measurable sample, and the per-face
     figures recomputed from the samples by area agree with the summary."""
     from tasks import store
     from tasks._io import load_measurable

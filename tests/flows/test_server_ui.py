@@ -1,4 +1,4 @@
-"""Issue 20, item 7: the Prefect UI of ``viewplan server`` on any port, on by default.
+"""The Prefect UI of ``viewplan server`` on any port, on by default.
 
 Prefect's UI asks its server's ``/ui-settings`` which API to call.  Unless told
 (``PREFECT_SERVER_UI_API_URL``), the server answers with the URL of its default

@@ -1,4 +1,4 @@
-"""The size guard through the real command line (issue 17 item 7).
+"""The size guard through the real command line.
 
 A part whose estimated plan exceeds ``execution.memory_gb`` is refused in seconds, in one line
 with the estimate and the remedy, exit 2, before Prefect is imported and with no run folder; a

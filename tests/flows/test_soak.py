@@ -1,4 +1,4 @@
-"""The inbox unattended (issue 20, item 4): a small seeded slice of `bench.soak`.
+"""The inbox unattended: a small seeded slice of `bench.soak`.
 
 Five files (three good parts, one bad, a duplicate of the demo part) dropped over
 20 s into a served inbox (``viewplan serve --interval 3``) while its serving process

@@ -1,4 +1,4 @@
-"""Caches per stage (issue 10, item 6): editing the tour's algorithm invalidates the tour and
+"""Caches per stage: editing the tour's algorithm invalidates the tour and
 what it feeds, never the grid or the distance rows upstream of it."""
 
 from __future__ import annotations

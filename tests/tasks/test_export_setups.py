@@ -1,4 +1,4 @@
-"""Export per setup (issue 18, outputs): setup_<k>/ files from one or several robot_tour artifacts."""
+"""Export per setup: setup_<k>/ files from one or several robot_tour artifacts."""
 
 from pathlib import Path
 

@@ -380,7 +380,7 @@ def test_masks_that_disagree_with_their_intrinsics_are_refused(tmp_path):
         segments.record_run(str(tmp_path), refs)
 
 
-# ---------------------------------------------------------------- per-stage segments (issue 12)
+# ---------------------------------------------------------------- per-stage segments
 
 
 def _docs(path) -> list[dict]:

@@ -169,7 +169,7 @@ def test_recording_segments(run):
 
 
 def test_a_bottom_the_table_hides_gets_a_second_setup_whose_program_measures_it(run):
-    """Setups (issue 18.2): the block's bottom rests on the table; a further setup measures it, and its
+    """Setups: the block's bottom rests on the table; a further setup measures it, and its
     program is planned and re-checked in that setup's own cell."""
     from tasks.setups import setup_robot, setup_tour_task, setups_task
 

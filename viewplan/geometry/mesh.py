@@ -36,6 +36,7 @@ from viewplan.constants import UNIT_NAMES, UNIT_TO_MM, mesh_tol, tol
 from viewplan.errors import PartError, check_part_file
 from viewplan.geometry.step import read_step
 from viewplan.geometry.weld import weld_vertices
+from viewplan._text import one_line
 
 __all__ = [
     "PartError",
@@ -328,11 +329,6 @@ def _read_mesh_file(path: Path, file_type: str) -> tuple[np.ndarray, np.ndarray]
         raise PartError(f"part file cannot be read: {path}: {exc.strerror} (check its permissions)") from None
 
 
-def _one_line(text: str) -> str:
-    """A message of a library squeezed onto one line (messages here are one line each)."""
-    return " ".join(text.split())
-
-
 @contextlib.contextmanager
 def _trimesh_quiet() -> Iterator[None]:
     """Keep trimesh's own log records off the console while it parses a file.
@@ -388,7 +384,7 @@ def _parse_mesh(file_obj: Any, file_type: str, name: str) -> tuple[np.ndarray, n
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"), _trimesh_quiet():
             loaded = trimesh.load(file_obj, file_type=file_type, process=False)
     except Exception as exc:  # trimesh raises many types for bad input
-        msg = _one_line(str(exc)) or type(exc).__name__
+        msg = one_line(str(exc)) or type(exc).__name__
         if file_type == "stl":
             msg = _stl_truncation(file_obj) or msg
         raise PartError(f"part file {name} is corrupt or not a {file_type.upper()} file: {msg}; {_REEXPORT}") from None

@@ -119,7 +119,7 @@ def _tessellate(p: Path, glb: Path, linear_tol_mm: float, angular_tol_deg: float
     """Tessellate with OpenCASCADE into ``glb`` and read it back; (scene, the reader's errors as a phrase).
 
     OpenCASCADE runs in a child interpreter: on some corrupt files it crashes
-    (a segmentation fault found by the fuzz campaign, issue 20), which must be a
+    (a segmentation fault found by the fuzz campaign), which must be a
     refusal, not the end of the command line; and it prints its complaints on
     stdout and stderr, which are collected here and named in a refusal or a warning
     instead of reaching the console.

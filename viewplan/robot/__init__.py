@@ -1,4 +1,4 @@
-"""The robot in the loop (issue 11): arm models, kinematics, the cell's collision checks,
+"""The robot in the loop: arm models, kinematics, the cell's collision checks,
 reach, joint-space ordering, collision-free legs and controller exports.
 
 Pure library code (numpy, scipy, Open3D; matplotlib for the sheet): no Prefect, Zarr or Rerun.  Entry points:
@@ -14,7 +14,7 @@ Pure library code (numpy, scipy, Open3D; matplotlib for the sheet): no Prefect, 
 * :func:`viewplan.robot.sheet.render_setup_sheet` - the setup sheet PNG an operator places
   the part by (top and side view of the table, the arm's base, the covered faces);
 * :mod:`viewplan.robot.setups` - the part's resting poses, one selection across setups, the
-  placement search (issue 18).
+  placement search.
 """
 
 __all__ = ["models", "kinematics", "config", "collision", "reach", "motion", "timing", "ordering", "pipeline",

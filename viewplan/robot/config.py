@@ -17,8 +17,9 @@ import math
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 
+from viewplan._strict import StrictSettings
 from viewplan.robot.collision import Box, Cell, Tool, Turntable
 from viewplan.robot.models import get_model
 
@@ -47,11 +48,7 @@ DEFAULT_PART_POSITION_MM = {
 }
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
-
-
-class BoxConfig(_Strict):
+class BoxConfig(StrictSettings):
     """A keep-out box, axis-aligned in the robot's base frame."""
 
     min_mm: tuple[float, float, float] = Field(description="lowest corner (x, y, z) in the base frame, mm")
@@ -65,7 +62,7 @@ class BoxConfig(_Strict):
         return self
 
 
-class TurntableConfig(_Strict):
+class TurntableConfig(StrictSettings):
     """A rotary table under the part (optional)."""
 
     axis: tuple[float, float, float] = Field((0.0, 0.0, 1.0), description="rotation axis direction in the base frame (unit-less, normalised)")
@@ -82,7 +79,7 @@ class TurntableConfig(_Strict):
     def _range(self) -> "TurntableConfig":
         if self.min_deg > self.max_deg:
             raise ValueError(f"turntable.min_deg ({self.min_deg}) must not exceed turntable.max_deg ({self.max_deg})")
-        if np.linalg.norm(self.axis) < 1e-9:
+        if math.hypot(*self.axis) < 1e-9:  # hypot: no overflow warning for a huge axis
             raise ValueError("turntable.axis must not be the zero vector")
         return self
 
@@ -99,7 +96,7 @@ class TurntableConfig(_Strict):
         return tuple(out)
 
 
-class RobotConfig(_Strict):
+class RobotConfig(StrictSettings):
     """The robot cell (``[robot]``): arm, part placement, table, keep-out boxes, tool, turntable, timing."""
 
     model: Literal["none", "ur5e", "ur10e", "irb2400_10", "kr6_r700_sixx", "m10ia"] = Field(

@@ -23,6 +23,7 @@ import numpy as np
 
 from viewplan.robot.config import DEFAULT_PART_POSITION_MM, RobotConfig, TurntableConfig, build_cell
 from viewplan.robot.reach import compute_reach
+from viewplan._text import fmt_pct
 
 __all__ = ["PLACEMENT_SHIFT_MM", "alternative_cells", "robot_what_would_help", "own_poses_reachable"]
 
@@ -30,12 +31,6 @@ __all__ = ["PLACEMENT_SHIFT_MM", "alternative_cells", "robot_what_would_help", "
 PLACEMENT_SHIFT_MM = 150.0
 
 _OTHER_ARM = {"ur5e": "ur10e", "ur10e": "ur5e", "irb2400_10": "ur10e", "kr6_r700_sixx": "ur10e", "m10ia": "ur10e"}
-
-
-def _fmt_pct(pct: float) -> str:
-    if pct >= 1.0 or pct == 0.0:
-        return f"{pct:.1f}"
-    return f"{pct:.2f}" if pct >= 0.01 else "< 0.01"
 
 
 def alternative_cells(config: RobotConfig) -> list[tuple[str, Any, RobotConfig, str]]:
@@ -110,7 +105,7 @@ def robot_what_would_help(
         a = float(area[faces].sum())
         pct = 100.0 * a / total
         out.append({"change": change, "value": value, "faces": int(faces.size), "area_mm2": a, "area_pct": pct,
-                    "bound": "lower", "sentence": f"{phrase} would cover {_fmt_pct(pct)} % more of the surface"})
+                    "bound": "lower", "sentence": f"{phrase} would cover {fmt_pct(pct)} % more of the surface"})
     out.sort(key=lambda d: -d["area_mm2"])
     return out
 

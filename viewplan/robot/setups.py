@@ -1,4 +1,4 @@
-"""Part setups and placement (issue 18, items 2 and 3): the poses the part can rest in on the
+"""Part setups and placement: the poses the part can rest in on the
 table, one viewpoint selection across setups, and a search for the part's place on the table.
 
 Pure functions (numpy, scipy, trimesh); the reach and the cycle time they need come in as data
@@ -19,7 +19,6 @@ Glossary: u coverage units, c_k candidates (columns) of setup k, o open setups, 
 
 from __future__ import annotations
 
-import heapq
 import itertools
 import math
 from dataclasses import dataclass
@@ -31,6 +30,7 @@ import scipy.spatial
 import trimesh
 
 from viewplan.robot.config import pose_from_xyz_rpy
+from viewplan.selection.greedy import select_greedy
 
 __all__ = [
     "SetupPose",
@@ -351,26 +351,10 @@ def _check_covers(covers, weight) -> tuple[list[sp.csc_matrix], np.ndarray]:
 
 
 def _greedy_cover(matrix: sp.csc_matrix, weight: np.ndarray, covered: np.ndarray) -> list[int]:
-    """Weighted greedy max coverage (lazy evaluation, exact greedy order): columns by the unmeasured
-    weight they add, largest first, ties by lowest index, until none adds any. ``covered`` (u,)
-    bool is updated in place."""
-    indptr, indices = matrix.indptr, matrix.indices
-    gains = np.asarray(matrix.T @ np.where(covered, 0.0, weight)).ravel()
-    heap = [(-g, j) for j, g in enumerate(gains) if g > 0]
-    heapq.heapify(heap)
-    chosen = []
-    while heap:
-        _, j = heapq.heappop(heap)
-        rows = indices[indptr[j]:indptr[j + 1]]
-        gain = float(weight[rows[~covered[rows]]].sum())
-        if gain <= 0:
-            continue
-        if heap and (-gain, j) > heap[0]:
-            heapq.heappush(heap, (-gain, j))
-            continue
-        chosen.append(j)
-        covered[rows] = True
-    return chosen
+    """Weighted greedy max coverage of the units not yet ``covered`` (u,): `select_greedy` on their rows
+    (columns by the unmeasured weight they add, largest first, ties by lowest index, until none adds any)."""
+    rest = ~np.asarray(covered, bool)
+    return [int(j) for j in select_greedy(sp.csc_array(matrix[rest]), np.asarray(weight, float)[rest]).selected_index]
 
 
 def _drop_redundant(matrix: sp.csc_matrix, chosen: list[int], fixed: int) -> list[int]:

@@ -39,7 +39,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from viewplan.selection.localsearch import improve_cover
-from viewplan.selection.greedy import SelectionResult, _check, as_measurable
+from viewplan.selection.greedy import SelectionResult, _check, as_measurable, select_greedy
 
 __all__ = [
     "SetCoverReduction",
@@ -304,23 +304,9 @@ def reduce_set_cover(measurable: sp.sparray, *, max_rounds: int = 20) -> SetCove
 
 
 def _greedy_cover(a: sp.csc_array) -> np.ndarray:
-    """Unweighted greedy cover of the reduced rows (column positions, pick order)."""
-    r, c = a.shape
-    csr = sp.csr_array(a)
-    uncovered = np.ones(r, dtype=bool)
-    gain = np.diff(a.indptr).astype(np.int64)
-    chosen = []
-    while uncovered.any():
-        j = int(np.argmax(gain))
-        if gain[j] <= 0:
-            break
-        chosen.append(j)
-        rows = a.indices[a.indptr[j] : a.indptr[j + 1]]
-        fresh = rows[uncovered[rows]]
-        uncovered[fresh] = False
-        for i in fresh:
-            gain[csr.indices[csr.indptr[i] : csr.indptr[i + 1]]] -= 1
-    return np.asarray(chosen, dtype=np.int64)
+    """Unweighted greedy cover of the reduced rows (column positions, pick order): `select_greedy`
+    with every row weighing one, so the most rows still uncovered first, ties to the lowest column."""
+    return select_greedy(a, np.ones(a.shape[0])).selected_index
 
 
 def _repair(a: sp.csc_array, chosen: np.ndarray) -> np.ndarray:

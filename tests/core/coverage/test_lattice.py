@@ -1,4 +1,4 @@
-"""Dense points tied to space, not to the faces (issue 17 item 3): a jittered lattice projected on the surface."""
+"""Dense points tied to space, not to the faces: a jittered lattice projected on the surface."""
 
 from __future__ import annotations
 

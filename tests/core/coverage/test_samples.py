@@ -1,4 +1,4 @@
-"""Coverage samples (issue 17 item 1): the surface as the unit of coverage, independent of the tessellation."""
+"""Coverage samples: the surface as the unit of coverage, independent of the tessellation."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The top-up with tilted views (issue 17 item 4): a sample a normal pose cannot see gets a tilted pose that measures it."""
+"""The top-up with tilted views: a sample a normal pose cannot see gets a tilted pose that measures it."""
 
 from __future__ import annotations
 

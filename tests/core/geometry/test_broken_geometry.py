@@ -1,4 +1,4 @@
-"""Broken geometry: each kind gets its defined outcome at the reader (issue 20, item 2; README, Input).
+"""Broken geometry: each kind gets its defined outcome at the reader (README, Input).
 
 planned as given, repaired with a warning, or refused with a remedy; the table in
 README's Input section lists the same outcomes.  The sealed void's plan-level outcome

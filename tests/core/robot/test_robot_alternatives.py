@@ -1,4 +1,4 @@
-"""Candidates the arm can take (issue 18.1): poses aimed at a point from off its normal, checked like any other."""
+"""Candidates the arm can take: poses aimed at a point from off its normal, checked like any other."""
 
 import numpy as np
 import pytest

@@ -42,7 +42,7 @@ def test_codes_follow_the_reach_reasons():
     assert set(robot) == set(ROBOT_REASON_NAMES) - {REASON_VALID}
     for reason, code in robot.items():
         assert DIAGNOSIS_SLUGS[code] == ROBOT_REASON_NAMES[reason]
-    # the other pose the camera could take but nothing reaches: one in a sealed void (issue 20)
+    # the other pose the camera could take but nothing reaches: one in a sealed void
     assert DIAGNOSIS_SLUGS[DIAGNOSIS_OF_ROBOT_REASON[REASON_ENCLOSED]] == "sealed_void"
 
 

@@ -1,4 +1,4 @@
-"""Program outputs (issue 18, outputs): a leg that could not be planned is never a move; the setup block."""
+"""Program outputs: a leg that could not be planned is never a move; the setup block."""
 
 import json
 import math

@@ -1,4 +1,4 @@
-"""Setups and placement (issue 18 items 2 and 3): resting poses, one selection across setups,
+"""Setups and placement: resting poses, one selection across setups,
 the placement search. Known answers on a box and handmade coverage matrices, plus seeded random
 properties (brute force on small instances)."""
 

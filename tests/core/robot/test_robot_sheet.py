@@ -1,4 +1,4 @@
-"""The setup sheet (issue 18, outputs): a valid, deterministic PNG of the part on the table."""
+"""The setup sheet: a valid, deterministic PNG of the part on the table."""
 
 import io
 import zlib
