@@ -1,8 +1,8 @@
-"""Benchmark section ``scaling``: two pinned Dask workers over one, as a cluster runs.
+"""Benchmark section ``workers``: two pinned Dask workers over one, as a cluster runs.
 
     python -m bench.workers [--part ../shared/parts/bunny_45k.ply] [--max-edge-mm 0.85] [--cores 0,1]
     python -m bench.workers --demo          # the demo part as read: a quick check of the harness
-    python -m bench.run --only scaling
+    python -m bench.run --only workers
 
 A cluster gives each worker a core of its own.  Here every ``dask worker --nthreads 1
 --no-nanny`` is pinned to one core (``taskset -c N``) with one compute thread in every library
@@ -330,7 +330,7 @@ def print_figures(figures: dict) -> None:
     one, two, cores = figures["one"], figures["two"], figures["cores"]
     edge = figures["max_edge_mm"]
     refined = f"refined to max_edge_mm = {edge}" if edge is not None else "as read"
-    print(f"== Scaling: {Path(figures['part']).name} {refined}, selection.method = greedy; Dask workers "
+    print(f"== Two Dask workers over one: {Path(figures['part']).name} {refined}, selection.method = greedy; Dask workers "
           f"pinned one a core (cores {cores[0]} and {cores[1]} against core {cores[0]}), one compute thread each ==")
     print(format_table(one, two))
     print("(2w/1w: span on one worker over span on two; eff.: that / 2; bound: what two workers with no per-task "
