@@ -1,0 +1,78 @@
+"""Partial covers and the coverage-cost curve: targets reached, counts monotone, bounds proven."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from scipy.optimize import linprog
+
+from viewplan.selection.greedy import coverage_counts, select_greedy
+from viewplan.selection.partial import CURVE_TARGETS, bound_partial_cover, coverage_curve, select_partial_cover
+
+
+def _instance(seed: int = 0, rows: int = 600, cols: int = 80):
+    rng = np.random.default_rng(seed)
+    m = sp.random(rows, cols, density=0.05, random_state=seed, format="csc").astype(bool)
+    return m, rng.random(rows)
+
+
+def _partial_lp(m, area, target):
+    """The LP relaxation of the partial cover (x columns, y rows), solved by HiGHS: the bound's ceiling."""
+    e, p = m.shape
+    measured = np.asarray(m.sum(axis=1)).ravel() > 0
+    a = np.where(measured, area, 0.0)
+    A = sp.vstack([sp.hstack([-m.astype(float), sp.eye(e)]), sp.hstack([sp.csr_matrix((1, p)), sp.csr_matrix(-a[None])])])
+    res = linprog(np.r_[np.ones(p), np.zeros(e)], A_ub=A.tocsr(), b_ub=np.r_[np.zeros(e), -target * a.sum()],
+                  bounds=[(0, 1)] * (p + e), method="highs")
+    return res.fun
+
+
+@pytest.mark.parametrize("target", [0.5, 0.9, 0.99, 1.0])
+def test_a_partial_cover_measures_its_target_and_needs_every_viewpoint(target):
+    m, area = _instance()
+    res = select_partial_cover(m, area, target)
+    counts = coverage_counts(m, res.selected_index)
+    total = area[np.asarray(m.sum(axis=1)).ravel() > 0].sum()
+    assert area[counts > 0].sum() >= target * total * (1 - 1e-12)
+    for j in range(res.selected_index.size):  # pruned: dropping any one viewpoint misses the target
+        rest = np.delete(res.selected_index, j)
+        assert area[coverage_counts(m, rest) > 0].sum() < target * total * (1 - 1e-12)
+
+
+def test_at_the_whole_area_the_partial_cover_is_method_1():
+    m, area = _instance(1)
+    greedy = select_greedy(m, area).selected_index
+    full = select_partial_cover(m, area, 1.0).selected_index
+    assert set(full) <= set(greedy) and coverage_counts(m, full).min(initial=1) >= 0
+    assert np.all(coverage_counts(m, full)[np.asarray(m.sum(axis=1)).ravel() > 0] > 0)
+
+
+@pytest.mark.parametrize("target", [0.9, 1.0])
+def test_the_lagrangian_bound_is_below_the_lp_and_close_to_it(target):
+    m, area = _instance(2)
+    bound, value, _ = bound_partial_cover(m, area, target, iterations=300)
+    lp = _partial_lp(m, area, target)
+    assert value <= lp + 1e-6  # a Lagrangian value never exceeds the LP optimum
+    assert value >= 0.9 * lp  # and gets close to it in a fixed budget
+    assert bound <= select_partial_cover(m, area, target).selected_index.size
+
+
+def test_the_curve_never_rises_as_the_target_falls_and_bounds_hold():
+    m, area = _instance(3)
+    greedy = select_greedy(m, area).selected_index
+    points = coverage_curve(m, area, {"greedy": greedy}, greedy, targets=CURVE_TARGETS)
+    counts = [p.selected_index.size for p in points]
+    plan = [p.plan_subset_index.size for p in points]
+    assert counts == sorted(counts) and plan == sorted(plan)  # targets ascend: counts never fall
+    for p in points:
+        assert p.lower_bound <= p.selected_index.size
+        assert set(p.plan_subset_index) <= set(greedy)
+        assert p.covered_area_mm2 >= p.target_area_fraction * p.measurable_area_mm2 * (1 - 1e-12)
+
+
+def test_bad_targets_are_refused_by_name():
+    m, area = _instance()
+    for bad in (0.0, -0.1, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="target_area_fraction"):
+            select_partial_cover(m, area, bad)

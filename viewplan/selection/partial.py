@@ -1,0 +1,269 @@
+"""Partial covers: the fewest viewpoints that measure a given share of the measurable area.
+
+The coverage-cost curve asks, for a target share ``t`` of the measurable area ``A``, for the
+fewest viewpoints whose measured area is at least ``t A``.  A cover is built from a pool of
+viewpoints in a priority order (a method's full cover ordered by area added, or every
+viewpoint by Method 1's greedy): the shortest prefix of the greedy order that reaches the
+target, then stripped of every viewpoint the target does not need (last picked first).
+
+The proven lower bound is the Lagrangian relaxation of the partial cover
+
+    min sum_j x_j  s.t.  sum_i a_i y_i >= t A,  y_i <= sum_{j in i} x_j,  x binary, 0 <= y <= 1,
+
+relaxing the coupling rows with multipliers ``u >= 0``:
+
+    L(u) = sum_j min(0, 1 - sum_{i in j} u_i) + min { sum_i u_i y_i : sum_i a_i y_i >= t A, 0 <= y <= 1 },
+
+the second term a fractional knapsack (rows by ``u_i / a_i`` ascending).  Every
+``ceil(L(u))`` is a proven lower bound; the multipliers follow the subgradient method for a
+fixed number of iterations (deterministic, no time limit).
+
+Glossary: e elements (rows), p viewpoints (columns), k selected.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from viewplan.selection.greedy import SelectionResult, as_measurable, coverage_counts, select_greedy
+
+__all__ = ["CURVE_TARGETS", "CurvePoint", "select_partial_cover", "bound_partial_cover", "coverage_curve"]
+
+#: the target shares of the measurable area the curve reports (fractions)
+CURVE_TARGETS: tuple[float, ...] = (0.90, 0.95, 0.98, 0.99, 0.995, 1.0)
+
+#: a covered area within this share of the measurable area counts as reaching the target
+_AREA_TOL = 1e-12
+#: a Lagrangian value within this of an integer still rounds down to it when taking the ceiling
+_INTEGRAL_TOL = 1e-6
+
+
+def _check_target(target_area_fraction: float) -> float:
+    t = float(target_area_fraction)
+    if not (math.isfinite(t) and 0.0 < t <= 1.0):
+        raise ValueError(f"target_area_fraction must be in (0, 1], got {target_area_fraction!r}")
+    return t
+
+
+def _prune(m: sp.csc_array, area: np.ndarray, chosen: np.ndarray, need: float) -> np.ndarray:
+    """``chosen`` without every viewpoint whose own area the target does not need (last first)."""
+    counts = coverage_counts(m, chosen).astype(np.int64)
+    covered = float(area[counts > 0].sum())
+    keep = np.ones(chosen.size, dtype=bool)
+    for t in range(chosen.size - 1, -1, -1):
+        j = chosen[t]
+        rows = m.indices[m.indptr[j]: m.indptr[j + 1]]
+        alone = float(area[rows[counts[rows] == 1]].sum())
+        if covered - alone >= need:
+            keep[t] = False
+            counts[rows] -= 1
+            covered -= alone
+    return chosen[keep]
+
+
+def select_partial_cover(
+    measurable: sp.sparray,
+    element_area: np.ndarray,
+    target_area_fraction: float,
+    *,
+    pool_index: np.ndarray | None = None,
+) -> SelectionResult:
+    """The fewest viewpoints of a pool (greedy, then pruned) measuring ``target_area_fraction`` of the area.
+
+    Parameters
+    ----------
+    measurable : (e, p) sparse bool
+    element_area : (e,) float, mm^2
+    target_area_fraction : float in (0, 1], share of the measurable area (what any viewpoint measures)
+    pool_index : (q,) int, optional
+        The viewpoints to choose from (e.g. a method's full cover); None: all p.
+
+    Returns
+    -------
+    SelectionResult
+        ``selected_index`` (k,) in greedy order; ``info`` has ``covered_area_mm2``,
+        ``measurable_area_mm2``, ``target_area_mm2`` and ``reached`` (the pool reaches the target).
+    """
+    t = _check_target(target_area_fraction)
+    m = as_measurable(measurable)
+    area = np.asarray(element_area, dtype=np.float64)
+    pool = np.arange(m.shape[1], dtype=np.int64) if pool_index is None else np.asarray(pool_index, dtype=np.int64)
+    measured = np.zeros(m.shape[0], dtype=bool)
+    measured[m.indices] = True
+    total = float(area[measured].sum())
+    need = t * total * (1.0 - _AREA_TOL)
+    sub = select_greedy(m[:, pool], area)
+    covered_after = np.cumsum(sub.trace["area_added"])
+    reach = np.flatnonzero(covered_after >= need)
+    k = int(reach[0]) + 1 if reach.size else int(sub.selected_index.size)
+    chosen = _prune(m, area, pool[sub.selected_index[:k]], need)
+    covered = float(area[coverage_counts(m, chosen) > 0].sum())
+    return SelectionResult(
+        selected_index=chosen,
+        trace={},
+        info={"count": int(chosen.size), "covered_area_mm2": covered, "measurable_area_mm2": total,
+              "target_area_mm2": t * total, "reached": bool(covered >= need)},
+    )
+
+
+def _knapsack(u: np.ndarray, area: np.ndarray, need: float) -> tuple[np.ndarray, float]:
+    """min sum u_i y_i s.t. sum a_i y_i >= need, 0 <= y <= 1 (rows of zero area stay 0)."""
+    y = np.zeros(u.size)
+    rows = np.flatnonzero(area > 0)
+    order = rows[np.argsort(u[rows] / area[rows], kind="stable")]
+    cum = np.cumsum(area[order])
+    full = int(np.searchsorted(cum, need, side="left"))
+    y[order[:full]] = 1.0
+    if full < order.size:
+        done = cum[full - 1] if full else 0.0
+        y[order[full]] = min(1.0, max(0.0, (need - done) / area[order[full]]))
+    return y, float(u @ y)
+
+
+def bound_partial_cover(
+    measurable: sp.sparray,
+    element_area: np.ndarray,
+    target_area_fraction: float,
+    *,
+    upper: int | None = None,
+    iterations: int = 150,
+    start: np.ndarray | None = None,
+) -> tuple[int, float, np.ndarray]:
+    """A proven lower bound on the viewpoints any partial cover of the target needs.
+
+    Parameters
+    ----------
+    measurable : (e, p) sparse bool
+    element_area : (e,) float, mm^2
+    target_area_fraction : float in (0, 1]
+    upper : a known cover's size (steers the step length), optional
+    iterations : subgradient iterations (a fixed budget: the same bound on any machine)
+    start : (e,) float, multipliers to start from (e.g. a neighbouring target's), optional
+
+    Returns
+    -------
+    bound : int, ceil of the best Lagrangian value
+    value : float, that value
+    multipliers : (e,) float, the best multipliers (a warm start for another target)
+    """
+    t = _check_target(target_area_fraction)
+    m = as_measurable(measurable)
+    area = np.asarray(element_area, dtype=np.float64)
+    measured = np.zeros(m.shape[0], dtype=bool)
+    measured[m.indices] = True
+    area = np.where(measured, area, 0.0)
+    need = t * float(area.sum())
+    if need <= 0.0:
+        return 0, 0.0, np.zeros(m.shape[0])
+    col_area = np.asarray(m.T.astype(np.float64) @ area).ravel()
+    if start is None:
+        # feasible start: every column's multipliers sum to at most 1
+        heaviest = np.zeros(m.shape[0])
+        for j in np.flatnonzero(col_area > 0):
+            rows = m.indices[m.indptr[j]: m.indptr[j + 1]]
+            np.maximum.at(heaviest, rows, col_area[j])
+        u = np.divide(area, heaviest, out=np.zeros_like(area), where=heaviest > 0)
+    else:
+        u = np.asarray(start, dtype=np.float64).copy()
+    mt = m.T.astype(np.float64).tocsr()
+    mf = m.astype(np.float64)
+    best, best_u, step, stall = -np.inf, u.copy(), 2.0, 0
+    ub = float(upper) if upper is not None else float(m.shape[1])
+    for _ in range(int(iterations)):
+        reduced = 1.0 - mt @ u  # (p,) reduced cost of each column
+        x = (reduced < 0.0).astype(np.float64)
+        y, knap = _knapsack(u, area, need)
+        value = float(np.minimum(reduced, 0.0).sum()) + knap
+        if value > best + 1e-9:
+            best, best_u, stall = value, u.copy(), 0
+        else:
+            stall += 1
+            if stall >= 10:
+                step, stall = step / 2.0, 0
+        g = y - mf @ x  # (e,) subgradient
+        norm = float(g @ g)
+        if norm <= 0.0 or step < 1e-4 or math.ceil(best - _INTEGRAL_TOL) >= ub:
+            break
+        u = np.maximum(0.0, u + step * max(ub - value, 1e-3) / norm * g)
+    return int(math.ceil(max(best, 0.0) - _INTEGRAL_TOL)), float(best), best_u
+
+
+@dataclass(frozen=True)
+class CurvePoint:
+    """One point of the coverage-cost curve.
+
+    Attributes
+    ----------
+    target_area_fraction : share of the measurable area asked for
+    selected_index : (k,) int, the smallest partial cover found (viewpoint indices)
+    method : the pool it came from (``"greedy"``: every viewpoint by Method 1's order; a
+        method name: that method's full cover)
+    lower_bound : proven minimum number of viewpoints for the target
+    covered_area_mm2, measurable_area_mm2 : float
+    plan_subset_index : (kp,) int, the smallest partial cover within the plan's own stops
+    """
+
+    target_area_fraction: float
+    selected_index: np.ndarray
+    method: str
+    lower_bound: int
+    covered_area_mm2: float
+    measurable_area_mm2: float
+    plan_subset_index: np.ndarray
+
+
+def coverage_curve(
+    measurable: sp.sparray,
+    element_area: np.ndarray,
+    pools: dict[str, np.ndarray],
+    plan_index: np.ndarray,
+    *,
+    targets: tuple[float, ...] = CURVE_TARGETS,
+    bound_iterations: int = 150,
+) -> list[CurvePoint]:
+    """The curve: per target the smallest partial cover over the pools, its bound, and the plan's subset.
+
+    Parameters
+    ----------
+    measurable : (e, p) sparse bool
+    element_area : (e,) float, mm^2
+    pools : method name -> (q,) int, its full cover; ``"greedy"`` (all viewpoints) is always tried
+    plan_index : (k,) int, the plan's selection (the stops the tour visits)
+    targets : shares in (0, 1], any order (computed from the largest down, bounds warm-started)
+    bound_iterations : subgradient iterations per target
+
+    Returns
+    -------
+    list of CurvePoint, in the order of ``targets``; at each target the count is at most the
+    count of any larger target (a cover of a larger share is one of the smaller).
+    """
+    m = as_measurable(measurable)
+    plan_index = np.asarray(plan_index, dtype=np.int64)
+    points: dict[float, CurvePoint] = {}
+    previous: CurvePoint | None = None
+    start = None
+    for t in sorted({_check_target(x) for x in targets}, reverse=True):
+        tries = {"greedy": select_partial_cover(m, element_area, t)}
+        tries.update({name: select_partial_cover(m, element_area, t, pool_index=idx) for name, idx in pools.items()
+                      if name != "greedy" and len(idx)})
+        plan = select_partial_cover(m, element_area, t, pool_index=plan_index)
+        tries["plan"] = plan
+        reached = {n: r for n, r in tries.items() if r.info["reached"]} or tries
+        name = min(reached, key=lambda n: (reached[n].info["count"], list(tries).index(n)))
+        best = reached[name]
+        if previous is not None and previous.selected_index.size < best.selected_index.size:
+            best, name = SelectionResult(previous.selected_index, {}, {"covered_area_mm2": previous.covered_area_mm2,
+                                                                        "count": previous.selected_index.size}), previous.method
+        plan_sub = plan.selected_index
+        if previous is not None and previous.plan_subset_index.size < plan_sub.size:
+            plan_sub = previous.plan_subset_index
+        bound, _, start = bound_partial_cover(m, element_area, t, upper=int(best.selected_index.size),
+                                              iterations=bound_iterations, start=start)
+        previous = CurvePoint(t, best.selected_index, name, min(bound, int(best.selected_index.size)),
+                              float(best.info["covered_area_mm2"]), float(plan.info["measurable_area_mm2"]), plan_sub)
+        points[t] = previous
+    return [points[_check_target(x)] for x in targets]
