@@ -203,6 +203,12 @@ def format_summary(summary: dict) -> str:
             v = summary[key]
             v = f"{v:,.1f} mm" if key == "tour_length_mm" else f"{v:,}" if isinstance(v, int) else str(v)
             add(f"{label:34s} {v}")
+    if summary.get("coverage_curve"):
+        from tasks.curve import curve_table_lines
+
+        add("coverage-cost curve (share of the measurable area; plan stops: this plan's stops that reach it)")
+        for line in curve_table_lines(summary["coverage_curve"]):
+            add("  " + line)
     robot = summary.get("robot")
     if robot:
         _format_robot(robot, add)

@@ -14,6 +14,7 @@ from tasks.export import export_files_task
 from tasks.grid import build_grid_task
 from tasks.masks import assemble_masks_task, mask_chunks, render_masks_task
 from tasks.coverage_samples import sample_coverage_task
+from tasks.curve import coverage_curve_task, select_target_share_task
 from tasks.part import load_part_task
 from tasks.plots import plot_selection_task
 from tasks.progress import gather
@@ -175,6 +176,10 @@ def plan_selection(run_dir: str, refs: dict, config: PlanConfig) -> dict:
     out["selection"] = choose_selection_task(
         run_dir, vis, pool, sel.method, None, sel.exact.model_dump(), config.seed
     )
+    if sel.target_area_fraction < 1.0:
+        # a partial cover of the target share feeds the tour instead of the full cover
+        out["selection_full"] = out["selection"]
+        out["selection"] = select_target_share_task(run_dir, vis, out["selection"], pool, sel.target_area_fraction)
     return out
 
 
@@ -260,6 +265,10 @@ def plan_part(part: str, config: PlanConfig = PlanConfig(), out_dir: str = "runs
     plots.result()
     if "lower_bound" in refs:
         refs["lower_bound"] = refs["lower_bound"].result()
+    # what 90 .. 100 % of the measurable area costs, from this plan's matrix, selections and tours
+    refs["coverage_curve"] = coverage_curve_task(
+        run["run_dir"], refs["visibility"], refs["selection"], methods, refs["tour"],
+        refs["distances"], refs.get("robot_tour"), refs.get("lower_bound"))
     tours = [refs["robot_tour"], *refs.get("setup_tour", [])] if refs.get("robot_tour") is not None else None
     programs = {"robot": config.robot.model_dump(), "part_path": run["part_path"]} if tours else None
     exports = export_files_task(run["run_dir"], refs["toolpath"], refs["masks"], tours, programs)

@@ -146,6 +146,12 @@ def _add_selection(summary: dict, refs: dict) -> None:
         if refs.get("lower_bound") is not None:  # the plan flow computes the bound beside the ordering
             lb = int(store.read_artifact(refs["lower_bound"], ["lower_bound"])["lower_bound"][0])
             summary["lower_bound"] = lb if lb >= 0 else None
+        if sel.get("target_area_fraction", 1.0) < 1.0:  # a partial cover: its own bound, not the full cover's
+            summary["target_area_fraction"] = float(sel["target_area_fraction"])
+            summary["selection_measured_area_fraction"] = float(sel["measured_area_fraction"])
+            summary["lower_bound"] = sel.get("lower_bound")
+    if refs.get("coverage_curve") is not None:
+        summary["coverage_curve"] = store.read_attrs(refs["coverage_curve"])["attrs"]["rows"]
     if refs.get("topup") is not None:
         t = store.read_attrs(refs["topup"])["attrs"]
         summary["topup_candidates"] = int(t["topup_valid"])

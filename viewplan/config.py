@@ -408,6 +408,13 @@ class SelectionConfig(StrictSettings):
         if repeated:
             raise ValueError(f"names {', '.join(repeated)} more than once; list each method once")
         return value
+    target_area_fraction: float = Field(
+        1.0,
+        gt=0.0,
+        le=1.0,
+        description="share of the measurable area the selection must measure (fraction; 1 = all of it, a full "
+        "cover; below 1 the fewest viewpoints measuring that share, a partial cover with its own proven bound)",
+    )
     greedy: GreedyConfig = GreedyConfig()
     weighted: WeightedConfig = WeightedConfig()
     annealing: AnnealingConfig = AnnealingConfig()

@@ -5,4 +5,4 @@ edge thinner than a cell) re-planned on a fine local grid of the mesh's exact di
 (``replan``), and an independent dense check of any tool path against the mesh (``legcheck``).
 """
 
-__all__ = ["stops", "distances", "tour", "toolpath", "replan", "legcheck"]
+__all__ = ["stops", "distances", "tour", "toolpath", "replan", "legcheck", "subset"]
