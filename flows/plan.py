@@ -31,6 +31,7 @@ from tasks.selection_exact import lower_bound_task, reduce_cover_task, select_ex
 from tasks.selection_weighted import select_weighted_task
 from tasks.selection_annealing import select_annealing_task
 from tasks.toolpath import export_toolpath_task
+from tasks.views import render_views_task
 from tasks.tour import order_tour_task
 from tasks.viewpoints import check_validity_task, compute_poses_task, sample_surface_task, select_seeds_task
 from tasks.visibility import assemble_visibility_task, cast_visibility_chunk_task, topup_candidates_task, visibility_chunks
@@ -235,10 +236,12 @@ def plan_ordering(run: dict, config: PlanConfig, refs: dict, grid: dict | None =
         **{k: unmapped(v) for k, v in robot.items()},
     ), "masks")
     masks = assemble_masks_task(run_dir, visibility, selection, tour, chunks, mask_params, cam.fov_h_deg, cam.fov_v_deg)
+    # what the camera sees at every stop, its mask tinted
+    views = render_views_task(run_dir, part, poses, visibility, selection, tour, masks, **robot)
     toolpath = toolpath.result()
     return {
         "grid": grid, "distance_rows": list(rows), "distances": distances, "tour": tour, "toolpath": toolpath,
-        "mask_chunk": list(chunks), "masks": masks, **robot, **extra,
+        "mask_chunk": list(chunks), "masks": masks, "stop_views": views, **robot, **extra,
     }
 
 

@@ -93,6 +93,8 @@ class Paths:
     CAMERA = "world/camera"
     CAMERA_IMAGE = "world/camera/image"
     CAMERA_MASK = "world/camera/image/mask"
+    CAMERA_VIEW = "world/camera/view"
+    CAMERA_VIEW_IMAGE = "world/camera/view/image"
     DIAGNOSIS = "world/diagnosis"
     PLOTS = "plots"
     TOUR_PLOTS = "plots/tour"

@@ -77,3 +77,43 @@ def _log_masks(rec: rr.RecordingStream, ref: Ref, ctx: Context) -> None:
 
 #: stage -> logger(rec, ref, context)
 LOGGERS = {"masks": _log_masks}
+
+
+def log_views(rec: rr.RecordingStream, views: Ref, tour: Ref, selection: Ref, *, poses: Ref | None = None) -> None:
+    """Each stop's view on ``tour_step`` at ``world/camera/view/image`` (JPEG), under a Pinhole of the
+    views' intrinsics at ``world/camera/view``: the 3D view shows the frustum and what the camera sees."""
+    import io
+
+    from PIL import Image
+
+    order = np.asarray(store.read_artifact(tour, ["order"])["order"], dtype=np.int64)
+    k = store.read_artifact(selection, ["selected_index"])["selected_index"].size
+    steps = np.flatnonzero(order < k).astype(np.int64)  # the camera stops' tour steps (a home has no view)
+    v = np.asarray(store.read_artifact(views, ["views"])["views"])
+    if v.shape[0] != steps.size:
+        raise ValueError(f"{v.shape[0]} views for {steps.size} camera stops")
+    intr = _attrs(views)["intrinsics"]
+    rec.log(Paths.CAMERA_VIEW, _pinhole(intr["fx"], intr["fy"], intr["cx"], intr["cy"], int(intr["width"]),
+                                        int(intr["height"]), _scan_distance(poses), _TOUR_COLOR), static=True, strict=True)
+    blobs = []
+    for img in v:
+        buf = io.BytesIO()
+        Image.fromarray(img).save(buf, format="JPEG", quality=85)
+        blobs.append(buf.getvalue())
+    if not blobs:
+        return
+    rec.send_columns(
+        Paths.CAMERA_VIEW_IMAGE,
+        indexes=[rr.TimeColumn(Timelines.TOUR_STEP, sequence=steps)],
+        columns=rr.EncodedImage.columns(blob=blobs, media_type=["image/jpeg"] * len(blobs)),
+        strict=True,
+    )
+
+
+def _log_views(rec: rr.RecordingStream, ref: Ref, ctx: Context) -> None:
+    tour, selection = ctx.get("tour"), ctx.get("selection")
+    if tour is not None and selection is not None:
+        log_views(rec, ref, tour, selection, poses=ctx.get("poses"))
+
+
+LOGGERS["stop_views"] = _log_views

@@ -1,0 +1,54 @@
+"""Task: what the camera sees at every stop (the part shaded, the mask tinted and outlined).
+
+``stop_views`` holds ``views`` (n, hv, wv, 3) uint8 in tour order (the masks' order, one
+chunk per stop) and ``viewpoint_id`` (n,); its attributes the views' own intrinsics (the
+masks' scaled by the step, `viewplan.views.view_step`).  PNG files beside the masks are
+written by the report (`tasks.report_html`), which runs on every plan.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tasks import store
+from tasks._io import Stopwatch, load_mesh, load_scene
+from tasks._prefect import current_key, run_logger, stage_task
+from tasks._stops import selected_poses
+from viewplan.masks import camera_intrinsics
+from viewplan.ordering.stops import camera_stops
+from viewplan.views import VIEW_MAX_PX, render_stop_views, view_step
+
+__all__ = ["render_views_task", "view_png_name"]
+
+
+def view_png_name(stop: int, viewpoint_id: int) -> str:
+    """File name of one stop's view, beside its mask (``masks/``)."""
+    return f"stop{stop:04d}_vp{viewpoint_id:06d}_view.png"
+
+
+@stage_task("stop_views")
+def render_views_task(
+    run_dir: str, part: dict, poses: dict, visibility: dict, selection: dict, tour: dict, masks: dict,
+    robot_tour: dict | None = None, max_px: int = VIEW_MAX_PX,
+) -> dict:
+    """Each camera stop's view in tour order (see the module docstring)."""
+    mesh = load_mesh(part)
+    sel_poses = selected_poses(poses, visibility, selection, robot_tour)
+    stops = camera_stops(store.read_artifact(tour, ["order"])["order"], len(sel_poses))
+    a = store.read_artifact(masks, ["masks", "viewpoint_id"])
+    intr = store.read_attrs(masks)["attrs"]["intrinsics"]
+    with Stopwatch() as sw:
+        views = render_stop_views(load_scene(part), sel_poses[stops], a["masks"], intr,
+                                  np.asarray(mesh.face_normals), max_px=max_px)
+    run_logger().info("views of %d stops: %.2f s", len(stops), sw.seconds)
+    s = view_step(intr["width"], intr["height"], max_px)
+    hv, wv = views.shape[1:3] if views.ndim == 4 else (0, 0)
+    view_intr = camera_intrinsics(intr["fov_h_deg"], intr["fov_v_deg"], int(wv) or 1, int(hv) or 1)
+    view_intr = {k: (np.asarray(v).tolist() if isinstance(v, np.ndarray) else v) for k, v in view_intr.items()}
+    ref = store.write_artifact(
+        run_dir, "stop_views", current_key(), {"views": views, "viewpoint_id": a["viewpoint_id"]},
+        attrs={"intrinsics": view_intr, "step_px": int(s), "count": int(len(stops)), **sw.attrs()},
+        chunks={"views": (1, max(int(hv), 1), max(int(wv), 1), 3)},
+    )
+    ref["meta"] = {"count": int(len(stops))}
+    return ref

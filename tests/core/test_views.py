@@ -1,0 +1,51 @@
+"""The camera's view of a stop: shaded part, and exactly the mask's pixels tinted."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from viewplan.geometry.raycast import PartScene
+from viewplan.masks import camera_intrinsics, render_mask
+from viewplan.views import BACKGROUND_RGB, render_stop_views, view_step
+
+
+def _looking_down(height_mm: float = 30.0) -> np.ndarray:
+    """Camera above the box looking down -z (camera +Z = part -Z, +X = part +X, +Y = part -Y)."""
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    T[:3, 3] = (1.0, 2.0, height_mm)
+    return T
+
+
+def _coloured(rgb: np.ndarray) -> np.ndarray:
+    """Pixels that are not a shade of grey: the tint and the outline."""
+    return ~((rgb[..., 0] == rgb[..., 1]) & (rgb[..., 1] == rgb[..., 2]))
+
+
+@pytest.mark.parametrize("size", [(64, 48), (600, 400)])
+def test_the_tinted_pixels_of_a_view_are_the_masks(size):
+    box = trimesh.creation.box((20.0, 20.0, 20.0)).subdivide().subdivide()
+    top = np.flatnonzero(box.face_normals[:, 2] > 0.9)
+    half = top[box.triangles_center[top, 0] > 0]  # the top face's +x half is measurable
+    w, h = size
+    pose = _looking_down()
+    mask = render_mask(box, pose, half, fov_h_deg=60.0, fov_v_deg=45.0, width_px=w, height_px=h, sigma_px=1.0)
+    intr = camera_intrinsics(60.0, 45.0, w, h)
+    view = render_stop_views(PartScene(box), pose[None], mask[None], intr, box.face_normals)[0]
+    s = view_step(w, h)
+    sub = mask[s // 2::s, s // 2::s]
+    assert view.shape == sub.shape + (3,)
+    assert mask.any() and (~mask).any()
+    np.testing.assert_array_equal(_coloured(view), sub)
+    # the part is shaded where it is not measured, the background dark where the rays miss
+    grey = ~sub & np.all(view != BACKGROUND_RGB, axis=-1)
+    assert grey.any() and np.all(view[~sub & ~grey] == BACKGROUND_RGB)
+
+
+def test_views_refuse_masks_that_do_not_match_the_intrinsics():
+    box = trimesh.creation.box((20.0, 20.0, 20.0))
+    with pytest.raises(ValueError, match="intrinsics"):
+        render_stop_views(PartScene(box), _looking_down()[None], np.zeros((1, 10, 10), bool),
+                          camera_intrinsics(60.0, 45.0, 12, 10), box.face_normals)

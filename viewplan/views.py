@@ -1,0 +1,103 @@
+"""What the camera sees at each stop: the part shaded from the stop's pose, its mask tinted and outlined.
+
+One ray per view pixel through the same pinhole model as the masks (`viewplan.masks`); the
+view is the mask's image subsampled by an integer step ``s`` (view pixel (r, c) is mask pixel
+(r s + s // 2, c s + s // 2), so a tinted view pixel is exactly a mask pixel that is 1).  The
+first surface each ray hits is shaded by the cosine between its normal and the ray (grey);
+pixels of the mask are tinted green, the mask's outline drawn in magenta; rays that miss the
+part show the dark background.  Every colour but the shading's greys is the mask's.
+
+Glossary: n stops, h x w mask pixels, hv x wv view pixels.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import scipy.ndimage as ndi
+
+from viewplan.masks import pixel_rays
+
+__all__ = ["VIEW_MAX_PX", "BACKGROUND_RGB", "TINT_RGB", "OUTLINE_RGB", "view_step", "render_stop_views"]
+
+#: a view's longer side at most this many pixels (a step over the mask's pixels above it)
+VIEW_MAX_PX = 256
+#: colour of pixels whose ray misses the part (grey: not the mask's)
+BACKGROUND_RGB = (32, 32, 32)
+#: colour blended into the shading where the mask is 1
+TINT_RGB = (40, 210, 90)
+#: colour of the mask's outline (its pixels with a neighbour outside the mask)
+OUTLINE_RGB = (255, 0, 200)
+#: share of the tint in a masked pixel's colour
+_TINT_SHARE = 0.55
+
+
+def view_step(width_px: int, height_px: int, max_px: int = VIEW_MAX_PX) -> int:
+    """The integer step between view pixels, in mask pixels (1: the view has the mask's resolution)."""
+    return max(1, math.ceil(max(int(width_px), int(height_px)) / int(max_px)))
+
+
+def _colour(shade: np.ndarray, hit: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """(hv, wv) shading in [0, 1], hits and mask -> (hv, wv, 3) uint8."""
+    grey = np.where(hit, 70.0 + 170.0 * shade, 0.0)
+    rgb = np.repeat(grey[..., None], 3, axis=2)
+    rgb[~hit] = BACKGROUND_RGB
+    tint = np.asarray(TINT_RGB, dtype=np.float64)
+    rgb[mask] = (1.0 - _TINT_SHARE) * rgb[mask] + _TINT_SHARE * tint
+    edge = mask & ~ndi.binary_erosion(mask, border_value=0)
+    rgb[edge] = OUTLINE_RGB
+    out = np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
+    # the tint is never grey: keep green above red in every masked pixel, whatever the shading
+    inside = mask & ~edge
+    out[inside, 1] = np.maximum(out[inside, 1], out[inside, 0].astype(np.int16) + 1).clip(0, 255).astype(np.uint8)
+    return out
+
+
+def render_stop_views(
+    scene,
+    poses: np.ndarray,
+    masks: np.ndarray,
+    intrinsics: dict,
+    face_normals: np.ndarray,
+    *,
+    max_px: int = VIEW_MAX_PX,
+) -> np.ndarray:
+    """Render each stop's view.
+
+    Parameters
+    ----------
+    scene : `viewplan.geometry.raycast.PartScene` of the part
+    poses : (n, 4, 4) float, camera-to-part, mm (the masks' poses, same order)
+    masks : (n, h, w) bool, each stop's mask
+    intrinsics : the masks' intrinsics (`viewplan.masks.camera_intrinsics`), w x h
+    face_normals : (f, 3) float, unit normals of the part's faces
+    max_px : longer side of a view at most (see `view_step`)
+
+    Returns
+    -------
+    (n, hv, wv, 3) uint8, hv = ceil(h / s), wv = ceil(w / s) with s = `view_step`
+    """
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
+    masks = np.asarray(masks, dtype=bool)
+    n, h, w = masks.shape if masks.ndim == 3 else (0, 0, 0)
+    if masks.ndim != 3 or poses.shape[0] != n or (w, h) != (int(intrinsics["width"]), int(intrinsics["height"])):
+        raise ValueError(f"masks must be (n, h, w) matching {poses.shape[0]} poses and the intrinsics' "
+                         f"{intrinsics['width']} x {intrinsics['height']}, got {masks.shape}")
+    s = view_step(w, h, max_px)
+    rows, cols = np.arange(s // 2, h, s), np.arange(s // 2, w, s)
+    rr_, cc = np.meshgrid(rows, cols, indexing="ij")
+    d_cam = pixel_rays(intrinsics, rr_.ravel(), cc.ravel())
+    d_cam /= np.linalg.norm(d_cam, axis=1, keepdims=True)
+    normals = np.asarray(face_normals, dtype=np.float64)
+    out = np.zeros((n, rows.size, cols.size, 3), dtype=np.uint8)
+    for i in range(n):
+        d = d_cam @ poses[i, :3, :3].T
+        origin = np.broadcast_to(poses[i, :3, 3], d.shape)
+        t_hit, face = scene.cast(origin, d)
+        hit = face >= 0
+        shade = np.zeros(d.shape[0])
+        shade[hit] = np.abs(np.einsum("ij,ij->i", normals[face[hit]], d[hit]))
+        sub = masks[i][np.ix_(rows, cols)]
+        out[i] = _colour(shade.reshape(rows.size, cols.size), hit.reshape(rows.size, cols.size), sub)
+    return out
