@@ -224,6 +224,8 @@ def format_summary(summary: dict) -> str:
         add(f"{'wall time (incl. orchestration)':34s} {_fmt_s(summary['wall_seconds'])}")
     add(f"{'run folder':34s} {summary['run_dir']}")
     add(f"{'recording':34s} {summary.get('recording')}")
+    if summary.get("report"):
+        add(f"{'report':34s} {summary['report']}")
     return "\n".join(lines)
 
 

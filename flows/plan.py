@@ -22,6 +22,7 @@ from tasks import segments
 from tasks._prefect import add_stage_listener
 from tasks.segments import record_run_task
 from tasks.report import prepare_run, write_run_files
+from tasks.report_html import publish_report_task, write_report_task
 from tasks.robot import reach_task, reach_topup_task, robot_tour_task
 from tasks.run_artifacts import publish_run_artifacts_task
 from tasks.setups import placed_robot, placement_task, setup_robot, setup_tour_task, setups_task
@@ -277,6 +278,9 @@ def plan_part(part: str, config: PlanConfig = PlanConfig(), out_dir: str = "runs
     exports = export_files_task(run["run_dir"], refs["toolpath"], refs["masks"], tours, programs)
     recording = record_run_task(run["run_dir"], refs)
     summary = write_run_files(run, config, refs, recording, exports)
+    # one document for the customer and the auditor, linked from the Prefect run
+    summary["report"] = write_report_task(run, config, summary, refs)
+    publish_report_task(summary["report"])
     publish_run_artifacts_task(summary, refs)  # the summary and the methods compared, in the Prefect UI
     return summary
 

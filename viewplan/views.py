@@ -19,7 +19,8 @@ import scipy.ndimage as ndi
 
 from viewplan.masks import pixel_rays
 
-__all__ = ["VIEW_MAX_PX", "BACKGROUND_RGB", "TINT_RGB", "OUTLINE_RGB", "view_step", "render_stop_views"]
+__all__ = ["VIEW_MAX_PX", "BACKGROUND_RGB", "TINT_RGB", "OUTLINE_RGB", "SIX_DIRECTIONS", "view_step", "render_stop_views",
+           "render_part_orthographic", "project_orthographic"]
 
 #: a view's longer side at most this many pixels (a step over the mask's pixels above it)
 VIEW_MAX_PX = 256
@@ -101,3 +102,73 @@ def render_stop_views(
         sub = masks[i][np.ix_(rows, cols)]
         out[i] = _colour(shade.reshape(rows.size, cols.size), hit.reshape(rows.size, cols.size), sub)
     return out
+
+
+#: the six directions (from the part towards the viewer) of a coverage map, part frame
+SIX_DIRECTIONS: dict[str, tuple[float, float, float]] = {
+    "+X": (1.0, 0.0, 0.0), "-X": (-1.0, 0.0, 0.0), "+Y": (0.0, 1.0, 0.0),
+    "-Y": (0.0, -1.0, 0.0), "+Z": (0.0, 0.0, 1.0), "-Z": (0.0, 0.0, -1.0),
+}
+
+
+def _ortho_frame(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Ray direction, image right and image up of an orthographic view from ``direction``."""
+    d = np.asarray(direction, dtype=np.float64)
+    d = d / np.linalg.norm(d)
+    ray = -d
+    up = np.array([0.0, 0.0, 1.0]) if abs(d[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    right = np.cross(ray, up)
+    right /= np.linalg.norm(right)
+    return ray, right, np.cross(right, ray)
+
+
+def render_part_orthographic(
+    scene,
+    face_rgb: np.ndarray,
+    face_normals: np.ndarray,
+    direction,
+    box_min_mm,
+    box_max_mm,
+    *,
+    size_px: int = 240,
+    background=(255, 255, 255),
+) -> np.ndarray:
+    """The part seen along ``-direction`` (orthographic), each face in its colour, shaded.
+
+    Parameters
+    ----------
+    scene : `viewplan.geometry.raycast.PartScene`
+    face_rgb : (f, 3) uint8, colour of each face
+    face_normals : (f, 3) float, unit normals
+    direction : (3,) float, from the part towards the viewer
+    box_min_mm, box_max_mm : (3,) float, the part's bounding box
+    size_px : side of the square image
+
+    Returns
+    -------
+    (size_px, size_px, 3) uint8; image up is part +Z (part +Y when looking along Z)
+    """
+    lo, hi = np.asarray(box_min_mm, float), np.asarray(box_max_mm, float)
+    centre, radius = (lo + hi) / 2.0, max(float(np.linalg.norm(hi - lo)) / 2.0, 1e-6)
+    ray, right, up = _ortho_frame(direction)
+    t = (np.arange(size_px) + 0.5) / size_px * 2.0 - 1.0
+    yy, xx = np.meshgrid(-t, t, indexing="ij")  # rows downwards
+    origins = centre - 2.0 * radius * ray + radius * (xx.reshape(-1, 1) * right + yy.reshape(-1, 1) * up)
+    _, face = scene.cast(origins, np.broadcast_to(ray, origins.shape))
+    hit = face >= 0
+    out = np.empty((origins.shape[0], 3), dtype=np.float64)
+    out[:] = background
+    shade = 0.35 + 0.65 * np.abs(np.asarray(face_normals, float)[face[hit]] @ ray)
+    out[hit] = np.asarray(face_rgb, float)[face[hit]] * shade[:, None]
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8).reshape(size_px, size_px, 3)
+
+
+def project_orthographic(points_mm, direction, box_min_mm, box_max_mm, size_px: int = 240) -> np.ndarray:
+    """(m, 3) points -> (m, 2) pixel (column, row) in `render_part_orthographic`'s image."""
+    lo, hi = np.asarray(box_min_mm, float), np.asarray(box_max_mm, float)
+    centre, radius = (lo + hi) / 2.0, max(float(np.linalg.norm(hi - lo)) / 2.0, 1e-6)
+    _, right, up = _ortho_frame(direction)
+    p = np.asarray(points_mm, float).reshape(-1, 3) - centre
+    col = ((p @ right) / radius + 1.0) / 2.0 * size_px
+    row = ((-(p @ up)) / radius + 1.0) / 2.0 * size_px
+    return np.stack([col, row], axis=1)
