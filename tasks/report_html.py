@@ -264,6 +264,13 @@ def _setups_html(summary: Mapping[str, Any], refs: Mapping[str, Any], run_dir: P
     rows = (robot.get("setups") or {}).get("per_setup") or (
         [{"setup": 1, "label": "as placed", "viewpoints": summary.get("selected_count"),
           "cycle_time_s": robot.get("cycle_time_s")}] if tours else [])
+    # each figure under its place in summary.json
+    keyed = "robot.setups.per_setup.{i}.{k}" if (robot.get("setups") or {}).get("per_setup") else None
+    names = {"viewpoints": "selected_count", "cycle_time_s": "robot.cycle_time_s"}
+
+    def key(i: int, k: str) -> str:
+        return keyed.format(i=i, k=k) if keyed else names[k]
+
     out = ["<h2>Setups and stops</h2>"]
     if not rows:
         out.append("<p>A plan without an arm: one setup, the camera stops in tour order "
@@ -271,9 +278,9 @@ def _setups_html(summary: Mapping[str, Any], refs: Mapping[str, Any], run_dir: P
         return "".join(out) + _stops_html(refs, run_dir)
     for i, row in enumerate(rows):
         out.append(f"<h3>Setup {row['setup']}: {html.escape(str(row.get('label', '')))}</h3><table><tr>"
-                   f"<th>viewpoints</th>{_figure(f'setup.{i}.viewpoints', row.get('viewpoints'))}"
-                   f"<th>cycle time (s)</th>{_figure(f'setup.{i}.cycle_time_s', row.get('cycle_time_s'))}"
-                   + (f"<th>area added</th>{_figure(f'setup.{i}.area_added_fraction', row['area_added_fraction'])}"
+                   f"<th>viewpoints</th>{_figure(key(i, 'viewpoints'), row.get('viewpoints'))}"
+                   f"<th>cycle time (s)</th>{_figure(key(i, 'cycle_time_s'), row.get('cycle_time_s'))}"
+                   + (f"<th>area added</th>{_figure(key(i, 'area_added_fraction'), row['area_added_fraction'])}"
                       if "area_added_fraction" in row else "") + "</tr></table>")
         if i < len(tours) and "setup_sheet_png" in store.array_names(tours[i]):
             png = store.read_artifact(tours[i], ["setup_sheet_png"])["setup_sheet_png"]
