@@ -37,7 +37,8 @@ from tasks.views import view_png_name
 from viewplan.config import PlanConfig
 from viewplan.views import SIX_DIRECTIONS, project_orthographic, render_part_orthographic
 
-__all__ = ["REPORT_NAME", "write_report", "write_report_task", "publish_report_task", "figure_text", "changed_settings"]
+__all__ = ["REPORT_NAME", "write_report", "write_report_task", "publish_report_task", "figure_text", "changed_settings",
+           "refs_from_lineage", "rewrite_report"]
 
 REPORT_NAME = "report.html"
 #: thumbnail's longer side (pixels) of a stop's view and mask in the report
@@ -258,7 +259,7 @@ def _stops_html(refs: Mapping[str, Any], run_dir: Path) -> str:
             f"{''.join(cells)}</details>")
 
 
-def _setups_html(summary: Mapping[str, Any], refs: Mapping[str, Any], run_dir: Path) -> str:
+def _setups_html(summary: Mapping[str, Any], refs: Mapping[str, Any], run_dir: Path, mesh) -> str:
     robot = summary.get("robot") or {}
     tours = [refs["robot_tour"], *refs.get("setup_tour", [])] if refs.get("robot_tour") is not None else []
     rows = (robot.get("setups") or {}).get("per_setup") or (
@@ -282,6 +283,11 @@ def _setups_html(summary: Mapping[str, Any], refs: Mapping[str, Any], run_dir: P
                    f"<th>cycle time (s)</th>{_figure(key(i, 'cycle_time_s'), row.get('cycle_time_s'))}"
                    + (f"<th>area added</th>{_figure(key(i, 'area_added_fraction'), row['area_added_fraction'])}"
                       if "area_added_fraction" in row else "") + "</tr></table>")
+        T = row.get("T_base_part") or (store.read_attrs(tours[i])["attrs"].get("T_base_part") if i < len(tours) else None)
+        if T is not None:
+            previous = rows[i - 1].get("T_base_part") if i > 0 else None
+            out.append(_operator_html(mesh, np.asarray(T), None if previous is None else np.asarray(previous),
+                                      int(row["setup"]), run_dir))
         if i < len(tours) and "setup_sheet_png" in store.array_names(tours[i]):
             png = store.read_artifact(tours[i], ["setup_sheet_png"])["setup_sheet_png"]
             if png.size:
@@ -390,7 +396,7 @@ def write_report(run: Mapping[str, Any], config: PlanConfig, summary: Mapping[st
         _robot_figures(summary),
         _coverage_map(mesh, scene, _face_state(refs)),
         _curve_section(summary, run_dir),
-        _setups_html(summary, refs, run_dir),
+        _setups_html(summary, refs, run_dir, mesh),
         _diagnosis_html(summary, refs, mesh, scene) if refs.get("diagnosis") is not None else "",
         _lineage_html(run_dir),
     ]
@@ -419,3 +425,60 @@ def publish_report_task(report_path: str) -> None:
     key = artifact_keys(Path(report_path).parent)["summary"].replace("summary-", "report-", 1)
     create_link_artifact(link=Path(report_path).as_uri(), link_text=REPORT_NAME, key=key,
                          description="The plan as one self-contained document (opens from any folder)")
+
+
+def _side_name(direction: np.ndarray) -> str:
+    """The axis side of the part's own frame nearest a direction ("-Z", "+X", ...)."""
+    i = int(np.argmax(np.abs(direction)))
+    return ("+" if direction[i] > 0 else "-") + "XYZ"[i]
+
+
+def _operator_html(mesh, T: np.ndarray, previous: np.ndarray | None, setup: int, run_dir: Path) -> str:
+    """An operator's pictures of one setup (`viewplan.robot.operator`), also ``setup_<k>/operator_sheet.png``."""
+    from tasks.export import setup_dir_name
+    from viewplan.robot.operator import operator_views
+
+    T = np.asarray(T, float)
+    ov = operator_views(mesh.vertices, mesh.faces, T, previous)
+    down_own = T[:3, :3].T @ np.array([0.0, 0.0, -1.0])  # the table's normal (down) in the part's own frame
+    pictures = [(ov.side, "on the table, from the operator's side (away from the arm)"), (ov.above, "from above")]
+    if ov.turn is not None:
+        pictures.append((ov.turn, f"as it lay in setup {setup - 1}: the blue faces go down on the table"))
+    strip = np.concatenate([p for p, _ in pictures], axis=1)
+    folder = run_dir / setup_dir_name(setup)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "operator_sheet.png").write_bytes(_png(strip))
+    figs = "".join(f"<figure>{_img(_uri(_png(p), 'image/png'), c)}<figcaption>{html.escape(c)}</figcaption></figure>"
+                   for p, c in pictures)
+    x, y, z = ov.anchor_mm
+    return (f"<div class='grid'>{figs}</div><p>Rests on its own <b>{_side_name(down_own)}</b> side "
+            f"({ov.resting_face_index.size:,} faces, {ov.resting_area_mm2:,.1f} mm² touching the table"
+            + (", blue in the last picture" if ov.turn is not None else "") + "). Anchor (bottom centre of the "
+            f"part's bounding box) at x {x:,.1f}, y {y:,.1f}, z {z:,.1f} mm in the arm's base frame.</p>")
+
+
+def refs_from_lineage(run_dir: str | Path) -> dict[str, Any]:
+    """The plan's artifact references back from its ``lineage.json`` (a name listed twice: a list)."""
+    run = Path(run_dir)
+    refs: dict[str, Any] = {}
+    for a in json.loads((run / "lineage.json").read_text())["artifacts"]:
+        ref = {"stage": a["task"], "key": a["key"], "path": str(run / a["path"]), "hash": a["content_hash"]}
+        if a["artifact"] in refs:
+            prev = refs[a["artifact"]]
+            refs[a["artifact"]] = (prev if isinstance(prev, list) else [prev]) + [ref]
+        else:
+            refs[a["artifact"]] = [ref] if a["artifact"] == "setup_tour" else ref
+    return refs
+
+
+def rewrite_report(run_dir: str | Path) -> tuple[str, float]:
+    """Write a finished run folder's ``report.html`` again from its files; returns its path and seconds."""
+    from viewplan.config import load_config
+
+    run = Path(run_dir).resolve()
+    t0 = time.perf_counter()
+    part = json.loads((run / "part.json").read_text())
+    summary = json.loads((run / "summary.json").read_text())
+    info = {"run_dir": str(run), "part_path": part["source"], "file_hash": part["sha256"]}
+    path = write_report(info, load_config(run / "config.toml"), summary, refs_from_lineage(run))
+    return path, time.perf_counter() - t0
