@@ -24,7 +24,7 @@ from bench import fuzz, generation, ordering, orchestration, parts, robot, scale
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_PART = ROOT.parent / "shared" / "parts" / "bunny_45k.ply"
-SECTIONS = ("generation", "selection", "ordering", "orchestration", "parts", "robot", "scale", "fuzz", "soak", "faults", "workers", "firstrun")
+SECTIONS = ("generation", "selection", "ordering", "orchestration", "parts", "robot", "scale", "fuzz", "soak", "faults", "workers", "firstrun", "curve")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -40,7 +40,8 @@ def main(argv: list[str] | None = None) -> int:
                          "faults (SIGKILL at seeded points, a full disk, a dying server, two plans at once), "
                          "workers (two Dask workers pinned one a core over one, the refined bunny), "
                          "firstrun (the README's first command and the first bunny plan on a fresh clone, "
-                         "first vs second run)")
+                         "first vs second run), "
+                         "curve (the coverage-cost curve of the bunny, CTC-03 from STEP and the gears; the report's size and time)")
     ap.add_argument("--out", default=None, help="output folder of the benchmark's runs (default: a temporary folder)")
     ap.add_argument("--seeds", type=int, default=3, help="seeds of the tour comparison (ordering)")
     ap.add_argument("--json", help="also write all figures to this JSON file")
@@ -95,6 +96,10 @@ def main(argv: list[str] | None = None) -> int:
         from bench import firstrun
 
         firstrun.main(["--out", str(out / "firstrun"), "--part", args.part])
+    if "curve" in sections:
+        from bench import curve
+
+        curve.main(["--out", str(out / "curve")])
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2, default=str))
     return 0
