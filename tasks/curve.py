@@ -100,7 +100,7 @@ def _rows(points: list[CurvePoint], plan: dict, lengths: list[float], cycles: li
 @stage_task("coverage_curve")
 def coverage_curve_task(
     run_dir: str, measurable: dict, selection: dict, selections: list[dict], tour: dict, distances: dict,
-    robot_tour: dict | None = None, bound: dict | None = None, bound_iterations: int = 150,
+    robot_tour: dict | None = None, bound: dict | None = None, bound_iterations: int = 80,
 ) -> dict:
     """The coverage-cost curve at `CURVE_TARGETS`: attrs ``rows`` (one dict per target), arrays
     ``selected_index`` / ``selected_indptr`` (the partial cover of each target, in row order)."""
@@ -126,7 +126,8 @@ def coverage_curve_task(
     ref = store.write_artifact(run_dir, "coverage_curve", current_key(), arrays,
                                attrs={"rows": rows, "targets": list(CURVE_TARGETS),
                                       "bound": "Lagrangian relaxation of the partial cover "
-                                               f"({bound_iterations} subgradient iterations); at 100 % the plan's own",
+                                               f"({bound_iterations} subgradient iterations at the largest share, 30 % of that "
+                                               "per smaller share, warm-started); at 100 % also the plan's own",
                                       "cycle_time": "estimated: the plan's arm tour over the kept stops" if robot_tour else None,
                                       **sw.attrs()})
     ref["meta"] = {"points": len(rows)}

@@ -31,7 +31,7 @@ import scipy.sparse as sp
 
 from viewplan.selection.greedy import SelectionResult, as_measurable, coverage_counts, select_greedy
 
-__all__ = ["CURVE_TARGETS", "CurvePoint", "select_partial_cover", "bound_partial_cover", "coverage_curve"]
+__all__ = ["CURVE_TARGETS", "CurvePoint", "select_partial_cover", "greedy_order_of", "bound_partial_cover", "coverage_curve"]
 
 #: the target shares of the measurable area the curve reports (fractions)
 CURVE_TARGETS: tuple[float, ...] = (0.90, 0.95, 0.98, 0.99, 0.995, 1.0)
@@ -71,6 +71,7 @@ def select_partial_cover(
     target_area_fraction: float,
     *,
     pool_index: np.ndarray | None = None,
+    greedy_order: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> SelectionResult:
     """The fewest viewpoints of a pool (greedy, then pruned) measuring ``target_area_fraction`` of the area.
 
@@ -81,6 +82,9 @@ def select_partial_cover(
     target_area_fraction : float in (0, 1], share of the measurable area (what any viewpoint measures)
     pool_index : (q,) int, optional
         The viewpoints to choose from (e.g. a method's full cover); None: all p.
+    greedy_order : ((q,) int, (q,) float), optional
+        The pool's greedy order and the area covered after each pick (`greedy_order`), computed
+        once for several targets; None: computed here.
 
     Returns
     -------
@@ -96,11 +100,10 @@ def select_partial_cover(
     measured[m.indices] = True
     total = float(area[measured].sum())
     need = t * total * (1.0 - _AREA_TOL)
-    sub = select_greedy(m[:, pool], area)
-    covered_after = np.cumsum(sub.trace["area_added"])
+    order, covered_after = greedy_order if greedy_order is not None else greedy_order_of(m, area, pool)
     reach = np.flatnonzero(covered_after >= need)
-    k = int(reach[0]) + 1 if reach.size else int(sub.selected_index.size)
-    chosen = _prune(m, area, pool[sub.selected_index[:k]], need)
+    k = int(reach[0]) + 1 if reach.size else int(order.size)
+    chosen = _prune(m, area, order[:k], need)
     covered = float(area[coverage_counts(m, chosen) > 0].sum())
     return SelectionResult(
         selected_index=chosen,
@@ -108,6 +111,13 @@ def select_partial_cover(
         info={"count": int(chosen.size), "covered_area_mm2": covered, "measurable_area_mm2": total,
               "target_area_mm2": t * total, "reached": bool(covered >= need)},
     )
+
+
+def greedy_order_of(measurable: sp.csc_array, element_area: np.ndarray, pool_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Method 1's order over a pool: (q,) viewpoint indices and (q,) area covered after each pick (mm^2)."""
+    pool = np.asarray(pool_index, dtype=np.int64)
+    sub = select_greedy(measurable[:, pool], element_area)
+    return pool[sub.selected_index], np.cumsum(sub.trace["area_added"])
 
 
 def _knapsack(u: np.ndarray, area: np.ndarray, need: float) -> tuple[np.ndarray, float]:
@@ -122,6 +132,19 @@ def _knapsack(u: np.ndarray, area: np.ndarray, need: float) -> tuple[np.ndarray,
         done = cum[full - 1] if full else 0.0
         y[order[full]] = min(1.0, max(0.0, (need - done) / area[order[full]]))
     return y, float(u @ y)
+
+
+_FLOAT_VIEWS: dict[int, tuple] = {}
+
+
+def _float_views(m: sp.csc_array) -> tuple[sp.csr_array, sp.csc_array]:
+    """(p, e) and (e, p) float copies of the matrix for the subgradient's products (kept for the last matrix)."""
+    hit = _FLOAT_VIEWS.get(id(m))
+    if hit is None or hit[0] is not m:
+        _FLOAT_VIEWS.clear()
+        hit = (m, m.T.astype(np.float64).tocsr(), m.astype(np.float64))
+        _FLOAT_VIEWS[id(m)] = hit
+    return hit[1], hit[2]
 
 
 def bound_partial_cover(
@@ -159,7 +182,7 @@ def bound_partial_cover(
     need = t * float(area.sum())
     if need <= 0.0:
         return 0, 0.0, np.zeros(m.shape[0])
-    col_area = np.asarray(m.T.astype(np.float64) @ area).ravel()
+    col_area = np.asarray(_float_views(m)[0] @ area).ravel()
     if start is None:
         # feasible start: every column's multipliers sum to at most 1
         heaviest = np.zeros(m.shape[0])
@@ -169,8 +192,7 @@ def bound_partial_cover(
         u = np.divide(area, heaviest, out=np.zeros_like(area), where=heaviest > 0)
     else:
         u = np.asarray(start, dtype=np.float64).copy()
-    mt = m.T.astype(np.float64).tocsr()
-    mf = m.astype(np.float64)
+    mt, mf = _float_views(m)
     best, best_u, step, stall = -np.inf, u.copy(), 2.0, 0
     ub = float(upper) if upper is not None else float(m.shape[1])
     for _ in range(int(iterations)):
@@ -223,7 +245,7 @@ def coverage_curve(
     plan_index: np.ndarray,
     *,
     targets: tuple[float, ...] = CURVE_TARGETS,
-    bound_iterations: int = 150,
+    bound_iterations: int = 80,
 ) -> list[CurvePoint]:
     """The curve: per target the smallest partial cover over the pools, its bound, and the plan's subset.
 
@@ -246,12 +268,14 @@ def coverage_curve(
     points: dict[float, CurvePoint] = {}
     previous: CurvePoint | None = None
     start = None
+    area = np.asarray(element_area, dtype=np.float64)
+    every = np.arange(m.shape[1], dtype=np.int64)
+    named = {"greedy": every, **{n: np.asarray(i, np.int64) for n, i in pools.items() if n != "greedy" and len(i)},
+             "plan": plan_index}
+    orders = {n: greedy_order_of(m, area, idx) for n, idx in named.items()}  # each pool's order, once
     for t in sorted({_check_target(x) for x in targets}, reverse=True):
-        tries = {"greedy": select_partial_cover(m, element_area, t)}
-        tries.update({name: select_partial_cover(m, element_area, t, pool_index=idx) for name, idx in pools.items()
-                      if name != "greedy" and len(idx)})
-        plan = select_partial_cover(m, element_area, t, pool_index=plan_index)
-        tries["plan"] = plan
+        tries = {n: select_partial_cover(m, area, t, pool_index=named[n], greedy_order=orders[n]) for n in named}
+        plan = tries["plan"]
         reached = {n: r for n, r in tries.items() if r.info["reached"]} or tries
         name = min(reached, key=lambda n: (reached[n].info["count"], list(tries).index(n)))
         best = reached[name]
@@ -261,8 +285,10 @@ def coverage_curve(
         plan_sub = plan.selected_index
         if previous is not None and previous.plan_subset_index.size < plan_sub.size:
             plan_sub = previous.plan_subset_index
-        bound, _, start = bound_partial_cover(m, element_area, t, upper=int(best.selected_index.size),
-                                              iterations=bound_iterations, start=start)
+        # warm-started from the larger target's multipliers: 30 % of the budget
+        budget = bound_iterations if start is None else max(1, bound_iterations * 3 // 10)
+        bound, _, start = bound_partial_cover(m, area, t, upper=int(best.selected_index.size),
+                                              iterations=budget, start=start)
         previous = CurvePoint(t, best.selected_index, name, min(bound, int(best.selected_index.size)),
                               float(best.info["covered_area_mm2"]), float(plan.info["measurable_area_mm2"]), plan_sub)
         points[t] = previous
