@@ -95,7 +95,8 @@ def _png(rgb: np.ndarray) -> bytes:
     from PIL import Image
 
     buf = io.BytesIO()
-    Image.fromarray(np.ascontiguousarray(rgb)).save(buf, format="PNG")
+    # zlib's fastest level: the views are a few hundred pixels, and encoding dominated a large plan's report
+    Image.fromarray(np.ascontiguousarray(rgb)).save(buf, format="PNG", compress_level=1)
     return buf.getvalue()
 
 
@@ -223,13 +224,18 @@ def _curve_section(summary: Mapping[str, Any], run_dir: Path) -> str:
             f"<pre>{html.escape(chr(10).join(curve_table_lines(rows)))}</pre>")
 
 
-def _write_view_pngs(run_dir: Path, views: np.ndarray, ids: np.ndarray) -> None:
-    """Each stop's view beside its mask; views of stops no longer in the plan are removed."""
+def _write_view_pngs(run_dir: Path, views_ref: Mapping[str, Any], views: np.ndarray, ids: np.ndarray) -> None:
+    """Each stop's view beside its mask; views of stops no longer in the plan are removed.  A record of
+    the views' content hash (``masks/.views``) skips the writing when every file is there already."""
     folder = run_dir / "masks"
     folder.mkdir(parents=True, exist_ok=True)
+    names = [view_png_name(stop, int(vid)) for stop, vid in enumerate(ids)]
+    record = folder / ".views"
+    if record.is_file() and record.read_text() == views_ref["hash"] and all((folder / n).is_file() for n in names):
+        return
+    record.unlink(missing_ok=True)
     wanted = set()
-    for stop, (img, vid) in enumerate(zip(views, ids)):
-        name = view_png_name(stop, int(vid))
+    for img, name in zip(views, names):
         wanted.add(name)
         tmp = folder / f".{name}.tmp"
         tmp.write_bytes(_png(img))
@@ -237,6 +243,7 @@ def _write_view_pngs(run_dir: Path, views: np.ndarray, ids: np.ndarray) -> None:
     for old in folder.glob("stop*_vp*_view.png"):
         if old.name not in wanted:
             old.unlink()
+    record.write_text(views_ref["hash"])
 
 
 def _stops_html(refs: Mapping[str, Any], run_dir: Path) -> str:
@@ -247,7 +254,7 @@ def _stops_html(refs: Mapping[str, Any], run_dir: Path) -> str:
     views = (store.read_artifact(refs["stop_views"], ["views"])["views"] if refs.get("stop_views") is not None
              else None)
     if views is not None:
-        _write_view_pngs(run_dir, views, m["viewpoint_id"])
+        _write_view_pngs(run_dir, refs["stop_views"], views, m["viewpoint_id"])
     cells = []
     for stop, (mask, vid) in enumerate(zip(m["masks"], m["viewpoint_id"])):
         view = _img(_thumb(views[stop], jpeg=True), f"view of stop {stop}", lazy=True) if views is not None else ""
