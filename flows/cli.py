@@ -249,6 +249,10 @@ def preflight(part: str, args: argparse.Namespace):
 
     check_part_file(part)
     config = _load_config(args)
+    if config.robot.model == "urdf" or config.robot.objects:
+        from viewplan.robot.config import check_cell_files
+
+        check_cell_files(config.robot)  # the arm's URDF and the cell's mesh files, before Prefect starts
     from viewplan.geometry.mesh import load_part
 
     mesh = config.mesh

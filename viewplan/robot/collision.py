@@ -75,6 +75,8 @@ __all__ = [
     "tool_capsule_mm",
     "arm_capsules_mm",
     "capsules_hit_environment",
+    "tool_objects_hit",
+    "tool_object_capsules_mm",
     "capsules_self_collide",
     "segment_segment_distance",
     "segment_box_distance",
@@ -148,6 +150,7 @@ class Cell:
     resolution_deg : float, motion check step per joint
     turntable : Turntable or None
     part_vertices_mm, part_faces : (v, 3) float, (f, 3) int, the part mesh (part frame)
+    objects : tuple of CellObject (:mod:`viewplan.robot.objects`): fixtures, walls, tooling
     """
 
     model: RobotModel
@@ -167,6 +170,7 @@ class Cell:
     turntable: Turntable | None = None
     part_vertices_mm: np.ndarray | None = None
     part_faces: np.ndarray | None = None
+    objects: tuple = ()
     _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     @property
@@ -218,15 +222,20 @@ def tool_capsule_mm(cell: Cell, T_base_cam: np.ndarray) -> tuple[np.ndarray, np.
 def arm_capsules_mm(cell: Cell, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """All capsules (links, then tool) of configurations ``q`` (n, 6) -> ends a, b (n, m, 3) mm."""
     frames = kin.fk_frames(cell.model, q)
-    pts = kin.skeleton_points(cell.model, q) * 1000.0  # (n, k, 3) mm
-    ia = [c.a for c in cell.model.link_capsules]
-    ib = [c.b for c in cell.model.link_capsules]
+    caps = cell.model.link_capsules
+    if all(c.frame < 0 for c in caps):
+        pts = kin.skeleton_points(cell.model, q) * 1000.0  # (n, k, 3) mm
+        la, lb = pts[..., [c.a for c in caps], :], pts[..., [c.b for c in caps], :]
+    else:  # envelopes fixed in chain frames
+        F = frames[..., [c.frame for c in caps], :, :]  # (n, c, 4, 4) m
+        la = transform_points(F, np.asarray([c.a_local_m for c in caps])) * 1000.0
+        lb = transform_points(F, np.asarray([c.b_local_m for c in caps])) * 1000.0
     T_base_flange = frames[..., -1, :, :].copy()
     T_base_flange[..., :3, 3] *= 1000.0
     T_base_cam = T_base_flange @ cell.tool.T_flange_cam
     fa, fb = tool_capsule_mm(cell, T_base_cam)
-    a = np.concatenate([pts[..., ia, :], fa[..., None, :]], axis=-2)
-    b = np.concatenate([pts[..., ib, :], fb[..., None, :]], axis=-2)
+    a = np.concatenate([la, fa[..., None, :]], axis=-2)
+    b = np.concatenate([lb, fb[..., None, :]], axis=-2)
     return a, b
 
 
@@ -469,6 +478,73 @@ def _part_hits(cell: Cell, a: np.ndarray, b: np.ndarray, r: np.ndarray, T_part_b
     return hit
 
 
+def _object_hits(cell: Cell, a: np.ndarray, b: np.ndarray, r: np.ndarray, T_base_part: np.ndarray) -> np.ndarray:
+    """(n, m) capsules (base frame, mm) against the cell's base- and part-frame objects.
+
+    A capsule hits when a sample of its axis (at most ``sample_spacing_mm`` apart) is within
+    radius + half the spacing of the object's surface, or inside it.
+    """
+    n, m = a.shape[:2]
+    hit = np.zeros((n, m), bool)
+    for obj in cell.objects:
+        if obj.on_tool:
+            continue
+        T_base_obj = (T_base_part @ obj.T_frame_obj) if obj.frame == "part" else obj.T_frame_obj
+        T_obj_base = np.broadcast_to(np.linalg.inv(T_base_obj), (n, 4, 4))
+        ao = transform_points(T_obj_base[:, None], a)
+        bo = transform_points(T_obj_base[:, None], b)
+        lo, hi = obj.vertices_mm.min(axis=0), obj.vertices_mm.max(axis=0)
+        length = np.linalg.norm(bo - ao, axis=-1)
+        for j in range(m):
+            ns = max(int(np.ceil(length[:, j].max() / cell.sample_spacing_mm)) + 1, 2)
+            thr = r[j] + length[:, j] / (ns - 1) / 2  # (n,)
+            t = np.linspace(0.0, 1.0, ns)
+            pts = ao[:, j, None, :] + (bo[:, j] - ao[:, j])[:, None, :] * t[None, :, None]  # (n, s, 3)
+            thr_s = np.broadcast_to(thr[:, None], pts.shape[:2])
+            box_d = _point_box_distance(pts, lo, hi)
+            cand = np.flatnonzero((box_d < thr_s).ravel())
+            if cand.size == 0:
+                continue
+            flat = pts.reshape(-1, 3)[cand]
+            d = obj.scene().distance(flat).astype(np.float64)
+            near = d < thr_s.ravel()[cand]
+            inner = ~near & (box_d.ravel()[cand] <= 0.0)
+            if inner.any():
+                near[inner] = obj.scene().inside(flat[inner])
+            row = np.zeros(pts.shape[0] * pts.shape[1], bool)
+            row[cand[near]] = True
+            hit[:, j] |= row.reshape(pts.shape[:2]).any(axis=1)
+    return hit
+
+
+def tool_object_capsules_mm(cell: Cell, T_base_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Envelopes of the objects on the tool: (n, 4, 4) camera poses -> ends a, b (n, t, 3) mm, radii (t,) mm.
+
+    Radii include the clearance.
+    """
+    objs = [o for o in cell.objects if o.on_tool]
+    n = T_base_cam.shape[0]
+    if not objs:
+        return np.zeros((n, 0, 3)), np.zeros((n, 0, 3)), np.zeros(0)
+    T_base_flange = T_base_cam @ np.linalg.inv(cell.tool.T_flange_cam)
+    a, b, r = [], [], []
+    for o in objs:
+        T = (T_base_cam if o.frame == "camera" else T_base_flange) @ o.T_frame_obj
+        ea, eb, er = o.envelope_mm
+        a.append(transform_points(T, np.asarray(ea)))
+        b.append(transform_points(T, np.asarray(eb)))
+        r.append(er + cell.clearance_mm)
+    return np.stack(a, axis=1), np.stack(b, axis=1), np.asarray(r)
+
+
+def tool_objects_hit(cell: Cell, T_base_cam: np.ndarray, *, turn_rad: np.ndarray | None = None) -> np.ndarray:
+    """(n, 4, 4) camera poses (base, mm) -> (n,) bool: an object on the tool hits the environment."""
+    a, b, r = tool_object_capsules_mm(cell, np.asarray(T_base_cam, float).reshape(-1, 4, 4))
+    if r.size == 0:
+        return np.zeros(a.shape[0], bool)
+    return capsules_hit_environment(cell, a, b, r, turn_rad=turn_rad).any(axis=1)
+
+
 def capsules_hit_environment(
     cell: Cell,
     a: np.ndarray,
@@ -504,10 +580,13 @@ def capsules_hit_environment(
         hit |= tab
     for box in cell.boxes:
         hit |= segment_box_distance(a, b, np.asarray(box.min_mm), np.asarray(box.max_mm)) < r
-    if cell.part_scene is not None:
+    if cell.part_scene is not None or cell.objects:
         T_base_part = T_base_part_at(cell, turn_rad)
+    if cell.part_scene is not None:
         T_part_base = np.linalg.inv(T_base_part)
         hit |= _part_hits(cell, a, b, r, T_part_base)
+    if any(not o.on_tool for o in cell.objects):
+        hit |= _object_hits(cell, a, b, r, np.broadcast_to(T_base_part, (n, 4, 4)))
     return hit
 
 
@@ -521,9 +600,26 @@ def capsules_self_collide(cell: Cell, a: np.ndarray, b: np.ndarray) -> np.ndarra
     return np.any(d < r[pairs[:, 0]] + r[pairs[:, 1]], axis=1)
 
 
+def _tool_objects_hit_links(cell: Cell, a: np.ndarray, b: np.ndarray, T_base_cam: np.ndarray) -> np.ndarray:
+    """(n,) bool: an object on the tool against a link the camera body is checked against."""
+    tool = cell.n_capsules - 1
+    links = sorted({i for i, j in cell.model.self_collision_pairs if j == tool})
+    oa, ob, orad = tool_object_capsules_mm(cell, T_base_cam)
+    if not links or orad.size == 0:
+        return np.zeros(a.shape[0], bool)
+    r = cell.radii_mm
+    hit = np.zeros(a.shape[0], bool)
+    for k in range(orad.size):
+        d = segment_segment_distance(a[:, links], b[:, links], oa[:, k, None], ob[:, k, None])  # (n, l)
+        hit |= np.any(d < r[links] + orad[k], axis=1)
+    return hit
+
+
 def _table_exempt(cell: Cell) -> np.ndarray:
     ex = np.zeros(cell.n_capsules, bool)
     ex[0] = True  # the base stands on the table
+    for i, c in enumerate(cell.model.link_capsules):
+        ex[i] |= c.frame in (0, 1)  # envelopes of the base and of the link turning on it
     return ex
 
 
@@ -567,6 +663,13 @@ def state_reasons(
     )
     tool = env[:, -1] if check_tool else np.zeros(idx.size, bool)
     arm = env[:, : cell.n_capsules - 1].any(axis=1) | capsules_self_collide(cell, a, b)
+    if any(o.on_tool for o in cell.objects):
+        T_base_cam = kin.fk(cell.model, q[idx]).copy()
+        T_base_cam[:, :3, 3] *= 1000.0
+        T_base_cam = T_base_cam @ cell.tool.T_flange_cam
+        if check_tool:
+            tool |= tool_objects_hit(cell, T_base_cam, turn_rad=tr)
+        arm |= _tool_objects_hit_links(cell, a, b, T_base_cam)
     reason[idx[arm]] = REASON_ARM_COLLIDES
     reason[idx[tool]] = REASON_TOOL_COLLIDES
     return reason

@@ -30,6 +30,11 @@ __all__ = [
     "DEFAULT_PART_POSITION_MM",
     "BASE_CLEARANCE_MM",
     "pose_from_xyz_rpy",
+    "CellObjectConfig",
+    "resolve_model",
+    "default_part_position_mm",
+    "build_objects",
+    "check_cell_files",
     "part_placement",
     "build_cell",
 ]
@@ -96,12 +101,34 @@ class TurntableConfig(StrictSettings):
         return tuple(out)
 
 
+class CellObjectConfig(StrictSettings):
+    """One object of the cell (``[[robot.objects]]``): a mesh file placed in a frame."""
+
+    name: str = Field(description="name used in reports and the recording")
+    mesh: str = Field(description="mesh file: STL, OBJ, PLY or STEP")
+    frame: Literal["base", "part", "flange", "camera"] = Field(
+        "part", description="'base': fixed in the cell; 'part': moves with the part in every setup (a fixture, its "
+        "clamps); 'flange' or 'camera': moves with the camera (its mount, a ring light)",
+    )
+    xyz_mm: tuple[float, float, float] = Field((0.0, 0.0, 0.0), description="the object's origin in its frame, mm")
+    rpy_deg: tuple[float, float, float] = Field((0.0, 0.0, 0.0), description="its orientation in its frame, roll-pitch-yaw, deg")
+    units: Literal["mm", "m", "in"] = Field("mm", description="length unit of the mesh file (STEP files carry their own)")
+
+
 class RobotConfig(StrictSettings):
     """The robot cell (``[robot]``): arm, part placement, table, keep-out boxes, tool, turntable, timing."""
 
-    model: Literal["none", "ur5e", "ur10e", "irb2400_10", "kr6_r700_sixx", "m10ia"] = Field(
-        "none", description="arm model; 'none' plans without a robot (the study's pipeline unchanged)"
+    model: Literal["none", "ur5e", "ur10e", "irb2400_10", "kr6_r700_sixx", "m10ia", "urdf"] = Field(
+        "none", description="arm model; 'none' plans without a robot (the study's pipeline unchanged); 'urdf': the arm "
+        "of robot.urdf (set by giving robot.urdf)"
     )
+    urdf: str | None = Field(None, description="the arm's URDF (.urdf or .xacro): its chain, limits and collision meshes")
+    base_link: str | None = Field(None, description="URDF: the link the arm's base frame is (default: the tree's root link)")
+    tip_link: str = Field("tool0", description="URDF: the flange link the camera is mounted on")
+    package_paths: tuple[str, ...] = Field((), description="URDF: folders package:// mesh paths are resolved against "
+                                           "(before the URDF's own folder and its parents)")
+    objects: tuple[CellObjectConfig, ...] = Field((), description="cell objects from mesh files: fixtures, clamps, "
+                                                  "walls, camera mount, ring light")
     part_position_mm: tuple[float, float, float] | None = Field(
         None, description="position of the part's anchor in the base frame, mm (default per model, see DEFAULT_PART_POSITION_MM)"
     )
@@ -199,6 +226,22 @@ class RobotConfig(StrictSettings):
         "(dimensionless; 6.9 mm for the study's camera)",
     )
 
+    @model_validator(mode="before")
+    @classmethod
+    def _urdf_model(cls, data):
+        if isinstance(data, dict) and data.get("urdf") and "model" not in data:
+            data = {**data, "model": "urdf"}
+        return data
+
+    @model_validator(mode="after")
+    def _urdf_given(self) -> "RobotConfig":
+        if (self.model == "urdf") != (self.urdf is not None):
+            raise ValueError("robot.model = 'urdf' and robot.urdf go together (give the URDF file, or a built-in model)")
+        names = [o.name for o in self.objects]
+        if len(set(names)) != len(names):
+            raise ValueError(f"robot.objects: names must be unique, got {names}")
+        return self
+
     @model_validator(mode="after")
     def _limits(self) -> "RobotConfig":
         if self.joint_limits_deg is not None:
@@ -228,11 +271,66 @@ def pose_from_xyz_rpy(xyz_mm, rpy_deg) -> np.ndarray:
     return T
 
 
+def _root_link(path: str) -> str:
+    from viewplan.robot.urdf import root_link
+
+    return root_link(path)
+
+
+def resolve_model(config: RobotConfig):
+    """The arm model of a configuration: a built-in one by name, or the URDF's (cached per file)."""
+    if config.model == "none":
+        raise ValueError("robot.model is 'none': there is no arm")
+    if config.model != "urdf":
+        return get_model(config.model)
+    from viewplan.robot.urdf_model import arm_from_urdf
+
+    base = config.base_link or _root_link(config.urdf)
+    return arm_from_urdf(config.urdf, base, config.tip_link, package_paths=config.package_paths).model
+
+
+def default_part_position_mm(config: RobotConfig, model=None) -> tuple[float, float, float]:
+    """Where the part's anchor goes without ``part_position_mm`` (mm, base frame).
+
+    Built-in models: ``DEFAULT_PART_POSITION_MM``.  A URDF arm: 0.55 of its reach in front of
+    it, where its zero pose points (DH -x of a UR arm, expressed in its base frame).
+    """
+    if config.model != "urdf":
+        return DEFAULT_PART_POSITION_MM[config.model]
+    model = model or resolve_model(config)
+    T = np.asarray(model.T_base_dh) if model.T_base_dh is not None else np.eye(4)
+    x = T[:3, :3] @ np.array([-0.55 * model.reach_m * 1000.0, 0.0, 0.0])
+    return (float(x[0]), float(x[1]), 0.0)
+
+
+def build_objects(config: RobotConfig) -> tuple:
+    """The cell objects of ``[[robot.objects]]``, files read and checked (ObjectError in one line)."""
+    from viewplan.robot.objects import make_cell_object
+
+    return tuple(
+        make_cell_object(o.name, o.frame, pose_from_xyz_rpy(o.xyz_mm, o.rpy_deg), o.mesh, units=o.units) for o in config.objects
+    )
+
+
+def check_cell_files(config: RobotConfig) -> None:
+    """Read the URDF and every cell object's file now; ``InputError`` in one line if one is bad."""
+    from viewplan.errors import InputError
+    from viewplan.robot.objects import ObjectError
+    from viewplan.robot.urdf import UrdfError
+
+    try:
+        if config.model == "urdf":
+            resolve_model(config)
+        build_objects(config)
+    except (UrdfError, ObjectError) as exc:
+        raise InputError(" ".join(str(exc).split())) from None
+
+
 def part_placement(config: RobotConfig, part_vertices_mm: np.ndarray) -> np.ndarray:
     """``T_base_part`` (4, 4), mm, from the configuration and the part's vertices (v, 3) mm."""
     if config.model == "none":
         raise ValueError("robot.model is 'none': there is no cell to place the part in")
-    pos = config.part_position_mm if config.part_position_mm is not None else DEFAULT_PART_POSITION_MM[config.model]
+    pos = config.part_position_mm if config.part_position_mm is not None else default_part_position_mm(config)
     R = pose_from_xyz_rpy((0, 0, 0), config.part_rpy_deg)
     if config.part_anchor == "origin":
         R[:3, 3] = pos
@@ -246,7 +344,7 @@ def part_placement(config: RobotConfig, part_vertices_mm: np.ndarray) -> np.ndar
     pos = np.asarray(pos, float)
     if config.part_position_mm is None:
         # default placement: keep the part's near edge BASE_CLEARANCE_MM beyond the base capsule
-        model = get_model(config.model)
+        model = resolve_model(config)
         keep = model.link_capsules[0].radius_m * 1000.0 + BASE_CLEARANCE_MM + (hi[0] - lo[0]) / 2
         if abs(pos[0]) < keep:
             pos = pos.copy()
@@ -272,9 +370,9 @@ def build_cell(config: RobotConfig, part_vertices_mm: np.ndarray, part_faces: np
 
     from viewplan.geometry.raycast import PartScene
 
-    model = get_model(config.model) if config.model != "none" else None
-    if model is None:
+    if config.model == "none":
         raise ValueError("robot.model is 'none': there is no cell to build")
+    model = resolve_model(config)
     v = np.asarray(part_vertices_mm, float)
     f = np.asarray(part_faces, np.int64)
     if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
@@ -330,4 +428,5 @@ def build_cell(config: RobotConfig, part_vertices_mm: np.ndarray, part_faces: np
         turntable=turntable,
         part_vertices_mm=v,
         part_faces=f,
+        objects=build_objects(config),
     )

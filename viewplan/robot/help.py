@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from viewplan.robot.config import DEFAULT_PART_POSITION_MM, RobotConfig, TurntableConfig, build_cell
+from viewplan.robot.config import RobotConfig, TurntableConfig, build_cell, default_part_position_mm
 from viewplan.robot.reach import compute_reach
 from viewplan._text import fmt_pct
 
@@ -45,16 +45,17 @@ def alternative_cells(config: RobotConfig) -> list[tuple[str, Any, RobotConfig, 
     yaw = ((y + 180.0 + 180.0) % 360.0) - 180.0
     out.append(("robot.part_rpy_deg", [r, p, yaw], config.model_copy(update={"part_rpy_deg": (r, p, yaw)}),
                 f"the part turned to yaw {yaw:g} deg"))
-    pos = config.part_position_mm or DEFAULT_PART_POSITION_MM[config.model]
+    pos = config.part_position_mm or default_part_position_mm(config)
     sign = 1.0 if pos[0] >= 0 else -1.0
     for delta, word in ((-PLACEMENT_SHIFT_MM, "nearer to"), (PLACEMENT_SHIFT_MM, "farther from")):
         moved = (pos[0] + sign * delta, pos[1], pos[2])
         out.append(("robot.part_position_mm", list(moved), config.model_copy(update={"part_position_mm": moved}),
                     f"the part {PLACEMENT_SHIFT_MM:g} mm {word} the arm's base"))
-    other = _OTHER_ARM[config.model]
-    out.append(("robot.model", other,
-                config.model_copy(update={"model": other, "part_position_mm": None, "joint_limits_deg": None}),
-                f"a {other.upper()} arm in its default cell"))
+    other = _OTHER_ARM.get(config.model)  # an arm from its URDF is the integrator's own: no other is offered
+    if other is not None:
+        out.append(("robot.model", other,
+                    config.model_copy(update={"model": other, "part_position_mm": None, "joint_limits_deg": None}),
+                    f"a {other.upper()} arm in its default cell"))
     return out
 
 

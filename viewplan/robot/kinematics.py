@@ -168,13 +168,24 @@ def _dh_chain(q, a, d, ca, sa, out):  # pragma: no cover - compiled
             out[k, i + 1] = T
 
 
+def _ur_theta(model: URModel, q: np.ndarray) -> np.ndarray:
+    """DH angles of joint values (..., 6): ``sign * q + offset``."""
+    if model.joint_signs == (1, 1, 1, 1, 1, 1) and not any(model.joint_offsets_rad):
+        return q
+    return q * np.asarray(model.joint_signs, float) + np.asarray(model.joint_offsets_rad, float)
+
+
 def _ur_frames(model: URModel, q: np.ndarray) -> np.ndarray:
     a, d, al = model.dh_a_m, model.dh_d_m, model.dh_alpha_rad
-    flat = np.ascontiguousarray(q.reshape(-1, 6), dtype=np.float64)
+    flat = np.ascontiguousarray(_ur_theta(model, q).reshape(-1, 6), dtype=np.float64)
     out = np.empty((flat.shape[0], 7, 4, 4))
     ca, sa = np.cos(al), np.sin(al)
     ca[np.abs(ca) < 1e-15] = 0.0  # cos(pi/2) exactly 0, as in the published DH
     _dh_chain(flat, a, d, ca, sa, out)
+    if model.T_base_dh is not None:
+        out = np.asarray(model.T_base_dh) @ out
+    if model.T_dh6_tip is not None:
+        out[:, 6] = out[:, 6] @ np.asarray(model.T_dh6_tip)
     return out.reshape(q.shape[:-1] + (7, 4, 4))
 
 
@@ -370,7 +381,13 @@ def ik(model: RobotModel, T_base_flange: np.ndarray) -> tuple[np.ndarray, np.nda
     if T.shape[0] == 0:
         return np.zeros((0, 8, 6)), np.zeros((0, 8), bool)
     if isinstance(model, URModel):
-        q, ok = _ur_ik(model, T)
+        T_dh = T
+        if model.T_base_dh is not None:
+            T_dh = _inv(np.asarray(model.T_base_dh)) @ T_dh
+        if model.T_dh6_tip is not None:
+            T_dh = T_dh @ _inv(np.asarray(model.T_dh6_tip))
+        q, ok = _ur_ik(model, T_dh)
+        q = (q - np.asarray(model.joint_offsets_rad, float)) * np.asarray(model.joint_signs, float)
     else:
         q, ok = _opw_ik(model, T)
     q = np.where(ok[..., None], np.mod(q + math.pi, 2 * math.pi) - math.pi, np.nan)
@@ -453,7 +470,7 @@ def jacobian(model: RobotModel, q: np.ndarray) -> np.ndarray:
     frames = fk_frames(model, q)
     pe = frames[..., -1, :3, 3]
     if isinstance(model, URModel):
-        axes = frames[..., :6, :3, 2]  # joint i+1 turns about z_i
+        axes = frames[..., :6, :3, 2] * np.asarray(model.joint_signs, float)[:, None]  # joint i+1 turns about z_i
         origins = frames[..., :6, :3, 3]
     else:
         sign = np.asarray(model.sign_corrections, dtype=np.float64)

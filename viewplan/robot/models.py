@@ -51,12 +51,20 @@ _DEG = math.pi / 180.0
 
 @dataclass(frozen=True)
 class Capsule:
-    """A link solid: the segment between skeleton points ``a`` and ``b`` inflated by ``radius_m``."""
+    """A link solid: a segment inflated by ``radius_m``.
+
+    Either between skeleton points ``a`` and ``b`` (``frame`` = -1, the built-in models), or
+    fixed in a chain frame: ends ``a_local_m`` and ``b_local_m`` (3,) in frame ``frame`` of
+    :func:`viewplan.robot.kinematics.fk_frames` (envelopes fitted to a link's mesh).
+    """
 
     name: str
     a: int
     b: int
     radius_m: float
+    frame: int = -1
+    a_local_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    b_local_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -104,6 +112,15 @@ class URModel:
     link_capsules: tuple[Capsule, ...]
     self_collision_pairs: tuple[tuple[int, int], ...]
     family: str = field(default="ur", init=False)
+    #: (6,) ``theta_dh = sign * q + offset``: the URDF's joint values against the DH angles
+    joint_signs: tuple[int, ...] = (1, 1, 1, 1, 1, 1)
+    joint_offsets_rad: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    #: (4, 4) rows, m: the DH base frame in the arm's base frame (None: the same frame)
+    T_base_dh: tuple[tuple[float, ...], ...] | None = None
+    #: (4, 4) rows, m: the tip (tool flange) in the DH frame 6 (None: the same frame)
+    T_dh6_tip: tuple[tuple[float, ...], ...] | None = None
+    #: where the model came from: '' for a built-in model, else the URDF path and hash
+    source: str = ""
 
     @property
     def dh_a_m(self) -> np.ndarray:

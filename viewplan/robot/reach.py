@@ -44,6 +44,7 @@ from viewplan.robot.collision import (
     capsules_hit_environment,
     state_reasons,
     tool_capsule_mm,
+    tool_objects_hit,
 )
 
 __all__ = [
@@ -184,6 +185,8 @@ def compute_reach(
                 tool_hit = capsules_hit_environment(
                     cell, fa[:, None], fb[:, None], cell.radii_mm[-1:], turn_rad=turn_rad, table_exempt=exempt
                 )[:, 0]
+                if cell.objects:  # the mount or ring light on the tool, against everything
+                    tool_hit |= tool_objects_hit(cell, T_base_cam, turn_rad=turn_rad)
                 # 2.-3. IK, limits
                 res = kin.solve_ik(cell.model, T_base_flange_m, q_min_rad=cell.q_min_rad, q_max_rad=cell.q_max_rad)
                 r = np.where(res.reachable, REASON_JOINT_LIMITS, REASON_UNREACHABLE).astype(np.uint8)
@@ -253,10 +256,15 @@ def tool_free_of_part(cell: Cell, T_part_cam: np.ndarray, rolls_deg: tuple[float
     T_part_cam = np.asarray(T_part_cam, dtype=np.float64)
     if T_part_cam.ndim != 3 or T_part_cam.shape[1:] != (4, 4):
         raise ValueError(f"T_part_cam must be (p,4,4), got {T_part_cam.shape}")
-    bare = dataclasses.replace(cell, table_z_mm=None, boxes=(), turntable=None, _cache=cell._cache)
+    # what moves with the part (its fixture) or with the camera stays; the rest of the cell goes
+    kept = tuple(o for o in cell.objects if o.frame != "base")
+    bare = dataclasses.replace(cell, table_z_mm=None, boxes=(), turntable=None, objects=kept, _cache=cell._cache)
     free = np.zeros(T_part_cam.shape[0], bool)
     for roll in rolls_deg:
         T_base_cam, _ = candidate_flange_poses(bare, T_part_cam, roll)
         fa, fb = tool_capsule_mm(bare, T_base_cam)
-        free |= ~capsules_hit_environment(bare, fa[:, None], fb[:, None], bare.radii_mm[-1:])[:, 0]
+        hit = capsules_hit_environment(bare, fa[:, None], fb[:, None], bare.radii_mm[-1:])[:, 0]
+        if kept:
+            hit |= tool_objects_hit(bare, T_base_cam)
+        free |= ~hit
     return free

@@ -1,0 +1,177 @@
+"""An arm from its URDF: the chain, its refusals, analytic and numerical IK, and the link envelopes."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from viewplan.robot import kinematics as kin
+from viewplan.robot.envelopes import fit_capsule, outside_distance_m
+from viewplan.robot.urdf import UrdfError, chain_fk, load_urdf
+from viewplan.robot.urdf_kinematics import detect_ur, fk_difference_mm, ik_numeric, ur_model_from_chain
+
+ROOT = Path(__file__).resolve().parents[3]
+ROBOTS = ROOT.parent / "shared" / "robots"
+UR5 = ROBOTS / "ur_description" / "urdf" / "ur5_robot.urdf"
+UR10 = ROBOTS / "ur_description" / "urdf" / "ur10_robot.urdf"
+PANDA = ROBOTS / "panda_description" / "urdf" / "panda.urdf"
+needs_robots = pytest.mark.skipif(not UR5.is_file(), reason="../shared/robots is not here (the example-robot-data URDFs)")
+
+
+def _wrap(x):
+    return np.mod(x + math.pi, 2 * math.pi) - math.pi
+
+
+@needs_robots
+def test_urdf_ur5_fk_and_analytic_ik_agree_with_ur_analytic_ik():
+    uik = pytest.importorskip("ur_analytic_ik")
+    chain = load_urdf(UR5, "base", "tool0")  # 'base': the controller's frame, ur-analytic-ik's
+    model = ur_model_from_chain(chain, name="ur5")
+    assert fk_difference_mm(chain, model)[0] < 1e-6
+    q = np.random.default_rng(3).uniform(-math.pi, math.pi, (40, 6))
+    T = chain_fk(chain, q)
+    theirs_fk = np.stack([np.asarray(uik.ur5.forward_kinematics(*row)) for row in q])
+    assert np.max(np.linalg.norm(T[:, :3, 3] - theirs_fk[:, :3, 3], axis=1)) * 1000 < 1e-6
+    sols, ok = kin.ik(model, T)
+    eight = 0
+    for k in range(q.shape[0]):
+        theirs = np.asarray(uik.ur5.inverse_kinematics(T[k])).reshape(-1, 6)
+        mine = sols[k, ok[k]]
+        assert len(mine) == len(theirs)
+        eight += len(theirs) == 8
+        for s in theirs:
+            assert np.abs(_wrap(mine - s)).max(axis=1).min() < 1e-6
+    assert eight > 5  # the 8-branch case is exercised
+
+
+@needs_robots
+def test_urdf_ur_from_base_link_and_ur10_checked_at_1000_configurations():
+    for path, base in ((UR5, "base_link"), (UR10, "base")):
+        chain = load_urdf(path, base, "tool0")
+        assert detect_ur(chain) == ""
+        model = ur_model_from_chain(chain, name=path.stem)  # raises unless FK agrees to 1e-6 mm
+        q = np.random.default_rng(1).uniform(-3, 3, (20, 6))
+        sols, ok = kin.ik(model, chain_fk(chain, q))
+        assert ok.any(axis=1).all()
+        assert np.allclose(chain_fk(chain, np.where(ok[..., None], sols, 0.0))[ok], chain_fk(chain, q)[np.nonzero(ok)[0]], atol=1e-9)
+
+
+@needs_robots
+def test_panda_numerical_ik_reaches_a_reachable_pose_within_limits():
+    chain = load_urdf(PANDA, "panda_link0", "panda_hand")
+    assert chain.dof == 7 and detect_ur(chain) != ""
+    q_true = np.array([0.3, -0.4, 0.2, -2.0, 0.1, 1.8, 0.5])
+    T = chain_fk(chain, q_true)[None]
+    q, found = ik_numeric(chain, T, redundancy_step_deg=30.0)
+    assert found[0].sum() >= 2  # several points of the self-motion
+    got = q[0, found[0]]
+    assert np.all(got >= chain.q_min - 1e-12) and np.all(got <= chain.q_max + 1e-12)
+    err = chain_fk(chain, got) - T[0]
+    assert np.abs(err).max() < 1e-8
+    again, _ = ik_numeric(chain, T, redundancy_step_deg=30.0)
+    assert np.array_equal(np.nan_to_num(q), np.nan_to_num(again))  # deterministic
+
+
+@needs_robots
+@pytest.mark.parametrize("path,base,tip", [(UR5, "base", "tool0"), (UR10, "base", "tool0"), (PANDA, "panda_link0", "panda_hand")],
+                         ids=["ur5", "ur10", "panda"])
+def test_every_link_vertex_lies_inside_its_envelope(path, base, tip):
+    chain = load_urdf(path, base, tip)
+    assert chain.geometry
+    for g in chain.geometry:
+        env = fit_capsule(g.vertices_m, link=g.link)
+        assert outside_distance_m(g.vertices_m, env.a_m, env.b_m, env.radius_m).max() <= 0.0, g.link
+        assert env.inflation >= 1.0
+
+
+def test_envelope_holds_random_clouds():
+    rng = np.random.default_rng(0)
+    for k in range(20):
+        v = rng.normal(size=(200, 3)) * rng.uniform(0.01, 0.3, 3) + rng.normal(size=3)
+        env = fit_capsule(v, hull_volume_m3=1.0)
+        assert outside_distance_m(v, env.a_m, env.b_m, env.radius_m).max() <= 0.0
+
+
+# ---------------------------------------------------------------- refusals (synthetic files, no ../shared)
+
+_LINK = '<link name="{n}"><collision><geometry><box size="0.1 0.1 0.1"/></geometry></collision></link>'
+_JOINT = ('<joint name="{n}" type="{t}"><parent link="{p}"/><child link="{c}"/><origin xyz="0 0 0.1" rpy="0 0 0"/>'
+          '<axis xyz="0 0 1"/><limit lower="-1" upper="1" velocity="1" effort="1"/>{extra}</joint>')
+
+
+def _urdf(tmp_path: Path, joints, links=("a", "b", "c"), body: str = "") -> Path:
+    text = '<robot name="t">' + "".join(_LINK.format(n=n) for n in links) + body
+    for n, t, p, c, extra in joints:
+        text += _JOINT.format(n=n, t=t, p=p, c=c, extra=extra)
+    text += '<transmission name="x"><type>t</type></transmission><gazebo><plugin name="p"/></gazebo><unknown/></robot>'
+    path = tmp_path / "arm.urdf"
+    path.write_text(text)
+    return path
+
+
+def test_a_good_chain_ignores_transmissions_gazebo_and_unknown_tags(tmp_path):
+    chain = load_urdf(_urdf(tmp_path, [("j1", "revolute", "a", "b", ""), ("j2", "continuous", "b", "c", "")]), "a", "c")
+    assert chain.joint_names == ("j1", "j2") and chain.q_max[1] == pytest.approx(2 * math.pi)
+    assert np.allclose(chain_fk(chain, np.zeros(2))[:3, 3], [0, 0, 0.2])
+
+
+@pytest.mark.parametrize(
+    "joints,body,match",
+    [
+        ([("j1", "revolute", "a", "b", "")], "", "no chain"),  # c is not reached
+        ([("j1", "floating", "a", "b", ""), ("j2", "revolute", "b", "c", "")], "", "floating joint"),
+        ([("j1", "revolute", "a", "b", ""), ("j2", "revolute", "b", "c", '<mimic joint="j1"/>')], "", "mimic joint"),
+        ([("j1", "revolute", "a", "b", ""), ("j2", "revolute", "b", "c", "")], "", None),
+    ],
+    ids=["no-chain", "floating", "mimic", "ok"],
+)
+def test_bad_chains_are_refused_in_one_line(tmp_path, joints, body, match):
+    path = _urdf(tmp_path, joints, body=body)
+    if match is None:
+        load_urdf(path, "a", "c")
+        return
+    with pytest.raises(UrdfError, match=match) as err:
+        load_urdf(path, "a", "c")
+    assert "\n" not in str(err.value)
+
+
+def test_missing_mesh_and_non_finite_values_are_refused(tmp_path):
+    good = _urdf(tmp_path, [("j1", "revolute", "a", "b", ""), ("j2", "revolute", "b", "c", "")])
+    text = good.read_text()
+    missing = tmp_path / "missing.urdf"
+    missing.write_text(text.replace('<box size="0.1 0.1 0.1"/>', '<mesh filename="package://nowhere/meshes/x.stl"/>', 1))
+    with pytest.raises(UrdfError, match="not found"):
+        load_urdf(missing, "a", "c")
+    nan = tmp_path / "nan.urdf"
+    nan.write_text(text.replace('xyz="0 0 0.1"', 'xyz="0 nan 0.1"', 1))
+    with pytest.raises(UrdfError, match="non-finite"):
+        load_urdf(nan, "a", "c")
+    inf = tmp_path / "inf.urdf"
+    inf.write_text(text.replace('velocity="1"', 'velocity="inf"', 1))
+    with pytest.raises(UrdfError, match="non-finite"):
+        load_urdf(inf, "a", "c")
+
+
+def test_package_paths_resolve_meshes(tmp_path):
+    import trimesh
+
+    share = tmp_path / "share" / "mypkg" / "meshes"
+    share.mkdir(parents=True)
+    trimesh.creation.box(extents=(0.2, 0.1, 0.1)).export(share / "link.stl")
+    good = _urdf(tmp_path, [("j1", "revolute", "a", "b", ""), ("j2", "revolute", "b", "c", "")])
+    pkg = tmp_path / "pkg.urdf"
+    pkg.write_text(good.read_text().replace('<box size="0.1 0.1 0.1"/>', '<mesh filename="package://mypkg/meshes/link.stl"/>', 1))
+    with pytest.raises(UrdfError, match="not found"):
+        load_urdf(pkg, "a", "c")
+    chain = load_urdf(pkg, "a", "c", package_paths=(tmp_path / "share",))
+    assert chain.geometry[0].vertices_m[:, 0].max() == pytest.approx(0.1)
+
+
+def test_a_non_ur_chain_is_not_taken_for_one(tmp_path):
+    chain = load_urdf(_urdf(tmp_path, [("j1", "revolute", "a", "b", ""), ("j2", "revolute", "b", "c", "")]), "a", "c")
+    assert "not six revolute" in detect_ur(chain)
+    with pytest.raises(UrdfError, match="not UR geometry"):
+        ur_model_from_chain(chain, name="x")

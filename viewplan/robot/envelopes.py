@@ -1,0 +1,119 @@
+"""Capsule envelopes fitted to link meshes, so that every vertex lies inside one.
+
+A capsule is a segment inflated by a radius.  Fitting one to a mesh: for each trial axis
+direction (the mesh's three principal axes and the link frame's three axes), the axis line
+passes through the centre of the vertices' bounding rectangle across that direction; the
+radius is the largest distance of a vertex from that line; the ends are the tightest along
+the axis that still hold every vertex (a vertex at axial position t and distance d from the
+line lies inside if the nearer end is within ``sqrt(r^2 - d^2)`` of t).  The trial with the
+least volume wins.  Containment holds by construction (to round-off; a margin
+``CONTAIN_MARGIN_M`` is added to the radius), so the envelope is conservative: the
+inflation (envelope volume over the mesh's convex-hull volume) is reported with it.
+
+Why envelopes and not the meshes: the validity checker tests every configuration of the
+reach stage, hundreds of thousands, in batches; capsule-against-part and capsule-against-
+capsule tests vectorise, mesh-mesh tests do not (python-fcl: one pair per Python call).  The
+meshes themselves are used by the independent check in the benchmark.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["CONTAIN_MARGIN_M", "Envelope", "fit_capsule", "capsule_volume_m3", "outside_distance_m"]
+
+#: added to every fitted radius so round-off never leaves a vertex outside (m)
+CONTAIN_MARGIN_M = 1e-6
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """A capsule fitted to one link's mesh, in the link's frame.
+
+    Attributes
+    ----------
+    link : str
+    a_m, b_m : (3,) float, segment ends, m
+    radius_m : float
+    inflation : float, capsule volume / mesh convex-hull volume (>= 1)
+    """
+
+    link: str
+    a_m: tuple[float, float, float]
+    b_m: tuple[float, float, float]
+    radius_m: float
+    inflation: float
+
+
+def capsule_volume_m3(length_m: float, radius_m: float) -> float:
+    """Volume of a capsule (m^3)."""
+    return math.pi * radius_m**2 * length_m + 4.0 / 3.0 * math.pi * radius_m**3
+
+
+def _fit_along(v: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    axis = axis / np.linalg.norm(axis)
+    u = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    w = np.cross(axis, u)
+    t = v @ axis  # (v,) axial
+    pu, pw = v @ u, v @ w
+    cu, cw = (pu.min() + pu.max()) / 2, (pw.min() + pw.max()) / 2
+    d = np.hypot(pu - cu, pw - cw)
+    r = float(d.max()) + CONTAIN_MARGIN_M
+    r_in = r - CONTAIN_MARGIN_M / 2  # the end caps keep half the margin too
+    reach = np.sqrt(np.maximum(r_in * r_in - d * d, 0.0))
+    t1 = float(np.max(t - reach))  # the upper end must reach every vertex from below
+    t0 = float(np.min(t + reach))
+    if t0 > t1:  # a sphere suffices along this axis
+        t0 = t1 = (t0 + t1) / 2
+    centre = cu * u + cw * w
+    return centre + t0 * axis, centre + t1 * axis, r
+
+
+def fit_capsule(vertices_m: np.ndarray, *, link: str = "", hull_volume_m3: float | None = None) -> Envelope:
+    """The least-volume capsule of the trial axes that holds every vertex.
+
+    Parameters
+    ----------
+    vertices_m : (v, 3) float, m, in the link's frame
+    link : name kept with the envelope
+    hull_volume_m3 : the mesh's convex-hull volume (computed when None)
+
+    Returns
+    -------
+    Envelope
+    """
+    v = np.asarray(vertices_m, float)
+    if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] == 0 or not np.all(np.isfinite(v)):
+        raise ValueError(f"vertices_m must be a non-empty finite (v, 3) array, got shape {v.shape}")
+    centred = v - v.mean(axis=0)
+    _, _, vt = np.linalg.svd(centred, full_matrices=False)
+    best = None
+    for axis in list(vt) + list(np.eye(3)):
+        a, b, r = _fit_along(v, axis)
+        vol = capsule_volume_m3(float(np.linalg.norm(b - a)), r)
+        if best is None or vol < best[3]:
+            best = (a, b, r, vol)
+    a, b, r, vol = best
+    if hull_volume_m3 is None:
+        try:
+            import trimesh
+
+            hull_volume_m3 = float(trimesh.convex.convex_hull(v).volume)
+        except Exception:  # a flat or degenerate mesh has no hull volume
+            hull_volume_m3 = 0.0
+    inflation = vol / hull_volume_m3 if hull_volume_m3 > 0 else math.inf
+    return Envelope(link, tuple(map(float, a)), tuple(map(float, b)), float(r), float(inflation))
+
+
+def outside_distance_m(points_m: np.ndarray, a_m, b_m, radius_m: float) -> np.ndarray:
+    """(p, 3) points -> (p,) how far each lies outside the capsule (negative inside), m."""
+    p = np.asarray(points_m, float)
+    a = np.asarray(a_m, float)
+    ab = np.asarray(b_m, float) - a
+    L2 = float(ab @ ab)
+    t = np.clip(((p - a) @ ab) / L2, 0.0, 1.0) if L2 > 0 else np.zeros(p.shape[0])
+    return np.linalg.norm(p - (a + t[:, None] * ab), axis=1) - radius_m

@@ -1,0 +1,314 @@
+"""Inverse kinematics for an arm read from its URDF: analytic where the geometry allows, else numerical.
+
+Analytic (UR geometry).  A six-revolute chain whose axes at the zero configuration are
+those of a Universal Robots arm (axis 1 perpendicular to and meeting axis 2; axes 2, 3, 4
+parallel; axis 5 perpendicular to and meeting axis 4; axis 6 perpendicular to and meeting
+axis 5) is turned into a :class:`~viewplan.robot.models.URModel`: its DH frames are built
+from the axis lines (Denavit-Hartenberg, with the published UR sign pattern: alpha = pi/2,
+0, 0, pi/2, -pi/2, 0; a2, a3 < 0; d1, d4, d5, d6 >= 0), the URDF joint values tied to the
+DH angles by a sign and an offset per joint, and the base and tip links tied to the DH
+base and flange by fixed transforms.  The model is accepted only if its forward kinematics
+equals the URDF chain's at ``FK_CHECK_CONFIGURATIONS`` seeded random configurations to
+``FK_CHECK_TOL_MM``; otherwise :class:`~viewplan.robot.urdf.UrdfError` says by how much
+they differ.
+
+Numerical (any chain).  Damped least squares (Levenberg-Marquardt on the tip's 6-D
+pose error) from a fixed, seeded set of starting configurations, vectorised over targets
+and seeds, joint limits enforced by clipping every step; converged solutions (position
+within ``NUMERIC_TOL_M``, rotation within ``NUMERIC_TOL_RAD``) are deduplicated (no joint
+more than ``DEDUP_RAD`` apart, angles compared modulo a turn).  For a redundant arm
+(n > 6) the redundancy is sampled: joint ``redundant_joint`` is held at values
+``redundancy_step_deg`` apart across its limits and the others solved, so the branches
+cover the self-motion at that step.  Deterministic: the seeds come from
+``numpy.random.default_rng(seed)``, the iteration count is fixed.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from viewplan.robot.models import Capsule, URModel
+from viewplan.robot.urdf import UrdfChain, UrdfError, chain_fk, chain_frames, chain_jacobian, joint_axes_at
+
+__all__ = [
+    "FK_CHECK_CONFIGURATIONS",
+    "FK_CHECK_TOL_MM",
+    "detect_ur",
+    "ur_model_from_chain",
+    "fk_difference_mm",
+    "ik_numeric",
+]
+
+#: configurations at which an extracted analytic model must reproduce the URDF chain
+FK_CHECK_CONFIGURATIONS = 1000
+#: largest position difference (mm) accepted there; rotations to the same relative figure
+FK_CHECK_TOL_MM = 1e-6
+#: geometric tests of the axis pattern (unit vectors, m)
+_AXIS_TOL = 1e-7
+#: numerical IK convergence: position (m) and rotation (rad)
+NUMERIC_TOL_M = 1e-9
+NUMERIC_TOL_RAD = 1e-9
+#: two solutions closer than this in every joint (rad, modulo a turn) are one
+DEDUP_RAD = 1e-4
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v)
+
+
+def _closest_points(p1, w1, p2, w2) -> tuple[np.ndarray, np.ndarray, float]:
+    """Closest points of two non-parallel lines and their distance (m)."""
+    n = np.cross(w1, w2)
+    nn = float(n @ n)
+    r = p2 - p1
+    t1 = float(np.cross(r, w2) @ n) / nn
+    t2 = float(np.cross(r, w1) @ n) / nn
+    c1, c2 = p1 + t1 * w1, p2 + t2 * w2
+    return c1, c2, float(np.linalg.norm(c1 - c2))
+
+
+def _foot(point, p, w) -> np.ndarray:
+    """Foot of the perpendicular from ``point`` onto the line through p along unit w."""
+    return p + float((point - p) @ w) * w
+
+
+def detect_ur(chain: UrdfChain) -> str:
+    """'' when the chain has UR geometry, else one phrase saying which condition fails."""
+    if chain.dof != 6 or any(chain.kinds[e] != "revolute" for e in np.flatnonzero(chain.dof_index >= 0)):
+        return f"{chain.dof} joints, not six revolute ones"
+    w, p = joint_axes_at(chain, chain_frames(chain, np.zeros(6)))
+    checks = [
+        (abs(w[0] @ w[1]) < _AXIS_TOL, "axis 1 is not perpendicular to axis 2"),
+        (np.linalg.norm(np.cross(w[1], w[2])) < _AXIS_TOL, "axes 2 and 3 are not parallel"),
+        (np.linalg.norm(np.cross(w[2], w[3])) < _AXIS_TOL, "axes 3 and 4 are not parallel"),
+        (abs(w[3] @ w[4]) < _AXIS_TOL, "axis 4 is not perpendicular to axis 5"),
+        (abs(w[4] @ w[5]) < _AXIS_TOL, "axis 5 is not perpendicular to axis 6"),
+    ]
+    for ok, why in checks:
+        if not ok:
+            return why
+    for i, j in ((0, 1), (3, 4), (4, 5)):
+        if _closest_points(p[i], w[i], p[j], w[j])[2] > _AXIS_TOL:
+            return f"axes {i + 1} and {j + 1} do not meet"
+    return ""
+
+
+def _frame(x: np.ndarray, z: np.ndarray, o: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, np.cross(z, x), z, o
+    return T
+
+
+def _signed_angle(u: np.ndarray, v: np.ndarray, axis: np.ndarray) -> float:
+    return math.atan2(float(np.cross(u, v) @ axis), float(u @ v))
+
+
+def _ur_dh_frames(w: np.ndarray, p: np.ndarray, tip: np.ndarray, s: np.ndarray) -> tuple[list, list]:
+    """DH frames 0..6 at q = 0 from the axes (directions w, points p) and signs s (6,)."""
+    z = [s[i] * w[i] for i in range(6)] + [s[5] * w[5]]
+    O1 = _closest_points(p[0], w[0], p[1], w[1])[0]
+    O0 = _foot(np.zeros(3), p[0], w[0])  # the base origin's foot on axis 1
+    O2 = _foot(O1, p[2], w[2])
+    O3 = _foot(O2, p[3], w[3])
+    O4 = _closest_points(p[3], w[3], p[4], w[4])[0]
+    O5 = _closest_points(p[4], w[4], p[5], w[5])[0]
+    O6 = _foot(tip[:3, 3], p[5], w[5])
+    x1 = _unit(np.cross(z[0], z[1]))
+    x2 = _unit(O1 - O2)  # a2 < 0: x points back from axis 3 to axis 2
+    x3 = _unit(O2 - O3)
+    x4 = _unit(np.cross(z[3], z[4]))
+    x5 = _unit(np.cross(z[5], z[4]))  # alpha5 = -pi/2
+    xs = [x1, x1, x2, x3, x4, x5, x5]
+    Os = [O0, O1, O2, O3, O4, O5, O6]
+    return [_frame(xs[i], z[i], Os[i]) for i in range(7)], z
+
+
+def _ur_parameters(F: list, z: list) -> tuple[dict, list]:
+    d = [float((F[i + 1][:3, 3] - F[i][:3, 3]) @ z[i]) for i in range(6)]
+    a = [float((F[i + 1][:3, 3] - F[i][:3, 3]) @ F[i + 1][:3, 0]) for i in range(6)]
+    offsets = [_signed_angle(F[i][:3, 0], F[i + 1][:3, 0], z[i]) for i in range(6)]
+    params = {"d1_m": d[0], "a2_m": a[1], "a3_m": a[2], "d4_m": d[3], "d5_m": d[4], "d6_m": d[5]}
+    return params, offsets
+
+
+def ur_model_from_chain(
+    chain: UrdfChain, *, name: str, capsules: tuple[Capsule, ...] = (), pairs: tuple = (), qdd_max_rad_s2=None, seed: int = 0
+) -> URModel:
+    """The analytic UR model of a chain with UR geometry, checked against the chain's FK.
+
+    Parameters
+    ----------
+    chain : UrdfChain with :func:`detect_ur` == ''
+    name : str, the model's name
+    capsules, pairs : link envelopes in the model's frames and the self-collision pairs
+    qdd_max_rad_s2 : (6,) float, acceleration limits (a URDF has none)
+    seed : int, of the check configurations
+
+    Raises
+    ------
+    UrdfError
+        Not UR geometry, no DH sign pattern fits, or the model's FK differs from the chain's
+        by more than ``FK_CHECK_TOL_MM`` (the difference is named).
+    """
+    why = detect_ur(chain)
+    if why:
+        raise UrdfError(f"{chain.path}: not UR geometry ({why})")
+    frames0 = chain_frames(chain, np.zeros(6))
+    w, p = joint_axes_at(chain, frames0)
+    tip = frames0[-1]
+    model = None
+    for bits in range(16):  # signs of axes 1, 2, 5, 6; axes 3 and 4 follow axis 2
+        s = np.ones(6)
+        s[0], s[1], s[4], s[5] = (-1.0 if bits >> k & 1 else 1.0 for k in range(4))
+        s[2] = s[1] * np.sign(w[1] @ w[2])
+        s[3] = s[1] * np.sign(w[1] @ w[3])
+        F, z = _ur_dh_frames(w, p, tip, s)
+        params, offsets = _ur_parameters(F, z)
+        if min(params["d1_m"], params["d4_m"], params["d5_m"], params["d6_m"]) < -_AXIS_TOL or max(params["a2_m"], params["a3_m"]) > 0:
+            continue
+        limits = dict(q_min_rad=tuple(chain.q_min), q_max_rad=tuple(chain.q_max), qd_max_rad_s=tuple(chain.qd_max))
+        model = URModel(
+            name=name, **params, **limits,
+            qdd_max_rad_s2=tuple(qdd_max_rad_s2) if qdd_max_rad_s2 is not None else tuple(np.radians([240.0] * 6)),
+            link_capsules=capsules, self_collision_pairs=tuple(pairs),
+            joint_signs=tuple(int(v) for v in s), joint_offsets_rad=tuple(offsets),
+            T_base_dh=tuple(map(tuple, F[0])), T_dh6_tip=tuple(map(tuple, np.linalg.inv(F[6]) @ tip)),
+            source=f"{chain.path} sha256:{chain.sha256[:16]}",
+        )
+        break
+    if model is None:
+        raise UrdfError(f"{chain.path}: UR axes, but no DH sign pattern with a2, a3 < 0 and d1, d4, d5, d6 >= 0 fits")
+    pos_mm, rot = fk_difference_mm(chain, model, seed=seed)
+    if pos_mm > FK_CHECK_TOL_MM or rot > FK_CHECK_TOL_MM * 1e-3:
+        raise UrdfError(
+            f"{chain.path}: the extracted UR model's FK differs from the URDF chain's by {pos_mm:.3g} mm and "
+            f"{rot:.3g} (rotation) at {FK_CHECK_CONFIGURATIONS} random configurations (limit {FK_CHECK_TOL_MM} mm)"
+        )
+    return model
+
+
+def fk_difference_mm(chain: UrdfChain, model: URModel, *, seed: int = 0, count: int = FK_CHECK_CONFIGURATIONS) -> tuple[float, float]:
+    """Largest difference of the two FKs at ``count`` random configurations within the limits.
+
+    Returns ``(position mm, rotation)``: the rotation as the largest Frobenius norm of the
+    difference of the rotation matrices (dimensionless; 1e-9 is 1e-6 mm at 1 m).
+    """
+    from viewplan.robot import kinematics as kin
+
+    rng = np.random.default_rng(seed)
+    lo = np.maximum(chain.q_min, -2 * math.pi)
+    hi = np.minimum(chain.q_max, 2 * math.pi)
+    q = lo + (hi - lo) * rng.random((count, 6))
+    A = chain_fk(chain, q)
+    B = kin.fk(model, q)
+    pos = float(np.max(np.linalg.norm(A[:, :3, 3] - B[:, :3, 3], axis=1))) * 1000.0
+    rot = float(np.max(np.linalg.norm(A[:, :3, :3] - B[:, :3, :3], axis=(1, 2))))
+    return pos, rot
+
+
+# ----------------------------------------------------------------------------- numerical
+
+
+def _pose_error(T: np.ndarray, T_goal: np.ndarray) -> np.ndarray:
+    """(..., 6): position error (m) and rotation error (axis-angle, rad) in the base frame."""
+    dp = T_goal[..., :3, 3] - T[..., :3, 3]
+    R = T_goal[..., :3, :3] @ np.swapaxes(T[..., :3, :3], -1, -2)
+    vee = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], axis=-1)
+    cos = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1) / 2, -1.0, 1.0)
+    ang = np.arccos(cos)
+    s = np.sin(ang)
+    scale = np.where(s > 1e-9, ang / (2 * np.where(s > 1e-9, s, 1.0)), 0.5)
+    dr = vee * scale[..., None]
+    near_pi = ang > math.pi - 1e-6  # vee vanishes at pi: fall back to the diagonal
+    if np.any(near_pi):
+        diag = np.sqrt(np.clip((np.diagonal(R, axis1=-2, axis2=-1) + 1) / 2, 0, 1)) * math.pi
+        dr = np.where(near_pi[..., None], diag, dr)
+    return np.concatenate([dp, dr], axis=-1)
+
+
+def _solve_dls(chain, q, T_goal, lo, hi, free, iterations):
+    """Damped least squares on (..., n) starts; joints where ``free`` is False stay put."""
+    lam = 1e-3
+    for _ in range(iterations):
+        e = _pose_error(chain_fk(chain, q), T_goal)  # (..., 6)
+        J = chain_jacobian(chain, q) * free  # (..., 6, n)
+        JJt = J @ np.swapaxes(J, -1, -2) + lam * np.eye(6)
+        dq = np.einsum("...ji,...j->...i", J, np.linalg.solve(JJt, e[..., None])[..., 0])
+        step = np.max(np.abs(dq), axis=-1, keepdims=True)
+        dq = dq * np.minimum(1.0, 0.5 / np.maximum(step, 1e-300))  # at most 0.5 rad a step
+        q = np.clip(q + dq, lo, hi)
+    e = _pose_error(chain_fk(chain, q), T_goal)
+    ok = (np.linalg.norm(e[..., :3], axis=-1) <= NUMERIC_TOL_M) & (np.linalg.norm(e[..., 3:], axis=-1) <= NUMERIC_TOL_RAD)
+    return q, ok
+
+
+def _dedup(q: np.ndarray, ok: np.ndarray, branches: int) -> tuple[np.ndarray, np.ndarray]:
+    """(s, n), (s,) -> (branches, n), (branches,): distinct converged solutions, first kept."""
+    out = np.full((branches, q.shape[-1]), np.nan)
+    keep = np.zeros(branches, bool)
+    k = 0
+    for i in np.flatnonzero(ok):
+        if k and np.any(np.all(np.abs(np.mod(out[:k] - q[i] + math.pi, 2 * math.pi) - math.pi) < DEDUP_RAD, axis=1)):
+            continue
+        if k == branches:
+            break
+        out[k], keep[k] = q[i], True
+        k += 1
+    return out, keep
+
+
+def ik_numeric(
+    chain: UrdfChain,
+    T_base_tip: np.ndarray,
+    *,
+    seeds: int = 32,
+    seed: int = 0,
+    iterations: int = 60,
+    branches: int = 16,
+    redundant_joint: int = 2,
+    redundancy_step_deg: float = 30.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Every IK branch the seeded starts find, deduplicated.
+
+    Parameters
+    ----------
+    chain : UrdfChain
+    T_base_tip : (m, 4, 4) float, m
+    seeds : starting configurations (uniform within the limits, ``default_rng(seed)``)
+    iterations : damped-least-squares steps from each start (a fixed work limit)
+    branches : most distinct solutions returned per target
+    redundant_joint : for n > 6, the joint (0-based) held at sampled values
+    redundancy_step_deg : spacing of those values across the joint's limits, deg
+
+    Returns
+    -------
+    q : (m, branches, n) float, rad (m for prismatic joints); NaN where no branch
+    found : (m, branches) bool; every found branch's FK is the target within
+        ``NUMERIC_TOL_M`` and ``NUMERIC_TOL_RAD``, and every joint is inside its limits
+    """
+    T = np.asarray(T_base_tip, float).reshape(-1, 4, 4)
+    if not np.all(np.isfinite(T)):
+        raise ValueError("target poses must be finite")
+    n = chain.dof
+    lo = np.maximum(chain.q_min, -2 * math.pi)
+    hi = np.minimum(chain.q_max, 2 * math.pi)
+    starts = lo + (hi - lo) * np.random.default_rng(seed).random((seeds, n))  # (s, n)
+    free = np.ones(n)
+    if n > 6:
+        j = redundant_joint
+        span = hi[j] - lo[j]
+        count = max(1, int(math.floor(span / math.radians(redundancy_step_deg))) + 1)
+        values = lo[j] + (span - (count - 1) * math.radians(redundancy_step_deg)) / 2 + math.radians(redundancy_step_deg) * np.arange(count)
+        starts = np.repeat(starts[None], count, axis=0)
+        starts[:, :, j] = values[:, None]
+        starts = starts.reshape(-1, n)
+        free[j] = 0.0
+    q0 = np.broadcast_to(starts, (T.shape[0],) + starts.shape).copy()  # (m, s, n)
+    q, ok = _solve_dls(chain, q0, T[:, None], lo, hi, free, iterations)
+    out = np.full((T.shape[0], branches, n), np.nan)
+    found = np.zeros((T.shape[0], branches), bool)
+    for i in range(T.shape[0]):
+        out[i], found[i] = _dedup(q[i], ok[i], branches)
+    return out, found

@@ -1,0 +1,152 @@
+"""A frozen arm model made from a URDF: the chain's analytic kinematics and its links' envelopes.
+
+``arm_from_urdf`` reads the chain (:mod:`viewplan.robot.urdf`), turns it into an analytic
+:class:`~viewplan.robot.models.URModel` where its geometry is UR's (checked against the
+chain's FK at 1,000 configurations, :mod:`viewplan.robot.urdf_kinematics`), and gives it one
+capsule per link with collision geometry, fitted to the link's mesh
+(:mod:`viewplan.robot.envelopes`) and fixed in the model frame that moves with that link.
+
+Self-collision pairs: every pair of link envelopes two or more joints apart whose
+envelopes are clear of each other at the URDF's zero configuration (a pair that overlaps
+there overlaps by construction, as MoveIt's SRDF "Adjacent"/"Default" pairs), and the camera
+body against every link up to the wrist's first axis (the last two links hold the camera).
+
+A chain without UR geometry (an OPW arm, a 7-axis arm) is refused here in one line naming the
+failing condition: its numerical IK (:func:`viewplan.robot.urdf_kinematics.ik_numeric`)
+exists, but the planning stages are written for analytic 6-axis branches.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from pathlib import Path
+
+import numpy as np
+
+from viewplan.robot.envelopes import Envelope, fit_capsule
+from viewplan.robot.models import Capsule, URModel
+from viewplan.robot.urdf import UrdfChain, UrdfError, chain_frames, load_urdf
+from viewplan.robot.urdf_kinematics import detect_ur, ur_model_from_chain
+
+__all__ = ["arm_from_urdf", "link_envelopes", "model_frame_of_links", "ArmFromUrdf", "envelope_report", "URDF_ACCEL_DEG_S2"]
+
+#: acceleration limits given to a URDF arm (a URDF has none): deg/s^2 per joint
+URDF_ACCEL_DEG_S2 = 240.0
+
+
+class ArmFromUrdf(tuple):
+    """``(model, chain, envelopes)``: the model, the chain it came from, the fitted envelopes."""
+
+    @property
+    def model(self) -> URModel:
+        return self[0]
+
+    @property
+    def chain(self) -> UrdfChain:
+        return self[1]
+
+    @property
+    def envelopes(self) -> tuple[Envelope, ...]:
+        return self[2]
+
+
+def model_frame_of_links(chain: UrdfChain) -> np.ndarray:
+    """(k + 1,) int: for each link along the chain, how many movable joints lie before it."""
+    moved = np.concatenate([[0], np.cumsum(chain.dof_index >= 0)])
+    return moved.astype(np.int64)
+
+
+def link_envelopes(chain: UrdfChain) -> tuple[Envelope, ...]:
+    """One capsule per link with collision geometry, in the link's own frame (m)."""
+    return tuple(fit_capsule(g.vertices_m, link=g.link) for g in chain.geometry)
+
+
+def _capsules_in_model_frames(chain: UrdfChain, model: URModel, envelopes) -> tuple[Capsule, ...]:
+    from viewplan.robot import kinematics as kin
+
+    F_chain = chain_frames(chain, np.zeros(chain.dof))  # (k + 1, 4, 4) link frames at zero
+    F_model = kin.fk_frames(model, np.zeros(6))  # (7, 4, 4) model frames at zero
+    frame_of = model_frame_of_links(chain)
+    index = {name: i for i, name in enumerate(chain.link_names)}
+    caps = []
+    for env in envelopes:
+        L = index[env.link]
+        m = int(frame_of[L])
+        T_model_link = np.linalg.inv(F_model[m]) @ F_chain[L]
+        a = T_model_link[:3, :3] @ np.asarray(env.a_m) + T_model_link[:3, 3]
+        b = T_model_link[:3, :3] @ np.asarray(env.b_m) + T_model_link[:3, 3]
+        caps.append(Capsule(env.link, -1, -1, env.radius_m, frame=m, a_local_m=tuple(map(float, a)), b_local_m=tuple(map(float, b))))
+    return tuple(caps)
+
+
+def _self_pairs(model: URModel, caps: tuple[Capsule, ...]) -> tuple[tuple[int, int], ...]:
+    from viewplan.robot import kinematics as kin
+    from viewplan.robot.collision import segment_segment_distance
+
+    F = kin.fk_frames(model, np.zeros(6))
+    ends = [(F[c.frame][:3, :3] @ np.asarray(c.a_local_m) + F[c.frame][:3, 3],
+             F[c.frame][:3, :3] @ np.asarray(c.b_local_m) + F[c.frame][:3, 3]) for c in caps]
+    pairs = []
+    for i in range(len(caps)):
+        for j in range(i + 1, len(caps)):
+            if abs(caps[i].frame - caps[j].frame) < 2:
+                continue
+            d = float(segment_segment_distance(ends[i][0], ends[i][1], ends[j][0], ends[j][1]))
+            if d > caps[i].radius_m + caps[j].radius_m:
+                pairs.append((i, j))
+    tool = len(caps)
+    pairs += [(i, tool) for i, c in enumerate(caps) if c.frame <= 4]
+    return tuple(pairs)
+
+
+@functools.lru_cache(maxsize=8)
+def _cached(path: str, mtime_ns: int, base_link: str, tip_link: str, package_paths: tuple[str, ...], name: str):
+    chain = load_urdf(path, base_link, tip_link, package_paths=package_paths)
+    why = detect_ur(chain)
+    if why:
+        raise UrdfError(
+            f"{path}: the chain {base_link!r} -> {tip_link!r} has no analytic IK here ({why}); "
+            "planning with it needs a six-axis arm with UR geometry"
+        )
+    if not chain.geometry:
+        raise UrdfError(f"{path}: no link of the chain {base_link!r} -> {tip_link!r} has collision geometry")
+    envelopes = link_envelopes(chain)
+    qdd = tuple(np.radians([URDF_ACCEL_DEG_S2] * 6))
+    bare = ur_model_from_chain(chain, name=name, qdd_max_rad_s2=qdd)
+    caps = _capsules_in_model_frames(chain, bare, envelopes)
+    import dataclasses
+
+    model = dataclasses.replace(bare, link_capsules=caps, self_collision_pairs=_self_pairs(bare, caps))
+    return ArmFromUrdf((model, chain, envelopes))
+
+
+def arm_from_urdf(path: str | Path, base_link: str, tip_link: str, *, package_paths=(), name: str | None = None) -> ArmFromUrdf:
+    """The planning model of the arm a URDF describes (cached per file version).
+
+    Parameters
+    ----------
+    path : .urdf or .xacro
+    base_link, tip_link : the chain's ends (the tip is the tool flange the camera is mounted on)
+    package_paths : folders for ``package://`` mesh paths
+    name : the model's name (default: ``urdf:<robot name>``)
+
+    Raises
+    ------
+    UrdfError : one line (see :func:`viewplan.robot.urdf.load_urdf` and
+        :func:`viewplan.robot.urdf_kinematics.ur_model_from_chain`)
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise UrdfError(f"{p}: no such URDF file")
+    pkg = tuple(str(x) for x in package_paths)
+    return _cached(str(p.resolve()), p.stat().st_mtime_ns, base_link, tip_link, pkg, name or f"urdf:{p.stem}")
+
+
+def envelope_report(arm: ArmFromUrdf) -> list[dict]:
+    """Per link: its envelope's radius (mm), length (mm) and inflation (volume over hull volume)."""
+    return [
+        {"link": e.link, "radius_mm": e.radius_m * 1000.0,
+         "length_mm": math.dist(e.a_m, e.b_m) * 1000.0, "inflation": e.inflation}
+        for e in arm.envelopes
+    ]
