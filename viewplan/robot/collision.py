@@ -223,13 +223,19 @@ def arm_capsules_mm(cell: Cell, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """All capsules (links, then tool) of configurations ``q`` (n, 6) -> ends a, b (n, m, 3) mm."""
     frames = kin.fk_frames(cell.model, q)
     caps = cell.model.link_capsules
-    if all(c.frame < 0 for c in caps):
+    fixed = np.array([c.frame >= 0 for c in caps])
+    la = np.empty(frames.shape[:-3] + (len(caps), 3))
+    lb = np.empty_like(la)
+    if not fixed.all():  # between skeleton points
         pts = kin.skeleton_points(cell.model, q) * 1000.0  # (n, k, 3) mm
-        la, lb = pts[..., [c.a for c in caps], :], pts[..., [c.b for c in caps], :]
-    else:  # envelopes fixed in chain frames
-        F = frames[..., [c.frame for c in caps], :, :]  # (n, c, 4, 4) m
-        la = transform_points(F, np.asarray([c.a_local_m for c in caps])) * 1000.0
-        lb = transform_points(F, np.asarray([c.b_local_m for c in caps])) * 1000.0
+        sk = np.flatnonzero(~fixed)
+        la[..., sk, :] = pts[..., [caps[i].a for i in sk], :]
+        lb[..., sk, :] = pts[..., [caps[i].b for i in sk], :]
+    if fixed.any():  # envelopes fixed in chain frames
+        fx = np.flatnonzero(fixed)
+        F = frames[..., [caps[i].frame for i in fx], :, :]  # (n, c, 4, 4) m
+        la[..., fx, :] = transform_points(F, np.asarray([caps[i].a_local_m for i in fx])) * 1000.0
+        lb[..., fx, :] = transform_points(F, np.asarray([caps[i].b_local_m for i in fx])) * 1000.0
     T_base_flange = frames[..., -1, :, :].copy()
     T_base_flange[..., :3, 3] *= 1000.0
     T_base_cam = T_base_flange @ cell.tool.T_flange_cam

@@ -17,10 +17,11 @@ A model is immutable (Pinocchio's Model/Data split): functions in
 arrays.  Lengths of the kinematics are metres (``_m``), as published; the cell around the
 arm (:mod:`viewplan.robot.collision`) is in millimetres like the rest of viewplan.
 
-Link solids are capsules along the kinematic skeleton: the segment between two skeleton
-points (see :func:`viewplan.robot.kinematics.skeleton_points`) with a stated radius.  They
-are simplified envelopes chosen to contain the real links' tubes; the radii are stated per
-model below.  ``self_collision_pairs`` lists the capsule pairs tested against each other
+Link solids are capsules: for the OPW arms the segment between two skeleton points (see
+:func:`viewplan.robot.kinematics.skeleton_points`) with a stated radius, simplified envelopes
+chosen to contain the real links' tubes (no real link geometry of these arms is at hand to
+check them); for the UR arms, segments fixed in the DH frames, fitted to the real links'
+collision meshes (see ``_UR5_CB3_ENVELOPES_MM``).  ``self_collision_pairs`` lists the capsule pairs tested against each other
 (adjacent links and pairs that touch by construction are left out); the tool capsule is
 index ``len(link_capsules)`` in those pairs.
 """
@@ -192,21 +193,58 @@ def _deg(*values: float) -> tuple[float, ...]:
     return tuple(float(v) * _DEG for v in values)
 
 
-# UR capsules over O0..O6 (DH frame origins); index 6 = tool
-def _ur_capsules(r_base: float, r_upper: float, r_fore: float, r_wrist: float) -> tuple[Capsule, ...]:
-    return (
-        Capsule("base", 0, 1, r_base),
-        Capsule("upper_arm", 1, 2, r_upper),
-        Capsule("forearm", 2, 3, r_fore),
-        Capsule("wrist1", 3, 4, r_wrist),
-        Capsule("wrist2", 4, 5, r_wrist),
-        Capsule("wrist3", 5, 6, r_wrist),
-    )
+def _ur_link_capsules(d1_m: float, a2_m: float, a3_m: float, table: tuple) -> tuple[Capsule, ...]:
+    """Capsules fixed in the DH frames, from envelopes of the real links' collision meshes.
+
+    ``table`` rows: (name, frame, a (3,) mm, b (3,) mm, radius mm), ends in DH frame ``frame``
+    (frame 2's x runs from axis 3 back to axis 2, a2 < 0; the z offsets are the real links'
+    offsets along the parallel axes, which the DH skeleton does not have).  A first capsule,
+    the base column, runs up axis 1 from the base to the shoulder (d1) with radius
+    ``_UR_COLUMN_RADIUS_M``: the e-series base is taller than the CB3's.  Lengths along a link are
+    the model's own (``-a2``, ``-a3``); the offsets and radii are those of the nearest real
+    link geometry at hand (see the model's comment).
+    """
+    caps = [Capsule("base_column", -1, -1, _UR_COLUMN_RADIUS_M, frame=0, a_local_m=(0.0, 0.0, 0.0), b_local_m=(0.0, 0.0, d1_m))]
+    for name, frame, a, b, r in table:
+        a = [v / 1000.0 for v in a]
+        b = [v / 1000.0 for v in b]
+        if frame == 2:  # along the upper arm: from axis 2 (x = -a2) to axis 3 (x = 0)
+            a[0], b[0] = -a2_m + 0.002, -0.002
+        if frame == 3:  # along the forearm: from axis 3 (x = -a3) to axis 4 (x = 0)
+            a[0], b[0] = -a3_m + 0.004, -0.004
+        caps.append(Capsule(name, -1, -1, r / 1000.0, frame=frame, a_local_m=tuple(a), b_local_m=tuple(b)))
+    return tuple(caps)
 
 
-#: capsule pairs two or more links apart (wrist1/wrist2/wrist3 pairs left out: they touch
-#: by construction of the skeleton envelopes); 6 = tool
-_UR_PAIRS = ((0, 2), (0, 3), (0, 4), (0, 5), (0, 6), (1, 3), (1, 4), (1, 5), (1, 6), (2, 5), (2, 6), (3, 6), (4, 6))
+#: the UR5 (CB3) links' collision meshes of example-robot-data 6.0.0, each link's envelope
+#: (every vertex inside, viewplan.robot.envelopes) in its DH frame, ends rounded to 1 mm and
+#: radius rounded up plus 1 mm (so the rounding keeps every vertex inside)
+_UR5_CB3_ENVELOPES_MM = (
+    ("base", 0, (0, 36, 9), (0, -2, 9), 76),
+    ("shoulder", 1, (0, 1, 7), (1, -8, 6), 88),
+    ("upper_arm", 2, (425, 0, 138), (0, 0, 138), 90),
+    ("forearm", 3, (388, 0, 42), (-3, -1, 6), 71),
+    ("wrist1", 4, (0, -3, -8), (0, -3, 8), 58),
+    ("wrist2", 5, (0, 3, -9), (0, 3, 9), 58),
+    ("wrist3", 6, (0, 0, -18), (0, -2, -18), 43),
+)
+#: the same for the UR10 (CB3)
+_UR10_CB3_ENVELOPES_MM = (
+    ("base", 0, (0, 37, 19), (0, -37, 19), 80),
+    ("shoulder", 1, (0, 3, 9), (0, -16, 4), 109),
+    ("upper_arm", 2, (612, 0, 175), (0, 0, 175), 117),
+    ("forearm", 3, (581, 0, 49), (12, 1, 43), 90),
+    ("wrist1", 4, (0, -5, -1), (0, -4, 16), 68),
+    ("wrist2", 5, (0, 3, 16), (0, 5, -1), 68),
+    ("wrist3", 6, (0, -1, -15), (0, -1, -15), 49),
+)
+#: radius of the base column (m), the e-series base drum (149 mm across)
+_UR_COLUMN_RADIUS_M = 0.075
+#: capsule pairs two or more joints apart and clear of each other at q = 0 (the rule of
+#: viewplan.robot.urdf_model, the same for both arms); 8 = the camera body, against every link up
+#: to wrist 1 (wrists 2 and 3 hold it)
+_UR_LINK_PAIRS = ((0, 4), (0, 5), (0, 6), (0, 7), (1, 3), (1, 4), (1, 5), (1, 6), (1, 7), (2, 4), (2, 5), (2, 6), (2, 7), (3, 5),
+               (3, 6), (3, 7), (4, 6), (4, 7), (5, 7), (0, 8), (1, 8), (2, 8), (3, 8), (4, 8), (5, 8))
 
 #: UR e-series accelerations chosen here (not published as hard limits): 240 deg/s^2 per joint
 #: for the UR5e, 180 deg/s^2 for the UR10e, comfortably below the controller's defaults for
@@ -223,9 +261,12 @@ UR5E = URModel(
     q_max_rad=_deg(360, 360, 180, 360, 360, 360),
     qd_max_rad_s=_deg(180, 180, 180, 180, 180, 180),
     qdd_max_rad_s2=_deg(240, 240, 240, 240, 240, 240),
-    # radii (m): base drum 0.075, upper arm 0.065, forearm 0.055, wrists 0.047
-    link_capsules=_ur_capsules(0.075, 0.065, 0.055, 0.047),
-    self_collision_pairs=_UR_PAIRS,
+    # Link solids: envelopes of the UR5 (CB3) links' real collision meshes placed in the UR5e's DH
+    # frames (no UR5e mesh is at hand; the two share a2 and a3 to 0.5 mm).  Skeleton capsules of
+    # radius 65 mm, used before, missed the real upper arm, which runs 138 mm beside the DH
+    # skeleton along axis 2: every vertex of the CB3 upper arm lay outside, by up to 141 mm.
+    link_capsules=_ur_link_capsules(0.1625, -0.425, -0.3922, _UR5_CB3_ENVELOPES_MM),
+    self_collision_pairs=_UR_LINK_PAIRS,
 )
 
 UR10E = URModel(
@@ -240,9 +281,10 @@ UR10E = URModel(
     q_max_rad=_deg(360, 360, 180, 360, 360, 360),
     qd_max_rad_s=_deg(120, 120, 180, 180, 180, 180),
     qdd_max_rad_s2=_deg(180, 180, 180, 180, 180, 180),
-    # radii (m): base 0.095, upper arm 0.085, forearm 0.065, wrists 0.055
-    link_capsules=_ur_capsules(0.095, 0.085, 0.065, 0.055),
-    self_collision_pairs=_UR_PAIRS,
+    # Link solids: envelopes of the UR10 (CB3) links' real collision meshes in the UR10e's DH frames
+    # (as for the UR5e; skeleton capsules of radius 85 mm missed the real upper arm by up to 181 mm).
+    link_capsules=_ur_link_capsules(0.1807, -0.6127, -0.57155, _UR10_CB3_ENVELOPES_MM),
+    self_collision_pairs=_UR_LINK_PAIRS,
 )
 
 

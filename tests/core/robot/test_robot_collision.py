@@ -55,12 +55,15 @@ def test_segment_distances_against_brute_force():
 def test_zero_pose_is_free_and_a_link_through_a_box_collides():
     q0 = np.zeros((1, 6))
     assert state_reasons(_cell(), q0)[0] == REASON_VALID
-    # the upper arm runs along -x at z = d1 = 162.5 mm: a box around x = -250 mm cuts it
-    box = BoxConfig(min_mm=(-280, -30, 140), max_mm=(-220, 30, 190))
+    # the real upper arm runs along -x at z = d1 = 162.5 mm, 138 mm beside the DH skeleton (y = -138 mm):
+    # a box around x = -250 mm there cuts it
+    box = BoxConfig(min_mm=(-280, -168, 140), max_mm=(-220, -108, 190))
     assert state_reasons(_cell(keep_out=(box,)), q0)[0] == REASON_ARM_COLLIDES
-    # the same box 200 mm higher misses it (capsule radius 65 mm)
-    high = BoxConfig(min_mm=(-280, -30, 340), max_mm=(-220, 30, 390))
+    # the same box 200 mm higher misses it (envelope radius 90 mm), and so does one on the skeleton itself
+    high = BoxConfig(min_mm=(-280, -168, 340), max_mm=(-220, -108, 390))
     assert state_reasons(_cell(keep_out=(high,)), q0)[0] == REASON_VALID
+    skeleton = BoxConfig(min_mm=(-280, 0, 140), max_mm=(-220, 30, 190))
+    assert state_reasons(_cell(keep_out=(skeleton,)), q0)[0] == REASON_VALID
 
 
 def test_table_and_joint_limits():

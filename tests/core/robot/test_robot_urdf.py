@@ -175,3 +175,38 @@ def test_a_non_ur_chain_is_not_taken_for_one(tmp_path):
     assert "not six revolute" in detect_ur(chain)
     with pytest.raises(UrdfError, match="not UR geometry"):
         ur_model_from_chain(chain, name="x")
+
+
+@needs_robots
+@pytest.mark.parametrize("path,builtin", [(UR5, "ur5e"), (UR10, "ur10e")], ids=["ur5e-on-ur5", "ur10e-on-ur10"])
+def test_builtin_ur_envelopes_hold_every_vertex_of_the_real_links(path, builtin):
+    """The built-in UR models' link capsules, put on the CB3 arm's DH frames, hold its real links."""
+    import dataclasses
+
+    from viewplan.robot import models
+    from viewplan.robot.urdf import chain_frames
+    from viewplan.robot.urdf_model import model_frame_of_links
+
+    table = models._UR5_CB3_ENVELOPES_MM if builtin == "ur5e" else models._UR10_CB3_ENVELOPES_MM
+    chain = load_urdf(path, "base", "tool0")
+    cb3 = ur_model_from_chain(chain, name="cb3")
+    caps = models._ur_link_capsules(cb3.d1_m, cb3.a2_m, cb3.a3_m, table)
+    cb3 = dataclasses.replace(cb3, link_capsules=caps)
+    F_model = kin.fk_frames(cb3, np.zeros(6))
+    F_chain = chain_frames(chain, np.zeros(6))
+    frame_of = model_frame_of_links(chain)
+    index = {n: i for i, n in enumerate(chain.link_names)}
+    own = {"base_link": "base", "shoulder_link": "shoulder", "upper_arm_link": "upper_arm", "forearm_link": "forearm",
+           "wrist_1_link": "wrist1", "wrist_2_link": "wrist2", "wrist_3_link": "wrist3"}
+    for g in chain.geometry:
+        L = index[g.link]
+        v = g.vertices_m @ F_chain[L][:3, :3].T + F_chain[L][:3, 3]
+        (cap,) = [c for c in caps if c.name == own[g.link]]
+        assert cap.frame == frame_of[L]
+        T = F_model[cap.frame]
+        a = T[:3, :3] @ np.asarray(cap.a_local_m) + T[:3, 3]
+        b = T[:3, :3] @ np.asarray(cap.b_local_m) + T[:3, 3]
+        assert outside_distance_m(v, a, b, cap.radius_m).max() <= 0.0, g.link
+    # and the model the planner uses has them: zero pose free of self-collision
+    model = models.get_model(builtin)
+    assert [c.name for c in model.link_capsules][2:] == [c.name for c in caps][2:]
