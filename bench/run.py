@@ -24,7 +24,7 @@ from bench import fuzz, generation, ordering, orchestration, parts, robot, scale
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_PART = ROOT.parent / "shared" / "parts" / "bunny_45k.ply"
-SECTIONS = ("generation", "selection", "ordering", "orchestration", "parts", "robot", "scale", "fuzz", "soak", "faults", "workers", "firstrun", "curve")
+SECTIONS = ("generation", "selection", "ordering", "orchestration", "parts", "robot", "cell", "scale", "fuzz", "soak", "faults", "workers", "firstrun", "curve")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -33,6 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--only", default=",".join(SECTIONS),
                     help="comma-separated sections: generation, selection, ordering, orchestration, parts (every reference part), "
                          "robot (reach, selection with the arm, joint-space tour), "
+                         "cell (the bunny with a UR5 from its URDF and a fixture mesh, beside the built-in UR5e), "
                          "scale (every part and STEP file with the defaults, resolution, a 5 M-face part), "
                          "fuzz (seeded mutations of every reader and the configuration through the CLI, and the settings campaign: "
                          "every field of the configuration's model through config --check and plan), "
@@ -77,6 +78,10 @@ def main(argv: list[str] | None = None) -> int:
         scale.main(["--out", str(out / "scale"), "--synthetic"])
     if "robot" in sections:
         results["robot"] = robot.run_section(out / "robot")
+    if "cell" in sections:
+        from bench import cell
+
+        results["cell"] = cell.run_section(out / "cell")
     if "fuzz" in sections:
         fuzz.main(["--variants", "8"])
     if "soak" in sections:

@@ -195,6 +195,8 @@ def log_robot_tour(rec: rr.RecordingStream, part: Ref, reach: Ref, robot_tour: R
     index = [rr.TimeColumn(Timelines.ROBOT_TIME, duration=t)]
     rec.send_columns(arm_path, indexes=index,
                      columns=rr.LineStrips3D.columns(strips=list(strips)).partition(np.full(t.size, m)), strict=True)
+    _log_link_meshes(rec, cell, robot, f"{base_path}/links", q[:, :6], index)
+    _log_cell_objects(rec, cell, base_path, q[:, :6], index, setup)
     for j in range(q.shape[1] if q.shape[1] <= 6 else 6):
         rec.send_columns(Paths.robot_setup_joint(setup, j), indexes=index,
                          columns=rr.Scalars.columns(scalars=np.degrees(q[:, j])), strict=True)
@@ -204,6 +206,59 @@ def log_robot_tour(rec: rr.RecordingStream, part: Ref, reach: Ref, robot_tour: R
             translation=T_part_base[:, :3, 3].astype(np.float32),
             quaternion=np.asarray([_quaternion_xyzw(R) for R in T_part_base[:, :3, :3]], np.float32),
         ), strict=True)
+
+
+def _send_poses(rec: rr.RecordingStream, path: str, T: np.ndarray, index) -> None:
+    """(t, 4, 4) poses (mm) of ``path`` on the given time index, as columns."""
+    rec.send_columns(path, indexes=index, columns=rr.Transform3D.columns(
+        translation=T[:, :3, 3].astype(np.float32),
+        quaternion=np.asarray([_quaternion_xyzw(R) for R in T[:, :3, :3]], np.float32),
+    ), strict=True)
+
+
+def _log_link_meshes(rec: rr.RecordingStream, cell, robot: Mapping, path: str, q: np.ndarray, index) -> None:
+    """An arm from its URDF: each link's real collision mesh, static in its link frame, posed along ``q``."""
+    if not robot or robot.get("urdf") is None:
+        return
+    from viewplan.robot.urdf import chain_frames, load_urdf, root_link
+
+    chain = load_urdf(robot["urdf"], robot.get("base_link") or root_link(robot["urdf"]), robot.get("tip_link", "tool0"),
+                      package_paths=tuple(robot.get("package_paths") or ()))
+    frames = chain_frames(chain, q).copy()  # (t, k + 1, 4, 4) m, base frame
+    frames[..., :3, 3] *= 1000.0
+    where = {name: i for i, name in enumerate(chain.link_names)}
+    for g in chain.geometry:
+        link_path = f"{path}/{g.link}"
+        rec.log(link_path, rr.Mesh3D(vertex_positions=(g.vertices_m * 1000.0).astype(np.float32),
+                                     triangle_indices=g.faces.astype(np.uint32), albedo_factor=_ARM_COLOR),
+                static=True, strict=True)
+        _send_poses(rec, link_path, frames[:, where[g.link]], index)
+
+
+def _log_cell_objects(rec: rr.RecordingStream, cell, base_path: str, q: np.ndarray, index, setup: int) -> None:
+    """The cell's objects in place: part-frame ones in the world (the part frame), base-frame ones under the
+    base, tool ones under the base posed along ``q``."""
+    from viewplan.robot import kinematics as kin
+
+    for obj in cell.objects:
+        mesh = rr.Mesh3D(vertex_positions=obj.vertices_mm.astype(np.float32), triangle_indices=obj.faces.astype(np.uint32),
+                         albedo_factor=(120, 160, 200, 160))
+        if obj.frame == "part":
+            if setup > 1:
+                continue  # in the part frame: the same in every setup, logged with the first
+            path = f"world/cell/{obj.name}"
+            T = obj.T_frame_obj
+        else:
+            path = f"{base_path}/objects/{obj.name}"
+            T = obj.T_frame_obj
+        rec.log(path, mesh, static=True, strict=True)
+        if not obj.on_tool:
+            rec.log(path, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]), static=True, strict=True)
+            continue
+        T_base_flange = kin.fk(cell.model, q).copy()
+        T_base_flange[:, :3, 3] *= 1000.0
+        carrier = T_base_flange @ cell.tool.T_flange_cam if obj.frame == "camera" else T_base_flange
+        _send_poses(rec, path, carrier @ T, index)
 
 
 #: stage -> logger(rec, ref, context)
