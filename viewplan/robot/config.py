@@ -250,7 +250,7 @@ class RobotConfig(StrictSettings):
             for i, (lo, hi) in enumerate(self.joint_limits_deg):
                 if not lo < hi or lo < -540 or hi > 540:
                     raise ValueError(f"robot.joint_limits_deg[{i}] = ({lo}, {hi}): need min < max within -540..540 deg")
-        vendor = {"urscript": ("ur5e", "ur10e"), "rapid": ("irb2400_10",), "krl": ("kr6_r700_sixx",), "tp": ("m10ia",)}
+        vendor = {"urscript": ("ur5e", "ur10e", "urdf"), "rapid": ("irb2400_10",), "krl": ("kr6_r700_sixx",), "tp": ("m10ia",)}
         for fmt in self.program_formats or ():
             if self.model != "none" and fmt in vendor and self.model not in vendor[fmt]:
                 raise ValueError(f"robot.program_formats: {fmt!r} is not a program for {self.model!r} "

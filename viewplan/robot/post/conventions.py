@@ -109,6 +109,11 @@ CONVENTIONS: dict[str, Convention] = {
 
 def convention_for(model: str) -> Convention:
     """The convention of ``model``; ValueError naming the models that have one."""
+    if model == "urdf" or model.startswith("urdf:"):
+        # an arm from its URDF: planning takes only UR geometry, whose joints are the controller's
+        # (a UR URDF's zero and directions are the DH's; its joint signs and offsets, if any, are the model's)
+        return Convention(model=model, **{**_UR, "zero": "the URDF's zero configuration",
+                                          "source": "the arm's URDF (UR geometry, checked against its FK)"})
     try:
         return CONVENTIONS[model]
     except KeyError:
