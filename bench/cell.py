@@ -116,7 +116,7 @@ def check_programs(run_dir: str | Path, urdf: Path, fixture, part_mesh, *, body_
     import trimesh
     import yourdfpy
 
-    handler = lambda name: name.replace("package://example-robot-data/robots/", str(SHARED / "robots") + "/")  # noqa: E731
+    handler = lambda fname: fname.replace("package://example-robot-data/robots/", str(SHARED / "robots") + "/")  # noqa: E731
     arm = yourdfpy.URDF.load(str(urdf), load_meshes=False, build_scene_graph=True, load_collision_meshes=True,
                              build_collision_scene_graph=True, filename_handler=handler)
     scene = arm.collision_scene
@@ -135,16 +135,17 @@ def check_programs(run_dir: str | Path, urdf: Path, fixture, part_mesh, *, body_
         world.add_object("table", trimesh.creation.box(extents=(6000, 6000, 100)), transform=_tz(-50.0 - clearance_mm))
         body_len = float(np.linalg.norm(T_flange_cam[:3, 3])) - body_radius_mm  # flange to 25 mm behind the centre
         body = trimesh.creation.capsule(height=max(body_len, 1e-3), radius=body_radius_mm + clearance_mm)
+        moving = trimesh.collision.CollisionManager()  # built once; each state only moves its objects
+        for ln, g in geoms.items():
+            moving.add_object(ln, _mm(g, clearance_mm))
+        moving.add_object("camera_body", body)
 
         def bad(q) -> str:
             arm.update_cfg(q)
-            poses = {ln: m2mm @ arm.get_transform(ln, "base") @ np.linalg.inv(m2mm) for ln in geoms}
+            for ln in geoms:
+                moving.set_transform(ln, m2mm @ arm.get_transform(ln, "base") @ np.linalg.inv(m2mm))
             T_base_flange = m2mm @ arm.get_transform("tool0", "base") @ np.linalg.inv(m2mm)
-            T_body = T_base_flange @ _tz(body_len / 2)
-            moving = trimesh.collision.CollisionManager()
-            for ln, g in geoms.items():
-                moving.add_object(ln, _mm(g, clearance_mm), transform=poses[ln])
-            moving.add_object("camera_body", body, transform=T_body)
+            moving.set_transform("camera_body", T_base_flange @ _tz(body_len / 2))
             hit, names = world.in_collision_other(moving, return_names=True)
             names = {(a, b) for a, b in names if not (b in ("base_link", "shoulder_link") and a == "table")}
             if names:
