@@ -55,6 +55,23 @@ def robot_section(config: PlanConfig, refs: dict) -> dict:
     return placed_robot(config.robot.model_dump(), refs.get("placement"))
 
 
+def _cast_visibility(run_dir: str, part: dict, poses: dict, validity: dict, spans: list, criteria: dict, unit: dict,
+                     what: str) -> list:
+    """The visibility chunks of ``spans`` (one mapped task each) for the candidates of ``poses`` and
+    ``validity``; their references, in order (none for no span)."""
+    if not spans:
+        return []
+    return list(gather(cast_visibility_chunk_task.map(
+        unmapped(run_dir), unmapped(part), unmapped(poses), unmapped(validity), spans, unmapped(criteria),
+        **{k: unmapped(v) for k, v in unit.items()},
+    ), what))
+
+
+#: the artifacts every later stage reads the candidates from: the first round's three, then the one
+#: artifact (the top-up's, the arm alternatives') that holds all candidates so far
+CANDIDATE_KEYS = ("seeds", "poses", "validity")
+
+
 def plan_viewpoints(run: dict, config: PlanConfig) -> dict:
     """Wire the viewpoint-generation and selection stages; returns the artifact refs by stage."""
     run_dir = run["run_dir"]
@@ -62,6 +79,7 @@ def plan_viewpoints(run: dict, config: PlanConfig) -> dict:
     mesh = {**config.mesh.model_dump(), "max_edge_mm_resolved": config.resolved_max_edge_mm()}
     part = load_part_task(run_dir, run["part_path"], run["file_hash"], mesh, cam.scan_distance_mm)
     sampling = config.sampling
+    per_chunk = config.visibility.chunk_viewpoints
     # what a viewpoint measures: coverage samples (default), or the faces by their centroids (the study);
     # they depend on the part alone, so they are made beside the candidates (each on one core)
     spacing = config.sample_spacing_mm()
@@ -74,12 +92,10 @@ def plan_viewpoints(run: dict, config: PlanConfig) -> dict:
     units = pending.result() if pending is not None else None
     unit = {"units": units} if units is not None else {}
     first: dict = {"coverage_samples": units} if units is not None else {}
-    spans = visibility_chunks(validity["meta"]["valid"], config.visibility.chunk_viewpoints)
     criteria = ViewCriteria.from_camera(cam).__dict__
-    chunks = gather(cast_visibility_chunk_task.map(
-        unmapped(run_dir), unmapped(part), unmapped(poses), unmapped(validity), spans, unmapped(criteria),
-        **{k: unmapped(v) for k, v in unit.items()},
-    ), "visibility chunks")
+    candidates = dict(zip(CANDIDATE_KEYS, (seeds, poses, validity)))
+    chunks = _cast_visibility(run_dir, part, poses, validity, visibility_chunks(validity["meta"]["valid"], per_chunk),
+                              criteria, unit, "visibility chunks")
     if sampling.topup:
         # every point no candidate measures gets its own candidate (tilted where its normal pose is invalid);
         # the combined artifact stands for all three
@@ -89,55 +105,56 @@ def plan_viewpoints(run: dict, config: PlanConfig) -> dict:
             run_dir, part, seeds, poses, validity, chunks, config.topup_spacing_mm(), cam.scan_distance_mm,
             cam.sphere_radius_mm, config.seed, tilt=tilt, **unit,
         )
-        extra = visibility_chunks(topup["meta"]["valid"], config.visibility.chunk_viewpoints, start=validity["meta"]["valid"])
-        if extra:
-            chunks = list(chunks) + list(gather(cast_visibility_chunk_task.map(
-                unmapped(run_dir), unmapped(part), unmapped(topup), unmapped(topup), extra, unmapped(criteria),
-                **{k: unmapped(v) for k, v in unit.items()},
-            ), "top-up visibility chunks"))
+        spans = visibility_chunks(topup["meta"]["valid"], per_chunk, start=validity["meta"]["valid"])
+        chunks += _cast_visibility(run_dir, part, topup, topup, spans, criteria, unit, "top-up visibility chunks")
         first = {**first, "seeds_first": seeds, "poses_first": poses, "validity_first": validity, "topup": topup}
-        seeds = poses = validity = topup
+        candidates = dict.fromkeys(CANDIDATE_KEYS, topup)
     robot: dict = {}
     if config.robot.model != "none":
-        section = config.robot.model_dump()
-        if config.robot.placement == "search":
-            # the part's place on the table, searched before anything is reached
-            first["placement"] = placement_task(run_dir, part, poses, validity, chunks, section,
-                                                [cam.fov_h_deg, cam.fov_v_deg], **unit)
-            section = placed_robot(section, first["placement"])
-        # the arm's reach of every valid candidate; selection then sees reachable ones only
-        reach = reach_task(run_dir, part, poses, validity, section, cam.fov_h_deg, cam.fov_v_deg)
-        if config.robot.alternatives == "tilted":
-            # what the plan without the arm measures and no reachable candidate does gets poses the arm takes
-            alt = reach_topup_task(
-                run_dir, part, seeds, poses, validity, chunks, reach, section, cam.model_dump(),
-                {"tilt_deg": sampling.tilt_deg, "rings": sampling.tilt_rings, "azimuths": sampling.tilt_azimuths},
-                config.robot.alternative_spacing_fraction * config.footprint_mm(), config.seed, **unit,
-            )
-            extra = visibility_chunks(alt["meta"]["valid"], config.visibility.chunk_viewpoints,
-                                      start=alt["meta"]["valid_initial"])
-            if extra:
-                chunks = list(chunks) + list(gather(cast_visibility_chunk_task.map(
-                    unmapped(run_dir), unmapped(part), unmapped(alt), unmapped(alt), extra, unmapped(criteria),
-                    **{k: unmapped(v) for k, v in unit.items()},
-                ), "arm alternatives' visibility chunks"))
-            first = {**first, "reach_first": reach, "reach_topup": alt}
-            reach = reach_task(run_dir, part, alt, alt, section, cam.fov_h_deg, cam.fov_v_deg, previous=reach)
-            seeds = poses = validity = alt
-        robot["reach"] = reach
-    visibility = assemble_visibility_task(run_dir, part, validity, chunks, **robot, **unit)
+        robot["reach"], candidates, chunks = _plan_reach(run_dir, part, config, candidates, chunks, first, criteria, unit)
+    visibility = assemble_visibility_task(run_dir, part, candidates["validity"], chunks, **robot, **unit)
     greedy = select_greedy_task(run_dir, part, visibility)
     # needed only at the end: runs beside the selection
     diagnosis = diagnose_task.submit(
-        run_dir, part, seeds, poses, validity, visibility, cam.model_dump(),
+        run_dir, part, *(candidates[k] for k in CANDIDATE_KEYS), visibility, cam.model_dump(),
         **({**robot, "robot": robot_section(config, first)} if robot else {}),
     )
     # first-round artifacts under their own names, then what stands for all candidates downstream
     return {
-        "part": part, "samples": samples, **first, "visibility_chunk": list(chunks),
-        "seeds": seeds, "poses": poses, "validity": validity, **robot,
+        "part": part, "samples": samples, **first, "visibility_chunk": list(chunks), **candidates, **robot,
         "visibility": visibility, "select_greedy": greedy, "diagnosis": diagnosis,
     }
+
+
+def _plan_reach(run_dir: str, part: dict, config: PlanConfig, candidates: dict, chunks: list, first: dict,
+                criteria: dict, unit: dict) -> tuple[dict, dict, list]:
+    """The arm's stages: the placement search, the reach of every candidate and the arm's alternatives.
+
+    Returns the ``reach`` artifact, the candidates' artifacts (the alternatives' where they were made)
+    and every visibility chunk; adds ``placement``, ``reach_first`` and ``reach_topup`` to ``first``.
+    """
+    cam, sampling = config.camera, config.sampling
+    section = config.robot.model_dump()
+    if config.robot.placement == "search":
+        # the part's place on the table, searched before anything is reached
+        first["placement"] = placement_task(run_dir, part, candidates["poses"], candidates["validity"], chunks, section,
+                                            [cam.fov_h_deg, cam.fov_v_deg], **unit)
+        section = placed_robot(section, first["placement"])
+    # the arm's reach of every valid candidate; selection then sees reachable ones only
+    reach = reach_task(run_dir, part, candidates["poses"], candidates["validity"], section, cam.fov_h_deg, cam.fov_v_deg)
+    if config.robot.alternatives == "tilted":
+        # what the plan without the arm measures and no reachable candidate does gets poses the arm takes
+        alt = reach_topup_task(
+            run_dir, part, *(candidates[k] for k in CANDIDATE_KEYS), chunks, reach, section, cam.model_dump(),
+            {"tilt_deg": sampling.tilt_deg, "rings": sampling.tilt_rings, "azimuths": sampling.tilt_azimuths},
+            config.robot.alternative_spacing_fraction * config.footprint_mm(), config.seed, **unit,
+        )
+        spans = visibility_chunks(alt["meta"]["valid"], config.visibility.chunk_viewpoints, start=alt["meta"]["valid_initial"])
+        chunks = chunks + _cast_visibility(run_dir, part, alt, alt, spans, criteria, unit, "arm alternatives' visibility chunks")
+        first.update({"reach_first": reach, "reach_topup": alt})
+        reach = reach_task(run_dir, part, alt, alt, section, cam.fov_h_deg, cam.fov_v_deg, previous=reach)
+        candidates = dict.fromkeys(CANDIDATE_KEYS, alt)
+    return reach, candidates, chunks
 
 
 def plan_selection(run_dir: str, refs: dict, config: PlanConfig) -> dict:
