@@ -292,4 +292,11 @@ def coverage_curve(
         previous = CurvePoint(t, best.selected_index, name, min(bound, int(best.selected_index.size)),
                               float(best.info["covered_area_mm2"]), float(plan.info["measurable_area_mm2"]), plan_sub)
         points[t] = previous
+    # a bound for a smaller share holds for every larger one (a cover of more is a cover of less)
+    carried = 0
+    for t in sorted(points):
+        p = points[t]
+        carried = max(carried, p.lower_bound)
+        points[t] = CurvePoint(p.target_area_fraction, p.selected_index, p.method, min(carried, int(p.selected_index.size)),
+                               p.covered_area_mm2, p.measurable_area_mm2, p.plan_subset_index)
     return [points[_check_target(x)] for x in targets]

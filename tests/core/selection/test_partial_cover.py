@@ -65,6 +65,8 @@ def test_the_curve_never_rises_as_the_target_falls_and_bounds_hold():
     counts = [p.selected_index.size for p in points]
     plan = [p.plan_subset_index.size for p in points]
     assert counts == sorted(counts) and plan == sorted(plan)  # targets ascend: counts never fall
+    bounds = [p.lower_bound for p in points]
+    assert bounds == sorted(bounds)  # a smaller share's bound holds for the larger ones
     for p in points:
         assert p.lower_bound <= p.selected_index.size
         assert set(p.plan_subset_index) <= set(greedy)
