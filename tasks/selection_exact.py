@@ -1,4 +1,4 @@
-"""Tasks: the cover instance's reduction, the LP lower bound, and the exact set cover (HiGHS)
+"""Tasks: the cover instance's reduction, the lower bound (Lagrangian, or the LP), and the exact set cover (HiGHS)
 warm-started from the heuristics.
 
 The reduction (`viewplan.selection.exact.reduce_set_cover`) is a stage of its own, ``cover_reduction``:
@@ -140,8 +140,8 @@ def lower_bound_task(run_dir: str, measurable: dict, reduction: dict, exact: dic
     run_dir : the run folder
     measurable : the ``visibility`` artifact (its reduced element matrix is used)
     reduction : the ``cover_reduction`` artifact of ``measurable``
-    exact : `viewplan.config.ExactConfig` as a dict (``ipm_iteration_limit``,
-        ``lagrangian_iterations``, ``time_limit_s``)
+    exact : `viewplan.config.ExactConfig` as a dict (``bound``, ``lagrangian_evaluations``,
+        ``lagrangian_work``; for the LP ``ipm_iteration_limit``, ``time_limit_s``, ...)
     memory_gb : `viewplan.config.ExecutionConfig.memory_gb`
 
     Returns
@@ -158,16 +158,18 @@ def lower_bound_task(run_dir: str, measurable: dict, reduction: dict, exact: dic
     m = red_problem.matrix
     with Stopwatch() as sw:
         lp_max = exact.get("lp_max_nnz", 5_000_000)
+        method = exact.get("bound", "lagrangian")
         red, skipped = _reduction_within(
-            reduction, memory_gb, lambda nnz: ("lp",) if lp_max is None or nnz <= lp_max else ("local_search",))
+            reduction, memory_gb,
+            lambda nnz: ("lp",) if method == "lp" and (lp_max is None or nnz <= lp_max) else ("local_search",))
         if skipped is None:
             info = compute_lower_bound(
                 m, reduction=red, ipm_iteration_limit=int(exact["ipm_iteration_limit"]),
                 lp_rows_start=float(exact.get("lp_rows_start", 0.3)), lp_max_rounds=int(exact.get("lp_max_rounds", 20)),
                 lp_rows_per_round=exact.get("lp_rows_per_round"), lp_full_fraction=float(exact.get("lp_full_fraction", 0.5)),
                 lp_row_generation_nnz=int(exact.get("lp_row_generation_nnz", 1_000_000)),
-                lp_max_nnz=lp_max,
-                lagrangian_iterations=int(exact["lagrangian_iterations"]),
+                lp_max_nnz=lp_max, method=method,
+                lagrangian_evaluations=int(exact.get("lagrangian_evaluations", 400)),
                 lagrangian_work=int(exact.get("lagrangian_work", 2_000_000_000)), time_limit_s=exact.get("time_limit_s"),
             )
             stats = dict(red.stats)

@@ -312,8 +312,8 @@ class ExactConfig(StrictSettings):
     )
     lp_max_nnz: int | None = Field(
         5_000_000, ge=0,
-        description="solve the bound's LP only on reduced instances with at most this many nonzeros, else the "
-        "Lagrangian bound (count; None: always)",
+        description="with bound = 'lp': solve the LP only on reduced instances with at most this many nonzeros, "
+        "else the Lagrangian bound (count; None: always)",
     )
     lagrangian_work: int = Field(
         2_000_000_000, ge=1,
@@ -344,8 +344,15 @@ class ExactConfig(StrictSettings):
         description="a row-generation round that would have more than this fraction of the rows solves the full "
         "LP instead (fraction, 0-1; 1: only when every row is needed)",
     )
-    lagrangian_iterations: int = Field(
-        1000, ge=1, description="subgradient iterations of the Lagrangian bound, used where the LP stops unsolved (count)"
+    bound: Literal["lagrangian", "lp"] = Field(
+        "lagrangian",
+        description="the proven lower bound: 'lagrangian' (smoothed dual ascent, seconds; within a few viewpoints "
+        "of the LP's) or 'lp' (the LP relaxation by interior point, tighter, often minutes) (no unit: a choice)",
+    )
+    lagrangian_evaluations: int = Field(
+        400, ge=5,
+        description="evaluations of the smoothed dual the Lagrangian bound may spend, each one pass over the "
+        "nonzeros (count; a deterministic work limit)",
     )
     time_limit_s: float | None = Field(
         None, gt=0, description="optional wall-clock limit of each solve (s); the result may then depend on machine speed"
@@ -357,6 +364,11 @@ class ExactConfig(StrictSettings):
     @model_validator(mode="before")
     @classmethod
     def _renamed(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "lagrangian_iterations" in data:
+            raise ValueError(
+                "exact.lagrangian_iterations was replaced by exact.lagrangian_evaluations (default 400): the "
+                "Lagrangian bound climbs a smoothed dual by quasi-Newton steps, no longer by subgradient iterations"
+            )
         if isinstance(data, dict) and "lp_row_rounds" in data:
             raise ValueError(
                 "exact.lp_row_rounds was replaced by exact.lp_max_rounds, the LP solves in all (the first "

@@ -63,6 +63,9 @@ DEFAULT_PLAN_KERNELS: tuple[tuple[str, str, str], ...] = (
     ("viewplan.selection.exact", "_superset_rows_part",
      f"{_C1I}, {_C1I}, {_C1I}, {_C1I}, {_C1I}, {_C1B}, int64, int64, {_C1B}"),
     ("viewplan.selection.exact", "_dominated_columns", f"{_C1I}, {_C1I}, {_C1I}, {_C1I}"),
+    # lower bound: the Lagrangian (smoothed dual ascent, its exact value)
+    ("viewplan.selection.lagrangian", "_climb", f"{_C1F}, {_C1F}, float64, int64, int64, {_C1I}, {_C1I}"),
+    ("viewplan.selection.lagrangian", "_dual_value", f"{_C1F}, {_C1I}, {_C1I}"),
     # distance rows: straight legs and detours through the occupancy grid
     ("viewplan.ordering.distances", "_los_batch", f"{_C3B}, {_C1F}, {_C1F}, float64, {_C2F}, {_C2F}"),
     ("viewplan.ordering.distances", "_detour_paths",
@@ -135,10 +138,10 @@ def load_kernels(kernels: Sequence[tuple[str, str, str]] = DEFAULT_PLAN_KERNELS)
     from viewplan import masks
     from viewplan.coverage import candidate_points, lattice, reduction, samples, visibility
     from viewplan.ordering import distances, tour
-    from viewplan.selection import exact
+    from viewplan.selection import exact, lagrangian
 
-    modules = {m.__name__: m for m in (lattice, candidate_points, samples, visibility, reduction, exact, distances, tour,
-                                       masks)}
+    modules = {m.__name__: m for m in (lattice, candidate_points, samples, visibility, reduction, exact, lagrangian,
+                                       distances, tour, masks)}
     if any(module.startswith("viewplan.robot.") for module, _, _ in kernels):
         from viewplan.robot import kinematics, ordering
 

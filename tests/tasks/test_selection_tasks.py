@@ -25,7 +25,7 @@ from viewplan.coverage.reduction import quantize_area, reduce_matrix
 WEIGHTED = {"evaluations": 6, "workers": 2}
 ANNEALING = {"temperature0": 1.0, "swaps0": 2.0, "decay": 1e-3, "iterations": 3000, "n0_step": 1, "max_trials": 4,
       "trace_points": 100}
-EXACT = {"node_limit": 500, "lp_iteration_limit": 20_000, "ipm_iteration_limit": 400, "lagrangian_iterations": 500,
+EXACT = {"node_limit": 500, "lp_iteration_limit": 20_000, "ipm_iteration_limit": 400, "lagrangian_evaluations": 400,
          "time_limit_s": None, "mip_rel_gap": 0.0}
 MEMORY_GB = 6.0
 

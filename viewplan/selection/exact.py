@@ -575,13 +575,20 @@ def compute_lower_bound(
     lp_full_fraction: float = 0.5,
     lp_until_converged: bool = False,
     lp_max_nnz: int | None = 5_000_000,
-    lagrangian_iterations: int = 1000,
+    method: str = "lagrangian",
+    lagrangian_evaluations: int = 400,
     lagrangian_work: int = 2_000_000_000,
     time_limit_s: float | None = None,
 ) -> dict:
     """A proven lower bound on the number of viewpoints covering every measurable face.
 
-    ``ceil`` of the LP relaxation of the reduced instance plus the forced
+    ``method = "lagrangian"`` (the default): ``ceil`` of the Lagrangian bound of the reduced
+    instance plus the forced viewpoints (`viewplan.selection.lagrangian.lagrangian_bound`:
+    smoothed dual ascent for at most ``lagrangian_evaluations`` evaluations and at most
+    ``lagrangian_work`` nonzero visits in all, a work limit, not a time limit).  On the bunny
+    it is 132 where the LP's is 134, in a few seconds where the LP takes tens.
+
+    ``method = "lp"``: ``ceil`` of the LP relaxation of the reduced instance plus the forced
     viewpoints (HiGHS's interior point, stopped by an iteration limit, not by
     time; the value is that of its duals scaled to feasibility, so it is a bound
     whatever the solver's tolerances), on instances of at most ``lp_max_nnz`` nonzeros;
@@ -591,15 +598,14 @@ def compute_lower_bound(
     until none is left, which is the full LP's optimum, or (unless
     ``lp_until_converged``) until the bound is proven the full LP's, or ``lp_max_rounds`` LP
     solves were spent), a proven bound at every round.  Above ``lp_max_nnz``, or if the first
-    LP stops unsolved, the bound is the Lagrangian one
-    (`viewplan.selection.lagrangian`): weaker, still proven, and just as deterministic; its
-    iterations are at most ``lagrangian_iterations`` and at most
-    ``lagrangian_work`` nonzero visits in all (a work limit, not a time limit).
+    LP stops unsolved, the bound is the Lagrangian one.
 
     Returns
     -------
     dict
-        ``lower_bound`` (int), ``method`` ("lp" or "lagrangian"), ``lp_value``,
+        ``lower_bound`` (int), ``method`` ("lp" or "lagrangian"), ``seconds`` (of the bound),
+        with the Lagrangian ``lagrangian_value``, ``lagrangian_evaluations``,
+        ``lagrangian_stage_values``; with the LP ``lp_value``,
         ``lp_optimal``, ``lp_status``, ``lp_seconds``, ``time_limited``; how the LP was
         reached: ``lp_rounds`` (LP solves), ``lp_rows`` of ``lp_rows_total`` reduced rows in
         the last, ``lp_converged`` (True: its value is the full LP's), ``lp_full_bound`` (True:
@@ -607,10 +613,13 @@ def compute_lower_bound(
         full LP's value, None if not computed), ``lp_round_rows`` and
         ``lp_round_values`` (per solve: its rows and the bound it proved).
     """
-    from viewplan.selection.lagrangian import solve_lagrangian
-
+    if method not in ("lagrangian", "lp"):
+        raise ValueError(f"method must be 'lagrangian' or 'lp', not {method!r}")
     red = reduction if reduction is not None else reduce_set_cover(measurable)
     nnz = int(red.matrix.nnz)
+    lagrangian = {"evaluations": lagrangian_evaluations, "work": lagrangian_work}
+    if method == "lagrangian":
+        return _lagrangian_outcome(red, **lagrangian)
     if lp_max_nnz is None or nnz <= lp_max_nnz:
         lp = _solve_lp(
             red, ipm_iteration_limit=ipm_iteration_limit, time_limit_s=time_limit_s, rows_start=lp_rows_start,
@@ -625,11 +634,22 @@ def compute_lower_bound(
            "lp_upper": lp.upper if math.isfinite(lp.upper) else None,
            "lp_round_rows": list(lp.round_rows), "lp_round_values": list(lp.round_values)}
     if lp.solved:
-        return {**out, "lower_bound": _ceil_bound(lp.value), "method": "lp"}
-    iterations = max(1, min(int(lagrangian_iterations), int(lagrangian_work) // max(nnz, 1)))
-    lag = solve_lagrangian(red.matrix, iterations=iterations)
-    return {**out, "lower_bound": int(red.fixed_index.size) + lag.lower_bound, "method": "lagrangian",
-            "lagrangian_value": lag.bound_value, "lagrangian_iterations": lag.iterations}
+        return {**out, "lower_bound": _ceil_bound(lp.value), "method": "lp", "seconds": lp.seconds}
+    return {**out, **_lagrangian_outcome(red, **lagrangian)}
+
+
+def _lagrangian_outcome(red: SetCoverReduction, *, evaluations: int, work: int) -> dict:
+    """`compute_lower_bound`'s Lagrangian part: the bound of the reduced instance plus its forced columns."""
+    from viewplan.selection.lagrangian import _SMOOTHING, lagrangian_bound
+
+    t0 = time.perf_counter()
+    nnz = max(int(red.matrix.nnz), 1)
+    budget = max(len(_SMOOTHING), min(int(evaluations), int(work) // nnz))
+    lag = lagrangian_bound(red.matrix, evaluations=budget)
+    fixed = int(red.fixed_index.size)
+    return {"lower_bound": fixed + lag.lower_bound, "method": "lagrangian", "lagrangian_value": fixed + lag.bound_value,
+            "lagrangian_evaluations": lag.evaluations,
+            "lagrangian_stage_values": [fixed + v for v in lag.stage_values], "seconds": time.perf_counter() - t0}
 
 
 def lower_bound(
@@ -639,10 +659,11 @@ def lower_bound(
     reduction: SetCoverReduction | None = None,
     ipm_iteration_limit: int = 400,
     time_limit_s: float | None = None,
+    method: str = "lagrangian",
 ) -> int:
     """`compute_lower_bound`'s bound alone (``face_area`` is ignored: every measurable face counts)."""
     return int(compute_lower_bound(measurable, reduction=reduction, ipm_iteration_limit=ipm_iteration_limit,
-                                   time_limit_s=time_limit_s)["lower_bound"])
+                                   time_limit_s=time_limit_s, method=method)["lower_bound"])
 
 
 def _start_bound(m: sp.csc_array, red: SetCoverReduction, *, bound: int | None, compute_bound: bool,
@@ -650,7 +671,7 @@ def _start_bound(m: sp.csc_array, red: SetCoverReduction, *, bound: int | None, 
     """The lower bound the search starts from and the LP value behind it (NaN if none was solved):
     ``bound`` if given, else `compute_lower_bound`'s, else the forced columns (plus one if any row is left)."""
     if bound is None and compute_bound:
-        lb = compute_lower_bound(m, reduction=red, time_limit_s=time_limit_s)
+        lb = compute_lower_bound(m, reduction=red, time_limit_s=time_limit_s, method="lp")
         return int(lb["lower_bound"]), float(lb["lp_value"])
     if bound is None:
         return int(red.fixed_index.size) + (1 if red.matrix.shape[0] > 0 else 0), float("nan")

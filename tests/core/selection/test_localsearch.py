@@ -49,7 +49,7 @@ def test_local_search_refuses_a_non_cover():
 def test_lagrangian_bound_is_below_the_lp_and_any_cover():
     a = _random_cover(3)
     lag = solve_lagrangian(a, iterations=500)
-    lp = compute_lower_bound(a)
+    lp = compute_lower_bound(a, method="lp")
     cover = improve_cover(a, _repair(a, _greedy_cover(a)), steps=2000).cover
     assert lag.lower_bound <= lp["lower_bound"] <= cover.size
     assert lag.bound_value <= lp["lp_value"] + 1e-6
