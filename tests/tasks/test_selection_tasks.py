@@ -194,13 +194,23 @@ def test_a_selection_leaving_area_unseen_is_completed_before_the_tour(run, tmp_p
 def test_lower_bound_artifact_says_how_its_rows_were_generated(run):
     """Row generation forced on (every instance is above 0 nonzeros): the artifact records the LP solves,
     the rows and that it converged, with the full LP's bound."""
+    lp = {**EXACT, "bound": "lp"}
     forced = lower_bound_task.fn(run["run_dir"], run["visibility"], run["cover_reduction"],
-                                 {**EXACT, "lp_row_generation_nnz": 0, "lp_rows_start": 0.05}, MEMORY_GB)
-    attrs, full = store.read_attrs(forced)["attrs"], store.read_attrs(run["lower_bound"])["attrs"]
+                                 {**lp, "lp_row_generation_nnz": 0, "lp_rows_start": 0.05}, MEMORY_GB)
+    whole = lower_bound_task.fn(run["run_dir"], run["visibility"], run["cover_reduction"], lp, MEMORY_GB)
+    attrs, full = store.read_attrs(forced)["attrs"], store.read_attrs(whole)["attrs"]
     assert "row generation" in attrs["lp_status"] and attrs["lp_converged"] and attrs["lp_rounds"] >= 2
     assert attrs["lp_rows"] == attrs["lp_round_rows"][-1] <= attrs["lp_rows_total"] == full["lp_rows_total"]
-    assert full["lp_rounds"] == 1 and full["lp_converged"]
-    assert int(store.read_artifact(forced)["lower_bound"][0]) == int(store.read_artifact(run["lower_bound"])["lower_bound"][0])
+    assert full["lp_rounds"] == 1 and full["lp_converged"] and full["method"] == "lp"
+    assert int(store.read_artifact(forced)["lower_bound"][0]) == int(store.read_artifact(whole)["lower_bound"][0])
+
+
+def test_the_default_bound_is_the_lagrangian_one_and_at_most_the_lp(run):
+    default = store.read_attrs(run["lower_bound"])["attrs"]
+    lp = lower_bound_task.fn(run["run_dir"], run["visibility"], run["cover_reduction"], {**EXACT, "bound": "lp"},
+                             MEMORY_GB)
+    assert default["method"] == "lagrangian" and default["lagrangian_evaluations"] <= 400
+    assert 0 <= int(store.read_artifact(run["lower_bound"])["lower_bound"][0]) <= int(store.read_artifact(lp)["lower_bound"][0])
 
 
 def test_exact_cover_steps_aside_when_its_model_exceeds_the_memory_budget(run):
