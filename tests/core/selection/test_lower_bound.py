@@ -30,7 +30,7 @@ def instance() -> dict:
     m = _band_cover()
     red = reduce_set_cover(m)
     assert red.matrix.shape[0] > 200  # enough rows left for row generation to matter
-    full = compute_lower_bound(m, reduction=red, lp_row_generation_nnz=10**9)  # the full LP, one solve
+    full = compute_lower_bound(m, reduction=red, lp_row_generation_nnz=10**9, method="lp")  # the full LP, one solve
     exact = select_exact(m, np.ones(m.shape[0]), reduction=red)
     assert exact.info["optimal"]
     return {"m": m, "red": red, "full": full, "optimum": int(exact.selected_index.size)}
@@ -39,7 +39,7 @@ def instance() -> dict:
 def _generated(instance: dict, **kw) -> dict:
     """The bound by row generation, forced on (every instance is above 0 nonzeros), from 5 % of the rows,
     never switching to the full LP unless asked."""
-    return compute_lower_bound(instance["m"], reduction=instance["red"], lp_row_generation_nnz=0, lp_rows_start=0.05,
+    return compute_lower_bound(instance["m"], reduction=instance["red"], method="lp", lp_row_generation_nnz=0, lp_rows_start=0.05,
                                **{"lp_full_fraction": 1.0, **kw})
 
 
@@ -100,7 +100,8 @@ def test_a_round_as_large_as_the_full_lp_solves_the_full_lp(instance):
 
 def test_row_generation_is_deterministic(instance):
     one, two = _generated(instance), _generated(instance)
-    one.pop("lp_seconds"), two.pop("lp_seconds")
+    for out in (one, two):
+        out.pop("lp_seconds"), out.pop("seconds")
     assert one == two
 
 
