@@ -366,8 +366,8 @@ class ExactConfig(StrictSettings):
     def _renamed(cls, data: Any) -> Any:
         if isinstance(data, dict) and "lagrangian_iterations" in data:
             raise ValueError(
-                "exact.lagrangian_iterations was replaced by exact.lagrangian_evaluations (default 400): the "
-                "Lagrangian bound climbs a smoothed dual by quasi-Newton steps, no longer by subgradient iterations"
+                "exact.lagrangian_iterations is now exact.lagrangian_evaluations (default 400): the Lagrangian "
+                "bound's limit counts evaluations of its smoothed dual (each a pass over the nonzeros)"
             )
         if isinstance(data, dict) and "lp_row_rounds" in data:
             raise ValueError(
