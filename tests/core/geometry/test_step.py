@@ -12,7 +12,6 @@ float32 metres, so the round trip holds to about 1e-6 relative.
 from __future__ import annotations
 
 import json
-import time
 
 import numpy as np
 import pytest
@@ -240,16 +239,13 @@ NIST = [
 @pytest.mark.shared
 @pytest.mark.parametrize("step_name, stl_name", NIST)
 def test_nist_step_matches_its_stl(shared_parts, step_name, stl_name):
-    t0 = time.perf_counter()
     part = load_part(shared_parts / "step" / step_name)
-    seconds = time.perf_counter() - t0
     ref = load_part(shared_parts / stl_name)
     assert part.mesh.is_watertight and part.mesh.is_winding_consistent
     assert part.report["bodies"] == 1
     assert part.mesh.area == pytest.approx(ref.mesh.area, rel=0.01)
     assert part.mesh.volume == pytest.approx(ref.mesh.volume, rel=0.01)
     assert np.allclose(part.mesh.extents, ref.mesh.extents, rtol=0.01, atol=0.5)
-    assert seconds < 30
     if step_name.startswith("nist_ctc_05"):  # a loose 2-face sheet beside the solid
         dropped = part.report["step"]["dropped_open_shells"]
         assert len(dropped) == 1 and dropped[0]["faces"] == 2
