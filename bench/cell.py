@@ -28,13 +28,13 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
+
+from bench.robot import run_cell_case
 
 __all__ = ["make_fixture", "check_programs", "run_section", "format_table"]
 
@@ -61,37 +61,6 @@ def make_fixture(part_vertices_mm: np.ndarray):
         clamp.apply_translation((x, c[1], lo[2] + 15.0))
         pieces.append(clamp)
     return trimesh.util.concatenate(pieces)
-
-
-def _toml(robot: dict, objects: list[dict]) -> str:
-    lines = ["[robot]"] + [f"{k} = {json.dumps(v)}" for k, v in robot.items()]
-    for o in objects:
-        lines.append("[[robot.objects]]")
-        lines += [f"{k} = {json.dumps(v)}" for k, v in o.items()]
-    return "\n".join(lines) + "\n"
-
-
-def _plan(label: str, robot: dict, objects: list[dict], out: Path) -> dict:
-    out.mkdir(parents=True, exist_ok=True)
-    cfg = out / "robot.toml"
-    cfg.write_text(_toml(robot, objects))
-    t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "flows.cli", "plan", str(PART), "--config", str(cfg), "--out",
-                           str(out / "runs"), "--quiet"], cwd=ROOT, capture_output=True, text=True)
-    wall = time.perf_counter() - t0
-    if proc.returncode != 0:
-        return {"case": label, "error": (proc.stderr.strip().splitlines() or ["?"])[-1], "wall_s": wall}
-    (summary_path,) = list((out / "runs").glob("*/summary.json"))
-    s = json.loads(summary_path.read_text())
-    r = s["robot"]
-    setups = r.get("setups") or {"per_setup": [], "measured_area_fraction": r["measurable_area_fraction"]}
-    return {"case": label, "wall_s": wall, "run_dir": str(summary_path.parent),
-            "setups_pct": 100 * setups["measured_area_fraction"],
-            "tool_any_pct": 100 * r["tool_limited_any_setup_area_fraction"],
-            "one_setup_pct": 100 * r["measurable_area_fraction"], "tool_table_pct": 100 * r["tool_limited_area_fraction"],
-            "setups": setups["per_setup"], "reach_s": r["reach_seconds"],
-            "unplannable": sum(x["unplannable_legs"] for x in setups["per_setup"]) if setups["per_setup"]
-            else r.get("unplannable_legs", 0)}
 
 
 def _interpolate(waypoints: np.ndarray, resolution_deg: float) -> np.ndarray:
@@ -250,7 +219,7 @@ def run_section(out: str | Path) -> dict:
     for label, robot in (("UR5 from its URDF", {"urdf": str(UR5_URDF), "base_link": "base", "tip_link": "tool0", **place}),
                          ("built-in UR5e", {"model": "ur5e", **place})):
         print(f"  {label} (viewplan plan, defaults) ...", flush=True)
-        rows.append(_plan(label, robot, objects, out / label.replace(" ", "_")))
+        rows.append(run_cell_case(label, PART, robot, out / label.replace(" ", "_"), objects=objects))
     check = None
     if "error" not in rows[0]:
         print("  independent mesh check of the URDF cell's programs ...", flush=True)

@@ -240,11 +240,18 @@ def _robot_toml(robot: dict) -> str:
     return "\n".join(lines) + "\n" + "".join(tables)
 
 
-def run_cell_case(label: str, part: Path, robot: dict, out: Path) -> dict:
-    """One cell planned through the CLI with the defaults (`viewplan plan`), its summary's robot figures."""
+def _objects_toml(objects) -> str:
+    return "".join("[[robot.objects]]\n" + "".join(f"{k} = {json.dumps(v)}\n" for k, v in o.items()) for o in objects)
+
+
+def run_cell_case(label: str, part: Path, robot: dict, out: Path, *, objects=()) -> dict:
+    """One cell planned through the CLI with the defaults (`viewplan plan`), its summary's robot figures.
+
+    ``objects`` are ``[[robot.objects]]`` tables (dicts of their keys), written after the section.
+    """
     out.mkdir(parents=True, exist_ok=True)
     cfg = out / "robot.toml"
-    cfg.write_text(_robot_toml(robot))
+    cfg.write_text(_robot_toml(robot) + _objects_toml(objects))
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, "-m", "flows.cli", "plan", str(part), "--config", str(cfg), "--out",
                            str(out / "runs"), "--quiet"], cwd=ROOT, capture_output=True, text=True)
@@ -256,7 +263,7 @@ def run_cell_case(label: str, part: Path, robot: dict, out: Path) -> dict:
     r = s["robot"]
     setups = r.get("setups") or {"per_setup": [], "measured_area_fraction": r["measurable_area_fraction"],
                                  "total_time_s": r.get("cycle_time_s", 0.0), "setup_cost_s": 0.0}
-    return {"case": label, "wall_s": wall, "no_arm_pct": 100 * r["no_arm_measurable_area_fraction"],
+    return {"case": label, "wall_s": wall, "run_dir": str(summary_path.parent), "no_arm_pct": 100 * r["no_arm_measurable_area_fraction"],
             "one_setup_pct": 100 * r["measurable_area_fraction"], "setups_pct": 100 * setups["measured_area_fraction"],
             "tool_table_pct": 100 * r["tool_limited_area_fraction"],
             "tool_any_pct": 100 * r["tool_limited_any_setup_area_fraction"],

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import io
 import json
-import uuid
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -25,7 +24,7 @@ from prefect import task
 
 from tasks import store
 from tasks.programs import part_name_of, remove_unchosen, resolved_formats, write_setup_programs
-from tasks.report import atomic_write_text
+from tasks.report import atomic_write_bytes, atomic_write_text
 from viewplan.robot.config import RobotConfig
 
 __all__ = ["export_files_task", "mask_png_name", "setup_dir_name", "SETUP_FILES", "TOP_LEVEL_ROBOT_FILES"]
@@ -44,19 +43,6 @@ def mask_png_name(stop: int, viewpoint_id: int) -> str:
 def setup_dir_name(setup: int) -> str:
     """Folder of one setup's files in the run folder (``setup`` 1-based)."""
     return f"setup_{int(setup)}"
-
-
-def _write_bytes(path: Path, data: bytes) -> None:
-    if path.is_file() and path.read_bytes() == data:
-        return
-    path.parent.mkdir(parents=True, exist_ok=True)
-    # a name of its own: two plans exporting into one run folder at once must not share a half-written file
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
-    try:
-        tmp.write_bytes(data)
-        tmp.replace(path)
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
 def _robot_files(robot_tour: Mapping[str, Any]) -> dict[str, bytes]:
@@ -109,13 +95,13 @@ def _export_robot(run: Path, refs: Sequence[Mapping[str, Any]], programs: Mappin
                     files[name] = (folder / name).read_bytes()
         for name in SETUP_FILES:
             if name in files:
-                _write_bytes(folder / name, files[name])
+                atomic_write_bytes(folder / name, files[name], skip_unchanged=True)
             else:  # e.g. a sheet of an earlier plan that this artifact has not: never leave a stale one
                 (folder / name).unlink(missing_ok=True)
         if k == 1:
             for name in TOP_LEVEL_ROBOT_FILES:
                 if name in files:
-                    _write_bytes(run / name, files[name])
+                    atomic_write_bytes(run / name, files[name], skip_unchanged=True)
                 elif programs is not None:  # a format this plan does not write: no stale copy at the top
                     (run / name).unlink(missing_ok=True)
         setups.append({
@@ -164,8 +150,8 @@ def export_files_task(run_dir: str, toolpath: dict | None, masks: dict | None,
             out["robot_setup_files"] = _export_robot(run, refs, programs)
     if toolpath is not None:
         a = store.read_artifact(toolpath, ["toolpath_json", "toolpath_csv"])
-        _write_bytes(run / "toolpath.json", a["toolpath_json"].tobytes())
-        _write_bytes(run / "toolpath.csv", a["toolpath_csv"].tobytes())
+        atomic_write_bytes(run / "toolpath.json", a["toolpath_json"].tobytes(), skip_unchanged=True)
+        atomic_write_bytes(run / "toolpath.csv", a["toolpath_csv"].tobytes(), skip_unchanged=True)
         out["toolpath"] = str(run / "toolpath.json")
         out["toolpath_csv"] = str(run / "toolpath.csv")
     if masks is not None:
@@ -177,7 +163,7 @@ def export_files_task(run_dir: str, toolpath: dict | None, masks: dict | None,
             buf = io.BytesIO()
             Image.fromarray((m.astype(np.uint8) * 255)).save(buf, format="PNG", optimize=False)
             name = mask_png_name(int(stop), int(vid))
-            _write_bytes(folder / name, buf.getvalue())
+            atomic_write_bytes(folder / name, buf.getvalue(), skip_unchanged=True)
             names.append(name)
         wanted = set(names)
         for old in folder.glob("stop*_vp*.png"):

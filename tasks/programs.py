@@ -10,9 +10,9 @@ the same bytes.
 
 from __future__ import annotations
 
-import uuid
 from pathlib import Path
 
+from tasks.report import atomic_write_bytes
 from viewplan.robot.config import RobotConfig
 from viewplan.robot.post import PostOptions, native_format, write_format
 from viewplan.robot.program import program_csv, program_json
@@ -48,16 +48,7 @@ def post_options(config: RobotConfig, part_name: str, setup: int) -> PostOptions
 
 
 def _write(path: Path, text: str) -> None:
-    data = text.encode("ascii")
-    if path.is_file() and path.read_bytes() == data:
-        return
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
-    try:
-        tmp.write_bytes(data)
-        tmp.replace(path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    atomic_write_bytes(path, text.encode("ascii"), skip_unchanged=True)
 
 
 def _replace_dir(folder: Path, files: dict[str, str]) -> list[str]:
