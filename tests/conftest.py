@@ -45,6 +45,22 @@ def pytest_collection_modifyitems(session, config, items) -> None:
     items.sort(key=lambda item: rank.get(item.nodeid.split("::", 1)[0], len(rank)))
 
 
+def _run_shared(tmp_path_factory) -> Path:
+    """A folder shared by this run's xdist workers, and by nothing else.
+
+    A worker's base folder is ``pytest-N/popen-gwK``, so its parent is this run's; without xdist
+    the base folder itself is this run's (its parent holds every earlier run's).
+    """
+    base = tmp_path_factory.getbasetemp()
+    return base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+
+
+@pytest.fixture(scope="session")
+def run_shared_tmp(tmp_path_factory) -> Path:
+    """`_run_shared` as a fixture: what one run's workers share (a reference run made once)."""
+    return _run_shared(tmp_path_factory)
+
+
 @pytest.fixture(scope="session", autouse=True)
 def numba_kernels_compiled_once(tmp_path_factory):
     """The default plan's numba kernels in numba's on-disk cache before any test runs.
@@ -63,7 +79,7 @@ def numba_kernels_compiled_once(tmp_path_factory):
     order = list(range(len(kernels)))
     if worker[2:].isdigit() and int(worker[2:]) % 2:
         order.reverse()
-    locks = tmp_path_factory.getbasetemp().parent / "numba-warmup"  # one per run, shared by the workers
+    locks = _run_shared(tmp_path_factory) / "numba-warmup"
     locks.mkdir(exist_ok=True)
     for i in order:
         with open(locks / f"{i}.lock", "w") as fh:

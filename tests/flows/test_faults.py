@@ -37,9 +37,9 @@ def case(tmp_path_factory) -> faults.Case:
 
 
 @pytest.fixture(scope="module")
-def reference(server, case, tmp_path_factory) -> faults.Reference:
+def reference(server, case, run_shared_tmp) -> faults.Reference:
     """The uninterrupted run, made once per session and shared by the xdist workers (a file lock)."""
-    shared = tmp_path_factory.getbasetemp().parent / "faults-reference"
+    shared = run_shared_tmp / "faults-reference"
     shared.mkdir(exist_ok=True)
     with open(shared / "lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
