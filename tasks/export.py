@@ -167,7 +167,7 @@ def export_files_task(run_dir: str, toolpath: dict | None, masks: dict | None,
             names.append(name)
         wanted = set(names)
         for old in folder.glob("stop*_vp*.png"):
-            if old.name not in wanted and not old.name.endswith("_view.png"):  # the views are the report's
+            if old.name not in wanted:
                 old.unlink()
         atomic_write_text(
             folder / "intrinsics.json",

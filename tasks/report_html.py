@@ -12,7 +12,7 @@ closed ``<details>`` sections of small JPEG thumbnails, so a plan of 1,000 stops
 megabytes that a browser opens in seconds.
 
 Not cached: it runs at the end of every plan (a cached rerun rewrites it in a second) and
-also writes each stop's view as ``masks/stop<i>_vp<id>_view.png`` beside its mask.
+also writes each stop's view as ``views/stop<i>_vp<id>.png``, named as its mask in ``masks/``.
 """
 
 from __future__ import annotations
@@ -225,9 +225,10 @@ def _curve_section(summary: Mapping[str, Any], run_dir: Path) -> str:
 
 
 def _write_view_pngs(run_dir: Path, views_ref: Mapping[str, Any], views: np.ndarray, ids: np.ndarray) -> None:
-    """Each stop's view beside its mask; views of stops no longer in the plan are removed.  A record of
-    the views' content hash (``masks/.views``) skips the writing when every file is there already."""
-    folder = run_dir / "masks"
+    """Each stop's view in ``views/`` under its mask's name; views of stops no longer in the plan are
+    removed.  A record of the views' content hash (``views/.views``) skips the writing when every file
+    is there already."""
+    folder = run_dir / "views"
     folder.mkdir(parents=True, exist_ok=True)
     names = [view_png_name(stop, int(vid)) for stop, vid in enumerate(ids)]
     record = folder / ".views"
@@ -240,7 +241,7 @@ def _write_view_pngs(run_dir: Path, views_ref: Mapping[str, Any], views: np.ndar
         tmp = folder / f".{name}.tmp"
         tmp.write_bytes(_png(img))
         tmp.replace(folder / name)
-    for old in folder.glob("stop*_vp*_view.png"):
+    for old in folder.glob("stop*_vp*.png"):
         if old.name not in wanted:
             old.unlink()
     record.write_text(views_ref["hash"])

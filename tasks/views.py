@@ -2,7 +2,7 @@
 
 ``stop_views`` holds ``views`` (n, hv, wv, 3) uint8 in tour order (the masks' order, one
 chunk per stop) and ``viewpoint_id`` (n,); its attributes the views' own intrinsics (the
-masks' scaled by the step, `viewplan.views.view_step`).  PNG files beside the masks are
+masks' scaled by the step, `viewplan.views.view_step`).  PNG files in ``views/`` (named as the masks) are
 written by the report (`tasks.report_html`), which runs on every plan.
 """
 
@@ -22,8 +22,8 @@ __all__ = ["render_views_task", "view_png_name"]
 
 
 def view_png_name(stop: int, viewpoint_id: int) -> str:
-    """File name of one stop's view, beside its mask (``masks/``)."""
-    return f"stop{stop:04d}_vp{viewpoint_id:06d}_view.png"
+    """File name of one stop's view in ``views/``: the name of its mask in ``masks/``."""
+    return f"stop{stop:04d}_vp{viewpoint_id:06d}.png"
 
 
 @stage_task("stop_views")

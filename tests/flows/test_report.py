@@ -71,11 +71,11 @@ def test_every_stop_has_a_view_beside_its_mask_that_tints_exactly_the_mask(plann
     from PIL import Image
 
     full, _ = planned
-    masks = sorted(Path(full["masks_dir"]).glob("stop*_vp*[0-9].png"))
-    views = sorted(Path(full["masks_dir"]).glob("stop*_vp*_view.png"))
+    masks = sorted(Path(full["masks_dir"]).glob("stop*_vp*.png"))
+    views = sorted((Path(full["masks_dir"]).parent / "views").glob("stop*_vp*.png"))
     assert len(views) == len(masks) == full["selected_count"]
     for mask_path, view_path in zip(masks, views):
-        assert view_path.name == mask_path.name.replace(".png", "_view.png")
+        assert view_path.name == mask_path.name
         mask = np.asarray(Image.open(mask_path)) > 0
         rgb = np.asarray(Image.open(view_path).convert("RGB"))
         coloured = ~((rgb[..., 0] == rgb[..., 1]) & (rgb[..., 1] == rgb[..., 2]))
