@@ -597,13 +597,21 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_config(args: argparse.Namespace) -> int:
-    from viewplan.config import PlanConfig, dump_toml, load_config
+    from viewplan.config import PlanConfig, changed_settings, dump_toml, load_config
 
     if args.defaults:
         sys.stdout.write(dump_toml(PlanConfig()))
         return 0
     if args.check:
-        sys.stdout.write(dump_toml(load_config(args.check)))  # a ConfigError is reported by main
+        config = load_config(args.check)  # a ConfigError is reported by main
+        if args.resolved:
+            sys.stdout.write(dump_toml(config))
+        changed = changed_settings(config)
+        if not args.resolved:
+            for key, value in changed:
+                print(f"{key} = {value}")
+        differ = "1 setting differs" if len(changed) == 1 else f"{len(changed)} settings differ"
+        print(f"{args.check}: a valid configuration ({differ} from the defaults)")
         return 0
     print("error: say what to do: viewplan config --defaults, or viewplan config --check FILE", file=sys.stderr)
     return EXIT_INPUT
@@ -731,7 +739,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--defaults", action="store_true",
                    help="print the default configuration as TOML, every field with its unit and meaning")
     p.add_argument("--check", metavar="FILE",
-                   help="validate a TOML file and print it resolved (exit 2 naming every wrong field)")
+                   help="validate a TOML file: the settings that differ from the defaults, then one line saying it "
+                        "is valid (exit 2 naming every wrong field)")
+    p.add_argument("--resolved", action="store_true",
+                   help="with --check: print every setting resolved (the defaults filled in) before that line")
     p.set_defaults(func=_cmd_config)
 
     bench_doc = (

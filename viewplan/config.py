@@ -42,6 +42,7 @@ __all__ = [
     "dump_toml",
     "toml_value",
     "allowed_range",
+    "changed_settings",
 ]
 
 
@@ -287,11 +288,11 @@ class ExactConfig(StrictSettings):
     """
 
     node_limit: int | None = Field(
-        500, ge=1, description="branch-and-bound nodes of the MIP solve (count; None: no limit)"
+        500, ge=1, description="branch-and-bound nodes of the MIP solve (count; 'none': no limit)"
     )
     lp_iteration_limit: int | None = Field(
         20_000, ge=1,
-        description="simplex iterations the MIP solve may spend, root LP included (count; None: no limit)",
+        description="simplex iterations the MIP solve may spend, root LP included (count; 'none': no limit)",
     )
     local_search_steps: int = Field(
         200_000, ge=0,
@@ -308,12 +309,12 @@ class ExactConfig(StrictSettings):
     )
     mip_max_nnz: int | None = Field(
         200_000, ge=0,
-        description="run the MIP only on reduced instances with at most this many nonzeros (count; None: always)",
+        description="run the MIP only on reduced instances with at most this many nonzeros (count; 'none': always)",
     )
     lp_max_nnz: int | None = Field(
         5_000_000, ge=0,
         description="with bound = 'lp': solve the LP only on reduced instances with at most this many nonzeros, "
-        "else the Lagrangian bound (count; None: always)",
+        "else the Lagrangian bound (count; 'none': always)",
     )
     lagrangian_work: int = Field(
         2_000_000_000, ge=1,
@@ -337,7 +338,7 @@ class ExactConfig(StrictSettings):
     )
     lp_rows_per_round: int | None = Field(
         None, ge=1,
-        description="rows a row-generation round adds at most, the most uncovered first (count; None: all)",
+        description="rows a row-generation round adds at most, the most uncovered first (count; 'none': all)",
     )
     lp_full_fraction: float = Field(
         0.5, gt=0, le=1,
@@ -684,12 +685,38 @@ def allowed_range(info: Any) -> str:
     return kinds + (", " + " and ".join(bounds) if bounds else "")
 
 
+def _nearest_key(loc: tuple) -> str | None:
+    """The valid key of the same section closest in spelling to the unknown key at ``loc``; None if none is close."""
+    import difflib
+
+    model: Any = PlanConfig
+    for part in loc[:-1]:
+        if not isinstance(part, str):
+            continue
+        info = model.model_fields.get(part) if isinstance(model, type) and issubclass(model, BaseModel) else None
+        if info is None:
+            return None
+        model = next((t for t in _member_types(info.annotation) if isinstance(t, type) and issubclass(t, BaseModel)),
+                     None)
+    if not loc or not (isinstance(model, type) and issubclass(model, BaseModel)):
+        return None
+    close = difflib.get_close_matches(str(loc[-1]), list(model.model_fields), n=1, cutoff=0.6)
+    return close[0] if close else None
+
+
 def _format_validation(err: ValidationError) -> str:
-    """One line naming every wrong field, what is wrong and what it accepts, then the remedy."""
+    """One line naming every wrong field, what is wrong and what it accepts, then the remedy.
+
+    An unknown key names the valid key of its section nearest in spelling
+    (``did you mean `scan_distance_mm`?``)."""
     by_field: dict[str, list[str]] = {}
     ranges: dict[str, str] = {}
     for e in err.errors():
         msg = " ".join(e["msg"].removeprefix("Value error, ").split())
+        if e["type"] == "extra_forbidden":
+            near = _nearest_key(tuple(e["loc"]))
+            msg = (f"unknown key; did you mean `{near}`?" if near else
+                   "unknown key (not a setting of this section)" if len(e["loc"]) > 1 else "unknown section")
         loc = _field_path(e["loc"])
         msgs = by_field.setdefault(loc, [])
         if msg not in msgs:
@@ -772,7 +799,8 @@ def toml_value(v: Any, *, non_finite: bool = False) -> str:
 def dump_toml(config: PlanConfig, *, comments: bool = True) -> str:
     """Render a configuration as TOML text that `load_config` reads back identically.
 
-    Fields whose value is None are written as comments (TOML has no null).
+    TOML has no null: a None whose default is None is written as a comment, any
+    other None as ``"none"``, which the settings read back as None.
     """
 
     def emit(model: BaseModel, prefix: str, out: list[str]) -> None:
@@ -785,7 +813,9 @@ def dump_toml(config: PlanConfig, *, comments: bool = True) -> str:
                 out.append(f"\n[{prefix}]")
             for name, field, value in scalars:
                 note = f"  # {field.description}" if comments and field.description else ""
-                if value is None:
+                if value is None and field.default is not None:  # left out it would read as its default
+                    out.append(f'{name} = "none"{note}')
+                elif value is None:
                     out.append(f"# {name} = (unset){note}")
                 else:
                     out.append(f"{name} = {toml_value(value)}{note}")
@@ -795,3 +825,25 @@ def dump_toml(config: PlanConfig, *, comments: bool = True) -> str:
     out: list[str] = ["# viewplan configuration (lengths in mm, angles in degrees)"]
     emit(config, "", out)
     return "\n".join(out) + "\n"
+
+
+def changed_settings(config: PlanConfig) -> list[tuple[str, str]]:
+    """The settings that differ from the defaults: (dotted key, value as TOML) in the file's order.
+
+    A key whose defaults depend on another setting (a nested section replaced) is
+    compared with the plain defaults; a None is written ``"none"``.
+    """
+    changed: list[tuple[str, str]] = []
+
+    def walk(model: BaseModel, default: BaseModel | None, prefix: str) -> None:
+        for name in type(model).model_fields:
+            value = getattr(model, name)
+            base = getattr(default, name, None) if default is not None else None
+            key = f"{prefix}.{name}" if prefix else name
+            if isinstance(value, BaseModel):
+                walk(value, base if isinstance(base, BaseModel) else None, key)
+            elif value != base:
+                changed.append((key, '"none"' if value is None else toml_value(value)))
+
+    walk(config, PlanConfig(), "")
+    return changed

@@ -312,12 +312,12 @@ def test_config_check_refuses_in_a_new_process_too(tmp_path):
     assert marker == {"prefect": False}
 
 
-def test_config_check_prints_a_good_file_resolved(tmp_path, capsys):
+def test_config_check_resolved_prints_a_good_file_resolved(tmp_path, capsys):
     from flows.cli import main
 
     cfg = tmp_path / "c.toml"
     cfg.write_text("[selection.annealing]\nn0 = 50\n")
-    assert main(["config", "--check", str(cfg)]) == 0
+    assert main(["config", "--check", str(cfg), "--resolved"]) == 0
     assert "\nn0 = 50  # " in capsys.readouterr().out
 
 

@@ -139,7 +139,7 @@ class RobotConfig(StrictSettings):
         "bbox_bottom_center",
         description="what part_position_mm places: the bottom centre of the part's bounding box (after rotation) or the part frame's origin",
     )
-    table_z_mm: float | None = Field(0.0, description="height of the table plane in the base frame, mm (None: no table)")
+    table_z_mm: float | None = Field(0.0, description="height of the table plane in the base frame, mm ('none': no table)")
     keep_out: tuple[BoxConfig, ...] = Field((), description="keep-out boxes in the base frame")
     tool_xyz_mm: tuple[float, float, float] = Field((0.0, 0.0, 100.0), description="camera origin in the flange frame, mm")
     tool_rpy_deg: tuple[float, float, float] = Field(
