@@ -265,11 +265,18 @@ def preflight(part: str, args: argparse.Namespace):
         step_angular_tol_deg=mesh.step_angular_tol_deg,
         scan_distance_mm=config.camera.scan_distance_mm,
         implausible_size=mesh.implausible_size,
+        footprint_mm=config.footprint_mm(),
+        units_given="units" in mesh.model_fields_set,
     )
+    quiet = getattr(args, "quiet", False)
+    if not quiet:
+        for line in loaded.report.get("warnings", []):
+            if "--units" in line:  # said before the plan starts, and again in the summary
+                print(f"warning: {line}", file=sys.stderr, flush=True)
     from viewplan.estimate import check_plan_size
 
     estimate = check_plan_size(loaded.mesh, config)  # the size guard: refuses above the budget
-    if not getattr(args, "quiet", False):
+    if not quiet:
         print(estimate.describe(), file=sys.stderr, flush=True)
     return config
 

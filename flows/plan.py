@@ -72,11 +72,18 @@ def _cast_visibility(run_dir: str, part: dict, poses: dict, validity: dict, span
 CANDIDATE_KEYS = ("seeds", "poses", "validity")
 
 
+def unit_check(config: PlanConfig) -> dict:
+    """What the part stage needs for the inch hint: the footprint, and whether the user stated the units
+    (given in the file or on the command line: ``mesh.units`` among the fields set)."""
+    return {"footprint_mm": config.footprint_mm(), "units_given": "units" in config.mesh.model_fields_set}
+
+
 def plan_viewpoints(run: dict, config: PlanConfig) -> dict:
     """Wire the viewpoint-generation and selection stages; returns the artifact refs by stage."""
     run_dir = run["run_dir"]
     cam = config.camera
-    mesh = {**config.mesh.model_dump(), "max_edge_mm_resolved": config.resolved_max_edge_mm()}
+    mesh = {**config.mesh.model_dump(), "max_edge_mm_resolved": config.resolved_max_edge_mm(),
+            **unit_check(config)}
     part = load_part_task(run_dir, run["part_path"], run["file_hash"], mesh, cam.scan_distance_mm)
     sampling = config.sampling
     per_chunk = config.visibility.chunk_viewpoints

@@ -31,6 +31,8 @@ def load_part_task(run_dir: str, part_path: str, file_hash: str, mesh: dict, sca
             step_angular_tol_deg=mesh["step_angular_tol_deg"],
             scan_distance_mm=scan_distance_mm,
             implausible_size=mesh.get("implausible_size", "refuse"),
+            footprint_mm=mesh.get("footprint_mm"),
+            units_given=mesh.get("units_given", True),
         )
     m = loaded.mesh
     arrays = {

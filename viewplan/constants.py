@@ -74,6 +74,12 @@ class MeshTolerances:
     size_min_rel: float = 0.1
     #: a part larger than this multiple of the scanning distance is implausibly large
     size_max_rel: float = 1000.0
+    #: the inch hint: extents that are all multiples of this (mm) read as millimetre drawing numbers
+    round_mm: float = 0.5
+    #: ... and extents that are all multiples of this (inch) read as inch drawing numbers
+    round_in: float = 1.0 / 16.0
+    #: ... each to within this fraction of the step
+    round_tol_fraction: float = 1e-3
     #: hole loops with more vertices than this are fan-filled instead of ear-clipped
     earclip_max_vertices: int = 5000
     #: default refinement: this fraction of the depth-of-view width ...

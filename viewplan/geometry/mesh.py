@@ -35,6 +35,7 @@ from scipy.sparse.csgraph import connected_components
 from viewplan.constants import UNIT_NAMES, UNIT_TO_MM, mesh_tol, tol
 from viewplan.errors import PartError, check_part_file
 from viewplan.geometry.step import read_step
+from viewplan.geometry.units import inch_hint
 from viewplan.geometry.weld import weld_vertices
 from viewplan._text import one_line
 
@@ -91,6 +92,8 @@ def load_part(
     step_angular_tol_deg: float = 5.0,
     scan_distance_mm: float = 20.0,
     implausible_size: str = "warn",
+    footprint_mm: float | None = None,
+    units_given: bool = True,
 ) -> LoadedPart:
     """Read, clean and check a part file.
 
@@ -112,6 +115,13 @@ def load_part(
         warning naming the likely unit.
     implausible_size : {"warn", "refuse"}
         "refuse": such a part is refused (a `PartError` naming the likely unit) instead.
+    footprint_mm : float or None
+        Side of what one view measures, mm; with ``units_given`` False, a mesh file
+        read in mm that looks like a file in inches (`viewplan.geometry.units.inch_hint`)
+        gets the hint as a warning, or is refused with it where its extents are round
+        inches and ``implausible_size`` is "refuse".  None: no such check.
+    units_given : bool
+        Whether the user stated ``units`` (then it is taken as said).
 
     Returns
     -------
@@ -172,6 +182,7 @@ def load_part(
             warnings=warnings,
             step_info=step_info,
             read_s=read_s,
+            inch_footprint_mm=None if (units_given or step_info is not None or units != "mm") else footprint_mm,
         )
     except PartError as exc:
         if step_info and step_info.get("reader_errors"):  # a broken file, not a broken solid: say so
@@ -768,6 +779,7 @@ def _finish(
     warnings: list[str],
     step_info: dict[str, Any] | None,
     read_s: float,
+    inch_footprint_mm: float | None = None,
 ) -> LoadedPart:
     """Turn parsed vertices and faces into a `LoadedPart`: the steps of ``load_part`` after reading.
 
@@ -810,6 +822,11 @@ def _finish(
     size_warnings = _size_warnings(size_mm, units=units, scan_distance_mm=scan_distance_mm)
     if size_warnings and implausible_size == "refuse":
         raise PartError(f"{size_warnings[0]}; or, if that size is right, set mesh.implausible_size = \"warn\"")
+    if not size_warnings and inch_footprint_mm is not None:
+        hint = inch_hint(np.ptp(vertices, axis=0), footprint_mm=inch_footprint_mm, scan_distance_mm=scan_distance_mm)
+        if hint is not None and hint.strong and implausible_size == "refuse":
+            raise PartError(f"{hint}; or, to plan it with this line as a warning, set mesh.implausible_size = \"warn\"")
+        size_warnings = [str(hint)] if hint is not None else []  # a warning: planned in millimetres
     clean_s = time.perf_counter() - t0
 
     t1 = time.perf_counter()
