@@ -307,43 +307,47 @@ def _invoke(part: str, args: argparse.Namespace, flow_name: str) -> tuple[dict, 
     if not os.environ.get("PREFECT_API_URL"):
         from flows.server import PLAN_SERVER_SETTINGS, start_server
 
-        server = start_server(out / ".viewplan" / "server", settings=PLAN_SERVER_SETTINGS, wait=False)
+        server = start_server(out / ".viewplan" / "server", settings=PLAN_SERVER_SETTINGS, wait=False,
+                              own_session=True)
     flow_started = False
-    try:
-        config = preflight(part, args)
-        _warm_kernels_in_background(quiet=getattr(args, "quiet", False),  # input accepted: compile beside the server
-                                    robot=config.robot.model != "none")
-        configure_environment(args.out)
-        _live_options(args)
-        from flows.log_filter import install_log_filters
+    from flows.runtime import on_interrupt
 
-        install_log_filters(console_tracebacks=False)
-        if flow_name == "compare":
-            from flows.compare import compare_part_for as flow_for
-        else:
-            from flows.plan import plan_part_for as flow_for
-        from viewplan.errors import InputError
+    with on_interrupt(server):  # Ctrl-C from here on: one line, the server stopped, exit 130
+        try:
+            config = preflight(part, args)
+            _warm_kernels_in_background(quiet=getattr(args, "quiet", False),  # input accepted: compile beside the server
+                                        robot=config.robot.model != "none")
+            configure_environment(args.out)
+            _live_options(args)
+            from flows.log_filter import install_log_filters
 
-        before = _run_folders(part, args.out)
-        with _prefect_api(server), _server_watchdog(os.environ.get("PREFECT_API_URL")):
-            flow_started = True
-            t0 = time.perf_counter()
-            try:
-                return flow_for(config)(part=part, config=config, out_dir=args.out), t0
-            except InputError:
-                for folder in _run_folders(part, args.out) - before:
-                    shutil.rmtree(folder, ignore_errors=True)
-                raise
-    except BaseException:
-        if server is not None and not flow_started:
-            server.kill()  # refused before planning: its database goes with the folder
-            server = None
-            if not out_existed:
-                shutil.rmtree(out, ignore_errors=True)
-        raise
-    finally:
-        if server is not None:
-            server.stop()
+            install_log_filters(console_tracebacks=False)
+            if flow_name == "compare":
+                from flows.compare import compare_part_for as flow_for
+            else:
+                from flows.plan import plan_part_for as flow_for
+            from viewplan.errors import InputError
+
+            before = _run_folders(part, args.out)
+            with _prefect_api(server), _server_watchdog(os.environ.get("PREFECT_API_URL")):
+                flow_started = True
+                t0 = time.perf_counter()
+                try:
+                    return flow_for(config)(part=part, config=config, out_dir=args.out), t0
+                except InputError:
+                    for folder in _run_folders(part, args.out) - before:
+                        shutil.rmtree(folder, ignore_errors=True)
+                    raise
+        except BaseException:
+            if server is not None and not flow_started:
+                server.kill()  # refused before planning: its database goes with the folder
+                server = None
+                if not out_existed:
+                    shutil.rmtree(out, ignore_errors=True)
+            raise
+        finally:
+            if server is not None:
+                server.stop()
 
 
 #: what the console says while a first run compiles (`viewplan.warmup`)

@@ -236,9 +236,21 @@ class ServerHandle:
         self.stop()
 
 
+def _end_with_parent() -> None:
+    """In the server's child process before exec: SIGTERM when its parent dies (Linux ``PR_SET_PDEATHSIG``)."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM), 0, 0, 0)  # 1: PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 def start_server(
     db_dir: str | Path, *, port: int | None = None, ui: bool = False, timeout_s: float = 240.0,
-    settings: dict[str, str] | None = None, wait: bool = True,
+    settings: dict[str, str] | None = None, wait: bool = True, own_session: bool = False,
 ) -> ServerHandle:
     """Start ``prefect server start`` on 127.0.0.1 in the background.
 
@@ -250,6 +262,10 @@ def start_server(
     timeout_s : how long to wait for ``/api/health``
     settings : further ``PREFECT_*`` settings of the server (e.g. `PLAN_SERVER_SETTINGS`)
     wait : wait until it answers; False returns at once (call `ServerHandle.wait_ready`)
+    own_session : run it in a session (and process group) of its own, ended with this process:
+        a terminal's Ctrl-C, which signals the foreground process group, reaches only this
+        process, which stops the server itself (`flows.runtime.on_interrupt`); on Linux the
+        server also gets SIGTERM when this process dies, so it is never left behind
 
     Raises
     ------
@@ -264,7 +280,8 @@ def start_server(
     log = open(log_path, "ab")  # noqa: SIM115 (closed by ServerHandle.stop)
     env = {**server_environment(db, port=port, ui=ui), **(settings or {})}
     proc = subprocess.Popen(server_command(port, ui=ui), env=env, cwd=db,
-                            stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+                            stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                            start_new_session=own_session, preexec_fn=_end_with_parent if own_session else None)
     handle = ServerHandle(proc, api_url(port), log_path, db, seeded, log)
     return handle.wait_ready(timeout_s) if wait else handle
 
