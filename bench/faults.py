@@ -174,9 +174,13 @@ def run_plan(case: Case, out: Path, api_url: str | None, *, timeout_s: float = 6
 
 
 def run_dir_of(case: Case, out: Path) -> Path:
-    """The run folder of the case's part under ``out`` (named as `tasks.report.prepare_run` names it)."""
+    """The run folder of the case's part and configuration under ``out`` (named as
+    `tasks.report.prepare_run` names it: ``<stem>-<sha12>-<config8>``)."""
+    from tasks.report import config_digest
+    from viewplan.config import load_config
+
     digest = hashlib.sha256(case.part.read_bytes()).hexdigest()[:12]
-    return Path(out).resolve() / f"{case.part.stem}-{digest}"
+    return Path(out).resolve() / f"{case.part.stem}-{digest}-{config_digest(load_config(case.config))}"
 
 
 def task_states(log: str) -> dict[str, list[str]]:

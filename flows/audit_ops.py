@@ -128,7 +128,8 @@ def verify_lineage(run_dir: str | Path) -> list[dict]:
         path = (root / a["path"]).resolve()
         row = {"artifact": a.get("artifact", a.get("task")), "task": a.get("task"), "path": a["path"],
                "hash": a.get("content_hash", ""), "ok": False, "problem": None}
-        if not path.is_relative_to(root):
+        if not (path.is_relative_to(root) or (Path(a["path"]).parts[:1] == ("artifacts",)
+                                              and path.is_relative_to(store.artifacts_dir(root)))):
             row["problem"] = "path leaves the run folder"
         else:
             ref = {"stage": a.get("task"), "key": a.get("key"), "path": str(path), "hash": row["hash"]}

@@ -535,7 +535,7 @@ def _live_options(args: argparse.Namespace) -> None:
 
 
 def _run_folders(part: str, out_dir: str) -> set[Path]:
-    """The run folders of this part's content under ``out_dir`` (``<stem>-<sha256[:12]>``)."""
+    """The run folders of this part's content under ``out_dir`` (``<stem>-<sha256[:12]>-<config>``)."""
     import hashlib
 
     h = hashlib.sha256()
@@ -545,7 +545,8 @@ def _run_folders(part: str, out_dir: str) -> set[Path]:
     out = Path(out_dir).expanduser().resolve()
     if not out.is_dir():
         return set()
-    return {p for p in out.glob(f"*-{h.hexdigest()[:12]}") if p.is_dir() and not p.name.startswith(".")}
+    return {p for pattern in (f"*-{h.hexdigest()[:12]}", f"*-{h.hexdigest()[:12]}-*") for p in out.glob(pattern)
+            if p.is_dir() and not p.name.startswith(".")}
 
 
 def _error_log_dir(args: argparse.Namespace) -> Path:
@@ -787,7 +788,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_serve)
 
     p = sub.add_parser("audit", help="re-hash a run folder's artifacts and check its recording")
-    p.add_argument("run_dir", help="a run folder (<out>/<stem>-<sha12>)")
+    p.add_argument("run_dir", help="a run folder (<out>/<stem>-<sha12>-<config8>)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=_cmd_audit)
 

@@ -21,7 +21,7 @@ from tasks.progress import gather
 from tasks import segments
 from tasks._prefect import add_stage_listener
 from tasks.segments import record_run_task
-from tasks.report import prepare_run, write_run_files
+from tasks.report import config_digest, prepare_run, write_run_files
 from tasks.report_html import publish_report_task, write_report_task
 from tasks.robot import reach_task, reach_topup_task, robot_tour_task
 from tasks.run_artifacts import publish_run_artifacts_task
@@ -281,7 +281,7 @@ def plan_part(part: str, config: PlanConfig = PlanConfig(), out_dir: str = "runs
     out_dir : folder holding one run folder per part
     """
     record_stages()
-    run = prepare_run(part, out_dir)
+    run = prepare_run(part, out_dir, config_digest(config))
     refs = plan_viewpoints(run, config)
     grid = submit_grid(run["run_dir"], refs["part"], config)
     refs.update(plan_selection(run["run_dir"], refs, config))

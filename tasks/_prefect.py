@@ -234,9 +234,10 @@ class ArtifactCachePolicy(CachePolicy):
                     store.record_stat(ref)
             except Exception:
                 lineage_ok = False
-        # the cached result is a reference naming a path in this run folder: two folders with
-        # the same inputs (one part's bytes under two names) must not share it
-        folder = store.hash_bytes(str(Path(run_dir).expanduser().resolve()).encode())[:8]
+        # the cached result is a reference naming a path in this part's store: two stores with
+        # the same inputs (one part's bytes under two names) must not share it; the run folders
+        # of one part's configurations share one store, and so their results
+        folder = store.hash_bytes(str(store.artifacts_dir(Path(run_dir).expanduser())).encode())[:8]
         base = f"{self.stage}-{key}-{folder}"
         if lineage_ok:
             _tell_listeners("stage_cached", self.stage, inputs, ref)

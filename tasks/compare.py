@@ -92,7 +92,7 @@ def build_compare(run_dir: str, measurable: Mapping[str, Any], selections: Seque
             "missing_area_mm2": float(a.get("missing_area_mm2", 0.0)),
             "covered_area_mm2": float(a.get("covered_area_mm2", 0.0)),
             "own_lower_bound": a.get("lower_bound"),
-            "artifact": str(Path(ref["path"]).relative_to(run_dir)) if Path(ref["path"]).is_relative_to(run_dir) else ref["path"],
+            "artifact": _relative(run_dir, ref["path"]),
             "info": a.get("info", {}),
         }
     return {
@@ -175,3 +175,10 @@ def format_compare_table(compare: Mapping[str, Any]) -> str:
                      "so it may go below the bound of a full cover")
     notes.append(f"used for the tour: {compare.get('chosen')} (selection.method = {compare.get('requested')})")
     return "\n".join(lines + notes)
+
+
+def _relative(run_dir: Path, path: str) -> str:
+    try:
+        return store.run_relative(run_dir, path)
+    except ValueError:
+        return path

@@ -8,6 +8,7 @@ import re
 import time
 import uuid
 from pathlib import Path
+from typing import Any
 
 from prefect import task
 
@@ -15,7 +16,8 @@ from tasks import store
 from viewplan.errors import check_part_file
 from viewplan.config import PlanConfig, dump_toml
 
-__all__ = ["atomic_write_bytes", "prepare_run", "build_summary", "robot_summary", "write_run_files", "with_deprecated_keys", "DEPRECATED_SUMMARY_KEYS", "atomic_write_text", "stage_seconds"]
+__all__ = ["atomic_write_bytes", "prepare_run", "config_digest", "part_store", "build_summary", "robot_summary",
+           "write_run_files", "with_deprecated_keys", "DEPRECATED_SUMMARY_KEYS", "atomic_write_text", "stage_seconds"]
 
 
 
@@ -47,9 +49,31 @@ def _safe_stem(name: str) -> str:
     return stem[:60]
 
 
+#: sections of the configuration that change how a plan runs, not what it makes (left out of its folder's name)
+RUN_ONLY_SECTIONS = ("execution",)
+
+
+def config_digest(config: Any) -> str:
+    """8 hex digits naming a configuration's plan: the sha256 of its settings as JSON, sorted,
+    without `RUN_ONLY_SECTIONS` (workers, memory budget, a Dask address make the same plan)."""
+    data = {k: v for k, v in config.model_dump(mode="json").items() if k not in RUN_ONLY_SECTIONS}
+    return store.hash_bytes(json.dumps(data, sort_keys=True).encode())[:8]
+
+
+def part_store(out_dir: str | Path, folder_name: str) -> Path:
+    """The artifacts of one part, shared by the run folders of all its configurations."""
+    return Path(out_dir).expanduser().resolve() / ".viewplan" / "artifacts" / folder_name
+
+
 @task(name="prepare_run", cache_policy=None, persist_result=False)
-def prepare_run(part: str, out_dir: str) -> dict:
-    """Identify the part by content and name its run folder (nothing is written yet).
+def prepare_run(part: str, out_dir: str, config_hash: str = "") -> dict:
+    """Identify the part by content and make its run folder for this configuration.
+
+    The run folder is ``<out>/<stem>-<sha256[:12]>-<config_hash>``: one per part and
+    configuration, so that a second configuration never replaces the first plan's files.
+    Its ``artifacts`` is a link to the part's store (`part_store`), which every
+    configuration of the part shares: a stage whose inputs two configurations share is
+    computed once and read by both.  Nothing else is written yet.
 
     Raises
     ------
@@ -58,8 +82,21 @@ def prepare_run(part: str, out_dir: str) -> dict:
     """
     path = check_part_file(part).expanduser().resolve()
     file_hash = store.hash_file(path)
-    run_dir = Path(out_dir).expanduser().resolve() / f"{_safe_stem(path.name)}-{file_hash[:12]}"
+    part_name = f"{_safe_stem(path.name)}-{file_hash[:12]}"
+    run_dir = Path(out_dir).expanduser().resolve() / (f"{part_name}-{config_hash}" if config_hash else part_name)
+    _link_store(run_dir, part_store(out_dir, part_name))
     return {"part_path": str(path), "file_hash": file_hash, "run_dir": str(run_dir), "started": time.time()}
+
+
+def _link_store(run_dir: Path, shared: Path) -> None:
+    """``run_dir/artifacts`` -> ``shared`` (a relative link, so the ``--out`` folder can move as a whole).
+    A run folder of before, with artifacts of its own, keeps them."""
+    link = run_dir / "artifacts"
+    if link.is_symlink() or link.is_dir():
+        return
+    shared.mkdir(parents=True, exist_ok=True)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    link.symlink_to(os.path.relpath(shared, run_dir), target_is_directory=True)
 
 
 def unique_refs(refs: dict[str, dict | list[dict]]) -> dict[str, dict | list[dict]]:
@@ -362,7 +399,7 @@ def write_run_files(run: dict, config: PlanConfig, refs: dict, recording: str | 
             lineage.append(
                 {
                     "artifact": name,
-                    "path": str(Path(r["path"]).relative_to(run_dir)),
+                    "path": store.run_relative(run_dir, r["path"]),
                     "task": lin["stage"],
                     "key": lin["key"],
                     "content_hash": lin["content_hash"],

@@ -40,6 +40,8 @@ __all__ = [
     "code_version",
     "stage_key",
     "artifact_path",
+    "artifacts_dir",
+    "run_relative",
     "write_artifact",
     "read_artifact",
     "read_attrs",
@@ -145,8 +147,23 @@ def content_hash(arrays: Mapping[str, np.ndarray]) -> str:
     return h.hexdigest()
 
 
+def artifacts_dir(run_dir: str | Path) -> Path:
+    """The folder of a run folder's artifacts, resolved: ``<run>/artifacts`` is a link to the part's
+    store shared by every configuration of the part (`tasks.report.prepare_run`)."""
+    return (Path(run_dir) / "artifacts").resolve()
+
+
 def artifact_path(run_dir: str | Path, stage: str, key: str) -> Path:
-    return Path(run_dir) / "artifacts" / f"{stage}-{key}.zarr"
+    return artifacts_dir(run_dir) / f"{stage}-{key}.zarr"
+
+
+def run_relative(run_dir: str | Path, path: str | Path) -> str:
+    """A path as the run folder's files record it: ``artifacts/<name>`` for an artifact of its store,
+    else relative to the run folder."""
+    path = Path(path)
+    if path.parent == artifacts_dir(run_dir):
+        return f"artifacts/{path.name}"
+    return str(path.relative_to(Path(run_dir)))
 
 
 def _chunks_for(a: np.ndarray, chunks: tuple[int, ...] | None) -> tuple[int, ...]:
