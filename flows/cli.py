@@ -16,6 +16,10 @@ before Prefect is imported or any server started.  Any other exception is an
 internal error: exit status 1 and one line naming a log file that holds the
 traceback.
 
+The command line parses and dispatches.  What runs around a plan's flow (the private
+Prefect server's lifecycle, Ctrl-C, the kernels' warm-up, the server watchdog) is
+`flows.runtime`; the summary table it prints is `tasks.report_table`.
+
 Nothing heavy is imported at module level: Prefect, the tasks and the flows are
 imported only once the input has been accepted.
 """
@@ -23,22 +27,20 @@ imported only once the input has been accepted.
 from __future__ import annotations
 
 import argparse
-import atexit
-import contextlib
 import json
 import os
 import sys
 import time
 import traceback
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import Any, Sequence
 
+from flows.runtime import EXIT_FAILED, configure_environment, environment_failure, live_options, quit_now
 from viewplan._text import one_line
 
-__all__ = ["main", "build_parser", "configure_environment", "format_summary", "preflight", "DESCRIPTION"]
+__all__ = ["main", "build_parser", "configure_environment", "preflight", "DESCRIPTION"]
 
 EXIT_INPUT = 2
-EXIT_FAILED = 1
 
 #: what ``viewplan --help`` says the tool does
 DESCRIPTION = (
@@ -54,32 +56,6 @@ EPILOG = (
     "an internal error exits with status 1 and names a log file holding the traceback. "
     "Documentation: README.md (sections Use, Run folder, Benchmark)."
 )
-
-
-def configure_environment(out_dir: str | Path) -> None:
-    """Point Prefect's state and results into the output folder and keep it offline.
-
-    Must run before Prefect is imported.  Values the user set are kept.
-    """
-    out = Path(out_dir).expanduser().resolve()
-    cache = out / ".viewplan"
-    cache.mkdir(parents=True, exist_ok=True)
-    os.environ.setdefault("PREFECT_HOME", str(cache / "prefect-home"))
-    os.environ.setdefault("PREFECT_LOCAL_STORAGE_PATH", str(cache / "results"))
-    os.environ.setdefault("PREFECT_RESULTS_PERSIST_BY_DEFAULT", "true")
-    os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
-    os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "180")
-    os.environ.setdefault("PREFECT_LOGGING_LEVEL", "INFO")  # task states are the progress display
-    os.environ.setdefault("PREFECT_UI_ENABLED", "false")
-    os.environ.setdefault("DO_NOT_TRACK", "1")
-    if "PREFECT_LOGGING_SETTINGS_PATH" not in os.environ:
-        # Prefect's logs of a task that failed on bad input: the one line, in every process started from here
-        from flows.log_filter import write_logging_config
-
-        os.environ["PREFECT_LOGGING_SETTINGS_PATH"] = str(write_logging_config(cache / "logging.yml"))
-    # Prefect creates its home without parents, and its SQLite database fails without a folder
-    for var in ("PREFECT_HOME", "PREFECT_LOCAL_STORAGE_PATH"):
-        Path(os.environ[var]).expanduser().mkdir(parents=True, exist_ok=True)
 
 
 def _load_config(args: argparse.Namespace):
@@ -113,120 +89,6 @@ def _edge_arg(text: str) -> float | str:
         return float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a length in mm, 'auto' or 'off', got {text!r}") from None
-
-
-def _fmt_s(x: float) -> str:
-    return f"{x:8.2f} s"
-
-
-def _format_robot(robot: dict, add) -> None:
-    """The summary's robot lines: reach, the cell's limits, placement, alternatives, cycle time, setups."""
-    add(f"{'robot: ' + robot['model']:34s} {robot['reachable_viewpoints']:,} of {robot['candidates_checked']:,} "
-        f"valid viewpoints reachable (reach {robot['reach_seconds']:.2f} s)")
-    if "tool_limited_area_fraction" in robot:
-        add(f"{'  area measured: cell / no arm':34s} {100 * robot['measurable_area_fraction']:.1f} % / "
-            f"{100 * robot['no_arm_measurable_area_fraction']:.1f} % (tool-limited bound "
-            f"{100 * robot['tool_limited_area_fraction']:.1f} % on this table, "
-            f"{100 * robot.get('tool_limited_any_setup_area_fraction', 0.0):.1f} % in any setup)")
-    place = robot.get("placement")
-    if place:
-        for name in ("best", "default"):
-            t = place[name]
-            add(f"{'  placement, ' + ('searched' if name == 'best' else 'default'):34s} "
-                f"({', '.join(f'{x:.0f}' for x in t['position_mm'])}) mm, yaw {t['yaw_deg']:g} deg: "
-                f"{100 * t['area_mm2'] / place['area_mm2']:.1f} % measurable, ~{t['cycle_time_s']:.0f} s"
-                + (f" ({place['trials']} placements tried)" if name == "best" else ""))
-    alt = robot.get("alternatives")
-    if alt:
-        add(f"{'  arm alternatives':34s} {alt['reached']} of {alt['points']} lost points served by a pose the arm "
-            f"takes, {alt['tool_free']} by a free camera body only")
-    for reason, n in robot.get("rejected", {}).items():
-        if n:
-            add(f"{'  not reachable: ' + reason:34s} {n:,}")
-    if "cycle_time_s" in robot:
-        add(f"{'robot cycle time':34s} {robot['cycle_time_s']:.2f} s (motion {robot['motion_time_s']:.2f} s, "
-            f"dwell {robot['dwell_s']:.2f} s)")
-        add(f"{'  legs replanned / unplannable':34s} {robot['replanned_legs']} / {robot['unplannable_legs']}")
-        add(f"{'  robot program':34s} {robot['robot_program']}")
-        halt = robot.get("halted_before_leg")
-        if halt:
-            add(f"{'  PROGRAM HALTS':34s} before leg {halt['leg']} (no collision-free motion to stop {halt['to_stop']}): "
-                f"a blocking popup, then halt; {halt['stops_reached']} stops measured before it")
-    setups = robot.get("setups")
-    if setups:
-        for row in setups["per_setup"]:
-            add(f"{'  setup ' + str(row['setup']) + ': ' + row['label']:34s} {row['viewpoints']} viewpoints, "
-                f"{row['cycle_time_s']:.1f} s, +{100 * row['area_added_fraction']:.1f} % of the area "
-                f"(rpy {', '.join(f'{v:g}' for v in row['part_rpy_deg'])} deg)")
-        add(f"{'  all setups':34s} {100 * setups['measured_area_fraction']:.1f} % of the area measured, "
-            f"{setups['total_time_s']:.1f} s with {setups['setup_cost_s']:g} s per re-clamp")
-
-
-def format_summary(summary: dict) -> str:
-    """The human table printed at the end of ``viewplan plan``."""
-    lines = []
-    add = lines.append
-    add("")
-    add("viewplan summary")
-    add("-" * 60)
-    add(f"{'part':34s} {Path(summary['part']).name}")
-    add(f"{'faces':34s} {summary['faces']:,}")
-    add(f"{'surface area':34s} {summary['area_mm2']:,.1f} mm^2")
-    if summary.get("coverage_unit") == "samples":
-        add(f"{'coverage unit':34s} surface samples, {summary['coverage_units']:,} "
-            f"{summary['sample_spacing_mm']:.3g} mm apart ({summary['sample_curved_spacing_mm']:.3g} mm where the "
-            "surface turns)")
-    else:
-        add(f"{'coverage unit':34s} faces by their centroids (the study's rule)")
-    add(f"{'seed faces (candidate poses)':34s} {summary['seed_faces']:,}")
-    add(f"{'valid viewpoints':34s} {summary['valid_viewpoints']:,}")
-    for reason, n in summary.get("dropped", {}).items():
-        add(f"{'  dropped: ' + reason:34s} {n:,}")
-    add(f"{'measurable area':34s} {100 * summary['measurable_area_fraction']:.2f} %")
-    if summary.get("topup_tilted"):
-        add(f"{'  tilted top-up views':34s} {summary['topup_tilted']:,} (aimed off the normal, within the glance limit)")
-    add(f"{'greedy selection':34s} {summary['greedy_count']:,} viewpoints "
-        f"({100 * summary['greedy_reduction']:.2f} % reduction)")
-    for item in summary.get("uncovered", []):
-        add(f"{'  not covered':34s} {item['sentence']}")
-    for h in summary.get("what_would_help", [])[:3]:
-        add(f"{'  would help':34s} {h['sentence']}")
-    if summary.get("reduced_elements"):
-        add(f"{'coverage problem (reduced)':34s} {summary['reduced_elements']:,} elements, "
-            f"{summary['reduced_nnz']:,} nonzeros (of {summary['measurable_pairs']:,} face pairs)")
-    for key, label in (("selection_method", "selection used"), ("selected_count", "selected viewpoints"),
-                       ("lower_bound", "lower bound (proven)"),
-                       ("selection_missing_area_mm2", "unseen measurable area (mm^2)"),
-                       ("tour_length_mm", "tour length"), ("detour_legs", "legs with a detour"),
-                       ("masks", "masks")):
-        if key in summary and summary[key] is not None:
-            v = summary[key]
-            v = f"{v:,.1f} mm" if key == "tour_length_mm" else f"{v:,}" if isinstance(v, int) else str(v)
-            add(f"{label:34s} {v}")
-    if summary.get("coverage_curve"):
-        from tasks.curve import curve_table_lines
-
-        add("coverage-cost curve (share of the measurable area; plan stops: this plan's stops that reach it)")
-        for line in curve_table_lines(summary["coverage_curve"]):
-            add("  " + line)
-    robot = summary.get("robot")
-    if robot:
-        _format_robot(robot, add)
-    for stage, why in summary.get("stepped_aside", {}).items():
-        add(f"{'stepped aside: ' + stage:34s} {why}")
-    report = summary.get("load_report", {})
-    for w in report.get("warnings", []):
-        add(f"{'warning':34s} {w}")
-    add("time per stage")
-    for stage, sec in summary.get("stage_seconds", {}).items():
-        add(f"  {stage:32s} {_fmt_s(sec)}")
-    if "wall_seconds" in summary:
-        add(f"{'wall time (incl. orchestration)':34s} {_fmt_s(summary['wall_seconds'])}")
-    add(f"{'run folder':34s} {summary['run_dir']}")
-    add(f"{'recording':34s} {summary.get('recording')}")
-    if summary.get("report"):
-        add(f"{'report':34s} {summary['report']}")
-    return "\n".join(lines)
 
 
 def preflight(part: str, args: argparse.Namespace):
@@ -282,14 +144,13 @@ def preflight(part: str, args: argparse.Namespace):
 
 
 def _invoke(part: str, args: argparse.Namespace, flow_name: str) -> tuple[dict, float]:
-    """Check the input, then set up Prefect and run one flow; (its result, start time of the flow).
+    """Check the input, then run one flow in its runtime (`flows.runtime.PlanRuntime`); (its result,
+    start time of the flow).
 
-    With no ``PREFECT_API_URL`` set, a private Prefect server (`flows.server`, its
-    database in ``<out>/.viewplan/server``) is started as soon as the file and the
-    configuration pass, so that its start overlaps the mesh check and the imports;
-    it is stopped when the flow ends.  Once the mesh passes, the default plan's numba
-    kernels are compiled in a background thread beside that start
-    (`_warm_kernels_in_background`).
+    The file and the configuration are checked before any server starts; the private
+    server (with no ``PREFECT_API_URL``) starts before the mesh is checked, so that its
+    start overlaps that check and the imports; once the mesh passes, the default plan's
+    numba kernels are compiled beside it.
 
     Raises `viewplan.errors.InputError` for bad input (caught in `main`), which
     leaves no run folder: one the flow created before failing on its input is
@@ -297,241 +158,34 @@ def _invoke(part: str, args: argparse.Namespace, flow_name: str) -> tuple[dict, 
     """
     import shutil
 
+    from flows.runtime import PlanRuntime
     from viewplan.errors import check_part_file
 
     check_part_file(part)
     _load_config(args)  # a configuration error is answered before any server starts
-    out = Path(args.out).expanduser().resolve()
-    out_existed = out.exists()
-    server = None
-    if not os.environ.get("PREFECT_API_URL"):
-        from flows.server import PLAN_SERVER_SETTINGS, start_server
+    with PlanRuntime(args.out, quiet=getattr(args, "quiet", False)) as runtime:
+        config = preflight(part, args)
+        runtime.warm(robot=config.robot.model != "none")
+        configure_environment(args.out)
+        live_options(args)
+        from flows.log_filter import install_log_filters
 
-        server = start_server(out / ".viewplan" / "server", settings=PLAN_SERVER_SETTINGS, wait=False,
-                              own_session=True)
-    flow_started = False
-    from flows.runtime import on_interrupt
-
-    with on_interrupt(server):  # Ctrl-C from here on: one line, the server stopped, exit 130
-        try:
-            config = preflight(part, args)
-            _warm_kernels_in_background(quiet=getattr(args, "quiet", False),  # input accepted: compile beside the server
-                                        robot=config.robot.model != "none")
-            configure_environment(args.out)
-            _live_options(args)
-            from flows.log_filter import install_log_filters
-
-            install_log_filters(console_tracebacks=False)
-            if flow_name == "compare":
-                from flows.compare import compare_part_for as flow_for
-            else:
-                from flows.plan import plan_part_for as flow_for
-            from viewplan.errors import InputError
-
-            before = _run_folders(part, args.out)
-            with _prefect_api(server), _server_watchdog(os.environ.get("PREFECT_API_URL")):
-                flow_started = True
-                t0 = time.perf_counter()
-                try:
-                    return flow_for(config)(part=part, config=config, out_dir=args.out), t0
-                except InputError:
-                    for folder in _run_folders(part, args.out) - before:
-                        shutil.rmtree(folder, ignore_errors=True)
-                    raise
-        except BaseException:
-            if server is not None and not flow_started:
-                server.kill()  # refused before planning: its database goes with the folder
-                server = None
-                if not out_existed:
-                    shutil.rmtree(out, ignore_errors=True)
-            raise
-        finally:
-            if server is not None:
-                server.stop()
-
-
-#: what the console says while a first run compiles (`viewplan.warmup`)
-WARM_LINE = ("compiling viewplan's numba kernels in the background (once after an install or an update; "
-             "later runs load them from numba's cache)")
-
-
-#: longest wait at exit for the kernel being compiled in the background, s
-WARM_JOIN_S = 300.0
-
-
-def _warm_kernels_in_background(*, quiet: bool = False, robot: bool = False):
-    """Compile the default plan's numba kernels in a daemon thread (`viewplan.warmup`); the thread.
-
-    It overlaps the Prefect server's start, Prefect's imports and the first stages;
-    the plan finds its kernels compiled (or waits on numba's compiler lock for the
-    one being compiled).  A thread rather than a child process: on two cores (tried
-    here once) a child made the flow 19 s faster and the server's start 23 s slower.  When a kernel is
-    not in numba's cache, `WARM_LINE` goes to stderr once, unless ``quiet``.  With ``robot``
-    (a plan with an arm) the arm's kernels (`viewplan.warmup.ROBOT_KERNELS`) are warmed where their stages run.
-    Warming runs nothing, so it changes no result; a failure of it costs only the
-    time it would have saved.  None: nothing to warm.
-    """
-    import threading
-
-    from viewplan.warmup import load_kernels, plan_kernels, warm_kernels
-
-    try:
-        # imported here: the flow imports these modules anyway, and one thread imports at a time
-        kernels = load_kernels(plan_kernels(robot=robot))
-    except (ImportError, AttributeError):
-        return None
-
-    def say() -> None:
-        if not quiet:
-            print(WARM_LINE, file=sys.stderr, flush=True)
-
-    stopping = threading.Event()
-
-    def warm() -> None:
-        try:
-            warm_kernels(kernels, on_compile=say, stop=stopping.is_set)
-        except Exception:  # noqa: BLE001 (the plan compiles what is left itself)
-            pass
-
-    def finish() -> None:
-        # at exit (a plan that failed early, too): no new kernel, and the one compiling finishes before the
-        # interpreter shuts down (LLVM compiling through the shutdown aborts the process, exit -6)
-        stopping.set()
-        thread.join(WARM_JOIN_S)
-
-    thread = threading.Thread(target=warm, name="viewplan-warm-kernels", daemon=True)
-    thread.start()
-    atexit.register(finish)
-    return thread
-
-
-def _drain_prefect_clients(timeout_s: float = 10.0) -> None:
-    """Send Prefect's queued logs and events while the server is up, and close their connections
-    (an open events websocket holds a server's graceful shutdown, and a worker left to exit
-    retries a stopped server)."""
-    from prefect.events.worker import EventsWorker
-    from prefect.logging.handlers import APILogWorker
-
-    for worker in (APILogWorker, EventsWorker):
-        try:
-            worker.drain_all(timeout=timeout_s)
-        except Exception:  # noqa: BLE001 (best effort: what is lost is a log line in the UI)
-            pass
-
-
-@contextlib.contextmanager
-def _prefect_api(server) -> Iterator[None]:
-    """Point this process (and processes it starts) at ``server`` once it answers; no-op for None."""
-    if server is None:
-        yield
-        return
-    from prefect.settings import PREFECT_API_URL, temporary_settings
-
-    server.wait_ready()
-    previous = os.environ.get("PREFECT_API_URL")
-    os.environ["PREFECT_API_URL"] = server.api_url
-    try:
-        with temporary_settings(updates={PREFECT_API_URL: server.api_url}):
-            try:
-                yield
-            finally:
-                _drain_prefect_clients()
-    finally:
-        if previous is None:
-            os.environ.pop("PREFECT_API_URL", None)
+        install_log_filters(console_tracebacks=False)
+        if flow_name == "compare":
+            from flows.compare import compare_part_for as flow_for
         else:
-            os.environ["PREFECT_API_URL"] = previous
+            from flows.plan import plan_part_for as flow_for
+        from viewplan.errors import InputError
 
-
-#: seconds the Prefect server may stop answering before a plan gives up (env VIEWPLAN_SERVER_GRACE_S)
-SERVER_GRACE_S = 60.0
-
-
-def _server_lost(api_url: str | None) -> str:
-    return (f"error: the Prefect server at {api_url or 'PREFECT_API_URL'} stopped answering: the plan stops here, and "
-            "every stage it finished is kept; start the server again (or unset PREFECT_API_URL for a private one) "
-            "and run the same command")
-
-
-def _quit_now(message: str, code: int) -> None:
-    """Print the one line and end the process at once: Prefect's exit handlers would retry every queued
-    log and event against a server that is gone (minutes), and nothing of the plan is left unwritten
-    (artifacts and results are written before a stage ends; a kill at any point resumes)."""
-    print(message, file=sys.stderr, flush=True)
-    sys.stdout.flush()
-    os._exit(code)
-
-
-@contextlib.contextmanager
-def _server_watchdog(api_url: str | None, poll_s: float = 2.0) -> Iterator[None]:
-    """While the block runs, check ``<api_url>/health``; after `SERVER_GRACE_S` without an answer
-    end the plan with one line (exit 1) instead of letting Prefect's clients retry for many minutes.
-
-    A server that comes back within the grace period costs nothing."""
-    import threading
-    import urllib.request
-
-    if not api_url:
-        yield
-        return
-    grace_s = float(os.environ.get("VIEWPLAN_SERVER_GRACE_S", SERVER_GRACE_S))
-    stop = threading.Event()
-
-    def watch() -> None:
-        last_ok = time.monotonic()
-        while not stop.wait(poll_s):
+        before = _run_folders(part, args.out)
+        with runtime.flow_run():
+            t0 = time.perf_counter()
             try:
-                with urllib.request.urlopen(f"{api_url}/health", timeout=min(5.0, grace_s)) as r:  # noqa: S310
-                    if r.status == 200:
-                        last_ok = time.monotonic()
-                        continue
-            except OSError:
-                pass
-            if time.monotonic() - last_ok >= grace_s and not stop.is_set():
-                _quit_now(_server_lost(api_url), EXIT_FAILED)
-
-    thread = threading.Thread(target=watch, name="viewplan-server-watchdog", daemon=True)
-    thread.start()
-    try:
-        yield
-    finally:
-        stop.set()
-
-
-def _environment_failure(exc: BaseException, args: argparse.Namespace) -> tuple[str, bool] | None:
-    """The one line for a failure of the machine rather than of the input or the code (a full disk,
-    a lost Prefect server) and whether to end at once; None for any other exception."""
-    import errno
-
-    seen: set[int] = set()
-    while exc is not None and id(exc) not in seen:
-        seen.add(id(exc))
-        if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
-            out = Path(getattr(args, "out", None) or ".").expanduser().resolve()
-            while not out.exists() and out != out.parent:
-                out = out.parent
-            try:
-                st = os.statvfs(out)
-                free = f"{st.f_bavail * st.f_frsize / 1e6:.1f} MB free"
-            except OSError:
-                free = "free space unknown"
-            return (f"error: no space left on device: the file system holding {out} is full ({free}); free some "
-                    "space and run the same command again: every stage already finished is kept"), False
-        if type(exc).__module__.startswith(("httpx", "httpcore")) and "Connect" in type(exc).__name__:
-            return _server_lost(os.environ.get("PREFECT_API_URL")), True
-        exc = exc.__cause__ or exc.__context__
-    return None
-
-
-def _live_options(args: argparse.Namespace) -> None:
-    """``--quiet`` and ``--viewer``: the environment `tasks.progress` and `tasks.segments` read
-    (in this process, and in Dask workers started with the same environment)."""
-    if getattr(args, "quiet", False):
-        os.environ["VIEWPLAN_QUIET"] = "1"  # tasks.progress.QUIET_ENV
-    if getattr(args, "viewer", None) is not None:
-        from tasks.live import VIEWER_ENV, live_viewer_url
-
-        os.environ[VIEWER_ENV] = live_viewer_url(args.viewer or None)
+                return flow_for(config)(part=part, config=config, out_dir=args.out), t0
+            except InputError:
+                for folder in _run_folders(part, args.out) - before:
+                    shutil.rmtree(folder, ignore_errors=True)
+                raise
 
 
 def _run_folders(part: str, out_dir: str) -> set[Path]:
@@ -587,6 +241,8 @@ def _write_error_log(args: argparse.Namespace, argv: Sequence[str], exc: BaseExc
 def _run_plan(part: str, args: argparse.Namespace) -> int:
     summary, t0 = _invoke(part, args, "plan")
     summary["wall_seconds"] = time.perf_counter() - t0
+    from tasks.report_table import format_summary
+
     print(format_summary(summary))
     if args.json:
         print(json.dumps(summary, indent=2))
@@ -651,10 +307,11 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     """Every selection method on one part, with the lower bound (study Table 5.1 extended)."""
     compare, t0 = _invoke(args.part, args, "compare")
     from flows.compare import format_compare_table
+    from tasks.report_table import fmt_seconds
 
     print(format_compare_table(compare))
     print(f"{'compare.json':34s} {Path(compare['run_dir']) / 'compare.json'}")
-    print(f"{'wall time (incl. orchestration)':34s} {_fmt_s(time.perf_counter() - t0)}")
+    print(f"{'wall time (incl. orchestration)':34s} {fmt_seconds(time.perf_counter() - t0)}")
     if args.json:
         print(json.dumps(compare, indent=2))
     return 0
@@ -838,11 +495,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         if isinstance(exc, InputError):
             print(f"error: {one_line(exc)}", file=sys.stderr)
             return EXIT_INPUT
-        failure = _environment_failure(exc, args)
+        failure = environment_failure(exc, args)
         if failure is not None:
             message, at_once = failure
             if at_once:
-                _quit_now(message, EXIT_FAILED)
+                quit_now(message, EXIT_FAILED)
             print(message, file=sys.stderr)
             return EXIT_FAILED
         try:

@@ -1,35 +1,57 @@
-"""The plan's process at run time: what surrounds a flow run started from the command line.
+"""The plan's process at run time: everything around a flow run started from the command line.
 
-    on_interrupt(server)     Ctrl-C and SIGTERM: one line at once, the private server stopped
-                             by the plan itself, exit 130 (143) within seconds
+    configure_environment(out)   Prefect's state, results and logging in the run's --out, offline
+    PlanRuntime(out)             the private Prefect server's lifecycle (started before the mesh is
+                                 read, killed on a refusal, stopped at the end), Ctrl-C, the
+                                 kernels' warm-up and the server watchdog, for one flow run
+    on_interrupt(server)         Ctrl-C and SIGTERM: one line at once, the private server stopped
+                                 by the plan itself, exit 130 (143) within seconds
+    server_watchdog(api_url)     a lost Prefect server ends the plan in one line, not minutes of retries
+    warm_kernels_in_background   the default plan's numba kernels compiled beside the server's start
+    environment_failure(exc)     the one line for a full disk or a lost server
 
-A plan is interrupted as a user expects of a long command: at once a line saying it
-stops and keeps what finished, no traceback and no ERROR line from the engine, the
-private Prefect server stopped by the plan, and the exit status a shell gives a
+The command line (`flows.cli`) parses and dispatches; this module runs the machinery a
+plan needs around its flow.  Nothing heavy is imported at module level: Prefect only
+inside the functions that need it, once the input has been accepted.
+
+Interrupts.  A plan is interrupted as a user expects of a long command: at once a line
+saying it stops and keeps what finished, no traceback and no ERROR line from the engine,
+the private Prefect server stopped by the plan, and the exit status a shell gives a
 command ended by the signal (128 + its number).  The work already done is safe: every
 stage writes its artifact and its result before it ends, so a process ended at any
-point resumes from them (the same guarantee a SIGKILL relies on).
-
-The signal is read from Python's wake-up file descriptor by a thread of its own: the
-C-level handler writes the signal's number there the moment it arrives, in whichever
-thread, while the Python-level handler would wait for the main thread to come back
-from the stage it runs (a solver, a ray cast).  The terminal's Ctrl-C signals the
-whole foreground process group: the private server runs in a session of its own
-(`flows.server.start_server` with ``own_session``), so only the plan gets it and the
-plan stops the server, whichever process would have got the signal first.
+point resumes from them (the same guarantee a SIGKILL relies on).  The signal is read
+from Python's wake-up file descriptor by a thread of its own: the C-level handler
+writes the signal's number there the moment it arrives, while the Python-level handler
+would wait for the main thread to come back from the stage it runs (a solver, a ray
+cast).  The terminal's Ctrl-C signals the whole foreground process group: the private
+server runs in a session of its own (`flows.server.start_server` with
+``own_session``), so only the plan gets it and the plan stops the server, whichever
+process would have got the signal first.
 """
 
 from __future__ import annotations
 
+import argparse
+import atexit
 import contextlib
 import logging
 import os
+import shutil
 import signal
 import sys
 import threading
+import time
+from pathlib import Path
 from typing import Any, Iterator
 
-__all__ = ["INTERRUPT_LINE", "on_interrupt", "SERVER_STOP_S"]
+__all__ = [
+    "EXIT_FAILED", "INTERRUPT_LINE", "SERVER_GRACE_S", "SERVER_STOP_S", "WARM_LINE", "PlanRuntime",
+    "configure_environment", "environment_failure", "live_options", "on_interrupt", "prefect_api", "quit_now",
+    "server_lost", "server_watchdog", "warm_kernels_in_background",
+]
+
+#: exit status of a plan that failed for a reason of the machine (a full disk, a lost server) or a bug
+EXIT_FAILED = 1
 
 #: the line a plan prints when interrupted (stderr)
 INTERRUPT_LINE = ("interrupted: the plan stops now; every stage it finished is kept, and the same command "
@@ -106,3 +128,285 @@ def on_interrupt(server: Any = None) -> Iterator[None]:
             signal.signal(s, handler)
         os.close(write_fd)  # ends the watcher's read
         os.close(read_fd)
+
+
+def configure_environment(out_dir: str | Path) -> None:
+    """Point Prefect's state and results into the output folder and keep it offline.
+
+    Must run before Prefect is imported.  Values the user set are kept.
+    """
+    out = Path(out_dir).expanduser().resolve()
+    cache = out / ".viewplan"
+    cache.mkdir(parents=True, exist_ok=True)
+    os.environ.setdefault("PREFECT_HOME", str(cache / "prefect-home"))
+    os.environ.setdefault("PREFECT_LOCAL_STORAGE_PATH", str(cache / "results"))
+    os.environ.setdefault("PREFECT_RESULTS_PERSIST_BY_DEFAULT", "true")
+    os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
+    os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "180")
+    os.environ.setdefault("PREFECT_LOGGING_LEVEL", "INFO")  # task states are the progress display
+    os.environ.setdefault("PREFECT_UI_ENABLED", "false")
+    os.environ.setdefault("DO_NOT_TRACK", "1")
+    if "PREFECT_LOGGING_SETTINGS_PATH" not in os.environ:
+        # Prefect's logs of a task that failed on bad input: the one line, in every process started from here
+        from flows.log_filter import write_logging_config
+
+        os.environ["PREFECT_LOGGING_SETTINGS_PATH"] = str(write_logging_config(cache / "logging.yml"))
+    # Prefect creates its home without parents, and its SQLite database fails without a folder
+    for var in ("PREFECT_HOME", "PREFECT_LOCAL_STORAGE_PATH"):
+        Path(os.environ[var]).expanduser().mkdir(parents=True, exist_ok=True)
+
+
+
+def live_options(args: argparse.Namespace) -> None:
+    """``--quiet`` and ``--viewer``: the environment `tasks.progress` and `tasks.segments` read
+    (in this process, and in Dask workers started with the same environment)."""
+    if getattr(args, "quiet", False):
+        os.environ["VIEWPLAN_QUIET"] = "1"  # tasks.progress.QUIET_ENV
+    if getattr(args, "viewer", None) is not None:
+        from tasks.live import VIEWER_ENV, live_viewer_url
+
+        os.environ[VIEWER_ENV] = live_viewer_url(args.viewer or None)
+
+
+
+#: what the console says while a first run compiles (`viewplan.warmup`)
+WARM_LINE = ("compiling viewplan's numba kernels in the background (once after an install or an update; "
+             "later runs load them from numba's cache)")
+
+
+
+#: longest wait at exit for the kernel being compiled in the background, s
+WARM_JOIN_S = 300.0
+
+
+
+def warm_kernels_in_background(*, quiet: bool = False, robot: bool = False):
+    """Compile the default plan's numba kernels in a daemon thread (`viewplan.warmup`); the thread.
+
+    It overlaps the Prefect server's start, Prefect's imports and the first stages;
+    the plan finds its kernels compiled (or waits on numba's compiler lock for the
+    one being compiled).  A thread rather than a child process: on two cores (tried
+    here once) a child made the flow 19 s faster and the server's start 23 s slower.  When a kernel is
+    not in numba's cache, `WARM_LINE` goes to stderr once, unless ``quiet``.  With ``robot``
+    (a plan with an arm) the arm's kernels (`viewplan.warmup.ROBOT_KERNELS`) are warmed where their stages run.
+    Warming runs nothing, so it changes no result; a failure of it costs only the
+    time it would have saved.  None: nothing to warm.
+    """
+    import threading
+
+    from viewplan.warmup import load_kernels, plan_kernels, warm_kernels
+
+    try:
+        # imported here: the flow imports these modules anyway, and one thread imports at a time
+        kernels = load_kernels(plan_kernels(robot=robot))
+    except (ImportError, AttributeError):
+        return None
+
+    def say() -> None:
+        if not quiet:
+            print(WARM_LINE, file=sys.stderr, flush=True)
+
+    stopping = threading.Event()
+
+    def warm() -> None:
+        try:
+            warm_kernels(kernels, on_compile=say, stop=stopping.is_set)
+        except Exception:  # noqa: BLE001 (the plan compiles what is left itself)
+            pass
+
+    def finish() -> None:
+        # at exit (a plan that failed early, too): no new kernel, and the one compiling finishes before the
+        # interpreter shuts down (LLVM compiling through the shutdown aborts the process, exit -6)
+        stopping.set()
+        thread.join(WARM_JOIN_S)
+
+    thread = threading.Thread(target=warm, name="viewplan-warm-kernels", daemon=True)
+    thread.start()
+    atexit.register(finish)
+    return thread
+
+
+
+def drain_prefect_clients(timeout_s: float = 10.0) -> None:
+    """Send Prefect's queued logs and events while the server is up, and close their connections
+    (an open events websocket holds a server's graceful shutdown, and a worker left to exit
+    retries a stopped server)."""
+    from prefect.events.worker import EventsWorker
+    from prefect.logging.handlers import APILogWorker
+
+    for worker in (APILogWorker, EventsWorker):
+        try:
+            worker.drain_all(timeout=timeout_s)
+        except Exception:  # noqa: BLE001 (best effort: what is lost is a log line in the UI)
+            pass
+
+
+
+@contextlib.contextmanager
+def prefect_api(server) -> Iterator[None]:
+    """Point this process (and processes it starts) at ``server`` once it answers; no-op for None."""
+    if server is None:
+        yield
+        return
+    from prefect.settings import PREFECT_API_URL, temporary_settings
+
+    server.wait_ready()
+    previous = os.environ.get("PREFECT_API_URL")
+    os.environ["PREFECT_API_URL"] = server.api_url
+    try:
+        with temporary_settings(updates={PREFECT_API_URL: server.api_url}):
+            try:
+                yield
+            finally:
+                drain_prefect_clients()
+    finally:
+        if previous is None:
+            os.environ.pop("PREFECT_API_URL", None)
+        else:
+            os.environ["PREFECT_API_URL"] = previous
+
+
+
+#: seconds the Prefect server may stop answering before a plan gives up (env VIEWPLAN_SERVER_GRACE_S)
+SERVER_GRACE_S = 60.0
+
+
+
+def server_lost(api_url: str | None) -> str:
+    return (f"error: the Prefect server at {api_url or 'PREFECT_API_URL'} stopped answering: the plan stops here, and "
+            "every stage it finished is kept; start the server again (or unset PREFECT_API_URL for a private one) "
+            "and run the same command")
+
+
+
+def quit_now(message: str, code: int) -> None:
+    """Print the one line and end the process at once: Prefect's exit handlers would retry every queued
+    log and event against a server that is gone (minutes), and nothing of the plan is left unwritten
+    (artifacts and results are written before a stage ends; a kill at any point resumes)."""
+    print(message, file=sys.stderr, flush=True)
+    sys.stdout.flush()
+    os._exit(code)
+
+
+
+@contextlib.contextmanager
+def server_watchdog(api_url: str | None, poll_s: float = 2.0) -> Iterator[None]:
+    """While the block runs, check ``<api_url>/health``; after `SERVER_GRACE_S` without an answer
+    end the plan with one line (exit 1) instead of letting Prefect's clients retry for many minutes.
+
+    A server that comes back within the grace period costs nothing."""
+    import threading
+    import urllib.request
+
+    if not api_url:
+        yield
+        return
+    grace_s = float(os.environ.get("VIEWPLAN_SERVER_GRACE_S", SERVER_GRACE_S))
+    stop = threading.Event()
+
+    def watch() -> None:
+        last_ok = time.monotonic()
+        while not stop.wait(poll_s):
+            try:
+                with urllib.request.urlopen(f"{api_url}/health", timeout=min(5.0, grace_s)) as r:  # noqa: S310
+                    if r.status == 200:
+                        last_ok = time.monotonic()
+                        continue
+            except OSError:
+                pass
+            if time.monotonic() - last_ok >= grace_s and not stop.is_set():
+                quit_now(server_lost(api_url), EXIT_FAILED)
+
+    thread = threading.Thread(target=watch, name="viewplan-server-watchdog", daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+
+
+
+def environment_failure(exc: BaseException, args: argparse.Namespace) -> tuple[str, bool] | None:
+    """The one line for a failure of the machine rather than of the input or the code (a full disk,
+    a lost Prefect server) and whether to end at once; None for any other exception."""
+    import errno
+
+    seen: set[int] = set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
+            out = Path(getattr(args, "out", None) or ".").expanduser().resolve()
+            while not out.exists() and out != out.parent:
+                out = out.parent
+            try:
+                st = os.statvfs(out)
+                free = f"{st.f_bavail * st.f_frsize / 1e6:.1f} MB free"
+            except OSError:
+                free = "free space unknown"
+            return (f"error: no space left on device: the file system holding {out} is full ({free}); free some "
+                    "space and run the same command again: every stage already finished is kept"), False
+        if type(exc).__module__.startswith(("httpx", "httpcore")) and "Connect" in type(exc).__name__:
+            return server_lost(os.environ.get("PREFECT_API_URL")), True
+        exc = exc.__cause__ or exc.__context__
+    return None
+
+
+
+class PlanRuntime:
+    """The machinery around one flow run of the command line, as a context manager.
+
+    On entry: with no ``PREFECT_API_URL``, a private Prefect server (`flows.server`,
+    its database in ``<out>/.viewplan/server``, a session of its own) is started without
+    waiting, so that its start overlaps the mesh check and the imports; and Ctrl-C ends
+    the plan in one line (`on_interrupt`).  `warm` compiles the kernels beside it;
+    `flow_run` points Prefect at the server once it answers and watches it while the
+    flow runs.  On exit the server is stopped; on a refusal before the flow started it
+    is killed, and an output folder this run created goes with it (no run folder is
+    left for a refused input).
+
+    Parameters
+    ----------
+    out_dir : the ``--out`` folder
+    quiet : no warm-up line (``--quiet``)
+    """
+
+    def __init__(self, out_dir: str | Path, *, quiet: bool = False) -> None:
+        self.out = Path(out_dir).expanduser().resolve()
+        self.quiet = quiet
+        self.server: Any = None
+        self.flow_started = False
+        self._out_existed = self.out.exists()
+        self._stack = contextlib.ExitStack()
+
+    def __enter__(self) -> "PlanRuntime":
+        if not os.environ.get("PREFECT_API_URL"):
+            from flows.server import PLAN_SERVER_SETTINGS, start_server
+
+            self.server = start_server(self.out / ".viewplan" / "server", settings=PLAN_SERVER_SETTINGS,
+                                       wait=False, own_session=True)
+        self._stack.enter_context(on_interrupt(self.server))
+        return self
+
+    def warm(self, *, robot: bool = False) -> None:
+        """The input is accepted: compile the plan's kernels beside the server's start."""
+        warm_kernels_in_background(quiet=self.quiet, robot=robot)
+
+    @contextlib.contextmanager
+    def flow_run(self) -> Iterator[None]:
+        """Prefect pointed at the server (waiting for it to answer), watched while the block runs."""
+        with prefect_api(self.server), server_watchdog(os.environ.get("PREFECT_API_URL")):
+            self.flow_started = True
+            yield
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> bool:
+        try:
+            if exc_type is not None and self.server is not None and not self.flow_started:
+                self.server.kill()  # refused before planning: its database goes with the folder
+                self.server = None
+                if not self._out_existed:
+                    shutil.rmtree(self.out, ignore_errors=True)
+            if self.server is not None:
+                self.server.stop()
+        finally:
+            self._stack.close()
+        return False
