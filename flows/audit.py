@@ -76,8 +76,9 @@ def audit_run(run_dir: str | Path) -> dict:
         from_recording = summary_from_recording(index)
     summary_problems: list[str] = []
     summary_path = root / "summary.json"
-    if summary_path.is_file() and from_recording:
-        summary_problems = compare_summaries(from_recording, json.loads(summary_path.read_text(encoding="utf-8")))
+    summary = json.loads(summary_path.read_text(encoding="utf-8")) if summary_path.is_file() else {}
+    if summary and from_recording:
+        summary_problems = compare_summaries(from_recording, summary)
     problems += [f"recording: {p}" for p in recording_problems] + [f"summary.json vs recording: {p}" for p in summary_problems]
     from tasks.segments import check_segments  # per-stage segments; imports Rerun
 
@@ -91,8 +92,35 @@ def audit_run(run_dir: str | Path) -> dict:
         "summary_problems": summary_problems,
         "problems": problems,
         "from_recording": from_recording,
+        "from_summary": {k: summary[k] for k in SUMMARY_FIGURES if k in summary},
         "ok": not problems,
     }
+
+
+#: the plan's figures the audit shows from ``summary.json`` (the selection, its proven bound and gap)
+SUMMARY_FIGURES = ("selection_method", "selected_count", "lower_bound", "gap")
+
+#: a selection stage's own bound and gap (its solver's), named so as not to read as the plan's
+OWN_FIGURES = {"lower_bound": "own_lower_bound", "gap": "own_gap"}
+
+
+def _fact_line(stage: str, facts: dict) -> str:
+    shown = {OWN_FIGURES.get(k, k) if stage.startswith("select_") else k: v for k, v in facts.items()
+             if not isinstance(v, dict) or len(v) <= 6}
+    return f"  {stage + ':':<32s} " + ", ".join(f"{k}={v}" for k, v in shown.items()) if shown else ""
+
+
+def _summary_lines(figures: dict) -> list[str]:
+    """The plan's selection, lower bound and gap as ``summary.json`` has them."""
+    if not figures:
+        return []
+    lines = ["", "from summary.json (the plan's figures):"]
+    for key in SUMMARY_FIGURES:
+        if key in figures:
+            v = figures[key]
+            text = "none" if v is None else f"{v:.4f}" if isinstance(v, float) else f"{v:,}" if isinstance(v, int) else str(v)
+            lines.append(f"  {key:<32s} {text}")
+    return lines
 
 
 def format_audit(report: dict) -> str:
@@ -112,9 +140,10 @@ def format_audit(report: dict) -> str:
         for method, n in rec.get("selected", {}).items():
             lines.append(f"  {'selected (' + method + ')':<32s} {n:,}")
         for stage, facts in rec.get("facts", {}).items():
-            shown = {k: v for k, v in facts.items() if not isinstance(v, dict) or len(v) <= 6}
-            if shown:
-                lines.append(f"  {stage + ':':<32s} " + ", ".join(f"{k}={v}" for k, v in shown.items()))
+            line = _fact_line(stage, facts)
+            if line:
+                lines.append(line)
+    lines += _summary_lines(report.get("from_summary", {}))
     lines.append("")
     if report["ok"]:
         lines.append(f"OK: {len(report['artifacts'])} artifacts match their lineage and have their recording segment; "

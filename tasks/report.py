@@ -136,6 +136,22 @@ def stage_seconds(refs: dict[str, dict | list[dict]]) -> dict[str, float]:
     return out
 
 
+def cached_stages(refs: dict[str, dict | list[dict]], started: float) -> list[str]:
+    """The stages whose artifacts were all made before ``started`` (this run's start, s since
+    the epoch): read from the cache, not computed by this run.  Their ``stage_seconds`` are
+    the time they took when they were computed."""
+    out: list[str] = []
+    for _, ref in unique_refs(refs).items():
+        items = ref if isinstance(ref, list) else [ref]
+        if not items:
+            continue
+        name = str(items[0]["stage"])
+        finished = [store.read_attrs(r)["attrs"].get("finished") for r in items]
+        if name not in out and all(f is not None and f < started for f in finished):
+            out.append(name)
+    return out
+
+
 def _base_summary(run: dict, refs: dict, recording: str | None) -> dict:
     """The figures every run has: the part, its candidates, measurability and the greedy selection."""
     part = store.read_attrs(refs["part"])["attrs"]
@@ -167,6 +183,8 @@ def _base_summary(run: dict, refs: dict, recording: str | None) -> dict:
         "greedy_count": int(greedy["count"]),
         "greedy_reduction": float(1.0 - greedy["count"] / p) if p else 0.0,
         "stage_seconds": stage_seconds({k: v for k, v in refs.items() if k not in ("selection", "tour_selection")}),
+        "cached_stages": cached_stages({k: v for k, v in refs.items() if k not in ("selection", "tour_selection")},
+                                       float(run.get("started", float("inf")))),
         "recording": recording,
         "code_version": store.code_version(),
     }
@@ -198,6 +216,9 @@ def _add_selection(summary: dict, refs: dict) -> None:
             summary["target_area_fraction"] = float(sel["target_area_fraction"])
             summary["selection_measured_area_fraction"] = float(sel["measured_area_fraction"])
             summary["lower_bound"] = sel.get("lower_bound")
+        lb = summary["lower_bound"]
+        count = summary["selected_count"]
+        summary["gap"] = None if lb is None else ((count - lb) / count if count else 0.0)  # (count - bound) / count
     if refs.get("coverage_curve") is not None:
         summary["coverage_curve"] = store.read_attrs(refs["coverage_curve"])["attrs"]["rows"]
     if refs.get("topup") is not None:

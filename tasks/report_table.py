@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["format_summary", "fmt_seconds"]
+__all__ = ["format_summary", "fmt_seconds", "TABLE_KEYS", "ROBOT_TABLE_KEYS"]
 
 
 def fmt_seconds(x: float) -> str:
@@ -61,47 +61,111 @@ def _format_robot(robot: dict, add) -> None:
 
 
 
+#: label of a summary-table line -> the ``summary.json`` key whose value it shows (dotted: nested);
+#: a plan with an arm shows its candidates' valid and reachable counts from ``robot``
+TABLE_KEYS: dict[str, str] = {
+    "part": "part",
+    "faces": "faces",
+    "surface area": "area_mm2",
+    "coverage unit": "coverage_units",
+    "seed faces (candidate poses)": "seed_faces",
+    "valid viewpoints": "valid_viewpoints",
+    "measurable area": "measurable_area_fraction",
+    "greedy selection": "greedy_count",
+    "selection used": "selection_method",
+    "selected viewpoints": "selected_count",
+    "lower bound (proven)": "lower_bound",
+    "gap to the lower bound": "gap",
+    "unseen measurable area": "selection_missing_area_mm2",
+    "tour length": "tour_length_mm",
+    "legs with a detour": "detour_legs",
+    "masks": "masks",
+    "stages read from the cache": "cached_stages",
+    "run folder": "run_dir",
+    "recording": "recording",
+    "report": "report",
+}
+
+#: the same in a plan with an arm, where the visibility and everything after it see the reachable viewpoints
+ROBOT_TABLE_KEYS: dict[str, str] = {
+    **TABLE_KEYS,
+    "valid viewpoints": "robot.candidates_checked",
+    "  reachable by the arm": "robot.reachable_viewpoints",
+}
+
+
+def _row(add, label: str, text: str) -> None:
+    add(f"{label:34s} {text}")
+
+
+def _format_candidates(summary: dict, add) -> None:
+    """The part, its coverage unit, the candidates and what measures the surface."""
+    _row(add, "part", Path(summary["part"]).name)
+    _row(add, "faces", f"{summary['faces']:,}")
+    _row(add, "surface area", f"{summary['area_mm2']:,.1f} mm^2")
+    if summary.get("coverage_unit") == "samples":
+        _row(add, "coverage unit", f"{summary['coverage_units']:,} surface samples, {summary['sample_spacing_mm']:.3g} "
+             f"mm apart ({summary['sample_curved_spacing_mm']:.3g} mm where the surface turns)")
+    else:
+        _row(add, "coverage unit", f"{summary['coverage_units']:,} faces by their centroids (the study's rule)")
+    _row(add, "seed faces (candidate poses)", f"{summary['seed_faces']:,}")
+    robot = summary.get("robot")
+    if robot:
+        _row(add, "valid viewpoints", f"{robot['candidates_checked']:,}")
+        _row(add, "  reachable by the arm", f"{robot['reachable_viewpoints']:,}")
+    else:
+        _row(add, "valid viewpoints", f"{summary['valid_viewpoints']:,}")
+    for reason, n in summary.get("dropped", {}).items():
+        _row(add, "  dropped: " + reason, f"{n:,}")
+    _row(add, "measurable area", f"{100 * summary['measurable_area_fraction']:.2f} %")
+    if summary.get("topup_tilted"):
+        _row(add, "  tilted top-up views", f"{summary['topup_tilted']:,} (aimed off the normal, within the glance limit)")
+
+
+def _format_selection(summary: dict, add) -> None:
+    """The greedy selection, what stays uncovered, the selection used and its bound."""
+    _row(add, "greedy selection", f"{summary['greedy_count']:,} viewpoints "
+         f"({100 * summary['greedy_reduction']:.2f} % reduction)")
+    for item in summary.get("uncovered", []):
+        _row(add, "  not covered", item["sentence"])
+    for h in summary.get("what_would_help", [])[:3]:
+        _row(add, "  would help", h["sentence"])
+    if summary.get("reduced_elements"):
+        _row(add, "coverage problem (reduced)", f"{summary['reduced_elements']:,} elements, "
+             f"{summary['reduced_nnz']:,} nonzeros (of {summary['measurable_pairs']:,} face pairs)")
+    shown = {"selection_method": str, "selected_count": "{:,}".format, "lower_bound": "{:,}".format,
+             "gap": lambda g: f"{100 * g:.1f} % (selected - bound) / selected",
+             "selection_missing_area_mm2": lambda a: f"{a:,.1f} mm^2", "tour_length_mm": lambda t: f"{t:,.1f} mm",
+             "detour_legs": "{:,}".format, "masks": "{:,}".format}
+    labels = {key: label for label, key in TABLE_KEYS.items()}
+    for key, fmt in shown.items():
+        if summary.get(key) is not None:
+            _row(add, labels[key], fmt(summary[key]))
+
+
+def _format_times(summary: dict, add) -> None:
+    """Per stage its compute time; a stage read from the cache says so (its time is the earlier run's)."""
+    cached = set(summary.get("cached_stages", []))
+    stages = summary.get("stage_seconds", {})
+    add("time per stage (computed in this run, or read from the cache: the time it took when computed)")
+    for stage, sec in stages.items():
+        add(f"  {stage:32s} {fmt_seconds(sec)}" + ("  read from the cache" if stage in cached else ""))
+    if stages:
+        _row(add, "stages read from the cache", f"{len(cached & set(stages)):,} of {len(stages):,}")
+    if "wall_seconds" in summary:
+        _row(add, "wall time (incl. orchestration)", fmt_seconds(summary["wall_seconds"]))
+
+
 def format_summary(summary: dict) -> str:
-    """The human table printed at the end of ``viewplan plan``."""
-    lines = []
+    """The human table printed at the end of ``viewplan plan``: one line per figure, each labelled
+    as `TABLE_KEYS` (or `ROBOT_TABLE_KEYS`) says, showing that key's ``summary.json`` value."""
+    lines: list[str] = []
     add = lines.append
     add("")
     add("viewplan summary")
     add("-" * 60)
-    add(f"{'part':34s} {Path(summary['part']).name}")
-    add(f"{'faces':34s} {summary['faces']:,}")
-    add(f"{'surface area':34s} {summary['area_mm2']:,.1f} mm^2")
-    if summary.get("coverage_unit") == "samples":
-        add(f"{'coverage unit':34s} surface samples, {summary['coverage_units']:,} "
-            f"{summary['sample_spacing_mm']:.3g} mm apart ({summary['sample_curved_spacing_mm']:.3g} mm where the "
-            "surface turns)")
-    else:
-        add(f"{'coverage unit':34s} faces by their centroids (the study's rule)")
-    add(f"{'seed faces (candidate poses)':34s} {summary['seed_faces']:,}")
-    add(f"{'valid viewpoints':34s} {summary['valid_viewpoints']:,}")
-    for reason, n in summary.get("dropped", {}).items():
-        add(f"{'  dropped: ' + reason:34s} {n:,}")
-    add(f"{'measurable area':34s} {100 * summary['measurable_area_fraction']:.2f} %")
-    if summary.get("topup_tilted"):
-        add(f"{'  tilted top-up views':34s} {summary['topup_tilted']:,} (aimed off the normal, within the glance limit)")
-    add(f"{'greedy selection':34s} {summary['greedy_count']:,} viewpoints "
-        f"({100 * summary['greedy_reduction']:.2f} % reduction)")
-    for item in summary.get("uncovered", []):
-        add(f"{'  not covered':34s} {item['sentence']}")
-    for h in summary.get("what_would_help", [])[:3]:
-        add(f"{'  would help':34s} {h['sentence']}")
-    if summary.get("reduced_elements"):
-        add(f"{'coverage problem (reduced)':34s} {summary['reduced_elements']:,} elements, "
-            f"{summary['reduced_nnz']:,} nonzeros (of {summary['measurable_pairs']:,} face pairs)")
-    for key, label in (("selection_method", "selection used"), ("selected_count", "selected viewpoints"),
-                       ("lower_bound", "lower bound (proven)"),
-                       ("selection_missing_area_mm2", "unseen measurable area (mm^2)"),
-                       ("tour_length_mm", "tour length"), ("detour_legs", "legs with a detour"),
-                       ("masks", "masks")):
-        if key in summary and summary[key] is not None:
-            v = summary[key]
-            v = f"{v:,.1f} mm" if key == "tour_length_mm" else f"{v:,}" if isinstance(v, int) else str(v)
-            add(f"{label:34s} {v}")
+    _format_candidates(summary, add)
+    _format_selection(summary, add)
     if summary.get("coverage_curve"):
         from tasks.curve import curve_table_lines
 
@@ -112,18 +176,12 @@ def format_summary(summary: dict) -> str:
     if robot:
         _format_robot(robot, add)
     for stage, why in summary.get("stepped_aside", {}).items():
-        add(f"{'stepped aside: ' + stage:34s} {why}")
-    report = summary.get("load_report", {})
-    for w in report.get("warnings", []):
-        add(f"{'warning':34s} {w}")
-    add("time per stage")
-    for stage, sec in summary.get("stage_seconds", {}).items():
-        add(f"  {stage:32s} {fmt_seconds(sec)}")
-    if "wall_seconds" in summary:
-        add(f"{'wall time (incl. orchestration)':34s} {fmt_seconds(summary['wall_seconds'])}")
-    add(f"{'run folder':34s} {summary['run_dir']}")
-    add(f"{'recording':34s} {summary.get('recording')}")
+        _row(add, "stepped aside: " + stage, why)
+    for w in summary.get("load_report", {}).get("warnings", []):
+        _row(add, "warning", w)
+    _format_times(summary, add)
+    _row(add, "run folder", summary["run_dir"])
+    _row(add, "recording", str(summary.get("recording")))
     if summary.get("report"):
-        add(f"{'report':34s} {summary['report']}")
+        _row(add, "report", summary["report"])
     return "\n".join(lines)
-

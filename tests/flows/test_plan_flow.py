@@ -29,6 +29,21 @@ def _states(log: str) -> dict[str, set[str]]:
     return out
 
 
+def _table_and_audit_agree_with_the_summary(table: str, run_dir: Path, summary: dict, state: Path, api_url: str) -> None:
+    """Every figure the summary table printed is its summary.json value; a fully cached rerun says so
+    of every stage; ``viewplan audit`` shows the summary's bound and gap."""
+    from tests.tasks.test_report_table import assert_table_matches
+
+    assert assert_table_matches(table, summary) >= 12
+    assert set(STAGES) <= set(summary["cached_stages"])
+    assert f"{'stages read from the cache':34s} {len(summary['stage_seconds'])} of" in table
+    audit = run_cli(["audit", str(run_dir)], state, api_url=api_url)
+    assert audit.returncode == 0, audit.stdout[-3000:] + audit.stderr[-3000:]
+    assert summary["lower_bound"] is not None and summary["gap"] is not None
+    assert re.search(rf"^  lower_bound\s+{summary['lower_bound']:,}$", audit.stdout, re.M), audit.stdout
+    assert re.search(rf"^  gap\s+{summary['gap']:.4f}$", audit.stdout, re.M), audit.stdout
+
+
 @pytest.mark.slow
 def test_plan_then_cached_rerun_in_a_new_process(tmp_path, demo_part, prefect_server):
     out = tmp_path / "runs"
@@ -68,7 +83,9 @@ def test_plan_then_cached_rerun_in_a_new_process(tmp_path, demo_part, prefect_se
     assert second.returncode == 0, second.stderr[-3000:]
     states2 = _states(second.stderr + second.stdout)
     assert all(states2.get(s) == {"Cached"} for s in STAGES), states2
-    assert json.loads((run_dir / "summary.json").read_text())["greedy_count"] == summary["greedy_count"]
+    summary2 = json.loads((run_dir / "summary.json").read_text())
+    assert summary2["greedy_count"] == summary["greedy_count"]
+    _table_and_audit_agree_with_the_summary(second.stdout, run_dir, summary2, state, prefect_server)
 
     # a camera change that leaves the footprint and the refinement (so the candidates) alone reruns visibility onwards only
     cfg = tmp_path / "c.toml"
