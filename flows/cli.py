@@ -167,7 +167,7 @@ def _invoke(part: str, args: argparse.Namespace, flow_name: str) -> tuple[dict, 
         config = preflight(part, args)
         runtime.warm(robot=config.robot.model != "none")
         configure_environment(args.out)
-        live_options(args)
+        live_options(args, runtime.environ)
         from flows.log_filter import install_log_filters
 
         install_log_filters(console_tracebacks=False)
@@ -376,7 +376,11 @@ def _add_plan_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--viewer", nargs="?", const="", default=None, metavar="URL|PORT",
                    help="stream every stage to a Rerun viewer as it finishes: a running one (gRPC URL or port on "
                         "127.0.0.1, default 9876), else a new one is spawned")
-    p.add_argument("--quiet", action="store_true", help="no progress lines for the long stages")
+    p.add_argument("--quiet", action="store_true",
+                   help="no estimate, no progress lines and no Prefect lines: refusals, errors and the summary only")
+    p.add_argument("--verbose", action="store_true",
+                   help="also Prefect's own log lines (flow and task states, each stage's message); "
+                        "by default the console is the plan's own lines")
 
 
 class _Parser(argparse.ArgumentParser):

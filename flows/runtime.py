@@ -143,7 +143,7 @@ def configure_environment(out_dir: str | Path) -> None:
     os.environ.setdefault("PREFECT_RESULTS_PERSIST_BY_DEFAULT", "true")
     os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
     os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "180")
-    os.environ.setdefault("PREFECT_LOGGING_LEVEL", "INFO")  # task states are the progress display
+    os.environ.setdefault("PREFECT_LOGGING_LEVEL", "INFO")  # the UI's logs; the console's level: live_options
     os.environ.setdefault("PREFECT_UI_ENABLED", "false")
     os.environ.setdefault("DO_NOT_TRACK", "1")
     if "PREFECT_LOGGING_SETTINGS_PATH" not in os.environ:
@@ -157,9 +157,33 @@ def configure_environment(out_dir: str | Path) -> None:
 
 
 
-def live_options(args: argparse.Namespace) -> None:
-    """``--quiet`` and ``--viewer``: the environment `tasks.progress` and `tasks.segments` read
-    (in this process, and in Dask workers started with the same environment)."""
+#: the level of Prefect's console handler (its API handler, the UI's logs, keeps every record)
+CONSOLE_LEVEL_ENV = "PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL"
+
+
+def console_level(*, quiet: bool, verbose: bool, environ: dict | None = None) -> str | None:
+    """The level of Prefect's console lines: WARNING with ``--quiet`` and by default (the console is
+    the plan's own lines), INFO with ``--verbose``; None leaves it as the environment says (a user
+    or a script that set ``PREFECT_LOGGING_LEVEL`` or the console level gets Prefect's lines)."""
+    env = os.environ if environ is None else environ
+    if quiet:
+        return "WARNING"
+    if verbose:
+        return "INFO"
+    if "PREFECT_LOGGING_LEVEL" in env or CONSOLE_LEVEL_ENV in env:
+        return None
+    return "WARNING"
+
+
+def live_options(args: argparse.Namespace, environ: dict | None = None) -> None:
+    """``--quiet``, ``--verbose`` and ``--viewer``: the environment `tasks.progress`, `tasks.segments`
+    and Prefect's logging read (in this process, and in Dask workers started with the same
+    environment).  Before Prefect is imported; ``environ``: the environment as the user gave it
+    (before `configure_environment` filled in Prefect's settings), default this process's."""
+    level = console_level(quiet=getattr(args, "quiet", False), verbose=getattr(args, "verbose", False),
+                          environ=environ)
+    if level is not None:
+        os.environ[CONSOLE_LEVEL_ENV] = level
     if getattr(args, "quiet", False):
         os.environ["VIEWPLAN_QUIET"] = "1"  # tasks.progress.QUIET_ENV
     if getattr(args, "viewer", None) is not None:
@@ -352,6 +376,17 @@ def environment_failure(exc: BaseException, args: argparse.Namespace) -> tuple[s
 
 
 
+class DeadLinkFilter(logging.Filter):
+    """Drops the flow engine's ``View at <UI URL>`` record for a server at ``api_url``."""
+
+    def __init__(self, api_url: str) -> None:
+        super().__init__()
+        self.base = api_url.removesuffix("/api")
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not str(record.getMessage()).startswith(f"View at {self.base}")
+
+
 class PlanRuntime:
     """The machinery around one flow run of the command line, as a context manager.
 
@@ -373,6 +408,7 @@ class PlanRuntime:
     def __init__(self, out_dir: str | Path, *, quiet: bool = False) -> None:
         self.out = Path(out_dir).expanduser().resolve()
         self.quiet = quiet
+        self.environ = dict(os.environ)  # as the user gave it, before Prefect's settings are filled in
         self.server: Any = None
         self.flow_started = False
         self._out_existed = self.out.exists()
@@ -394,9 +430,23 @@ class PlanRuntime:
     @contextlib.contextmanager
     def flow_run(self) -> Iterator[None]:
         """Prefect pointed at the server (waiting for it to answer), watched while the block runs."""
-        with prefect_api(self.server), server_watchdog(os.environ.get("PREFECT_API_URL")):
+        with prefect_api(self.server), server_watchdog(os.environ.get("PREFECT_API_URL")), self._no_dead_links():
             self.flow_started = True
             yield
+
+    @contextlib.contextmanager
+    def _no_dead_links(self) -> Iterator[None]:
+        """No ``View at http://...`` line for a private server: it stops with the plan, and the link with it."""
+        if self.server is None:
+            yield
+            return
+        dead = DeadLinkFilter(self.server.api_url)
+        logger = logging.getLogger("prefect.flow_runs")
+        logger.addFilter(dead)
+        try:
+            yield
+        finally:
+            logger.removeFilter(dead)
 
     def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> bool:
         try:

@@ -26,6 +26,7 @@ Wiring only: names, folders and numbers come from the caller (the CLI).
 from __future__ import annotations
 
 import os
+import sys
 import time
 import traceback
 from pathlib import Path
@@ -225,6 +226,8 @@ def serve_inbox(
         os.environ["PREFECT_API_URL"] = server.api_url
         print(f"started a Prefect server at {server.api_url} (set PREFECT_API_URL to use another)", flush=True)
     url = os.environ["PREFECT_API_URL"]
+    print(f"serving the inbox {inbox} every {float(interval_s):g} s; to scan it now, from any shell: "
+          f"{run_now_command(url, name)}", flush=True)
     try:
         for outage in range(1, 10**9):  # one pass per outage of the server; ends by interrupt or ServerLostError
             try:
@@ -246,6 +249,16 @@ def serve_inbox(
             server.stop()
 
 
+def run_now_command(api_url: str, name: str = DEPLOYMENT_NAME) -> str:
+    """The shell command that runs the served deployment now, as it works from any shell: the
+    ``prefect`` of this Python's environment, with the server's API URL."""
+    import shlex
+
+    exe = Path(sys.executable).with_name("prefect")
+    head = shlex.quote(str(exe)) if exe.is_file() else f"{shlex.quote(sys.executable)} -m prefect"
+    return f"PREFECT_API_URL={shlex.quote(api_url)} {head} deployment run {shlex.quote(f'inbox/{name}')}"
+
+
 def _serve_deployment(name: str, interval_s: float, parameters: dict) -> None:
     """`inbox_flow`'s deployment served from this process until interrupted (raises what the runner raises)."""
     from prefect.deployments.runner import EntrypointType
@@ -258,7 +271,7 @@ def _serve_deployment(name: str, interval_s: float, parameters: dict) -> None:
             parameters=parameters,
             limit=1,
             pause_on_shutdown=False,
-            print_starting_message=True,
+            print_starting_message=False,  # its suggested command needs this venv and PREFECT_API_URL: ours says both
             entrypoint_type=EntrypointType.MODULE_PATH,
         )
 

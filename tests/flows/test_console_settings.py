@@ -75,3 +75,39 @@ def test_none_is_no_number_where_none_is_not_allowed(tmp_path):
     cfg.write_text('[camera]\nscan_distance_mm = "none"\n')
     with pytest.raises(ConfigError, match="camera.scan_distance_mm"):
         load_config(cfg)
+
+
+def test_the_console_is_the_plans_own_lines_unless_verbose_or_asked_for():
+    from flows.runtime import CONSOLE_LEVEL_ENV, console_level
+
+    assert console_level(quiet=False, verbose=False, environ={}) == "WARNING"
+    assert console_level(quiet=False, verbose=True, environ={}) == "INFO"
+    assert console_level(quiet=True, verbose=False, environ={"PREFECT_LOGGING_LEVEL": "INFO"}) == "WARNING"
+    assert console_level(quiet=False, verbose=False, environ={"PREFECT_LOGGING_LEVEL": "INFO"}) is None
+    assert console_level(quiet=False, verbose=False, environ={CONSOLE_LEVEL_ENV: "DEBUG"}) is None
+
+
+def test_no_link_to_a_server_that_stops_with_the_plan():
+    import logging
+
+    from flows.runtime import DeadLinkFilter
+
+    dead = DeadLinkFilter("http://127.0.0.1:51259/api")
+    record = logging.LogRecord("prefect.flow_runs", logging.INFO, "", 0,
+                               "View at http://127.0.0.1:51259/runs/flow-run/b6e5", None, None)
+    assert not dead.filter(record)
+    record.msg = "Beginning flow run"
+    assert dead.filter(record)
+
+
+def test_serve_suggests_a_command_that_works_from_any_shell():
+    import shlex
+    import sys
+    from pathlib import Path
+
+    from flows.serve import run_now_command
+
+    words = shlex.split(run_now_command("http://127.0.0.1:4321/api"))
+    assert words[0] == "PREFECT_API_URL=http://127.0.0.1:4321/api"
+    assert Path(words[1]).is_absolute() and Path(words[1]).parent == Path(sys.executable).parent
+    assert words[-3:] == ["deployment", "run", "inbox/inbox"]

@@ -92,6 +92,7 @@ def test_sigint_stops_at_once_with_one_line_and_the_rerun_resumes(part_and_confi
     assert INTERRUPT_LINE in err.splitlines(), err[-3000:]
     assert err.rstrip().splitlines()[-1] == INTERRUPT_LINE, err[-3000:]
     assert "ERROR" not in err and "Traceback" not in err, err[-3000:]
+    assert " | INFO " not in err and "View at http" not in err, err[-3000:]  # the default console: the plan's own lines
     assert not _server_processes(out), "the plan stopped its server"
 
     if to == "plan":
