@@ -159,7 +159,8 @@ class PlanEstimate:
         limits = f"execution.memory_gb = {self.memory_gb:g}"
         if self.max_rays is not None:
             limits += f", execution.max_rays = {_count(self.max_rays)}"
-        return f"estimate: {self.figures()} (within {limits})"
+        return (f"estimate: {self.figures()} (the size guard's upper estimates, not the expected counts; "
+                f"within {limits})")
 
     def refusal(self) -> str | None:
         """One line refusing a plan over its budget, with the figures and the remedy; None within it."""
