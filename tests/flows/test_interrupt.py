@@ -21,7 +21,7 @@ from tests.flows.conftest import ROOT, SMALL_PLAN, plan_toml
 
 pytestmark = pytest.mark.slow
 
-#: a bound on a wait (the issue's "within seconds"), not a timed assertion of speed
+#: how long the test waits for the exit the plan promises "within seconds" (a hang guard, not a timed assertion of speed)
 EXIT_WITHIN_S = 10.0
 
 
