@@ -109,7 +109,8 @@ def safe_suffix(name: str) -> str:
 def entry_name(name: str, sha: str) -> str:
     """The name of a part's entries in ``processed/`` and ``failed/``: ``<safe stem>-<sha[:12]>``.
 
-    The same as the plan's run folder name, so the two are found by each other.
+    The plan's run folder name is this plus its configuration's digest (``<stem>-<sha12>-<config8>``);
+    the entry's ``.run`` file holds the run folder's path.
     """
     return f"{safe_stem(name)}-{sha[:12]}"
 
