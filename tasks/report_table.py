@@ -83,7 +83,6 @@ TABLE_KEYS: dict[str, str] = {
     "stages read from the cache": "cached_stages",
     "run folder": "run_dir",
     "recording": "recording",
-    "report": "report",
 }
 
 #: the same in a plan with an arm, where the visibility and everything after it see the reachable viewpoints
