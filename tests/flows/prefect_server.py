@@ -100,12 +100,13 @@ def lineage_hashes(run_dir: Path, *, skip: frozenset[str] = LOCATION_DEPENDENT) 
 
 
 def comparable_summary(run_dir: Path) -> dict:
-    """summary.json without what differs between equal runs: timings, and the run folder's own path."""
+    """summary.json without what differs between equal runs: timings, the stages this run read from the
+    cache, and the run folder's own path."""
     import json
 
     def strip(v):
         if isinstance(v, dict):
-            return {k: strip(x) for k, x in v.items() if not k.endswith("seconds") and k not in ("recording", "part")}
+            return {k: strip(x) for k, x in v.items() if not k.endswith("seconds") and k not in ("recording", "part", "cached_stages")}
         if isinstance(v, list):
             return [strip(x) for x in v]
         return v
