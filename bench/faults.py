@@ -137,7 +137,8 @@ def client_env(api_url: str | None, *, extra: dict | None = None) -> dict[str, s
 
 
 def plan_args(case: Case, out: Path) -> list[str]:
-    return ["plan", str(case.part), "--config", str(case.config), "--out", str(out), "--quiet"]
+    # not --quiet: the campaign reads the stages' states from Prefect's task-run lines, which --quiet removes
+    return ["plan", str(case.part), "--config", str(case.config), "--out", str(out)]
 
 
 def start_plan(case: Case, out: Path, api_url: str | None, *, extra_env: dict | None = None) -> subprocess.Popen:
