@@ -156,8 +156,6 @@ def _invoke(part: str, args: argparse.Namespace, flow_name: str) -> tuple[dict, 
     leaves no run folder: one the flow created before failing on its input is
     removed, and a refusal before the flow removes the output folder it created.
     """
-    import shutil
-
     from flows.runtime import PlanRuntime
     from viewplan.errors import check_part_file
 
@@ -175,32 +173,9 @@ def _invoke(part: str, args: argparse.Namespace, flow_name: str) -> tuple[dict, 
             from flows.compare import compare_part_for as flow_for
         else:
             from flows.plan import plan_part_for as flow_for
-        from viewplan.errors import InputError
-
-        before = _run_folders(part, args.out)
-        with runtime.flow_run():
+        with runtime.flow_run():  # a plan its input refuses leaves no run folder (the flow removes it)
             t0 = time.perf_counter()
-            try:
-                return flow_for(config)(part=part, config=config, out_dir=args.out), t0
-            except InputError:
-                for folder in _run_folders(part, args.out) - before:
-                    shutil.rmtree(folder, ignore_errors=True)
-                raise
-
-
-def _run_folders(part: str, out_dir: str) -> set[Path]:
-    """The run folders of this part's content under ``out_dir`` (``<stem>-<sha256[:12]>-<config>``)."""
-    import hashlib
-
-    h = hashlib.sha256()
-    with open(part, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    out = Path(out_dir).expanduser().resolve()
-    if not out.is_dir():
-        return set()
-    return {p for pattern in (f"*-{h.hexdigest()[:12]}", f"*-{h.hexdigest()[:12]}-*") for p in out.glob(pattern)
-            if p.is_dir() and not p.name.startswith(".")}
+            return flow_for(config)(part=part, config=config, out_dir=args.out), t0
 
 
 def _error_log_dir(args: argparse.Namespace) -> Path:

@@ -19,7 +19,7 @@ from flows.plan import plan_viewpoints, record_stages, task_runner_for
 from tasks.compare import format_compare_table, write_compare_task
 from tasks.plots import plot_selection_task
 from tasks.segments import record_run_task
-from tasks.report import config_digest, prepare_run
+from tasks.report import config_digest, discarded_if_refused, prepare_run
 from tasks.selection import choose_selection_task
 from tasks.selection_exact import lower_bound_task, reduce_cover_task, select_exact_task
 from tasks.selection_weighted import select_weighted_task
@@ -42,6 +42,12 @@ def compare_part(part: str, config: PlanConfig = PlanConfig(), out_dir: str = "r
     """
     record_stages()
     run = prepare_run(part, out_dir, config_digest(config))
+    with discarded_if_refused(run):
+        return _compare_prepared(run, config)
+
+
+def _compare_prepared(run: dict, config: PlanConfig) -> dict:
+    """The body of `compare_part` once its run folder is prepared."""
     run_dir = run["run_dir"]
     sel = config.selection
     refs = plan_viewpoints(run, config)

@@ -21,7 +21,7 @@ from tasks.progress import gather
 from tasks import segments
 from tasks._prefect import add_stage_listener
 from tasks.segments import record_run_task
-from tasks.report import config_digest, prepare_run, write_run_files
+from tasks.report import config_digest, discarded_if_refused, prepare_run, write_run_files
 from tasks.report_html import publish_report_task, write_report_task
 from tasks.robot import reach_task, reach_topup_task, robot_tour_task
 from tasks.run_artifacts import publish_run_artifacts_task
@@ -282,6 +282,12 @@ def plan_part(part: str, config: PlanConfig = PlanConfig(), out_dir: str = "runs
     """
     record_stages()
     run = prepare_run(part, out_dir, config_digest(config))
+    with discarded_if_refused(run):
+        return _plan_prepared(run, config)
+
+
+def _plan_prepared(run: dict, config: PlanConfig) -> dict:
+    """The body of `plan_part` once its run folder is prepared."""
     refs = plan_viewpoints(run, config)
     grid = submit_grid(run["run_dir"], refs["part"], config)
     refs.update(plan_selection(run["run_dir"], refs, config))

@@ -76,6 +76,7 @@ def plan_claim(inbox: str, claim: dict, out_dir: str, *, max_attempts: int = 3) 
     claimed and the next scan retries it, until ``max_attempts`` have failed.
     """
     from flows.plan import plan_part
+    from tasks.report import config_digest
     from viewplan.config import ConfigError, load_config
     from viewplan.errors import InputError
 
@@ -86,7 +87,8 @@ def plan_claim(inbox: str, claim: dict, out_dir: str, *, max_attempts: int = 3) 
         error = f"configuration {claim['config_source']}: {exc}"
         settle_claim(inbox, claim, {"state": "failed", "error": error, "retryable": False})
         return {"entry": claim["entry"], "state": "failed", "error": error}
-    named = plan_part.with_options(flow_run_name=f"plan-{claim['entry']}")
+    # the flow run is named like the plan's run folder (the entry and the configuration's digest)
+    named = plan_part.with_options(flow_run_name=f"plan-{claim['entry']}-{config_digest(config)}")
     try:
         summary = named(part=claim["part"], config=config, out_dir=out_dir)
     except InputError as exc:

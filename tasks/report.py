@@ -5,10 +5,12 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import time
 import uuid
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 from prefect import task
 
@@ -84,8 +86,33 @@ def prepare_run(part: str, out_dir: str, config_hash: str = "") -> dict:
     file_hash = store.hash_file(path)
     part_name = f"{_safe_stem(path.name)}-{file_hash[:12]}"
     run_dir = Path(out_dir).expanduser().resolve() / (f"{part_name}-{config_hash}" if config_hash else part_name)
-    _link_store(run_dir, part_store(out_dir, part_name))
-    return {"part_path": str(path), "file_hash": file_hash, "run_dir": str(run_dir), "started": time.time()}
+    shared = part_store(out_dir, part_name)
+    new = [str(p) for p in (run_dir, shared) if not p.exists()]
+    _link_store(run_dir, shared)
+    return {"part_path": str(path), "file_hash": file_hash, "run_dir": str(run_dir), "started": time.time(),
+            "created": new}
+
+
+@contextmanager
+def discarded_if_refused(run: dict) -> Iterator[None]:
+    """Around a plan of a prepared run: an input the plan refuses (`viewplan.errors.InputError`)
+    leaves no run folder behind (`discard_refused_run`), whoever started the flow."""
+    from viewplan.errors import InputError
+
+    try:
+        yield
+    except InputError:
+        discard_refused_run(run)
+        raise
+
+
+def discard_refused_run(run: dict) -> None:
+    """Remove what `prepare_run` made for a plan its input refused: the run folder it created, and
+    the part's store it created when nothing was stored in it (a store holding artifacts is kept:
+    nothing computed is lost).  Folders that existed before the plan are never touched."""
+    for folder in map(Path, run.get("created", [])):
+        if folder.name == Path(run["run_dir"]).name or not any(folder.glob("*.zarr")):
+            shutil.rmtree(folder, ignore_errors=True)
 
 
 def _link_store(run_dir: Path, shared: Path) -> None:

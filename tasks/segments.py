@@ -50,9 +50,10 @@ from prefect.cache_policies import NO_CACHE
 
 from rerun_blueprints.paths import METHODS, Paths
 from rerun_blueprints.plan import APP_ID, plan_blueprint
+from tasks import store as store_mod
 from tasks.live import run_recording_id, stream_segment
 from tasks.recording import SEGMENT_LOGGERS
-from tasks.recording.context import Context, is_ref as _is_ref, run_dir_of as _run_dir_of
+from tasks.recording.context import Context, is_ref as _is_ref, store_of as _store_of
 from tasks.recording.meta import log_meta
 from tasks.recording.ordering import _legs_from, log_distances, log_tour_path
 
@@ -142,7 +143,9 @@ def write_segment(ref: Ref, context: Context | Mapping[str, Any]) -> Path:
     ctx = context if isinstance(context, Context) else Context(context)
     ctx.refs.setdefault(ref["stage"], ref)
     final = segment_path(ref)
-    with _saving(final, APP_ID, run_recording_id(_run_dir_of(ref))) as rec:
+    # a segment belongs to the part's store (shared by its configurations): its id is the store's;
+    # assembling or streaming it into a run's recording gives its chunks the run's id
+    with _saving(final, APP_ID, run_recording_id(_store_of(ref))) as rec:
         logger = SEGMENT_LOGGERS.get(ref["stage"])
         if logger is not None:
             logger(rec, ref, ctx)
@@ -179,7 +182,7 @@ def stage_finished(stage: str, arguments: Mapping[str, Any], result: Any) -> Non
         return
     try:
         path = write_segment(result, Context(_refs_of(arguments, result), arguments.get("run_dir")))
-        stream_segment(path, _run_dir_of(result))
+        stream_segment(path, arguments.get("run_dir") or _store_of(result))
     except Exception as exc:  # noqa: BLE001
         _log.warning("recording segment of %s-%s not written: %s: %s", stage, result.get("key"), type(exc).__name__, exc)
 
@@ -188,7 +191,7 @@ def stage_cached(stage: str, arguments: Mapping[str, Any], ref: Ref) -> None:
     """On a cache hit: make sure the artifact's segment exists, and show it in the live viewer."""
     try:
         path = ensure_segment(ref, Context(_refs_of(arguments, ref), arguments.get("run_dir")))
-        stream_segment(path, _run_dir_of(ref))
+        stream_segment(path, arguments.get("run_dir") or _store_of(ref))
     except Exception as exc:  # noqa: BLE001
         _log.warning("recording segment of %s-%s not available: %s: %s", stage, ref.get("key"), type(exc).__name__, exc)
 
@@ -256,9 +259,10 @@ def assemble_recording(run_dir: str | Path, refs: Mapping[str, Any], *, app_id: 
     ctx = Context(refs)
     has = lambda *keys: all(refs.get(k) is not None for k in keys)  # noqa: E731
     methods = [m for m in METHODS if has(f"select_{m}")]
-    owner = next((_run_dir_of(r) for r in _stage_refs(refs)), run_dir)
+    store = next((_store_of(r) for r in _stage_refs(refs)), None)
     # a recording of the run folder's own artifacts is the run's; another (``<run>/compare``) gets its own id
-    rid = run_recording_id(run_dir) if owner.resolve() == run_dir.resolve() else f"{run_recording_id(owner)}-{run_dir.name}"
+    own = store is None or store.resolve() == store_mod.artifacts_dir(run_dir)
+    rid = run_recording_id(run_dir) if own else f"{run_recording_id(run_dir.parent)}-{run_dir.name}"
     with _saving(final, app_id, rid, run_dir / f".recording-{uuid.uuid4().hex}.rrd") as rec:
         rec.send_recording_name(run_dir.name)
         rec.send_blueprint(plan_blueprint(methods or METHODS), make_active=True, make_default=True)

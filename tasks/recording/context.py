@@ -24,9 +24,9 @@ def is_ref(value: Any) -> bool:
     return isinstance(value, Mapping) and {"stage", "key", "path", "hash"} <= value.keys()
 
 
-def run_dir_of(ref: Ref) -> Path:
-    """The run folder of an artifact (``<run_dir>/artifacts/<stage>-<key>.zarr``)."""
-    return Path(ref["path"]).parent.parent
+def store_of(ref: Ref) -> Path:
+    """The store holding an artifact: the folder of ``<stage>-<key>.zarr`` (a run folder's ``artifacts``, resolved)."""
+    return Path(ref["path"]).parent
 
 
 def _tour_selection(refs: Mapping[str, Any]) -> tuple[str, Ref] | None:
@@ -64,8 +64,7 @@ class Context:
         """content hash -> {"stage", "key", "path", "hash", "inputs", "params"} of the run folder's artifacts."""
         if self._index is None:
             self._index = {}
-            run_dir = self.run_dir or self._guess_run_dir()
-            folder = run_dir / "artifacts" if run_dir is not None else None
+            folder = self.run_dir / "artifacts" if self.run_dir is not None else self._guess_store()
             for meta in sorted(folder.glob("*.zarr/zarr.json")) if folder is not None and folder.is_dir() else []:
                 try:
                     attrs = json.loads(meta.read_text(encoding="utf-8")).get("attributes", {})
@@ -80,11 +79,11 @@ class Context:
                 }
         return self._index
 
-    def _guess_run_dir(self) -> Path | None:
+    def _guess_store(self) -> Path | None:
         for v in self.refs.values():
             for r in v if isinstance(v, list) else [v]:
                 if is_ref(r):
-                    return run_dir_of(r)
+                    return store_of(r)
         return None
 
     def _known(self) -> list[Ref]:

@@ -61,6 +61,11 @@ def _outside(root: Path, inbox: Path) -> list[Path]:
     return [p for p in root.rglob("*evil*") if not p.resolve().is_relative_to(inbox.resolve())]
 
 
+def _entry(run_dir: Path) -> str:
+    """The inbox entry of a run folder: ``<stem>-<sha12>``, the folder's name without its configuration's digest."""
+    return run_dir.name.rsplit("-", 1)[0]
+
+
 def test_a_batch_ends_planned_once_or_failed_with_a_report(api, tmp_path):
     from flows.serve import inbox_flow
 
@@ -99,7 +104,7 @@ def test_a_batch_ends_planned_once_or_failed_with_a_report(api, tmp_path):
     # the configuration beside a part is the one planned with; the others get the defaults
     assert "chunk_viewpoints = 64" in (small / "config.toml").read_text()
     assert "chunk_viewpoints = 1024" in (block / "config.toml").read_text()
-    assert (inbox / "processed" / f"{small.name}.toml").is_file() and not (inbox / "small.toml").exists()
+    assert (inbox / "processed" / f"{_entry(small)}.toml").is_file() and not (inbox / "small.toml").exists()
 
     # reports name the problem; nothing left the inbox, whatever its name said
     def report(stem: str) -> str:
@@ -116,11 +121,11 @@ def test_a_batch_ends_planned_once_or_failed_with_a_report(api, tmp_path):
 
     # the same bytes again, under the old name and a new one: linked, never planned again
     write_block(inbox / "block.stl")
-    shutil.copy(inbox / "processed" / f"{small.name}.stl", inbox / "renamed.stl")
+    shutil.copy(inbox / "processed" / f"{_entry(small)}.stl", inbox / "renamed.stl")
     again = inbox_flow(str(inbox), str(out), min_age_s=0.0)
     assert again["claimed"] == 0, again
     assert _plan_runs(api) == plans
-    assert (inbox / "processed" / f"renamed-{small.name.rsplit('-', 1)[1]}.run").read_text().strip() == str(small)
+    assert (inbox / "processed" / f"renamed-{_entry(small).rsplit('-', 1)[1]}.run").read_text().strip() == str(small)
     ledger = json.loads((inbox / ".ledger" / f"{json.loads((small / 'part.json').read_text())['sha256']}.json").read_text())
     assert ledger["names"] == ["small.stl", "renamed.stl"] and ledger["state"] == "processed"
     assert ib.inbox_status(inbox)["waiting"] == []
@@ -262,7 +267,7 @@ def test_serving_stopped_mid_plan_and_restarted_loses_and_repeats_nothing(api, t
     status = ib.inbox_status(inbox)
     assert status["claimed"] == [] and status["failed"] == [] and len(status["processed"]) == 1, status
     (run_dir,) = [p for p in out.glob("served-*") if p.is_dir()]
-    assert (inbox / "processed" / f"{run_dir.name}.run").read_text().strip() == str(run_dir)
+    assert (inbox / "processed" / f"{_entry(run_dir)}.run").read_text().strip() == str(run_dir)
     assert "chunk_viewpoints = 32" in (run_dir / "config.toml").read_text()
     # the plan was finished once: one Completed plan_part run (the interrupted one is not Completed)
     states = _plan_runs(api)[f"plan-{run_dir.name}"]

@@ -18,7 +18,8 @@ PLAN_FILES = ("summary.json", "lineage.json", "config.toml", "toolpath.json", "t
 
 
 #: tasks that write the run folder's own files from the stages' artifacts, every run (no cache of their own)
-RUN_FILE_TASKS = {"prepare_run", "plots", "export_files", "record", "write_run_files", "publish_run_artifacts"}
+RUN_FILE_TASKS = {"prepare_run", "plots", "export_files", "record", "write_run_files", "publish_run_artifacts",
+                  "write_report", "publish_report"}
 
 
 def _plan(part, cfg, out, api_url):

@@ -15,7 +15,7 @@ def _task_states(flow_state) -> dict[str, set[str]]:
 
     Prefect 3 records task-run states from events, after the flow has returned: a run read at once
     may have no state yet (``state is None``) or a running one. The server is read again until
-    every task run of the flow is final and two reads agree (at most 60 s: a bound, not a timing).
+    every task run of the flow is final and two reads agree (at most 180 s: a bound, not a timing).
     """
     import time
 
@@ -24,7 +24,7 @@ def _task_states(flow_state) -> dict[str, set[str]]:
 
     flow_run_id = flow_state.state_details.flow_run_id
     previous: dict[str, set[str]] | None = None
-    deadline = time.monotonic() + 60.0
+    deadline = time.monotonic() + 180.0
     with get_client(sync_client=True) as client:
         while True:
             runs = client.read_task_runs(flow_run_filter=FlowRunFilter(id=FlowRunFilterId(any_=[flow_run_id])), limit=200)
@@ -139,7 +139,7 @@ def test_a_plan_cached_under_the_former_stage_names_is_recomputed_once(tmp_path,
     flow = plan_part_for(config)
     first = _task_states(flow(part=str(demo_part), config=config, out_dir=out, return_state=True))
     assert first["select_annealing"] == {"Completed"}, first
-    (run_dir,) = (tmp_path / "runs").iterdir()
+    (run_dir,) = [p for p in (tmp_path / "runs").iterdir() if not p.name.startswith(".")]  # not the shared store
     moved = _as_former_names(run_dir)
     assert moved and all(p.name.startswith("select_sa-") for p in moved)
     stamps = {p: (p / "zarr.json").stat().st_mtime_ns for p in moved}
