@@ -127,13 +127,22 @@ def leaves(model: type[BaseModel] = PlanConfig, path: tuple = (), base: dict | N
     return out
 
 
+def _unwrap(t: Any) -> tuple[Any, tuple]:
+    """(type, its bounds) of an annotation: ``Annotated[float, Interval(...)]`` -> (float, (Interval,)); any other alone."""
+    if typing.get_origin(t) is typing.Annotated:
+        args = typing.get_args(t)
+        return args[0], tuple(args[1:])
+    return t, ()
+
+
 def _numeric(t: Any) -> type | None:
-    return t if t in (int, float) else None
+    base = _unwrap(t)[0]
+    return base if base in (int, float) else None
 
 
-def _bounds_allow(info: Any, value: float) -> bool:
-    """Whether ``value`` is inside the field's declared bounds (gt, ge, lt, le)."""
-    for m in info.metadata:
+def _bounds_allow(metadata: Any, value: float) -> bool:
+    """Whether ``value`` is inside the declared bounds (gt, ge, lt, le) of ``metadata`` (a field's, or an item type's)."""
+    for m in metadata:
         for name, ok in (("gt", lambda b: value > b), ("ge", lambda b: value >= b), ("lt", lambda b: value < b),
                          ("le", lambda b: value <= b)):
             if getattr(m, name, None) is not None and not ok(getattr(m, name)):
@@ -166,7 +175,9 @@ def _scalar_values(leaf: Leaf, num: type) -> list[tuple[str, str, Any, str]]:
     cases = [("non_finite", text, v, "refused") for text, v in (("nan", float("nan")), ("inf", float("inf")),
                                                                ("-inf", -float("inf")))]
     for kind, v in (("negative", num(-1)), ("zero", num(0)), ("huge", HUGE_FLOAT if num is float else HUGE_INT)):
-        cases.append((kind, repr(v), v, "valid" if _bounds_allow(leaf.info, v) else "refused"))
+        # every number has an upper bound (`viewplan._strict`): a huge one is refused, whatever its field declares
+        cases.append((kind, repr(v), v, "refused" if kind == "huge" or not _bounds_allow(leaf.info.metadata, v)
+                      else "valid"))
     cases.append(("wrong_type", '"text"', "text", "refused"))
     return cases
 
@@ -189,12 +200,14 @@ def _tuple_values(leaf: Leaf, item: Any, n: int | None) -> list[tuple[str, str, 
     example = list(current) if isinstance(current, (list, tuple)) and len(current) == (n or len(current)) and current \
         else [_example_item(item) for _ in range(n or 1)]
     cases = []
-    if _numeric(item):
-        for kind, v in (("non_finite", float("nan")), ("non_finite", float("inf")), ("negative", item(-1)),
-                        ("zero", item(0)), ("huge", HUGE_FLOAT if item is float else HUGE_INT)):
+    num = _numeric(item)
+    if num:
+        bounds = _unwrap(item)[1]
+        for kind, v in (("non_finite", float("nan")), ("non_finite", float("inf")), ("negative", num(-1)),
+                        ("zero", num(0)), ("huge", HUGE_FLOAT if num is float else HUGE_INT)):
             value = example[:-1] + [v]
-            cases.append((kind, f"last item {toml_value(v, non_finite=True)}", value,
-                          "refused" if kind == "non_finite" else "valid"))
+            refused = kind in ("non_finite", "huge") or not _bounds_allow(bounds, v)
+            cases.append((kind, f"last item {toml_value(v, non_finite=True)}", value, "refused" if refused else "valid"))
     elif _tuple_shape(item) is not None:
         inner = _example_item(item)
         cases.append(("non_finite", "an inner item nan", [inner[:-1] + [float("nan")]], "refused"))

@@ -315,10 +315,10 @@ def test_every_configuration_section_has_the_one_strict_base():
         tree = ast.parse(path.read_text(encoding="utf-8"))
         for node in ast.walk(tree):
             if isinstance(node, ast.ClassDef) and any(getattr(b, "id", getattr(b, "attr", "")) == "BaseModel" for b in node.bases):
-                copies.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name}")
+                copies.append(f"{path.relative_to(ROOT)} {node.name}")
             if isinstance(node, ast.Call) and getattr(node.func, "id", getattr(node.func, "attr", "")) == "ConfigDict":
-                copies.append(f"{path.relative_to(ROOT)}:{node.lineno} ConfigDict(...)")
-    assert copies == ["viewplan/_strict.py:17 StrictSettings", "viewplan/_strict.py:20 ConfigDict(...)"], copies
+                copies.append(f"{path.relative_to(ROOT)} ConfigDict(...)")
+    assert copies == ["viewplan/_strict.py StrictSettings", "viewplan/_strict.py ConfigDict(...)"], copies
 
     def sections(model, seen):
         if model in seen:

@@ -17,7 +17,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, Field, ValidationError, field_validator, model_validator
 
-from viewplan._strict import StrictSettings
+from viewplan._strict import MAX_COUNT, MAX_LENGTH_MM, MAX_SECONDS, MAX_WORK, Coordinate, StrictSettings
 from viewplan.errors import InputError
 from viewplan.robot.config import RobotConfig
 
@@ -52,12 +52,14 @@ class CameraConfig(StrictSettings):
     scan_distance_mm: float = Field(
         20.0,
         gt=0,
+        le=MAX_LENGTH_MM,
         description="offset of the camera from its seed face along the normal (mm), inside the depth of view",
     )
     fov_h_deg: float = Field(120.0, gt=0, lt=180, description="horizontal angular field of view (deg, 0-180)")
     fov_v_deg: float = Field(120.0, gt=0, lt=180, description="vertical angular field of view (deg, 0-180)")
-    dov_min_mm: float = Field(18.0, ge=0, description="near end of the depth of view (mm)")
-    dov_max_mm: float = Field(22.0, gt=0, description="far end of the depth of view (mm), beyond dov_min_mm")
+    dov_min_mm: float = Field(18.0, ge=0, le=MAX_LENGTH_MM, description="near end of the depth of view (mm)")
+    dov_max_mm: float = Field(22.0, gt=0, le=MAX_LENGTH_MM,
+                              description="far end of the depth of view (mm), beyond dov_min_mm")
     dov_mode: Literal["axial", "radial"] = Field(
         "axial",
         description="'axial': depth measured along the optical axis (the study's text); "
@@ -67,7 +69,7 @@ class CameraConfig(StrictSettings):
         60.0, gt=0, le=90, description="largest angle between face normal and the ray to the camera (deg, 0-90)"
     )
     sphere_radius_mm: float = Field(
-        4.0, ge=0, description="radius of the camera's collision sphere (mm), below scan_distance_mm"
+        4.0, ge=0, le=MAX_LENGTH_MM, description="radius of the camera's collision sphere (mm), below scan_distance_mm"
     )
 
     @model_validator(mode="after")
@@ -96,8 +98,9 @@ class MeshConfig(StrictSettings):
 
     @model_validator(mode="after")
     def _positive_edge(self) -> "MeshConfig":
-        if isinstance(self.max_edge_mm, float) and not self.max_edge_mm > 0:
-            raise ValueError(f"mesh.max_edge_mm must be positive, 'auto' or 'off', got {self.max_edge_mm}")
+        if isinstance(self.max_edge_mm, float) and not 0 < self.max_edge_mm <= MAX_LENGTH_MM:
+            raise ValueError(f"mesh.max_edge_mm must be a length > 0 and <= {MAX_LENGTH_MM} (mm), 'auto' or 'off', "
+                             f"got {self.max_edge_mm}")
         return self
 
     units: Literal["mm", "m", "cm", "in"] = Field(
@@ -110,7 +113,8 @@ class MeshConfig(StrictSettings):
         "'auto' derives the length from the camera (for coverage.unit 'faces': the study's per-face rule needs "
         "faces smaller than the footprint)",
     )
-    step_linear_tol_mm: float = Field(0.05, gt=0, description="STEP tessellation: largest chordal deviation (mm)")
+    step_linear_tol_mm: float = Field(0.05, gt=0, le=MAX_LENGTH_MM,
+                                      description="STEP tessellation: largest chordal deviation (mm)")
     step_angular_tol_deg: float = Field(
         5.0, gt=0, lt=90, description="STEP tessellation: largest angular deviation (deg, 0-90)"
     )
@@ -227,8 +231,9 @@ class CoverageConfig(StrictSettings):
     @model_validator(mode="after")
     def _positive_spacing(self) -> "CoverageConfig":
         v = self.sample_spacing_mm
-        if not isinstance(v, str) and not (math.isfinite(v) and v > 0):
-            raise ValueError(f"coverage.sample_spacing_mm must be positive or 'auto', got {v}")
+        if not isinstance(v, str) and not (math.isfinite(v) and 0 < v <= MAX_LENGTH_MM):
+            raise ValueError(f"coverage.sample_spacing_mm must be a length > 0 and <= {MAX_LENGTH_MM} (mm) or 'auto', "
+                             f"got {v}")
         return self
 
 
@@ -260,19 +265,21 @@ class AnnealingConfig(StrictSettings):
 
     temperature0: float = Field(
         10.0, gt=0,
-        description="initial temperature of the schedule "
+        le=1e12, description="initial temperature of the schedule "
         "(in cost units: missing area as a fraction of the measurable area)",
     )
-    swaps0: float = Field(4.0, ge=1, description="initial number of viewpoints swapped per move (count)")
+    swaps0: float = Field(4.0, ge=1, le=1e6, description="initial number of viewpoints swapped per move (count)")
     decay: float = Field(
-        5e-5, ge=0, description="exponential decay of temperature and swaps per iteration (1/iteration)"
+        5e-5, ge=0, le=1.0, description="exponential decay of temperature and swaps per iteration (1/iteration)"
     )
-    iterations: int = Field(1_000_000, ge=1, description="iterations of each trial (count)")
+    iterations: int = Field(1_000_000, ge=1, le=MAX_COUNT, description="iterations of each trial (count)")
     n0: int | None = Field(
-        None, ge=1, description="size of the first trial (viewpoints; unset: the greedy selection's count minus the step)"
+        None, ge=1, le=10_000_000,
+        description="size of the first trial (viewpoints; unset: the greedy selection's count minus the step)"
     )
-    n0_step: int = Field(0, ge=0, description="decrement of n0 between trials (viewpoints); 0 picks one automatically")
-    max_trials: int = Field(12, ge=1, description="trials of different sizes at most (count)")
+    n0_step: int = Field(0, ge=0, le=10_000_000,
+                         description="decrement of n0 between trials (viewpoints); 0 picks one automatically")
+    max_trials: int = Field(12, ge=1, le=100_000, description="trials of different sizes at most (count)")
     workers: int = Field(
         2, ge=1, le=64, description="trials run at once in threads (count; the result does not depend on it)"
     )
@@ -288,43 +295,51 @@ class ExactConfig(StrictSettings):
     """
 
     node_limit: int | None = Field(
-        500, ge=1, description="branch-and-bound nodes of the MIP solve (count; 'none': no limit)"
+        500, ge=1, le=MAX_COUNT, description="branch-and-bound nodes of the MIP solve (count; 'none': no limit)"
     )
     lp_iteration_limit: int | None = Field(
         20_000, ge=1,
+        le=MAX_COUNT,
         description="simplex iterations the MIP solve may spend, root LP included (count; 'none': no limit)",
     )
     local_search_steps: int = Field(
         200_000, ge=0,
+        le=MAX_COUNT,
         description="steps of row-weighting local search from the best heuristic cover, at most (count; deterministic)",
     )
     local_search_stall: int = Field(
         50_000, ge=1,
+        le=MAX_COUNT,
         description="the local search ends this many steps after its last improvement (count; deterministic)",
     )
     local_search_work: int = Field(
         10_000_000_000, ge=0,
+        le=MAX_WORK,
         description="matrix entries the local search may visit in all (count; a deterministic work limit that "
         "ends the search first on parts whose viewpoints each see thousands of elements)",
     )
     mip_max_nnz: int | None = Field(
         200_000, ge=0,
+        le=MAX_WORK,
         description="run the MIP only on reduced instances with at most this many nonzeros (count; 'none': always)",
     )
     lp_max_nnz: int | None = Field(
         5_000_000, ge=0,
+        le=MAX_WORK,
         description="with bound = 'lp': solve the LP only on reduced instances with at most this many nonzeros, "
         "else the Lagrangian bound (count; 'none': always)",
     )
     lagrangian_work: int = Field(
         2_000_000_000, ge=1,
+        le=MAX_WORK,
         description="nonzero visits the Lagrangian bound may spend in all (count; a deterministic work limit)",
     )
     ipm_iteration_limit: int = Field(
-        400, ge=1, description="interior-point iterations of the lower bound's LP (count)"
+        400, ge=1, le=MAX_COUNT, description="interior-point iterations of the lower bound's LP (count)"
     )
     lp_row_generation_nnz: int = Field(
         1_000_000, ge=0,
+        le=MAX_WORK,
         description="above this many nonzeros the bound's LP is solved on generated rows: the hardest rows "
         "first, then the rows its solution leaves uncovered, until none is (count); any subset's LP is a proven bound",
     )
@@ -333,11 +348,13 @@ class ExactConfig(StrictSettings):
     )
     lp_max_rounds: int = Field(
         20, ge=1,
+        le=100_000,
         description="LP solves the bound's row generation may spend in all (count; a deterministic work limit): "
         "each adds the rows the last left uncovered, until none is and the bound is the full LP's",
     )
     lp_rows_per_round: int | None = Field(
         None, ge=1,
+        le=MAX_COUNT,
         description="rows a row-generation round adds at most, the most uncovered first (count; 'none': all)",
     )
     lp_full_fraction: float = Field(
@@ -352,11 +369,13 @@ class ExactConfig(StrictSettings):
     )
     lagrangian_evaluations: int = Field(
         400, ge=5,
+        le=MAX_COUNT,
         description="evaluations of the smoothed dual the Lagrangian bound may spend, each one pass over the "
         "nonzeros (count; a deterministic work limit)",
     )
     time_limit_s: float | None = Field(
-        None, gt=0, description="optional wall-clock limit of each solve (s); the result may then depend on machine speed"
+        None, gt=0, le=MAX_SECONDS,
+        description="optional wall-clock limit of each solve (s); the result may then depend on machine speed"
     )
     mip_rel_gap: float = Field(
         0.0, ge=0, le=1, description="relative optimality gap at which the MIP solve stops (fraction, 0-1)"
@@ -443,6 +462,7 @@ class GridConfig(StrictSettings):
     clearance_mm: float | None = Field(
         None,
         ge=0,
+        le=MAX_LENGTH_MM,
         description="free points closer than this to the surface count as occupied (mm, below camera.scan_distance_mm; "
         "unset: the camera sphere radius)",
     )
@@ -457,17 +477,18 @@ class DistanceConfig(StrictSettings):
 class TourConfig(StrictSettings):
     """Ant colony optimisation and local-search polish (study 3.2.3.2)."""
 
-    ants: int = Field(40, ge=1, description="ants per iteration (count)")
-    iterations: int = Field(200, ge=1, description="colony iterations (count)")
-    alpha: float = Field(1.0, ge=0, description="weight of the pheromone in the choice (exponent, dimensionless)")
+    ants: int = Field(40, ge=1, le=100_000, description="ants per iteration (count)")
+    iterations: int = Field(200, ge=1, le=MAX_COUNT, description="colony iterations (count)")
+    alpha: float = Field(1.0, ge=0, le=100.0,
+                         description="weight of the pheromone in the choice (exponent, dimensionless)")
     beta: float = Field(
-        10.0, ge=0, description="weight of the inverse distance in the choice (exponent, dimensionless)"
+        10.0, ge=0, le=100.0, description="weight of the inverse distance in the choice (exponent, dimensionless)"
     )
     rho: float = Field(0.5, gt=0, le=1, description="pheromone evaporation per iteration (fraction, 0-1)")
-    q: float = Field(10.0, gt=0, description="pheromone deposited per tour, divided by its length (mm)")
+    q: float = Field(10.0, gt=0, le=1e12, description="pheromone deposited per tour, divided by its length (mm)")
     polish: bool = Field(True, description="improve the best tour by local search (true/false)")
     closed: bool = Field(True, description="closed tour back to the start, or an open path (true/false)")
-    home_mm: tuple[float, float, float] | None = Field(
+    home_mm: tuple[Coordinate, Coordinate, Coordinate] | None = Field(
         None, description="fixed start position (robot home) in the part frame (mm, [x, y, z]; unset: none)"
     )
 
@@ -477,7 +498,7 @@ class MaskConfig(StrictSettings):
 
     width_px: int = Field(512, ge=8, le=8192, description="mask width (pixels)")
     height_px: int = Field(512, ge=8, le=8192, description="mask height (pixels)")
-    sigma_px: float = Field(1.0, ge=0, description="Gaussian smoothing before the Otsu threshold (pixels)")
+    sigma_px: float = Field(1.0, ge=0, le=1000.0, description="Gaussian smoothing before the Otsu threshold (pixels)")
     chunk_stops: int = Field(32, ge=1, le=10_000, description="masks per mapped task (count)")
 
 
@@ -500,6 +521,7 @@ class ExecutionConfig(StrictSettings):
     )
     max_rays: int | None = Field(
         20_000_000_000, ge=1,
+        le=MAX_WORK,
         description="a plan whose visibility stage is estimated to cast more rays than this is refused before it "
         "starts (count, a work limit: about 50 min of casting on 2 cores; unset: no limit)",
     )
@@ -665,6 +687,10 @@ def _kind(t: Any) -> list[str]:
     origin, args = typing.get_origin(t), typing.get_args(t)
     if t is type(None):
         return ["unset"]
+    if origin is typing.Annotated:  # an item type with its bounds (`viewplan._strict.Coordinate`)
+        bounds = [f"{word} {getattr(m, name)}" for m in args[1:] for name, word in _BOUND_WORDS
+                  if getattr(m, name, None) is not None]
+        return [w + (" " + " and ".join(bounds) if bounds else "") for w in _kind(args[0])]
     if origin is Literal:
         return [repr(v) for v in args]
     if origin is tuple:

@@ -129,3 +129,34 @@ def test_options_the_tasks_read_can_be_set(tmp_path):
     p.write_text("[selection.annealing]\nn0 = 40\nworkers = 1\ntrace_points = 50\n")
     sa = load_config(p).selection.annealing
     assert (sa.n0, sa.workers, sa.trace_points) == (40, 1, 50)
+
+
+def test_every_number_has_an_upper_bound(tmp_path):
+    """A huge value of any numeric setting (alone, or as the last item of a list setting) is refused in one line
+    naming the setting and its range: no setting takes a number beyond what a plan of a part in a cell can mean."""
+    from bench.settings_cases import HUGE_FLOAT, _numeric, _tuple_shape, _types, _current, dump_tree, leaves, _set, _copy
+
+    checked = []
+    for leaf in leaves():
+        shape = _tuple_shape(leaf.info.annotation)
+        if shape is not None and _numeric(shape[0]):
+            current = _current(leaf)
+            n = shape[1] or (len(current) if current else 1)
+            value = [0.0] * (n - 1) + [HUGE_FLOAT]
+        elif shape is None and any(_numeric(t) for t in _types(leaf.info.annotation)):
+            value = HUGE_FLOAT
+        else:
+            continue
+        tree = _copy(leaf.base)
+        node = tree
+        for k in leaf.path[:-1]:
+            node = node.setdefault(k, {}) if isinstance(node, dict) else node[k]
+        _set(tree, leaf.path, value)
+        path = tmp_path / f"{len(checked)}.toml"
+        path.write_text(dump_tree(tree))
+        with pytest.raises(ConfigError) as err:
+            load_config(path)
+        message = str(err.value)
+        assert "\n" not in message and leaf.name.rsplit(".", 1)[-1] in message, (leaf.name, message)
+        checked.append(leaf.name)
+    assert len(checked) > 100, checked

@@ -19,7 +19,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field, model_validator
 
-from viewplan._strict import StrictSettings
+from viewplan._strict import MAX_LENGTH_MM, MAX_SECONDS, AngleDeg, Coordinate, JointDeg, StrictSettings
 from viewplan.robot.collision import Box, Cell, Tool, Turntable
 from viewplan.robot.models import get_model
 
@@ -56,8 +56,8 @@ DEFAULT_PART_POSITION_MM = {
 class BoxConfig(StrictSettings):
     """A keep-out box, axis-aligned in the robot's base frame."""
 
-    min_mm: tuple[float, float, float] = Field(description="lowest corner (x, y, z) in the base frame, mm")
-    max_mm: tuple[float, float, float] = Field(description="highest corner (x, y, z) in the base frame, mm")
+    min_mm: tuple[Coordinate, Coordinate, Coordinate] = Field(description="lowest corner (x, y, z) in the base frame, mm")
+    max_mm: tuple[Coordinate, Coordinate, Coordinate] = Field(description="highest corner (x, y, z) in the base frame, mm")
     name: str = Field("box", description="name used in reports")
 
     @model_validator(mode="after")
@@ -70,15 +70,16 @@ class BoxConfig(StrictSettings):
 class TurntableConfig(StrictSettings):
     """A rotary table under the part (optional)."""
 
-    axis: tuple[float, float, float] = Field((0.0, 0.0, 1.0), description="rotation axis direction in the base frame (unit-less, normalised)")
-    point_mm: tuple[float, float, float] | None = Field(
+    axis: tuple[Coordinate, Coordinate, Coordinate] = Field((0.0, 0.0, 1.0),
+                                                            description="rotation axis direction in the base frame (unit-less, normalised)")
+    point_mm: tuple[Coordinate, Coordinate, Coordinate] | None = Field(
         None, description="a point on the axis in the base frame, mm (default: the part's bounding-box bottom centre)"
     )
     step_deg: float = Field(45.0, gt=0, le=360, description="spacing of the discrete table angles the reach stage tries, deg")
-    min_deg: float = Field(-180.0, description="lowest table angle, deg")
-    max_deg: float = Field(180.0, description="highest table angle, deg")
-    speed_deg_s: float = Field(60.0, gt=0, description="table speed limit, deg/s")
-    accel_deg_s2: float = Field(120.0, gt=0, description="table acceleration limit, deg/s^2")
+    min_deg: float = Field(-180.0, ge=-360.0, le=360.0, description="lowest table angle, deg")
+    max_deg: float = Field(180.0, ge=-360.0, le=360.0, description="highest table angle, deg")
+    speed_deg_s: float = Field(60.0, gt=0, le=36_000.0, description="table speed limit, deg/s")
+    accel_deg_s2: float = Field(120.0, gt=0, le=1e7, description="table acceleration limit, deg/s^2")
 
     @model_validator(mode="after")
     def _range(self) -> "TurntableConfig":
@@ -110,8 +111,10 @@ class CellObjectConfig(StrictSettings):
         "part", description="'base': fixed in the cell; 'part': moves with the part in every setup (a fixture, its "
         "clamps); 'flange' or 'camera': moves with the camera (its mount, a ring light)",
     )
-    xyz_mm: tuple[float, float, float] = Field((0.0, 0.0, 0.0), description="the object's origin in its frame, mm")
-    rpy_deg: tuple[float, float, float] = Field((0.0, 0.0, 0.0), description="its orientation in its frame, roll-pitch-yaw, deg")
+    xyz_mm: tuple[Coordinate, Coordinate, Coordinate] = Field((0.0, 0.0, 0.0),
+                                                              description="the object's origin in its frame, mm")
+    rpy_deg: tuple[AngleDeg, AngleDeg, AngleDeg] = Field((0.0, 0.0, 0.0),
+                                                         description="its orientation in its frame, roll-pitch-yaw, deg")
     units: Literal["mm", "m", "in"] = Field("mm", description="length unit of the mesh file (STEP files carry their own)")
 
 
@@ -129,41 +132,47 @@ class RobotConfig(StrictSettings):
                                            "(before the URDF's own folder and its parents)")
     objects: tuple[CellObjectConfig, ...] = Field((), description="cell objects from mesh files: fixtures, clamps, "
                                                   "walls, camera mount, ring light")
-    part_position_mm: tuple[float, float, float] | None = Field(
+    part_position_mm: tuple[Coordinate, Coordinate, Coordinate] | None = Field(
         None, description="position of the part's anchor in the base frame, mm (default per model, see DEFAULT_PART_POSITION_MM)"
     )
-    part_rpy_deg: tuple[float, float, float] = Field(
+    part_rpy_deg: tuple[AngleDeg, AngleDeg, AngleDeg] = Field(
         (0.0, 0.0, 0.0), description="rotation of the part about its anchor, roll-pitch-yaw (x, y, z fixed axes), deg"
     )
     part_anchor: Literal["bbox_bottom_center", "origin"] = Field(
         "bbox_bottom_center",
         description="what part_position_mm places: the bottom centre of the part's bounding box (after rotation) or the part frame's origin",
     )
-    table_z_mm: float | None = Field(0.0, description="height of the table plane in the base frame, mm ('none': no table)")
+    table_z_mm: Coordinate | None = Field(0.0,
+                                          description="height of the table plane in the base frame, mm ('none': no table)")
     keep_out: tuple[BoxConfig, ...] = Field((), description="keep-out boxes in the base frame")
-    tool_xyz_mm: tuple[float, float, float] = Field((0.0, 0.0, 100.0), description="camera origin in the flange frame, mm")
-    tool_rpy_deg: tuple[float, float, float] = Field(
+    tool_xyz_mm: tuple[Coordinate, Coordinate, Coordinate] = Field((0.0, 0.0, 100.0),
+                                                                   description="camera origin in the flange frame, mm")
+    tool_rpy_deg: tuple[AngleDeg, AngleDeg, AngleDeg] = Field(
         (0.0, 0.0, 0.0), description="camera orientation in the flange frame, roll-pitch-yaw, deg (0: camera +Z = flange +Z)"
     )
-    camera_body_radius_mm: float = Field(25.0, gt=0, description="radius of the camera body capsule, mm")
+    camera_body_radius_mm: float = Field(25.0, gt=0, le=MAX_LENGTH_MM,
+                                         description="radius of the camera body capsule, mm")
     camera_body_front_offset_mm: float | None = Field(
-        None, ge=0, description="front end of the camera body behind the optical centre, mm (default: the body radius)"
+        None, ge=0, le=MAX_LENGTH_MM,
+        description="front end of the camera body behind the optical centre, mm (default: the body radius)"
     )
-    clearance_mm: float = Field(0.0, ge=0, description="extra margin added to every link and tool radius, mm")
+    clearance_mm: float = Field(0.0, ge=0, le=MAX_LENGTH_MM,
+                                description="extra margin added to every link and tool radius, mm")
     sample_spacing_mm: float = Field(10.0, gt=0, le=100, description="spacing of capsule samples for the part distance query, mm")
-    joint_limits_deg: tuple[tuple[float, float], ...] | None = Field(
+    joint_limits_deg: tuple[tuple[JointDeg, JointDeg], ...] | None = Field(
         None, description="six (min, max) joint limits overriding the model's, deg"
     )
     manipulability_min: float = Field(
-        1e-3, ge=0, description="configurations with a normalised Yoshikawa manipulability below this are singular (dimensionless)"
+        1e-3, ge=0, le=1.0,
+        description="configurations with a normalised Yoshikawa manipulability below this are singular (dimensionless)"
     )
     motion_resolution_deg: float = Field(1.0, gt=0, le=1.0, description="largest joint step between two checked states of a motion, deg")
     rolls: Literal["auto", "none"] = Field(
         "auto", description="rolls about the optical axis: 'auto' (90 deg steps for a square field of view, else 180), 'none' (0 only)"
     )
     turntable: TurntableConfig | None = Field(None, description="optional turntable under the part")
-    dwell_s: float = Field(0.5, ge=0, description="time at each stop for the image, s")
-    home_joints_deg: tuple[float, float, float, float, float, float] | None = Field(
+    dwell_s: float = Field(0.5, ge=0, le=MAX_SECONDS, description="time at each stop for the image, s")
+    home_joints_deg: tuple[JointDeg, JointDeg, JointDeg, JointDeg, JointDeg, JointDeg] | None = Field(
         None, description="home: where every program starts (after a slow move from wherever the arm is) and ends, deg, "
         "in the controller's convention (FANUC: J3 against the horizontal); None: the model's default home (README)"
     )
@@ -184,8 +193,9 @@ class RobotConfig(StrictSettings):
                                   "(set your tool's: the controller's load model uses it)")
     krl_points_per_module: int = Field(1000, ge=2, le=100_000, description="most motion points in one KRL module; "
                                        "longer tours are split into modules called from the main one")
-    retract_mm: float = Field(60.0, gt=0, description="replanning: retract distance along the camera's -Z, mm")
-    planner_seed: int = Field(0, ge=0, description="seed of the sampling-based replanner (RRT-Connect)")
+    retract_mm: float = Field(60.0, gt=0, le=MAX_LENGTH_MM,
+                              description="replanning: retract distance along the camera's -Z, mm")
+    planner_seed: int = Field(0, ge=0, le=2**32 - 1, description="seed of the sampling-based replanner (RRT-Connect)")
     planner_iterations: int = Field(3000, ge=1, le=1_000_000, description="RRT-Connect iteration limit per leg")
     alternatives: Literal["tilted", "none"] = Field(
         "tilted",
@@ -199,7 +209,8 @@ class RobotConfig(StrictSettings):
         "placed only",
     )
     setup_cost_s: float = Field(
-        120.0, ge=0, description="cost of each setup beyond the first (re-clamping the part), s; traded against "
+        120.0, ge=0, le=MAX_SECONDS,
+        description="cost of each setup beyond the first (re-clamping the part), s; traded against "
         "viewpoints (the first setup's time per stop), never against measured area",
     )
     setup_min_gain_fraction: float = Field(
@@ -213,10 +224,12 @@ class RobotConfig(StrictSettings):
         "given", description="'given': the part where part_position_mm and part_rpy_deg put it; 'search': the planner "
         "searches the table in front of the arm (position and yaw) for the most measured area, then the least cycle time",
     )
-    placement_range_mm: float = Field(400.0, gt=0, description="placement search: side of the square searched about the "
+    placement_range_mm: float = Field(400.0, gt=0, le=MAX_LENGTH_MM,
+                                      description="placement search: side of the square searched about the "
                                       "default placement, mm")
-    placement_step_mm: float = Field(100.0, gt=0, description="placement search: grid step, mm (refined down to a quarter)")
-    placement_yaws_deg: tuple[float, ...] = Field((0.0, 90.0, 180.0, 270.0), min_length=1,
+    placement_step_mm: float = Field(100.0, gt=0, le=MAX_LENGTH_MM,
+                                     description="placement search: grid step, mm (refined down to a quarter)")
+    placement_yaws_deg: tuple[AngleDeg, ...] = Field((0.0, 90.0, 180.0, 270.0), min_length=1,
                                                   description="placement search: yaws tried at every position, deg")
     placement_evaluations: int = Field(24, ge=1, le=1000, description="placement search: most placements evaluated (each "
                                        "one reach of every valid candidate): the search's deterministic work limit")
