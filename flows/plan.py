@@ -64,7 +64,7 @@ def _cast_visibility(run_dir: str, part: dict, poses: dict, validity: dict, span
     return list(gather(cast_visibility_chunk_task.map(
         unmapped(run_dir), unmapped(part), unmapped(poses), unmapped(validity), spans, unmapped(criteria),
         **{k: unmapped(v) for k, v in unit.items()},
-    ), what))
+    ), what, run_dir=run_dir))
 
 
 #: the artifacts every later stage reads the candidates from: the first round's three, then the one
@@ -227,7 +227,7 @@ def plan_ordering(run: dict, config: PlanConfig, refs: dict, grid: dict | None =
     rows = gather(distance_rows_task.map(
         unmapped(run_dir), unmapped(part), unmapped(grid), unmapped(poses), unmapped(visibility), unmapped(selection),
         unmapped(home), distance_chunks(stops, config.distances.chunk_sources),
-    ), "distance rows")
+    ), "distance rows", run_dir=run_dir)
     distances = assemble_distances_task(run_dir, rows)
     tour_params = config.tour.model_dump(exclude={"home_mm"})
     tour = order_tour_task(run_dir, distances, tour_params, home is not None, config.seed)
@@ -259,7 +259,7 @@ def plan_ordering(run: dict, config: PlanConfig, refs: dict, grid: dict | None =
         unmapped(mask_params), unmapped(cam.fov_h_deg), unmapped(cam.fov_v_deg),
         mask_chunks(selection["meta"]["count"], config.masks.chunk_stops),
         **{k: unmapped(v) for k, v in robot.items()},
-    ), "masks")
+    ), "masks", run_dir=run_dir)
     masks = assemble_masks_task(run_dir, visibility, selection, tour, chunks, mask_params, cam.fov_h_deg, cam.fov_v_deg)
     # what the camera sees at every stop, its mask tinted
     views = render_views_task(run_dir, part, poses, visibility, selection, tour, masks, **robot)

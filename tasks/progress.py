@@ -14,11 +14,26 @@ has the signature of the core solvers' ``on_iteration(i, values)`` callbacks; wi
 ``series`` it also streams those values to the live viewer (``plots/<stage>/<name>``
 on the stage's iteration timeline), so a solver's cost is seen as it goes.
 
+The ETA is the work left at the rate measured since the first update that
+counted work (`estimate_eta_s`): a stage's one-off start (reading its inputs,
+compiling a kernel, the first chunk of a pool) is left out of the rate, and
+until a second such update the line says ``ETA ?`` rather than a guess.  A
+stage whose end is not known in advance (a search ended by a stall) updates its
+total as it goes (``update(done, total=...)``).  A kernel that runs for long
+without returning counts its work into an array that `Progress.polling` reads
+from a thread of its own.  With a run folder every line is also kept as a
+record (`RECORD_NAME`, JSON lines: time, done, total, ETA), never part of an
+artifact or its hash, so that the benchmark can compare the ETA shown at a
+tenth of a stage with the time the stage took.
+
 Nothing here may change a result: progress is reported, never acted on.
 """
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
+import json
 import logging
 import math
 import os
@@ -26,12 +41,20 @@ import re
 import sys
 import threading
 import time
-from typing import Any, Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
-__all__ = ["QUIET_ENV", "Progress", "gather", "format_line", "progress_artifacts_enabled"]
+__all__ = ["QUIET_ENV", "RECORD_NAME", "Progress", "gather", "format_line", "estimate_eta_s", "progress_artifacts_enabled",
+           "read_records"]
 
 #: set to "1" to silence the terminal progress lines (``viewplan plan --quiet``)
 QUIET_ENV = "VIEWPLAN_QUIET"
+
+#: the progress records of a run folder, relative to it (JSON lines, appended)
+RECORD_NAME = ".viewplan/progress.jsonl"
+
+#: seconds between two records of one stage (the first counted update and the last are always kept)
+RECORD_INTERVAL_S = 0.5
 
 _log = logging.getLogger("viewplan.progress")
 _PRINT_LOCK = threading.Lock()
@@ -46,11 +69,36 @@ def _fmt_seconds(s: float) -> str:
     return f"{m}:{s:02d} min" if m < 60 else f"{m // 60}:{m % 60:02d} h"
 
 
+def estimate_eta_s(reference: tuple[float, float] | None, elapsed_s: float, done: float, total: float) -> float:
+    """Seconds left: the work left at the rate measured since ``reference``; NaN while it cannot be known.
+
+    Parameters
+    ----------
+    reference : (elapsed_s, done) of the first update that counted work (done > 0), or None
+    elapsed_s : seconds since the stage began, now
+    done, total : work done and work in all, in the stage's unit
+
+    Returns
+    -------
+    float
+        s; 0 once ``done >= total``; NaN without a reference or before any work after it (the
+        rate of the stage's start, which includes its one-off costs, is never used).
+    """
+    if total <= 0 or done >= total:
+        return 0.0
+    if reference is None:
+        return float("nan")
+    t1, d1 = reference
+    if done <= d1 or elapsed_s <= t1:
+        return float("nan")
+    return (total - done) * (elapsed_s - t1) / (done - d1)
+
+
 def format_line(what: str, done: float, total: float, elapsed_s: float, unit: str = "", note: str = "",
-                *, over: bool = False) -> str:
-    """``what  done/total unit  pct  elapsed  ETA`` (ETA from the mean rate so far; ``over``: "done")."""
+                *, over: bool = False, eta_s: float = float("nan")) -> str:
+    """``what  done/total unit  pct  elapsed  ETA`` (``eta_s`` NaN: "ETA ?"; ``over``: "done")."""
     frac = min(1.0, done / total) if total > 0 else 1.0
-    eta = elapsed_s * (1.0 - frac) / frac if frac > 0 else float("inf")
+    eta = eta_s
     head = f"{what:<22s} {int(done):>7,}/{int(total):,}" + (f" {unit}" if unit else "")
     tail = f"{100 * frac:5.1f} %  {_fmt_seconds(elapsed_s)} elapsed"
     tail += "  done" if frac >= 1.0 or over else f"  ETA {_fmt_seconds(eta)}"
@@ -71,13 +119,34 @@ def _artifact_key(what: str) -> str:
     return re.sub(r"[^a-z0-9-]+", "-", what.lower()).strip("-")[:60] or "progress"
 
 
+_RECORD_LOCK = threading.Lock()
+
+
+def read_records(run_dir: str | Path) -> list[dict]:
+    """The progress records of a run folder (`RECORD_NAME`), in the order written; [] if none.
+
+    Each: ``id`` (one per progress line), ``what``, ``stage``, ``unit``, ``t_s`` (s since the
+    stage's line began), ``done``, ``total``, ``eta_s`` (s, None while unknown), ``final``.
+    """
+    path = Path(run_dir) / RECORD_NAME
+    if not path.is_file():
+        return []
+    out = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            out.append(json.loads(line))
+        except ValueError:  # a line cut by a killed run
+            continue
+    return out
+
+
 class Progress:
-    """Progress of one long stage: terminal line, Prefect progress artifact, live plots.
+    """Progress of one long stage: terminal line, Prefect progress artifact, live plots, records.
 
     Parameters
     ----------
     what : what is counted, for people ("visibility chunks", "tour iterations")
-    total : how many there are (0 is allowed: done at once)
+    total : how many there are (0 is allowed: done at once); `update` may change it
     unit : the unit of ``total`` (printed after the count)
     stage : the stage name (entity paths of the live plots; default ``what``)
     series : names of the callback's values to stream to the live viewer (``on_iteration``)
@@ -85,7 +154,7 @@ class Progress:
     log_interval_s : on a non-terminal stream, seconds between repeated lines
     artifact_interval_s : seconds between updates of the Prefect artifact
     stream : where the lines go (default stderr)
-    run_dir : the run folder (names the live recording; without it nothing is streamed)
+    run_dir : the run folder (names the live recording, holds the records; without it neither)
     """
 
     def __init__(self, what: str, total: int, *, unit: str = "", stage: str | None = None,
@@ -96,30 +165,67 @@ class Progress:
         self.series = tuple(series)
         self.timeline = timeline or f"{self.stage}_iteration"
         self.done = 0
-        self.t0 = time.perf_counter()
+        self.reference: tuple[float, float] | None = None
         self._stream = stream if stream is not None else sys.stderr
         self._quiet = os.environ.get(QUIET_ENV, "") not in ("", "0")
         self._tty = bool(getattr(self._stream, "isatty", lambda: False)())
         self._log_interval = log_interval_s
         self._artifact_interval = artifact_interval_s
-        self._last_print = -math.inf
-        self._last_artifact = -math.inf
-        self._last_live = -math.inf
+        self._last_print = self._last_artifact = self._last_live = self._last_record = -math.inf
         self._artifact_id = None
         self._artifact_failed = False
         self._closed = False
+        self._held, self._note = False, ""
         self._live = None
         self._run_dir = run_dir
+        self._record_path = Path(run_dir) / RECORD_NAME if run_dir else None
+        self._id = f"{self.stage}:{time.time():.6f}:{id(self):x}"
         self._artifact(force=True)
         self.t0 = time.perf_counter()  # after the artifact's creation: the clock is the stage's
+        self._record(force=True)
 
     # ------------------------------------------------------------ reporting
 
     def elapsed(self) -> float:
         return time.perf_counter() - self.t0
 
+    def eta_s(self) -> float:
+        """Seconds left (`estimate_eta_s`; NaN while unknown, and from `hold` on)."""
+        if self._held:
+            return float("nan")
+        return estimate_eta_s(self.reference, self.elapsed(), self.done, self.total)
+
+    def hold(self, note: str) -> None:
+        """The rest of the stage is not counted in the line's unit (a solver's last phase): from now on
+        the line says ``ETA ?`` with ``note`` until it closes."""
+        self._held, self._note = True, note
+        self._print(final=False, note=note)
+        self._record(force=True)
+
     def line(self, note: str = "") -> str:
-        return format_line(self.what, self.done, self.total, self.elapsed(), self.unit, note, over=self._closed)
+        return format_line(self.what, self.done, self.total, self.elapsed(), self.unit, note, over=self._closed,
+                           eta_s=self.eta_s())
+
+    def _record(self, force: bool = False) -> None:
+        """Append (time, done, total, ETA) to the run folder's records, at most every `RECORD_INTERVAL_S`."""
+        if self._record_path is None:
+            return
+        now = time.perf_counter()
+        if not force and now - self._last_record < RECORD_INTERVAL_S:
+            return
+        self._last_record = now
+        eta = self.eta_s()
+        rec = {"id": self._id, "what": self.what, "stage": self.stage, "unit": self.unit,
+               "t_s": round(now - self.t0, 4), "done": int(self.done), "total": int(self.total),
+               "eta_s": round(eta, 3) if math.isfinite(eta) else None, "final": self._closed}
+        try:
+            with _RECORD_LOCK:
+                self._record_path.parent.mkdir(parents=True, exist_ok=True)
+                with open(self._record_path, "a", encoding="utf-8") as fh:
+                    fh.write(json.dumps(rec) + "\n")
+        except OSError as exc:  # a record must never stop a stage
+            _log.debug("progress record of %s not written: %s", self.what, exc)
+            self._record_path = None
 
     def _print(self, final: bool, note: str = "") -> None:
         if self._quiet:
@@ -164,14 +270,20 @@ class Progress:
             _log.debug("progress artifact of %s not written: %s", self.what, exc)
             self._artifact_failed = True
 
-    def update(self, done: int, *, note: str = "") -> None:
-        """``done`` of ``total`` are finished."""
+    def update(self, done: int, *, total: int | None = None, note: str = "") -> None:
+        """``done`` of ``total`` are finished (``total``: a new total, for a stage whose end is projected)."""
+        if total is not None:
+            self.total = max(0, int(total))
         self.done = min(int(done), self.total) if self.total else int(done)
         if self.total > 0 and self.done >= self.total:
             self.close(note=note)
             return
-        self._print(final=False, note=note)
+        first = self.reference is None and self.done > 0
+        if first:  # the rate is measured from here: the stage's start is not in it
+            self.reference = (self.elapsed(), float(self.done))
+        self._print(final=False, note=note or self._note)
         self._artifact(force=False)
+        self._record(force=first)
 
     def advance(self, n: int = 1, *, note: str = "") -> None:
         self.update(self.done + n, note=note)
@@ -217,6 +329,41 @@ class Progress:
             note = note or "stopped early"
         self._print(final=True, note=note)
         self._artifact(force=True)
+        self._record(force=True)
+
+    @contextlib.contextmanager
+    def polling(self, read: Callable[[], tuple[int, int | None]], interval_s: float = 0.5) -> Iterator["Progress"]:
+        """Update from ``read() -> (done, total or None)`` every ``interval_s`` in a thread of its own.
+
+        For a kernel that runs long without returning (a numba loop without the GIL): it
+        counts its work into an array ``read`` looks at, and this thread reports it (with
+        the caller's context, so that the Prefect artifact is still the stage's).  A read
+        that reaches the total is not reported before the block ends: only the stage ends
+        its line.  Nothing the kernel computes depends on it.
+        """
+        stop = threading.Event()
+
+        def report() -> None:
+            done, total = read()
+            if done < (self.total if total is None else total):
+                self.update(done, total=total)
+
+        def loop() -> None:
+            while not stop.wait(interval_s):
+                try:
+                    report()
+                except Exception as exc:  # noqa: BLE001 (a report must never stop a stage)
+                    _log.debug("progress of %s not read: %s", self.what, exc)
+                    return
+
+        thread = threading.Thread(target=contextvars.copy_context().run, args=(loop,), daemon=True,
+                                  name=f"progress-{self.stage}")
+        thread.start()
+        try:
+            yield self
+        finally:
+            stop.set()
+            thread.join()
 
     def __enter__(self) -> "Progress":
         return self
@@ -225,17 +372,19 @@ class Progress:
         self.close()
 
 
-def gather(futures: Iterable[Any], what: str, *, unit: str = "chunks", poll_s: float = 1.0) -> list:
+def gather(futures: Iterable[Any], what: str, *, unit: str = "chunks", poll_s: float = 1.0,
+           run_dir: str | None = None) -> list:
     """Wait for mapped task futures with a progress line; their results, in order.
 
     Works for any task runner (threads or Dask): finished futures are counted
     as they come (`prefect.futures.wait` with a timeout), then every result is
-    taken in the futures' order, so the outcome is that of ``futures.result()``.
+    taken in the futures' order, so the outcome is that of ``futures.result()``.  With
+    ``run_dir`` the line's records go to that run folder.
     """
     from prefect.futures import wait
 
     futures = list(futures)
-    bar = Progress(what, len(futures), unit=unit)
+    bar = Progress(what, len(futures), unit=unit, run_dir=run_dir)
     pending = list(futures)
     while pending:
         done, not_done = wait(pending, timeout=poll_s)

@@ -23,6 +23,7 @@ from tasks._prefect import current_key, stage_task
 from tasks.progress import Progress
 from tasks.selection import read_face_unit, _order_by_area_added, _write_selection, read_lower_bound
 from viewplan.selection.greedy import SelectionResult
+from viewplan.selection.localsearch import projected_steps
 from viewplan.selection.exact import (
     SetCoverReduction,
     compute_lower_bound,
@@ -221,21 +222,32 @@ def select_exact_task(run_dir: str, part: dict, measurable: dict, reduction: dic
     m, area = red_problem.matrix, red_problem.element_area
     starts = [store.read_artifact(r, ["selected_index"])["selected_index"] for r in warm]
     lb = read_lower_bound(bound) if bound is not None else {"lower_bound": -1}
-    with Stopwatch() as sw, Progress("exact cover", 4, unit="phases", stage="exact", run_dir=run_dir) as bar:
+    budget = int(exact.get("local_search_steps", 200_000))
+    limits = {"steps": budget, "work": int(exact.get("local_search_work", 10_000_000_000)),
+              "stall": int(exact.get("local_search_stall", 50_000))}
+    counter = np.zeros(3, dtype=np.int64)  # the local search's steps, best step and work, as it runs
+
+    def read() -> tuple[int, int]:
+        done, best, spent = (int(x) for x in counter)
+        return done, projected_steps(done, best, spent, **limits)
+
+    with Stopwatch() as sw, Progress("exact cover", budget, unit="steps", stage="exact", run_dir=run_dir) as bar:
         mip_max = exact.get("mip_max_nnz", 200_000)
         red, skipped = _reduction_within(
             reduction, memory_gb,
             lambda nnz: ("local_search",) + (("mip",) if mip_max is None or nnz <= mip_max else ()))
         if skipped is None:
-            result = select_exact(
-                m, area, node_limit=exact.get("node_limit"), lp_iteration_limit=exact.get("lp_iteration_limit"),
-                time_limit_s=exact.get("time_limit_s"), mip_rel_gap=float(exact.get("mip_rel_gap", 0.0)),
-                warm_start=starts or None, reduction=red, bound=lb["lower_bound"] if lb["lower_bound"] >= 0 else None,
-                compute_bound=False, local_search_steps=int(exact.get("local_search_steps", 200_000)),
-                local_search_work=int(exact.get("local_search_work", 10_000_000_000)),
-                local_search_stall=int(exact.get("local_search_stall", 50_000)),
-                mip_max_nnz=mip_max, seed=seed, on_iteration=bar.on_iteration,
-            )
+            with bar.polling(read):
+                result = select_exact(
+                    m, area, node_limit=exact.get("node_limit"), lp_iteration_limit=exact.get("lp_iteration_limit"),
+                    time_limit_s=exact.get("time_limit_s"), mip_rel_gap=float(exact.get("mip_rel_gap", 0.0)),
+                    warm_start=starts or None, reduction=red, bound=lb["lower_bound"] if lb["lower_bound"] >= 0 else None,
+                    compute_bound=False, local_search_steps=budget, local_search_work=limits["work"],
+                    local_search_stall=limits["stall"], mip_max_nnz=mip_max, seed=seed, local_search_progress=counter,
+                    on_iteration=lambda i, values: bar.hold("then the MIP") if values.get("phase") == "local_search" else None,
+                )
+            steps_done = int(result.info.get("local_search_steps", 0))
+            bar.update(steps_done, total=steps_done)  # the search's true end: the line is done
             order, steps = _order_by_area_added(m, area, result.selected_index)
             result.selected_index = order
             result.trace.update(steps)

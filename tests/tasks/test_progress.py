@@ -3,16 +3,85 @@
 from __future__ import annotations
 
 import io
+import math
+import time
 
-from tasks.progress import QUIET_ENV, Progress, format_line
+import numpy as np
+
+from tasks.progress import QUIET_ENV, Progress, estimate_eta_s, format_line, read_records
+from viewplan.selection.localsearch import projected_steps
 
 
 def test_line_says_what_how_far_and_how_long_is_left():
-    line = format_line("distance rows", 3, 12, 6.0, "chunks")
+    line = format_line("distance rows", 3, 12, 6.0, "chunks", eta_s=18.0)
     assert line.startswith("distance rows") and "3/12 chunks" in line and "25.0 %" in line
-    assert "ETA 18.0 s" in line  # 6 s for a quarter: 18 s for the rest
+    assert "ETA 18.0 s" in line
     assert format_line("masks", 12, 12, 6.0).endswith("done")
     assert "ETA ?" in format_line("masks", 0, 12, 1.0)
+
+
+def test_eta_leaves_out_the_stages_start():
+    # 10 s of start (inputs, a compile), then one unit a second: the mean rate would say 90 s left at 10/100
+    updates = [(10.0 + k, float(k)) for k in range(1, 101)]
+    reference = updates[0]
+    for t, done in updates[9:99]:
+        eta = estimate_eta_s(reference, t, done, 100)
+        assert math.isclose(eta, 100 - done), (t, done, eta)
+    mean_rate_eta = updates[9][0] * (100 - 10) / 10
+    assert mean_rate_eta > 1.9 * estimate_eta_s(reference, *updates[9], 100)
+
+
+def test_eta_is_unknown_rather_than_wrong():
+    assert math.isnan(estimate_eta_s(None, 5.0, 0, 100))  # nothing done yet
+    assert math.isnan(estimate_eta_s((5.0, 1.0), 5.0, 1, 100))  # one point: no rate yet
+    assert math.isnan(estimate_eta_s((5.0, 1.0), 9.0, 1, 100))  # no work since it
+    assert estimate_eta_s((5.0, 1.0), 9.0, 100, 100) == 0.0
+
+
+def test_projected_end_of_a_stalling_search_is_within_2x():
+    # the search ends `stall` steps after its last improvement, or at its budget: wherever its last
+    # improvement falls, the projection is within 2x of the true end from its first step on
+    steps, stall, work = 200_000, 50_000, 10**12
+    for last_improvement in (0, 1_000, 58_074, 120_000, 150_000, 199_999):
+        end = min(steps, last_improvement + stall)
+        for done in range(1, end, max(1, end // 50)):
+            best = min(last_improvement, done)
+            p = projected_steps(done, best, done * 1000, steps=steps, stall=stall, work=work)
+            assert done <= p <= steps and 0.5 <= p / end <= 2.0, (last_improvement, done, p, end)
+
+
+def test_projected_end_follows_the_work_budget():
+    # a work rate that spends the budget by step 10,000 ends the search there, whatever the step budget
+    p = projected_steps(1_000, 0, 10**6, steps=200_000, stall=None, work=10**7)
+    assert p == 10_000
+
+
+def test_records_keep_time_done_total_and_eta(tmp_path, monkeypatch):
+    monkeypatch.setenv(QUIET_ENV, "1")
+    with Progress("exact cover", 100, unit="steps", run_dir=str(tmp_path)) as bar:
+        bar.update(10)
+        time.sleep(0.02)
+        bar.update(20, total=80)  # a projected total may change
+    recs = read_records(tmp_path)
+    assert [r["done"] for r in recs] == [0, 10, 20]  # the start, the first counted update, the end
+    assert recs[0]["eta_s"] is None and recs[1]["eta_s"] is None  # no rate yet
+    assert recs[-1]["final"] and recs[-1]["total"] == 80 and recs[-1]["eta_s"] is not None
+    assert len({r["id"] for r in recs}) == 1 and all(r["t_s"] >= 0 for r in recs)
+
+
+def test_polling_reports_a_running_kernels_counter(monkeypatch):
+    monkeypatch.setenv(QUIET_ENV, "1")
+    counter = np.zeros(1, dtype=np.int64)
+    seen = []
+    with Progress("search", 1000, unit="steps") as bar:
+        orig = bar.update
+        bar.update = lambda done, **kw: (seen.append(done), orig(done, **kw))[-1]
+        with bar.polling(lambda: (int(counter[0]), None), interval_s=0.01):
+            for k in range(1, 6):
+                counter[0] = 100 * k
+                time.sleep(0.05)
+        assert not bar._closed  # a poll never ends the stage's line
+    assert seen and set(seen) <= {100, 200, 300, 400, 500}
 
 
 def test_one_final_line_and_throttled_updates_off_a_terminal(monkeypatch):

@@ -692,12 +692,12 @@ def _warm_start(red: SetCoverReduction, warm_start: np.ndarray | Sequence[np.nda
 
 
 def _local_search_phase(red: SetCoverReduction, start: np.ndarray, lp_bound: int, *, steps: int, work: int,
-                        stall: int | None, seed: int) -> tuple[np.ndarray, int, int, int]:
+                        stall: int | None, seed: int, progress: np.ndarray | None = None) -> tuple[np.ndarray, int, int, int]:
     """`improve_cover` from ``start`` unless it already meets ``lp_bound`` (or there is nothing to do):
     (cover, step it was found at, steps done, work spent)."""
     a = red.matrix
     if a.shape[0] > 0 and steps > 0 and len(start) + red.fixed_index.size > lp_bound:
-        ls = improve_cover(a, start, steps=steps, work=work, seed=seed, stall=stall)
+        ls = improve_cover(a, start, steps=steps, work=work, seed=seed, stall=stall, progress=progress)
         return ls.cover, ls.best_step, ls.steps, ls.work
     return start, 0, 0, 0
 
@@ -824,6 +824,7 @@ def select_exact(
     mip_max_nnz: int | None = 200_000,
     seed: int | None = None,
     on_iteration: Callable[[int, dict], None] | None = None,
+    local_search_progress: np.ndarray | None = None,
 ) -> SelectionResult:
     """Minimum set cover of the measurable faces by integer programming (HiGHS).
 
@@ -866,7 +867,10 @@ def select_exact(
     seed : int, optional
         HiGHS ``random_seed`` (default 0).
     on_iteration : callable(step, values), optional
-        Called once per phase (``"reduce"``, ``"lp"``, ``"mip"``) with its numbers.
+        Called once per phase (``"reduce"``, ``"lp"``, ``"local_search"``, ``"mip"``) with its numbers.
+    local_search_progress : (3,) int64, optional
+        The local search writes its steps begun, best step and work into it as it runs
+        (`viewplan.selection.localsearch.improve_cover`); it changes nothing computed.
 
     Returns
     -------
@@ -900,7 +904,8 @@ def select_exact(
     # local search from it, unless it already meets the bound
     t_ls0 = time.perf_counter()
     start, ls_found, ls_steps, ls_work = _local_search_phase(red, start, lp_bound, steps=local_search_steps,
-                                                             work=local_search_work, stall=local_search_stall, seed=seed)
+                                                             work=local_search_work, stall=local_search_stall, seed=seed,
+                                                             progress=local_search_progress)
     t_ls = time.perf_counter() - t_ls0
     if on_iteration is not None:
         on_iteration(2, {"phase": "local_search", "count": int(len(start) + red.fixed_index.size), "seconds": t_ls})

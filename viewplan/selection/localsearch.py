@@ -18,13 +18,14 @@ Glossary: r rows, c columns, k columns in the cover.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numba
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["LocalSearchResult", "improve_cover"]
+__all__ = ["LocalSearchResult", "improve_cover", "projected_steps"]
 
 
 @numba.njit(cache=True)
@@ -215,7 +216,9 @@ def _weigh_uncovered(uncovered, n_unc, w, row_ptr, row_idx, score):
 
 
 @numba.njit(cache=True, nogil=True)
-def _rwls(col_ptr, col_idx, row_ptr, row_idx, nb_ptr, nb_idx, start, steps, work_limit, stall, seed):
+def _rwls(col_ptr, col_idx, row_ptr, row_idx, nb_ptr, nb_idx, start, steps, work_limit, stall, seed, progress):
+    """The search (see `improve_cover`); ``progress`` (3,) int64 gets, at every step, the steps begun,
+    the step of the best cover so far and the work spent (read by a progress line, never here)."""
     c = col_ptr.shape[0] - 1
     cover, in_s, score, w, uncovered_pos, uncovered, n_unc = _start_state(col_ptr, col_idx, row_ptr, row_idx, start)
     stamp = np.zeros(c, dtype=np.int64)
@@ -231,6 +234,7 @@ def _rwls(col_ptr, col_idx, row_ptr, row_idx, nb_ptr, nb_idx, start, steps, work
         if work >= work_limit or step - best_found > stall:
             break
         done = step
+        progress[0], progress[1], progress[2] = step, best_found, work
         # a full cover: keep it and try one column fewer
         while n_unc == 0:
             if size < best.shape[0] or best_found == 0:
@@ -267,6 +271,7 @@ def _rwls(col_ptr, col_idx, row_ptr, row_idx, nb_ptr, nb_idx, start, steps, work
     if n_unc == 0 and size < best.shape[0]:
         best = np.flatnonzero(in_s)
         best_found = done
+    progress[0], progress[1], progress[2] = done, best_found, work
     return best, best_found, done, work
 
 
@@ -292,7 +297,7 @@ class LocalSearchResult:
 
 def improve_cover(
     matrix: sp.sparray, start: np.ndarray, *, steps: int = 100_000, work: int = 6_000_000_000, seed: int = 0,
-    stall: int | None = None,
+    stall: int | None = None, progress: np.ndarray | None = None,
 ) -> LocalSearchResult:
     """Smallest cover RWLS finds from ``start`` (never larger than ``start``).
 
@@ -314,6 +319,10 @@ def improve_cover(
     stall : int, optional
         Stop once this many steps have passed without a smaller cover (default: never before ``steps``).
     seed : int
+    progress : (3,) int64, optional
+        Written while the search runs: steps begun, the step of the best cover so far, work spent
+        (for a progress line that reads it from another thread: `projected_steps`); the search
+        never reads it, so the result is the same with or without.
 
     Returns
     -------
@@ -345,10 +354,41 @@ def improve_cover(
     row_ptr, row_idx = csr.indptr.astype(np.int64), csr.indices.astype(np.int64)
     nb_ptr, nb_idx = _neighbour_lists(col_ptr, col_idx, row_ptr, row_idx)
     stall = int(steps) if stall is None else int(stall)
+    progress = np.zeros(3, dtype=np.int64) if progress is None else progress
     best, found, done, spent = _rwls(col_ptr, col_idx, row_ptr, row_idx, nb_ptr, nb_idx, start, int(steps),
-                                     np.int64(work), stall, int(seed))
+                                     np.int64(work), stall, int(seed), progress)
     best = np.sort(best).astype(np.int64)
     if best.size >= start.size:
         return LocalSearchResult(start, int(start.size), int(done), 0, int(spent))
     return LocalSearchResult(best, int(start.size), int(done), int(found), int(spent))
 
+
+
+def projected_steps(done: int, best_step: int, work_spent: int, *, steps: int, stall: int | None, work: int) -> int:
+    """Where a running `improve_cover` will likely end, in steps: between its earliest end and its budget.
+
+    The search ends ``stall`` steps after its last improvement, at ``steps``, or once ``work`` is
+    spent.  Its earliest end is ``best_step + stall`` (no further improvement); its latest the
+    step budget, or the step the work budget runs out at the work rate so far.  The projection
+    is their geometric mean, within a factor ``sqrt(latest / earliest)`` of the true end: at
+    most 2 while the budget is at most four stalls (the defaults: 200,000 and 50,000).
+
+    Parameters
+    ----------
+    done : steps begun so far
+    best_step : the step of the best cover so far (0: the start)
+    work_spent : work units spent so far
+    steps, stall, work : the search's limits (``stall`` None: none)
+
+    Returns
+    -------
+    int
+        Projected steps in all, in [done, steps].
+    """
+    latest = float(steps)
+    if done > 0 and work_spent > 0:
+        latest = min(latest, done * float(work) / work_spent)
+    earliest = min(float(best_step + stall), latest) if stall is not None else latest
+    earliest = max(earliest, float(done), 1.0)
+    latest = max(latest, earliest)
+    return int(min(steps, max(done, round(math.sqrt(earliest * latest)))))

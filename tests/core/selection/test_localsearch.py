@@ -61,3 +61,19 @@ def test_exact_stage_above_the_mip_size_limit_reports_local_search():
     res = select_exact(a, np.ones(a.shape[0]), mip_max_nnz=10, local_search_steps=2000)
     assert "local search" in res.info["status"] and res.info["limit"] == "mip_max_nnz"
     assert res.info["valid"] and res.info["lower_bound"] <= res.info["count"]
+
+
+def test_the_progress_counter_changes_nothing_and_ends_at_the_searchs_figures():
+    a = _random_cover(3)
+    start = _repair(a, _greedy_cover(a))
+    plain = improve_cover(a, start, steps=4000, seed=3, stall=500)
+    counter = np.zeros(3, dtype=np.int64)
+    counted = improve_cover(a, start, steps=4000, seed=3, stall=500, progress=counter)
+    assert np.array_equal(plain.cover, counted.cover)
+    assert (plain.steps, plain.best_step, plain.work) == (counted.steps, counted.best_step, counted.work)
+    assert counter[0] == counted.steps and counter[2] == counted.work
+    assert counter[1] == counted.best_step or counted.best_step == 0  # 0: the start was kept
+    ex_plain = select_exact(a, np.ones(a.shape[0]), mip_max_nnz=10, local_search_steps=2000, seed=1)
+    ex_counted = select_exact(a, np.ones(a.shape[0]), mip_max_nnz=10, local_search_steps=2000, seed=1,
+                              local_search_progress=np.zeros(3, dtype=np.int64))
+    assert np.array_equal(ex_plain.selected_index, ex_counted.selected_index)
