@@ -72,15 +72,16 @@ class PipelineRun:
     compare: dict = field(default_factory=dict)
 
 
-def _run_dir(out_dir: Path, part: str) -> Path | None:
-    """The run folder of ``part`` in ``out_dir`` (named as the pipeline names it: `tasks.report.prepare_run`)."""
-    from tasks.report import prepare_run
-    from viewplan.errors import InputError
+def _run_dir(out_dir: Path, part: str, config) -> Path | None:
+    """The run folder of ``part`` planned with ``config`` in ``out_dir`` (named as the pipeline names it:
+    `tasks.report.prepare_run`, part and configuration)."""
+    from tasks.report import _safe_stem, config_digest
+    from tasks.store import hash_file
 
-    try:
-        folder = Path(prepare_run.fn(str(part), str(out_dir))["run_dir"])
-    except InputError:  # a file the pipeline refuses has no run folder (the child said why)
+    path = Path(part).expanduser().resolve()
+    if not path.is_file():  # a file the pipeline refuses has no run folder (the child said why)
         return None
+    folder = Path(out_dir) / f"{_safe_stem(path.name)}-{hash_file(path)[:12]}-{config_digest(config)}"
     return folder if folder.is_dir() else None
 
 
@@ -114,7 +115,7 @@ def run_pipeline(kind: str, part: str | Path, config, out_dir: str | Path, *, ex
         child = json.loads(lines[-1]) if lines else {}
     except ValueError:
         child = {}
-    run_dir = _run_dir(out, str(part))
+    run_dir = _run_dir(out, str(part), config)
     res = PipelineRun(kind, str(part), int(child.get("exit", proc.returncode)), float(child.get("wall_s", wall)),
                       float(child.get("peak_mb", float("nan"))), run_dir)
     if res.exit_code != 0:

@@ -24,7 +24,7 @@ from bench import fuzz, generation, ordering, orchestration, parts, robot, scale
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_PART = ROOT.parent / "shared" / "parts" / "bunny_45k.ply"
-SECTIONS = ("generation", "selection", "ordering", "orchestration", "parts", "robot", "cell", "scale", "fuzz", "soak", "faults", "workers", "firstrun", "curve")
+SECTIONS = ("generation", "selection", "ordering", "orchestration", "parts", "robot", "cell", "scale", "fuzz", "soak", "faults", "workers", "firstrun", "curve", "progress")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -42,7 +42,9 @@ def main(argv: list[str] | None = None) -> int:
                          "workers (two Dask workers pinned one a core over one, the refined bunny), "
                          "firstrun (the README's first command and the first bunny plan on a fresh clone, "
                          "first vs second run), "
-                         "curve (the coverage-cost curve of the bunny, CTC-03 from STEP and the gears; the report's size and time)")
+                         "curve (the coverage-cost curve of the bunny, CTC-03 from STEP and the gears; the report's size and time), "
+                         "progress (each long stage's ETA at a tenth of its run against its actual time, the bunny and "
+                         "CTC-01 from STEP)")
     ap.add_argument("--out", default=None, help="output folder of the benchmark's runs (default: a temporary folder)")
     ap.add_argument("--seeds", type=int, default=3, help="seeds of the tour comparison (ordering)")
     ap.add_argument("--json", help="also write all figures to this JSON file")
@@ -105,6 +107,10 @@ def main(argv: list[str] | None = None) -> int:
         from bench import curve
 
         curve.main(["--out", str(out / "curve")])
+    if "progress" in sections:
+        from bench import progress
+
+        results["progress"] = progress.run_section(out / "progress")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2, default=str))
     return 0

@@ -339,7 +339,8 @@ class Progress:
         counts its work into an array ``read`` looks at, and this thread reports it (with
         the caller's context, so that the Prefect artifact is still the stage's).  A read
         that reaches the total is not reported before the block ends: only the stage ends
-        its line.  Nothing the kernel computes depends on it.
+        its line.  At the end of the block the last read is reported (a kernel that did all
+        its work closes the line).  Nothing the kernel computes depends on it.
         """
         stop = threading.Event()
 
@@ -364,6 +365,8 @@ class Progress:
         finally:
             stop.set()
             thread.join()
+        done, total = read()
+        self.update(done, total=total)
 
     def __enter__(self) -> "Progress":
         return self

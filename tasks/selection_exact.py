@@ -157,7 +157,10 @@ def lower_bound_task(run_dir: str, measurable: dict, reduction: dict, exact: dic
     key = current_key()
     red_problem = load_reduced(measurable)
     m = red_problem.matrix
-    with Stopwatch() as sw:
+    counter = np.zeros(2, dtype=np.int64)  # the Lagrangian's evaluations done and planned, as it runs
+    bar = Progress("lower bound", 0, unit="evaluations", stage="lower_bound", run_dir=run_dir)
+    polling = bar.polling(lambda: (int(counter[0]), int(counter[1]) or None))
+    with Stopwatch() as sw, bar, polling:
         lp_max = exact.get("lp_max_nnz", 5_000_000)
         method = exact.get("bound", "lagrangian")
         red, skipped = _reduction_within(
@@ -172,6 +175,7 @@ def lower_bound_task(run_dir: str, measurable: dict, reduction: dict, exact: dic
                 lp_max_nnz=lp_max, method=method,
                 lagrangian_evaluations=int(exact.get("lagrangian_evaluations", 400)),
                 lagrangian_work=int(exact.get("lagrangian_work", 2_000_000_000)), time_limit_s=exact.get("time_limit_s"),
+                progress=counter,
             )
             stats = dict(red.stats)
         else:

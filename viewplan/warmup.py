@@ -64,7 +64,7 @@ DEFAULT_PLAN_KERNELS: tuple[tuple[str, str, str], ...] = (
      f"{_C1I}, {_C1I}, {_C1I}, {_C1I}, {_C1I}, {_C1B}, int64, int64, {_C1B}"),
     ("viewplan.selection.exact", "_dominated_columns", f"{_C1I}, {_C1I}, {_C1I}, {_C1I}"),
     # lower bound: the Lagrangian (smoothed dual ascent, its exact value)
-    ("viewplan.selection.lagrangian", "_climb", f"{_C1F}, {_C1F}, float64, int64, int64, {_C1I}, {_C1I}"),
+    ("viewplan.selection.lagrangian", "_climb", f"{_C1F}, {_C1F}, float64, int64, int64, {_C1I}, {_C1I}, {_C1I}"),
     ("viewplan.selection.lagrangian", "_dual_value", f"{_C1F}, {_C1I}, {_C1I}"),
     # distance rows: straight legs and detours through the occupancy grid
     ("viewplan.ordering.distances", "_los_batch", f"{_C3B}, {_C1F}, {_C1F}, float64, {_C2F}, {_C2F}"),

@@ -579,6 +579,7 @@ def compute_lower_bound(
     lagrangian_evaluations: int = 400,
     lagrangian_work: int = 2_000_000_000,
     time_limit_s: float | None = None,
+    progress: np.ndarray | None = None,
 ) -> dict:
     """A proven lower bound on the number of viewpoints covering every measurable face.
 
@@ -600,6 +601,9 @@ def compute_lower_bound(
     solves were spent), a proven bound at every round.  Above ``lp_max_nnz``, or if the first
     LP stops unsolved, the bound is the Lagrangian one.
 
+    ``progress`` ((2,) int64, optional) gets the Lagrangian's evaluations done and planned as
+    it runs (`viewplan.selection.lagrangian.lagrangian_bound`); it changes nothing computed.
+
     Returns
     -------
     dict
@@ -617,7 +621,7 @@ def compute_lower_bound(
         raise ValueError(f"method must be 'lagrangian' or 'lp', not {method!r}")
     red = reduction if reduction is not None else reduce_set_cover(measurable)
     nnz = int(red.matrix.nnz)
-    lagrangian = {"evaluations": lagrangian_evaluations, "work": lagrangian_work}
+    lagrangian = {"evaluations": lagrangian_evaluations, "work": lagrangian_work, "progress": progress}
     if method == "lagrangian":
         return _lagrangian_outcome(red, **lagrangian)
     if lp_max_nnz is None or nnz <= lp_max_nnz:
@@ -638,14 +642,14 @@ def compute_lower_bound(
     return {**out, **_lagrangian_outcome(red, **lagrangian)}
 
 
-def _lagrangian_outcome(red: SetCoverReduction, *, evaluations: int, work: int) -> dict:
+def _lagrangian_outcome(red: SetCoverReduction, *, evaluations: int, work: int, progress: np.ndarray | None = None) -> dict:
     """`compute_lower_bound`'s Lagrangian part: the bound of the reduced instance plus its forced columns."""
     from viewplan.selection.lagrangian import _SMOOTHING, lagrangian_bound
 
     t0 = time.perf_counter()
     nnz = max(int(red.matrix.nnz), 1)
     budget = max(len(_SMOOTHING), min(int(evaluations), int(work) // nnz))
-    lag = lagrangian_bound(red.matrix, evaluations=budget)
+    lag = lagrangian_bound(red.matrix, evaluations=budget, progress=progress)
     fixed = int(red.fixed_index.size)
     return {"lower_bound": fixed + lag.lower_bound, "method": "lagrangian", "lagrangian_value": fixed + lag.bound_value,
             "lagrangian_evaluations": lag.evaluations,

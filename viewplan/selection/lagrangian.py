@@ -340,9 +340,10 @@ def _direction(g, free, s_mem, y_mem, rho, newest, stored, d):
 
 
 @numba.njit(cache=True, nogil=True)
-def _climb(v, scale, mu, evaluations, memory, col_ptr, col_idx):
+def _climb(v, scale, mu, evaluations, memory, col_ptr, col_idx, progress):
     """Projected quasi-Newton (L-BFGS on the free variables, v >= 0) on the smoothed dual, for at
-    most ``evaluations`` function evaluations; ``v`` is moved in place."""
+    most ``evaluations`` function evaluations; ``v`` is moved in place.  ``progress[0]`` (int64)
+    is advanced by one at every evaluation (for a progress line; never read here)."""
     r = v.shape[0]
     g, gn, d, vn = np.empty(r), np.empty(r), np.empty(r), np.empty(r)
     free = np.empty(r, dtype=np.bool_)
@@ -377,6 +378,7 @@ def _climb(v, scale, mu, evaluations, memory, col_ptr, col_idx):
                 decrease += g[i] * (vn[i] - v[i])
             fn = _smoothed(vn, scale, mu, col_ptr, col_idx, gn)
             used += 1
+            progress[0] += 1
             if fn <= f + _ARMIJO * decrease:
                 break
             t *= 0.5
@@ -425,7 +427,7 @@ class DualBound:
     stage_values: tuple[float, ...]
 
 
-def lagrangian_bound(matrix: sp.sparray, *, evaluations: int = 300) -> DualBound:
+def lagrangian_bound(matrix: sp.sparray, *, evaluations: int = 300, progress: np.ndarray | None = None) -> DualBound:
     """A proven lower bound on the unicost set cover of ``matrix``, by smoothed dual ascent.
 
     The multipliers start at each row's cheapest share of a column (``u_i = min 1/|column|`` over
@@ -440,6 +442,10 @@ def lagrangian_bound(matrix: sp.sparray, *, evaluations: int = 300) -> DualBound
     evaluations : int
         Smoothed-dual evaluations in all (each two passes over the nonzeros), shared among the
         smoothing stages by `_STAGE_SHARE`.
+    progress : (2,) int64, optional
+        Written while it runs, for a progress line read from another thread: evaluations done
+        (the start's included) and the evaluations planned in all; never read here, so the
+        bound is the same with or without.
 
     Returns
     -------
@@ -464,8 +470,12 @@ def lagrangian_bound(matrix: sp.sparray, *, evaluations: int = 300) -> DualBound
     values, used = [best_l], 0
     share = np.asarray(_STAGE_SHARE, dtype=np.int64)
     budgets = np.maximum(1, (int(evaluations) * share) // share.sum())
+    progress = np.zeros(2, dtype=np.int64) if progress is None else progress
+    progress[0], progress[1] = 0, int(budgets.sum())
     for mu, budget in zip(_SMOOTHING, budgets):
-        used += int(_climb(v, scale, float(mu), int(budget), _MEMORY, col_ptr, col_idx))
+        progress[0] = used
+        used += int(_climb(v, scale, float(mu), int(budget), _MEMORY, col_ptr, col_idx, progress))
+        progress[0] = used
         u = scale * v
         value = float(_dual_value(u, col_ptr, col_idx))
         values.append(value)
