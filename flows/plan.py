@@ -64,7 +64,7 @@ def _cast_visibility(run_dir: str, part: dict, poses: dict, validity: dict, span
     return list(gather(cast_visibility_chunk_task.map(
         unmapped(run_dir), unmapped(part), unmapped(poses), unmapped(validity), spans, unmapped(criteria),
         **{k: unmapped(v) for k, v in unit.items()},
-    ), what, run_dir=run_dir))
+    ), what, run_dir=run_dir, stage="visibility_chunk", spans=spans, unit="viewpoints"))
 
 
 #: the artifacts every later stage reads the candidates from: the first round's three, then the one
@@ -224,10 +224,11 @@ def plan_ordering(run: dict, config: PlanConfig, refs: dict, grid: dict | None =
     stops = stop_count(selection["meta"]["count"], home is not None)
     if grid is None:
         grid = submit_grid(run_dir, part, config).result()
+    row_spans = distance_chunks(stops, config.distances.chunk_sources)
     rows = gather(distance_rows_task.map(
         unmapped(run_dir), unmapped(part), unmapped(grid), unmapped(poses), unmapped(visibility), unmapped(selection),
-        unmapped(home), distance_chunks(stops, config.distances.chunk_sources),
-    ), "distance rows", run_dir=run_dir)
+        unmapped(home), row_spans,
+    ), "distance rows", run_dir=run_dir, stage="distance_rows", spans=row_spans, unit="rows")
     distances = assemble_distances_task(run_dir, rows)
     tour_params = config.tour.model_dump(exclude={"home_mm"})
     tour = order_tour_task(run_dir, distances, tour_params, home is not None, config.seed)
@@ -254,12 +255,12 @@ def plan_ordering(run: dict, config: PlanConfig, refs: dict, grid: dict | None =
         run_dir, part, grid, poses, visibility, selection, distances, tour, home, config.tour.closed, **robot
     )
     mask_params = config.masks.model_dump()
+    mask_spans = mask_chunks(selection["meta"]["count"], config.masks.chunk_stops)
     chunks = gather(render_masks_task.map(
         unmapped(run_dir), unmapped(part), unmapped(poses), unmapped(visibility), unmapped(selection), unmapped(tour),
-        unmapped(mask_params), unmapped(cam.fov_h_deg), unmapped(cam.fov_v_deg),
-        mask_chunks(selection["meta"]["count"], config.masks.chunk_stops),
+        unmapped(mask_params), unmapped(cam.fov_h_deg), unmapped(cam.fov_v_deg), mask_spans,
         **{k: unmapped(v) for k, v in robot.items()},
-    ), "masks", run_dir=run_dir)
+    ), "masks", run_dir=run_dir, stage="mask_chunk", spans=mask_spans, unit="stops")
     masks = assemble_masks_task(run_dir, visibility, selection, tour, chunks, mask_params, cam.fov_h_deg, cam.fov_v_deg)
     # what the camera sees at every stop, its mask tinted
     views = render_views_task(run_dir, part, poses, visibility, selection, tour, masks, **robot)

@@ -7,6 +7,7 @@ import numpy as np
 from tasks import store
 from tasks._io import Stopwatch, load_mesh
 from tasks._prefect import current_key, run_logger, stage_task
+from tasks.progress import Progress
 from viewplan.coverage.samples import sample_coverage
 
 __all__ = ["sample_coverage_task", "read_units"]
@@ -23,8 +24,11 @@ def sample_coverage_task(run_dir: str, part: dict, spacing_mm: float, curved_mm:
     ``face_sample`` (w,), ``face_weight`` (w,) mm^2.
     """
     mesh = load_mesh(part)
-    with Stopwatch() as sw:
-        s = sample_coverage(mesh, spacing_mm, curved_spacing_mm=curved_mm, turn_deg=turn_deg, seed=seed)
+    bar = Progress("coverage samples", 1000, unit="per mille (est.)", stage="coverage_samples", run_dir=run_dir,
+                   since_start=True)
+    with Stopwatch() as sw, bar:
+        s = sample_coverage(mesh, spacing_mm, curved_spacing_mm=curved_mm, turn_deg=turn_deg, seed=seed,
+                            on_progress=bar.on_share)
     density = s.count / float(mesh.area)
     run_logger().info("%d coverage samples %.3g mm apart (%.3g mm where the surface turns; %.3g per mm^2), %.2f s",
                       s.count, spacing_mm, curved_mm, density, sw.seconds)

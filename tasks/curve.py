@@ -18,6 +18,7 @@ import numpy as np
 from tasks import store
 from tasks._io import Stopwatch, load_reduced
 from tasks._prefect import current_key, stage_task
+from tasks.progress import Progress
 from viewplan.ordering.stops import camera_stops
 from viewplan.ordering.subset import subset_cycle_time_s, subset_tour_length_mm
 from viewplan.selection.partial import CURVE_TARGETS, CurvePoint, coverage_curve
@@ -109,7 +110,10 @@ def coverage_curve_task(
         selected = store.read_artifact(selection, ["selected_index"])["selected_index"].astype(np.int64)
         pools = {_method(r): store.read_artifact(r, ["selected_index"])["selected_index"].astype(np.int64)
                  for r in selections}
-        points = coverage_curve(red.matrix, red.element_area, pools, selected, bound_iterations=bound_iterations)
+        with Progress("coverage curve", len(set(CURVE_TARGETS)), unit="targets", stage="coverage_curve",
+                      run_dir=run_dir) as bar:
+            points = coverage_curve(red.matrix, red.element_area, pools, selected, bound_iterations=bound_iterations,
+                                    on_progress=bar.update)
         s = store.read_attrs(selection)["attrs"]
         lb = store.read_artifact(bound, ["lower_bound"])["lower_bound"][0] if bound is not None else s.get("lower_bound")
         measured = np.zeros(red.matrix.shape[0], bool)

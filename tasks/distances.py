@@ -6,6 +6,7 @@ import numpy as np
 
 from tasks import store
 from tasks._io import Stopwatch
+from tasks.progress import chunk_reporter
 from tasks._prefect import current_key, run_logger, stage_task
 from tasks._stops import part_scene, selected_poses
 from tasks.grid import load_grid
@@ -29,7 +30,8 @@ def distance_rows_task(
     positions = stop_positions(selected_poses(poses, visibility, selection), home_mm)
     source = np.arange(span[0], span[1], dtype=np.int64)
     with Stopwatch() as sw:
-        rows = compute_distance_rows(g, positions, source, mesh_scene_or_mesh=part_scene(part), clearance_mm=g.clearance_mm)
+        rows = compute_distance_rows(g, positions, source, mesh_scene_or_mesh=part_scene(part), clearance_mm=g.clearance_mm,
+                                     on_progress=chunk_reporter(run_dir, "distance_rows", span))
     run_logger().info("distance rows %d-%d of %d: %.2f s", span[0], span[1], len(positions), sw.seconds)
     return store.write_artifact(run_dir, "distance_rows", current_key(), {"rows": rows, "source_index": source}, attrs=sw.attrs())
 

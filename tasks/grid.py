@@ -7,6 +7,7 @@ import numpy as np
 from tasks import store
 from tasks._io import Stopwatch, load_mesh, load_scene
 from tasks._prefect import current_key, stage_task
+from tasks.progress import Progress
 from viewplan.geometry.grid import OccupancyGrid, build_occupancy_grid
 
 __all__ = ["build_grid_task", "load_grid"]
@@ -28,9 +29,12 @@ def load_grid(grid: store.ArtifactRef) -> OccupancyGrid:
 def build_grid_task(run_dir: str, part: dict, points_per_axis: int, margin_mm: float, clearance_mm: float) -> dict:
     """Occupancy grid: ``occupied`` (nx, ny, nz) bool; origin, spacing, clearance in the attributes."""
     mesh = load_mesh(part)
-    with Stopwatch() as sw:
+    scene = load_scene(part).scene
+    bar = Progress("grid", 1000, unit="per mille (est.)", stage="grid", run_dir=run_dir, since_start=True)
+    with Stopwatch() as sw, bar:
         grid = build_occupancy_grid(
-            mesh, points_per_axis=points_per_axis, margin_mm=margin_mm, clearance_mm=clearance_mm, scene=load_scene(part).scene
+            mesh, points_per_axis=points_per_axis, margin_mm=margin_mm, clearance_mm=clearance_mm, scene=scene,
+            on_progress=bar.on_share,
         )
     n = int(points_per_axis)
     return store.write_artifact(

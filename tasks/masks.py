@@ -6,6 +6,7 @@ import numpy as np
 
 from tasks import store
 from tasks._io import Stopwatch, load_column_faces, load_mesh
+from tasks.progress import chunk_reporter
 from tasks._prefect import current_key, run_logger, stage_task
 from tasks._stops import part_scene, selected_poses, selected_viewpoint_ids
 from viewplan.masks import camera_intrinsics, render_masks
@@ -43,6 +44,7 @@ def render_masks_task(
             part_scene(part), sel_poses[stops], faces, fov_h_deg=fov_h_deg, fov_v_deg=fov_v_deg,
             width_px=masks["width_px"], height_px=masks["height_px"], sigma_px=masks["sigma_px"],
             vertices=np.asarray(mesh.vertices), faces=np.asarray(mesh.faces),
+            on_progress=chunk_reporter(run_dir, "mask_chunk", span),
         )
     run_logger().info("masks of stops %d-%d: %.2f s", span[0], span[1], sw.seconds)
     return store.write_artifact(

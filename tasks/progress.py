@@ -44,8 +44,8 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
-__all__ = ["QUIET_ENV", "RECORD_NAME", "Progress", "gather", "format_line", "estimate_eta_s", "progress_artifacts_enabled",
-           "read_records"]
+__all__ = ["QUIET_ENV", "RECORD_NAME", "Progress", "chunk_reporter", "gather", "format_line", "estimate_eta_s",
+           "progress_artifacts_enabled", "read_records"]
 
 #: set to "1" to silence the terminal progress lines (``viewplan plan --quiet``)
 QUIET_ENV = "VIEWPLAN_QUIET"
@@ -155,11 +155,15 @@ class Progress:
     artifact_interval_s : seconds between updates of the Prefect artifact
     stream : where the lines go (default stderr)
     run_dir : the run folder (names the live recording, holds the records; without it neither)
+    since_start : measure the rate from the line's start, not from its first update: for a stage
+        counted in shares of its estimated work (its phases weighed beforehand), which has no
+        one-off start of its own in the count
     """
 
     def __init__(self, what: str, total: int, *, unit: str = "", stage: str | None = None,
                  series: Sequence[str] = (), timeline: str | None = None, log_interval_s: float = 5.0,
-                 artifact_interval_s: float = 2.0, stream=None, run_dir: str | None = None) -> None:
+                 artifact_interval_s: float = 2.0, stream=None, run_dir: str | None = None,
+                 since_start: bool = False) -> None:
         self.what, self.total, self.unit = what, max(0, int(total)), unit
         self.stage = stage or _artifact_key(what).replace("-", "_")
         self.series = tuple(series)
@@ -182,7 +186,13 @@ class Progress:
         self._id = f"{self.stage}:{time.time():.6f}:{id(self):x}"
         self._artifact(force=True)
         self.t0 = time.perf_counter()  # after the artifact's creation: the clock is the stage's
+        if since_start:
+            self.reference = (0.0, 0.0)
         self._record(force=True)
+
+    def on_share(self, share: float) -> None:
+        """A core function's ``on_progress(share)`` callback: ``share`` (0 .. 1) of its estimated work is done."""
+        self.update(min(int(share * self.total), max(self.total - 1, 0)))
 
     # ------------------------------------------------------------ reporting
 
@@ -375,23 +385,53 @@ class Progress:
         self.close()
 
 
-def gather(futures: Iterable[Any], what: str, *, unit: str = "chunks", poll_s: float = 1.0,
-           run_dir: str | None = None) -> list:
+#: what the running mapped tasks of this process have done of their chunks: (run folder, stage, chunk start) -> units
+_PARTIAL: dict[tuple[str, str, int], int] = {}
+
+
+def chunk_reporter(run_dir: str, stage: str, span: Sequence[int]) -> Callable[[int], None]:
+    """``report(done)`` for a mapped task's core loop: ``done`` units of its chunk ``span`` are finished.
+
+    Read by the `gather` of that stage in the same process (the thread runner), so that its line
+    moves while the chunks run; on a Dask worker nothing reads it and the line counts whole
+    chunks.  A plain dictionary store: it costs nothing and changes nothing computed.
+    """
+    key = (str(run_dir), stage, int(span[0]))
+
+    def report(done: int) -> None:
+        _PARTIAL[key] = int(done)
+
+    return report
+
+
+def gather(futures: Iterable[Any], what: str, *, unit: str = "chunks", poll_s: float = 0.5,
+           run_dir: str | None = None, stage: str | None = None, spans: Sequence[Sequence[int]] | None = None) -> list:
     """Wait for mapped task futures with a progress line; their results, in order.
 
     Works for any task runner (threads or Dask): finished futures are counted
     as they come (`prefect.futures.wait` with a timeout), then every result is
     taken in the futures' order, so the outcome is that of ``futures.result()``.  With
-    ``run_dir`` the line's records go to that run folder.
+    ``run_dir`` the line's records go to that run folder.  With ``spans`` (each future's
+    ``[start, stop)``, ``unit`` then naming what they count) the line counts the units of the
+    finished chunks plus what the running ones reported (`chunk_reporter` under ``stage``).
     """
     from prefect.futures import wait
 
     futures = list(futures)
-    bar = Progress(what, len(futures), unit=unit, run_dir=run_dir)
+    sizes = [int(b) - int(a) for a, b in spans] if spans is not None else [1] * len(futures)
+    keys = [(str(run_dir), stage, int(a)) for a, _ in spans] if spans is not None else []
+    bar = Progress(what, sum(sizes), unit=unit, run_dir=run_dir, stage=stage)
+    index = {id(f): i for i, f in enumerate(futures)}
     pending = list(futures)
     while pending:
-        done, not_done = wait(pending, timeout=poll_s)
-        bar.update(len(futures) - len(not_done))
+        _, not_done = wait(pending, timeout=poll_s)
+        running = {index[id(f)] for f in not_done}
+        done = sum(n for i, n in enumerate(sizes) if i not in running)
+        if running and keys:  # a running chunk may report all its units before it returns
+            done = max(0, min(done + sum(min(_PARTIAL.get(keys[i], 0), sizes[i]) for i in running), sum(sizes) - 1))
+        bar.update(done)
         pending = list(not_done)
     bar.close()
+    for k in keys:
+        _PARTIAL.pop(k, None)
     return [f.result() for f in futures]

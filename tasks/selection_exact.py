@@ -235,7 +235,7 @@ def select_exact_task(run_dir: str, part: dict, measurable: dict, reduction: dic
         done, best, spent = (int(x) for x in counter)
         return done, projected_steps(done, best, spent, **limits)
 
-    with Stopwatch() as sw, Progress("exact cover", budget, unit="steps", stage="exact", run_dir=run_dir) as bar:
+    with Stopwatch() as sw, Progress("exact cover", budget, unit="steps", stage="select_exact", run_dir=run_dir) as bar:
         mip_max = exact.get("mip_max_nnz", 200_000)
         red, skipped = _reduction_within(
             reduction, memory_gb,

@@ -9,6 +9,7 @@ import numpy as np
 
 from tasks import store
 from tasks._io import Stopwatch, load_mesh, load_scene
+from tasks.progress import chunk_reporter
 from tasks._prefect import current_key, run_logger, stage_task
 from tasks.coverage_samples import read_units
 from viewplan.constants import REASON_NAMES, REASON_TOOL_COLLIDES, REASON_VALID
@@ -64,7 +65,8 @@ def cast_visibility_chunk_task(
     pose = store.read_artifact(poses, ["poses"])["poses"][valid_index]
     with Stopwatch() as sw:
         indptr, indices, stats = cast_visibility_chunk(scene, pose, blocks, ViewCriteria(**criteria),
-                                                       threads=_test_threads())
+                                                       threads=_test_threads(),
+                                                       on_progress=chunk_reporter(run_dir, "visibility_chunk", span))
     run_logger().info(
         "viewpoints %d-%d: %d rays cast, %d measurable pairs, %.2f s",
         span[0], span[1], stats["candidates"], stats["measurable"], sw.seconds,

@@ -21,7 +21,7 @@ Glossary: k viewpoints, m measurable faces of one viewpoint, h x w pixels.
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Callable, Sequence
 
 import math
 
@@ -259,6 +259,7 @@ def render_masks(
     vertices: np.ndarray | None = None,
     faces: np.ndarray | None = None,
     return_raw: bool = False,
+    on_progress: Callable[[int], None] | None = None,
 ) -> np.ndarray:
     """Masks of many viewpoints sharing one ray-casting scene.
 
@@ -279,6 +280,9 @@ def render_masks(
         The mesh arrays when a scene is given.
     return_raw : bool
         Also return the masks before smoothing.
+    on_progress : callable(done), optional
+        Called with the number of viewpoints cast so far after each batch of rays (for a
+        progress line; nothing here depends on it).
 
     Returns
     -------
@@ -335,6 +339,8 @@ def render_masks(
             ids = np.where(ids == INVALID, lookup.size - 1, ids)  # last slot stays False
             raw_flat[i, pix] = lookup[ids]
             lookup[idx] = False
+        if on_progress is not None:
+            on_progress(int(batch[-1][0]) + 1)
 
     batch, count = [], 0
     for job in jobs:

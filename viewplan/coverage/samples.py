@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import numba
 import numpy as np
@@ -439,14 +440,21 @@ def _turn_deg(point: np.ndarray, normal: np.ndarray, radius: float) -> np.ndarra
     return out
 
 
-def _adaptive_samples(points, d_normal, spacing, curved, turn_deg, visit):
+#: the shares of `sample_coverage`'s time that its steps end at (the dense points, the thinning,
+#: the curved regions' thinning; the owners take the rest), measured on the bunny (2.2 M dense
+#: points): only for its progress, never for a result
+_STEP_END_SHARE = {"dense": 0.37, "thin": 0.57, "curved": 0.89}
+
+
+def _adaptive_samples(points, d_normal, spacing, curved, turn_deg, visit, report=lambda share: None):
     """Samples (indices into the dense points) and each dense point's owner (a dense index).
 
     Thinned to ``spacing`` in the order ``visit``; where a sample's normal turns by
     ``turn_deg`` or more within twice the spacing, the dense points it owns are thinned
-    again to ``curved`` instead, in the same order.
+    again to ``curved`` instead, in the same order.  ``report(share)`` after each thinning.
     """
     kept_mask, owner = _thin(points, d_normal, float(spacing), visit)
+    report(_STEP_END_SHARE["thin"])
     if curved >= spacing:
         return np.flatnonzero(kept_mask), owner
     coarse = np.flatnonzero(kept_mask)
@@ -459,6 +467,7 @@ def _adaptive_samples(points, d_normal, spacing, curved, turn_deg, visit):
     rank[visit] = np.arange(points.shape[0])
     fine_mask, fine_owner = _thin(points[region], d_normal[region], float(curved),
                                   np.argsort(rank[region], kind="stable"))
+    report(_STEP_END_SHARE["curved"])
     owner = owner.copy()
     owner[region] = region[fine_owner]
     kept = np.zeros(points.shape[0], dtype=bool)
@@ -469,7 +478,7 @@ def _adaptive_samples(points, d_normal, spacing, curved, turn_deg, visit):
 
 def sample_coverage(
     mesh: trimesh.Trimesh, spacing_mm: float, *, curved_spacing_mm: float | None = None,
-    turn_deg: float = TURN_DEG, seed: int = 0,
+    turn_deg: float = TURN_DEG, seed: int = 0, on_progress: Callable[[float], None] | None = None,
 ) -> CoverageSamples:
     """Blue-noise samples of the surface ``spacing_mm`` apart, with their area shares (see the module).
 
@@ -483,6 +492,9 @@ def sample_coverage(
     turn_deg : float, deg
     seed : int, the lattice's jitter and priorities (same seed, surface and spacing: same samples,
         byte for byte; the same surface at another tessellation: the same samples within its chord deviation)
+    on_progress : callable(share), optional
+        Called after each step with the share (0 .. 1) of the estimated work done (the steps
+        weighed by `_STEP_END_SHARE`); nothing here depends on it.
 
     Returns
     -------
@@ -502,10 +514,13 @@ def sample_coverage(
     if not (math.isfinite(total) and total > 0):
         raise ValueError("the mesh has no surface area to sample")
     count = int(min(DENSE_MAX, max(64, math.ceil(DENSE_PER_SAMPLE * estimate_sample_count(total, curved)))))
+    report = on_progress if on_progress is not None else (lambda share: None)
     points, face, carried, per_face, visit = _dense_points(mesh, count, seed)
+    report(_STEP_END_SHARE["dense"])
     normals_f = np.asarray(mesh.face_normals, dtype=np.float64)
     # 2. Poisson-disk thinning in a seeded order; 3. every dense point to the nearest sample on its side
-    kept, owner_d = _adaptive_samples(points, normals_f[face], float(spacing_mm), curved, float(turn_deg), visit)
+    kept, owner_d = _adaptive_samples(points, normals_f[face], float(spacing_mm), curved, float(turn_deg), visit,
+                                      report)
     renumber = np.full(points.shape[0], -1, dtype=np.int64)
     renumber[kept] = np.arange(kept.size)
     owner = renumber[owner_d]

@@ -22,6 +22,7 @@ import math
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Callable
 
 import numba
 import numpy as np
@@ -407,6 +408,7 @@ def cast_visibility_chunk(
     *,
     threads: int = 2,
     ray_batch: int = RAY_BATCH,
+    on_progress: Callable[[int], None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, dict]:
     """Measurable faces of a chunk of viewpoints.
 
@@ -427,6 +429,9 @@ def cast_visibility_chunk(
         Threads for the geometric tests (compiled, GIL released).
     ray_batch : int
         Candidate pairs (rays) cast at once, about (count).
+    on_progress : callable(done), optional
+        Called with the number of viewpoints done after each batch (for a progress line;
+        nothing here depends on it).
 
     Returns
     -------
@@ -455,6 +460,8 @@ def cast_visibility_chunk(
         rays, batches, test_s, cast_s = rays + r, batches + 1, test_s + ts, cast_s + tc
         per_view = max(1.0, rays / stop)
         start, size = stop, int(ray_batch // per_view)
+        if on_progress is not None:
+            on_progress(stop)
     indptr = np.zeros(c + 1, dtype=np.int64)
     if counts:
         np.cumsum(np.concatenate(counts), out=indptr[1:])

@@ -24,6 +24,7 @@ Glossary: v grid points (voxels), m query points.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import scipy.ndimage as ndi
@@ -365,6 +366,12 @@ def _components_inside(
     return comp_inside
 
 
+#: the shares of `build_occupancy_grid`'s time that its steps end at (the surface marks, the band,
+#: the band's distances and sides; the components take the rest), measured on the bunny at 200^3:
+#: only for its progress, never for a result
+_STEP_END_SHARE = {"marks": 0.08, "band": 0.37, "occupied": 0.93}
+
+
 def build_occupancy_grid(
     mesh: trimesh.Trimesh,
     *,
@@ -372,6 +379,7 @@ def build_occupancy_grid(
     margin_mm: float,
     clearance_mm: float = 0.0,
     scene: "o3d.t.geometry.RaycastingScene | None" = None,
+    on_progress: Callable[[float], None] | None = None,
 ) -> OccupancyGrid:
     """Occupancy grid of a closed mesh (study 3.2.3.1, plus a clearance band).
 
@@ -387,6 +395,9 @@ def build_occupancy_grid(
         Free points closer than this to the surface are marked occupied, mm, >= 0.
     scene : RaycastingScene, optional
         A scene of the same mesh (``mesh_scene(mesh)``), to avoid rebuilding it.
+    on_progress : callable(share), optional
+        Called after each step with the share (0 .. 1) of the estimated work done (the steps
+        weighed by `_STEP_END_SHARE`); nothing here depends on it.
 
     Returns
     -------
@@ -414,17 +425,21 @@ def build_occupancy_grid(
     # 1. grid points nearest a fine surface lattice
     step = SURFACE_STEP_FRACTION * float(spacing.min())
     near = _surface_marks(mesh, step, lo, spacing, shape)  # (s, 3) marked grid points
+    report = on_progress if on_progress is not None else (lambda share: None)
+    report(_STEP_END_SHARE["marks"])
 
     # 2. band = points within band_mm of a marked point (exact EDT, anisotropic), on a crop of the grid
     c_lo, c_hi, band = _surface_band(near, spacing, shape, reach=max(float(clearance_mm), h_max), step=step)
     crop_shape = band.shape
     occupied_crop = np.zeros(crop_shape, dtype=bool)
+    report(_STEP_END_SHARE["band"])
 
     # 3. band points: distance; the side (majority vote of rays) only where the distance
     #    alone does not decide (closer than the clearance is occupied either way)
     band_index = np.argwhere(band)
     band_xyz = (lo + (band_index + c_lo) * spacing).astype(np.float32)
     occupied_crop[band_index[:, 0], band_index[:, 1], band_index[:, 2]] = _band_occupied(scene, band_xyz, clearance_mm)
+    report(_STEP_END_SHARE["occupied"])
 
     # 4. the band's complement: one decision per 6-connected component
     labels, n_comp = ndi.label(~band)

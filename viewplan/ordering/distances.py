@@ -42,7 +42,7 @@ from __future__ import annotations
 import math
 import weakref
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numba as nb
 import numpy as np
@@ -334,6 +334,7 @@ def compute_distance_rows(
     mesh_scene_or_mesh,
     clearance_mm: float | None = None,
     field_stride: int | None = None,
+    on_progress: Callable[[int], None] | None = None,
 ) -> np.ndarray:
     """Rows of the collision-free distance matrix for some source viewpoints.
 
@@ -354,6 +355,9 @@ def compute_distance_rows(
     field_stride : int, optional
         Subsampling of the grid for the distance fields; default keeps the coarse grid
         under ``COARSE_POINTS_MAX`` points (4 for 200^3, 1 for 58^3 and smaller).
+    on_progress : callable(done), optional
+        Called with the number of rows done after each row's detours (for a progress line;
+        nothing here depends on it).
 
     Returns
     -------
@@ -391,6 +395,8 @@ def compute_distance_rows(
         if targets.size:
             lengths, _verts, _off = ctx.detours(int(s), targets)
             rows[r, targets] = lengths
+        if on_progress is not None:
+            on_progress(r + 1)
     rows = np.maximum(rows, MIN_DISTANCE_MM)
     rows[np.arange(len(source_index)), source_index] = 0.0
     return rows

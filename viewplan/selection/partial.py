@@ -24,6 +24,7 @@ Glossary: e elements (rows), p viewpoints (columns), k selected.
 from __future__ import annotations
 
 import math
+from typing import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -246,6 +247,7 @@ def coverage_curve(
     *,
     targets: tuple[float, ...] = CURVE_TARGETS,
     bound_iterations: int = 80,
+    on_progress: Callable[[int], None] | None = None,
 ) -> list[CurvePoint]:
     """The curve: per target the smallest partial cover over the pools, its bound, and the plan's subset.
 
@@ -257,6 +259,9 @@ def coverage_curve(
     plan_index : (k,) int, the plan's selection (the stops the tour visits)
     targets : shares in (0, 1], any order (computed from the largest down, bounds warm-started)
     bound_iterations : subgradient iterations per target
+    on_progress : callable(done), optional
+        Called with the number of targets done after each (for a progress line; nothing here
+        depends on it).
 
     Returns
     -------
@@ -292,6 +297,8 @@ def coverage_curve(
         previous = CurvePoint(t, best.selected_index, name, min(bound, int(best.selected_index.size)),
                               float(best.info["covered_area_mm2"]), float(plan.info["measurable_area_mm2"]), plan_sub)
         points[t] = previous
+        if on_progress is not None:
+            on_progress(len(points))
     # a bound for a smaller share holds for every larger one (a cover of more is a cover of less)
     carried = 0
     for t in sorted(points):
