@@ -29,6 +29,7 @@ def sample_coverage_task(run_dir: str, part: dict, spacing_mm: float, curved_mm:
     with Stopwatch() as sw, bar:
         s = sample_coverage(mesh, spacing_mm, curved_spacing_mm=curved_mm, turn_deg=turn_deg, seed=seed,
                             on_progress=bar.on_share)
+        bar.finish()
     density = s.count / float(mesh.area)
     run_logger().info("%d coverage samples %.3g mm apart (%.3g mm where the surface turns; %.3g per mm^2), %.2f s",
                       s.count, spacing_mm, curved_mm, density, sw.seconds)

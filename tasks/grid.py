@@ -36,6 +36,7 @@ def build_grid_task(run_dir: str, part: dict, points_per_axis: int, margin_mm: f
             mesh, points_per_axis=points_per_axis, margin_mm=margin_mm, clearance_mm=clearance_mm, scene=scene,
             on_progress=bar.on_share,
         )
+        bar.finish()
     n = int(points_per_axis)
     return store.write_artifact(
         run_dir, "grid", current_key(), {"occupied": grid.occupied},

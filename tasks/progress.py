@@ -191,8 +191,14 @@ class Progress:
         self._record(force=True)
 
     def on_share(self, share: float) -> None:
-        """A core function's ``on_progress(share)`` callback: ``share`` (0 .. 1) of its estimated work is done."""
+        """A core function's ``on_progress(share)`` callback: ``share`` (0 .. 1) of its estimated work is done
+        (the line ends with `finish`, not here)."""
         self.update(min(int(share * self.total), max(self.total - 1, 0)))
+
+    def finish(self, *, note: str = "") -> None:
+        """All the work is done: the line ends at its total."""
+        self.update(self.total, note=note)
+        self.close(note=note)
 
     # ------------------------------------------------------------ reporting
 
@@ -238,7 +244,7 @@ class Progress:
             self._record_path = None
 
     def _print(self, final: bool, note: str = "") -> None:
-        if self._quiet:
+        if self._quiet or (not final and self.total == 0):
             return
         now = time.perf_counter()
         if not final and now - self._last_print < (0.2 if self._tty else self._log_interval):
