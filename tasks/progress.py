@@ -97,6 +97,9 @@ def estimate_eta_s(reference: tuple[float, float] | None, elapsed_s: float, done
 def format_line(what: str, done: float, total: float, elapsed_s: float, unit: str = "", note: str = "",
                 *, over: bool = False, eta_s: float = float("nan")) -> str:
     """``what  done/total unit  pct  elapsed  ETA`` (``eta_s`` NaN: "ETA ?"; ``over``: "done")."""
+    if total <= 0 and done <= 0:  # a stage that had nothing of its unit to do (a search that was not needed)
+        tail = (f"no {unit} needed" if unit else "nothing to count") + f"  {_fmt_seconds(elapsed_s)} elapsed  done"
+        return f"{what:<22s} {tail}" + (f"  {note}" if note else "")
     frac = min(1.0, done / total) if total > 0 else 1.0
     eta = eta_s
     head = f"{what:<22s} {int(done):>7,}/{int(total):,}" + (f" {unit}" if unit else "")

@@ -18,6 +18,9 @@ def test_line_says_what_how_far_and_how_long_is_left():
     assert "ETA 18.0 s" in line
     assert format_line("masks", 12, 12, 6.0).endswith("done")
     assert "ETA ?" in format_line("masks", 0, 12, 1.0)
+    # a stage with nothing of its unit to do says so, not "0/0 ... 100.0 %"
+    assert format_line("exact cover", 0, 0, 0.1, "steps").split() == ["exact", "cover", "no", "steps", "needed",
+                                                                      "0.1", "s", "elapsed", "done"]
 
 
 def test_eta_leaves_out_the_stages_start():
