@@ -1,9 +1,10 @@
 """Compile ahead: the numba kernels of a default plan, compiled before the plan reaches them.
 
 A fresh install has an empty numba cache, and the first plan compiles its kernels
-as it meets them (19 kernels with their callees: tens of
+as it meets them (27 kernels with their callees: tens of
 seconds of silence, most of it in the first stages).  `warm_kernels` compiles them
-in pipeline order for the argument types the stages pass (`DEFAULT_PLAN_KERNELS`),
+in pipeline order (the exact cover's local search last, see `DEFAULT_PLAN_KERNELS`)
+for the argument types the stages pass,
 so that the command line can do it in a background thread while its Prefect
 server starts.
 
@@ -17,6 +18,20 @@ it calls first it compiles itself, and warming then finds it done: no kernel is
 compiled twice in one process (a worker process started before its kernel was
 saved compiles its own).  The signatures are given as tuples of numba types, as a call
 gives them, since numba's cache index is keyed by the signature as passed.
+
+What a first run compiles is kept small by how the kernels are written (``python -m
+bench.compile`` measures it kernel by kernel, and lists what a plan compiled):
+
+* one signature per kernel: callers pass C-contiguous, writable arrays (trimesh's cached
+  arrays are read-only, and a read-only array is another signature), and a callee gets
+  ``np.int64(0)`` rather than a literal ``0`` (numba types a literal argument as its own
+  type and compiles the callee once more for it);
+* no array assigned to a slice (``out[:k] = buf[:k]``): numba compiles an error message
+  with the shapes formatted into it for that, seconds in a fresh process; rows are
+  copied element by element, and 3-vector arithmetic is written per coordinate (the same
+  operations as numpy's array expressions, so the same values);
+* no ``np.sort`` inside a kernel (its quicksort is seconds to compile): `reduction`'s
+  integer rows use a heap sort, which gives the same array.
 """
 
 from __future__ import annotations
@@ -78,6 +93,12 @@ DEFAULT_PLAN_KERNELS: tuple[tuple[str, str, str], ...] = (
     ("viewplan.ordering.tour", "_deposit", f"{_C2F}, {_C2I}, {_C1F}, float64, boolean"),
     # masks
     ("viewplan.masks", "_cover", f"{_C3F}, int64, int64, float64"),
+    # exact cover: the row-weighting local search, last although its stage runs before the distance
+    # rows: it runs only where the heuristic cover is above the bound (not on the demo part), and the
+    # kernels after it in stage order are needed by every plan
+    ("viewplan.selection.localsearch", "_neighbour_lists", f"{_C1I}, {_C1I}, {_C1I}, {_C1I}"),
+    ("viewplan.selection.localsearch", "_rwls",
+     f"{_C1I}, {_C1I}, {_C1I}, {_C1I}, {_C1I}, int32[::1], {_C1I}, int64, int64, int64, int64, {_C1I}"),
 )
 
 #: the kernels a plan with an arm (``robot.model`` other than ``"none"``) adds: the forward
@@ -138,10 +159,10 @@ def load_kernels(kernels: Sequence[tuple[str, str, str]] = DEFAULT_PLAN_KERNELS)
     from viewplan import masks
     from viewplan.coverage import candidate_points, lattice, reduction, samples, visibility
     from viewplan.ordering import distances, tour
-    from viewplan.selection import exact, lagrangian
+    from viewplan.selection import exact, lagrangian, localsearch
 
     modules = {m.__name__: m for m in (lattice, candidate_points, samples, visibility, reduction, exact, lagrangian,
-                                       distances, tour, masks)}
+                                       localsearch, distances, tour, masks)}
     if any(module.startswith("viewplan.robot.") for module, _, _ in kernels):
         from viewplan.robot import kinematics, ordering
 

@@ -55,7 +55,7 @@ def lattice_spacing_mm(area_mm2: float, count: int) -> float:
     return math.sqrt(float(area_mm2) / max(int(count), 1))
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=True, nogil=True)
 def _mix(x):
     """splitmix64's finaliser: a well-spread 64-bit hash of ``x`` (uint64).
 
@@ -67,20 +67,20 @@ def _mix(x):
     return x ^ (x >> np.uint64(31))
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=True, nogil=True)
 def _node_key(i, j, k):
     half = np.int64(_COORD_HALF)
     return ((np.uint64(i + half) << np.uint64(2 * _COORD_BITS)) | (np.uint64(j + half) << np.uint64(_COORD_BITS))
             | np.uint64(k + half))
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=True, nogil=True)
 def _unit(x):
     """A float in [0, 1) from the top 53 bits of ``x``."""
     return float(x >> np.uint64(11)) * (1.0 / 9007199254740992.0)
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=True, nogil=True)
 def _closest_on_triangle(px, py, pz, t):
     """The closest point of triangle ``t`` (3, 3) to (px, py, pz), as a tuple (Ericson, *Real-Time
     Collision Detection*, 5.1.5), without allocating."""
@@ -121,7 +121,7 @@ def _closest_on_triangle(px, py, pz, t):
     return ax + abx * v + acx * w, ay + aby * v + acy * w, az + abz * v + acz * w
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=True, nogil=True)
 def _node(base, salt, i, j, k, h):
     """The jittered node of cell (i, j, k): its position inside the cell from a hash of the cell."""
     hx = _mix(base ^ salt)
@@ -133,7 +133,7 @@ def _node(base, salt, i, j, k, h):
     return x, y, z
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=True, nogil=True)
 def _row_span(t, u, v, lo, hi):
     """The range of coordinate ``v`` over the part of triangle ``t`` (3, 3) whose coordinate ``u``
     lies in [lo, hi] (projected along the third axis); (inf, -inf) if none does."""
@@ -240,7 +240,7 @@ def _band(tri, normals, h, salt, cap):
     return keys, dist, face, filled
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=True, nogil=True)
 def _keep(keys, dist, face, align, mask, key, d, f, facing, tie):
     """Keep face ``f`` at distance ``d`` for ``key`` in the open-addressing table if it is the nearest
     (on a tie the one facing the node, then the lowest index); 1 if the key is new, else 0."""
@@ -315,7 +315,9 @@ def lattice_points(
     ValueError
         No area, or a part so large against the lattice that its cells cannot be numbered.
     """
-    tri = np.ascontiguousarray(mesh.triangles, dtype=np.float64)
+    # writable C arrays: trimesh's cached arrays are read-only, and a read-only argument is another
+    # signature for numba to compile (the one the warm-up compiles is writable)
+    tri = np.require(mesh.triangles, dtype=np.float64, requirements=("C", "W"))
     area = float(mesh.area)
     if not (math.isfinite(area) and area > 0):
         raise ValueError("the mesh has no surface area to sample")
@@ -324,7 +326,7 @@ def lattice_points(
     if extent / h + 2 >= _COORD_HALF:
         raise ValueError(f"the part reaches {extent:.0f} mm from its origin: more than {_COORD_HALF - 2} lattice cells "
                          f"of {h:.4g} mm (ask for fewer points or move the part near its origin)")
-    normals = np.ascontiguousarray(mesh.face_normals, dtype=np.float64)
+    normals = np.require(mesh.face_normals, dtype=np.float64, requirements=("C", "W"))
     salt = _salt(seed, stream)
     cap = 1 << max(10, math.ceil(math.log2(_SLOTS_PER_POINT * count / _MAX_LOAD + 1)))
     while True:

@@ -98,6 +98,32 @@ def _accumulate(indptr, indices, column0, salt, h1, h2, count):
 
 
 @numba.njit(cache=True, nogil=True)
+def _heap_sort(a, lo, hi):
+    """Sort ``a[lo:hi]`` in place (integers: any correct sort gives the same array); numba's own
+    ``np.sort`` costs seconds of compiling in a fresh process, this a fraction of one."""
+    n = hi - lo
+    for root in range(n // 2 - 1, -1, -1):
+        _sift_down(a, lo, root, n)
+    for end in range(n - 1, 0, -1):
+        a[lo], a[lo + end] = a[lo + end], a[lo]
+        _sift_down(a, lo, np.int64(0), end)  # an int64: a literal 0 would compile a second signature
+
+
+@numba.njit(cache=True, nogil=True)
+def _sift_down(a, lo, root, n):
+    while True:
+        child = 2 * root + 1
+        if child >= n:
+            return
+        if child + 1 < n and a[lo + child + 1] > a[lo + child]:
+            child += 1
+        if a[lo + root] >= a[lo + child]:
+            return
+        a[lo + root], a[lo + child] = a[lo + child], a[lo + root]
+        root = child
+
+
+@numba.njit(cache=True, nogil=True)
 def _reduced_rows(indptr, indices, face_element, representative, stamp, column0, out_ptr, out_idx, fill):
     """Reduced entries of one chunk; returns (entries written, exact?)."""
     exact = True
@@ -117,7 +143,7 @@ def _reduced_rows(indptr, indices, face_element, representative, stamp, column0,
                 exact = False
         out_ptr[c + 1] = fill
         # elements in increasing order within the column
-        out_idx[start:fill] = np.sort(out_idx[start:fill])
+        _heap_sort(out_idx, start, fill)
     return fill, exact
 
 

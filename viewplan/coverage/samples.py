@@ -315,15 +315,16 @@ def _thin_and_assign(points, normals, spacing, lo, offsets, cell_of, indptr, nbr
                 break
         if found < 0:
             if m == rec.shape[0]:
+                # element by element (see `viewplan.warmup`)
                 grown = np.empty((2 * m, 6), dtype=np.float64)
-                grown[:m] = rec
-                rec = grown
                 g_next = np.empty(2 * m, dtype=np.int32)
-                g_next[:m] = rec_next
-                rec_next = g_next
                 g_id = np.empty(2 * m, dtype=np.int64)
-                g_id[:m] = rec_id
-                rec_id = g_id
+                for q in range(m):
+                    for k in range(6):
+                        grown[q, k] = rec[q, k]
+                    g_next[q] = rec_next[q]
+                    g_id[q] = rec_id[q]
+                rec, rec_next, rec_id = grown, g_next, g_id
             rec[m, 0], rec[m, 1], rec[m, 2] = px, py, pz
             rec[m, 3], rec[m, 4], rec[m, 5] = nx, ny, nz
             rec_id[m] = i

@@ -178,7 +178,8 @@ def _candidates(origins, rots, centroids, normals, prm, block_ptr, block_centre,
                     if code == CODE_PASS:
                         if k == out.shape[0]:
                             grown = np.empty(2 * out.shape[0], dtype=np.int64)
-                            grown[:k] = out[:k]
+                            for q in range(k):  # element by element (see `viewplan.warmup`)
+                                grown[q] = out[q]
                             out = grown
                         out[k] = i
                         k += 1

@@ -72,7 +72,9 @@ def _descend(field, cspacing, start):
     while True:
         if count == path.shape[0]:
             grown = np.empty((2 * path.shape[0], 3), dtype=np.int64)
-            grown[:count] = path[:count]
+            for q in range(count):
+                for a in range(3):
+                    grown[q, a] = path[q, a]
             path = grown
         path[count, 0] = ci
         path[count, 1] = cj
@@ -115,6 +117,9 @@ def _taut(v, protect, occ, origin, spacing, step, sweeps, bisections):
     Vertices flagged in ``protect`` stay put during the first sweep (fresh midpoints,
     so their corners get pulled towards them before they may go).
     """
+    # the arithmetic on 3-vectors is written out per coordinate, into these (the same operations as
+    # numpy's array expressions, so the same values; far less for numba to compile)
+    chord, rel, target, x = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
     for sweep in range(sweeps):
         if v.shape[0] <= 2:
             break
@@ -131,23 +136,28 @@ def _taut(v, protect, occ, origin, spacing, step, sweeps, bisections):
                 alive[i] = False
                 moved = True
                 continue
-            chord = nxt - p
+            for a in range(3):
+                chord[a] = nxt[a] - p[a]
+                rel[a] = v[i, a] - p[a]
             cc = np.dot(chord, chord)
             t = 0.0
             if cc > 0.0:
-                t = min(max(np.dot(v[i] - p, chord) / cc, 0.0), 1.0)
-            target = p + t * chord
+                t = min(max(np.dot(rel, chord) / cc, 0.0), 1.0)
+            for a in range(3):
+                target[a] = p[a] + t * chord[a]
             lo = 0.0
             hi = 1.0
             for _b in range(bisections):
                 mid = 0.5 * (lo + hi)
-                x = v[i] + mid * (target - v[i])
+                for a in range(3):
+                    x[a] = v[i, a] + mid * (target[a] - v[i, a])
                 if _los(occ, origin, spacing, step, p, x) and _los(occ, origin, spacing, step, x, nxt):
                     lo = mid
                 else:
                     hi = mid
             if lo > 0.0:
-                v[i] = v[i] + lo * (target - v[i])
+                for a in range(3):
+                    v[i, a] = v[i, a] + lo * (target[a] - v[i, a])
                 moved = True
             # slide along each segment towards a neighbour: that segment stays clear
             # and the length cannot grow (triangle inequality); check only the other
@@ -158,19 +168,34 @@ def _taut(v, protect, occ, origin, spacing, step, sweeps, bisections):
                 hi = 1.0
                 for _b in range(bisections):
                     mid = 0.5 * (lo + hi)
-                    x = v[i] + mid * (anchor - v[i])
+                    for a in range(3):
+                        x[a] = v[i, a] + mid * (anchor[a] - v[i, a])
                     if _los(occ, origin, spacing, step, x, other):
                         lo = mid
                     else:
                         hi = mid
                 if lo > 0.0:
-                    v[i] = v[i] + lo * (anchor - v[i])
+                    for a in range(3):
+                        v[i, a] = v[i, a] + lo * (anchor[a] - v[i, a])
                     moved = True
             prev = i
-        v = v[alive]
+        v = _rows_where(v, alive)
         if not moved:
             break
     return v
+
+
+@nb.njit(nogil=True, cache=True)
+def _rows_where(v, keep):
+    """The rows of ``v`` (w, 3) where ``keep`` (w,) is True, a new array (``v[keep]`` written out)."""
+    out = np.empty((int(keep.sum()), 3))
+    q = 0
+    for i in range(v.shape[0]):
+        if keep[i]:
+            for a in range(3):
+                out[q, a] = v[i, a]
+            q += 1
+    return out
 
 
 @nb.njit(nogil=True, cache=True)
@@ -187,31 +212,30 @@ def _pull(chain, occ, origin, spacing, step, sweeps, bisections, rounds, cos_spl
     m = chain.shape[0]
     if m <= 2:
         return chain.copy()
-    keep = np.empty((m, 3))
-    keep[0] = chain[0]
-    count = 1
+    keep = np.zeros(m, dtype=np.bool_)
+    keep[0] = True
     anchor = 0
     k = 1
     while k < m - 1:
         if _los(occ, origin, spacing, step, chain[anchor], chain[k + 1]):
             k += 1
         else:
-            keep[count] = chain[k]
-            count += 1
+            keep[k] = True
             anchor = k
             k = anchor + 1
-    keep[count] = chain[m - 1]
-    count += 1
-    v = keep[:count].copy()
+    keep[m - 1] = True
+    v = _rows_where(chain, keep)
     v = _taut(v, np.zeros(v.shape[0], dtype=np.bool_), occ, origin, spacing, step, sweeps, bisections)
+    e0, e1 = np.empty(3), np.empty(3)
     for _round in range(rounds):
         if v.shape[0] <= 2:
             break
         # split the segments next to sharp corners, then pull again
         split = np.zeros(v.shape[0] - 1, dtype=np.bool_)
         for i in range(1, v.shape[0] - 1):
-            e0 = v[i] - v[i - 1]
-            e1 = v[i + 1] - v[i]
+            for a in range(3):
+                e0[a] = v[i, a] - v[i - 1, a]
+                e1[a] = v[i + 1, a] - v[i, a]
             n0 = math.sqrt(np.dot(e0, e0))
             n1 = math.sqrt(np.dot(e1, e1))
             if n0 > 0.0 and n1 > 0.0:
@@ -226,12 +250,15 @@ def _pull(chain, occ, origin, spacing, step, sweeps, bisections, rounds, cos_spl
         fresh = np.zeros(v.shape[0] + n_split, dtype=np.bool_)
         q = 0
         for i in range(v.shape[0] - 1):
-            w[q] = v[i]
+            for a in range(3):
+                w[q, a] = v[i, a]
             q += 1
             if split[i]:
-                w[q] = 0.5 * (v[i] + v[i + 1])
+                for a in range(3):
+                    w[q, a] = 0.5 * (v[i, a] + v[i + 1, a])
                 fresh[q] = True
                 q += 1
-        w[q] = v[v.shape[0] - 1]
+        for a in range(3):
+            w[q, a] = v[v.shape[0] - 1, a]
         v = _taut(w, fresh, occ, origin, spacing, step, sweeps, bisections)
     return v

@@ -103,6 +103,11 @@ def _detour_paths(field, stride, cspacing, occ, origin, spacing, step, src_xyz, 
     offsets = np.zeros(t_count + 1, dtype=np.int64)
     verts = np.empty((max(16 * t_count, 16), 3))
     used = 0
+    # rows are copied coordinate by coordinate (no slice assignment: see `viewplan.warmup`)
+    head = 0
+    for a in range(3):
+        if src_xyz[a] != src_entry[a]:
+            head = 1
     for t in range(t_count):
         cpath = _descend(field, cspacing, tgt_coarse[t])
         if cpath.shape[0] == 0:
@@ -112,29 +117,38 @@ def _detour_paths(field, stride, cspacing, occ, origin, spacing, step, src_xyz, 
         k = cpath.shape[0]
         # chain source entry -> coarse nodes (reversed descent) -> target entry
         chain = np.empty((k + 2, 3))
-        chain[0] = src_entry
+        for a in range(3):
+            chain[0, a] = src_entry[a]
+            chain[k + 1, a] = tgt_entry[t, a]
         for q in range(k):
             node = cpath[k - 1 - q]
             for a in range(3):
                 chain[q + 1, a] = origin[a] + node[a] * stride * spacing[a]
-        chain[k + 1] = tgt_entry[t]
         pulled = _pull(chain, occ, origin, spacing, step, sweeps, bisections, rounds, cos_split)
-        head = 1 if np.any(src_xyz != src_entry) else 0
-        tail = 1 if np.any(tgt_xyz[t] != tgt_entry[t]) else 0
+        tail = 0
+        for a in range(3):
+            if tgt_xyz[t, a] != tgt_entry[t, a]:
+                tail = 1
         w = pulled.shape[0] + head + tail
         while used + w > verts.shape[0]:
             grown = np.empty((2 * verts.shape[0], 3))
-            grown[:used] = verts[:used]
+            for q in range(used):
+                for a in range(3):
+                    grown[q, a] = verts[q, a]
             verts = grown
-        if head:
-            verts[used] = src_xyz
-        verts[used + head : used + head + pulled.shape[0]] = pulled
-        if tail:
-            verts[used + w - 1] = tgt_xyz[t]
+        for a in range(3):
+            if head:
+                verts[used, a] = src_xyz[a]
+            for q in range(pulled.shape[0]):
+                verts[used + head + q, a] = pulled[q, a]
+            if tail:
+                verts[used + w - 1, a] = tgt_xyz[t, a]
         total = 0.0
         for q in range(used + 1, used + w):
-            d = verts[q] - verts[q - 1]
-            total += math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+            d0 = verts[q, 0] - verts[q - 1, 0]
+            d1 = verts[q, 1] - verts[q - 1, 1]
+            d2 = verts[q, 2] - verts[q - 1, 2]
+            total += math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
         lengths[t] = total
         used += w
         offsets[t + 1] = used

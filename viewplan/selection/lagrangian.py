@@ -349,7 +349,8 @@ def _climb(v, scale, mu, evaluations, memory, col_ptr, col_idx, progress):
     free = np.empty(r, dtype=np.bool_)
     s_mem, y_mem, rho = np.zeros((memory, r)), np.zeros((memory, r)), np.zeros(memory)
     f = _smoothed(v, scale, mu, col_ptr, col_idx, g)
-    used, newest, stored = 1, memory - 1, 0
+    # an int64, not the literal 0: a callee typed with a literal argument is compiled a second time
+    used, newest, stored = 1, memory - 1, np.int64(0)
     while used < evaluations:
         for i in range(r):
             free[i] = v[i] > 0.0 or g[i] < 0.0

@@ -125,12 +125,14 @@ def _neighbour_lists(col_ptr, col_idx, row_ptr, row_idx):
     seen = np.full(c, -1, dtype=np.int64)
     ptr = np.zeros(c + 1, dtype=np.int64)
     idx = np.empty(0, dtype=np.int32)
+    # typed arguments, not literals: each literal would compile `_scan_neighbours` once more
+    at0, count_only, fill = np.int64(0), np.bool_(False), np.bool_(True)
     for j in range(c):  # count, then fill
-        ptr[j + 1] = ptr[j] + _scan_neighbours(j, col_ptr, col_idx, row_ptr, row_idx, seen, idx, 0, False)
+        ptr[j + 1] = ptr[j] + _scan_neighbours(j, col_ptr, col_idx, row_ptr, row_idx, seen, idx, at0, count_only)
     idx = np.empty(ptr[c], dtype=np.int32)
     seen[:] = -1
     for j in range(c):
-        _scan_neighbours(j, col_ptr, col_idx, row_ptr, row_idx, seen, idx, ptr[j], True)
+        _scan_neighbours(j, col_ptr, col_idx, row_ptr, row_idx, seen, idx, ptr[j], fill)
     return ptr, idx
 
 
@@ -176,7 +178,7 @@ def _seed_state(seed):
 def _cheapest(in_s, score, stamp, tabu):
     """The cover's column (other than ``tabu``) whose removal loses the least weight, ties to the
     one unchanged for longest, then the lowest index; -1 if there is none."""
-    pick = -1
+    pick = np.int64(-1)  # not the literal -1: the callees it reaches would compile for it too
     for j in range(in_s.shape[0]):
         if in_s[j] and j != tabu and (pick < 0 or score[j] > score[pick] or (score[j] == score[pick] and stamp[j] < stamp[pick])):
             pick = j
@@ -187,7 +189,7 @@ def _cheapest(in_s, score, stamp, tabu):
 def _repair_column(i, row_ptr, row_idx, can_add, score, stamp):
     """Row ``i``'s column of largest gain among those allowed to come back (ties: unchanged for
     longest); if none is allowed, the best of all its columns."""
-    add = -1
+    add = np.int64(-1)  # not the literal -1 (see `_cheapest`)
     for q in range(row_ptr[i], row_ptr[i + 1]):
         k = row_idx[q]
         if not can_add[k]:

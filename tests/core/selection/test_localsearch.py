@@ -77,3 +77,21 @@ def test_the_progress_counter_changes_nothing_and_ends_at_the_searchs_figures():
     ex_counted = select_exact(a, np.ones(a.shape[0]), mip_max_nnz=10, local_search_steps=2000, seed=1,
                               local_search_progress=np.zeros(3, dtype=np.int64))
     assert np.array_equal(ex_plain.selected_index, ex_counted.selected_index)
+
+
+def test_local_search_calls_its_kernels_with_the_types_the_warm_up_lists():
+    """Each kernel compiles one signature, the listed one (a literal argument to a callee, or
+    another array type, would compile it again in the plan)."""
+    from viewplan.selection import localsearch
+    from viewplan.warmup import DEFAULT_PLAN_KERNELS, kernel_signature
+
+    listed = {name: kernel_signature(types) for module, name, types in DEFAULT_PLAN_KERNELS
+              if module == "viewplan.selection.localsearch"}
+    assert set(listed) == {"_neighbour_lists", "_rwls"}
+    a = _random_cover(3)
+    improve_cover(a, _repair(a, _greedy_cover(a)), steps=200, seed=0)
+    for name, signature in listed.items():
+        assert getattr(localsearch, name).signatures == [signature], name
+    # the callees compiled with their caller (none where it came from numba's cache)
+    for callee in (localsearch._add, localsearch._remove, localsearch._scan_neighbours, localsearch._touch_neighbours):
+        assert len(callee.signatures) <= 1, (callee.py_func.__name__, callee.signatures)
