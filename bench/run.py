@@ -24,7 +24,7 @@ from bench import fuzz, generation, ordering, orchestration, parts, robot, scale
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_PART = ROOT.parent / "shared" / "parts" / "bunny_45k.ply"
-SECTIONS = ("generation", "selection", "ordering", "orchestration", "parts", "robot", "cell", "scale", "fuzz", "soak", "faults", "workers", "firstrun", "curve", "progress")
+SECTIONS = ("generation", "selection", "ordering", "orchestration", "parts", "robot", "cell", "scale", "fuzz", "soak", "faults", "workers", "firstrun", "compile", "curve", "progress")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -42,6 +42,8 @@ def main(argv: list[str] | None = None) -> int:
                          "workers (two Dask workers pinned one a core over one, the refined bunny), "
                          "firstrun (the README's first command and the first bunny plan on a fresh clone, "
                          "first vs second run), "
+                         "compile (every numba kernel of the warm-up list compiled on an empty cache, then loaded; "
+                         "what the demo compiles), "
                          "curve (the coverage-cost curve of the bunny, CTC-03 from STEP and the gears; the report's size and time), "
                          "progress (each long stage's ETA at a tenth of its run against its actual time, the bunny and "
                          "CTC-01 from STEP)")
@@ -103,6 +105,10 @@ def main(argv: list[str] | None = None) -> int:
         from bench import firstrun
 
         firstrun.main(["--out", str(out / "firstrun"), "--part", args.part])
+    if "compile" in sections:
+        from bench import compile as compile_section
+
+        compile_section.main(["--out", str(out / "compile"), "--plan", "demo"])
     if "curve" in sections:
         from bench import curve
 
