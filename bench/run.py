@@ -24,7 +24,7 @@ from bench import fuzz, generation, ordering, orchestration, parts, robot, scale
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_PART = ROOT.parent / "shared" / "parts" / "bunny_45k.ply"
-SECTIONS = ("generation", "selection", "ordering", "orchestration", "parts", "robot", "cell", "scale", "fuzz", "soak", "faults", "workers", "firstrun", "compile", "curve", "progress")
+SECTIONS = ("generation", "selection", "ordering", "orchestration", "parts", "robot", "cell", "scale", "fuzz", "soak", "faults", "workers", "firstrun", "compile", "limit", "curve", "progress")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -44,6 +44,8 @@ def main(argv: list[str] | None = None) -> int:
                          "first vs second run), "
                          "compile (every numba kernel of the warm-up list compiled on an empty cache, then loaded; "
                          "what the demo compiles), "
+                         "limit (the bunny and CTC-01 from STEP: each stage against its kernel alone, the time "
+                         "outside the stages, the critical path), "
                          "curve (the coverage-cost curve of the bunny, CTC-03 from STEP and the gears; the report's size and time), "
                          "progress (each long stage's ETA at a tenth of its run against its actual time, the bunny and "
                          "CTC-01 from STEP)")
@@ -101,18 +103,7 @@ def main(argv: list[str] | None = None) -> int:
 
         results["workers"] = workers.run_section(args.part, out / "workers", cores=[0, 1],
                                                  max_edge_mm=workers.HEAVY_EDGE_MM)
-    if "firstrun" in sections:
-        from bench import firstrun
-
-        firstrun.main(["--out", str(out / "firstrun"), "--part", args.part])
-    if "compile" in sections:
-        from bench import compile as compile_section
-
-        compile_section.main(["--out", str(out / "compile"), "--plan", "demo"])
-    if "curve" in sections:
-        from bench import curve
-
-        curve.main(["--out", str(out / "curve")])
+    _print_only_sections(sections, args.part, out)
     if "progress" in sections:
         from bench import progress
 
@@ -120,6 +111,26 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2, default=str))
     return 0
+
+
+def _print_only_sections(sections: set[str], part: str, out: Path) -> None:
+    """The sections that print their tables and return no figures: first run, compile, limit, curve."""
+    if "firstrun" in sections:
+        from bench import firstrun
+
+        firstrun.main(["--out", str(out / "firstrun"), "--part", part])
+    if "compile" in sections:
+        from bench import compile as compile_section
+
+        compile_section.main(["--out", str(out / "compile"), "--plan", "demo"])
+    if "limit" in sections:
+        from bench import limit
+
+        limit.main(["--out", str(out / "limit"), "--part", part, "--part", str(limit.DEFAULT_PARTS[1])])
+    if "curve" in sections:
+        from bench import curve
+
+        curve.main(["--out", str(out / "curve")])
 
 
 if __name__ == "__main__":
