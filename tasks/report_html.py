@@ -11,8 +11,10 @@ and the lineage (every artifact's content hash) with how to audit it.  The stops
 closed ``<details>`` sections of small JPEG thumbnails, so a plan of 1,000 stops stays a few
 megabytes that a browser opens in seconds.
 
-Not cached: it runs at the end of every plan (a cached rerun rewrites it in a second) and
-also writes each stop's view as ``views/stop<i>_vp<id>.png``, named as its mask in ``masks/``.
+Not a cached stage: it runs at the end of every plan and also writes each stop's view as
+``views/stop<i>_vp<id>.png``, named as its mask in ``masks/``; but a rerun made from the same
+inputs (every figure, artifact and setting, and this code) finds ``.report.json`` naming them
+and every file it wrote still there, and writes nothing.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from prefect import task
 
 from tasks import store
 from tasks._io import load_mesh, load_reduced, load_scene
+from tasks._prefect import stage_code_version
 from tasks.curve import curve_table_lines
 from tasks.export import mask_png_name
 from tasks.report import atomic_write_text
@@ -41,6 +44,8 @@ __all__ = ["REPORT_NAME", "write_report", "write_report_task", "publish_report_t
            "refs_from_lineage", "rewrite_report"]
 
 REPORT_NAME = "report.html"
+#: what the report was last written from (a digest of its inputs) and the files it wrote, in the run folder
+REPORT_MANIFEST = ".report.json"
 #: thumbnail's longer side (pixels) of a stop's view and mask in the report
 THUMB_PX = 112
 #: side (pixels) of a coverage-map or diagnosis picture
@@ -417,10 +422,38 @@ def write_report(run: Mapping[str, Any], config: PlanConfig, summary: Mapping[st
     return str(path)
 
 
+def _report_digest(run: Mapping[str, Any], config: PlanConfig, summary: Mapping[str, Any],
+                   refs: Mapping[str, Any]) -> str:
+    """Digest of everything the report is made from: the run, the settings, the summary, the artifacts
+    (their references and the run's lineage) and this module's code."""
+    lineage = Path(run["run_dir"]) / "lineage.json"
+    payload = json.dumps({"run": run, "config": config.model_dump(mode="json"), "summary": summary, "refs": refs,
+                          "lineage": lineage.read_text() if lineage.is_file() else None,
+                          "code": stage_code_version(__name__)}, sort_keys=True, default=str)
+    return store.hash_bytes(payload.encode())
+
+
 @task(name="write_report", cache_policy=None, persist_result=False)
 def write_report_task(run: dict, config: PlanConfig, summary: dict, refs: dict) -> str:
-    """`write_report` as the plan's last step."""
-    return write_report(run, config, summary, refs)
+    """`write_report` as the plan's last step, skipped when `REPORT_MANIFEST` says the report was written
+    from the same inputs and every file it wrote is there (a fully cached rerun: the same document,
+    seconds of rendering saved; its "written" time stays the time it was made)."""
+    run_dir = Path(run["run_dir"])
+    manifest = run_dir / REPORT_MANIFEST
+    digest = _report_digest(run, config, summary, refs)
+    try:
+        old = json.loads(manifest.read_text(encoding="utf-8"))
+        if old.get("digest") == digest and all((run_dir / name).is_file() for name in old["files"]):
+            return str(run_dir / REPORT_NAME)
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    path = write_report(run, config, summary, refs)
+    # the files it writes beside itself: the curve's picture, the stops' views, the operator sheets
+    extra = [*run_dir.glob("plots/coverage_curve.png"), *run_dir.glob("views/stop*_vp*.png"),
+             *run_dir.glob("setup_*/operator_sheet.png")]
+    files = [REPORT_NAME, *sorted(str(p.relative_to(run_dir)) for p in extra)]
+    atomic_write_text(manifest, json.dumps({"digest": digest, "files": files}, indent=2) + "\n")
+    return path
 
 
 @task(name="publish_report", cache_policy=None, persist_result=False)
