@@ -22,7 +22,9 @@ From the run folder's lineage (each artifact's start and end, its inputs) it pri
   the server's start), in the gaps between stages (Prefect's task overhead, waits), after
   the last ends (the report, the recording, the server's stop);
 * the critical path: from the artifact that ends last back to the first, each step the
-  input that ended last (what that stage waited on), with its start, end and wait.
+  input that ended last (what that stage waited on), with its start, end and wait;
+* then the same command again (a fully cached rerun), and both wall times beside the
+  targets: the bunny cold <= 25 s and cached <= 5 s, CTC-01 from STEP cold <= 75 s.
 
 Kernel rates are measured in this process, with the machine as busy as it is: print
 ``uptime`` beside them.  Ratios near 1 mean the stage is at the machine's limit.
@@ -51,7 +53,7 @@ RATE_RAYS = 2_000_000
 RATE_BYTES = 256 * 1024 * 1024
 
 __all__ = ["StageRow", "plan_once", "stage_rows", "outside_stages", "critical_path", "ray_rate", "mask_rays", "dijkstra_seconds",
-           "write_rate", "format_stage_table", "format_critical_path", "main"]
+           "write_rate", "format_stage_table", "format_targets", "format_critical_path", "main"]
 
 
 @dataclass(frozen=True)
@@ -295,6 +297,20 @@ def format_critical_path(chain: list[tuple[str, float, float, float]]) -> str:
     return "\n".join(out)
 
 
+#: wall-clock targets (s) on two cores with the defaults: (cold, fully cached) by file name
+TARGETS_S = {"bunny_45k.ply": (25.0, 5.0), "nist_ctc_01_asme1_rd.stp": (75.0, None)}
+
+
+def format_targets(timed: list[tuple[str, float, float]]) -> str:
+    """Per part its cold and cached wall times beside their targets."""
+    out = [f"{'part':<28} {'cold s':>8} {'target':>8} {'cached s':>9} {'target':>8}", "-" * 66]
+    for name, cold, cached in timed:
+        t_cold, t_cached = TARGETS_S.get(name, (None, None))
+        out.append(f"{name:<28} {cold:>8.1f} {f'<= {t_cold:.0f}' if t_cold else '-':>8} {cached:>9.1f} "
+                   f"{f'<= {t_cached:.0f}' if t_cached else '-':>8}")
+    return "\n".join(out)
+
+
 def _report(run_dir: Path, command_s: float | None, command_start: float | None) -> None:
     print(format_stage_table(stage_rows(run_dir)))
     print()
@@ -320,12 +336,18 @@ def main(argv: list[str] | None = None) -> int:
     if missing:
         print(f"part not found: {missing[0]} (the benchmark needs ../shared/parts)", file=sys.stderr)
         return 2
+    timed: list[tuple[str, float, float]] = []
     for part in parts:
         print(f"== {part.name}: the default plan's stages against their kernels (load "
               f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores, default settings) ==", flush=True)
         start = time.time()
         seconds, run_dir = plan_once(part.resolve(), out / part.stem)
         _report(run_dir, seconds, start)
+        timed.append((part.name, seconds, plan_once(part.resolve(), out / part.stem)[0]))
+    if timed:
+        print(f"\n== the targets, cold (a new folder) and fully cached (the same command again); load "
+              f"{os.getloadavg()[0]:.1f} ==")
+        print(format_targets(timed), flush=True)
     for run_dir in map(Path, args.run_dir):
         print(f"== {run_dir.name}: stages against their kernels (load {os.getloadavg()[0]:.1f}) ==", flush=True)
         _report(run_dir, None, None)
