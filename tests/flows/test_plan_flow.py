@@ -11,6 +11,7 @@ import pytest
 import trimesh
 
 from tests.flows.conftest import SMALL_PLAN, run_cli
+from tests.flows.prefect_server import comparable_summary
 
 #: the selection methods with small budgets, so that a flow test takes seconds, not minutes
 FAST_SELECTION = "[selection.annealing]\niterations = 20000\nmax_trials = 3\n[selection.exact]\ntime_limit_s = 20.0\n"
@@ -78,13 +79,17 @@ def test_plan_then_cached_rerun_in_a_new_process(tmp_path, demo_part, prefect_se
     assert val["content_hash"] in top["inputs"].values() and top["content_hash"] in vis["inputs"].values()
 
     _covers_every_measurable_sample(run_dir, lineage, summary)
+    first_summary = comparable_summary(run_dir)
 
+    # a fully cached rerun: every stage of the plan read from the cache, nothing recomputed, the same summary
     second = run_cli(["plan", str(demo_part), "--out", str(out), "--config", str(fast)], state, api_url=prefect_server)
     assert second.returncode == 0, second.stderr[-3000:]
     states2 = _states(second.stderr + second.stdout)
-    assert all(states2.get(s) == {"Cached"} for s in STAGES), states2
+    stages = set(summary["stage_seconds"])
+    assert set(STAGES) <= stages and all(states2.get(s) == {"Cached"} for s in stages), states2
     summary2 = json.loads((run_dir / "summary.json").read_text())
-    assert summary2["greedy_count"] == summary["greedy_count"]
+    assert set(summary2["cached_stages"]) == stages
+    assert comparable_summary(run_dir) == first_summary
     _table_and_audit_agree_with_the_summary(second.stdout, run_dir, summary2, state, prefect_server)
 
     # a camera change that leaves the footprint and the refinement (so the candidates) alone reruns visibility onwards only
