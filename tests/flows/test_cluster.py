@@ -178,11 +178,12 @@ def test_plan_on_a_cluster_of_processes_matches_threads_and_survives_a_worker_ki
         assert os.getpid() not in everyone
         assert writers["visibility_chunk"] == set(pids.values()), (writers, pids)  # and both workers took part
 
-        # the run folder gone (its cached references stay, and are not trusted), then a plan
-        # during which one worker is killed while the visibility chunks run
+        # the run folder and the part's artifact store gone (the cached references stay, and are not
+        # trusted), then a plan during which one worker is killed while the visibility chunks run
         import shutil
 
         shutil.rmtree(run_dir)
+        shutil.rmtree(shared / ".viewplan" / "artifacts")
         out = shared
         proc = _plan(api, tmp_path, part, cfg, out, "--dask-address", cluster.address, name="killed")
         victim = cluster.procs["w1"]

@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from tests.flows.conftest import run_cli
+from tests.flows.conftest import SMALL_PLAN, plan_toml, run_cli
 
 
 def _hashes(out) -> dict[tuple[str, str], str]:
@@ -21,9 +21,13 @@ def _hashes(out) -> dict[tuple[str, str], str]:
 @pytest.mark.slow
 @pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or (os.cpu_count() or 1) < 2, reason="needs two cores and CPU affinity")
 def test_plan_is_identical_on_one_busy_core_and_two_idle_cores(tmp_path, demo_part, prefect_server):
-    # the default configuration (best selection: local search, bound, MIP), SA included for its trials
+    # the default selection (best of: local search, bound, MIP), SA included for its trials; the small
+    # plan's grid, tour and masks, in small chunks so that every mapped stage runs several in parallel
     cfg = tmp_path / "c.toml"
-    cfg.write_text('[selection]\nbest_of = ["greedy", "annealing", "exact"]\n[selection.annealing]\niterations = 20000\nmax_trials = 3\n')
+    cfg.write_text(plan_toml(SMALL_PLAN, {
+        "selection": {"best_of": ["greedy", "annealing", "exact"]},
+        "selection.annealing": {"iterations": 20000, "max_trials": 3},
+        "visibility": {"chunk_viewpoints": 256}, "distances": {"chunk_sources": 8}, "masks": {"chunk_stops": 8}}))
     idle = run_cli(["plan", str(demo_part), "--out", str(tmp_path / "idle"), "--config", str(cfg), "--quiet"],
                    tmp_path / "p1", api_url=prefect_server)
     assert idle.returncode == 0, idle.stderr[-3000:]

@@ -64,6 +64,15 @@ def _entities(path: Path) -> Counter:
     return rows
 
 
+def _counted(description: str, unit: str) -> tuple[int, int]:
+    """(done, total) of a progress artifact's description ``what: done/total unit``."""
+    import re
+
+    m = re.search(rf"([\d,]+)/([\d,]+) {unit}", description)
+    assert m, description
+    return int(m.group(1).replace(",", "")), int(m.group(2).replace(",", ""))
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -268,7 +277,11 @@ def test_prefect_ui_gets_progress_and_summary_artifacts(server, first_run):
         first = next(a["content_hash"] for a in arts if a["task"] == "validity")
         chunks = [a for a in arts if a["task"] == "visibility_chunk"]
         vis_chunks = sum(1 for a in chunks if first in a["inputs"].values())
-        assert f"{vis_chunks}/{vis_chunks} chunks" in progress["visibility chunks"].description
+        # the lines count viewpoints: all of the chunks' (64 a chunk, the last one fewer), ended at their total
+        per_chunk = 64
+        done, total = _counted(progress["visibility chunks"].description, "viewpoints")
+        assert done == total and (vis_chunks - 1) * per_chunk < total <= vis_chunks * per_chunk, (total, vis_chunks)
         extra = len(chunks) - vis_chunks
         if extra:
-            assert f"{extra}/{extra} chunks" in progress["top-up visibility chunks"].description
+            done, total = _counted(progress["top-up visibility chunks"].description, "viewpoints")
+            assert done == total and (extra - 1) * per_chunk < total <= extra * per_chunk, (total, extra)

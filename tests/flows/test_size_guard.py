@@ -10,26 +10,28 @@ from __future__ import annotations
 import pytest
 import trimesh
 
+from tests.flows.conftest import SMALL_PLAN, plan_toml
 from tests.flows.test_cli_errors import assert_refused, run_viewplan
 from viewplan.config import PlanConfig
 from viewplan.estimate import estimate_plan_for_mesh
 from viewplan.geometry.mesh import load_part
 
 
-#: the guard's estimate against its budget, not the candidates' density: no small-part floor
-NO_FLOOR = {"min_candidates": 0}
+#: the small plan of the operations tests; the guard's estimate against its budget, not the candidates'
+#: density: no small-part floor
+SETTINGS = {**SMALL_PLAN, "sampling": {**SMALL_PLAN["sampling"], "min_candidates": 0}}
 
 
 def _budget_toml(tmp_path, memory_gb: float):
     path = tmp_path / "budget.toml"
-    path.write_text(f"[execution]\nmemory_gb = {memory_gb:.3f}\n[sampling]\nmin_candidates = 0\n")
+    path.write_text(plan_toml(SETTINGS, {"execution": {"memory_gb": round(memory_gb, 3)}}))
     return path
 
 
 def _small_sphere(tmp_path):
     path = tmp_path / "ball.stl"
     trimesh.creation.icosphere(subdivisions=2, radius=30.0).export(path)
-    return path, estimate_plan_for_mesh(load_part(path).mesh, PlanConfig().updated(sampling=NO_FLOOR)).peak_gib
+    return path, estimate_plan_for_mesh(load_part(path).mesh, PlanConfig().updated(**SETTINGS)).peak_gib
 
 
 def test_an_18_m_sphere_is_refused_in_seconds_with_its_estimate(tmp_path):
