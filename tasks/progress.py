@@ -44,7 +44,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
-__all__ = ["QUIET_ENV", "RECORD_NAME", "Progress", "chunk_reporter", "gather", "format_line", "estimate_eta_s",
+__all__ = ["QUIET_ENV", "RECORD_NAME", "POLL_INTERVAL_S", "Progress", "chunk_reporter", "gather", "format_line", "estimate_eta_s",
            "progress_artifacts_enabled", "read_records"]
 
 #: set to "1" to silence the terminal progress lines (``viewplan plan --quiet``)
@@ -54,7 +54,7 @@ QUIET_ENV = "VIEWPLAN_QUIET"
 RECORD_NAME = ".viewplan/progress.jsonl"
 
 #: seconds between two records of one stage (the first counted update and the last are always kept)
-RECORD_INTERVAL_S = 0.5
+RECORD_INTERVAL_S = 0.2
 
 _log = logging.getLogger("viewplan.progress")
 _PRINT_LOCK = threading.Lock()
@@ -171,7 +171,7 @@ class Progress:
         self.stage = stage or _artifact_key(what).replace("-", "_")
         self.series = tuple(series)
         self.timeline = timeline or f"{self.stage}_iteration"
-        self.done = 0
+        self.done = 0.0
         self.reference: tuple[float, float] | None = None
         self._stream = stream if stream is not None else sys.stderr
         self._quiet = os.environ.get(QUIET_ENV, "") not in ("", "0")
@@ -235,7 +235,7 @@ class Progress:
         self._last_record = now
         eta = self.eta_s()
         rec = {"id": self._id, "what": self.what, "stage": self.stage, "unit": self.unit,
-               "t_s": round(now - self.t0, 4), "done": int(self.done), "total": int(self.total),
+               "t_s": round(now - self.t0, 4), "done": round(self.done, 3), "total": int(self.total),
                "eta_s": round(eta, 3) if math.isfinite(eta) else None, "final": self._closed}
         try:
             with _RECORD_LOCK:
@@ -281,19 +281,20 @@ class Progress:
                     return
                 self._artifact_id = create_progress_artifact(
                     progress=pct, key=_artifact_key(f"progress-{self.what}"),
-                    description=f"{self.what}: {self.done:,}/{self.total:,} {self.unit}".strip())
+                    description=f"{self.what}: {int(self.done):,}/{self.total:,} {self.unit}".strip())
             else:
                 update_progress_artifact(self._artifact_id, progress=pct,
-                                         description=f"{self.what}: {self.done:,}/{self.total:,} {self.unit}".strip())
+                                         description=f"{self.what}: {int(self.done):,}/{self.total:,} {self.unit}".strip())
         except Exception as exc:  # noqa: BLE001 (no server, no run: the terminal line still works)
             _log.debug("progress artifact of %s not written: %s", self.what, exc)
             self._artifact_failed = True
 
-    def update(self, done: int, *, total: int | None = None, note: str = "") -> None:
-        """``done`` of ``total`` are finished (``total``: a new total, for a stage whose end is projected)."""
+    def update(self, done: float, *, total: int | None = None, note: str = "") -> None:
+        """``done`` of ``total`` are finished (``total``: a new total, for a stage whose end is projected;
+        ``done`` may be fractional: a unit partly done, the line shows whole units)."""
         if total is not None:
             self.total = max(0, int(total))
-        self.done = min(int(done), self.total) if self.total else int(done)
+        self.done = min(float(done), self.total) if self.total else float(done)
         if self.total > 0 and self.done >= self.total:
             self.close(note=note)
             return
@@ -351,8 +352,8 @@ class Progress:
         self._record(force=True)
 
     @contextlib.contextmanager
-    def polling(self, read: Callable[[], tuple[int, int | None]], interval_s: float = 0.5) -> Iterator["Progress"]:
-        """Update from ``read() -> (done, total or None)`` every ``interval_s`` in a thread of its own.
+    def polling(self, read: Callable[[], tuple[int, int | None]], interval_s: float | None = None) -> Iterator["Progress"]:
+        """Update from ``read() -> (done, total or None)`` every ``interval_s`` (`POLL_INTERVAL_S`) in a thread of its own.
 
         For a kernel that runs long without returning (a numba loop without the GIL): it
         counts its work into an array ``read`` looks at, and this thread reports it (with
@@ -361,6 +362,7 @@ class Progress:
         its line.  At the end of the block the last read is reported (a kernel that did all
         its work closes the line).  Nothing the kernel computes depends on it.
         """
+        interval_s = POLL_INTERVAL_S if interval_s is None else interval_s
         stop = threading.Event()
 
         def report() -> None:
@@ -394,6 +396,10 @@ class Progress:
         self.close()
 
 
+#: seconds between two looks at a running stage's work (`Progress.polling`, `gather`): short enough that a
+#: stage of a few seconds has its second counted update, and so its rate, within a tenth of its run
+POLL_INTERVAL_S = 0.2
+
 #: what the running mapped tasks of this process have done of their chunks: (run folder, stage, chunk start) -> units
 _PARTIAL: dict[tuple[str, str, int], int] = {}
 
@@ -413,7 +419,7 @@ def chunk_reporter(run_dir: str, stage: str, span: Sequence[int]) -> Callable[[i
     return report
 
 
-def gather(futures: Iterable[Any], what: str, *, unit: str = "chunks", poll_s: float = 0.5,
+def gather(futures: Iterable[Any], what: str, *, unit: str = "chunks", poll_s: float | None = None,
            run_dir: str | None = None, stage: str | None = None, spans: Sequence[Sequence[int]] | None = None) -> list:
     """Wait for mapped task futures with a progress line; their results, in order.
 
@@ -426,6 +432,7 @@ def gather(futures: Iterable[Any], what: str, *, unit: str = "chunks", poll_s: f
     """
     from prefect.futures import wait
 
+    poll_s = POLL_INTERVAL_S if poll_s is None else poll_s
     futures = list(futures)
     sizes = [int(b) - int(a) for a, b in spans] if spans is not None else [1] * len(futures)
     keys = [(str(run_dir), stage, int(a)) for a, _ in spans] if spans is not None else []
