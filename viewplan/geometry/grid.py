@@ -238,7 +238,16 @@ class OccupancyGrid:
         return (points, out) if return_index else points
 
 
-def _surface_marks(mesh: trimesh.Trimesh, step_mm: float, lo: np.ndarray, spacing: np.ndarray, shape: np.ndarray) -> np.ndarray:
+def _lattice_points(mesh: trimesh.Trimesh, step_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per face, the divisions k of its lattice and its lattice points (k + 1)(k + 2) / 2: (f,) int64 each."""
+    tri = np.asarray(mesh.triangles, dtype=np.float64)  # (f, 3, 3)
+    edges = np.linalg.norm(tri[:, [1, 2, 0]] - tri, axis=2)  # (f, 3)
+    k_face = np.maximum(np.ceil(edges.max(axis=1) / step_mm), 1).astype(np.int64)
+    return k_face, (k_face + 1) * (k_face + 2) // 2
+
+
+def _surface_marks(mesh: trimesh.Trimesh, step_mm: float, lo: np.ndarray, spacing: np.ndarray, shape: np.ndarray,
+                   on_points: Callable[[int], None] | None = None) -> np.ndarray:
     """Grid points nearest a lattice on every face such that any surface point is within
     ``step_mm`` of a lattice point.
 
@@ -246,16 +255,19 @@ def _surface_marks(mesh: trimesh.Trimesh, step_mm: float, lo: np.ndarray, spacin
     divisions per edge (its sub-triangles have edges <= step).  Processed in batches so
     large faces do not exhaust memory.
 
+    ``on_points(n)`` is told the lattice points made so far after each batch (for a progress
+    line; nothing here depends on it).
+
     Returns
     -------
     (s, 3) int64
         Unique grid indices.
     """
     tri = np.asarray(mesh.triangles, dtype=np.float64)  # (f, 3, 3)
-    edges = np.linalg.norm(tri[:, [1, 2, 0]] - tri, axis=2)  # (f, 3)
-    k_face = np.maximum(np.ceil(edges.max(axis=1) / step_mm), 1).astype(np.int64)
+    k_face, _ = _lattice_points(mesh, step_mm)
     dims = tuple(int(x) for x in shape)
     marks = []
+    made = 0
     for k in np.unique(k_face):
         i, j = np.meshgrid(np.arange(k + 1), np.arange(k + 1), indexing="ij")
         keep = (i + j) <= k
@@ -268,6 +280,9 @@ def _surface_marks(mesh: trimesh.Trimesh, step_mm: float, lo: np.ndarray, spacin
             pts = (t[:, None, 0] + u * (t[:, None, 1] - t[:, None, 0]) + w * (t[:, None, 2] - t[:, None, 0])).reshape(-1, 3)
             idx = np.clip(np.rint((pts - lo) / spacing).astype(np.int64), 0, shape - 1)
             marks.append(np.unique(np.ravel_multi_index(idx.T, dims)))
+            made += len(pts)
+            if on_points is not None:
+                on_points(made)
     flat = np.unique(np.concatenate(marks)) if marks else np.zeros(0, dtype=np.int64)
     return np.stack(np.unravel_index(flat, dims), axis=1).astype(np.int64)
 
@@ -366,10 +381,32 @@ def _components_inside(
     return comp_inside
 
 
-#: the shares of `build_occupancy_grid`'s time that its steps end at (the surface marks, the band,
-#: the band's distances and sides; the components take the rest), measured on the bunny at 200^3:
-#: only for its progress, never for a result
-_STEP_END_SHARE = {"marks": 0.08, "band": 0.37, "occupied": 0.93}
+#: seconds per unit of each step of `build_occupancy_grid` (surface lattice points made, cells of the
+#: band's crop, band points decided, cells of the crop labelled), measured on the bunny and CTC-01 at
+#: 200^3 (they agree within 1.5x): the part's own sizes times these are its estimated work, only for
+#: its progress, never for a result
+_STEP_COST_S = {"lattice": 250e-9, "band": 300e-9, "occupied": 5e-6, "components": 100e-9}
+#: band points per marked grid point (about 9 on the bunny, 7 on CTC-01): the band's size before it is made
+_BAND_PER_MARK = 8.0
+
+
+class _GridWork:
+    """The estimated work of one grid (s, by `_STEP_COST_S`), refined as each step tells its sizes."""
+
+    def __init__(self, report: Callable[[float], None], lattice: int, crop_cells: float, marks: float) -> None:
+        self.report, self.lattice, self.crop_cells = report, lattice, crop_cells
+        self.band_points = _BAND_PER_MARK * marks
+        self.done_s, self.shown = 0.0, 0.0
+
+    def total_s(self) -> float:
+        c = _STEP_COST_S
+        return (c["lattice"] * self.lattice + (c["band"] + c["components"]) * self.crop_cells
+                + c["occupied"] * self.band_points)
+
+    def tell(self, done_s: float) -> None:
+        self.done_s = done_s
+        self.shown = max(self.shown, min(1.0, done_s / max(self.total_s(), 1e-12)))  # a share never goes back
+        self.report(self.shown)
 
 
 def build_occupancy_grid(
@@ -396,8 +433,10 @@ def build_occupancy_grid(
     scene : RaycastingScene, optional
         A scene of the same mesh (``mesh_scene(mesh)``), to avoid rebuilding it.
     on_progress : callable(share), optional
-        Called after each step with the share (0 .. 1) of the estimated work done (the steps
-        weighed by `_STEP_END_SHARE`); nothing here depends on it.
+        Called with the share (0 .. 1) of the estimated work done: during the surface marks
+        per batch of lattice points, and after each step; the work is estimated from the part's
+        own sizes (`_STEP_COST_S`, refined as each step makes its sizes known); nothing here
+        depends on it.
 
     Returns
     -------
@@ -424,22 +463,34 @@ def build_occupancy_grid(
 
     # 1. grid points nearest a fine surface lattice
     step = SURFACE_STEP_FRACTION * float(spacing.min())
-    near = _surface_marks(mesh, step, lo, spacing, shape)  # (s, 3) marked grid points
-    report = on_progress if on_progress is not None else (lambda share: None)
-    report(_STEP_END_SHARE["marks"])
+    reach = max(float(clearance_mm), h_max)
+    cost = _STEP_COST_S
+    work = None
+    if on_progress is not None:  # the part's box (plus the band's reach) in grid cells, its surface in cells
+        box = np.prod(np.minimum(np.ceil((mesh.bounds[1] - mesh.bounds[0] + 2 * reach) / spacing) + 1, shape))
+        work = _GridWork(on_progress, int(_lattice_points(mesh, step)[1].sum()), float(box),
+                         float(mesh.area) / float(np.prod(np.sort(spacing)[:2])))
+    on_points = None if work is None else (lambda n: work.tell(cost["lattice"] * n))
+    near = _surface_marks(mesh, step, lo, spacing, shape, on_points=on_points)  # (s, 3) marked grid points
+    if work is not None:
+        work.band_points = _BAND_PER_MARK * len(near)
+        work.tell(cost["lattice"] * work.lattice)
 
     # 2. band = points within band_mm of a marked point (exact EDT, anisotropic), on a crop of the grid
-    c_lo, c_hi, band = _surface_band(near, spacing, shape, reach=max(float(clearance_mm), h_max), step=step)
+    c_lo, c_hi, band = _surface_band(near, spacing, shape, reach=reach, step=step)
     crop_shape = band.shape
     occupied_crop = np.zeros(crop_shape, dtype=bool)
-    report(_STEP_END_SHARE["band"])
+    if work is not None:
+        work.crop_cells, work.band_points = float(band.size), float(np.count_nonzero(band))
+        work.tell(work.done_s + cost["band"] * band.size)
 
     # 3. band points: distance; the side (majority vote of rays) only where the distance
     #    alone does not decide (closer than the clearance is occupied either way)
     band_index = np.argwhere(band)
     band_xyz = (lo + (band_index + c_lo) * spacing).astype(np.float32)
     occupied_crop[band_index[:, 0], band_index[:, 1], band_index[:, 2]] = _band_occupied(scene, band_xyz, clearance_mm)
-    report(_STEP_END_SHARE["occupied"])
+    if work is not None:
+        work.tell(work.done_s + cost["occupied"] * work.band_points)
 
     # 4. the band's complement: one decision per 6-connected component
     labels, n_comp = ndi.label(~band)

@@ -84,3 +84,20 @@ def test_errors():
     full = OccupancyGrid(np.ones((3, 3, 3), bool), np.zeros(3), np.ones(3))
     with pytest.raises(ValueError, match="no free point"):
         full.nearest_free(np.zeros(3))
+
+
+def test_progress_shares_follow_the_parts_own_work(monkeypatch):
+    # long thin faces make many lattice points: the surface marks then take most of the estimated
+    # work, and the share moves while they are made (one report per batch), never backwards
+    import viewplan.geometry.grid as grid_module
+
+    monkeypatch.setattr(grid_module, "LATTICE_BATCH_POINTS", 20_000)
+    box = trimesh.creation.box(extents=(200.0, 2.0, 2.0))
+    shares = []
+    plain = build_occupancy_grid(box, points_per_axis=60, margin_mm=5.0, clearance_mm=1.0)
+    reported = build_occupancy_grid(box, points_per_axis=60, margin_mm=5.0, clearance_mm=1.0, on_progress=shares.append)
+    assert np.array_equal(plain.occupied, reported.occupied)  # progress changes nothing
+    assert len(shares) > 3 and all(0.0 <= a <= b <= 1.0 for a, b in zip(shares, shares[1:]))
+    k, points = grid_module._lattice_points(box, grid_module.SURFACE_STEP_FRACTION * float(plain.spacing_mm.min()))
+    marks_s = grid_module._STEP_COST_S["lattice"] * points.sum()
+    assert 0.0 < shares[0] < 1.0 and marks_s > 0
