@@ -14,6 +14,7 @@ from tasks import store
 from tasks._io import Stopwatch, load_mesh, load_scene
 from tasks._prefect import current_key, run_logger, stage_task
 from tasks._stops import selected_poses
+from tasks.progress import Progress
 from viewplan.masks import camera_intrinsics
 from viewplan.ordering.stops import camera_stops
 from viewplan.views import VIEW_MAX_PX, render_stop_views, view_step
@@ -37,9 +38,9 @@ def render_views_task(
     stops = camera_stops(store.read_artifact(tour, ["order"])["order"], len(sel_poses))
     a = store.read_artifact(masks, ["masks", "viewpoint_id"])
     intr = store.read_attrs(masks)["attrs"]["intrinsics"]
-    with Stopwatch() as sw:
+    with Stopwatch() as sw, Progress("stop views", len(stops), unit="stops", stage="stop_views", run_dir=run_dir) as bar:
         views = render_stop_views(load_scene(part), sel_poses[stops], a["masks"], intr,
-                                  np.asarray(mesh.face_normals), max_px=max_px)
+                                  np.asarray(mesh.face_normals), max_px=max_px, on_progress=bar.update)
     run_logger().info("views of %d stops: %.2f s", len(stops), sw.seconds)
     s = view_step(intr["width"], intr["height"], max_px)
     hv, wv = views.shape[1:3] if views.ndim == 4 else (0, 0)

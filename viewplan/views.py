@@ -13,6 +13,7 @@ Glossary: n stops, h x w mask pixels, hv x wv view pixels.
 from __future__ import annotations
 
 import math
+from typing import Callable
 
 import numpy as np
 import scipy.ndimage as ndi
@@ -63,6 +64,7 @@ def render_stop_views(
     face_normals: np.ndarray,
     *,
     max_px: int = VIEW_MAX_PX,
+    on_progress: Callable[[int], None] | None = None,
 ) -> np.ndarray:
     """Render each stop's view.
 
@@ -74,6 +76,9 @@ def render_stop_views(
     intrinsics : the masks' intrinsics (`viewplan.masks.camera_intrinsics`), w x h
     face_normals : (f, 3) float, unit normals of the part's faces
     max_px : longer side of a view at most (see `view_step`)
+    on_progress : callable(done), optional
+        Called with the number of views rendered after each (for a progress line; nothing here
+        depends on it).
 
     Returns
     -------
@@ -101,6 +106,8 @@ def render_stop_views(
         shade[hit] = np.abs(np.einsum("ij,ij->i", normals[face[hit]], d[hit]))
         sub = masks[i][np.ix_(rows, cols)]
         out[i] = _colour(shade.reshape(rows.size, cols.size), hit.reshape(rows.size, cols.size), sub)
+        if on_progress is not None:
+            on_progress(i + 1)
     return out
 
 
