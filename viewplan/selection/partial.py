@@ -32,7 +32,7 @@ import scipy.sparse as sp
 
 from viewplan.selection.greedy import SelectionResult, as_measurable, coverage_counts, select_greedy
 
-__all__ = ["CURVE_TARGETS", "CurvePoint", "select_partial_cover", "greedy_order_of", "bound_partial_cover", "coverage_curve"]
+__all__ = ["CURVE_TARGETS", "CurvePoint", "curve_bound_iterations", "select_partial_cover", "greedy_order_of", "bound_partial_cover", "coverage_curve"]
 
 #: the target shares of the measurable area the curve reports (fractions)
 CURVE_TARGETS: tuple[float, ...] = (0.90, 0.95, 0.98, 0.99, 0.995, 1.0)
@@ -156,6 +156,7 @@ def bound_partial_cover(
     upper: int | None = None,
     iterations: int = 150,
     start: np.ndarray | None = None,
+    on_iteration: Callable[[int], None] | None = None,
 ) -> tuple[int, float, np.ndarray]:
     """A proven lower bound on the viewpoints any partial cover of the target needs.
 
@@ -167,6 +168,9 @@ def bound_partial_cover(
     upper : a known cover's size (steers the step length), optional
     iterations : subgradient iterations (a fixed budget: the same bound on any machine)
     start : (e,) float, multipliers to start from (e.g. a neighbouring target's), optional
+    on_iteration : callable(done), optional
+        Called with the number of iterations done after each (for a progress line; nothing
+        here depends on it).
 
     Returns
     -------
@@ -196,7 +200,7 @@ def bound_partial_cover(
     mt, mf = _float_views(m)
     best, best_u, step, stall = -np.inf, u.copy(), 2.0, 0
     ub = float(upper) if upper is not None else float(m.shape[1])
-    for _ in range(int(iterations)):
+    for done in range(1, int(iterations) + 1):
         reduced = 1.0 - mt @ u  # (p,) reduced cost of each column
         x = (reduced < 0.0).astype(np.float64)
         y, knap = _knapsack(u, area, need)
@@ -212,6 +216,8 @@ def bound_partial_cover(
         if norm <= 0.0 or step < 1e-4 or math.ceil(best - _INTEGRAL_TOL) >= ub:
             break
         u = np.maximum(0.0, u + step * max(ub - value, 1e-3) / norm * g)
+        if on_iteration is not None:
+            on_iteration(done)
     return int(math.ceil(max(best, 0.0) - _INTEGRAL_TOL)), float(best), best_u
 
 
@@ -239,6 +245,18 @@ class CurvePoint:
     plan_subset_index: np.ndarray
 
 
+def _target_budget(bound_iterations: int, *, first: bool) -> int:
+    """Subgradient iterations of one target's bound: the whole budget for the first (largest)
+    target, 30 % of it for each next one (warm-started from the larger target's multipliers)."""
+    return int(bound_iterations) if first else max(1, int(bound_iterations) * 3 // 10)
+
+
+def curve_bound_iterations(targets: tuple[float, ...] = CURVE_TARGETS, bound_iterations: int = 80) -> int:
+    """The bound iterations `coverage_curve` budgets for ``targets`` (its progress line's total)."""
+    n = len({_check_target(x) for x in targets})
+    return _target_budget(bound_iterations, first=True) + (n - 1) * _target_budget(bound_iterations, first=False) if n else 0
+
+
 def coverage_curve(
     measurable: sp.sparray,
     element_area: np.ndarray,
@@ -260,7 +278,9 @@ def coverage_curve(
     targets : shares in (0, 1], any order (computed from the largest down, bounds warm-started)
     bound_iterations : subgradient iterations per target
     on_progress : callable(done), optional
-        Called with the number of targets done after each (for a progress line; nothing here
+        Called with the bound iterations of the budget done (`curve_bound_iterations` in all),
+        after each iteration and after each target (a bound that ends before its budget counts
+        it whole); the bounds take most of the curve's time (for a progress line; nothing here
         depends on it).
 
     Returns
@@ -273,6 +293,7 @@ def coverage_curve(
     points: dict[float, CurvePoint] = {}
     previous: CurvePoint | None = None
     start = None
+    spent = 0  # bound iterations of the budget done
     area = np.asarray(element_area, dtype=np.float64)
     every = np.arange(m.shape[1], dtype=np.int64)
     named = {"greedy": every, **{n: np.asarray(i, np.int64) for n, i in pools.items() if n != "greedy" and len(i)},
@@ -291,14 +312,16 @@ def coverage_curve(
         if previous is not None and previous.plan_subset_index.size < plan_sub.size:
             plan_sub = previous.plan_subset_index
         # warm-started from the larger target's multipliers: 30 % of the budget
-        budget = bound_iterations if start is None else max(1, bound_iterations * 3 // 10)
+        budget = _target_budget(bound_iterations, first=start is None)
+        counted = None if on_progress is None else (lambda i, base=spent: on_progress(base + i))
         bound, _, start = bound_partial_cover(m, area, t, upper=int(best.selected_index.size),
-                                              iterations=budget, start=start)
+                                              iterations=budget, start=start, on_iteration=counted)
+        spent += budget
         previous = CurvePoint(t, best.selected_index, name, min(bound, int(best.selected_index.size)),
                               float(best.info["covered_area_mm2"]), float(plan.info["measurable_area_mm2"]), plan_sub)
         points[t] = previous
         if on_progress is not None:
-            on_progress(len(points))
+            on_progress(spent)
     # a bound for a smaller share holds for every larger one (a cover of more is a cover of less)
     carried = 0
     for t in sorted(points):

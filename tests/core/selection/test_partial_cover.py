@@ -8,7 +8,8 @@ import scipy.sparse as sp
 from scipy.optimize import linprog
 
 from viewplan.selection.greedy import coverage_counts, select_greedy
-from viewplan.selection.partial import CURVE_TARGETS, bound_partial_cover, coverage_curve, select_partial_cover
+from viewplan.selection.partial import (CURVE_TARGETS, bound_partial_cover, coverage_curve, curve_bound_iterations,
+                                       select_partial_cover)
 
 
 def _instance(seed: int = 0, rows: int = 600, cols: int = 80):
@@ -71,6 +72,19 @@ def test_the_curve_never_rises_as_the_target_falls_and_bounds_hold():
         assert p.lower_bound <= p.selected_index.size
         assert set(p.plan_subset_index) <= set(greedy)
         assert p.covered_area_mm2 >= p.target_area_fraction * p.measurable_area_mm2 * (1 - 1e-12)
+
+
+def test_the_curves_progress_counts_its_bound_iterations_and_changes_nothing():
+    m, area = _instance(3)
+    greedy = select_greedy(m, area).selected_index
+    seen = []
+    plain = coverage_curve(m, area, {"greedy": greedy}, greedy, bound_iterations=40)
+    counted = coverage_curve(m, area, {"greedy": greedy}, greedy, bound_iterations=40, on_progress=seen.append)
+    total = curve_bound_iterations(CURVE_TARGETS, 40)
+    assert total == 40 + (len(CURVE_TARGETS) - 1) * 12
+    assert seen == sorted(seen) and seen[-1] == total and len(seen) > len(CURVE_TARGETS)  # finer than per target
+    for a, b in zip(plain, counted):
+        assert a.lower_bound == b.lower_bound and np.array_equal(a.selected_index, b.selected_index)
 
 
 def test_bad_targets_are_refused_by_name():
