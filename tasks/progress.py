@@ -401,11 +401,12 @@ class Progress:
 POLL_INTERVAL_S = 0.2
 
 #: what the running mapped tasks of this process have done of their chunks: (run folder, stage, chunk start) -> units
-_PARTIAL: dict[tuple[str, str, int], int] = {}
+_PARTIAL: dict[tuple[str, str, int], float] = {}
 
 
-def chunk_reporter(run_dir: str, stage: str, span: Sequence[int]) -> Callable[[int], None]:
-    """``report(done)`` for a mapped task's core loop: ``done`` units of its chunk ``span`` are finished.
+def chunk_reporter(run_dir: str, stage: str, span: Sequence[int]) -> Callable[[float], None]:
+    """``report(done)`` for a mapped task's core loop: ``done`` units of its chunk ``span`` are finished
+    (fractional: a unit partly done).
 
     Read by the `gather` of that stage in the same process (the thread runner), so that its line
     moves while the chunks run; on a Dask worker nothing reads it and the line counts whole
@@ -413,8 +414,8 @@ def chunk_reporter(run_dir: str, stage: str, span: Sequence[int]) -> Callable[[i
     """
     key = (str(run_dir), stage, int(span[0]))
 
-    def report(done: int) -> None:
-        _PARTIAL[key] = int(done)
+    def report(done: float) -> None:
+        _PARTIAL[key] = float(done)
 
     return report
 

@@ -35,8 +35,12 @@ from viewplan.geometry.grid import mesh_scene
 
 __all__ = ["camera_intrinsics", "pixel_rays", "otsu_threshold", "render_mask", "render_masks"]
 
-#: rays per Open3D call when batching many poses
-RAYS_PER_CALL = 4_000_000
+#: rays per Open3D call when batching many poses (about a second's casting on CTC-01: the progress moves
+#: between calls)
+RAYS_PER_CALL = 1_000_000
+#: the shares of a mask's time in its steps (finding its candidate pixels, casting their rays,
+#: smoothing), measured on the bunny and CTC-01: only for the progress, never for a result
+_STEP_SHARE = {"pixels": 0.1, "rays": 0.8, "smooth": 0.1}
 #: margin (pixels) by which projected measurable triangles are grown before casting
 COVER_MARGIN_PX = 1.0
 #: Gaussian kernel radius in sigmas (scipy's default truncate)
@@ -224,8 +228,10 @@ def _mask_jobs(
     vertices: np.ndarray | None,
     faces: np.ndarray | None,
     intr: dict,
+    on_pose: Callable[[int], None] | None = None,
 ) -> list[tuple[int, np.ndarray, np.ndarray]]:
-    """The rays to cast: per pose with measurable faces, its candidate pixels.
+    """The rays to cast: per pose with measurable faces, its candidate pixels (``on_pose(done)``
+    after each pose, for a progress line).
 
     Returns (pose index, (p,) flat pixel indices, (m,) unique measurable faces) for
     every pose with at least one candidate pixel, in pose order.
@@ -243,6 +249,8 @@ def _mask_jobs(
         pix = np.flatnonzero(_candidate_pixels(pose, tris, intr))  # (p,) flat pixel indices
         if pix.size:
             jobs.append((i, pix, idx))
+        if on_pose is not None:
+            on_pose(i + 1)
     return jobs
 
 
@@ -259,7 +267,7 @@ def render_masks(
     vertices: np.ndarray | None = None,
     faces: np.ndarray | None = None,
     return_raw: bool = False,
-    on_progress: Callable[[int], None] | None = None,
+    on_progress: Callable[[float], None] | None = None,
 ) -> np.ndarray:
     """Masks of many viewpoints sharing one ray-casting scene.
 
@@ -281,8 +289,10 @@ def render_masks(
     return_raw : bool
         Also return the masks before smoothing.
     on_progress : callable(done), optional
-        Called with the number of viewpoints cast so far after each batch of rays (for a
-        progress line; nothing here depends on it).
+        Called with the viewpoints done so far, in fractions of a viewpoint: each counts its
+        steps by `_STEP_SHARE` (its pixels found, its rays cast, its mask smoothed), called
+        after each pose, each batch of rays and each mask (for a progress line; nothing here
+        depends on it).
 
     Returns
     -------
@@ -310,14 +320,19 @@ def render_masks(
     k = len(poses)
     raw = np.zeros((k, h, w), dtype=bool)
 
+    share = _STEP_SHARE
+    report = on_progress if on_progress is not None else (lambda done: None)
     # per pose: the candidate pixels, then their rays in the part frame
-    jobs = _mask_jobs(poses, measurable_face_index, vertices, faces, intr)
+    jobs = _mask_jobs(poses, measurable_face_index, vertices, faces, intr,
+                      on_pose=None if on_progress is None else (lambda i: report(share["pixels"] * i)))
+    rays_in_all = max(sum(len(pix) for _i, pix, _x in jobs), 1)
+    rays_cast = 0
 
     lookup = np.zeros((n_faces if n_faces is not None else 0) + 1, dtype=bool)
     raw_flat = raw.reshape(k, h * w)  # a view: writes land in raw
 
     def flush(batch):
-        nonlocal lookup
+        nonlocal lookup, rays_cast
         if not batch:
             return
         rays = np.empty((sum(len(p) for _i, p, _x in batch), 6), dtype=np.float32)
@@ -339,8 +354,8 @@ def render_masks(
             ids = np.where(ids == INVALID, lookup.size - 1, ids)  # last slot stays False
             raw_flat[i, pix] = lookup[ids]
             lookup[idx] = False
-        if on_progress is not None:
-            on_progress(int(batch[-1][0]) + 1)
+        rays_cast += len(rays)
+        report(k * (share["pixels"] + share["rays"] * rays_cast / rays_in_all))
 
     batch, count = [], 0
     for job in jobs:
@@ -354,6 +369,7 @@ def render_masks(
     out = np.empty_like(raw)
     for i in range(k):
         out[i] = _smooth_and_threshold(raw[i], sigma_px)
+        report(k * (share["pixels"] + share["rays"]) + share["smooth"] * (i + 1))
     return (out, raw) if return_raw else out
 
 

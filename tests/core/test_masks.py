@@ -72,7 +72,7 @@ def test_occluded_face_gives_no_pixels():
     assert not none.any()
 
 
-def test_batch_box_and_full_cast_agree_and_rerun_identical():
+def test_batch_box_and_full_cast_agree_and_rerun_identical(monkeypatch):
     mesh, front = _scene(with_occluder=True)
     rng = np.random.default_rng(0)
     poses = np.tile(np.eye(4), (4, 1, 1))
@@ -87,6 +87,15 @@ def test_batch_box_and_full_cast_agree_and_rerun_identical():
     assert not a[3].any()
     single = render_mask(mesh, poses[1], faces[1], fov_h_deg=FOV_H, fov_v_deg=FOV_V, width_px=W, height_px=H)
     assert np.array_equal(single, a[1])
+    # the progress counts each pose's pixels, rays and smoothing, one call per batch of rays: same masks
+    import viewplan.masks as masks_module
+
+    seen = []
+    monkeypatch.setattr(masks_module, "RAYS_PER_CALL", 1)  # one pose per call
+    d = render_masks(mesh, poses, faces, fov_h_deg=FOV_H, fov_v_deg=FOV_V, width_px=W, height_px=H,
+                     on_progress=seen.append)
+    assert np.array_equal(a, d)
+    assert seen == sorted(seen) and seen[-1] == pytest.approx(4.0) and len(seen) >= 3 + 3 + 4  # (pose 3 has no faces)
 
 
 def test_otsu_edge_cases():
