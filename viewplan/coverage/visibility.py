@@ -414,8 +414,8 @@ def cast_visibility_chunk(
     """Measurable faces of a chunk of viewpoints.
 
     The viewpoints are cast in batches of about ``ray_batch`` candidate pairs (the batch's
-    size in viewpoints follows the pairs per viewpoint of the batches before it); the result
-    does not depend on the batches.
+    size in viewpoints follows the pairs per viewpoint of the batches before it, and at most
+    doubles from one batch to the next); the result does not depend on the batches.
 
     Parameters
     ----------
@@ -460,7 +460,8 @@ def cast_visibility_chunk(
         indices.append(idx)
         rays, batches, test_s, cast_s = rays + r, batches + 1, test_s + ts, cast_s + tc
         per_view = max(1.0, rays / stop)
-        start, size = stop, int(ray_batch // per_view)
+        # at most twice the last batch: the first batches of a chunk come soon, so its progress moves early
+        start, size = stop, min(int(ray_batch // per_view), 2 * (stop - start))
         if on_progress is not None:
             on_progress(stop)
     indptr = np.zeros(c + 1, dtype=np.int64)
