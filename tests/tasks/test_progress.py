@@ -112,3 +112,33 @@ def test_quiet_silences_the_lines(monkeypatch):
     with Progress("visibility chunks", 4, stream=out) as bar:
         bar.update(4)
     assert out.getvalue() == ""
+
+
+def test_a_unit_partly_done_counts_in_the_rate_and_shows_whole(tmp_path, monkeypatch):
+    monkeypatch.setenv(QUIET_ENV, "1")
+    with Progress("masks", 10, unit="stops", run_dir=str(tmp_path)) as bar:
+        bar.update(0.5)  # a stop's pixels found: the first counted update
+        time.sleep(0.05)
+        bar.update(2.5)
+        assert "2/10 stops" in bar.line() and math.isfinite(bar.eta_s())
+        assert 0.5 * 7.5 * 0.05 / 2.0 < bar.eta_s() < 2.0 * 7.5 * 0.2 / 2.0  # 7.5 stops left at 2 stops per >= 0.05 s
+    assert [r["done"] for r in read_records(tmp_path)][:2] == [0, 0.5]
+
+
+def test_a_stage_of_a_second_keeps_a_record_at_its_tenth(tmp_path, monkeypatch):
+    # updates every 0.05 s for 1 s: the first counted update at 0.05 s and records at least every
+    # RECORD_INTERVAL_S, so the record at a tenth of the run (or the next) already shows an ETA
+    from tasks.progress import POLL_INTERVAL_S, RECORD_INTERVAL_S
+
+    assert POLL_INTERVAL_S <= 0.2 and RECORD_INTERVAL_S <= 0.2
+    monkeypatch.setenv(QUIET_ENV, "1")
+    with Progress("distance rows", 20, unit="rows", run_dir=str(tmp_path)) as bar:
+        for k in range(1, 21):
+            time.sleep(0.05)
+            bar.update(k)
+    recs = read_records(tmp_path)
+    assert len(recs) >= 5
+    t_end = recs[-1]["t_s"]
+    later = [r for r in recs if r["t_s"] >= 0.1 * t_end and not r["final"]]
+    assert later and later[0]["t_s"] <= 0.1 * t_end + RECORD_INTERVAL_S + 0.1
+    assert any(r["eta_s"] is not None for r in recs if r["t_s"] <= 0.4 * t_end)
