@@ -320,13 +320,11 @@ def render_masks(
     k = len(poses)
     raw = np.zeros((k, h, w), dtype=bool)
 
-    share = _STEP_SHARE
-    report = on_progress if on_progress is not None else (lambda done: None)
+    share, report = _STEP_SHARE, (on_progress if on_progress is not None else (lambda done: None))
     # per pose: the candidate pixels, then their rays in the part frame
     jobs = _mask_jobs(poses, measurable_face_index, vertices, faces, intr,
                       on_pose=None if on_progress is None else (lambda i: report(share["pixels"] * i)))
-    rays_in_all = max(sum(len(pix) for _i, pix, _x in jobs), 1)
-    rays_cast = 0
+    rays_in_all, rays_cast = max(sum(len(pix) for _i, pix, _x in jobs), 1), 0
 
     lookup = np.zeros((n_faces if n_faces is not None else 0) + 1, dtype=bool)
     raw_flat = raw.reshape(k, h * w)  # a view: writes land in raw
