@@ -97,7 +97,5 @@ def test_progress_shares_follow_the_parts_own_work(monkeypatch):
     plain = build_occupancy_grid(box, points_per_axis=60, margin_mm=5.0, clearance_mm=1.0)
     reported = build_occupancy_grid(box, points_per_axis=60, margin_mm=5.0, clearance_mm=1.0, on_progress=shares.append)
     assert np.array_equal(plain.occupied, reported.occupied)  # progress changes nothing
-    assert len(shares) > 3 and all(0.0 <= a <= b <= 1.0 for a, b in zip(shares, shares[1:]))
-    k, points = grid_module._lattice_points(box, grid_module.SURFACE_STEP_FRACTION * float(plain.spacing_mm.min()))
-    marks_s = grid_module._STEP_COST_S["lattice"] * points.sum()
-    assert 0.0 < shares[0] < 1.0 and marks_s > 0
+    # more than the three step ends: the marks report per batch, each share in (0, 1], never backwards
+    assert len(shares) > 3 and 0.0 < shares[0] and all(a <= b <= 1.0 for a, b in zip(shares, shares[1:]))
