@@ -25,6 +25,7 @@ from tasks.report import config_digest, discarded_if_refused, prepare_run, write
 from tasks.report_html import publish_report_task, write_report_task
 from tasks.robot import reach_task, reach_topup_task, robot_tour_task
 from tasks.run_artifacts import publish_run_artifacts_task
+from tasks.setup_outputs import setup_masks_task, setup_toolpath_task
 from tasks.setups import placed_robot, placement_task, setup_robot, setup_tour_task, setups_task
 from tasks.selection import choose_selection_task
 from tasks.selection_greedy import select_greedy_task
@@ -215,6 +216,29 @@ def submit_grid(run_dir: str, part: dict, config: PlanConfig):
                                   config.clearance_mm)
 
 
+def setup_alternatives(config: PlanConfig) -> dict | None:
+    """What the setups stage needs to make arm alternatives in each offered setup (``robot.alternatives``)."""
+    if config.robot.alternatives != "tilted":
+        return None
+    cam, sampling = config.camera, config.sampling
+    return {"camera": cam.model_dump(), "criteria": ViewCriteria.from_camera(cam).__dict__,
+            "tilt": {"tilt_deg": sampling.tilt_deg, "rings": sampling.tilt_rings, "azimuths": sampling.tilt_azimuths},
+            "spacing_mm": config.robot.alternative_spacing_fraction * config.footprint_mm(), "seed": config.seed}
+
+
+def _plan_further_setups(run_dir: str, part: dict, visibility: dict, setups: dict, grid: dict, config: PlanConfig,
+                         refs: dict) -> dict:
+    """Each further setup's program, then its Cartesian tool path and masks in that program's order."""
+    cam = config.camera
+    rpy = setups["meta"]["part_rpy_deg"]
+    tours = [setup_tour_task(run_dir, part, setups, i, setup_robot(robot_section(config, refs), rpy[i]))
+             for i in range(1, len(rpy))]
+    paths = [setup_toolpath_task.submit(run_dir, part, grid, setups, t, config.tour.closed) for t in tours]
+    masks = [setup_masks_task(run_dir, part, visibility, setups, t, config.masks.model_dump(), cam.fov_h_deg,
+                              cam.fov_v_deg) for t in tours]
+    return {"setup_tour": tours, "setup_toolpath": [p.result() for p in paths], "setup_masks": masks}
+
+
 def plan_ordering(run: dict, config: PlanConfig, refs: dict, grid: dict | None = None) -> dict:
     """Wire grid (unless given), distance matrix, tour, tool path and masks for the chosen selection."""
     run_dir = run["run_dir"]
@@ -243,11 +267,8 @@ def plan_ordering(run: dict, config: PlanConfig, refs: dict, grid: dict | None =
         units = {"units": refs["coverage_samples"]} if refs.get("coverage_samples") is not None else {}
         setups = setups_task(run_dir, part, poses, refs["validity"], refs["visibility_chunk"], visibility,
                              robot["robot_tour"], robot_section(config, refs), [cam.fov_h_deg, cam.fov_v_deg],
-                             **units)
-        rpy = setups["meta"]["part_rpy_deg"]
-        extra = {"setups": setups, "setup_tour": [
-            setup_tour_task(run_dir, part, setups, i, setup_robot(robot_section(config, refs), rpy[i]))
-            for i in range(1, len(rpy))]}
+                             **units, alternatives=setup_alternatives(config))
+        extra = {"setups": setups, **_plan_further_setups(run_dir, part, visibility, setups, grid, config, refs)}
     else:
         extra = {}
     # the tool path and the masks both follow the tour and not each other: the path is made beside the masks
@@ -306,7 +327,8 @@ def _plan_prepared(run: dict, config: PlanConfig) -> dict:
         refs["distances"], refs.get("robot_tour"), refs.get("lower_bound"))
     tours = [refs["robot_tour"], *refs.get("setup_tour", [])] if refs.get("robot_tour") is not None else None
     programs = {"robot": config.robot.model_dump(), "part_path": run["part_path"]} if tours else None
-    exports = export_files_task(run["run_dir"], refs["toolpath"], refs["masks"], tours, programs)
+    outputs = [{"toolpath": t, "masks": m} for t, m in zip(refs.get("setup_toolpath", []), refs.get("setup_masks", []))]
+    exports = export_files_task(run["run_dir"], refs["toolpath"], refs["masks"], tours, programs, outputs)
     recording = record_run_task(run["run_dir"], refs)
     summary = write_run_files(run, config, refs, recording, exports)
     # one document for the customer and the auditor, linked from the Prefect run

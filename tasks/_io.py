@@ -13,7 +13,8 @@ from tasks import store
 from viewplan.geometry.raycast import PartScene
 from viewplan.coverage.reduction import ReducedProblem
 
-__all__ = ["load_mesh", "load_scene", "load_reduced", "load_measurable", "load_columns", "load_column_faces", "Stopwatch"]
+__all__ = ["load_mesh", "load_scene", "load_reduced", "load_measurable", "load_columns", "load_column_faces", "faces_of_units",
+           "Stopwatch"]
 
 
 @lru_cache(maxsize=4)
@@ -66,9 +67,17 @@ def load_column_faces(measurable: store.ArtifactRef, columns: np.ndarray) -> lis
     largest share (``face_unit``) is one of them (so a face smaller than the spacing,
     with no sample of its own, is in it when its sample is).
     """
-    cols = load_columns(measurable, columns)
+    return faces_of_units(measurable, load_columns(measurable, columns))
+
+
+def faces_of_units(measurable: store.ArtifactRef, cols: list[np.ndarray]) -> list[np.ndarray]:
+    """The faces of each list of measured units (`load_column_faces`'s rule), (m_i,) int64 increasing.
+
+    ``measurable`` is the ``visibility`` artifact (its ``unit``, ``unit_face`` and ``face_unit``
+    say what a unit is); ``cols`` the units, faces or coverage samples, of each viewpoint.
+    """
     if store.read_attrs(measurable)["attrs"].get("unit", "faces") == "faces":
-        return cols  # the units are the faces
+        return [np.unique(np.asarray(c, np.int64)) for c in cols]  # the units are the faces
     a = store.read_artifact(measurable, ["unit_face", "face_unit"])
     unit_face, face_unit = np.asarray(a["unit_face"], np.int64), np.asarray(a["face_unit"], np.int64)
     order = np.argsort(face_unit, kind="stable")

@@ -8,7 +8,9 @@ non-empty ``setup_sheet_png``) from the Zarr artifacts on every run (skipping fi
 already identical), so a deleted or edited export comes back.  The first setup's
 ``robot_program.json``, ``robot_program.csv`` and ``program.script`` are also written at the
 top of the run folder, where a single-setup plan has always put them (backward compatible);
-``setup_<k>/`` folders of setups a later plan no longer has lose those files.
+A further setup's (k >= 2) Cartesian tool path and masks (`tasks.setup_outputs`) go into its
+``setup_<k>/`` as ``toolpath.json``, ``toolpath.csv`` and ``masks/`` (the first setup's are the
+run folder's).  ``setup_<k>/`` folders of setups a later plan no longer has lose those files.
 """
 
 from __future__ import annotations
@@ -27,10 +29,12 @@ from tasks.programs import part_name_of, remove_unchosen, resolved_formats, writ
 from tasks.report import atomic_write_bytes, atomic_write_text
 from viewplan.robot.config import RobotConfig
 
-__all__ = ["export_files_task", "mask_png_name", "setup_dir_name", "SETUP_FILES", "TOP_LEVEL_ROBOT_FILES"]
+__all__ = ["export_files_task", "mask_png_name", "setup_dir_name", "SETUP_FILES", "SETUP_PATH_FILES", "TOP_LEVEL_ROBOT_FILES"]
 
 #: the files of one setup, in ``setup_<k>/``
 SETUP_FILES = ("robot_program.json", "robot_program.csv", "program.script", "setup_sheet.png")
+#: a further setup's tool path files in ``setup_<k>/`` (the first setup's are at the run folder's top)
+SETUP_PATH_FILES = ("toolpath.json", "toolpath.csv")
 #: the first setup's files also written at the run folder's top (where a plan of one setup keeps them)
 TOP_LEVEL_ROBOT_FILES = ("robot_program.json", "robot_program.csv", "program.script")
 
@@ -64,8 +68,9 @@ def _remove_stale_setups(run: Path, count: int) -> None:
     for folder in run.glob("setup_*"):
         suffix = folder.name[len("setup_"):]
         if folder.is_dir() and suffix.isdigit() and int(suffix) > count:
-            for name in SETUP_FILES:
+            for name in SETUP_FILES + SETUP_PATH_FILES:
                 (folder / name).unlink(missing_ok=True)
+            _remove_masks(folder / "masks", None)
             remove_unchosen(folder, ())
             if not any(folder.iterdir()):
                 folder.rmdir()
@@ -117,9 +122,72 @@ def _export_robot(run: Path, refs: Sequence[Mapping[str, Any]], programs: Mappin
     return setups
 
 
+def _remove_masks(folder: Path, wanted: set[str] | None) -> None:
+    """Our mask files in ``folder`` but those named in ``wanted``; None: every one, the intrinsics and
+    the folder if then empty."""
+    if not folder.is_dir():
+        return
+    for old in folder.glob("stop*_vp*.png"):
+        if wanted is None or old.name not in wanted:
+            old.unlink()
+    if wanted is None:
+        (folder / "intrinsics.json").unlink(missing_ok=True)
+        if not any(folder.iterdir()):
+            folder.rmdir()
+
+
+def _write_masks(folder: Path, masks: Mapping[str, Any]) -> list[str]:
+    """One PNG per mask of a ``masks`` (or ``setup_masks``) artifact and ``intrinsics.json``; the file names."""
+    a = store.read_artifact(masks, ["masks", "viewpoint_id", "stop"])
+    attrs = store.read_attrs(masks)["attrs"]
+    names = []
+    for m, vid, stop in zip(a["masks"], a["viewpoint_id"], a["stop"]):
+        buf = io.BytesIO()
+        Image.fromarray((m.astype(np.uint8) * 255)).save(buf, format="PNG", optimize=False)
+        name = mask_png_name(int(stop), int(vid))
+        atomic_write_bytes(folder / name, buf.getvalue(), skip_unchanged=True)
+        names.append(name)
+    _remove_masks(folder, set(names))
+    atomic_write_text(
+        folder / "intrinsics.json",
+        json.dumps({"intrinsics": attrs["intrinsics"], "files": names,
+                    "convention": "pinhole; +Z optical axis, +X right (columns), +Y down (rows); pixel = 1 measurable"},
+                   indent=2) + "\n",
+    )
+    return names
+
+
+def _write_toolpath(folder: Path, toolpath: Mapping[str, Any]) -> None:
+    """``toolpath.json`` and ``toolpath.csv`` of a ``toolpath`` (or ``setup_toolpath``) artifact."""
+    a = store.read_artifact(toolpath, ["toolpath_json", "toolpath_csv"])
+    atomic_write_bytes(folder / "toolpath.json", a["toolpath_json"].tobytes(), skip_unchanged=True)
+    atomic_write_bytes(folder / "toolpath.csv", a["toolpath_csv"].tobytes(), skip_unchanged=True)
+
+
+def _export_setup_paths(run: Path, setups: list[dict], outputs: Sequence[Mapping[str, Any]]) -> None:
+    """Each further setup's ``toolpath.json``, ``toolpath.csv`` and ``masks/`` in its ``setup_<k>/``; their
+    paths added to its entry of ``setups`` (the first setup's entry names the run folder's)."""
+    by_setup = {int(store.read_attrs(o["toolpath"])["attrs"]["setup"]): o for o in outputs}
+    for entry in setups:
+        folder = Path(entry["dir"])
+        o = by_setup.get(int(entry["setup"]))
+        if o is None:  # the first setup (its files are at the top), or one without outputs: no stale copies
+            for name in SETUP_PATH_FILES:
+                (folder / name).unlink(missing_ok=True)
+            _remove_masks(folder / "masks", None)
+            entry.update({"toolpath": None, "toolpath_csv": None, "masks_dir": None, "masks": 0}
+                         if int(entry["setup"]) > 1 else {})
+            continue
+        _write_toolpath(folder, o["toolpath"])
+        names = _write_masks(folder / "masks", o["masks"])
+        entry.update({"toolpath": str(folder / "toolpath.json"), "toolpath_csv": str(folder / "toolpath.csv"),
+                      "masks_dir": str(folder / "masks"), "masks": len(names)})
+
+
 @task(name="export_files", cache_policy=None, persist_result=False)
 def export_files_task(run_dir: str, toolpath: dict | None, masks: dict | None,
-                      robot_tour: dict | list[dict] | None = None, programs: dict | None = None) -> dict:
+                      robot_tour: dict | list[dict] | None = None, programs: dict | None = None,
+                      setup_outputs: list[dict] | None = None) -> dict:
     """Write the exports; returns their paths.
 
     Parameters
@@ -134,12 +202,16 @@ def export_files_task(run_dir: str, toolpath: dict | None, masks: dict | None,
     programs : None, or ``robot`` (the ``[robot]`` section) and ``part_path``: the setups'
         programs in ``robot.program_formats`` (:mod:`tasks.programs`) written from their
         ``robot_program.json``; None keeps the artifacts' JSON, CSV and URScript as stored
+    setup_outputs : None, or per further setup its ``toolpath`` and ``masks`` (the
+        ``setup_toolpath`` and ``setup_masks`` artifacts of `tasks.setup_outputs`): written
+        in its ``setup_<k>/`` as ``toolpath.json``, ``toolpath.csv`` and ``masks/``
 
     Returns
     -------
     dict : ``toolpath``, ``toolpath_csv``, ``masks_dir``, ``masks`` (count) and, with a robot,
         ``robot_setup_files``: per setup its ``setup``, ``dir``, ``robot_program``,
         ``robot_program_csv``, ``robot_script`` and ``setup_sheet`` paths (None when absent)
+        and, for a further setup, ``toolpath``, ``toolpath_csv``, ``masks_dir`` and ``masks``
     """
     out: dict = {}
     run = Path(run_dir)
@@ -148,33 +220,11 @@ def export_files_task(run_dir: str, toolpath: dict | None, masks: dict | None,
         if refs:
             # the top-level paths go into summary.json's ``robot`` object (tasks.report.build_summary)
             out["robot_setup_files"] = _export_robot(run, refs, programs)
+            _export_setup_paths(run, out["robot_setup_files"], setup_outputs or [])
     if toolpath is not None:
-        a = store.read_artifact(toolpath, ["toolpath_json", "toolpath_csv"])
-        atomic_write_bytes(run / "toolpath.json", a["toolpath_json"].tobytes(), skip_unchanged=True)
-        atomic_write_bytes(run / "toolpath.csv", a["toolpath_csv"].tobytes(), skip_unchanged=True)
+        _write_toolpath(run, toolpath)
         out["toolpath"] = str(run / "toolpath.json")
         out["toolpath_csv"] = str(run / "toolpath.csv")
     if masks is not None:
-        a = store.read_artifact(masks, ["masks", "viewpoint_id", "stop"])
-        attrs = store.read_attrs(masks)["attrs"]
-        folder = run / "masks"
-        names = []
-        for m, vid, stop in zip(a["masks"], a["viewpoint_id"], a["stop"]):
-            buf = io.BytesIO()
-            Image.fromarray((m.astype(np.uint8) * 255)).save(buf, format="PNG", optimize=False)
-            name = mask_png_name(int(stop), int(vid))
-            atomic_write_bytes(folder / name, buf.getvalue(), skip_unchanged=True)
-            names.append(name)
-        wanted = set(names)
-        for old in folder.glob("stop*_vp*.png"):
-            if old.name not in wanted:
-                old.unlink()
-        atomic_write_text(
-            folder / "intrinsics.json",
-            json.dumps({"intrinsics": attrs["intrinsics"], "files": names,
-                        "convention": "pinhole; +Z optical axis, +X right (columns), +Y down (rows); pixel = 1 measurable"},
-                       indent=2) + "\n",
-        )
-        out["masks_dir"] = str(folder)
-        out["masks"] = len(names)
+        out["masks_dir"], out["masks"] = str(run / "masks"), len(_write_masks(run / "masks", masks))
     return out

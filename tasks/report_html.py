@@ -508,7 +508,7 @@ def refs_from_lineage(run_dir: str | Path) -> dict[str, Any]:
             prev = refs[a["artifact"]]
             refs[a["artifact"]] = (prev if isinstance(prev, list) else [prev]) + [ref]
         else:
-            refs[a["artifact"]] = [ref] if a["artifact"] == "setup_tour" else ref
+            refs[a["artifact"]] = [ref] if a["artifact"] in ("setup_tour", "setup_toolpath", "setup_masks") else ref
     return refs
 
 

@@ -19,11 +19,11 @@ import scipy.sparse as sp
 
 from tasks import store
 from tasks._cell import cell_for
-from tasks._io import Stopwatch, load_mesh
+from tasks._io import Stopwatch, load_mesh, load_scene
 from tasks._prefect import current_key, run_logger, stage_task
 from tasks.coverage_samples import read_units
 from tasks.robot import finish_tour, rolls_of
-from tasks.visibility import chunk_stream
+from tasks.visibility import chunk_stream, measure_poses
 from viewplan.constants import REASON_VALID
 from viewplan.robot.config import RobotConfig
 from viewplan.robot.reach import compute_reach
@@ -37,25 +37,28 @@ def setup_robot(robot: dict, rpy_deg) -> dict:
     return {**robot, "part_rpy_deg": tuple(float(a) for a in rpy_deg)}
 
 
-def _residual_columns(chunks: list[dict], residual: np.ndarray) -> tuple[np.ndarray, sp.csc_matrix]:
-    """Rows (valid-viewpoint order) that measure a residual unit, and the (r, c) residual matrix of them."""
-    pos = np.full(residual.size, -1, np.int64)
-    pos[residual] = np.arange(int(residual.sum()))
-    rows, cols = [], []
+def _residual_rows(chunks: list[dict], residual: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Rows (valid-viewpoint order) that measure a residual unit, and every unit each of them measures."""
+    rows, full = [], []
     start = 0
     for indptr, indices in chunk_stream(chunks)():
         for i in range(indptr.size - 1):
-            hit = pos[indices[indptr[i] : indptr[i + 1]]]
-            hit = hit[hit >= 0]
-            if hit.size:
+            seg = np.asarray(indices[indptr[i] : indptr[i + 1]], np.int64)
+            if residual[seg].any():
                 rows.append(start + i)
-                cols.append(hit)
+                full.append(seg)
         start += indptr.size - 1
-    if not rows:
-        return np.zeros(0, np.int64), sp.csc_matrix((int(residual.sum()), 0), dtype=bool)
-    indptr = np.r_[0, np.cumsum([c.size for c in cols])]
-    m = sp.csc_matrix((np.ones(indptr[-1], bool), np.concatenate(cols), indptr), shape=(int(residual.sum()), len(rows)))
-    return np.asarray(rows, np.int64), m
+    return np.asarray(rows, np.int64), full
+
+
+def _residual_matrix(unit_lists: list[np.ndarray], residual: np.ndarray) -> sp.csc_matrix:
+    """(r, c) bool: the residual units (r of them, in unit order) each of ``unit_lists`` (c) measures."""
+    pos = np.full(residual.size, -1, np.int64)
+    pos[residual] = np.arange(int(residual.sum()))
+    cols = [pos[u][pos[u] >= 0] for u in unit_lists]
+    indptr = np.r_[0, np.cumsum([c.size for c in cols])].astype(np.int64)
+    data = np.concatenate(cols) if cols else np.zeros(0, np.int64)
+    return sp.csc_matrix((np.ones(data.size, bool), data, indptr), shape=(int(residual.sum()), len(cols)))
 
 
 def _no_arm_seen(chunks: list[dict], units: int) -> np.ndarray:
@@ -66,30 +69,107 @@ def _no_arm_seen(chunks: list[dict], units: int) -> np.ndarray:
     return seen
 
 
-def _reach_offered(part: dict, robot: dict, offered, poses: np.ndarray, rolls) -> list:
-    """Each offered setup's (except the first's) `ReachResult` of ``poses`` (r, 4, 4), in its own cell."""
-    return [compute_reach(cell_for(part, setup_robot(robot, s.part_rpy_deg)), poses, rolls) for s in offered[1:]]
+def _offer(reach, rows: np.ndarray, candidate: np.ndarray, pose: np.ndarray, units: list[np.ndarray],
+           alternative: bool) -> dict:
+    """The viewpoints one setup can take: those of ``reach`` (a `ReachResult` of the ``pose`` (r, 4, 4)) that
+    are reachable, with their rows (-1 for an arm alternative), candidate ids, configurations and units."""
+    keep = np.flatnonzero(reach.reachable)
+    return {"row": rows[keep], "candidate": candidate[keep], "pose": pose[keep], "q": reach.q[keep],
+            "reason": reach.reason[keep], "units": [units[i] for i in keep],
+            "alternative": np.full(keep.size, alternative, bool)}
 
 
-def _per_setup_arrays(rows: np.ndarray, valid_index: np.ndarray, chosen, reaches, picks: np.ndarray) -> dict:
-    """The opened extra setups' viewpoints and configurations, joined (``picks`` offered indices, >= 1)."""
-    ids, vrows, q, reason, indptr = [], [], [], [], [0]
-    for k in picks:
-        r = reaches[k - 1]
-        cols = np.asarray(chosen[k], np.int64)  # columns of the reachable rows of setup k
-        reach_rows = np.flatnonzero(r.reachable)[cols]
-        vrows.append(rows[reach_rows])
-        ids.append(valid_index[rows[reach_rows]])
-        q.append(r.q[reach_rows])
-        reason.append(r.reason[reach_rows])
-        indptr.append(indptr[-1] + cols.size)
-    c = reaches[0].q.shape[1] if reaches else 0
+def _joined(a: dict, b: dict) -> dict:
+    """Two offers of one setup, ``a``'s viewpoints first."""
+    return {k: (a[k] + b[k] if k == "units" else np.concatenate([a[k], b[k]])) for k in a}
+
+
+def _setup_alternatives(part: dict, robot: dict, lost: np.ndarray, u: dict, rolls, alternatives: dict,
+                        first_id: int) -> tuple[dict | None, dict]:
+    """Arm alternatives in one setup's cell for the residual units ``lost`` (unit indices) its reachable
+    candidates leave: `viewplan.robot.alternatives.arm_alternatives` on them thinned to the spacing, the
+    poses the arm takes reached again for their configurations and cast for what they measure.
+
+    Returns the offer of those poses (ids from ``first_id`` on; None when there are none) and the figures.
+    """
+    from viewplan.coverage.candidate_points import thin_points
+    from viewplan.robot.alternatives import arm_alternatives, dov_standoffs
+
+    cam, tilt = alternatives["camera"], alternatives["tilt"]
+    seed = int(alternatives["seed"])
+    idx = lost[thin_points(u["point"][lost], alternatives["spacing_mm"], seed=seed)] if lost.size else lost
+    if idx.size == 0:
+        return None, {"points": 0, "reached": 0}
+    cell = cell_for(part, robot)
+    alt = arm_alternatives(
+        cell, load_scene(part), load_mesh(part), u["point"][idx], u["normal"][idx], u["face"][idx], rolls_deg=rolls,
+        standoffs_mm=dov_standoffs(cam["scan_distance_mm"], cam["dov_min_mm"], cam["dov_max_mm"]),
+        sphere_radius_mm=cam["sphere_radius_mm"], tilt_deg=float(tilt.get("tilt_deg", 0.0)),
+        glance_max_deg=cam["glance_max_deg"], rings=int(tilt.get("rings", 1)), azimuths=int(tilt.get("azimuths", 1)),
+        seed=seed,
+    )
+    pose = alt.poses[alt.reachable]
+    figures = {"points": int(idx.size), "reached": int(alt.reached)}
+    if pose.shape[0] == 0:
+        return None, figures
+    indptr, indices = measure_poses(part, pose, alternatives["criteria"], alternatives.get("units"))
+    units = [indices[indptr[i] : indptr[i + 1]] for i in range(pose.shape[0])]
+    n = pose.shape[0]
+    reach = compute_reach(cell, pose, rolls)
+    return _offer(reach, np.full(n, -1, np.int64), first_id + np.arange(n, dtype=np.int64), pose, units, True), figures
+
+
+def _offers(part: dict, robot: dict, offered, residual: np.ndarray, rows: np.ndarray, row_units: list[np.ndarray],
+            candidate: np.ndarray, pose: np.ndarray, u: dict, rolls, alternatives: dict | None,
+            first_id: int) -> tuple[list[dict], list[dict], dict]:
+    """Per offered setup after the first, its offer: the residual-measuring candidates its arm reaches, then
+    (with ``alternatives``) the arm alternatives made in its cell for the residual they leave; the
+    alternatives' figures per setup; the configuration columns (``config_roll_deg``, ``config_turn_deg``,
+    ``config_branch``, (c,) each; empty without offers)."""
+    offers, figures, configs = [], [], {}
+    for s in offered[1:]:
+        setup = setup_robot(robot, s.part_rpy_deg)
+        reach = compute_reach(cell_for(part, setup), pose, rolls)
+        configs = {"config_roll_deg": reach.config_roll_deg, "config_turn_deg": reach.config_turn_deg,
+                   "config_branch": reach.config_branch}
+        offer = _offer(reach, rows, candidate, pose, row_units, False)
+        fig = {"points": 0, "reached": 0}
+        if alternatives is not None:
+            seen = np.zeros(residual.size, bool)
+            for units in offer["units"]:
+                seen[units] = True
+            extra, fig = _setup_alternatives(part, setup, np.flatnonzero(residual & ~seen), u, rolls, alternatives,
+                                             first_id)
+            if extra is not None:
+                offer = _joined(offer, extra)
+                first_id += int(extra["candidate"].size)
+        offers.append(offer)
+        figures.append(fig)
+    return offers, figures, configs
+
+
+def _pick(offer: dict, columns) -> dict:
+    """The viewpoints ``columns`` of an offer."""
+    cols = np.asarray(columns, np.int64)
+    return {k: ([v[i] for i in cols] if k == "units" else v[cols]) for k, v in offer.items()}
+
+
+def _per_setup_arrays(offers: list[dict], chosen, picks: np.ndarray, c: int) -> dict:
+    """The opened extra setups' viewpoints, joined (``picks`` offered indices, >= 1; ``c`` configurations)."""
+    parts = [_pick(offers[k - 1], chosen[k]) for k in picks]
+    counts = [p["candidate"].size for p in parts]
+    units = [x for p in parts for x in p["units"]]
+    join = lambda key, empty: np.concatenate([p[key] for p in parts]) if parts else empty  # noqa: E731
     return {
-        "viewpoint_candidate": np.concatenate(ids).astype(np.int64) if ids else np.zeros(0, np.int64),
-        "viewpoint_row": np.concatenate(vrows).astype(np.int64) if vrows else np.zeros(0, np.int64),
-        "q": np.concatenate(q) if q else np.zeros((0, c, 6)),
-        "reason": np.concatenate(reason).astype(np.uint8) if reason else np.zeros((0, c), np.uint8),
-        "setup_indptr": np.asarray(indptr, np.int64),
+        "viewpoint_candidate": join("candidate", np.zeros(0, np.int64)).astype(np.int64),
+        "viewpoint_row": join("row", np.zeros(0, np.int64)).astype(np.int64),
+        "viewpoint_alternative": join("alternative", np.zeros(0, bool)).astype(bool),
+        "viewpoint_pose": join("pose", np.zeros((0, 4, 4))).reshape(-1, 4, 4),
+        "viewpoint_unit_indptr": np.r_[0, np.cumsum([x.size for x in units])].astype(np.int64),
+        "viewpoint_unit": np.concatenate(units).astype(np.int64) if units else np.zeros(0, np.int64),
+        "q": join("q", np.zeros((0, c, 6))).reshape(-1, c, 6),
+        "reason": join("reason", np.zeros((0, c), np.uint8)).astype(np.uint8).reshape(-1, c),
+        "setup_indptr": np.r_[0, np.cumsum(counts)].astype(np.int64),
     }
 
 
@@ -104,17 +184,26 @@ def _seconds_per_stop(robot_tour: dict | None, dwell_s: float) -> float:
 @stage_task("setups")
 def setups_task(
     run_dir: str, part: dict, poses: dict, validity: dict, chunks: list[dict], visibility: dict, robot_tour: dict,
-    robot: dict, fov_deg: list[float], units: dict | None = None,
+    robot: dict, fov_deg: list[float], units: dict | None = None, alternatives: dict | None = None,
 ) -> dict:
     """Which further setups to open and their viewpoints (see the module).
+
+    ``alternatives`` (None: none): ``camera`` (the ``[camera]`` section), ``criteria`` (the
+    visibility's `ViewCriteria` fields), ``tilt`` (``tilt_deg``, ``rings``, ``azimuths``),
+    ``spacing_mm`` and ``seed``: in each offered setup's cell, arm alternatives
+    (`viewplan.robot.alternatives`) for the residual its reachable candidates leave, numbered
+    after the candidates (ids from the ``poses`` artifact's row count on).
 
     Arrays: ``offered_rpy_deg`` (m, 3) deg and ``offered_probability`` (m,) of the offered setups
     (0 = as given); ``opened`` (o,) int64 their indices in opening order (0 first);
     ``area_added_mm2`` (o,); per extra opened setup (o - 1, in ``opened`` order),
-    ``setup_indptr`` (o,) into ``viewpoint_candidate`` (n,) int64 (candidate index), ``q``
-    (n, c, 6) rad and ``reason`` (n, c) uint8 of its viewpoints' configurations
-    (`tasks.robot.reach_task`'s layout, ``config_*`` (c,) alike); ``covered_face`` (o, f) bool,
-    the faces each opened setup's viewpoints measure.
+    ``setup_indptr`` (o,) into its n viewpoints: ``viewpoint_candidate`` (n,) int64 (candidate
+    index, or an alternative's id), ``viewpoint_row`` (n,) (valid-viewpoint row; -1 for an
+    alternative), ``viewpoint_alternative`` (n,) bool, ``viewpoint_pose`` (n, 4, 4) mm (part
+    frame), ``viewpoint_unit_indptr`` (n + 1,) into ``viewpoint_unit`` (what each measures:
+    faces, or coverage samples), ``q`` (n, c, 6) rad and ``reason`` (n, c) uint8 of its
+    configurations (`tasks.robot.reach_task`'s layout, ``config_*`` (c,) alike);
+    ``covered_face`` (o, f) bool, the faces each opened setup's viewpoints measure.
     """
     config = RobotConfig(**robot)
     mesh = load_mesh(part)
@@ -123,15 +212,21 @@ def setups_task(
     total = float(area.sum())
     vis = store.read_artifact(visibility, ["measurable_unit"])
     valid_index = store.read_artifact(validity, ["valid_index"])["valid_index"]
+    all_poses = store.read_artifact(poses, ["poses"])["poses"]
+    alt = None if alternatives is None else {**alternatives, "units": units}
     with Stopwatch() as sw:
         residual = _no_arm_seen(chunks, area.size) & ~np.asarray(vis["measurable_unit"], bool)
         offered = candidate_setups(mesh.vertices, mesh.faces, max_candidates=config.setup_candidates,
                                    given_rpy_deg=config.part_rpy_deg)
-        rows, matrix = _residual_columns(chunks, residual)
+        rows, row_units = _residual_rows(chunks, residual)
         rolls = rolls_of(config, *fov_deg)
-        pose = store.read_artifact(poses, ["poses"])["poses"][valid_index[rows]] if rows.size else np.zeros((0, 4, 4))
-        reaches = _reach_offered(part, robot, offered, pose, rolls) if config.max_setups > 1 and rows.size else []
-        covers = [sp.csc_matrix((matrix.shape[0], 0), dtype=bool)] + [matrix[:, r.reachable] for r in reaches]
+        offers, alt_figures, configs = [], [], {}
+        if config.max_setups > 1 and rows.size:
+            offers, alt_figures, configs = _offers(part, robot, offered, residual, rows, row_units, valid_index[rows],
+                                          all_poses[valid_index[rows]].reshape(-1, 4, 4), u, rolls, alt,
+                                          int(all_poses.shape[0]))
+        covers = [sp.csc_matrix((int(residual.sum()), 0), dtype=bool)] + [_residual_matrix(o["units"], residual)
+                                                                          for o in offers]
         w = area[residual]
         gain = min(0.999, config.setup_min_gain_fraction * total / float(w.sum())) if w.sum() > 0 else 0.0
         choice = select_across_setups(
@@ -141,21 +236,20 @@ def setups_task(
     opened = np.asarray(choice.setup_index if choice is not None else [0], np.int64)
     added = np.r_[float(store.read_attrs(visibility)["attrs"]["measurable_area_mm2"]),
                   choice.area_added[1:] if choice is not None else []]
-    arrays = _per_setup_arrays(rows, valid_index, choice.columns if choice else (), reaches, opened[1:])
-    covered = _covered_faces(visibility, chunks, arrays, np.asarray(u["face"], np.int64), len(mesh.faces))
-    summary = _setups_summary(offered, opened, added, arrays, total, reaches, sw.seconds)
+    c = configs["config_roll_deg"].size if configs else 0
+    arrays = _per_setup_arrays(offers, choice.columns if choice else (), opened[1:], c)
+    covered = _covered_faces(visibility, arrays, np.asarray(u["face"], np.int64), len(mesh.faces))
+    summary = _setups_summary(offered, opened, added, arrays, total, offers, alt_figures, sw.seconds)
     run_logger().info(
-        "setups: %d opened of %d offered (%s); measured %.1f %% of the area (first setup %.1f %%); %.2f s",
-        opened.size, len(offered), ", ".join(offered[k].label for k in opened), 100 * added.sum() / total,
-        100 * added[0] / total, sw.seconds,
+        "setups: %d opened of %d offered (%s); measured %.1f %% of the area (first setup %.1f %%); %d arm alternatives "
+        "made in the offered setups; %.2f s", opened.size, len(offered), ", ".join(offered[k].label for k in opened),
+        100 * added.sum() / total, 100 * added[0] / total, sum(int(o["alternative"].sum()) for o in offers), sw.seconds,
     )
     ref = store.write_artifact(
         run_dir, "setups", current_key(),
         {"offered_rpy_deg": np.asarray([s.part_rpy_deg for s in offered], float).reshape(-1, 3),
          "offered_probability": np.asarray([s.probability for s in offered], float), "opened": opened,
-         "area_added_mm2": added, "covered_face": covered, **arrays,
-         **({"config_roll_deg": reaches[0].config_roll_deg, "config_turn_deg": reaches[0].config_turn_deg,
-             "config_branch": reaches[0].config_branch} if reaches else {})},
+         "area_added_mm2": added, "covered_face": covered, **arrays, **configs},
         inputs={"chunks": "".join(c["hash"] for c in chunks)},
         attrs={**summary, **sw.attrs()},
     )
@@ -164,35 +258,36 @@ def setups_task(
     return ref
 
 
-def _covered_faces(visibility: dict, chunks: list[dict], arrays: dict, unit_face: np.ndarray, faces: int) -> np.ndarray:
+def _covered_faces(visibility: dict, arrays: dict, unit_face: np.ndarray, faces: int) -> np.ndarray:
     """(o, f) bool: the faces the first setup's reachable viewpoints measure, then those each extra setup's
     viewpoints measure (a face is measured where one of its units is)."""
-    indptr = arrays["setup_indptr"]
+    indptr, uptr, units = arrays["setup_indptr"], arrays["viewpoint_unit_indptr"], arrays["viewpoint_unit"]
     out = np.zeros((indptr.size, faces), bool)
     out[0] = store.read_artifact(visibility, ["measurable_face"])["measurable_face"]
-    owner = np.full(int(arrays["viewpoint_row"].max()) + 1 if arrays["viewpoint_row"].size else 0, -1, np.int64)
     for i in range(1, indptr.size):
-        owner[arrays["viewpoint_row"][indptr[i - 1] : indptr[i]]] = i
-    start = 0
-    for ptr, indices in chunk_stream(chunks)():
-        for j in range(ptr.size - 1):
-            row = start + j
-            if row < owner.size and owner[row] > 0:
-                out[owner[row], unit_face[indices[ptr[j] : ptr[j + 1]]]] = True
-        start += ptr.size - 1
+        out[i, unit_face[units[uptr[indptr[i - 1]] : uptr[indptr[i]]]]] = True
     return out
 
 
-def _setups_summary(offered, opened, added, arrays, total, reaches, seconds) -> dict:
-    """The ``setups`` figures: every offered setup with its reach, the opened ones with their area."""
+def _setups_summary(offered, opened, added, arrays, total, offers, alt_figures, seconds) -> dict:
+    """The ``setups`` figures: every offered setup with its reach and alternatives, the opened ones with their area."""
     indptr = arrays["setup_indptr"]
+    alt = arrays["viewpoint_alternative"]
+
+    def offer_of(i: int) -> dict:
+        if not 0 < i <= len(offers):
+            return {"reachable_candidates": None, "alternatives": None}
+        o = offers[i - 1]
+        return {"reachable_candidates": int((~o["alternative"]).sum()),
+                "alternatives": {**alt_figures[i - 1], "kept": int(o["alternative"].sum())}}
+
     return {
-        "offered": [{"label": s.label, "part_rpy_deg": list(s.part_rpy_deg), "probability": s.probability,
-                     "reachable_candidates": int(reaches[i - 1].reachable.sum()) if 0 < i <= len(reaches) else None}
+        "offered": [{"label": s.label, "part_rpy_deg": list(s.part_rpy_deg), "probability": s.probability, **offer_of(i)}
                     for i, s in enumerate(offered)],
         "opened": [{"offered": int(k), "label": offered[k].label, "part_rpy_deg": list(offered[k].part_rpy_deg),
                     "area_added_mm2": float(added[i]), "area_added_fraction": float(added[i] / total) if total else 0.0,
-                    "viewpoints": None if i == 0 else int(indptr[i] - indptr[i - 1])}
+                    "viewpoints": None if i == 0 else int(indptr[i] - indptr[i - 1]),
+                    "arm_alternatives": None if i == 0 else int(alt[indptr[i - 1] : indptr[i]].sum())}
                    for i, k in enumerate(opened)],
         "measured_area_fraction": float(added.sum() / total) if total else 0.0,
         "setups_seconds": float(seconds),

@@ -17,7 +17,7 @@ from viewplan.coverage.reduction import reduce_chunks
 from viewplan.coverage.samples import face_values
 from viewplan.coverage.visibility import ViewCriteria, build_face_blocks, cast_visibility_chunk
 
-__all__ = ["visibility_chunks", "chunk_stream", "cast_visibility_chunk_task", "topup_candidates_task", "assemble_visibility_task"]
+__all__ = ["visibility_chunks", "chunk_stream", "measure_poses", "cast_visibility_chunk_task", "topup_candidates_task", "assemble_visibility_task"]
 
 
 def visibility_chunks(count: int, chunk: int, start: int = 0) -> list[list[int]]:
@@ -77,6 +77,17 @@ def cast_visibility_chunk_task(
         inputs={"part": part["hash"], "poses": poses["hash"], "validity": validity["hash"]},
         attrs={**stats, **sw.attrs()},
     )
+
+
+def measure_poses(part: dict, poses: np.ndarray, criteria: dict, units: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """What the camera poses ``poses`` (c, 4, 4) mm, part frame, measure, cast as a visibility chunk is:
+    CSR ``indptr`` (c + 1,) and ``indices`` (faces, or with ``units`` the coverage samples)."""
+    poses = np.asarray(poses, np.float64).reshape(-1, 4, 4)
+    if poses.shape[0] == 0:
+        return np.zeros(1, np.int64), np.zeros(0, np.int64)
+    indptr, indices, _ = cast_visibility_chunk(load_scene(part), poses, _blocks(part, units), ViewCriteria(**criteria),
+                                               threads=_test_threads())
+    return np.asarray(indptr, np.int64), np.asarray(indices, np.int64)
 
 
 def chunk_stream(chunks: list[dict]):

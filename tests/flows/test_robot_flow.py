@@ -14,7 +14,7 @@ from tests.flows.conftest import run_cli
 from tests.flows.test_plan_flow import FAST_SELECTION, _states
 
 ROBOT_STAGES = ["reach", "reach_topup", "visibility", "select_greedy", "selection", "tour", "robot_tour", "setups",
-                "toolpath", "masks"]
+                "toolpath", "masks", "setup_toolpath", "setup_masks"]
 _NUM = r"-?\d+\.\d+"
 _MOVEJ = re.compile(rf"^  movej\(\[({_NUM}), ({_NUM}), ({_NUM}), ({_NUM}), ({_NUM}), ({_NUM})\], a=({_NUM}), v=({_NUM})\)$")
 
@@ -76,6 +76,12 @@ def test_robot_plan_then_cached_rerun(tmp_path, demo_part, prefect_server):
     assert len(list((run_dir / "masks").glob("stop*_vp*.png"))) == summary["selected_count"]
 
     _check_setups(robot, summary, demo_part, cfg, jsonschema, PROGRAM_SCHEMA)
+    for k in range(2, len(robot["setups"]["per_setup"]) + 1):  # each further setup: its tool path and masks
+        folder = run_dir / f"setup_{k}"
+        program = json.loads((folder / "robot_program.json").read_text())
+        path = json.loads((folder / "toolpath.json").read_text())
+        assert [s["viewpoint_id"] for s in path["stops"]] == [s["viewpoint_id"] for s in program["stops"]]
+        assert len(list((folder / "masks").glob("stop*_vp*.png"))) == len(program["stops"])
     # the recording shows each further setup's program in its own subtree, on robot_time
     from rerun.chunk import RrdReader
 

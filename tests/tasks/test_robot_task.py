@@ -173,9 +173,13 @@ def test_a_bottom_the_table_hides_gets_a_second_setup_whose_program_measures_it(
     program is planned and re-checked in that setup's own cell."""
     from tasks.setups import setup_robot, setup_tour_task, setups_task
 
+    from flows.plan import setup_alternatives
+
     cam, robot = run["cfg"].camera, run["cfg"].robot.model_dump()
     setups = setups_task.fn(run["run_dir"], run["part"], run["poses"], run["validity"], run["chunks"], run["vis"],
-                            run["robot_tour"], robot, [cam.fov_h_deg, cam.fov_v_deg])
+                            run["robot_tour"], robot, [cam.fov_h_deg, cam.fov_v_deg],
+                            alternatives=setup_alternatives(run["cfg"]))
+    run["setups"] = setups
     a = store.read_attrs(setups)["attrs"]
     arr = store.read_artifact(setups)
     assert len(a["opened"]) >= 2 and a["opened"][0]["label"] == "as given"
@@ -204,6 +208,93 @@ def test_a_bottom_the_table_hides_gets_a_second_setup_whose_program_measures_it(
     assert np.allclose(np.asarray(doc["T_base_part_mm"]), cell.T_base_part)
     with pytest.raises(ValueError, match="rests at rpy"):
         setup_tour_task.fn(run["run_dir"], run["part"], setups, 1, robot)
+    run["setup_tour_2"] = rt2
+
+
+def test_further_setups_get_arm_alternatives_made_in_their_own_cells(run):
+    """Arm alternatives in every offered setup: each kept one is a new pose the arm takes in that
+    setup, measuring what it records; the setups then measure at least what they measure without."""
+    from flows.plan import setup_alternatives
+    from tasks.setups import setups_task
+    from tasks.visibility import chunk_stream, measure_poses
+
+    if "setups" not in run:
+        pytest.skip("needs the setups of the test before")
+    cam, robot, setups = run["cfg"].camera, run["cfg"].robot.model_dump(), run["setups"]
+    a, attrs = store.read_artifact(setups), store.read_attrs(setups)["attrs"]
+    assert all(o["alternatives"]["kept"] <= o["alternatives"]["points"] for o in attrs["offered"][1:])
+    alt = a["viewpoint_alternative"]
+    assert alt.any() and sum(o["arm_alternatives"] or 0 for o in attrs["opened"]) == int(alt.sum())
+    n_poses = store.read_artifact(run["poses"], ["poses"])["poses"].shape[0]
+    assert (a["viewpoint_row"][alt] == -1).all() and (a["viewpoint_candidate"][alt] >= n_poses).all()
+    assert (a["reason"] == REASON_VALID).any(axis=1).all()
+    uptr, units = a["viewpoint_unit_indptr"], a["viewpoint_unit"]
+    indptr, indices = measure_poses(run["part"], a["viewpoint_pose"][alt],
+                                    ViewCriteria.from_camera(cam).__dict__)
+    for j, i in enumerate(np.flatnonzero(alt)):
+        assert np.array_equal(np.sort(indices[indptr[j]:indptr[j + 1]]), np.sort(units[uptr[i]:uptr[i + 1]]))
+    rows = [seg for p, ix in chunk_stream(run["chunks"])() for seg in np.split(ix, p[1:-1])]
+    pose = store.read_artifact(run["poses"], ["poses"])["poses"]
+    for i in np.flatnonzero(~alt):
+        assert np.array_equal(np.sort(rows[a["viewpoint_row"][i]]), np.sort(units[uptr[i]:uptr[i + 1]]))
+        assert np.array_equal(a["viewpoint_pose"][i], pose[a["viewpoint_candidate"][i]])
+    without = setups_task.fn(run["run_dir"], run["part"], run["poses"], run["validity"], run["chunks"], run["vis"],
+                             run["robot_tour"], robot, [cam.fov_h_deg, cam.fov_v_deg])
+    assert not store.read_artifact(without)["viewpoint_alternative"].any()
+    assert attrs["measured_area_fraction"] >= store.read_attrs(without)["attrs"]["measured_area_fraction"] - 1e-12
+    assert setup_alternatives(run["cfg"].updated(robot={"model": "ur5e", "alternatives": "none"})) is None
+
+
+def test_every_setup_has_its_tool_path_and_masks_in_its_program_order(run):
+    """A further setup's tool path visits its program's stops in order, clear of the part; its masks
+    are what each stop's viewpoint measures; both land in setup_2/ beside its program."""
+    from PIL import Image
+
+    from tasks.grid import build_grid_task
+    from tasks.setup_outputs import setup_masks_task, setup_stops, setup_toolpath_task
+
+    if "setup_tour_2" not in run:
+        pytest.skip("needs the second setup of the test before")
+    cfg, setups, rt2 = run["cfg"], run["setups"], run["setup_tour_2"]
+    cam = cfg.camera
+    grid = build_grid_task.fn(run["run_dir"], run["part"], 40, cam.scan_distance_mm, cfg.clearance_mm)
+    path = setup_toolpath_task.fn(run["run_dir"], run["part"], grid, setups, rt2, True)
+    masks = setup_masks_task.fn(run["run_dir"], run["part"], run["vis"], setups, rt2, cfg.masks.model_dump(),
+                                cam.fov_h_deg, cam.fov_v_deg)
+    stops = setup_stops(setups, rt2)
+    order, k = stops["order"], stops["order"].size
+    doc = json.loads(store.read_artifact(path, ["toolpath_json"])["toolpath_json"].tobytes())
+    assert store.read_attrs(path)["attrs"]["setup"] == 2 and store.read_attrs(path)["attrs"]["legs_below_clearance"] == 0
+    # the program's stops, in its order, each camera as the program's stop takes it (its roll)
+    program = json.loads(store.read_artifact(rt2, ["program_json"])["program_json"].tobytes())
+    assert [s["viewpoint_id"] for s in doc["stops"]] == [int(stops["viewpoint_id"][i]) for i in order]
+    assert [s["viewpoint_id"] for s in doc["stops"]] == [int(s["viewpoint_id"]) for s in program["stops"]]
+    cell = cell_for(run["part"], setup_robot_of(run, setups))
+    T_part_base = np.linalg.inv(cell.T_base_part)
+    for s, p in zip(doc["stops"], program["stops"]):
+        T_base = np.asarray(p["camera_pose_base_mm"], float)
+        assert np.allclose(np.asarray(s["matrix"], float), T_part_base @ T_base, atol=1e-6)
+    a = store.read_artifact(masks)
+    assert a["masks"].shape[0] == k and a["masks"].reshape(k, -1).any(axis=1).all()
+    assert a["viewpoint_id"].tolist() == [int(stops["viewpoint_id"][i]) for i in order]
+    out = export_files_task.fn(run["run_dir"], None, None, [run["robot_tour"], rt2], None,
+                               [{"toolpath": path, "masks": masks}])
+    folder = Path(run["run_dir"]) / "setup_2"
+    files = out["robot_setup_files"][1]
+    assert files["toolpath"] == str(folder / "toolpath.json") and files["masks"] == k
+    assert json.loads((folder / "toolpath.json").read_text()) == doc
+    pngs = sorted((folder / "masks").glob("stop*_vp*.png"))
+    assert len(pngs) == k and np.array_equal(np.asarray(Image.open(pngs[0])) > 0, a["masks"][0])
+    assert out["robot_setup_files"][0].get("toolpath") is None  # the first setup's are at the top
+    # a later plan of one setup leaves no stale setup files
+    export_files_task.fn(run["run_dir"], None, None, [run["robot_tour"]])
+    assert not folder.exists()
+
+
+def setup_robot_of(run, setups) -> dict:
+    from tasks.setups import setup_robot
+
+    return setup_robot(run["cfg"].robot.model_dump(), setups["meta"]["part_rpy_deg"][1])
 
 
 def test_programs_of_a_real_plan_read_back_and_replay(run, tmp_path):

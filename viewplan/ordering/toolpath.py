@@ -372,8 +372,9 @@ def assemble_toolpath(
         Visiting order over the stops (`viewplan.ordering.stops`: home = k when fixed).
     legs : sequence of (w_i, 3) float, mm
         Leg i from ``order[i]`` to ``order[i + 1]``: n - 1 legs, n when closed.
-    distances : (n, n) float, mm
-        The distance matrix the tour was ordered on.
+    distances : (n, n) float, mm, or None
+        The distance matrix the tour was ordered on; None: each leg's length is its polyline's
+        (a tour ordered by other means, e.g. a further setup's joint-space program).
     viewpoint_id : (k,) int
         Id of each selected viewpoint (its candidate index).
     home_mm : (3,) float or None
@@ -390,8 +391,8 @@ def assemble_toolpath(
     n = len(order)
     all_poses = stop_poses(poses, home_mm)
     positions = all_poses[:, :3, 3]
-    d = np.asarray(distances, dtype=np.float64)
-    if d.shape != (len(all_poses), len(all_poses)):
+    d = None if distances is None else np.asarray(distances, dtype=np.float64)
+    if d is not None and d.shape != (len(all_poses), len(all_poses)):
         raise ValueError(f"distances must be ({len(all_poses)},{len(all_poses)}) for the stops, got {d.shape}")
     legs = [np.asarray(leg, dtype=np.float64).reshape(-1, 3) for leg in legs]
     want = n if closed else max(n - 1, 0)
@@ -403,8 +404,9 @@ def assemble_toolpath(
     if clearance is not None and len(clearance.rerouted) != len(legs):
         raise ValueError(f"clearance covers {len(clearance.rerouted)} legs, the tour has {len(legs)}")
     rerouted = np.asarray(clearance.rerouted, dtype=bool) if clearance is not None else np.zeros(len(legs), dtype=bool)
-    leg_length = d[frm, to] if len(legs) else np.zeros(0)
-    leg_length = np.where(rerouted, [_polyline_length(leg) for leg in legs] if legs else [], leg_length)
+    polyline = np.asarray([_polyline_length(leg) for leg in legs], dtype=np.float64)
+    leg_length = polyline if d is None else (d[frm, to] if len(legs) else np.zeros(0))
+    leg_length = np.where(rerouted, polyline, leg_length) if len(legs) else np.zeros(0)
     straight = np.linalg.norm(positions[to] - positions[frm], axis=1) if len(legs) else np.zeros(0)
     detour = leg_length > straight * (1 + 1e-9) + 1e-9
 
@@ -447,7 +449,7 @@ def plan_toolpath(
     grid,
     poses: np.ndarray,
     order: np.ndarray,
-    distances: np.ndarray,
+    distances: np.ndarray | None,
     viewpoint_id: np.ndarray,
     *,
     mesh_scene_or_mesh,
