@@ -13,7 +13,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from tasks.report import atomic_write_bytes
-from viewplan.robot.config import RobotConfig
+from viewplan.robot.config import RobotConfig, resolve_model
 from viewplan.robot.post import PostOptions, native_format, write_format
 from viewplan.robot.program import program_csv, program_json
 
@@ -29,7 +29,8 @@ def resolved_formats(config: RobotConfig) -> tuple[str, ...]:
     """The formats to write: the configuration's, or the model's native program, json and csv."""
     if config.program_formats is not None:
         return tuple(dict.fromkeys(config.program_formats))
-    return (native_format(config.model), "json", "csv")
+    family = resolve_model(config).family if config.model == "urdf" else "ur"
+    return (native_format(config.model, family), "json", "csv")
 
 
 def part_name_of(part_path: str | None) -> str:

@@ -274,7 +274,7 @@ def _home_q(config: RobotConfig, cell) -> np.ndarray:
         Home is outside the joint limits or collides in this cell (the program's first checked
         leg starts there).
     """
-    conv = convention_for(config.model)
+    conv = convention_for(config.model, cell.model.family, getattr(cell.model, "joint_names", None) or None)
     deg = conv.home_deg if config.home_joints_deg is None else config.home_joints_deg
     home = conv.from_controller_deg(np.asarray(deg, float))
     q = np.r_[home, 0.0] if cell.turntable is not None else home

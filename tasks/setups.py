@@ -119,33 +119,52 @@ def _setup_alternatives(part: dict, robot: dict, lost: np.ndarray, u: dict, roll
     return _offer(reach, np.full(n, -1, np.int64), first_id + np.arange(n, dtype=np.int64), pose, units, True), figures
 
 
-def _offers(part: dict, robot: dict, offered, residual: np.ndarray, rows: np.ndarray, row_units: list[np.ndarray],
-            candidate: np.ndarray, pose: np.ndarray, u: dict, rolls, alternatives: dict | None,
-            first_id: int) -> tuple[list[dict], list[dict], dict]:
-    """Per offered setup after the first, its offer: the residual-measuring candidates its arm reaches, then
-    (with ``alternatives``) the arm alternatives made in its cell for the residual they leave; the
-    alternatives' figures per setup; the configuration columns (``config_roll_deg``, ``config_turn_deg``,
-    ``config_branch``, (c,) each; empty without offers)."""
-    offers, figures, configs = [], [], {}
+def _offers(part: dict, robot: dict, offered, rows: np.ndarray, row_units: list[np.ndarray], candidate: np.ndarray,
+            pose: np.ndarray, rolls) -> tuple[list[dict], dict]:
+    """Per offered setup after the first, its offer: the residual-measuring candidates its arm reaches; and
+    the configuration columns (``config_roll_deg``, ``config_turn_deg``, ``config_branch``, (c,) each;
+    empty without offers)."""
+    offers, configs = [], {}
     for s in offered[1:]:
-        setup = setup_robot(robot, s.part_rpy_deg)
-        reach = compute_reach(cell_for(part, setup), pose, rolls)
+        reach = compute_reach(cell_for(part, setup_robot(robot, s.part_rpy_deg)), pose, rolls)
         configs = {"config_roll_deg": reach.config_roll_deg, "config_turn_deg": reach.config_turn_deg,
                    "config_branch": reach.config_branch}
-        offer = _offer(reach, rows, candidate, pose, row_units, False)
-        fig = {"points": 0, "reached": 0}
-        if alternatives is not None:
-            seen = np.zeros(residual.size, bool)
-            for units in offer["units"]:
-                seen[units] = True
-            extra, fig = _setup_alternatives(part, setup, np.flatnonzero(residual & ~seen), u, rolls, alternatives,
-                                             first_id)
-            if extra is not None:
-                offer = _joined(offer, extra)
-                first_id += int(extra["candidate"].size)
-        offers.append(offer)
-        figures.append(fig)
-    return offers, figures, configs
+        offers.append(_offer(reach, rows, candidate, pose, row_units, False))
+    return offers, configs
+
+
+def _add_alternatives(part: dict, robot: dict, offered, offers: list[dict], picks, residual: np.ndarray, u: dict,
+                      rolls, alternatives: dict, first_id: int) -> list[dict]:
+    """The offers of setups ``picks`` (offered indices >= 1) joined by the arm alternatives made in each one's
+    cell for the residual its reachable candidates leave (ids from ``first_id`` on); the figures per offered
+    setup after the first (None where none were made)."""
+    figures: list = [None] * len(offers)
+    for k in picks:
+        seen = np.zeros(residual.size, bool)
+        for units in offers[k - 1]["units"]:
+            seen[units] = True
+        setup = setup_robot(robot, offered[k].part_rpy_deg)
+        extra, figures[k - 1] = _setup_alternatives(part, setup, np.flatnonzero(residual & ~seen), u, rolls,
+                                                    alternatives, first_id)
+        if extra is not None:
+            offers[k - 1] = _joined(offers[k - 1], extra)
+            first_id += int(extra["candidate"].size)
+    return figures
+
+
+def _choose(covers_of, offers: list[dict], residual: np.ndarray, area: np.ndarray, config: RobotConfig,
+            robot_tour: dict | None):
+    """`select_across_setups` over setup 0 (nothing left to measure) and the offers; None without offers."""
+    if not offers:
+        return None
+    total = float(area.sum())
+    w = area[residual]
+    gain = min(0.999, config.setup_min_gain_fraction * total / float(w.sum())) if w.sum() > 0 else 0.0
+    covers = [sp.csc_matrix((int(residual.sum()), 0), dtype=bool)] + [covers_of(o) for o in offers]
+    return select_across_setups(
+        covers, w, setup_cost=config.setup_cost_s, viewpoint_cost=_seconds_per_stop(robot_tour, config.dwell_s),
+        max_setups=config.max_setups, min_gain_fraction=gain,
+    )
 
 
 def _pick(offer: dict, columns) -> dict:
@@ -190,9 +209,11 @@ def setups_task(
 
     ``alternatives`` (None: none): ``camera`` (the ``[camera]`` section), ``criteria`` (the
     visibility's `ViewCriteria` fields), ``tilt`` (``tilt_deg``, ``rings``, ``azimuths``),
-    ``spacing_mm`` and ``seed``: in each offered setup's cell, arm alternatives
-    (`viewplan.robot.alternatives`) for the residual its reachable candidates leave, numbered
-    after the candidates (ids from the ``poses`` artifact's row count on).
+    ``spacing_mm`` and ``seed``: the setups are chosen, then each setup opened gets arm
+    alternatives (`viewplan.robot.alternatives`) made in its own cell for the residual its
+    reachable candidates leave, numbered after the candidates (ids from the ``poses``
+    artifact's row count on), and the setups are chosen again with them (the area never
+    shrinks: the choice measures the most area first).
 
     Arrays: ``offered_rpy_deg`` (m, 3) deg and ``offered_probability`` (m,) of the offered setups
     (0 = as given); ``opened`` (o,) int64 their indices in opening order (0 first);
@@ -220,19 +241,17 @@ def setups_task(
                                    given_rpy_deg=config.part_rpy_deg)
         rows, row_units = _residual_rows(chunks, residual)
         rolls = rolls_of(config, *fov_deg)
-        offers, alt_figures, configs = [], [], {}
+        offers, configs, alt_figures = [], {}, []
         if config.max_setups > 1 and rows.size:
-            offers, alt_figures, configs = _offers(part, robot, offered, residual, rows, row_units, valid_index[rows],
-                                          all_poses[valid_index[rows]].reshape(-1, 4, 4), u, rolls, alt,
-                                          int(all_poses.shape[0]))
-        covers = [sp.csc_matrix((int(residual.sum()), 0), dtype=bool)] + [_residual_matrix(o["units"], residual)
-                                                                          for o in offers]
-        w = area[residual]
-        gain = min(0.999, config.setup_min_gain_fraction * total / float(w.sum())) if w.sum() > 0 else 0.0
-        choice = select_across_setups(
-            covers, w, setup_cost=config.setup_cost_s, viewpoint_cost=_seconds_per_stop(robot_tour, config.dwell_s),
-            max_setups=config.max_setups, min_gain_fraction=gain,
-        ) if len(covers) > 1 else None
+            offers, configs = _offers(part, robot, offered, rows, row_units, valid_index[rows],
+                                      all_poses[valid_index[rows]].reshape(-1, 4, 4), rolls)
+        covers_of = lambda o: _residual_matrix(o["units"], residual)  # noqa: E731
+        choice = _choose(covers_of, offers, residual, area, config, robot_tour)
+        if alt is not None and choice is not None and choice.setup_index.size > 1:
+            # alternatives for the setups the choice opens, then the choice again with them
+            alt_figures = _add_alternatives(part, robot, offered, offers, choice.setup_index[1:], residual, u, rolls,
+                                            alt, int(all_poses.shape[0]))
+            choice = _choose(covers_of, offers, residual, area, config, robot_tour)
     opened = np.asarray(choice.setup_index if choice is not None else [0], np.int64)
     added = np.r_[float(store.read_attrs(visibility)["attrs"]["measurable_area_mm2"]),
                   choice.area_added[1:] if choice is not None else []]
@@ -242,7 +261,7 @@ def setups_task(
     summary = _setups_summary(offered, opened, added, arrays, total, offers, alt_figures, sw.seconds)
     run_logger().info(
         "setups: %d opened of %d offered (%s); measured %.1f %% of the area (first setup %.1f %%); %d arm alternatives "
-        "made in the offered setups; %.2f s", opened.size, len(offered), ", ".join(offered[k].label for k in opened),
+        "made in the setups first opened; %.2f s", opened.size, len(offered), ", ".join(offered[k].label for k in opened),
         100 * added.sum() / total, 100 * added[0] / total, sum(int(o["alternative"].sum()) for o in offers), sw.seconds,
     )
     ref = store.write_artifact(
@@ -278,8 +297,9 @@ def _setups_summary(offered, opened, added, arrays, total, offers, alt_figures, 
         if not 0 < i <= len(offers):
             return {"reachable_candidates": None, "alternatives": None}
         o = offers[i - 1]
+        fig = alt_figures[i - 1] if i - 1 < len(alt_figures) else None
         return {"reachable_candidates": int((~o["alternative"]).sum()),
-                "alternatives": {**alt_figures[i - 1], "kept": int(o["alternative"].sum())}}
+                "alternatives": None if fig is None else {**fig, "kept": int(o["alternative"].sum())}}
 
     return {
         "offered": [{"label": s.label, "part_rpy_deg": list(s.part_rpy_deg), "probability": s.probability, **offer_of(i)}

@@ -30,7 +30,7 @@ def test_robot_plan_then_cached_rerun(tmp_path, demo_part, prefect_server):
     first = run_cli(["plan", str(demo_part), "--out", str(out), "--config", str(cfg)], state, api_url=prefect_server)
     assert first.returncode == 0, first.stderr[-3000:]
     states = _states(first.stderr + first.stdout)
-    assert all(states.get(s) == {"Completed"} for s in ROBOT_STAGES), states
+    assert not {s: states.get(s) for s in ROBOT_STAGES if states.get(s) != {"Completed"}}
     assert "robot cycle time" in first.stdout
 
     (run_dir,) = [p for p in out.iterdir() if not p.name.startswith(".")]
@@ -106,7 +106,7 @@ def test_robot_plan_then_cached_rerun(tmp_path, demo_part, prefect_server):
                      api_url=prefect_server)
     assert second.returncode == 0, second.stderr[-3000:]
     states2 = _states(second.stderr + second.stdout)
-    assert all(states2.get(s) == {"Cached"} for s in ROBOT_STAGES), states2
+    assert not {s: states2.get(s) for s in ROBOT_STAGES if states2.get(s) != {"Cached"}}
     assert json.loads((run_dir / "summary.json").read_text())["robot"]["cycle_time_s"] == robot["cycle_time_s"]
 
 

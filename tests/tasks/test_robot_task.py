@@ -222,7 +222,8 @@ def test_further_setups_get_arm_alternatives_made_in_their_own_cells(run):
         pytest.skip("needs the setups of the test before")
     cam, robot, setups = run["cfg"].camera, run["cfg"].robot.model_dump(), run["setups"]
     a, attrs = store.read_artifact(setups), store.read_attrs(setups)["attrs"]
-    assert all(o["alternatives"]["kept"] <= o["alternatives"]["points"] for o in attrs["offered"][1:])
+    made = [o["alternatives"] for o in attrs["offered"][1:] if o["alternatives"] is not None]
+    assert made and all(m["kept"] <= m["points"] for m in made)
     alt = a["viewpoint_alternative"]
     assert alt.any() and sum(o["arm_alternatives"] or 0 for o in attrs["opened"]) == int(alt.sum())
     n_poses = store.read_artifact(run["poses"], ["poses"])["poses"].shape[0]

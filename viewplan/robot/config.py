@@ -306,13 +306,18 @@ def default_part_position_mm(config: RobotConfig, model=None) -> tuple[float, fl
     """Where the part's anchor goes without ``part_position_mm`` (mm, base frame).
 
     Built-in models: ``DEFAULT_PART_POSITION_MM``.  A URDF arm: 0.55 of its reach in front of
-    it, where its zero pose points (DH -x of a UR arm, expressed in its base frame).
+    it, where its zero pose points (DH -x of a UR arm, OPW +x of an ortho-parallel one,
+    expressed in its base frame).
     """
     if config.model != "urdf":
         return DEFAULT_PART_POSITION_MM[config.model]
     model = model or resolve_model(config)
-    T = np.asarray(model.T_base_dh) if model.T_base_dh is not None else np.eye(4)
-    x = T[:3, :3] @ np.array([-0.55 * model.reach_m * 1000.0, 0.0, 0.0])
+    if model.family == "opw":  # the OPW zero points the arm along the OPW base's +x
+        T = np.asarray(model.T_base_opw) if model.T_base_opw is not None else np.eye(4)
+        x = T[:3, :3] @ np.array([0.55 * model.reach_m * 1000.0, 0.0, 0.0])
+    else:
+        T = np.asarray(model.T_base_dh) if model.T_base_dh is not None else np.eye(4)
+        x = T[:3, :3] @ np.array([-0.55 * model.reach_m * 1000.0, 0.0, 0.0])
     return (float(x[0]), float(x[1]), 0.0)
 
 
@@ -333,7 +338,10 @@ def check_cell_files(config: RobotConfig) -> None:
 
     try:
         if config.model == "urdf":
-            resolve_model(config)
+            model = resolve_model(config)
+            if model.family != "ur" and "urscript" in (config.program_formats or ()):
+                raise InputError(f"robot.program_formats: 'urscript' is for UR arms; the arm of {config.urdf} has "
+                                 "ortho-parallel geometry ('ros2', 'json' and 'csv' suit it)")
         build_objects(config)
     except (UrdfError, ObjectError) as exc:
         raise InputError(" ".join(str(exc).split())) from None

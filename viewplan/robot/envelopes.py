@@ -1,6 +1,12 @@
 """Capsule envelopes fitted to link meshes, so that every vertex lies inside one.
 
-A capsule is a segment inflated by a radius.  Fitting one to a mesh: for each trial axis
+A capsule is a segment inflated by a radius.  A link whose mesh one capsule holds badly (an
+upper arm with the joint housings across its ends: one capsule's radius then spans a housing's
+length and reaches far below the shoulder) gets up to ``MAX_PIECES`` capsules: the vertices
+are cut into slabs across their principal axis (at ``SPLIT_FRACTIONS`` of its extent), each
+slab gets its own capsule, and the cut of least largest radius is kept where it cuts the
+largest radius by at least ``PIECE_GAIN_FRACTION`` (`fit_envelopes`).  Every vertex lies inside the capsule
+of its slab.  Fitting one capsule to a mesh: for each trial axis
 direction (the mesh's three principal axes and the link frame's three axes), the axis line
 passes through the centre of the vertices' bounding rectangle across that direction; the
 radius is the largest distance of a vertex from that line; the ends are the tightest along
@@ -23,10 +29,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["CONTAIN_MARGIN_M", "Envelope", "fit_capsule", "capsule_volume_m3", "outside_distance_m"]
+__all__ = ["CONTAIN_MARGIN_M", "MAX_PIECES", "SPLIT_FRACTIONS", "Envelope", "fit_capsule", "fit_envelopes",
+           "capsule_volume_m3", "outside_distance_m"]
 
 #: added to every fitted radius so round-off never leaves a vertex outside (m)
 CONTAIN_MARGIN_M = 1e-6
+#: most capsules one link's envelope is made of (`fit_envelopes`)
+MAX_PIECES = 3
+#: where a link may be cut across its principal axis, as fractions of its extent along it
+SPLIT_FRACTIONS = tuple(i / 10 for i in range(1, 10))
+#: a further piece is taken only when it cuts the largest radius by at least this fraction
+PIECE_GAIN_FRACTION = 0.1
 
 
 @dataclass(frozen=True)
@@ -117,3 +130,54 @@ def outside_distance_m(points_m: np.ndarray, a_m, b_m, radius_m: float) -> np.nd
     L2 = float(ab @ ab)
     t = np.clip(((p - a) @ ab) / L2, 0.0, 1.0) if L2 > 0 else np.zeros(p.shape[0])
     return np.linalg.norm(p - (a + t[:, None] * ab), axis=1) - radius_m
+
+
+def _pieces_fit(v: np.ndarray, t: np.ndarray, cuts: tuple[float, ...]) -> tuple[float, float, list[np.ndarray]]:
+    """One capsule per slab of ``v`` cut at axial positions ``cuts``: the largest radius (m), the total
+    volume (m^3) and the slabs (inf, inf for a cut leaving a slab empty)."""
+    edges = (-np.inf, *cuts, np.inf)
+    slabs = [v[(t >= lo) & (t < hi)] for lo, hi in zip(edges[:-1], edges[1:])]
+    if any(s.shape[0] == 0 for s in slabs):
+        return math.inf, math.inf, slabs
+    fits = [fit_capsule(s, hull_volume_m3=1.0) for s in slabs]
+    return (max(e.radius_m for e in fits), sum(capsule_volume_m3(math.dist(e.a_m, e.b_m), e.radius_m) for e in fits),
+            slabs)
+
+
+def fit_envelopes(vertices_m: np.ndarray, *, link: str = "", max_pieces: int = MAX_PIECES) -> tuple[Envelope, ...]:
+    """One to ``max_pieces`` capsules that together hold every vertex of a link (see the module).
+
+    The cut is chosen for the least largest radius (to the millimetre; then the least total
+    volume): how far a piece reaches beyond the link is what costs reach near the table and the
+    part.  A further piece is taken only where it cuts the largest radius by
+    ``PIECE_GAIN_FRACTION`` against the best with fewer pieces.
+
+    Parameters
+    ----------
+    vertices_m : (v, 3) float, m, in the link's frame
+    link : name kept with each envelope
+    max_pieces : most capsules (1: `fit_capsule` alone)
+
+    Returns
+    -------
+    tuple of Envelope, each with the inflation of its piece (its volume over its slab's hull volume)
+    """
+    v = np.asarray(vertices_m, float)
+    one = fit_capsule(v, link=link)
+    if max_pieces < 2 or v.shape[0] < 8:
+        return (one,)
+    axis = np.linalg.svd(v - v.mean(axis=0), full_matrices=False)[2][0]
+    t = v @ axis
+    lo, span = float(t.min()), float(t.max() - t.min())
+    cuts = [lo + f * span for f in SPLIT_FRACTIONS]
+    best_r, best_slabs = one.radius_m, [v]
+    by_pieces = [[(c,) for c in cuts]]
+    if max_pieces >= 3:
+        by_pieces.append([(c0, c1) for i, c0 in enumerate(cuts) for c1 in cuts[i + 1:]])
+    for trials in by_pieces:  # one more piece only where it saves enough over the best with fewer
+        r, _, slabs = min((_pieces_fit(v, t, trial) for trial in trials), key=lambda x: (math.floor(x[0] * 1000.0 + 0.5) if math.isfinite(x[0]) else math.inf, x[1]))
+        if r < best_r * (1.0 - PIECE_GAIN_FRACTION):
+            best_r, best_slabs = r, slabs
+    if len(best_slabs) == 1:
+        return (one,)
+    return tuple(fit_capsule(s, link=link) for s in best_slabs)

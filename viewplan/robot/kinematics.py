@@ -208,13 +208,18 @@ def _opw_frames(model: OPWModel, q: np.ndarray) -> np.ndarray:
     c = p3 + R0c[..., :, 2] * model.c3_m
     pe = c + R0e[..., :, 2] * model.c4_m
     R4 = R0c @ _rot_z(th[..., 3])
+    R5 = R4 @ _rot_y(th[..., 4])
     frames = np.zeros(q.shape[:-1] + (7, 4, 4))
     frames[..., :, 3, 3] = 1.0
     for k, (R, p) in enumerate(
-        [(np.broadcast_to(np.eye(3), R1.shape), np.zeros_like(p1)), (R1, p1), (R12, p2), (R0c, p3), (R4, c), (R0e, c), (R0e, pe)]
+        [(np.broadcast_to(np.eye(3), R1.shape), np.zeros_like(p1)), (R1, p1), (R12, p2), (R0c, p3), (R4, c), (R5, c), (R0e, pe)]
     ):
         frames[..., k, :3, :3] = R
         frames[..., k, :3, 3] = p
+    if model.T_base_opw is not None:
+        frames = np.asarray(model.T_base_opw) @ frames
+    if model.T_opw6_tip is not None:
+        frames[..., 6, :, :] = frames[..., 6, :, :] @ np.asarray(model.T_opw6_tip)
     return frames
 
 
@@ -229,8 +234,8 @@ def fk_frames(model: RobotModel, q: np.ndarray) -> np.ndarray:
     Returns
     -------
     (..., 7, 4, 4) float, translations in m.  UR: the DH frames 0..6 (6 = flange).  OPW: the
-    base, shoulder, elbow, forearm corner, wrist centre (axis 4 frame), wrist centre (axis 6
-    frame), flange.
+    base, shoulder, elbow, forearm corner, wrist centre (axis 4 frame), wrist centre (axis 5
+    frame: it turns with joints 1-5, its z is axis 6), flange.  Frame i moves with joints 1..i.
     """
     q = _check_q(q)
     if isinstance(model, URModel):
@@ -389,7 +394,12 @@ def ik(model: RobotModel, T_base_flange: np.ndarray) -> tuple[np.ndarray, np.nda
         q, ok = _ur_ik(model, T_dh)
         q = (q - np.asarray(model.joint_offsets_rad, float)) * np.asarray(model.joint_signs, float)
     else:
-        q, ok = _opw_ik(model, T)
+        T_opw = T
+        if model.T_base_opw is not None:
+            T_opw = _inv(np.asarray(model.T_base_opw)) @ T_opw
+        if model.T_opw6_tip is not None:
+            T_opw = T_opw @ _inv(np.asarray(model.T_opw6_tip))
+        q, ok = _opw_ik(model, T_opw)
     q = np.where(ok[..., None], np.mod(q + math.pi, 2 * math.pi) - math.pi, np.nan)
     # verify every branch by FK: never return garbage
     Tq = fk(model, np.where(ok[..., None], q, 0.0))
@@ -481,7 +491,7 @@ def jacobian(model: RobotModel, q: np.ndarray) -> np.ndarray:
                 frames[..., 2, :3, 1],  # axis 3: same direction, at the elbow
                 frames[..., 3, :3, 2],  # axis 4: along the forearm
                 frames[..., 4, :3, 1],  # axis 5: y after axis 4
-                frames[..., 6, :3, 2],  # axis 6: flange z
+                frames[..., 5, :3, 2],  # axis 6: z of the axis-5 frame (the tip may be turned against it)
             ],
             axis=-2,
         )

@@ -159,7 +159,11 @@ class OPWModel:
     q_min_rad, q_max_rad, qd_max_rad_s, qdd_max_rad_s2 : (6,) tuple of float
     link_capsules, self_collision_pairs
         Over the skeleton points P0 base, P1 shoulder (axis 2), P2 elbow (axis 3),
-        P3 forearm corner, P4 wrist centre, P5 flange; tool capsule = index 5.
+        P3 forearm corner, P4 wrist centre, P5 flange; tool capsule = index 5 (or, for an
+        arm from its URDF, fixed in the frames of :func:`viewplan.robot.kinematics.fk_frames`).
+    T_base_opw, T_opw6_tip : (4, 4) rows or None
+        An arm from its URDF: the OPW frames in the URDF's base and tip links (m).
+    joint_names, source : the URDF's joint names and file (empty for a built-in model)
     """
 
     name: str
@@ -179,6 +183,14 @@ class OPWModel:
     link_capsules: tuple[Capsule, ...]
     self_collision_pairs: tuple[tuple[int, int], ...]
     family: str = field(default="opw", init=False)
+    #: (4, 4) rows, m: the OPW base frame (axis 1 along z) in the arm's base frame (None: the same frame)
+    T_base_opw: tuple[tuple[float, ...], ...] | None = None
+    #: (4, 4) rows, m: the tip (tool flange) in the OPW flange frame (None: the same frame)
+    T_opw6_tip: tuple[tuple[float, ...], ...] | None = None
+    #: (6,) the URDF's joint names of an arm read from its URDF ('' for a built-in model)
+    joint_names: tuple[str, ...] = ()
+    #: where the model came from: '' for a built-in model, else the URDF path and hash
+    source: str = ""
 
     @property
     def reach_m(self) -> float:

@@ -109,6 +109,7 @@ PROGRAM_SCHEMA = {
             "properties": {
                 "model": {"type": "string"},
                 "family": {"enum": ["ur", "opw"]},
+                "joint_names": {"type": "array", "items": {"type": "string"}, "minItems": 6, "maxItems": 6},
                 "v_max_rad_s": {"type": "array", "items": {"type": "number", "exclusiveMinimum": 0}},
                 "a_max_rad_s2": {"type": "array", "items": {"type": "number", "exclusiveMinimum": 0}},
                 "T_base_part_mm": _matrix,
@@ -270,6 +271,7 @@ def _robot_block(cell: Cell, d: int, home: np.ndarray | None, closed: bool) -> d
     return {
         "model": cell.model.name,
         "family": cell.model.family,
+        **({"joint_names": list(cell.model.joint_names)} if getattr(cell.model, "joint_names", ()) else {}),
         "v_max_rad_s": [_f(x) for x in v],
         "a_max_rad_s2": [_f(x) for x in a],
         "T_base_part_mm": _mat(T_base_part_at(cell, None)),

@@ -29,7 +29,7 @@ import math
 
 import numpy as np
 
-from viewplan.robot.models import Capsule, URModel
+from viewplan.robot.models import Capsule, OPWModel, URModel
 from viewplan.robot.urdf import UrdfChain, UrdfError, chain_fk, chain_frames, chain_jacobian, joint_axes_at
 
 __all__ = [
@@ -37,6 +37,8 @@ __all__ = [
     "FK_CHECK_TOL_MM",
     "detect_ur",
     "ur_model_from_chain",
+    "detect_opw",
+    "opw_model_from_chain",
     "fk_difference_mm",
     "ik_numeric",
 ]
@@ -180,16 +182,11 @@ def ur_model_from_chain(
         break
     if model is None:
         raise UrdfError(f"{chain.path}: UR axes, but no DH sign pattern with a2, a3 < 0 and d1, d4, d5, d6 >= 0 fits")
-    pos_mm, rot = fk_difference_mm(chain, model, seed=seed)
-    if pos_mm > FK_CHECK_TOL_MM or rot > FK_CHECK_TOL_MM * 1e-3:
-        raise UrdfError(
-            f"{chain.path}: the extracted UR model's FK differs from the URDF chain's by {pos_mm:.3g} mm and "
-            f"{rot:.3g} (rotation) at {FK_CHECK_CONFIGURATIONS} random configurations (limit {FK_CHECK_TOL_MM} mm)"
-        )
+    _check_fk(chain, model, "UR", seed)
     return model
 
 
-def fk_difference_mm(chain: UrdfChain, model: URModel, *, seed: int = 0, count: int = FK_CHECK_CONFIGURATIONS) -> tuple[float, float]:
+def fk_difference_mm(chain: UrdfChain, model: URModel | OPWModel, *, seed: int = 0, count: int = FK_CHECK_CONFIGURATIONS) -> tuple[float, float]:
     """Largest difference of the two FKs at ``count`` random configurations within the limits.
 
     Returns ``(position mm, rotation)``: the rotation as the largest Frobenius norm of the
@@ -206,6 +203,144 @@ def fk_difference_mm(chain: UrdfChain, model: URModel, *, seed: int = 0, count: 
     pos = float(np.max(np.linalg.norm(A[:, :3, 3] - B[:, :3, 3], axis=1))) * 1000.0
     rot = float(np.max(np.linalg.norm(A[:, :3, :3] - B[:, :3, :3], axis=(1, 2))))
     return pos, rot
+
+
+# ----------------------------------------------------------------------------- OPW
+
+
+def detect_opw(chain: UrdfChain) -> str:
+    """'' when the chain has ortho-parallel geometry with a spherical wrist, else why not (one phrase).
+
+    At the zero configuration: six revolute joints; axis 2 perpendicular to axis 1; axes 2
+    and 3 parallel; axis 4 perpendicular to axis 3; axes 4, 5 and 6 meeting in one point (the
+    wrist centre), axis 5 perpendicular to axes 4 and 6.  Axis 1 and axis 2 need not meet
+    (the OPW offsets a1 and b).
+    """
+    if chain.dof != 6 or any(chain.kinds[e] != "revolute" for e in np.flatnonzero(chain.dof_index >= 0)):
+        return f"{chain.dof} joints, not six revolute ones"
+    w, p = joint_axes_at(chain, chain_frames(chain, np.zeros(6)))
+    checks = [
+        (abs(w[0] @ w[1]) < _AXIS_TOL, "axis 2 is not perpendicular to axis 1"),
+        (np.linalg.norm(np.cross(w[1], w[2])) < _AXIS_TOL, "axes 2 and 3 are not parallel"),
+        (abs(w[2] @ w[3]) < _AXIS_TOL, "axis 4 is not perpendicular to axis 3"),
+        (abs(w[3] @ w[4]) < _AXIS_TOL, "axis 5 is not perpendicular to axis 4"),
+        (abs(w[4] @ w[5]) < _AXIS_TOL, "axis 6 is not perpendicular to axis 5"),
+    ]
+    for ok, why in checks:
+        if not ok:
+            return why
+    c45, _, d45 = _closest_points(p[3], w[3], p[4], w[4])
+    c56, _, d56 = _closest_points(p[4], w[4], p[5], w[5])
+    if d45 > _AXIS_TOL or d56 > _AXIS_TOL or np.linalg.norm(c45 - c56) > _AXIS_TOL:
+        return "axes 4, 5 and 6 do not meet in one point (no spherical wrist)"
+    return ""
+
+
+def _rot_y(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def _rot_z(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _opw_parameters(w: np.ndarray, p: np.ndarray, tip: np.ndarray, s: np.ndarray) -> dict:
+    """The OPW parameters, signs, offsets and end frames of the zero configuration's axes.
+
+    ``w``, ``p`` (6, 3): axis directions and points (base frame, m); ``tip`` (4, 4) the tip
+    link at zero; ``s`` (5,) the signs taken for axes 1, 2, 4, 5, 6 (OPW's z0, y0, forearm,
+    axis-5 and flange directions against the URDF's axes).
+    """
+    z0, y0 = s[0] * w[0], s[1] * w[1]
+    F0 = _frame(np.cross(y0, z0), z0, _foot(np.zeros(3), p[0], w[0]))
+    R0, O = F0[:3, :3], F0[:3, 3]
+    local = lambda v: R0.T @ (v - O)  # noqa: E731 - a point in the OPW base frame
+    C = local(_closest_points(p[3], w[3], p[4], w[4])[0])  # the wrist centre
+    a2_line, a3_line = local(p[1]), local(p[2])
+    a1, c1, b = float(a2_line[0]), float(a2_line[2]), float(C[1])
+    P1, P2 = np.array([a1, b, c1]), np.array([a3_line[0], b, a3_line[2]])
+    c2 = float(np.linalg.norm(P2 - P1))
+    phi2 = math.atan2(P2[0] - P1[0], P2[2] - P1[2])
+    zc = R0.T @ (s[2] * w[3])
+    th23 = math.atan2(zc[0], zc[2])
+    xc = np.array([math.cos(th23), 0.0, -math.sin(th23)])
+    c3, a2 = float((C - P2) @ zc), float((C - P2) @ xc)
+    Rc = _rot_y(th23)
+    a5 = Rc.T @ (R0.T @ (s[3] * w[4]))
+    th4 = math.atan2(-a5[0], a5[1])
+    R4 = Rc @ _rot_z(th4)
+    e4 = R4.T @ (R0.T @ (s[4] * w[5]))
+    th5 = math.atan2(e4[0], e4[2])
+    R0e = R4 @ _rot_y(th5)
+    ze = R0e[:, 2]
+    c4 = float((local(_foot(tip[:3, 3], p[5], w[5])) - C) @ ze)
+    flange = np.eye(4)
+    flange[:3, :3], flange[:3, 3] = R0e, C + c4 * ze
+    sign3 = 1.0 if w[2] @ y0 > 0 else -1.0
+    return {
+        "params": {"a1_m": a1, "a2_m": a2, "b_m": b, "c1_m": c1, "c2_m": c2, "c3_m": c3, "c4_m": c4},
+        "sign_corrections": tuple(int(v) for v in (s[0], s[1], sign3, s[2], s[3], s[4])),
+        "offsets_rad": (0.0, -phi2, -(th23 - phi2), -th4, -th5, 0.0),
+        "T_base_opw": F0, "T_opw6_tip": np.linalg.inv(F0 @ flange) @ tip,
+    }
+
+
+def opw_model_from_chain(
+    chain: UrdfChain, *, name: str, capsules: tuple[Capsule, ...] = (), pairs: tuple = (), qdd_max_rad_s2=None, seed: int = 0
+) -> OPWModel:
+    """The analytic OPW model (Brandstoetter et al. 2014) of a chain with OPW geometry, checked against its FK.
+
+    The OPW base frame has z along axis 1 (origin the base origin's foot on it) and y along
+    axis 2 at the zero configuration; the URDF's joint values map to the geometric angles by a
+    sign and an offset per joint (``theta = sign * q - offset``); the base and tip links are tied
+    to the OPW base and flange by fixed transforms.  Of the sign choices (axes 1, 2, 4, 5, 6) the
+    first with the most of c4, c3, c1 >= 0 is taken (the form the vendors publish); the model is accepted only if its FK equals the chain's at
+    ``FK_CHECK_CONFIGURATIONS`` seeded random configurations to ``FK_CHECK_TOL_MM``.
+
+    Parameters
+    ----------
+    chain : UrdfChain with :func:`detect_opw` == ''
+    name, capsules, pairs, qdd_max_rad_s2, seed : as in :func:`ur_model_from_chain`
+
+    Raises
+    ------
+    UrdfError
+        Not OPW geometry, or the extracted model's FK differs from the chain's (the difference named).
+    """
+    why = detect_opw(chain)
+    if why:
+        raise UrdfError(f"{chain.path}: not ortho-parallel geometry ({why})")
+    frames0 = chain_frames(chain, np.zeros(6))
+    w, p = joint_axes_at(chain, frames0)
+    found, best = None, -1
+    for bits in range(32):  # every sign choice is the same arm; prefer the published form c1, c3, c4 >= 0
+        s = np.array([-1.0 if bits >> k & 1 else 1.0 for k in range(5)])
+        trial = _opw_parameters(w, p, frames0[-1], s)
+        score = sum(trial["params"][k] >= -_AXIS_TOL for k in ("c4_m", "c3_m", "c1_m"))
+        if score > best:
+            found, best = trial, score
+    model = OPWModel(
+        name=name, **found["params"], offsets_rad=found["offsets_rad"], sign_corrections=found["sign_corrections"],
+        q_min_rad=tuple(chain.q_min), q_max_rad=tuple(chain.q_max), qd_max_rad_s=tuple(chain.qd_max),
+        qdd_max_rad_s2=tuple(qdd_max_rad_s2) if qdd_max_rad_s2 is not None else tuple(np.radians([240.0] * 6)),
+        link_capsules=capsules, self_collision_pairs=tuple(pairs),
+        T_base_opw=tuple(map(tuple, found["T_base_opw"])), T_opw6_tip=tuple(map(tuple, found["T_opw6_tip"])),
+        joint_names=tuple(chain.joint_names), source=f"{chain.path} sha256:{chain.sha256[:16]}",
+    )
+    _check_fk(chain, model, "OPW", seed)
+    return model
+
+
+def _check_fk(chain: UrdfChain, model, what: str, seed: int) -> None:
+    """UrdfError unless ``model``'s FK equals the chain's at the check configurations."""
+    pos_mm, rot = fk_difference_mm(chain, model, seed=seed)
+    if pos_mm > FK_CHECK_TOL_MM or rot > FK_CHECK_TOL_MM * 1e-3:
+        raise UrdfError(
+            f"{chain.path}: the extracted {what} model's FK differs from the URDF chain's by {pos_mm:.3g} mm and "
+            f"{rot:.3g} (rotation) at {FK_CHECK_CONFIGURATIONS} random configurations (limit {FK_CHECK_TOL_MM} mm)"
+        )
 
 
 # ----------------------------------------------------------------------------- numerical

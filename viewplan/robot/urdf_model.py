@@ -1,19 +1,23 @@
 """A frozen arm model made from a URDF: the chain's analytic kinematics and its links' envelopes.
 
 ``arm_from_urdf`` reads the chain (:mod:`viewplan.robot.urdf`), turns it into an analytic
-:class:`~viewplan.robot.models.URModel` where its geometry is UR's (checked against the
-chain's FK at 1,000 configurations, :mod:`viewplan.robot.urdf_kinematics`), and gives it one
-capsule per link with collision geometry, fitted to the link's mesh
-(:mod:`viewplan.robot.envelopes`) and fixed in the model frame that moves with that link.
+model where its geometry allows (:mod:`viewplan.robot.urdf_kinematics`): a
+:class:`~viewplan.robot.models.URModel` for UR geometry, else an
+:class:`~viewplan.robot.models.OPWModel` for ortho-parallel geometry with a spherical wrist
+(ABB, KUKA, FANUC, Yaskawa and most six-axis industrial arms), each checked against the
+chain's FK at 1,000 configurations; and gives each link with collision geometry one to three
+capsules fitted to its mesh (:mod:`viewplan.robot.envelopes`), fixed in the model frame that
+moves with that link.
 
 Self-collision pairs: every pair of link envelopes two or more joints apart whose
 envelopes are clear of each other at the URDF's zero configuration (a pair that overlaps
 there overlaps by construction, as MoveIt's SRDF "Adjacent"/"Default" pairs), and the camera
 body against every link up to the wrist's first axis (the last two links hold the camera).
 
-A chain without UR geometry (an OPW arm, a 7-axis arm) is refused here in one line naming the
-failing condition: its numerical IK (:func:`viewplan.robot.urdf_kinematics.ik_numeric`)
-exists, but the planning stages are written for analytic 6-axis branches.
+A chain with neither geometry (a 7-axis arm, a six-axis arm without a spherical wrist) is
+refused here in one line naming the failing conditions: its numerical IK
+(:func:`viewplan.robot.urdf_kinematics.ik_numeric`) exists, but the planning stages are
+written for analytic 6-axis branches.
 """
 
 from __future__ import annotations
@@ -24,10 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
-from viewplan.robot.envelopes import Envelope, fit_capsule
-from viewplan.robot.models import Capsule, URModel
+from viewplan.robot.envelopes import Envelope, fit_envelopes
+from viewplan.robot.models import Capsule, OPWModel, URModel
 from viewplan.robot.urdf import UrdfChain, UrdfError, chain_frames, load_urdf
-from viewplan.robot.urdf_kinematics import detect_ur, ur_model_from_chain
+from viewplan.robot.urdf_kinematics import detect_opw, detect_ur, opw_model_from_chain, ur_model_from_chain
 
 __all__ = ["arm_from_urdf", "link_envelopes", "model_frame_of_links", "ArmFromUrdf", "envelope_report", "URDF_ACCEL_DEG_S2"]
 
@@ -39,7 +43,7 @@ class ArmFromUrdf(tuple):
     """``(model, chain, envelopes)``: the model, the chain it came from, the fitted envelopes."""
 
     @property
-    def model(self) -> URModel:
+    def model(self) -> URModel | OPWModel:
         return self[0]
 
     @property
@@ -58,11 +62,12 @@ def model_frame_of_links(chain: UrdfChain) -> np.ndarray:
 
 
 def link_envelopes(chain: UrdfChain) -> tuple[Envelope, ...]:
-    """One capsule per link with collision geometry, in the link's own frame (m)."""
-    return tuple(fit_capsule(g.vertices_m, link=g.link) for g in chain.geometry)
+    """The capsules of every link with collision geometry (one to three each, `fit_envelopes`), in the
+    link's own frame (m), in chain order."""
+    return tuple(e for g in chain.geometry for e in fit_envelopes(g.vertices_m, link=g.link))
 
 
-def _capsules_in_model_frames(chain: UrdfChain, model: URModel, envelopes) -> tuple[Capsule, ...]:
+def _capsules_in_model_frames(chain: UrdfChain, model: URModel | OPWModel, envelopes) -> tuple[Capsule, ...]:
     from viewplan.robot import kinematics as kin
 
     F_chain = chain_frames(chain, np.zeros(chain.dof))  # (k + 1, 4, 4) link frames at zero
@@ -80,7 +85,7 @@ def _capsules_in_model_frames(chain: UrdfChain, model: URModel, envelopes) -> tu
     return tuple(caps)
 
 
-def _self_pairs(model: URModel, caps: tuple[Capsule, ...]) -> tuple[tuple[int, int], ...]:
+def _self_pairs(model: URModel | OPWModel, caps: tuple[Capsule, ...]) -> tuple[tuple[int, int], ...]:
     from viewplan.robot import kinematics as kin
     from viewplan.robot.collision import segment_segment_distance
 
@@ -103,17 +108,19 @@ def _self_pairs(model: URModel, caps: tuple[Capsule, ...]) -> tuple[tuple[int, i
 @functools.lru_cache(maxsize=8)
 def _cached(path: str, mtime_ns: int, base_link: str, tip_link: str, package_paths: tuple[str, ...], name: str):
     chain = load_urdf(path, base_link, tip_link, package_paths=package_paths)
-    why = detect_ur(chain)
-    if why:
+    why_ur = detect_ur(chain)
+    why_opw = detect_opw(chain) if why_ur else ""
+    if why_ur and why_opw:
         raise UrdfError(
-            f"{path}: the chain {base_link!r} -> {tip_link!r} has no analytic IK here ({why}); "
-            "planning with it needs a six-axis arm with UR geometry"
+            f"{path}: the chain {base_link!r} -> {tip_link!r} has no analytic IK here (not UR geometry: {why_ur}; "
+            f"not ortho-parallel: {why_opw}); planning with it needs a six-axis arm with UR or OPW geometry"
         )
     if not chain.geometry:
         raise UrdfError(f"{path}: no link of the chain {base_link!r} -> {tip_link!r} has collision geometry")
     envelopes = link_envelopes(chain)
     qdd = tuple(np.radians([URDF_ACCEL_DEG_S2] * 6))
-    bare = ur_model_from_chain(chain, name=name, qdd_max_rad_s2=qdd)
+    extract = opw_model_from_chain if why_ur else ur_model_from_chain
+    bare = extract(chain, name=name, qdd_max_rad_s2=qdd)
     caps = _capsules_in_model_frames(chain, bare, envelopes)
     import dataclasses
 

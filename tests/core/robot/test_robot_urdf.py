@@ -210,3 +210,134 @@ def test_builtin_ur_envelopes_hold_every_vertex_of_the_real_links(path, builtin)
     # and the model the planner uses has them: zero pose free of self-collision
     model = models.get_model(builtin)
     assert [c.name for c in model.link_capsules][2:] == [c.name for c in caps][2:]
+
+
+# ---------------------------------------------------------------- ortho-parallel arms from their URDF (no ../shared)
+
+
+@pytest.mark.parametrize("builtin", ["irb2400_10", "kr6_r700_sixx", "m10ia"])
+def test_an_opw_urdf_gets_the_analytic_opw_model_of_its_arm(tmp_path, builtin):
+    """A URDF written from a built-in OPW arm: detected, its parameters extracted, accepted by the
+    1,000-configuration FK check, and its FK and IK those of py-opw-kinematics' model of the arm."""
+    from tests.core.robot.test_robot_post import OPW
+    from viewplan.robot.models import get_model
+    from viewplan.robot.opw_urdf import opw_urdf_text
+    from viewplan.robot.urdf_kinematics import detect_opw, opw_model_from_chain
+    from viewplan.robot.urdf_model import arm_from_urdf
+
+    opw = pytest.importorskip("py_opw_kinematics")
+    m = get_model(builtin)
+    path = tmp_path / f"{builtin}.urdf"
+    path.write_text(opw_urdf_text(m))
+    chain = load_urdf(path, "base_link", "tool0")
+    assert detect_opw(chain) == "" and detect_ur(chain) != ""
+    model = opw_model_from_chain(chain, name="x")
+    assert fk_difference_mm(chain, model) == pytest.approx((0.0, 0.0), abs=1e-9)
+    for k in ("a1_m", "a2_m", "b_m", "c1_m", "c2_m", "c3_m", "c4_m"):  # the published form
+        assert getattr(model, k) == pytest.approx(getattr(m, k), abs=1e-12), k
+    arm = arm_from_urdf(path, "base_link", "tool0")
+    assert arm.model.family == "opw" and arm.model.joint_names == tuple(f"joint_{i}" for i in range(1, 7))
+    robot = opw.Robot(opw.KinematicModel(**OPW[builtin]), degrees=False)
+    rng = np.random.default_rng(5)
+    lo, hi = np.asarray(m.q_min_rad), np.asarray(m.q_max_rad)
+    q = lo + (hi - lo) * rng.uniform(0.1, 0.9, (20, 6))
+    T = kin.fk(arm.model, q)
+    for qi, Ti in zip(q, T):
+        ref = np.asarray(robot.forward(tuple(float(x) for x in qi)).as_matrix())
+        assert np.abs(Ti[:3, 3] - ref[:3, 3]).max() * 1000.0 < 1e-6 and np.abs(Ti[:3, :3] - ref[:3, :3]).max() < 1e-9
+    sols, ok = kin.ik(arm.model, T)
+    for i in range(len(q)):
+        theirs = [np.asarray(s) for s in robot.inverse(opw.RigidTransform.from_matrix(T[i]))]
+        assert theirs
+        mine = _wrap(sols[i, ok[i]])
+        assert any(np.abs(_wrap(mine - _wrap(q[i]))).max(axis=1) < 1e-7)  # the configuration it came from
+        assert np.abs(chain_fk(chain, sols[i, ok[i]]) - T[i]).max() < 1e-9
+        for s in theirs:  # every branch the independent solver finds, ours finds
+            assert np.abs(_wrap(mine - _wrap(s))).max(axis=1).min() < 1e-6
+
+
+def test_a_six_axis_arm_without_a_spherical_wrist_is_refused_in_one_line(tmp_path):
+    from viewplan.robot.models import get_model
+    from viewplan.robot.opw_urdf import opw_urdf_text
+    from viewplan.robot.urdf_model import arm_from_urdf
+
+    text = opw_urdf_text(get_model("irb2400_10"))
+    # axis 6 moved 20 mm off the wrist centre: the wrist is not spherical
+    head, tail = text.split('<joint name="joint_6"', 1)
+    tail = tail.replace('<origin xyz="', '<origin xyz="0 0.02 0" data-x="', 1).replace(' data-x="0 0 0"', "", 1)
+    path = tmp_path / "offset_wrist.urdf"
+    path.write_text(head + '<joint name="joint_6"' + tail)
+    with pytest.raises(UrdfError) as err:
+        arm_from_urdf(path, "base_link", "tool0")
+    msg = str(err.value)
+    assert "\n" not in msg and "not UR geometry" in msg and "no spherical wrist" in msg
+
+
+def test_an_extracted_model_whose_fk_differs_is_refused_with_the_difference(tmp_path, monkeypatch):
+    from viewplan.robot import urdf_kinematics
+    from viewplan.robot.models import get_model
+    from viewplan.robot.opw_urdf import opw_urdf_text
+
+    path = tmp_path / "irb.urdf"
+    path.write_text(opw_urdf_text(get_model("irb2400_10")))
+    chain = load_urdf(path, "base_link", "tool0")
+    monkeypatch.setattr(urdf_kinematics, "fk_difference_mm", lambda *a, **k: (0.25, 0.0))
+    with pytest.raises(UrdfError, match=r"OPW model's FK differs from the URDF chain's by 0.25 mm"):
+        urdf_kinematics.opw_model_from_chain(chain, name="x")
+
+
+@needs_robots
+@pytest.mark.parametrize("path,base,tip", [(UR5, "base", "tool0"), (PANDA, "panda_link0", "panda_hand")], ids=["ur5", "panda"])
+def test_every_link_vertex_lies_inside_one_of_its_envelopes(path, base, tip):
+    """The pieces `fit_envelopes` cuts a link into hold every vertex; the UR5's upper arm is cut so
+    its shoulder housing no longer reaches the table at the shoulder's height."""
+    from viewplan.robot.envelopes import fit_envelopes
+
+    chain = load_urdf(path, base, tip)
+    for g in chain.geometry:
+        envs = fit_envelopes(g.vertices_m, link=g.link)
+        assert 1 <= len(envs) <= 3 and all(e.link == g.link for e in envs)
+        out = np.min([outside_distance_m(g.vertices_m, e.a_m, e.b_m, e.radius_m) for e in envs], axis=0)
+        assert out.max() <= 0.0, g.link
+        assert max(e.radius_m for e in envs) <= fit_capsule(g.vertices_m).radius_m + 1e-12
+    if path == UR5:
+        upper = [g for g in chain.geometry if g.link == "upper_arm_link"][0]
+        assert max(e.radius_m for e in fit_envelopes(upper.vertices_m)) < 0.075  # one capsule: 89 mm
+
+
+def test_an_opw_arm_from_its_urdf_writes_programs_in_the_urdfs_joints(tmp_path):
+    """Its programs: ROS 2 by default, the URDF's joint names, home at the URDF's zero; no vendor language."""
+    import trimesh
+
+    from tasks.programs import resolved_formats
+    from tests.core.robot.test_robot_post import _leg
+    from viewplan.errors import InputError
+    from viewplan.robot.config import RobotConfig, build_cell, check_cell_files, default_part_position_mm
+    from viewplan.robot.models import get_model
+    from viewplan.robot.opw_urdf import opw_urdf_text
+    from viewplan.robot.post import write_format
+    from viewplan.robot.post.conventions import convention_for
+    from viewplan.robot.program import build_program
+
+    path = tmp_path / "irb.urdf"
+    path.write_text(opw_urdf_text(get_model("irb2400_10")).replace('name="joint_', 'name="axis_'))
+    config = RobotConfig(urdf=str(path), base_link="base_link", tip_link="tool0")
+    assert resolved_formats(config) == ("ros2", "json", "csv")
+    with pytest.raises(InputError, match="'urscript' is for UR arms"):
+        check_cell_files(config.model_copy(update={"program_formats": ("urscript",)}))
+    x, y, _ = default_part_position_mm(config)
+    assert x > 400 and abs(y) < 1e-9  # in front of the arm, where its zero points
+    box = trimesh.creation.box(extents=(120, 80, 60))
+    cell = build_cell(config, box.vertices, box.faces)
+    conv = convention_for("urdf", "opw", cell.model.joint_names)
+    assert conv.native_format == "ros2" and np.allclose(conv.home_rad, 0.0)
+    q = np.radians([[10, 20, -10, 0, 30, 0], [20, 10, 0, 10, 40, 5]])
+    home = np.zeros(6)
+    ends = [home, *q, home]
+    program = build_program(cell, np.array([3, 4]), q, [_leg(a, b) for a, b in zip(ends[:-1], ends[1:])], home=home,
+                            closed=True, dwell_s=0.5)
+    assert program["robot"]["family"] == "opw" and program["robot"]["joint_names"][0] == "axis_1"
+    text = "".join(write_format(program, "ros2").values())
+    assert "joint_names: [axis_1, axis_2, axis_3, axis_4, axis_5, axis_6]" in text
+    with pytest.raises(ValueError, match="RAPID is for ABB arms"):
+        write_format(program, "rapid")

@@ -10,7 +10,7 @@ convention (:mod:`viewplan.robot.post.conventions`).
 from __future__ import annotations
 
 from viewplan.robot.post.base import PostOptions, PostProcessor, write_program
-from viewplan.robot.post.conventions import CONVENTIONS, SLOW_FRACTION, Convention, convention_for
+from viewplan.robot.post.conventions import CONVENTIONS, SLOW_FRACTION, Convention, convention_for, program_convention
 from viewplan.robot.post.fanuc_tp import FanucTPPost
 from viewplan.robot.post.krl import KRLPost
 from viewplan.robot.post.rapid import RapidPost
@@ -34,9 +34,10 @@ _VENDOR = {"urscript": "ur", "rapid": "abb", "krl": "kuka", "tp": "fanuc"}
 _LABEL = {"urscript": ("URScript", "UR"), "rapid": ("RAPID", "ABB"), "krl": ("KRL", "KUKA"), "tp": ("FANUC TP", "FANUC")}
 
 
-def native_format(model: str) -> str:
-    """The program format ``model``'s controller loads ("urscript", "rapid", "krl" or "tp")."""
-    return convention_for(model).native_format
+def native_format(model: str, family: str = "ur") -> str:
+    """The program format ``model``'s controller loads ("urscript", "rapid", "krl", "tp"; "ros2" for an
+    ortho-parallel arm from its URDF, ``family`` "opw")."""
+    return convention_for(model, family).native_format
 
 
 def write_format(program: dict, fmt: str, options: PostOptions | None = None) -> dict[str, str]:
@@ -49,7 +50,7 @@ def write_format(program: dict, fmt: str, options: PostOptions | None = None) ->
     """
     if fmt not in FORMATS:
         raise ValueError(f"unknown program format {fmt!r}; choose one of {sorted(FORMATS)}")
-    conv = convention_for(program["robot"]["model"])
+    conv = program_convention(program)
     if fmt in _VENDOR and _VENDOR[fmt] != conv.vendor:
         raise ValueError(f"{_LABEL[fmt][0]} is for {_LABEL[fmt][1]} arms; this program is for "
                          f"{program['robot']['model']!r} (its native format is {conv.native_format!r}; 'ros2' suits any arm)")

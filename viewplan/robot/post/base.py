@@ -29,7 +29,7 @@ from typing import Iterator
 
 import numpy as np
 
-from viewplan.robot.post.conventions import SLOW_FRACTION, Convention, convention_for
+from viewplan.robot.post.conventions import SLOW_FRACTION, Convention, program_convention
 from viewplan.robot.timing import synchronised_speed
 
 __all__ = ["Move", "PostOptions", "PostProcessor", "write_program", "ascii_text", "identifier", "legs_in_order",
@@ -101,7 +101,7 @@ class PostProcessor:
     def __init__(self, program: dict, options: PostOptions):
         self.program = program
         self.options = options
-        self.convention: Convention = convention_for(program["robot"]["model"])
+        self.convention: Convention = program_convention(program)
         self.lines: list[str] = []
 
     def start(self) -> None:

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Convention", "CONVENTIONS", "convention_for", "SLOW_FRACTION"]
+__all__ = ["Convention", "CONVENTIONS", "convention_for", "program_convention", "SLOW_FRACTION"]
 
 #: the one move whose start is unknown (to home) runs at this fraction of the axis limits
 SLOW_FRACTION = 0.1
@@ -107,11 +107,21 @@ CONVENTIONS: dict[str, Convention] = {
 }
 
 
-def convention_for(model: str) -> Convention:
-    """The convention of ``model``; ValueError naming the models that have one."""
+def convention_for(model: str, family: str = "ur", joint_names: tuple[str, ...] | None = None) -> Convention:
+    """The convention of ``model``; ValueError naming the models that have one.
+
+    An arm from its URDF (``model`` "urdf" or "urdf:<name>") takes its family's: UR geometry the
+    UR controller's (a UR URDF's joints are the DH angles, its signs and offsets the model's);
+    OPW geometry (``family`` "opw") the URDF's own joint values and ``joint_names``, home at
+    the URDF's zero, ROS 2 as its native program (no vendor's axis conventions are known from a
+    URDF: check the controller's zero and directions before writing a vendor's language).
+    """
     if model == "urdf" or model.startswith("urdf:"):
-        # an arm from its URDF: planning takes only UR geometry, whose joints are the controller's
-        # (a UR URDF's zero and directions are the DH's; its joint signs and offsets, if any, are the model's)
+        if family == "opw":
+            names = tuple(joint_names) if joint_names else tuple(f"joint_{i}" for i in range(1, 7))
+            return Convention(model=model, vendor="urdf", native_format="ros2", joint_names=names,
+                              home_deg=(0.0,) * 6, coupled_j23=False, zero="the URDF's zero configuration",
+                              source="the arm's URDF (ortho-parallel geometry, checked against its FK)")
         return Convention(model=model, **{**_UR, "zero": "the URDF's zero configuration",
                                           "source": "the arm's URDF (UR geometry, checked against its FK)"})
     try:
@@ -119,3 +129,9 @@ def convention_for(model: str) -> Convention:
     except KeyError:
         raise ValueError(f"no controller convention for robot model {model!r}; known: {sorted(CONVENTIONS)}") from None
 
+
+
+def program_convention(program: dict) -> Convention:
+    """The convention of a ``robot_program.json`` document's arm (its ``robot`` block: model, family, joint names)."""
+    robot = program["robot"]
+    return convention_for(robot["model"], robot.get("family", "ur"), tuple(robot.get("joint_names") or ()) or None)
