@@ -70,6 +70,12 @@ class Timelines:
         """Per-iteration (or per-evaluation) timeline of one selection method's solver."""
         return f"{method}_iteration"
 
+    @staticmethod
+    def robot_setup_time(setup: int) -> str:
+        """Program time (s) of setup ``setup`` (1-based): ``ROBOT_TIME`` for the first, ``robot_time_setup_<k>``
+        for a further one (each program on a timeline of its own, from 0 s)."""
+        return Timelines.ROBOT_TIME if setup <= 1 else f"robot_time_setup_{int(setup)}"
+
 
 class Paths:
     """Entity paths of a viewplan recording (see the module docstring for the tree)."""

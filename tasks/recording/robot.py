@@ -168,8 +168,9 @@ def log_robot_tour(rec: rr.RecordingStream, part: Ref, reach: Ref, robot_tour: R
     in orange) at their radii; with a turntable ``world/robot/base`` turns against the
     part (the world stays the part frame).  ``plots/robot/joints/q<j>`` are the angles in deg.
     A further setup k (the artifact's ``setup`` attribute) has its own subtree,
-    ``world/setups/setup_<k>/base`` (its cell's base, the part being the world) and
-    ``plots/robot/setup_<k>/joints``, each program from 0 s on ``robot_time``.
+    ``world/setups/setup_<k>/base`` (its cell's base, the part being the world, so a part-frame
+    fixture stays with the part) and ``plots/robot/setup_<k>/joints``, its program from 0 s on a
+    timeline of its own (`Timelines.robot_setup_time`: ``robot_time_setup_<k>``).
     """
     from tasks._cell import cell_for
     from viewplan.robot.collision import T_base_part_at, arm_capsules_mm
@@ -192,7 +193,7 @@ def log_robot_tour(rec: rr.RecordingStream, part: Ref, reach: Ref, robot_tour: R
     colors = [_ARM_COLOR] * (m - 1) + [_TOOL_COLOR]
     rec.log(arm_path, rr.LineStrips3D.from_fields(radii=radii, colors=colors), static=True, strict=True)
     strips = np.stack([a, b], axis=2).reshape(-1, 2, 3).astype(np.float32)  # (t * m, 2, 3)
-    index = [rr.TimeColumn(Timelines.ROBOT_TIME, duration=t)]
+    index = [rr.TimeColumn(Timelines.robot_setup_time(setup), duration=t)]
     rec.send_columns(arm_path, indexes=index,
                      columns=rr.LineStrips3D.columns(strips=list(strips)).partition(np.full(t.size, m)), strict=True)
     _log_link_meshes(rec, cell, robot, f"{base_path}/links", q[:, :6], index)

@@ -88,7 +88,7 @@ def test_robot_plan_then_cached_rerun(tmp_path, demo_part, prefect_server):
     entities: dict[str, set] = {}
     for chunk in RrdReader(str(run_dir / "recording.rrd")).stream():
         entities.setdefault(str(chunk.entity_path), set()).update(chunk.timeline_names)
-    assert "robot_time" in entities["/world/setups/setup_2/base/arm"]
+    assert entities["/world/setups/setup_2/base/arm"] == {"robot_time_setup_2"}  # a timeline of its own
 
     # another format for the finished run, without planning: every setup gets it; a KUKA program is refused
     extra = run_cli(["program", str(run_dir), "--format", "ros2"], state, api_url=prefect_server)
