@@ -174,6 +174,11 @@ class Paths:
         return f"{Paths.META_STAGES}/{stage}/{key}"
 
     @staticmethod
+    def setup_toolpath(setup: int) -> str:
+        """A further setup's Cartesian tool path (part frame, static): ``world/setups/setup_<k>/toolpath``."""
+        return f"world/setups/setup_{int(setup)}/toolpath"
+
+    @staticmethod
     def robot_setup_base(setup: int) -> str:
         """The robot's base in setup ``setup`` (1-based): the first setup's is ``ROBOT_BASE``, a further one's
         ``world/setups/setup_<k>/base`` (its own subtree: the part is the world, the arm stands elsewhere)."""

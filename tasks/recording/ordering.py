@@ -249,8 +249,25 @@ def _log_toolpath(rec: rr.RecordingStream, ref: Ref, ctx: Context) -> None:
         log_tour_path(rec, *need, legs=_legs_from(ref), roll_deg=roll)
 
 
+def log_setup_toolpath(rec: rr.RecordingStream, toolpath: Ref) -> None:
+    """A further setup's tool path (static, part frame): ``Paths.setup_toolpath(k)`` holds one line strip
+    per leg, ``.../stops`` the stops labelled "stop i: viewpoint v" in its program's order."""
+    setup = int(store.read_attrs(toolpath)["attrs"]["setup"])
+    a = store.read_artifact(toolpath, ["waypoints", "waypoint_indptr", "toolpath_json"])
+    ptr = a["waypoint_indptr"]
+    legs = [a["waypoints"][ptr[i] : ptr[i + 1]].astype(np.float32) for i in range(len(ptr) - 1)]
+    stops = json.loads(a["toolpath_json"].tobytes())["stops"]
+    path = Paths.setup_toolpath(setup)
+    rec.log(path, rr.LineStrips3D([leg for leg in legs if len(leg) > 1], colors=[(255, 170, 0)]), static=True,
+            strict=True)
+    rec.log(f"{path}/stops", rr.Points3D([s["position_mm"] for s in stops],
+                                         labels=[f"stop {s['stop']}: viewpoint {s['viewpoint_id']}" for s in stops],
+                                         colors=[(255, 170, 0)]), static=True, strict=True)
+
+
 #: stage -> logger(rec, ref, context)
 LOGGERS = {
+    "setup_toolpath": lambda rec, ref, ctx: log_setup_toolpath(rec, ref),
     "tour": lambda rec, ref, ctx: log_tour_trace(rec, ref, distances=ctx.get("distances")),
     "toolpath": _log_toolpath,
 }

@@ -292,12 +292,15 @@ def test_every_setup_has_its_tool_path_and_masks_in_its_program_order(run):
     assert not folder.exists()
     # the recording: setup 2's arm on a timeline of its own, in its own base's subtree
     refs = {k: run[k] for k in ("part", "poses", "reach")}
-    path = segments.write_segment(rt2, segments.Context({**refs, "robot_tour": rt2}, run["run_dir"]))
+    rrd = segments.write_segment(rt2, segments.Context({**refs, "robot_tour": rt2}, run["run_dir"]))
     entities: dict[str, set[str]] = {}
-    for chunk in RrdReader(path).stream():
+    for chunk in RrdReader(rrd).stream():
         entities.setdefault(chunk.entity_path, set()).update(chunk.timeline_names)
     assert entities["/world/setups/setup_2/base/arm"] == {Timelines.robot_setup_time(2)} == {"robot_time_setup_2"}
     assert not any(Timelines.ROBOT_TIME in t for t in entities.values())
+    seg = segments.write_segment(path, segments.Context({**refs, "robot_tour": rt2}, run["run_dir"]))
+    logged = {str(c.entity_path) for c in RrdReader(seg).stream()}
+    assert {"/" + Paths.setup_toolpath(2), "/" + Paths.setup_toolpath(2) + "/stops"} <= logged
 
 
 def setup_robot_of(run, setups) -> dict:
