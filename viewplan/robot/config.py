@@ -306,8 +306,8 @@ def default_part_position_mm(config: RobotConfig, model=None) -> tuple[float, fl
     """Where the part's anchor goes without ``part_position_mm`` (mm, base frame).
 
     Built-in models: ``DEFAULT_PART_POSITION_MM``.  A URDF arm: 0.55 of its reach in front of
-    it, where its zero pose points (DH -x of a UR arm, OPW +x of an ortho-parallel one,
-    expressed in its base frame).
+    it, where its zero pose points (DH -x of a UR arm, OPW +x of an ortho-parallel one, the tip's
+    direction across the table for another chain, expressed in its base frame).
     """
     if config.model != "urdf":
         return DEFAULT_PART_POSITION_MM[config.model]
@@ -315,6 +315,12 @@ def default_part_position_mm(config: RobotConfig, model=None) -> tuple[float, fl
     if model.family == "opw":  # the OPW zero points the arm along the OPW base's +x
         T = np.asarray(model.T_base_opw) if model.T_base_opw is not None else np.eye(4)
         x = T[:3, :3] @ np.array([0.55 * model.reach_m * 1000.0, 0.0, 0.0])
+    elif model.family == "chain":  # where the tip points at the zero configuration, across the table
+        from viewplan.robot import kinematics as kin
+
+        tip = kin.fk(model, np.zeros(6))[:3, 3]
+        d = tip[:2] / np.linalg.norm(tip[:2]) if np.linalg.norm(tip[:2]) > 1e-9 else np.array([1.0, 0.0])
+        x = 0.55 * model.reach_m * 1000.0 * np.r_[d, 0.0]
     else:
         T = np.asarray(model.T_base_dh) if model.T_base_dh is not None else np.eye(4)
         x = T[:3, :3] @ np.array([-0.55 * model.reach_m * 1000.0, 0.0, 0.0])
@@ -340,8 +346,8 @@ def check_cell_files(config: RobotConfig) -> None:
         if config.model == "urdf":
             model = resolve_model(config)
             if model.family != "ur" and "urscript" in (config.program_formats or ()):
-                raise InputError(f"robot.program_formats: 'urscript' is for UR arms; the arm of {config.urdf} has "
-                                 "ortho-parallel geometry ('ros2', 'json' and 'csv' suit it)")
+                raise InputError(f"robot.program_formats: 'urscript' is for UR arms; the arm of {config.urdf} is not "
+                                 "one ('ros2', 'json' and 'csv' suit it)")
         build_objects(config)
     except (UrdfError, ObjectError) as exc:
         raise InputError(" ".join(str(exc).split())) from None

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from viewplan.robot.models import OPWModel, RobotModel, URModel
+from viewplan.robot.models import ChainModel, OPWModel, RobotModel, URModel
 
 __all__ = [
     "IK_BRANCHES",
@@ -53,6 +53,8 @@ IK_BRANCHES = 8
 #: an IK branch is kept only if its FK matches the target to within this (m, and rotation
 #: matrix Frobenius norm): guards against round-off at the edge of the workspace
 IK_CHECK_TOL = 1e-7
+#: targets solved together by the numerical IK of a `ChainModel` (bounds its (targets x seeds) work arrays)
+NUMERIC_IK_CHUNK = 256
 #: acos/asin arguments beyond 1 by less than this are clipped (round-off), beyond it the
 #: pose is out of reach
 _ACOS_SLACK = 1e-10
@@ -223,6 +225,15 @@ def _opw_frames(model: OPWModel, q: np.ndarray) -> np.ndarray:
     return frames
 
 
+def _chain_model_frames(model: ChainModel, q: np.ndarray) -> np.ndarray:
+    """(..., 7, 4, 4): the base, each movable joint's child frame (joints 1-5), the tip (it moves with joint 6)."""
+    from viewplan.robot.urdf import chain_frames
+
+    F = chain_frames(model.chain, q)  # (..., k + 1, 4, 4) every link of the chain
+    movable = np.flatnonzero(np.asarray(model.chain.dof_index) >= 0)
+    return F[..., [0, *(movable[:5] + 1), F.shape[-3] - 1], :, :]
+
+
 def fk_frames(model: RobotModel, q: np.ndarray) -> np.ndarray:
     """Every frame of the chain in the base frame.
 
@@ -233,13 +244,16 @@ def fk_frames(model: RobotModel, q: np.ndarray) -> np.ndarray:
 
     Returns
     -------
-    (..., 7, 4, 4) float, translations in m.  UR: the DH frames 0..6 (6 = flange).  OPW: the
+    (..., 7, 4, 4) float, translations in m.  UR: the DH frames 0..6 (6 = flange).  A chain
+    (numerical IK): the base, the child link of each of joints 1-5, the tip.  OPW: the
     base, shoulder, elbow, forearm corner, wrist centre (axis 4 frame), wrist centre (axis 5
     frame: it turns with joints 1-5, its z is axis 6), flange.  Frame i moves with joints 1..i.
     """
     q = _check_q(q)
     if isinstance(model, URModel):
         return _ur_frames(model, q)
+    if isinstance(model, ChainModel):
+        return _chain_model_frames(model, q)
     return _opw_frames(model, q)
 
 
@@ -370,11 +384,12 @@ def _opw_ik(model: OPWModel, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def ik(model: RobotModel, T_base_flange: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """All analytic IK branches of flange poses, verified by FK.
+    """All IK branches of flange poses, verified by FK: analytic (UR, OPW), or for a `ChainModel`
+    the deterministic numerical IK's distinct solutions from its seeded starts (at most 8).
 
     Parameters
     ----------
-    model : URModel or OPWModel
+    model : URModel, OPWModel or ChainModel
     T_base_flange : (n, 4, 4) float, translation in m
 
     Returns
@@ -393,6 +408,12 @@ def ik(model: RobotModel, T_base_flange: np.ndarray) -> tuple[np.ndarray, np.nda
             T_dh = T_dh @ _inv(np.asarray(model.T_dh6_tip))
         q, ok = _ur_ik(model, T_dh)
         q = (q - np.asarray(model.joint_offsets_rad, float)) * np.asarray(model.joint_signs, float)
+    elif isinstance(model, ChainModel):
+        from viewplan.robot.numeric_ik import ik_numeric
+
+        parts = [ik_numeric(model.chain, T[i : i + NUMERIC_IK_CHUNK], seeds=model.ik_seeds, seed=model.ik_seed,
+                            iterations=model.ik_iterations, branches=8) for i in range(0, T.shape[0], NUMERIC_IK_CHUNK)]
+        q, ok = np.concatenate([a for a, _ in parts]), np.concatenate([b for _, b in parts])
     else:
         T_opw = T
         if model.T_base_opw is not None:
@@ -477,6 +498,10 @@ def jacobian(model: RobotModel, q: np.ndarray) -> np.ndarray:
     -------
     (..., 6, 6) float: rows 0-2 linear velocity (m/s per rad/s), rows 3-5 angular.
     """
+    if isinstance(model, ChainModel):
+        from viewplan.robot.urdf import chain_jacobian
+
+        return chain_jacobian(model.chain, _check_q(q))
     frames = fk_frames(model, q)
     pe = frames[..., -1, :3, 3]
     if isinstance(model, URModel):

@@ -12,6 +12,9 @@ Two families with analytic inverse kinematics:
   q_i and the paper's geometric angle theta_i are related by
   ``theta_i = sign_i * q_i - offset_i`` (the convention of ``opw_kinematics``).
 
+A third, ``ChainModel``, is a six-axis arm read from its URDF with neither geometry: the
+chain's own forward kinematics and a deterministic numerical IK.
+
 A model is immutable (Pinocchio's Model/Data split): functions in
 :mod:`viewplan.robot.kinematics` and :mod:`viewplan.robot.collision` take it and joint
 arrays.  Lengths of the kinematics are metres (``_m``), as published; the cell around the
@@ -37,6 +40,7 @@ __all__ = [
     "Capsule",
     "URModel",
     "OPWModel",
+    "ChainModel",
     "RobotModel",
     "UR5E",
     "UR10E",
@@ -198,7 +202,48 @@ class OPWModel:
         return self.c2_m + math.hypot(self.a2_m, self.c3_m)
 
 
-RobotModel = URModel | OPWModel
+@dataclass(frozen=True, eq=False)
+class ChainModel:
+    """A six-axis arm from its URDF with neither UR nor OPW geometry: the chain's own FK, numerical IK.
+
+    Attributes
+    ----------
+    name : str
+    chain : viewplan.robot.urdf.UrdfChain, the serial chain (metres, radians)
+    q_min_rad, q_max_rad, qd_max_rad_s, qdd_max_rad_s2 : (6,) tuple of float
+    link_capsules, self_collision_pairs : as for the other models (capsules fixed in the frames of
+        :func:`viewplan.robot.kinematics.fk_frames`: the base, each movable joint's child link, the tip)
+    joint_names, source : the URDF's joint names and file
+    ik_seeds, ik_iterations, ik_seed : the numerical IK's starts, its damped-least-squares steps from
+        each (a fixed work limit) and its random seed (`viewplan.robot.urdf_kinematics.ik_numeric`)
+    """
+
+    name: str
+    chain: object
+    q_min_rad: tuple[float, ...]
+    q_max_rad: tuple[float, ...]
+    qd_max_rad_s: tuple[float, ...]
+    qdd_max_rad_s2: tuple[float, ...]
+    link_capsules: tuple[Capsule, ...]
+    self_collision_pairs: tuple[tuple[int, int], ...]
+    family: str = field(default="chain", init=False)
+    joint_names: tuple[str, ...] = ()
+    source: str = ""
+    ik_seeds: int = 32
+    ik_iterations: int = 60
+    ik_seed: int = 0
+
+    @property
+    def reach_m(self) -> float:
+        """Characteristic length (m): the length of the polyline through the joint origins and the tip at zero."""
+        from viewplan.robot.urdf import chain_frames
+
+        F = chain_frames(self.chain, np.zeros(6))
+        pts = F[:, :3, 3]
+        return float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
+
+
+RobotModel = URModel | OPWModel | ChainModel
 
 
 def _deg(*values: float) -> tuple[float, ...]:

@@ -108,7 +108,7 @@ PROGRAM_SCHEMA = {
             "required": ["model", "family", "v_max_rad_s", "a_max_rad_s2", "T_base_part_mm", "T_flange_cam_mm"],
             "properties": {
                 "model": {"type": "string"},
-                "family": {"enum": ["ur", "opw"]},
+                "family": {"enum": ["ur", "opw", "chain"]},
                 "joint_names": {"type": "array", "items": {"type": "string"}, "minItems": 6, "maxItems": 6},
                 "v_max_rad_s": {"type": "array", "items": {"type": "number", "exclusiveMinimum": 0}},
                 "a_max_rad_s2": {"type": "array", "items": {"type": "number", "exclusiveMinimum": 0}},

@@ -14,10 +14,11 @@ envelopes are clear of each other at the URDF's zero configuration (a pair that 
 there overlaps by construction, as MoveIt's SRDF "Adjacent"/"Default" pairs), and the camera
 body against every link up to the wrist's first axis (the last two links hold the camera).
 
-A chain with neither geometry (a 7-axis arm, a six-axis arm without a spherical wrist) is
-refused here in one line naming the failing conditions: its numerical IK
-(:func:`viewplan.robot.urdf_kinematics.ik_numeric`) exists, but the planning stages are
-written for analytic 6-axis branches.
+A six-revolute chain with neither geometry (no spherical wrist, skewed axes) becomes a
+:class:`~viewplan.robot.models.ChainModel`: the chain's own FK and the deterministic numerical
+IK (:func:`viewplan.robot.urdf_kinematics.ik_numeric`, at most 8 distinct branches from 32
+seeded starts).  A chain of another length (a 7-axis arm) is refused here in one line: the
+planning stages are written for six joints.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from viewplan.robot.envelopes import Envelope, fit_envelopes
-from viewplan.robot.models import Capsule, OPWModel, URModel
+from viewplan.robot.models import Capsule, ChainModel, OPWModel, URModel
 from viewplan.robot.urdf import UrdfChain, UrdfError, chain_frames, load_urdf
 from viewplan.robot.urdf_kinematics import detect_opw, detect_ur, opw_model_from_chain, ur_model_from_chain
 
@@ -43,7 +44,7 @@ class ArmFromUrdf(tuple):
     """``(model, chain, envelopes)``: the model, the chain it came from, the fitted envelopes."""
 
     @property
-    def model(self) -> URModel | OPWModel:
+    def model(self) -> URModel | OPWModel | ChainModel:
         return self[0]
 
     @property
@@ -110,17 +111,24 @@ def _cached(path: str, mtime_ns: int, base_link: str, tip_link: str, package_pat
     chain = load_urdf(path, base_link, tip_link, package_paths=package_paths)
     why_ur = detect_ur(chain)
     why_opw = detect_opw(chain) if why_ur else ""
-    if why_ur and why_opw:
+    six = chain.dof == 6 and all(chain.kinds[e] == "revolute" for e in np.flatnonzero(chain.dof_index >= 0))
+    if why_ur and why_opw and not six:
         raise UrdfError(
-            f"{path}: the chain {base_link!r} -> {tip_link!r} has no analytic IK here (not UR geometry: {why_ur}; "
-            f"not ortho-parallel: {why_opw}); planning with it needs a six-axis arm with UR or OPW geometry"
+            f"{path}: the chain {base_link!r} -> {tip_link!r} has {chain.dof} joints; planning takes six revolute "
+            "ones (UR or OPW geometry analytically, any other numerically); a redundant arm is not planned yet"
         )
     if not chain.geometry:
         raise UrdfError(f"{path}: no link of the chain {base_link!r} -> {tip_link!r} has collision geometry")
     envelopes = link_envelopes(chain)
     qdd = tuple(np.radians([URDF_ACCEL_DEG_S2] * 6))
-    extract = opw_model_from_chain if why_ur else ur_model_from_chain
-    bare = extract(chain, name=name, qdd_max_rad_s2=qdd)
+    if why_ur and why_opw:  # neither geometry: the chain itself, with the numerical IK
+        bare = ChainModel(name=name, chain=chain, q_min_rad=tuple(chain.q_min), q_max_rad=tuple(chain.q_max),
+                          qd_max_rad_s=tuple(chain.qd_max), qdd_max_rad_s2=qdd, link_capsules=(),
+                          self_collision_pairs=(), joint_names=tuple(chain.joint_names),
+                          source=f"{chain.path} sha256:{chain.sha256[:16]}")
+    else:
+        extract = opw_model_from_chain if why_ur else ur_model_from_chain
+        bare = extract(chain, name=name, qdd_max_rad_s2=qdd)
     caps = _capsules_in_model_frames(chain, bare, envelopes)
     import dataclasses
 

@@ -79,12 +79,21 @@ def test_panda_numerical_ik_reaches_a_reachable_pose_within_limits():
 @pytest.mark.parametrize("path,base,tip", [(UR5, "base", "tool0"), (UR10, "base", "tool0"), (PANDA, "panda_link0", "panda_hand")],
                          ids=["ur5", "ur10", "panda"])
 def test_every_link_vertex_lies_inside_its_envelope(path, base, tip):
+    """The one to three capsules `fit_envelopes` makes of a link hold every vertex of its mesh; the
+    UR5's upper arm is cut so its shoulder housing no longer reaches the table from the shoulder."""
+    from viewplan.robot.envelopes import fit_envelopes
+
     chain = load_urdf(path, base, tip)
     assert chain.geometry
     for g in chain.geometry:
-        env = fit_capsule(g.vertices_m, link=g.link)
-        assert outside_distance_m(g.vertices_m, env.a_m, env.b_m, env.radius_m).max() <= 0.0, g.link
-        assert env.inflation >= 1.0
+        envs = fit_envelopes(g.vertices_m, link=g.link)
+        assert 1 <= len(envs) <= 3 and all(e.link == g.link and e.inflation > 0 for e in envs)
+        out = np.min([outside_distance_m(g.vertices_m, e.a_m, e.b_m, e.radius_m) for e in envs], axis=0)
+        assert out.max() <= 0.0, g.link
+        assert max(e.radius_m for e in envs) <= fit_capsule(g.vertices_m).radius_m + 1e-12
+    if path == UR5:
+        upper = [g for g in chain.geometry if g.link == "upper_arm_link"][0]
+        assert max(e.radius_m for e in fit_envelopes(upper.vertices_m)) < 0.075  # one capsule: 89 mm
 
 
 def test_envelope_holds_random_clouds():
@@ -256,9 +265,16 @@ def test_an_opw_urdf_gets_the_analytic_opw_model_of_its_arm(tmp_path, builtin):
             assert np.abs(_wrap(mine - _wrap(s))).max(axis=1).min() < 1e-6
 
 
-def test_a_six_axis_arm_without_a_spherical_wrist_is_refused_in_one_line(tmp_path):
+def test_a_six_axis_arm_without_a_spherical_wrist_is_planned_with_the_numerical_ik(tmp_path):
+    """Neither UR nor OPW geometry: the chain's own FK and the seeded numerical IK, every branch
+    its pose, inside the limits, the same twice; the reach stage takes it like any arm."""
+    import trimesh
+
+    from viewplan.robot.config import RobotConfig, build_cell
     from viewplan.robot.models import get_model
     from viewplan.robot.opw_urdf import opw_urdf_text
+    from viewplan.robot.reach import compute_reach
+    from viewplan.robot.urdf_kinematics import detect_opw
     from viewplan.robot.urdf_model import arm_from_urdf
 
     text = opw_urdf_text(get_model("irb2400_10"))
@@ -267,10 +283,44 @@ def test_a_six_axis_arm_without_a_spherical_wrist_is_refused_in_one_line(tmp_pat
     tail = tail.replace('<origin xyz="', '<origin xyz="0 0.02 0" data-x="', 1).replace(' data-x="0 0 0"', "", 1)
     path = tmp_path / "offset_wrist.urdf"
     path.write_text(head + '<joint name="joint_6"' + tail)
+    chain = load_urdf(path, "base_link", "tool0")
+    assert "no spherical wrist" in detect_opw(chain) and detect_ur(chain)
+    model = arm_from_urdf(path, "base_link", "tool0").model
+    assert model.family == "chain" and model.link_capsules
+    lo, hi = np.asarray(model.q_min_rad), np.asarray(model.q_max_rad)
+    q_true = lo + (hi - lo) * np.random.default_rng(2).uniform(0.3, 0.7, (6, 6))
+    T = kin.fk(model, q_true)
+    assert np.abs(T - chain_fk(chain, q_true)).max() < 1e-12
+    q, ok = kin.ik(model, T)
+    assert q.shape == (6, 8, 6) and ok.any(axis=1).all()
+    assert np.abs(chain_fk(chain, q[ok]) - np.repeat(T[:, None], 8, axis=1)[ok]).max() < 1e-7
+    again, ok2 = kin.ik(model, T)
+    assert np.array_equal(ok, ok2) and np.array_equal(np.nan_to_num(q), np.nan_to_num(again))  # deterministic
+    J = kin.jacobian(model, q_true[:1])[0]  # the chain's geometric Jacobian: a finite difference of its FK
+    dq = np.zeros(6)
+    dq[3] = 1e-7
+    dp = (kin.fk(model, q_true[0] + dq)[:3, 3] - T[0, :3, 3]) / 1e-7
+    assert np.allclose(J[:3, 3], dp, atol=1e-5)
+    box = trimesh.creation.box(extents=(120, 80, 60))
+    cell = build_cell(RobotConfig(urdf=str(path), base_link="base_link", tip_link="tool0"), box.vertices, box.faces)
+    T_base_flange = T[:2].copy()
+    T_base_flange[:, :3, 3] *= 1000.0  # mm
+    T_part_cam = np.linalg.inv(cell.T_base_part) @ T_base_flange @ cell.tool.T_flange_cam
+    r = compute_reach(cell, T_part_cam, (0.0,))
+    assert r.q.shape == (2, 8, 6)
+    found = np.isfinite(r.q).all(axis=2)  # (2, 8) configurations IK found, valid or not
+    assert found.any(axis=1).all()
+    got = kin.fk(model, np.where(found[..., None], r.q, 0.0))[found]
+    assert np.abs(got - np.repeat(T[:2, None], 8, axis=1)[found]).max() < 1e-7
+
+
+def test_a_chain_of_another_length_is_refused_in_one_line(tmp_path):
+    from viewplan.robot.urdf_model import arm_from_urdf
+
+    path = _urdf(tmp_path, [("j1", "revolute", "a", "b", ""), ("j2", "revolute", "b", "c", "")])
     with pytest.raises(UrdfError) as err:
-        arm_from_urdf(path, "base_link", "tool0")
-    msg = str(err.value)
-    assert "\n" not in msg and "not UR geometry" in msg and "no spherical wrist" in msg
+        arm_from_urdf(path, "a", "c")
+    assert "\n" not in str(err.value) and "has 2 joints" in str(err.value)
 
 
 def test_an_extracted_model_whose_fk_differs_is_refused_with_the_difference(tmp_path, monkeypatch):
@@ -284,25 +334,6 @@ def test_an_extracted_model_whose_fk_differs_is_refused_with_the_difference(tmp_
     monkeypatch.setattr(urdf_kinematics, "fk_difference_mm", lambda *a, **k: (0.25, 0.0))
     with pytest.raises(UrdfError, match=r"OPW model's FK differs from the URDF chain's by 0.25 mm"):
         urdf_kinematics.opw_model_from_chain(chain, name="x")
-
-
-@needs_robots
-@pytest.mark.parametrize("path,base,tip", [(UR5, "base", "tool0"), (PANDA, "panda_link0", "panda_hand")], ids=["ur5", "panda"])
-def test_every_link_vertex_lies_inside_one_of_its_envelopes(path, base, tip):
-    """The pieces `fit_envelopes` cuts a link into hold every vertex; the UR5's upper arm is cut so
-    its shoulder housing no longer reaches the table at the shoulder's height."""
-    from viewplan.robot.envelopes import fit_envelopes
-
-    chain = load_urdf(path, base, tip)
-    for g in chain.geometry:
-        envs = fit_envelopes(g.vertices_m, link=g.link)
-        assert 1 <= len(envs) <= 3 and all(e.link == g.link for e in envs)
-        out = np.min([outside_distance_m(g.vertices_m, e.a_m, e.b_m, e.radius_m) for e in envs], axis=0)
-        assert out.max() <= 0.0, g.link
-        assert max(e.radius_m for e in envs) <= fit_capsule(g.vertices_m).radius_m + 1e-12
-    if path == UR5:
-        upper = [g for g in chain.geometry if g.link == "upper_arm_link"][0]
-        assert max(e.radius_m for e in fit_envelopes(upper.vertices_m)) < 0.075  # one capsule: 89 mm
 
 
 def test_an_opw_arm_from_its_urdf_writes_programs_in_the_urdfs_joints(tmp_path):

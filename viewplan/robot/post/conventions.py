@@ -112,16 +112,18 @@ def convention_for(model: str, family: str = "ur", joint_names: tuple[str, ...] 
 
     An arm from its URDF (``model`` "urdf" or "urdf:<name>") takes its family's: UR geometry the
     UR controller's (a UR URDF's joints are the DH angles, its signs and offsets the model's);
-    OPW geometry (``family`` "opw") the URDF's own joint values and ``joint_names``, home at
+    OPW geometry (``family`` "opw") or any other six-axis chain ("chain") the URDF's own joint
+    values and ``joint_names``, home at
     the URDF's zero, ROS 2 as its native program (no vendor's axis conventions are known from a
     URDF: check the controller's zero and directions before writing a vendor's language).
     """
     if model == "urdf" or model.startswith("urdf:"):
-        if family == "opw":
+        if family in ("opw", "chain"):
             names = tuple(joint_names) if joint_names else tuple(f"joint_{i}" for i in range(1, 7))
+            what = "ortho-parallel geometry, checked against its FK" if family == "opw" else "its chain, numerical IK"
             return Convention(model=model, vendor="urdf", native_format="ros2", joint_names=names,
                               home_deg=(0.0,) * 6, coupled_j23=False, zero="the URDF's zero configuration",
-                              source="the arm's URDF (ortho-parallel geometry, checked against its FK)")
+                              source=f"the arm's URDF ({what})")
         return Convention(model=model, **{**_UR, "zero": "the URDF's zero configuration",
                                           "source": "the arm's URDF (UR geometry, checked against its FK)"})
     try:
