@@ -34,6 +34,7 @@ from viewplan.robot.collision import motion_valid, state_valid
 from viewplan.robot.config import RobotConfig
 from viewplan.robot.pipeline import plan_robot_tour
 from viewplan.robot.post import convention_for
+from viewplan.robot.post.conventions import urdf_home_deg
 from viewplan.robot.program import program_csv, program_json, program_urscript
 from viewplan.robot.sheet import render_setup_sheet
 from viewplan.robot.reach import compute_reach, reach_summary, rolls_for_fov, tool_free_of_part
@@ -79,7 +80,7 @@ def reach_task(
 
     Rows are valid viewpoints (the order of ``validity``'s ``valid_index``, i.e. of the
     visibility chunks' rows), c = turntable angles x rolls x 8 configurations.  Arrays:
-    ``candidate`` (p,) int64 (candidate index = row of ``poses``), ``q`` (p, c, 6) rad
+    ``candidate`` (p,) int64 (candidate index = row of ``poses``), ``q`` (p, c, d) rad (d: the arm's joints)
     (NaN where a branch has no solution), ``reason`` (p, c) uint8 (``viewplan.constants``
     0 valid, 4 unreachable, 5 joint_limits, 6 singular, 7 arm_collides, 8 tool_collides),
     ``manipulability`` (p, c), ``best_reason`` (p,) uint8, ``valid_count`` (p,) int64,
@@ -274,7 +275,9 @@ def _home_q(config: RobotConfig, cell) -> np.ndarray:
         Home is outside the joint limits or collides in this cell (the program's first checked
         leg starts there).
     """
-    conv = convention_for(config.model, cell.model.family, getattr(cell.model, "joint_names", None) or None)
+    urdf_home = (urdf_home_deg(cell.model.q_min_rad, cell.model.q_max_rad)
+                 if config.model == "urdf" and cell.model.family != "ur" else None)
+    conv = convention_for(config.model, cell.model.family, getattr(cell.model, "joint_names", None) or None, urdf_home)
     deg = conv.home_deg if config.home_joints_deg is None else config.home_joints_deg
     home = conv.from_controller_deg(np.asarray(deg, float))
     q = np.r_[home, 0.0] if cell.turntable is not None else home
@@ -422,9 +425,9 @@ def finish_tour(run_dir: str, cell, config: RobotConfig, ids: np.ndarray, r: dic
     setup_index : int, 1-based; covered_faces : (f,) bool, what this setup's viewpoints measure (its sheet)
     """
     k = ids.size
-    if configs.shape[2] != (7 if cell.turntable is not None else 6):
-        raise RuntimeError(f"configurations have {configs.shape[2]} axes; the cell needs "
-                           f"{7 if cell.turntable is not None else 6} (the turntable's angle last)")
+    axes = cell.model.dof + (1 if cell.turntable is not None else 0)
+    if configs.shape[2] != axes:
+        raise RuntimeError(f"configurations have {configs.shape[2]} axes; the cell needs {axes} (the turntable's angle last)")
     home = _home_q(config, cell)
     rt, recheck, plan_seconds, sw = _plan_and_recheck(cell, config, configs, valid, ids, order0, home, setup_index)
     status, unplannable = _leg_status(cell, rt, recheck)

@@ -25,7 +25,7 @@ from tasks.coverage_samples import read_units
 from tasks.robot import finish_tour, rolls_of
 from tasks.visibility import chunk_stream, measure_poses
 from viewplan.constants import REASON_VALID
-from viewplan.robot.config import RobotConfig
+from viewplan.robot.config import RobotConfig, resolve_model
 from viewplan.robot.reach import compute_reach
 from viewplan.robot.setups import candidate_setups, select_across_setups
 
@@ -173,8 +173,8 @@ def _pick(offer: dict, columns) -> dict:
     return {k: ([v[i] for i in cols] if k == "units" else v[cols]) for k, v in offer.items()}
 
 
-def _per_setup_arrays(offers: list[dict], chosen, picks: np.ndarray, c: int) -> dict:
-    """The opened extra setups' viewpoints, joined (``picks`` offered indices, >= 1; ``c`` configurations)."""
+def _per_setup_arrays(offers: list[dict], chosen, picks: np.ndarray, c: int, d: int) -> dict:
+    """The opened extra setups' viewpoints, joined (``picks`` offered indices, >= 1; ``c`` configurations of ``d`` joints)."""
     parts = [_pick(offers[k - 1], chosen[k]) for k in picks]
     counts = [p["candidate"].size for p in parts]
     units = [x for p in parts for x in p["units"]]
@@ -186,7 +186,7 @@ def _per_setup_arrays(offers: list[dict], chosen, picks: np.ndarray, c: int) -> 
         "viewpoint_pose": join("pose", np.zeros((0, 4, 4))).reshape(-1, 4, 4),
         "viewpoint_unit_indptr": np.r_[0, np.cumsum([x.size for x in units])].astype(np.int64),
         "viewpoint_unit": np.concatenate(units).astype(np.int64) if units else np.zeros(0, np.int64),
-        "q": join("q", np.zeros((0, c, 6))).reshape(-1, c, 6),
+        "q": join("q", np.zeros((0, c, d))).reshape(-1, c, d),
         "reason": join("reason", np.zeros((0, c), np.uint8)).astype(np.uint8).reshape(-1, c),
         "setup_indptr": np.r_[0, np.cumsum(counts)].astype(np.int64),
     }
@@ -222,7 +222,7 @@ def setups_task(
     index, or an alternative's id), ``viewpoint_row`` (n,) (valid-viewpoint row; -1 for an
     alternative), ``viewpoint_alternative`` (n,) bool, ``viewpoint_pose`` (n, 4, 4) mm (part
     frame), ``viewpoint_unit_indptr`` (n + 1,) into ``viewpoint_unit`` (what each measures:
-    faces, or coverage samples), ``q`` (n, c, 6) rad and ``reason`` (n, c) uint8 of its
+    faces, or coverage samples), ``q`` (n, c, d) rad and ``reason`` (n, c) uint8 of its
     configurations (`tasks.robot.reach_task`'s layout, ``config_*`` (c,) alike);
     ``covered_face`` (o, f) bool, the faces each opened setup's viewpoints measure.
     """
@@ -256,7 +256,7 @@ def setups_task(
     added = np.r_[float(store.read_attrs(visibility)["attrs"]["measurable_area_mm2"]),
                   choice.area_added[1:] if choice is not None else []]
     c = configs["config_roll_deg"].size if configs else 0
-    arrays = _per_setup_arrays(offers, choice.columns if choice else (), opened[1:], c)
+    arrays = _per_setup_arrays(offers, choice.columns if choice else (), opened[1:], c, resolve_model(config).dof)
     covered = _covered_faces(visibility, arrays, np.asarray(u["face"], np.int64), len(mesh.faces))
     summary = _setups_summary(offered, opened, added, arrays, total, offers, alt_figures, sw.seconds)
     run_logger().info(

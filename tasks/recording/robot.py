@@ -187,7 +187,8 @@ def log_robot_tour(rec: rr.RecordingStream, part: Ref, reach: Ref, robot_tour: R
         T_part_base = np.linalg.inv(cell.T_base_part)
         rec.log(base_path, rr.Transform3D(translation=T_part_base[:3, 3], mat3x3=T_part_base[:3, :3]), static=True,
                 strict=True)
-    a, b = arm_capsules_mm(cell, q[:, :6])  # (t, m, 3) mm, base frame
+    arm = cell.model.dof
+    a, b = arm_capsules_mm(cell, q[:, :arm])  # (t, m, 3) mm, base frame
     m = a.shape[1]
     radii = cell.radii_mm.astype(np.float32)
     colors = [_ARM_COLOR] * (m - 1) + [_TOOL_COLOR]
@@ -196,13 +197,13 @@ def log_robot_tour(rec: rr.RecordingStream, part: Ref, reach: Ref, robot_tour: R
     index = [rr.TimeColumn(Timelines.robot_setup_time(setup), duration=t)]
     rec.send_columns(arm_path, indexes=index,
                      columns=rr.LineStrips3D.columns(strips=list(strips)).partition(np.full(t.size, m)), strict=True)
-    _log_link_meshes(rec, cell, robot, f"{base_path}/links", q[:, :6], index)
-    _log_cell_objects(rec, cell, base_path, q[:, :6], index, setup)
-    for j in range(q.shape[1] if q.shape[1] <= 6 else 6):
+    _log_link_meshes(rec, cell, robot, f"{base_path}/links", q[:, :arm], index)
+    _log_cell_objects(rec, cell, base_path, q[:, :arm], index, setup)
+    for j in range(min(q.shape[1], arm)):
         rec.send_columns(Paths.robot_setup_joint(setup, j), indexes=index,
                          columns=rr.Scalars.columns(scalars=np.degrees(q[:, j])), strict=True)
-    if q.shape[1] == 7 and cell.turntable is not None:
-        T_part_base = np.linalg.inv(T_base_part_at(cell, q[:, 6]))  # (t, 4, 4)
+    if q.shape[1] == arm + 1 and cell.turntable is not None:
+        T_part_base = np.linalg.inv(T_base_part_at(cell, q[:, arm]))  # (t, 4, 4)
         rec.send_columns(base_path, indexes=index, columns=rr.Transform3D.columns(
             translation=T_part_base[:, :3, 3].astype(np.float32),
             quaternion=np.asarray([_quaternion_xyzw(R) for R in T_part_base[:, :3, :3]], np.float32),

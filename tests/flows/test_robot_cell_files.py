@@ -19,6 +19,20 @@ def _case(kind: str, tmp_path):
         (tmp_path / "arm.urdf").write_text(_ARM.format(mesh="package://gone/x.stl"))
         cfg.write_text(f'[robot]\nurdf = "{tmp_path / "arm.urdf"}"\nbase_link = "a"\ntip_link = "b"\n')
         return part, cfg, "not found"
+    bodies = {  # inside the chain a -> b: a floating joint, a mimic joint, a non-finite origin; no chain at all
+        "urdf_floating": ('<joint name="x" type="floating"><parent link="a"/><child link="b"/></joint>', "floating joint"),
+        "urdf_mimic": ('<joint name="x" type="revolute"><parent link="a"/><child link="b"/><mimic joint="y"/>'
+                       '<limit lower="-1" upper="1" velocity="1"/></joint>', "mimic joint"),
+        "urdf_non_finite": ('<joint name="x" type="revolute"><parent link="a"/><child link="b"/><origin xyz="0 nan 0"/>'
+                            '<limit lower="-1" upper="1" velocity="1"/></joint>', "non-finite"),
+        "urdf_no_chain": ('<link name="c"/><joint name="x" type="revolute"><parent link="a"/><child link="c"/>'
+                          '<limit lower="-1" upper="1" velocity="1"/></joint>', "no chain"),
+    }
+    if kind in bodies:
+        body, phrase = bodies[kind]
+        (tmp_path / "arm.urdf").write_text(f'<robot name="t"><link name="a"/><link name="b"/>{body}</robot>')
+        cfg.write_text(f'[robot]\nurdf = "{tmp_path / "arm.urdf"}"\nbase_link = "a"\ntip_link = "b"\n')
+        return part, cfg, phrase
     if kind == "object_empty":
         (tmp_path / "fixture.stl").write_bytes(b"")
         cfg.write_text(f'[robot]\nmodel = "ur5e"\n[[robot.objects]]\nname = "fixture"\nmesh = "{tmp_path / "fixture.stl"}"\n')
@@ -26,7 +40,8 @@ def _case(kind: str, tmp_path):
     raise AssertionError(kind)
 
 
-@pytest.mark.parametrize("kind", ["urdf_missing_mesh", "object_empty"])
+@pytest.mark.parametrize("kind", ["urdf_missing_mesh", "urdf_floating", "urdf_mimic", "urdf_non_finite", "urdf_no_chain",
+                                  "object_empty"])
 def test_bad_cell_files_are_one_line_exit_2_before_prefect(tmp_path, kind):
     part, cfg, phrase = _case(kind, tmp_path)
     out = tmp_path / "runs"

@@ -136,14 +136,14 @@ class Cell:
 
     Attributes
     ----------
-    model : URModel or OPWModel
+    model : URModel, OPWModel or ChainModel
     T_base_part : (4, 4) float, translation mm (at turntable angle 0)
     part_scene : PartScene or None (the part mesh in the part frame, mm)
     part_min_mm, part_max_mm : (3,) float, the part's bounding box in the part frame
     table_z_mm : float or None
     boxes : tuple of Box
     tool : Tool
-    q_min_rad, q_max_rad : (6,) float, joint limits in force
+    q_min_rad, q_max_rad : (d,) float, joint limits in force (d = ``model.dof``)
     manipulability_min : float, dimensionless (see kinematics.manipulability)
     sample_spacing_mm : float
     clearance_mm : float
@@ -220,7 +220,7 @@ def tool_capsule_mm(cell: Cell, T_base_cam: np.ndarray) -> tuple[np.ndarray, np.
 
 
 def arm_capsules_mm(cell: Cell, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """All capsules (links, then tool) of configurations ``q`` (n, 6) -> ends a, b (n, m, 3) mm."""
+    """All capsules (links, then tool) of configurations ``q`` (n, d) -> ends a, b (n, m, 3) mm."""
     frames = kin.fk_frames(cell.model, q)
     caps = cell.model.link_capsules
     fixed = np.array([c.frame >= 0 for c in caps])
@@ -636,7 +636,7 @@ def state_reasons(
 
     Parameters
     ----------
-    q : (n, 6) float, rad
+    q : (n, d) float, rad (d = ``cell.model.dof``)
     turn_rad : (n,) float, optional turntable angles
     check_tool : bool
         False skips the camera body against the environment (the reach stage has checked
@@ -648,7 +648,7 @@ def state_reasons(
     part, table or boxes) or REASON_ARM_COLLIDES (a link against them, or any self-collision
     including links against the camera body), checked in that order.
     """
-    q = np.asarray(q, float).reshape(-1, 6)
+    q = np.asarray(q, float).reshape(-1, cell.model.dof)
     n = q.shape[0]
     reason = np.full(n, REASON_VALID, np.uint8)
     if n == 0:
@@ -682,14 +682,14 @@ def state_reasons(
 
 
 def state_valid(cell: Cell, q: np.ndarray, *, turn_rad: np.ndarray | None = None) -> np.ndarray:
-    """(n, 6) rad -> (n,) bool: :func:`state_reasons` is REASON_VALID."""
+    """(n, d) rad -> (n,) bool: :func:`state_reasons` is REASON_VALID."""
     return state_reasons(cell, q, turn_rad=turn_rad) == REASON_VALID
 
 
 def interpolate_joints(q0: np.ndarray, q1: np.ndarray, resolution_deg: float) -> np.ndarray:
     """States along the straight joint-space motion, no joint moving more than ``resolution_deg`` between two.
 
-    (d,), (d,) -> (s, d) including both ends (d = 6, or 7 with a turntable axis, all rad).
+    (d,), (d,) -> (s, d) including both ends (the arm's joints, and a turntable's axis last, all rad).
     """
     q0 = np.asarray(q0, float)
     q1 = np.asarray(q1, float)
@@ -706,7 +706,7 @@ def motion_valid(
 
     Parameters
     ----------
-    q0, q1 : (6,) or (7,) float, rad (the 7th is the turntable angle)
+    q0, q1 : (d,) or (d + 1,) float, rad (d = ``cell.model.dof``; the extra one the turntable angle)
     resolution_deg : float, at most 1 (default: the cell's)
 
     Returns
@@ -718,6 +718,7 @@ def motion_valid(
     if not 0 < res <= 1.0:
         raise ValueError(f"resolution_deg must be in (0, 1], got {res}")
     states = interpolate_joints(q0, q1, res)
-    turn = states[:, 6] if states.shape[1] == 7 else None
-    reasons = state_reasons(cell, states[:, :6], turn_rad=turn)
+    arm = cell.model.dof
+    turn = states[:, arm] if states.shape[1] == arm + 1 else None
+    reasons = state_reasons(cell, states[:, :arm], turn_rad=turn)
     return bool(np.all(reasons == REASON_VALID)), reasons

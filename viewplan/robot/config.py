@@ -160,7 +160,12 @@ class RobotConfig(StrictSettings):
                                 description="extra margin added to every link and tool radius, mm")
     sample_spacing_mm: float = Field(10.0, gt=0, le=100, description="spacing of capsule samples for the part distance query, mm")
     joint_limits_deg: tuple[tuple[JointDeg, JointDeg], ...] | None = Field(
-        None, description="six (min, max) joint limits overriding the model's, deg"
+        None, description="one (min, max) pair per joint (six, or seven for a seven-axis URDF arm) overriding the model's, deg"
+    )
+    redundancy_step_deg: float = Field(
+        30.0, ge=1.0, le=180.0, description="a seven-axis URDF arm's IK: its third joint is held at values this far "
+        "apart across its limits and the other six solved, so the branches sample the self-motion at this step, deg "
+        "(smaller: more of the self-motion tried, the reach stage slower)",
     )
     manipulability_min: float = Field(
         1e-3, ge=0, le=1.0,
@@ -172,8 +177,9 @@ class RobotConfig(StrictSettings):
     )
     turntable: TurntableConfig | None = Field(None, description="optional turntable under the part")
     dwell_s: float = Field(0.5, ge=0, le=MAX_SECONDS, description="time at each stop for the image, s")
-    home_joints_deg: tuple[JointDeg, JointDeg, JointDeg, JointDeg, JointDeg, JointDeg] | None = Field(
+    home_joints_deg: tuple[JointDeg, ...] | None = Field(
         None, description="home: where every program starts (after a slow move from wherever the arm is) and ends, deg, "
+        "one value per joint (six, or seven for a seven-axis URDF arm), "
         "in the controller's convention (FANUC: J3 against the horizontal); None: the model's default home (README)"
     )
     closed_tour: bool = Field(True, description="return to the first stop (or home) at the end")
@@ -258,11 +264,16 @@ class RobotConfig(StrictSettings):
     @model_validator(mode="after")
     def _limits(self) -> "RobotConfig":
         if self.joint_limits_deg is not None:
-            if len(self.joint_limits_deg) != 6:
-                raise ValueError(f"robot.joint_limits_deg must list 6 (min, max) pairs, got {len(self.joint_limits_deg)}")
+            if len(self.joint_limits_deg) not in (6, 7) or (len(self.joint_limits_deg) == 7 and self.model != "urdf"):
+                raise ValueError(f"robot.joint_limits_deg must list one (min, max) pair per joint (6, or 7 for a "
+                                 f"seven-axis URDF arm), got {len(self.joint_limits_deg)}")
             for i, (lo, hi) in enumerate(self.joint_limits_deg):
                 if not lo < hi or lo < -540 or hi > 540:
                     raise ValueError(f"robot.joint_limits_deg[{i}] = ({lo}, {hi}): need min < max within -540..540 deg")
+        if self.home_joints_deg is not None and (
+                len(self.home_joints_deg) not in (6, 7) or (len(self.home_joints_deg) == 7 and self.model != "urdf")):
+            raise ValueError(f"robot.home_joints_deg must list one value per joint (6, or 7 for a seven-axis URDF "
+                             f"arm), got {len(self.home_joints_deg)}")
         vendor = {"urscript": ("ur5e", "ur10e", "urdf"), "rapid": ("irb2400_10",), "krl": ("kr6_r700_sixx",), "tp": ("m10ia",)}
         for fmt in self.program_formats or ():
             if self.model != "none" and fmt in vendor and self.model not in vendor[fmt]:
@@ -299,7 +310,8 @@ def resolve_model(config: RobotConfig):
     from viewplan.robot.urdf_model import arm_from_urdf
 
     base = config.base_link or _root_link(config.urdf)
-    return arm_from_urdf(config.urdf, base, config.tip_link, package_paths=config.package_paths).model
+    return arm_from_urdf(config.urdf, base, config.tip_link, package_paths=config.package_paths,
+                         redundancy_step_deg=config.redundancy_step_deg).model
 
 
 def default_part_position_mm(config: RobotConfig, model=None) -> tuple[float, float, float]:
@@ -307,7 +319,8 @@ def default_part_position_mm(config: RobotConfig, model=None) -> tuple[float, fl
 
     Built-in models: ``DEFAULT_PART_POSITION_MM``.  A URDF arm: 0.55 of its reach in front of
     it, where its zero pose points (DH -x of a UR arm, OPW +x of an ortho-parallel one, the tip's
-    direction across the table for another chain, expressed in its base frame).
+    direction across the table for another chain, expressed in its base frame); another chain's
+    reach is the farthest its tip gets from the base's z axis over 4,096 seeded configurations.
     """
     if config.model != "urdf":
         return DEFAULT_PART_POSITION_MM[config.model]
@@ -318,9 +331,13 @@ def default_part_position_mm(config: RobotConfig, model=None) -> tuple[float, fl
     elif model.family == "chain":  # where the tip points at the zero configuration, across the table
         from viewplan.robot import kinematics as kin
 
-        tip = kin.fk(model, np.zeros(6))[:3, 3]
+        tip = kin.fk(model, np.zeros(model.dof))[:3, 3]
         d = tip[:2] / np.linalg.norm(tip[:2]) if np.linalg.norm(tip[:2]) > 1e-9 else np.array([1.0, 0.0])
-        x = 0.55 * model.reach_m * 1000.0 * np.r_[d, 0.0]
+        # its reach across the table: the farthest the tip gets from axis 1 over seeded configurations
+        lo, hi = np.asarray(model.q_min_rad), np.asarray(model.q_max_rad)
+        q = lo + (hi - lo) * np.random.default_rng(0).random((4096, model.dof))
+        across_m = float(np.max(np.linalg.norm(kin.fk(model, q)[:, :2, 3], axis=1)))
+        x = 0.55 * across_m * 1000.0 * np.r_[d, 0.0]
     else:
         T = np.asarray(model.T_base_dh) if model.T_base_dh is not None else np.eye(4)
         x = T[:3, :3] @ np.array([-0.55 * model.reach_m * 1000.0, 0.0, 0.0])
@@ -348,6 +365,10 @@ def check_cell_files(config: RobotConfig) -> None:
             if model.family != "ur" and "urscript" in (config.program_formats or ()):
                 raise InputError(f"robot.program_formats: 'urscript' is for UR arms; the arm of {config.urdf} is not "
                                  "one ('ros2', 'json' and 'csv' suit it)")
+            for key in ("joint_limits_deg", "home_joints_deg"):
+                given = getattr(config, key)
+                if given is not None and len(given) != model.dof:
+                    raise InputError(f"robot.{key} lists {len(given)} joints; the arm of {config.urdf} has {model.dof}")
         build_objects(config)
     except (UrdfError, ObjectError) as exc:
         raise InputError(" ".join(str(exc).split())) from None
@@ -406,6 +427,9 @@ def build_cell(config: RobotConfig, part_vertices_mm: np.ndarray, part_faces: np
         raise ValueError(f"part mesh must be (v,3) vertices and (f,3) faces, got {v.shape} and {f.shape}")
     T_base_part = part_placement(config, v)
     if config.joint_limits_deg is not None:
+        if len(config.joint_limits_deg) != model.dof:
+            raise ValueError(f"robot.joint_limits_deg lists {len(config.joint_limits_deg)} (min, max) pairs; the arm "
+                             f"{model.name} has {model.dof} joints")
         q_min = np.radians([lo for lo, _ in config.joint_limits_deg])
         q_max = np.radians([hi for _, hi in config.joint_limits_deg])
     else:

@@ -6,7 +6,8 @@ frame: the DH base frame for UR arms (the URDF ``base_link`` of Universal Robots
 a half turn about z against it), the OPW base frame (z up through axis 1, x towards the
 arm at theta_1 = 0) for OPW arms.
 
-IK for ``(n, 4, 4)`` targets returns ``(n, 8, 6)`` joint angles and an ``(n, 8)`` mask;
+IK for ``(n, 4, 4)`` targets returns ``(n, 8, d)`` joint angles (d = ``model.dof``: 6, or 7
+for a redundant arm read from its URDF) and an ``(n, 8)`` mask;
 branches where the target is out of reach are masked False (their angles are NaN) and
 every unmasked branch has been verified by forward kinematics to within
 ``IK_CHECK_TOL`` (position m, rotation as the Frobenius norm of the difference of the
@@ -53,17 +54,15 @@ IK_BRANCHES = 8
 #: an IK branch is kept only if its FK matches the target to within this (m, and rotation
 #: matrix Frobenius norm): guards against round-off at the edge of the workspace
 IK_CHECK_TOL = 1e-7
-#: targets solved together by the numerical IK of a `ChainModel` (bounds its (targets x seeds) work arrays)
-NUMERIC_IK_CHUNK = 256
 #: acos/asin arguments beyond 1 by less than this are clipped (round-off), beyond it the
 #: pose is out of reach
 _ACOS_SLACK = 1e-10
 
 
-def _check_q(q: np.ndarray) -> np.ndarray:
+def _check_q(q: np.ndarray, dof: int = 6) -> np.ndarray:
     q = np.asarray(q, dtype=np.float64)
-    if q.shape[-1:] != (6,):
-        raise ValueError(f"joint angles must have shape (..., 6), got {q.shape}")
+    if q.shape[-1:] != (dof,):
+        raise ValueError(f"joint angles must have shape (..., {dof}), got {q.shape}")
     return q
 
 
@@ -226,12 +225,12 @@ def _opw_frames(model: OPWModel, q: np.ndarray) -> np.ndarray:
 
 
 def _chain_model_frames(model: ChainModel, q: np.ndarray) -> np.ndarray:
-    """(..., 7, 4, 4): the base, each movable joint's child frame (joints 1-5), the tip (it moves with joint 6)."""
+    """(..., d + 1, 4, 4): the base, the child frame of each movable joint but the last, the tip (it moves with the last)."""
     from viewplan.robot.urdf import chain_frames
 
     F = chain_frames(model.chain, q)  # (..., k + 1, 4, 4) every link of the chain
     movable = np.flatnonzero(np.asarray(model.chain.dof_index) >= 0)
-    return F[..., [0, *(movable[:5] + 1), F.shape[-3] - 1], :, :]
+    return F[..., [0, *(movable[: model.dof - 1] + 1), F.shape[-3] - 1], :, :]
 
 
 def fk_frames(model: RobotModel, q: np.ndarray) -> np.ndarray:
@@ -239,17 +238,17 @@ def fk_frames(model: RobotModel, q: np.ndarray) -> np.ndarray:
 
     Parameters
     ----------
-    model : URModel or OPWModel
-    q : (..., 6) float, rad
+    model : URModel, OPWModel or ChainModel
+    q : (..., d) float, rad (d = ``model.dof``)
 
     Returns
     -------
-    (..., 7, 4, 4) float, translations in m.  UR: the DH frames 0..6 (6 = flange).  A chain
-    (numerical IK): the base, the child link of each of joints 1-5, the tip.  OPW: the
+    (..., d + 1, 4, 4) float, translations in m.  UR: the DH frames 0..6 (6 = flange).  A chain
+    (numerical IK): the base, the child link of each of joints 1..d-1, the tip.  OPW: the
     base, shoulder, elbow, forearm corner, wrist centre (axis 4 frame), wrist centre (axis 5
     frame: it turns with joints 1-5, its z is axis 6), flange.  Frame i moves with joints 1..i.
     """
-    q = _check_q(q)
+    q = _check_q(q, model.dof)
     if isinstance(model, URModel):
         return _ur_frames(model, q)
     if isinstance(model, ChainModel):
@@ -258,7 +257,7 @@ def fk_frames(model: RobotModel, q: np.ndarray) -> np.ndarray:
 
 
 def fk(model: RobotModel, q: np.ndarray) -> np.ndarray:
-    """``T_base_flange`` of joint vectors ``q`` (..., 6) rad -> (..., 4, 4), translation in m."""
+    """``T_base_flange`` of joint vectors ``q`` (..., d) rad -> (..., 4, 4), translation in m."""
     return fk_frames(model, q)[..., -1, :, :]
 
 
@@ -385,7 +384,8 @@ def _opw_ik(model: OPWModel, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def ik(model: RobotModel, T_base_flange: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """All IK branches of flange poses, verified by FK: analytic (UR, OPW), or for a `ChainModel`
-    the deterministic numerical IK's distinct solutions from its seeded starts (at most 8).
+    the deterministic numerical IK's first 8 distinct solutions from its seeded starts (a redundant
+    arm's held joint at the model's ``redundancy_step_deg``).
 
     Parameters
     ----------
@@ -394,12 +394,12 @@ def ik(model: RobotModel, T_base_flange: np.ndarray) -> tuple[np.ndarray, np.nda
 
     Returns
     -------
-    q : (n, 8, 6) float, rad, wrapped to (-pi, pi]; NaN where not reachable
+    q : (n, 8, d) float, rad, wrapped to (-pi, pi]; NaN where not reachable
     reachable : (n, 8) bool
     """
     T = _check_T(T_base_flange)
     if T.shape[0] == 0:
-        return np.zeros((0, 8, 6)), np.zeros((0, 8), bool)
+        return np.zeros((0, IK_BRANCHES, model.dof)), np.zeros((0, IK_BRANCHES), bool)
     if isinstance(model, URModel):
         T_dh = T
         if model.T_base_dh is not None:
@@ -411,9 +411,9 @@ def ik(model: RobotModel, T_base_flange: np.ndarray) -> tuple[np.ndarray, np.nda
     elif isinstance(model, ChainModel):
         from viewplan.robot.numeric_ik import ik_numeric
 
-        parts = [ik_numeric(model.chain, T[i : i + NUMERIC_IK_CHUNK], seeds=model.ik_seeds, seed=model.ik_seed,
-                            iterations=model.ik_iterations, branches=8) for i in range(0, T.shape[0], NUMERIC_IK_CHUNK)]
-        q, ok = np.concatenate([a for a, _ in parts]), np.concatenate([b for _, b in parts])
+        q, ok = ik_numeric(model.chain, T, seeds=model.ik_seeds, seed=model.ik_seed, iterations=model.ik_iterations,
+                           branches=IK_BRANCHES, redundant_joint=model.redundant_joint,
+                           redundancy_step_deg=model.redundancy_step_deg)
     else:
         T_opw = T
         if model.T_base_opw is not None:
@@ -436,20 +436,20 @@ def wrap_to_limits(model: RobotModel, q: np.ndarray, *, q_min_rad=None, q_max_ra
 
     Parameters
     ----------
-    q : (..., 6) float, rad (NaN allowed: stays NaN, not within)
-    q_min_rad, q_max_rad : (6,) float, optional
+    q : (..., d) float, rad (NaN allowed: stays NaN, not within)
+    q_min_rad, q_max_rad : (d,) float, optional
         Override the model's limits.
 
     Returns
     -------
-    q_wrapped : (..., 6) float, rad (the input where no representative fits)
+    q_wrapped : (..., d) float, rad (the input where no representative fits)
     within : (...,) bool, every joint has a representative inside its limits
     """
-    q = _check_q(q)
+    q = _check_q(q, model.dof)
     lo = np.asarray(model.q_min_rad if q_min_rad is None else q_min_rad, dtype=np.float64)
     hi = np.asarray(model.q_max_rad if q_max_rad is None else q_max_rad, dtype=np.float64)
     base = np.mod(q + math.pi, 2 * math.pi) - math.pi
-    cands = base[..., None] + 2 * math.pi * np.array([-1.0, 0.0, 1.0])  # (..., 6, 3)
+    cands = base[..., None] + 2 * math.pi * np.array([-1.0, 0.0, 1.0])  # (..., d, 3)
     inside = (cands >= lo[:, None] - 1e-12) & (cands <= hi[:, None] + 1e-12)
     score = np.where(inside, np.abs(cands), np.inf)
     pick = np.argmin(score, axis=-1)
@@ -460,8 +460,8 @@ def wrap_to_limits(model: RobotModel, q: np.ndarray, *, q_min_rad=None, q_max_ra
 
 
 def within_limits(model: RobotModel, q: np.ndarray, *, q_min_rad=None, q_max_rad=None) -> np.ndarray:
-    """(..., 6) rad -> (...,) bool: every joint inside its limits as given (no wrapping)."""
-    q = _check_q(q)
+    """(..., d) rad -> (...,) bool: every joint inside its limits as given (no wrapping)."""
+    q = _check_q(q, model.dof)
     lo = np.asarray(model.q_min_rad if q_min_rad is None else q_min_rad)
     hi = np.asarray(model.q_max_rad if q_max_rad is None else q_max_rad)
     return np.all((q >= lo - 1e-12) & (q <= hi + 1e-12), axis=-1)
@@ -469,7 +469,7 @@ def within_limits(model: RobotModel, q: np.ndarray, *, q_min_rad=None, q_max_rad
 
 @dataclass(frozen=True)
 class IKResult:
-    """IK of ``n`` poses: ``q`` (n, 8, 6) rad wrapped to the limits, ``reachable`` (n, 8), ``within_limits`` (n, 8)."""
+    """IK of ``n`` poses: ``q`` (n, 8, d) rad wrapped to the limits, ``reachable`` (n, 8), ``within_limits`` (n, 8)."""
 
     q: np.ndarray
     reachable: np.ndarray
@@ -492,16 +492,16 @@ def jacobian(model: RobotModel, q: np.ndarray) -> np.ndarray:
 
     Parameters
     ----------
-    q : (..., 6) float, rad
+    q : (..., d) float, rad
 
     Returns
     -------
-    (..., 6, 6) float: rows 0-2 linear velocity (m/s per rad/s), rows 3-5 angular.
+    (..., 6, d) float: rows 0-2 linear velocity (m/s per rad/s), rows 3-5 angular.
     """
     if isinstance(model, ChainModel):
         from viewplan.robot.urdf import chain_jacobian
 
-        return chain_jacobian(model.chain, _check_q(q))
+        return chain_jacobian(model.chain, _check_q(q, model.dof))
     frames = fk_frames(model, q)
     pe = frames[..., -1, :3, 3]
     if isinstance(model, URModel):
@@ -531,15 +531,17 @@ def jacobian(model: RobotModel, q: np.ndarray) -> np.ndarray:
 
 
 def manipulability(model: RobotModel, q: np.ndarray) -> np.ndarray:
-    """Yoshikawa's measure sqrt(det(J J^T)) = |det J| with the linear rows divided by ``model.reach_m``.
+    """Yoshikawa's measure sqrt(det(J J^T)) (= |det J| for six joints) with the linear rows divided by ``model.reach_m``.
 
-    Dimensionless (so one threshold serves arms of any size).  (..., 6) rad -> (...,) float.
+    Dimensionless (so one threshold serves arms of any size).  (..., d) rad -> (...,) float.
     """
     J = jacobian(model, q).copy()
     J[..., :3, :] /= model.reach_m
-    return np.abs(np.linalg.det(J))
+    if J.shape[-1] == 6:
+        return np.abs(np.linalg.det(J))
+    return np.sqrt(np.maximum(np.linalg.det(J @ np.swapaxes(J, -1, -2)), 0.0))
 
 
 def is_singular(model: RobotModel, q: np.ndarray, *, threshold: float) -> np.ndarray:
-    """(..., 6) rad -> (...,) bool: :func:`manipulability` below ``threshold``."""
+    """(..., d) rad -> (...,) bool: :func:`manipulability` below ``threshold``."""
     return manipulability(model, q) < threshold

@@ -12,8 +12,10 @@ Two families with analytic inverse kinematics:
   q_i and the paper's geometric angle theta_i are related by
   ``theta_i = sign_i * q_i - offset_i`` (the convention of ``opw_kinematics``).
 
-A third, ``ChainModel``, is a six-axis arm read from its URDF with neither geometry: the
-chain's own forward kinematics and a deterministic numerical IK.
+A third, ``ChainModel``, is an arm read from its URDF with neither geometry (a six-axis arm
+without a spherical wrist, or a redundant seven-axis arm such as the Panda): the chain's own
+forward kinematics and a deterministic numerical IK that samples a redundant arm's
+self-motion at a stated step.
 
 A model is immutable (Pinocchio's Model/Data split): functions in
 :mod:`viewplan.robot.kinematics` and :mod:`viewplan.robot.collision` take it and joint
@@ -142,6 +144,9 @@ class URModel:
         """(6,) DH alpha, rad."""
         return np.array([math.pi / 2, 0.0, 0.0, math.pi / 2, -math.pi / 2, 0.0])
 
+    #: the arm's joints
+    dof = 6
+
     @property
     def reach_m(self) -> float:
         """Characteristic length (m): |a2| + |a3|, used to normalise manipulability."""
@@ -196,6 +201,9 @@ class OPWModel:
     #: where the model came from: '' for a built-in model, else the URDF path and hash
     source: str = ""
 
+    #: the arm's joints
+    dof = 6
+
     @property
     def reach_m(self) -> float:
         """Characteristic length (m): c2 + sqrt(a2^2 + c3^2)."""
@@ -204,18 +212,21 @@ class OPWModel:
 
 @dataclass(frozen=True, eq=False)
 class ChainModel:
-    """A six-axis arm from its URDF with neither UR nor OPW geometry: the chain's own FK, numerical IK.
+    """An arm from its URDF with neither UR nor OPW geometry (6 or 7 revolute joints): the chain's own FK, numerical IK.
 
     Attributes
     ----------
     name : str
     chain : viewplan.robot.urdf.UrdfChain, the serial chain (metres, radians)
-    q_min_rad, q_max_rad, qd_max_rad_s, qdd_max_rad_s2 : (6,) tuple of float
+    q_min_rad, q_max_rad, qd_max_rad_s, qdd_max_rad_s2 : (d,) tuple of float, d = 6 or 7 joints
     link_capsules, self_collision_pairs : as for the other models (capsules fixed in the frames of
-        :func:`viewplan.robot.kinematics.fk_frames`: the base, each movable joint's child link, the tip)
+        :func:`viewplan.robot.kinematics.fk_frames`: the base, the child link of each movable joint
+        but the last, the tip)
     joint_names, source : the URDF's joint names and file
     ik_seeds, ik_iterations, ik_seed : the numerical IK's starts, its damped-least-squares steps from
-        each (a fixed work limit) and its random seed (`viewplan.robot.urdf_kinematics.ik_numeric`)
+        each (a fixed work limit) and its random seed (:func:`viewplan.robot.numeric_ik.ik_numeric`)
+    redundant_joint, redundancy_step_deg : a seven-axis arm's IK holds this joint (0-based) at values
+        this far apart across its limits and solves the other six (``robot.redundancy_step_deg``)
     """
 
     name: str
@@ -232,13 +243,20 @@ class ChainModel:
     ik_seeds: int = 32
     ik_iterations: int = 60
     ik_seed: int = 0
+    redundant_joint: int = 2
+    redundancy_step_deg: float = 30.0
+
+    @property
+    def dof(self) -> int:
+        """The arm's joints (6 or 7)."""
+        return len(self.q_min_rad)
 
     @property
     def reach_m(self) -> float:
         """Characteristic length (m): the length of the polyline through the joint origins and the tip at zero."""
         from viewplan.robot.urdf import chain_frames
 
-        F = chain_frames(self.chain, np.zeros(6))
+        F = chain_frames(self.chain, np.zeros(self.dof))
         pts = F[:, :3, 3]
         return float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
 

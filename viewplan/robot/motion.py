@@ -46,7 +46,7 @@ class LegPlan:
 
     Attributes
     ----------
-    waypoints : (w, d) float, rad, both ends included (d = 6, or 7 with a turntable)
+    waypoints : (w, d) float, rad, both ends included (d = the arm's joints, one more with a turntable)
     segment_time_s : (w - 1,) float
     time_s : float
     status : str, 'direct', 'retract', 'rrt' or 'failed'
@@ -65,28 +65,30 @@ class LegPlan:
 
 
 def axis_limits(cell: Cell, d: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(lo, hi, v_max, a_max) per axis (d,): the arm's six joints, plus the turntable's when d = 7 (rad units)."""
+    """(lo, hi, v_max, a_max) per axis (d,): the arm's joints, plus the turntable's when d is one more (rad units)."""
     lo = np.asarray(cell.q_min_rad, float)
     hi = np.asarray(cell.q_max_rad, float)
     v = np.asarray(cell.model.qd_max_rad_s, float)
     a = np.asarray(cell.model.qdd_max_rad_s2, float)
-    if d == 7:
+    arm = cell.model.dof
+    if d == arm + 1:
         tt = cell.turntable
         if tt is None:
-            raise ValueError("7-axis configurations need a cell with a turntable")
+            raise ValueError(f"{d}-axis configurations of a {arm}-joint arm need a cell with a turntable")
         lo = np.append(lo, math.radians(tt.min_deg))
         hi = np.append(hi, math.radians(tt.max_deg))
         v = np.append(v, math.radians(tt.speed_deg_s))
         a = np.append(a, math.radians(tt.accel_deg_s2))
-    elif d != 6:
-        raise ValueError(f"configurations must have 6 or 7 axes, got {d}")
+    elif d != arm:
+        raise ValueError(f"configurations must have {arm} axes, or {arm + 1} with a turntable, got {d}")
     return lo, hi, v, a
 
 
 def _valid_states(cell: Cell, q: np.ndarray) -> np.ndarray:
     q = np.atleast_2d(q)
-    turn = q[:, 6] if q.shape[1] == 7 else None
-    return state_valid(cell, q[:, :6], turn_rad=turn)
+    arm = cell.model.dof
+    turn = q[:, arm] if q.shape[1] == arm + 1 else None
+    return state_valid(cell, q[:, :arm], turn_rad=turn)
 
 
 def _edge_ok(cell: Cell, q0, q1) -> bool:
@@ -100,7 +102,8 @@ def retract_configuration(cell: Cell, q: np.ndarray, retract_mm: float) -> np.nd
     representatives are chosen nearest to ``q`` (not nearest to 0) so the retract is short.
     """
     q = np.asarray(q, float)
-    T = kin.fk(cell.model, q[:6])
+    arm = cell.model.dof
+    T = kin.fk(cell.model, q[:arm])
     back = np.eye(4)
     back[2, 3] = -retract_mm / 1000.0
     # the camera's -Z in the flange frame: T_flange_cam @ Tz(-r) @ inv(T_flange_cam)
@@ -112,14 +115,14 @@ def retract_configuration(cell: Cell, q: np.ndarray, retract_mm: float) -> np.nd
         return None
     sols = sols[0, ok[0]]
     # representatives nearest to q
-    shift = np.round((q[None, :6] - sols) / (2 * math.pi))
+    shift = np.round((q[None, :arm] - sols) / (2 * math.pi))
     sols = sols + 2 * math.pi * shift
     inside = kin.within_limits(cell.model, sols, q_min_rad=cell.q_min_rad, q_max_rad=cell.q_max_rad)
     if not inside.any():
         return None
     sols = sols[inside]
-    best = sols[int(np.argmin(np.max(np.abs(sols - q[None, :6]), axis=1)))]
-    return np.concatenate([best, q[6:]])
+    best = sols[int(np.argmin(np.max(np.abs(sols - q[None, :arm]), axis=1)))]
+    return np.concatenate([best, q[arm:]])
 
 
 def rrt_connect(

@@ -1,6 +1,6 @@
 """Joint-space tour: an order of the stops and one configuration per stop (a generalised TSP).
 
-Inputs shared by every method: ``configs`` (n, c, d) joint vectors per stop (d = 6, or 7
+Inputs shared by every method: ``configs`` (n, c, d) joint vectors per stop (d = the arm's joints, one more
 with a turntable axis; rad), ``valid`` (n, c) which of them may be used, the per-axis
 speed and acceleration limits, and optionally a fixed ``home`` (d,) configuration that the
 tour starts from (and returns to when ``closed``).  A leg costs the trapezoidal motion time

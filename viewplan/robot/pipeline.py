@@ -29,7 +29,7 @@ __all__ = ["RobotTour", "reach_configs", "plan_robot_tour"]
 def reach_configs(reach: ReachResult, index: np.ndarray, *, turntable: bool) -> tuple[np.ndarray, np.ndarray]:
     """Configurations (k, c, d) rad and validity (k, c) of candidates ``index`` from a reach result.
 
-    d = 7 with a turntable (last axis the table angle in rad), else 6; invalid entries are 0.
+    d = the arm's joints, one more with a turntable (last axis the table angle in rad); invalid entries are 0.
     """
     index = np.asarray(index, np.int64)
     q = reach.q[index]

@@ -33,7 +33,7 @@ after it.  (Halting is safer than splitting the program there: a second program 
 with a motion from wherever the operator left the arm, unchecked.)
 
 ``robot_program.csv``: one row per waypoint: ``leg, waypoint, stop, viewpoint_id, time_s,
-q1..q6 (rad), turntable_deg, action`` (``move``); at the first failed leg one row with
+q1..q6 (rad; q1..q7 for a seven-axis arm), turntable_deg, action`` (``move``); at the first failed leg one row with
 ``action`` ``halt``, the leg, its target stop and viewpoint and no joints, and no rows
 after it.
 """
@@ -50,14 +50,15 @@ from viewplan.robot import kinematics as kin
 from viewplan.robot.collision import Cell, T_base_part_at
 from viewplan.robot.motion import LegPlan, axis_limits
 from viewplan.robot.post import PostOptions, write_format
+from viewplan.robot.post.base import arm_axes
 
-__all__ = ["PROGRAM_SCHEMA_VERSION", "PROGRAM_SCHEMA", "build_program", "program_json", "program_urscript", "program_csv",
+__all__ = ["PROGRAM_SCHEMA_VERSION", "PROGRAM_SCHEMA", "csv_header", "build_program", "program_json", "program_urscript", "program_csv",
            "setup_from_pose"]
 
 PROGRAM_SCHEMA_VERSION = "2.0"
 
 _matrix = {"type": "array", "minItems": 4, "maxItems": 4, "items": {"type": "array", "minItems": 4, "maxItems": 4, "items": {"type": "number"}}}
-_joints = {"type": "array", "minItems": 6, "maxItems": 7, "items": {"type": "number"}}
+_joints = {"type": "array", "minItems": 6, "maxItems": 8, "items": {"type": "number"}}
 _vec3 = {"type": "array", "minItems": 3, "maxItems": 3, "items": {"type": "number"}}
 _leg = {
     "type": "object",
@@ -109,7 +110,7 @@ PROGRAM_SCHEMA = {
             "properties": {
                 "model": {"type": "string"},
                 "family": {"enum": ["ur", "opw", "chain"]},
-                "joint_names": {"type": "array", "items": {"type": "string"}, "minItems": 6, "maxItems": 6},
+                "joint_names": {"type": "array", "items": {"type": "string"}, "minItems": 6, "maxItems": 7},
                 "v_max_rad_s": {"type": "array", "items": {"type": "number", "exclusiveMinimum": 0}},
                 "a_max_rad_s2": {"type": "array", "items": {"type": "number", "exclusiveMinimum": 0}},
                 "T_base_part_mm": _matrix,
@@ -131,7 +132,7 @@ PROGRAM_SCHEMA = {
                 "properties": {
                     "stop": {"type": "integer", "minimum": 0},
                     "viewpoint_id": {"type": "integer"},
-                    "joints_rad": {"type": "array", "minItems": 6, "maxItems": 6, "items": {"type": "number"}},
+                    "joints_rad": {"type": "array", "minItems": 6, "maxItems": 7, "items": {"type": "number"}},
                     "turntable_deg": {"type": ["number", "null"]},
                     "flange_pose_base_mm": _matrix,
                     "camera_pose_base_mm": _matrix,
@@ -244,7 +245,8 @@ def _halt_block(legs: list[LegPlan], ids: np.ndarray, offset: int, n: int) -> tu
 
 def _stops(cell: Cell, ids: np.ndarray, stops_q: np.ndarray, legs: list[LegPlan], offset: int, first_halted: int) -> list:
     n, d = stops_q.shape
-    T_base_flange = kin.fk(cell.model, stops_q[:, :6]).copy()
+    arm = cell.model.dof
+    T_base_flange = kin.fk(cell.model, stops_q[:, :arm]).copy()
     T_base_flange[:, :3, 3] *= 1000.0
     T_base_cam = T_base_flange @ cell.tool.T_flange_cam
     stops = []
@@ -254,8 +256,8 @@ def _stops(cell: Cell, ids: np.ndarray, stops_q: np.ndarray, legs: list[LegPlan]
             {
                 "stop": k,
                 "viewpoint_id": int(ids[k]),
-                "joints_rad": [_f(x) for x in stops_q[k, :6]],
-                "turntable_deg": _f(math.degrees(stops_q[k, 6])) if d == 7 else None,
+                "joints_rad": [_f(x) for x in stops_q[k, :arm]],
+                "turntable_deg": _f(math.degrees(stops_q[k, arm])) if d == arm + 1 else None,
                 "flange_pose_base_mm": _mat(T_base_flange[k]),
                 "camera_pose_base_mm": _mat(T_base_cam[k]),
                 "reached": bool(li < first_halted),
@@ -304,7 +306,7 @@ def build_program(
     ----------
     cell : Cell of this setup (its ``T_base_part`` is the part's pose in the program)
     viewpoint_ids : (n,) int, the viewpoint of each stop in visiting order
-    stops_q : (n, d) float, rad (d = 7: last axis the turntable)
+    stops_q : (n, d) float, rad (d = the arm's joints, one more with a turntable: its angle last)
     legs : list of LegPlan from :func:`viewplan.robot.motion.plan_legs` (same home / closed)
     home : (d,) float, rad, or None
     closed : bool, whether the tour returns to its start
@@ -388,19 +390,26 @@ def program_urscript(
 CSV_HEADER = "leg,waypoint,stop,viewpoint_id,time_s,q1_rad,q2_rad,q3_rad,q4_rad,q5_rad,q6_rad,turntable_deg,action"
 
 
+def csv_header(arm: int = 6) -> str:
+    """The CSV program's header for an arm of ``arm`` joints (`CSV_HEADER` for six)."""
+    qs = ",".join(f"q{i}_rad" for i in range(1, arm + 1))
+    return f"leg,waypoint,stop,viewpoint_id,time_s,{qs},turntable_deg,action"
+
+
 def program_csv(program: dict) -> str:
     """CSV of every joint waypoint up to the first failed leg (see the module docstring).
 
     Columns: leg, waypoint, stop, viewpoint_id, time_s, q1..q6 (rad), turntable_deg, action
     (``move``; one ``halt`` row with no joints at the first leg that could not be planned).
     """
-    rows = [CSV_HEADER]
+    arm = arm_axes(program)
+    rows = [csv_header(arm)]
     stops = program["stops"]
     for leg_no, (leg, stop) in enumerate(_legs_in_order(program)):
         target = stop if stop is not None else (-1 if program["robot"]["home_joints_rad"] is not None else 0)
         vid = stops[target]["viewpoint_id"] if target >= 0 else -1
         if leg is not None and leg["status"] == "failed":
-            rows.append(f"{leg_no},,{target},{vid},,,,,,,,,halt")
+            rows.append(f"{leg_no},,{target},{vid},," + "," * arm + ",halt")
             break  # nothing after the halt moves
         if leg is None:
             s = stops[stop]
@@ -410,10 +419,10 @@ def program_csv(program: dict) -> str:
             wps, times = leg["waypoints_rad"], leg["waypoint_times_s"]
         for k, (w, t) in enumerate(zip(wps, times)):
             last = k == len(wps) - 1
-            tt = f"{math.degrees(w[6]):.9f}" if len(w) == 7 else ""
+            tt = f"{math.degrees(w[arm]):.9f}" if len(w) == arm + 1 else ""
             rows.append(
                 f"{leg_no},{k},{target if last else ''},{vid if last else ''},{t:.9f},"
-                + ",".join(f"{float(x):.9f}" for x in w[:6])
+                + ",".join(f"{float(x):.9f}" for x in w[:arm])
                 + f",{tt},move"
             )
     return "\n".join(rows) + "\n"

@@ -90,7 +90,7 @@ class ReachResult:
 
     Attributes
     ----------
-    q : (p, c, 6) float, rad (NaN where unreachable)
+    q : (p, c, d) float, rad (NaN where unreachable; d = the arm's joints)
     reason : (p, c) uint8, per configuration
     manipulability : (p, c) float (NaN where unreachable)
     config_roll_deg : (c,) float
@@ -168,7 +168,7 @@ def compute_reach(
     B = kin.IK_BRANCHES
     R = len(rolls_deg)
     c = len(turns) * R * B
-    q = np.full((p, c, 6), np.nan)
+    q = np.full((p, c, cell.model.dof), np.nan)
     reason = np.full((p, c), REASON_UNREACHABLE, np.uint8)
     manip = np.full((p, c), np.nan)
     exempt = np.zeros(1, bool)

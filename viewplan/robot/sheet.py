@@ -193,7 +193,7 @@ def render_setup_sheet(cell: Cell, covered_faces: np.ndarray, *, title: str,
     colors = np.where(covered[:, None], np.asarray(_COVERED), np.asarray(_UNCOVERED))  # (f, 4)
     lo, hi = vb.min(axis=0), vb.max(axis=0)
     anchor = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]])
-    a, b = arm_capsules_mm(cell, np.zeros((1, 6)))
+    a, b = arm_capsules_mm(cell, np.zeros((1, cell.model.dof)))
     base_a, base_b, radius = a[0, 0], b[0, 0], cell.model.link_capsules[0].radius_m * 1000.0
     view_points = [vb, base_a[None] + [[-radius, -radius, 0]], base_b[None] + [[radius, radius, 0]]]
     view_points += [stops] if stops is not None and stops.size else []

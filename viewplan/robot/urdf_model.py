@@ -14,11 +14,13 @@ envelopes are clear of each other at the URDF's zero configuration (a pair that 
 there overlaps by construction, as MoveIt's SRDF "Adjacent"/"Default" pairs), and the camera
 body against every link up to the wrist's first axis (the last two links hold the camera).
 
-A six-revolute chain with neither geometry (no spherical wrist, skewed axes) becomes a
-:class:`~viewplan.robot.models.ChainModel`: the chain's own FK and the deterministic numerical
-IK (:func:`viewplan.robot.urdf_kinematics.ik_numeric`, at most 8 distinct branches from 32
-seeded starts).  A chain of another length (a 7-axis arm) is refused here in one line: the
-planning stages are written for six joints.
+A chain of six revolute joints with neither geometry (no spherical wrist, skewed axes), or of
+seven (a redundant arm such as the Panda), becomes a :class:`~viewplan.robot.models.ChainModel`:
+the chain's own FK and the deterministic numerical IK
+(:func:`viewplan.robot.numeric_ik.ik_numeric`, the first 8 distinct branches from 32 seeded
+starts; a seven-axis arm's third joint held at values ``redundancy_step_deg`` apart, each with
+``REDUNDANT_IK_SEEDS`` starts).  A chain of
+another length, or with a prismatic joint, is refused here in one line.
 """
 
 from __future__ import annotations
@@ -34,10 +36,15 @@ from viewplan.robot.models import Capsule, ChainModel, OPWModel, URModel
 from viewplan.robot.urdf import UrdfChain, UrdfError, chain_frames, load_urdf
 from viewplan.robot.urdf_kinematics import detect_opw, detect_ur, opw_model_from_chain, ur_model_from_chain
 
-__all__ = ["arm_from_urdf", "link_envelopes", "model_frame_of_links", "ArmFromUrdf", "envelope_report", "URDF_ACCEL_DEG_S2"]
+__all__ = ["arm_from_urdf", "link_envelopes", "model_frame_of_links", "ArmFromUrdf", "envelope_report", "URDF_ACCEL_DEG_S2",
+           "REDUNDANT_IK_SEEDS"]
 
 #: acceleration limits given to a URDF arm (a URDF has none): deg/s^2 per joint
 URDF_ACCEL_DEG_S2 = 240.0
+#: a seven-axis arm's numerical IK: seeded starts tried at each held value of its redundant joint
+#: (measured on the Panda, 200 poses it reaches: 8 starts find a branch of 97.5 % of them and 6.5 branches
+#: a pose, 16 of 99 % and 7.2, in 1.6x the time)
+REDUNDANT_IK_SEEDS = 8
 
 
 class ArmFromUrdf(tuple):
@@ -72,7 +79,7 @@ def _capsules_in_model_frames(chain: UrdfChain, model: URModel | OPWModel, envel
     from viewplan.robot import kinematics as kin
 
     F_chain = chain_frames(chain, np.zeros(chain.dof))  # (k + 1, 4, 4) link frames at zero
-    F_model = kin.fk_frames(model, np.zeros(6))  # (7, 4, 4) model frames at zero
+    F_model = kin.fk_frames(model, np.zeros(model.dof))  # (d + 1, 4, 4) model frames at zero
     frame_of = model_frame_of_links(chain)
     index = {name: i for i, name in enumerate(chain.link_names)}
     caps = []
@@ -90,7 +97,7 @@ def _self_pairs(model: URModel | OPWModel, caps: tuple[Capsule, ...]) -> tuple[t
     from viewplan.robot import kinematics as kin
     from viewplan.robot.collision import segment_segment_distance
 
-    F = kin.fk_frames(model, np.zeros(6))
+    F = kin.fk_frames(model, np.zeros(model.dof))
     ends = [(F[c.frame][:3, :3] @ np.asarray(c.a_local_m) + F[c.frame][:3, 3],
              F[c.frame][:3, :3] @ np.asarray(c.b_local_m) + F[c.frame][:3, 3]) for c in caps]
     pairs = []
@@ -102,30 +109,33 @@ def _self_pairs(model: URModel | OPWModel, caps: tuple[Capsule, ...]) -> tuple[t
             if d > caps[i].radius_m + caps[j].radius_m:
                 pairs.append((i, j))
     tool = len(caps)
-    pairs += [(i, tool) for i, c in enumerate(caps) if c.frame <= 4]
+    pairs += [(i, tool) for i, c in enumerate(caps) if c.frame <= model.dof - 2]
     return tuple(pairs)
 
 
 @functools.lru_cache(maxsize=8)
-def _cached(path: str, mtime_ns: int, base_link: str, tip_link: str, package_paths: tuple[str, ...], name: str):
+def _cached(path: str, mtime_ns: int, base_link: str, tip_link: str, package_paths: tuple[str, ...], name: str,
+            redundancy_step_deg: float):
     chain = load_urdf(path, base_link, tip_link, package_paths=package_paths)
     why_ur = detect_ur(chain)
     why_opw = detect_opw(chain) if why_ur else ""
-    six = chain.dof == 6 and all(chain.kinds[e] == "revolute" for e in np.flatnonzero(chain.dof_index >= 0))
-    if why_ur and why_opw and not six:
+    revolute = all(chain.kinds[e] == "revolute" for e in np.flatnonzero(chain.dof_index >= 0))
+    if why_ur and why_opw and not (chain.dof in (6, 7) and revolute):
+        what = f"{chain.dof} joints" if revolute else f"{chain.dof} joints, not all revolute"
         raise UrdfError(
-            f"{path}: the chain {base_link!r} -> {tip_link!r} has {chain.dof} joints; planning takes six revolute "
-            "ones (UR or OPW geometry analytically, any other numerically); a redundant arm is not planned yet"
+            f"{path}: the chain {base_link!r} -> {tip_link!r} has {what}; planning takes six or seven revolute "
+            "ones (UR or OPW geometry analytically, any other numerically)"
         )
     if not chain.geometry:
         raise UrdfError(f"{path}: no link of the chain {base_link!r} -> {tip_link!r} has collision geometry")
     envelopes = link_envelopes(chain)
-    qdd = tuple(np.radians([URDF_ACCEL_DEG_S2] * 6))
+    qdd = tuple(np.radians([URDF_ACCEL_DEG_S2] * chain.dof))
     if why_ur and why_opw:  # neither geometry: the chain itself, with the numerical IK
         bare = ChainModel(name=name, chain=chain, q_min_rad=tuple(chain.q_min), q_max_rad=tuple(chain.q_max),
                           qd_max_rad_s=tuple(chain.qd_max), qdd_max_rad_s2=qdd, link_capsules=(),
                           self_collision_pairs=(), joint_names=tuple(chain.joint_names),
-                          source=f"{chain.path} sha256:{chain.sha256[:16]}")
+                          source=f"{chain.path} sha256:{chain.sha256[:16]}", redundancy_step_deg=float(redundancy_step_deg),
+                          ik_seeds=32 if chain.dof == 6 else REDUNDANT_IK_SEEDS)
     else:
         extract = opw_model_from_chain if why_ur else ur_model_from_chain
         bare = extract(chain, name=name, qdd_max_rad_s2=qdd)
@@ -136,7 +146,8 @@ def _cached(path: str, mtime_ns: int, base_link: str, tip_link: str, package_pat
     return ArmFromUrdf((model, chain, envelopes))
 
 
-def arm_from_urdf(path: str | Path, base_link: str, tip_link: str, *, package_paths=(), name: str | None = None) -> ArmFromUrdf:
+def arm_from_urdf(path: str | Path, base_link: str, tip_link: str, *, package_paths=(), name: str | None = None,
+                  redundancy_step_deg: float = 30.0) -> ArmFromUrdf:
     """The planning model of the arm a URDF describes (cached per file version).
 
     Parameters
@@ -145,6 +156,7 @@ def arm_from_urdf(path: str | Path, base_link: str, tip_link: str, *, package_pa
     base_link, tip_link : the chain's ends (the tip is the tool flange the camera is mounted on)
     package_paths : folders for ``package://`` mesh paths
     name : the model's name (default: ``urdf:<robot name>``)
+    redundancy_step_deg : a seven-axis arm's numerical IK holds its third joint at values this far apart, deg
 
     Raises
     ------
@@ -155,7 +167,8 @@ def arm_from_urdf(path: str | Path, base_link: str, tip_link: str, *, package_pa
     if not p.is_file():
         raise UrdfError(f"{p}: no such URDF file")
     pkg = tuple(str(x) for x in package_paths)
-    return _cached(str(p.resolve()), p.stat().st_mtime_ns, base_link, tip_link, pkg, name or f"urdf:{p.stem}")
+    return _cached(str(p.resolve()), p.stat().st_mtime_ns, base_link, tip_link, pkg, name or f"urdf:{p.stem}",
+                   float(redundancy_step_deg))
 
 
 def envelope_report(arm: ArmFromUrdf) -> list[dict]:

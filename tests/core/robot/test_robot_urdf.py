@@ -75,6 +75,130 @@ def test_panda_numerical_ik_reaches_a_reachable_pose_within_limits():
     assert np.array_equal(np.nan_to_num(q), np.nan_to_num(again))  # deterministic
 
 
+def _panda_cell(**robot):
+    import trimesh
+
+    from viewplan.robot.config import RobotConfig, build_cell
+
+    box = trimesh.creation.box(extents=(120, 80, 60))
+    return build_cell(RobotConfig(urdf=str(PANDA), tip_link="panda_hand", **robot), box.vertices, box.faces)
+
+
+def _panda_poses(cell, count: int, seed: int) -> np.ndarray:
+    """(count, 4, 4) camera poses in the part frame, mm: 300 mm above the box's top, looking down at it."""
+    rng = np.random.default_rng(seed)
+    out = np.zeros((count, 4, 4))
+    for i in range(count):
+        p = rng.uniform([-60, -40, 30], [60, 40, 30])
+        d = rng.normal(size=3)
+        d[2] = abs(d[2]) + 1.0
+        d /= np.linalg.norm(d)
+        x = np.cross([0.0, 1.0, 0.0], -d)
+        x /= np.linalg.norm(x)
+        out[i, :3, :3] = np.stack([x, np.cross(-d, x), -d], axis=1)
+        out[i, :3, 3] = p + 300.0 * d
+        out[i, 3, 3] = 1.0
+    return out
+
+
+@needs_robots
+def test_the_panda_from_its_urdf_reaches_a_reachable_pose_sampling_the_redundancy_at_the_stated_step():
+    """Seven axes: the URDF's chain with the numerical IK; every returned configuration's FK is the
+    pose, inside the URDF's limits, its third joint at one of the values the stated step samples."""
+    from viewplan.robot.numeric_ik import redundancy_values
+    from viewplan.robot.urdf_model import arm_from_urdf
+
+    arm = arm_from_urdf(PANDA, "panda_link0", "panda_hand")
+    model, chain = arm.model, arm.chain
+    assert model.family == "chain" and model.dof == 7 and model.redundancy_step_deg == 30.0
+    q_true = np.array([0.3, -0.4, 0.2, -2.0, 0.1, 1.8, 0.5])
+    T = kin.fk(model, q_true)[None]
+    assert np.abs(T[0] - chain_fk(chain, q_true)).max() < 1e-12
+    for step in (30.0, 20.0):
+        m = arm_from_urdf(PANDA, "panda_link0", "panda_hand", redundancy_step_deg=step).model
+        q, ok = kin.ik(m, T)
+        assert q.shape == (1, kin.IK_BRANCHES, 7) and ok[0].sum() >= 4  # several points of the self-motion
+        got = q[0, ok[0]]
+        lo, hi = np.asarray(m.q_min_rad), np.asarray(m.q_max_rad)
+        assert np.all(got >= lo - 1e-12) and np.all(got <= hi + 1e-12)  # limits hold
+        assert np.abs(chain_fk(chain, got) - T[0]).max() < 1e-7  # every configuration's FK is the pose
+        held = redundancy_values(chain, 2, step)
+        assert np.allclose(held[1:] - held[:-1], math.radians(step))
+        assert all(np.abs(held - v).min() < 1e-12 for v in got[:, 2])  # the third joint at the sampled values
+        assert len(np.unique(np.round(got[:, 2], 9))) >= 4  # spread over the self-motion
+        again, ok2 = kin.ik(m, T)
+        assert np.array_equal(ok, ok2) and np.array_equal(np.nan_to_num(q), np.nan_to_num(again))  # deterministic
+    far = T.copy()
+    far[0, :3, 3] = [2.0, 0.0, 0.5]  # beyond its reach
+    assert not kin.ik(model, far)[1].any()
+
+
+@needs_robots
+def test_the_panda_plans_a_tour_and_writes_its_programs_in_seven_joints(tmp_path):
+    """Reach, the joint-space tour with its motion checks and the programs take the seven joints."""
+    from viewplan.constants import REASON_VALID
+    from viewplan.robot.collision import motion_valid, state_valid
+    from viewplan.robot.pipeline import plan_robot_tour, reach_configs
+    from viewplan.robot.post import write_format
+    from viewplan.robot.post.conventions import convention_for, urdf_home_deg
+    from viewplan.robot.program import csv_header, program_csv
+    from viewplan.robot.reach import compute_reach
+
+    cell = _panda_cell()
+    model = cell.model
+    r = compute_reach(cell, _panda_poses(cell, 40, seed=1), (0.0, 180.0))
+    assert r.q.shape == (40, 2 * kin.IK_BRANCHES, 7)
+    found = np.isfinite(r.q).all(axis=2)
+    got = kin.fk(model, np.where(found[..., None], r.q, 0.0))[found]
+    assert found.any() and np.all(np.isfinite(got))
+    valid = r.reason == REASON_VALID
+    assert valid.any(axis=1).sum() >= 10
+    assert state_valid(cell, r.q[valid]).all()  # the one state checker agrees with reach
+    stops = np.flatnonzero(valid.any(axis=1))[:6]
+    configs, ok = reach_configs(r, stops, turntable=False)
+    assert configs.shape[2] == 7
+    home_deg = urdf_home_deg(model.q_min_rad, model.q_max_rad)
+    assert home_deg[:3] == (0.0, 0.0, 0.0) and -92 < home_deg[3] < -88  # the elbow's limits leave out 0
+    home = convention_for(model.name, "chain", model.joint_names, home_deg).home_rad
+    assert home.shape == (7,) and state_valid(cell, home[None])[0]
+    rt = plan_robot_tour(cell, configs, ok, stops.astype(np.int64), home=home, closed=True, dwell_s=0.5)
+    doc = rt.program
+    assert doc["robot"]["family"] == "chain" and len(doc["robot"]["joint_names"]) == 7
+    assert all(len(s["joints_rad"]) == 7 and s["turntable_deg"] is None for s in doc["stops"])
+    legs = [s["leg"] for s in doc["stops"] if s["leg"] is not None] + [doc["closing_leg"]]
+    executable = [leg for leg in legs if leg["executable"]]
+    assert executable
+    for leg in executable:  # every executed motion free at the cell's resolution
+        w = np.asarray(leg["waypoints_rad"])
+        assert w.shape[1] == 7
+        assert all(motion_valid(cell, a, b)[0] for a, b in zip(w[:-1], w[1:]))
+    for s in doc["stops"]:
+        T = np.asarray(s["flange_pose_base_mm"])
+        F = kin.fk(model, np.asarray(s["joints_rad"]))
+        assert np.abs(F[:3, 3] * 1000.0 - T[:3, 3]).max() < 1e-6
+    text = "".join(write_format(doc, "ros2").values())
+    assert "joint_names: [" + ", ".join(model.joint_names) + "]" in text
+    points = [ln for ln in text.splitlines() if ln.startswith("- positions: [")]
+    assert points and all(ln.count(",") == 6 for ln in points)
+    csv = program_csv(doc).splitlines()
+    assert csv[0] == csv_header(7) and "q7_rad" in csv[0]
+    assert all(len(row.split(",")) == len(csv[0].split(",")) for row in csv[1:])
+
+
+@needs_robots
+def test_a_seven_axis_configuration_that_does_not_fit_the_arm_is_refused_in_one_line(tmp_path):
+    from viewplan.errors import InputError
+    from viewplan.robot.config import RobotConfig, check_cell_files
+
+    with pytest.raises(ValueError, match="one value per joint"):
+        RobotConfig(model="ur5e", home_joints_deg=(0, 0, 0, 0, 0, 0, 0))
+    config = RobotConfig(urdf=str(PANDA), tip_link="panda_hand", home_joints_deg=(0, 0, 0, -90, 0, 90))
+    with pytest.raises(InputError) as err:
+        check_cell_files(config)
+    assert "\n" not in str(err.value) and "lists 6 joints" in str(err.value) and "has 7" in str(err.value)
+    check_cell_files(config.model_copy(update={"home_joints_deg": (0, 0, 0, -90, 0, 90, 45)}))
+
+
 @needs_robots
 @pytest.mark.parametrize("path,base,tip", [(UR5, "base", "tool0"), (UR10, "base", "tool0"), (PANDA, "panda_link0", "panda_hand")],
                          ids=["ur5", "ur10", "panda"])
@@ -94,6 +218,38 @@ def test_every_link_vertex_lies_inside_its_envelope(path, base, tip):
     if path == UR5:
         upper = [g for g in chain.geometry if g.link == "upper_arm_link"][0]
         assert max(e.radius_m for e in fit_envelopes(upper.vertices_m)) < 0.075  # one capsule: 89 mm
+
+
+@needs_robots
+@pytest.mark.parametrize("path,base,tip", [(UR5, "base", "tool0"), (UR10, "base_link", "tool0"),
+                                           (PANDA, "panda_link0", "panda_hand")], ids=["ur5", "ur10", "panda"])
+def test_the_planning_models_capsules_hold_every_vertex_in_every_configuration(path, base, tip):
+    """The property the collision checks rest on: at seeded configurations within the limits, every
+    vertex of every link's collision mesh (posed by the URDF chain) lies inside one of that link's
+    capsules (posed by the model's own frames, as the checker poses them)."""
+    from viewplan.robot.collision import Cell, Tool, arm_capsules_mm
+    from viewplan.robot.urdf import chain_frames
+    from viewplan.robot.urdf_model import arm_from_urdf
+
+    arm = arm_from_urdf(path, base, tip)
+    model, chain = arm.model, arm.chain
+    cell = Cell(model=model, T_base_part=np.eye(4), part_scene=None, part_min_mm=np.zeros(3), part_max_mm=np.zeros(3),
+                table_z_mm=None, boxes=(), tool=Tool(np.eye(4), 10.0, 10.0), q_min_rad=np.asarray(model.q_min_rad),
+                q_max_rad=np.asarray(model.q_max_rad))
+    lo, hi = np.maximum(model.q_min_rad, -math.pi), np.minimum(model.q_max_rad, math.pi)
+    q = lo + (hi - lo) * np.random.default_rng(5).random((12, model.dof))
+    a, b = arm_capsules_mm(cell, q)  # (12, m, 3) mm, links then the camera body
+    F = chain_frames(chain, q)  # (12, k + 1, 4, 4) m
+    index = {n: i for i, n in enumerate(chain.link_names)}
+    names = [c.name for c in model.link_capsules]
+    for g in chain.geometry:
+        caps = [i for i, n in enumerate(names) if n == g.link]
+        assert caps, g.link
+        for t in range(q.shape[0]):
+            v = (g.vertices_m @ F[t, index[g.link], :3, :3].T + F[t, index[g.link], :3, 3]) * 1000.0
+            out = np.min([outside_distance_m(v, a[t, i], b[t, i], model.link_capsules[i].radius_m * 1000.0)
+                          for i in caps], axis=0)
+            assert out.max() <= 1e-6, (g.link, t, out.max())  # mm
 
 
 def test_envelope_holds_random_clouds():

@@ -32,7 +32,7 @@ import numpy as np
 from viewplan.robot.post.conventions import SLOW_FRACTION, Convention, program_convention
 from viewplan.robot.timing import synchronised_speed
 
-__all__ = ["Move", "PostOptions", "PostProcessor", "write_program", "ascii_text", "identifier", "legs_in_order",
+__all__ = ["Move", "PostOptions", "PostProcessor", "write_program", "arm_axes", "ascii_text", "identifier", "legs_in_order",
            "halt_message", "setup_message"]
 
 
@@ -205,20 +205,26 @@ def halt_message(program: dict, leg: dict, stop: int | None) -> list[str]:
     ]
 
 
+def arm_axes(program: dict) -> int:
+    """The arm's joints in a ``robot_program.json`` document (6, or 7 for a redundant arm; a turntable not counted)."""
+    return len(program["robot"]["v_max_rad_s"]) - (1 if program["robot"].get("turntable") is not None else 0)
+
+
 def _limits(program: dict) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(program["robot"]["v_max_rad_s"], float), np.asarray(program["robot"]["a_max_rad_s2"], float)
 
 
-def _planned_move(w0: np.ndarray, w1: np.ndarray, t: float, v: np.ndarray, a: np.ndarray) -> Move:
+def _planned_move(w0: np.ndarray, w1: np.ndarray, t: float, v: np.ndarray, a: np.ndarray, arm: int) -> Move:
     d = np.abs(w1 - w0)
     frac = float(np.max(d / (max(t, 1e-9) * v))) if d.size else 0.0
-    vs, acc = synchronised_speed(w0[:6], w1[:6], v[:6], a[:6])
+    vs, acc = synchronised_speed(w0[:arm], w1[:arm], v[:arm], a[:arm])
     return Move(q_rad=w1, time_s=float(t), speed_fraction=min(max(frac, 0.01), 1.0), v_rad_s=vs, a_rad_s2=acc)
 
 
 def unknown_start_move(program: dict) -> Move:
     """The slow move to home (or to the first stop of a tour planned without home)."""
     v, a = _limits(program)
+    arm = arm_axes(program)
     home = program["robot"]["home_joints_rad"]
     if home is None:
         s = program["stops"][0]
@@ -226,14 +232,14 @@ def unknown_start_move(program: dict) -> Move:
     else:
         q = home
     return Move(q_rad=np.asarray(q, float), time_s=None, speed_fraction=SLOW_FRACTION,
-                v_rad_s=SLOW_FRACTION * float(np.min(v[:6])), a_rad_s2=SLOW_FRACTION * float(np.min(a[:6])),
+                v_rad_s=SLOW_FRACTION * float(np.min(v[:arm])), a_rad_s2=SLOW_FRACTION * float(np.min(a[:arm])),
                 kind="unknown_start")
 
 
-def _leg_moves(leg: dict, v: np.ndarray, a: np.ndarray) -> list[Move]:
+def _leg_moves(leg: dict, v: np.ndarray, a: np.ndarray, arm: int) -> list[Move]:
     wps = np.asarray(leg["waypoints_rad"], float)
     times = np.diff(np.asarray(leg["waypoint_times_s"], float))
-    return [_planned_move(w0, w1, t, v, a) for w0, w1, t in zip(wps[:-1], wps[1:], times)]
+    return [_planned_move(w0, w1, t, v, a, arm) for w0, w1, t in zip(wps[:-1], wps[1:], times)]
 
 
 def write_program(program: dict, post: PostProcessor) -> dict[str, str]:
@@ -253,7 +259,7 @@ def write_program(program: dict, post: PostProcessor) -> dict[str, str]:
             post.halt(halt_message(program, leg, stop))
             break  # nothing after the halt moves
         if leg is not None:
-            for move in _leg_moves(leg, v, a):
+            for move in _leg_moves(leg, v, a, arm_axes(program)):
                 post.speed_zone(move)
                 post.joint_move(move)
         if stop is not None:

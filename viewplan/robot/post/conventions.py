@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Convention", "CONVENTIONS", "convention_for", "program_convention", "SLOW_FRACTION"]
+__all__ = ["Convention", "CONVENTIONS", "convention_for", "program_convention", "urdf_home_deg", "SLOW_FRACTION"]
 
 #: the one move whose start is unknown (to home) runs at this fraction of the axis limits
 SLOW_FRACTION = 0.1
@@ -44,8 +44,8 @@ class Convention:
     model : str, the viewplan model name
     vendor : str, "ur", "abb", "kuka" or "fanuc"
     native_format : str, the program format the controller loads
-    joint_names : (6,) str, the ROS-Industrial description's joint names
-    home_deg : (6,) float, deg, the default home in the controller's convention
+    joint_names : (d,) str, the ROS-Industrial description's joint names (d = 6, or 7 for a redundant URDF arm)
+    home_deg : (d,) float, deg, the default home in the controller's convention
     coupled_j23 : bool, FANUC's J3 against the horizontal (``J3 = q3 - q2``)
     zero : str, what the arm looks like with every controller joint at 0
     source : str, where the convention is stated
@@ -61,23 +61,23 @@ class Convention:
     source: str
 
     def to_controller_deg(self, q_rad) -> np.ndarray:
-        """(..., 6) planner joints, rad -> (..., 6) the controller's values, deg."""
-        q = np.degrees(np.asarray(q_rad, float)[..., :6])
+        """(..., d) planner joints, rad -> (..., d) the controller's values, deg (a turntable's angle dropped)."""
+        q = np.degrees(np.asarray(q_rad, float)[..., : len(self.home_deg)])
         if self.coupled_j23:
             q = q.copy()
             q[..., 2] = q[..., 2] - q[..., 1]
         return q
 
     def from_controller_deg(self, v_deg) -> np.ndarray:
-        """(..., 6) the controller's values, deg -> (..., 6) planner joints, rad."""
-        v = np.asarray(v_deg, float)[..., :6].copy()
+        """(..., d) the controller's values, deg -> (..., d) planner joints, rad."""
+        v = np.asarray(v_deg, float)[..., : len(self.home_deg)].copy()
         if self.coupled_j23:
             v[..., 2] = v[..., 2] + v[..., 1]
         return np.radians(v)
 
     @property
     def home_rad(self) -> np.ndarray:
-        """(6,) the default home in planner joints, rad."""
+        """(d,) the default home in planner joints, rad."""
         return self.from_controller_deg(np.asarray(self.home_deg, float))
 
 
@@ -107,23 +107,34 @@ CONVENTIONS: dict[str, Convention] = {
 }
 
 
-def convention_for(model: str, family: str = "ur", joint_names: tuple[str, ...] | None = None) -> Convention:
+def urdf_home_deg(q_min_rad, q_max_rad) -> tuple[float, ...]:
+    """A URDF arm's default home, deg: its zero configuration, with every joint whose limits leave out 0 at
+    the middle of its limits (the Panda's elbow, -176..-4 deg, at -90 deg)."""
+    lo, hi = np.degrees(np.asarray(q_min_rad, float)), np.degrees(np.asarray(q_max_rad, float))
+    return tuple(float(x) for x in np.where((lo <= 0.0) & (hi >= 0.0), 0.0, np.round((lo + hi) / 2, 6)))
+
+
+def convention_for(model: str, family: str = "ur", joint_names: tuple[str, ...] | None = None,
+                   home_deg: tuple[float, ...] | None = None) -> Convention:
     """The convention of ``model``; ValueError naming the models that have one.
 
     An arm from its URDF (``model`` "urdf" or "urdf:<name>") takes its family's: UR geometry the
     UR controller's (a UR URDF's joints are the DH angles, its signs and offsets the model's);
-    OPW geometry (``family`` "opw") or any other six-axis chain ("chain") the URDF's own joint
-    values and ``joint_names``, home at
-    the URDF's zero, ROS 2 as its native program (no vendor's axis conventions are known from a
-    URDF: check the controller's zero and directions before writing a vendor's language).
+    OPW geometry (``family`` "opw") or any other chain of six or seven joints ("chain") the URDF's
+    own joint values and ``joint_names``, home ``home_deg`` (default: the URDF's zero; see
+    :func:`urdf_home_deg`), ROS 2 as its native program (no vendor's axis conventions are known
+    from a URDF: check the controller's zero and directions before writing a vendor's language).
     """
     if model == "urdf" or model.startswith("urdf:"):
         if family in ("opw", "chain"):
             names = tuple(joint_names) if joint_names else tuple(f"joint_{i}" for i in range(1, 7))
             what = "ortho-parallel geometry, checked against its FK" if family == "opw" else "its chain, numerical IK"
+            home = tuple(home_deg) if home_deg is not None else (0.0,) * len(names)
+            if len(home) != len(names):
+                raise ValueError(f"home_deg has {len(home)} joints, the arm {len(names)}")
             return Convention(model=model, vendor="urdf", native_format="ros2", joint_names=names,
-                              home_deg=(0.0,) * 6, coupled_j23=False, zero="the URDF's zero configuration",
-                              source=f"the arm's URDF ({what})")
+                              home_deg=home, coupled_j23=False,
+                              zero="the URDF's zero configuration", source=f"the arm's URDF ({what})")
         return Convention(model=model, **{**_UR, "zero": "the URDF's zero configuration",
                                           "source": "the arm's URDF (UR geometry, checked against its FK)"})
     try:

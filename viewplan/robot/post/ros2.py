@@ -3,7 +3,7 @@
 The document is the message's fields (``header``, ``joint_names``, ``points``) as
 ``ros2 topic pub`` or a ``FollowJointTrajectory`` goal takes them; comments above them name
 the setup, its sheet and, where the plan halts, the leg it halts before.  Joint names are
-the ROS-Industrial description's (a 7th ``turntable_joint`` with a turntable), positions in
+the ROS-Industrial description's (or the URDF's; one more, ``turntable_joint``, with a turntable), positions in
 radians in that description's convention (the planner's joints: UR's DH angles, ABB's and
 KUKA's axes, FANUC's decoupled joint 3).  ``time_from_start``: the first point (home) at
 the time the slow move needs for half a turn of the slowest axis (a joint trajectory
@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from viewplan.robot.post.base import Move, PostProcessor, ascii_text
+from viewplan.robot.post.base import Move, PostProcessor, arm_axes, ascii_text
 
 __all__ = ["Ros2TrajectoryPost"]
 
@@ -44,7 +44,8 @@ class Ros2TrajectoryPost(PostProcessor):
         self.t = 0.0
         self.points: list[str] = []
         self.notes: list[str] = []
-        self.dof = 7 if program["stops"] and program["stops"][0]["turntable_deg"] is not None else 6
+        self.arm = arm_axes(program)
+        self.dof = self.arm + (1 if program["stops"] and program["stops"][0]["turntable_deg"] is not None else 0)
 
     def start(self) -> None:
         t = self.program["totals"]
@@ -74,7 +75,7 @@ class Ros2TrajectoryPost(PostProcessor):
     def joint_move(self, move: Move) -> None:
         q = np.asarray(move.q_rad, float)
         if move.time_s is None:
-            v = np.asarray(self.program["robot"]["v_max_rad_s"], float)[:6]
+            v = np.asarray(self.program["robot"]["v_max_rad_s"], float)[: self.arm]
             self.t += math.pi / (move.speed_fraction * float(np.min(v)))
         else:
             self.t += float(move.time_s)
@@ -102,7 +103,7 @@ class Ros2TrajectoryPost(PostProcessor):
         pass
 
     def files(self) -> dict[str, str]:
-        names = list(self.convention.joint_names) + (["turntable_joint"] if self.dof == 7 else [])
+        names = list(self.convention.joint_names) + (["turntable_joint"] if self.dof > self.arm else [])
         text = [*self.notes, "header:", "  stamp: {sec: 0, nanosec: 0}", "  frame_id: ''",
                 "joint_names: [" + ", ".join(names) + "]", "points:", *self.points]
         return {"trajectory.yaml": "\n".join(text) + "\n"}
