@@ -277,10 +277,15 @@ def summary_from_recording(index: RecordingIndex) -> dict:
 def compare_summaries(from_recording: dict, summary: dict) -> list[str]:
     """Where the figures rebuilt from the recording disagree with ``summary.json``."""
     problems = []
-    pairs = [("faces", "faces"), ("seed_faces", "seed_faces"), ("valid_viewpoints", "valid_viewpoints")]
+    # with an arm, summary.json's valid_viewpoints are the reachable ones; the recording's valid
+    # candidates are those the reach stage checked (robot.candidates_checked)
+    robot = summary.get("robot") if isinstance(summary.get("robot"), dict) else {}
+    flat = {**summary, **({"robot.candidates_checked": robot["candidates_checked"]} if "candidates_checked" in robot else {})}
+    valid_key = "robot.candidates_checked" if "robot.candidates_checked" in flat else "valid_viewpoints"
+    pairs = [("faces", "faces"), ("seed_faces", "seed_faces"), ("valid_viewpoints", valid_key)]
     for rk, sk in pairs:
-        if rk in from_recording and sk in summary and int(from_recording[rk]) != int(summary[sk]):
-            problems.append(f"{sk}: recording {from_recording[rk]}, summary.json {summary[sk]}")
+        if rk in from_recording and sk in flat and int(from_recording[rk]) != int(flat[sk]):
+            problems.append(f"{sk}: recording {from_recording[rk]}, summary.json {flat[sk]}")
     greedy = from_recording.get("selected", {}).get("greedy")
     if greedy is not None and "greedy_count" in summary and int(greedy) != int(summary["greedy_count"]):
         problems.append(f"greedy_count: recording {greedy}, summary.json {summary['greedy_count']}")

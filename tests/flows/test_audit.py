@@ -99,3 +99,16 @@ def test_replay_prints_the_command_without_a_display(tmp_path, monkeypatch, caps
     assert "no display" in out and str(run / "recording.rrd") in out and "rerun" in out
     assert replay(tmp_path / "nothing") == 2
     assert read_recording(run / "recording.rrd").meta is not None
+
+
+def test_with_an_arm_the_recordings_valid_candidates_are_the_ones_reach_checked():
+    """summary.json's valid_viewpoints are the reachable ones with an arm; the recording shows every valid candidate."""
+    from flows.audit_ops import compare_summaries
+
+    recorded = {"faces": 336, "seed_faces": 946, "valid_viewpoints": 845}
+    plain = {"faces": 336, "seed_faces": 946, "valid_viewpoints": 845}
+    arm = {**plain, "valid_viewpoints": 33, "robot": {"candidates_checked": 845, "reachable_viewpoints": 33}}
+    assert compare_summaries(recorded, plain) == [] and compare_summaries(recorded, arm) == []
+    assert compare_summaries(recorded, {**arm, "robot": {"candidates_checked": 800}}) == [
+        "robot.candidates_checked: recording 845, summary.json 800"]
+    assert compare_summaries(recorded, {**plain, "valid_viewpoints": 33}) == ["valid_viewpoints: recording 845, summary.json 33"]
