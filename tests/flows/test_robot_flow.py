@@ -23,8 +23,10 @@ _MOVEJ = re.compile(rf"^  movej\(\[({_NUM}), ({_NUM}), ({_NUM}), ({_NUM}), ({_NU
 def test_robot_plan_then_cached_rerun(tmp_path, demo_part, prefect_server):
     jsonschema = pytest.importorskip("jsonschema")
     out, state = tmp_path / "runs", tmp_path / "prefect"
-    # the program's form, not the candidates' density: the demo part's candidates without the small-part floor
-    small = FAST_SELECTION + "[masks]\nwidth_px = 64\nheight_px = 48\n[sampling]\nmin_candidates = 0\n"
+    # the program's form, not the candidates' density: the demo part's candidates without the small-part
+    # floor, the small plan's grid, colony and masks
+    small = FAST_SELECTION + ("[masks]\nwidth_px = 64\nheight_px = 48\n[sampling]\nmin_candidates = 0\n"
+                              "[grid]\npoints_per_axis = 64\n[tour]\niterations = 40\n")
     cfg = tmp_path / "robot.toml"
     cfg.write_text(small + '[robot]\nmodel = "ur5e"\n')
     first = run_cli(["plan", str(demo_part), "--out", str(out), "--config", str(cfg)], state, api_url=prefect_server)
