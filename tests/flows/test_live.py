@@ -24,9 +24,13 @@ from rerun.chunk import RrdReader
 from flows.audit import audit_run
 from rerun_blueprints.paths import Paths
 from tasks.segments import check_segments, run_recording_id, segment_docs
+from tests.flows.conftest import SMALL_PLAN, plan_toml
 from tests.flows.prefect_server import cli, lineage_hashes, run_cli_against, session_server, write_block
 
 pytestmark = pytest.mark.slow
+
+#: viewpoints per visibility chunk of these plans
+CHUNK_VIEWPOINTS = 16
 
 #: the stages a plan has finished once its ``visibility`` artifact exists
 BEFORE_VISIBILITY = ("part", "samples", "seeds", "poses", "validity", "visibility_chunk", "visibility")
@@ -41,7 +45,8 @@ def server(request):
 def part_and_config(tmp_path_factory) -> tuple[Path, Path]:
     d = tmp_path_factory.mktemp("live-part")
     cfg = d / "plan.toml"
-    cfg.write_text("[visibility]\nchunk_viewpoints = 64\n")
+    # the small plan's density, the visibility stage in several chunks
+    cfg.write_text(plan_toml(SMALL_PLAN, {"visibility": {"chunk_viewpoints": CHUNK_VIEWPOINTS}}))
     return write_block(d / "block.stl"), cfg
 
 
@@ -277,8 +282,9 @@ def test_prefect_ui_gets_progress_and_summary_artifacts(server, first_run):
         first = next(a["content_hash"] for a in arts if a["task"] == "validity")
         chunks = [a for a in arts if a["task"] == "visibility_chunk"]
         vis_chunks = sum(1 for a in chunks if first in a["inputs"].values())
-        # the lines count viewpoints: all of the chunks' (64 a chunk, the last one fewer), ended at their total
-        per_chunk = 64
+        # the lines count viewpoints: all of the chunks' (CHUNK_VIEWPOINTS a chunk, the last one fewer), ended at
+        # their total
+        per_chunk = CHUNK_VIEWPOINTS
         done, total = _counted(progress["visibility chunks"].description, "viewpoints")
         assert done == total and (vis_chunks - 1) * per_chunk < total <= vis_chunks * per_chunk, (total, vis_chunks)
         extra = len(chunks) - vis_chunks

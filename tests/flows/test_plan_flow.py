@@ -10,11 +10,14 @@ import numpy as np
 import pytest
 import trimesh
 
-from tests.flows.conftest import SMALL_PLAN, run_cli
+from tests.flows.conftest import SMALL_PLAN, plan_toml, run_cli
 from tests.flows.prefect_server import comparable_summary
 
 #: the selection methods with small budgets, so that a flow test takes seconds, not minutes
 FAST_SELECTION = "[selection.annealing]\niterations = 20000\nmax_trials = 3\n[selection.exact]\ntime_limit_s = 20.0\n"
+
+#: the small plan's sampling, grid, colony and masks (the flow's stages and caches, not the density)
+SMALL_TOML = plan_toml(SMALL_PLAN)
 
 STAGES = [
     "part", "samples", "seeds", "poses", "validity", "coverage_samples", "visibility_chunk", "topup", "visibility",
@@ -50,7 +53,7 @@ def test_plan_then_cached_rerun_in_a_new_process(tmp_path, demo_part, prefect_se
     out = tmp_path / "runs"
     state = tmp_path / "prefect"
     fast = tmp_path / "fast.toml"
-    fast.write_text(FAST_SELECTION)
+    fast.write_text(FAST_SELECTION + SMALL_TOML)
     first = run_cli(["plan", str(demo_part), "--out", str(out), "--config", str(fast)], state, api_url=prefect_server)
     assert first.returncode == 0, first.stderr[-3000:]
     states = _states(first.stderr + first.stdout)
@@ -94,7 +97,7 @@ def test_plan_then_cached_rerun_in_a_new_process(tmp_path, demo_part, prefect_se
 
     # a camera change that leaves the footprint and the refinement (so the candidates) alone reruns visibility onwards only
     cfg = tmp_path / "c.toml"
-    cfg.write_text("[camera]\ndov_mode = \"radial\"\n" + FAST_SELECTION)
+    cfg.write_text("[camera]\ndov_mode = \"radial\"\n" + FAST_SELECTION + SMALL_TOML)
     third = run_cli(["plan", str(demo_part), "--out", str(out), "--config", str(cfg)], state, api_url=prefect_server)
     assert third.returncode == 0, third.stderr[-3000:]
     states3 = _states(third.stderr + third.stdout)

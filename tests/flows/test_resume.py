@@ -2,7 +2,7 @@
 
 Every run is ``viewplan plan`` in its own process (its Prefect state in its
 ``--out`` folder) against one ``prefect server start`` on 127.0.0.1.  The part
-is a small box; the visibility stage is cut into chunks of 16 viewpoints so
+is a small box; the visibility stage is cut into chunks of 8 viewpoints so
 that a kill lands between chunks of one stage.
 """
 
@@ -18,6 +18,7 @@ import pytest
 import zarr
 
 from flows.audit import audit_run
+from tests.flows.conftest import SMALL_PLAN, plan_toml
 from tests.flows.prefect_server import (
     cli,
     comparable_summary,
@@ -40,7 +41,8 @@ def server(request):
 def part_and_config(tmp_path_factory) -> tuple[Path, Path]:
     d = tmp_path_factory.mktemp("part")
     cfg = d / "plan.toml"
-    cfg.write_text("[visibility]\nchunk_viewpoints = 64\n")
+    # the small plan's density, the visibility stage in a dozen chunks
+    cfg.write_text(plan_toml(SMALL_PLAN, {"visibility": {"chunk_viewpoints": 8}}))
     return write_block(d / "block.stl"), cfg
 
 
