@@ -420,19 +420,34 @@ def chunk_reporter(run_dir: str, stage: str, span: Sequence[int]) -> Callable[[f
     return report
 
 
+def _finished(future: Any) -> bool:
+    """Whether a Prefect future's task has ended, without blocking.
+
+    The future's own executor future is asked (``concurrent.futures.Future.done`` on the thread
+    runner, ``distributed.Future.done`` on Dask).  ``prefect.futures.wait`` with a timeout is not
+    used here: it stops its wait with an exception raised into the waiting thread, which can land
+    while that thread holds a future's callback lock, and the plan then hangs once every chunk
+    has finished (seen once in three suite runs, polling every 0.2 s).
+    """
+    wrapped = getattr(future, "wrapped_future", None)
+    done = getattr(wrapped, "done", None)
+    if callable(done):
+        return bool(done())
+    state = getattr(future, "state", None)
+    return bool(state is not None and state.is_final())
+
+
 def gather(futures: Iterable[Any], what: str, *, unit: str = "chunks", poll_s: float | None = None,
            run_dir: str | None = None, stage: str | None = None, spans: Sequence[Sequence[int]] | None = None) -> list:
     """Wait for mapped task futures with a progress line; their results, in order.
 
     Works for any task runner (threads or Dask): finished futures are counted
-    as they come (`prefect.futures.wait` with a timeout), then every result is
+    as they come (`_finished`, polled every ``poll_s``), then every result is
     taken in the futures' order, so the outcome is that of ``futures.result()``.  With
     ``run_dir`` the line's records go to that run folder.  With ``spans`` (each future's
     ``[start, stop)``, ``unit`` then naming what they count) the line counts the units of the
     finished chunks plus what the running ones reported (`chunk_reporter` under ``stage``).
     """
-    from prefect.futures import wait
-
     poll_s = POLL_INTERVAL_S if poll_s is None else poll_s
     futures = list(futures)
     sizes = [int(b) - int(a) for a, b in spans] if spans is not None else [1] * len(futures)
@@ -441,7 +456,10 @@ def gather(futures: Iterable[Any], what: str, *, unit: str = "chunks", poll_s: f
     index = {id(f): i for i, f in enumerate(futures)}
     pending = list(futures)
     while pending:
-        _, not_done = wait(pending, timeout=poll_s)
+        not_done = [f for f in pending if not _finished(f)]
+        if len(not_done) == len(pending):
+            time.sleep(poll_s)
+            not_done = [f for f in pending if not _finished(f)]
         running = {index[id(f)] for f in not_done}
         done = sum(n for i, n in enumerate(sizes) if i not in running)
         if running and keys:  # a running chunk may report all its units before it returns
