@@ -425,8 +425,10 @@ def write_report(run: Mapping[str, Any], config: PlanConfig, summary: Mapping[st
 def _report_digest(run: Mapping[str, Any], config: PlanConfig, summary: Mapping[str, Any],
                    refs: Mapping[str, Any]) -> str:
     """Digest of everything the report is made from: the run, the settings, the summary, the artifacts
-    (their references and the run's lineage) and this module's code."""
+    (their references and the run's lineage) and this module's code.  The run's start time is left
+    out: the report does not show it, and every rerun has its own."""
     lineage = Path(run["run_dir"]) / "lineage.json"
+    run = {k: v for k, v in run.items() if k != "started"}
     payload = json.dumps({"run": run, "config": config.model_dump(mode="json"), "summary": summary, "refs": refs,
                           "lineage": lineage.read_text() if lineage.is_file() else None,
                           "code": stage_code_version(__name__)}, sort_keys=True, default=str)
