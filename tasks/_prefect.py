@@ -15,6 +15,7 @@ import ast
 import functools
 import hashlib
 import inspect
+import json
 import re
 import sys
 import threading
@@ -127,16 +128,12 @@ def _module_file(name: str) -> Path | None:
     return None
 
 
-@functools.lru_cache(maxsize=None)
-def _project_imports(name: str, path: Path) -> frozenset[str]:
-    """Project modules imported anywhere in a module's source (static, so independent of run state).
-
-    Parsed once per (module, file) in a process: every stage's code version walks the same
-    modules (about 1,500 parses a plan otherwise, 2 s of a small plan's 12).
-    """
+def _parse_imports(name: str, path: Path, source: bytes) -> frozenset[str]:
+    """Project names imported anywhere in one module's source (its import statements, read by `ast`):
+    modules, and ``module.name`` for every name taken from one (which may be a module or not)."""
     out: set[str] = set()
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
-    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+    for node in ast.walk(ast.parse(source)):
         if isinstance(node, ast.Import):
             names = [a.name for a in node.names]
         elif isinstance(node, ast.ImportFrom):
@@ -148,10 +145,67 @@ def _project_imports(name: str, path: Path) -> frozenset[str]:
             names = [mod] + [f"{mod}.{a.name}" for a in node.names]
         else:
             continue
-        for n in names:
-            if n.split(".")[0] in _PROJECT_PACKAGES and _module_file(n) is not None:
-                out.add(n)
+        out.update(n for n in names if n.split(".")[0] in _PROJECT_PACKAGES)
     return frozenset(out)
+
+
+#: where the parsed imports of the project's modules are kept between processes, keyed by each
+#: source's content hash (so an edited module is parsed again); unwritable: parsed in every process
+_IMPORTS_CACHE = _ROOT / "tasks" / "__pycache__" / "viewplan-project-imports.json"
+_imports_cache: dict[str, list[str]] | None = None
+_imports_cache_dirty = False
+#: module -> the cache key of its source as this process read it
+_keys: dict[str, str] = {}
+
+
+def _cached_imports() -> dict[str, list[str]]:
+    global _imports_cache
+    if _imports_cache is None:
+        try:
+            loaded = json.loads(_IMPORTS_CACHE.read_text(encoding="utf-8"))
+            _imports_cache = loaded if isinstance(loaded, dict) else {}
+        except (OSError, ValueError):
+            _imports_cache = {}
+    return _imports_cache
+
+
+def _save_cached_imports(current: Mapping[str, str]) -> None:
+    """Write the cache back, keeping only the entries of sources as they are now (``current``:
+    cache key of each module read by this process; others kept as they were)."""
+    global _imports_cache_dirty
+    if not _imports_cache_dirty:
+        return
+    cache = _cached_imports()
+    stale = {k for k in cache if k.partition("@")[0] in current and k not in current.values()}
+    keep = {k: v for k, v in cache.items() if k not in stale}
+    try:
+        _IMPORTS_CACHE.parent.mkdir(parents=True, exist_ok=True)
+        tmp = _IMPORTS_CACHE.with_name(f".{_IMPORTS_CACHE.name}.{uuid.uuid4().hex}")
+        tmp.write_text(json.dumps(keep, sort_keys=True), encoding="utf-8")
+        tmp.replace(_IMPORTS_CACHE)
+    except OSError:
+        pass
+    _imports_cache_dirty = False
+
+
+@functools.lru_cache(maxsize=None)
+def _project_imports(name: str, path: Path) -> frozenset[str]:
+    """Project modules imported anywhere in a module's source (static, so independent of run state).
+
+    Parsed once per source content: every stage's code version walks the same modules (about
+    1,500 parses a plan otherwise), and a process finds the parses of earlier ones on disk.
+    """
+    global _imports_cache_dirty
+    source = path.read_bytes()
+    key = f"{name}@{hashlib.sha256(source).hexdigest()[:20]}"
+    _keys[name] = key
+    cache = _cached_imports()
+    names = cache.get(key)
+    if not isinstance(names, list):
+        names = cache[key] = sorted(_parse_imports(name, path, source))
+        _imports_cache_dirty = True
+    # which of the names are modules is decided by the files there now, never by the cache
+    return frozenset(n for n in names if _module_file(n) is not None)
 
 
 #: CPython 3.11's parser is not safe to enter from two threads at once ("AST constructor
@@ -185,6 +239,7 @@ def _stage_code_version(module_name: str) -> str:
             continue
         seen[name] = path
         todo.extend(_project_imports(name, path) - seen.keys())
+    _save_cached_imports(_keys)
     h = hashlib.sha256(viewplan.__version__.encode())
     for name in sorted(seen):
         h.update(name.encode())
@@ -195,8 +250,11 @@ def _stage_code_version(module_name: str) -> str:
 
 def _clear_code_versions() -> None:
     """Forget the code versions and the parsed imports (tests that edit a module's source)."""
+    global _imports_cache
     _stage_code_version.cache_clear()
     _project_imports.cache_clear()
+    _imports_cache = None
+    _keys.clear()
 
 
 stage_code_version.cache_clear = _clear_code_versions  # type: ignore[attr-defined]
