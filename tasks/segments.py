@@ -52,6 +52,7 @@ from rerun_blueprints.paths import METHODS, Paths
 from rerun_blueprints.plan import APP_ID, plan_blueprint
 from tasks import store as store_mod
 from tasks.live import run_recording_id, stream_segment
+from tasks.report import atomic_write_text
 from tasks.recording import SEGMENT_LOGGERS
 from tasks.recording.context import Context, is_ref as _is_ref, store_of as _store_of
 from tasks.recording.meta import log_meta
@@ -351,8 +352,52 @@ def record_run(run_dir: str, refs: dict[str, Any], *, app_id: str = APP_ID) -> s
     Returns
     -------
     str : path of the recording
+
+    A rerun from the same references (a fully cached plan) keeps the recording it finds when
+    `RECORDING_MANIFEST` says it was assembled from them by this code, the file is the size it
+    was written at and every segment is still there: the same bytes, without reading every
+    segment and writing the whole file again (the bunny's is 120 MB).
     """
-    return assemble_recording(run_dir, refs, app_id=app_id)
+    final = Path(run_dir) / "recording.rrd"
+    manifest = Path(run_dir) / RECORDING_MANIFEST
+    digest = _recording_digest(run_dir, refs, app_id)
+    if digest is not None:
+        try:
+            old = json.loads(manifest.read_text(encoding="utf-8"))
+            if (old.get("digest") == digest and final.stat().st_size == old.get("size")
+                    and all(segment_path(r).is_file() for r in _stage_refs(refs))):
+                return str(final)
+        except (OSError, ValueError, AttributeError):
+            pass
+    manifest.unlink(missing_ok=True)
+    path = assemble_recording(run_dir, refs, app_id=app_id)
+    if digest is not None:
+        atomic_write_text(manifest, json.dumps({"digest": digest, "size": final.stat().st_size}) + "\n")
+    return path
+
+
+#: beside ``recording.rrd``: the digest of what it was assembled from, and its size
+RECORDING_MANIFEST = ".recording.json"
+
+
+def _recording_digest(run_dir: str | Path, refs: Mapping[str, Any], app_id: str) -> str | None:
+    """Digest of everything `assemble_recording` reads: the references (only when they are all
+    artifact references, paths or plain values), the run folder's name, the application id and the
+    code; None when ``refs`` holds arrays (legs given directly), which are not digested."""
+    def plain(v: Any) -> bool:
+        if isinstance(v, (list, tuple)):
+            return all(plain(x) for x in v)
+        if isinstance(v, dict):
+            return all(isinstance(k, str) and plain(x) for k, x in v.items())
+        return v is None or isinstance(v, (str, int, float, bool))
+
+    if not plain(dict(refs)):
+        return None
+    from tasks._prefect import stage_code_version
+
+    payload = json.dumps({"refs": refs, "run": Path(run_dir).name, "app_id": app_id,
+                          "code": stage_code_version(__name__)}, sort_keys=True)
+    return store_mod.hash_bytes(payload.encode())
 
 
 #: the recording as a Prefect task (never cached: it is cheap and its file is the product)

@@ -182,6 +182,26 @@ def test_record_run_writes_recording_atomically(recorded):
     assert not list(run_dir.glob(".recording-*"))
 
 
+def test_a_rerun_from_the_same_references_keeps_the_recording_and_a_changed_one_rewrites_it(tmp_path):
+    run_dir = tmp_path / "run"
+    refs = {k: v for k, v in build_run(run_dir).items() if k != "toolpath"}  # (legs given as arrays: no digest)
+    path = Path(segments.record_run(str(run_dir), refs))
+    stamp = path.stat().st_mtime_ns
+    assert segments.record_run(str(run_dir), refs) == str(path) and path.stat().st_mtime_ns == stamp  # kept
+    segment = segments.segment_path(refs["select_greedy"])
+    segment.unlink()  # a segment gone: assembled again (and the segment written again)
+    segments.record_run(str(run_dir), refs)
+    assert path.stat().st_mtime_ns != stamp and segment.is_file()
+    stamp = path.stat().st_mtime_ns
+    path.write_bytes(path.read_bytes()[:100])  # the file cut short: assembled again
+    segments.record_run(str(run_dir), refs)
+    assert path.stat().st_mtime_ns != stamp and path.stat().st_size > 100
+    stamp = path.stat().st_mtime_ns
+    fewer = {k: v for k, v in refs.items() if k != "select_annealing"}  # other references: assembled again
+    segments.record_run(str(run_dir), fewer)
+    assert path.stat().st_mtime_ns != stamp
+
+
 def test_recording_has_expected_entities_and_timelines(recorded):
     _, refs, path = recorded
     timelines, rows = read_back(path)
@@ -276,7 +296,7 @@ def test_a_full_disk_fails_the_recording_with_its_error_not_a_hang(tmp_path, mon
 
     monkeypatch.setattr(builtins, "open", full)
     with pytest.raises(OSError, match="No space left"):
-        segments.record_run(str(tmp_path), refs)
+        segments.assemble_recording(str(tmp_path), refs)  # (record_run would keep the recording it finds)
     monkeypatch.undo()
     assert Path(good).read_bytes() == before
     assert not list(tmp_path.glob(".recording-*"))
