@@ -164,7 +164,21 @@ def _finish(proc: subprocess.Popen, t0: float, timeout_s: float) -> RunResult:
         proc.kill()
         log, _ = proc.communicate()
         log += f"\n[bench.faults: killed after {timeout_s:.0f} s without an end]"
+    if proc.returncode not in (0, -signal.SIGKILL):
+        log += _error_logs(log)
     return RunResult(int(proc.returncode), log, time.perf_counter() - t0)
+
+
+def _error_logs(log: str, tail_chars: int = 4000) -> str:
+    """The end of every error log file the output names (a failed plan's traceback is there, and the
+    run's temporary folder may be gone when a test reports it)."""
+    out = []
+    for name in dict.fromkeys(re.findall(r"(/\S+/\.viewplan/logs/error-[\w.-]+\.log)", log)):
+        try:
+            out.append(f"\n[bench.faults: {name}]\n" + Path(name).read_text(errors="replace")[-tail_chars:])
+        except OSError:
+            continue
+    return "".join(out)
 
 
 def run_plan(case: Case, out: Path, api_url: str | None, *, timeout_s: float = 600.0,
