@@ -50,26 +50,23 @@ def _machine() -> str:
 CHROMIUM = Path("/usr/bin/chromium")
 
 
-def open_in_browser(report: Path) -> dict:
-    """Open ``report`` in headless Chromium: seconds to ``load`` and to every image decoded, images, errors.
+def browse_report(report: Path, chromium: Path) -> dict:
+    """Open ``report`` in headless ``chromium``, its collapsed sections opened and every image decoded.
 
-    Returns ``{"load_s", "images_s", "images", "errors"}``, or ``{"skipped": reason}`` without
-    Playwright or the browser.
+    Returns ``load_s`` (navigation to the ``load`` event), ``images_s`` (to every image decoded),
+    ``decoded`` (per image: it decoded to a non-empty picture), ``errors`` (console and page
+    errors) and ``figures`` (each ``[data-key]`` element's key, value and text).
     """
-    try:
-        from playwright.sync_api import sync_playwright
-    except ImportError:
-        return {"skipped": "playwright (the test extra) is not installed"}
-    if not CHROMIUM.exists():
-        return {"skipped": f"{CHROMIUM} is missing (apt-get install chromium)"}
+    from playwright.sync_api import sync_playwright
+
     errors: list[str] = []
     with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=["--no-sandbox", "--disable-gpu"])
+        browser = p.chromium.launch(executable_path=str(chromium), args=["--no-sandbox", "--disable-gpu"])
         page = browser.new_page()
         page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
         page.on("pageerror", lambda e: errors.append(str(e)))
         t0 = time.perf_counter()
-        page.goto(report.resolve().as_uri(), wait_until="load", timeout=300_000)
+        page.goto(Path(report).resolve().as_uri(), wait_until="load", timeout=300_000)
         load_s = time.perf_counter() - t0
         decoded = page.evaluate("""async () => {
             document.querySelectorAll('details').forEach(d => d.open = true);
@@ -77,9 +74,24 @@ def open_in_browser(report: Path) -> dict:
                 return i.decode().then(() => i.naturalWidth > 0 && i.naturalHeight > 0, () => false); }));
         }""")
         images_s = time.perf_counter() - t0
+        figures = page.evaluate("""() => [...document.querySelectorAll('[data-key]')]
+            .map(e => [e.dataset.key, e.dataset.value, e.textContent])""")
         browser.close()
-    return {"load_s": load_s, "images_s": images_s, "images": len(decoded), "bad_images": decoded.count(False),
-            "errors": len(errors)}
+    return {"load_s": load_s, "images_s": images_s, "decoded": decoded, "errors": errors, "figures": figures}
+
+
+def open_in_browser(report: Path) -> dict:
+    """`browse_report` in Debian's Chromium, summed up: ``load_s``, ``images_s``, ``images``,
+    ``bad_images``, ``errors`` (a count); ``{"skipped": reason}`` without Playwright or the browser."""
+    try:
+        import playwright.sync_api  # noqa: F401
+    except ImportError:
+        return {"skipped": "playwright (the test extra) is not installed"}
+    if not CHROMIUM.exists():
+        return {"skipped": f"{CHROMIUM} is missing (apt-get install chromium)"}
+    b = browse_report(report, CHROMIUM)
+    return {"load_s": b["load_s"], "images_s": b["images_s"], "images": len(b["decoded"]),
+            "bad_images": b["decoded"].count(False), "errors": len(b["errors"])}
 
 
 def measure_run(name: str, run_dir: Path, wall_s: float | None = None) -> dict:

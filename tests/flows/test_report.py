@@ -95,27 +95,13 @@ def test_the_report_holds_no_path_of_this_machine(planned):
 
 @pytest.mark.slow
 def test_the_report_opens_in_a_browser_with_every_image_and_the_summarys_figures(planned, chromium):
-    from playwright.sync_api import sync_playwright
-
+    from bench.curve import browse_report
     from tasks.report_html import figure_text
 
     full, _ = planned
     summary = json.loads((Path(full["run_dir"]) / "summary.json").read_text())
-    errors: list[str] = []
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(chromium), args=["--no-sandbox", "--disable-gpu"])
-        page = browser.new_page()
-        page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
-        page.on("pageerror", lambda e: errors.append(str(e)))
-        page.goto((Path(full["run_dir"]) / "report.html").as_uri())
-        decoded = page.evaluate("""async () => {
-            document.querySelectorAll('details').forEach(d => d.open = true);
-            return Promise.all([...document.images].map(i => { i.loading = 'eager';
-                return i.decode().then(() => i.naturalWidth > 0 && i.naturalHeight > 0, () => false); }));
-        }""")
-        figures = page.evaluate("""() => [...document.querySelectorAll('[data-key]')]
-            .map(e => [e.dataset.key, e.dataset.value, e.textContent])""")
-        browser.close()
+    seen = browse_report(Path(full["run_dir"]) / "report.html", chromium)
+    errors, decoded, figures = seen["errors"], seen["decoded"], seen["figures"]
     assert errors == []
     assert len(decoded) >= 6 + 1 + 2 * summary["selected_count"] and all(decoded)
     keys = {k for k, _, _ in figures}
