@@ -23,7 +23,7 @@ from tasks._prefect import current_key, stage_task
 from tasks.progress import Progress
 from tasks.selection import read_face_unit, _order_by_area_added, _write_selection, read_lower_bound
 from viewplan.selection.greedy import SelectionResult
-from viewplan.selection.localsearch import projected_steps
+from viewplan.selection.localsearch import estimate_step_entries, neighbour_list_entries, projected_steps
 from viewplan.selection.exact import (
     SetCoverReduction,
     compute_lower_bound,
@@ -191,6 +191,45 @@ def lower_bound_task(run_dir: str, measurable: dict, reduction: dict, exact: dic
     return ref
 
 
+class CoverSearchWork:
+    """The exact cover's work in matrix entries visited, estimated from its reduced instance and
+    counted as the local search runs: what its progress line shows.
+
+    Two parts, both counted by the search's kernels as they run: the columns' neighbour lists
+    (`neighbour_list_entries`) and the search's own work count, projected to its likely end
+    (`projected_steps` times the entries per step: estimated from the instance,
+    `estimate_step_entries`, until the search has stepped, then as counted).  What comes before
+    them (the warm starts) counts nothing, so the line's rate is measured from the lists on; the
+    MIP after them, when it runs, is not in this unit (the line holds).  Nothing computed
+    depends on it.
+
+    Parameters
+    ----------
+    matrix : (r, c) sparse bool, the reduced instance
+    searched : whether the local search is asked for (a step budget above 0)
+    limits : ``steps``, ``work``, ``stall``: the search's limits (`projected_steps`)
+    """
+
+    def __init__(self, matrix, searched: bool, limits: dict) -> None:
+        self.limits = dict(limits)
+        self.list_entries = neighbour_list_entries(matrix) if searched and matrix.shape[0] else 0
+        self.step_entries = estimate_step_entries(matrix) if self.list_entries else 0.0
+
+    def read(self, counter: np.ndarray) -> tuple[int, int]:
+        """(entries done, entries in all as projected now) from the search's ``counter``
+        (steps begun, best step, work, neighbour-list entries scanned)."""
+        steps, best, spent, listed = (int(x) for x in counter[:4])
+        per_step = spent / steps if steps > 0 and spent > 0 else self.step_entries
+        search = max(spent, round(projected_steps(steps, best, spent, **self.limits) * per_step))
+        done = min(listed, self.list_entries) + spent
+        return done, max(self.list_entries + search, done + 1)
+
+    def finished(self, info: dict) -> int:
+        """The entries of the whole search, from its result's ``info`` (deterministic: counts only)."""
+        work = int(info.get("local_search_work", 0))
+        return (self.list_entries if work else 0) + work
+
+
 @stage_task("select_exact")
 def select_exact_task(run_dir: str, part: dict, measurable: dict, reduction: dict, warm: list[dict], exact: dict,
                       bound: dict | None, memory_gb: float, seed: int) -> dict:
@@ -229,19 +268,17 @@ def select_exact_task(run_dir: str, part: dict, measurable: dict, reduction: dic
     budget = int(exact.get("local_search_steps", 200_000))
     limits = {"steps": budget, "work": int(exact.get("local_search_work", 10_000_000_000)),
               "stall": int(exact.get("local_search_stall", 50_000))}
-    counter = np.zeros(3, dtype=np.int64)  # the local search's steps, best step and work, as it runs
-
-    def read() -> tuple[int, int]:
-        done, best, spent = (int(x) for x in counter)
-        return done, projected_steps(done, best, spent, **limits)
-
-    with Stopwatch() as sw, Progress("exact cover", budget, unit="steps", stage="select_exact", run_dir=run_dir) as bar:
+    # the local search's steps, best step, work and neighbour-list entries, as it runs
+    counter = np.zeros(4, dtype=np.int64)
+    with Stopwatch() as sw, Progress("exact cover", 0, unit="entries (est.)", stage="select_exact", run_dir=run_dir) as bar:
         mip_max = exact.get("mip_max_nnz", 200_000)
         red, skipped = _reduction_within(
             reduction, memory_gb,
             lambda nnz: ("local_search",) + (("mip",) if mip_max is None or nnz <= mip_max else ()))
         if skipped is None:
-            with bar.polling(read):
+            work = CoverSearchWork(red.matrix, budget > 0, limits)
+            bar.update(0, total=work.read(counter)[1])
+            with bar.polling(lambda: work.read(counter)):
                 result = select_exact(
                     m, area, node_limit=exact.get("node_limit"), lp_iteration_limit=exact.get("lp_iteration_limit"),
                     time_limit_s=exact.get("time_limit_s"), mip_rel_gap=float(exact.get("mip_rel_gap", 0.0)),
@@ -250,8 +287,8 @@ def select_exact_task(run_dir: str, part: dict, measurable: dict, reduction: dic
                     local_search_stall=limits["stall"], mip_max_nnz=mip_max, seed=seed, local_search_progress=counter,
                     on_iteration=lambda i, values: bar.hold("then the MIP") if values.get("phase") == "local_search" else None,
                 )
-            steps_done = int(result.info.get("local_search_steps", 0))
-            bar.update(steps_done, total=steps_done)  # the search's true end: the line is done
+            done = work.finished(result.info)
+            bar.update(done, total=done)  # the search's true end: the line is done
             order, steps = _order_by_area_added(m, area, result.selected_index)
             result.selected_index = order
             result.trace.update(steps)

@@ -872,8 +872,9 @@ def select_exact(
         HiGHS ``random_seed`` (default 0).
     on_iteration : callable(step, values), optional
         Called once per phase (``"reduce"``, ``"lp"``, ``"local_search"``, ``"mip"``) with its numbers.
-    local_search_progress : (3,) int64, optional
-        The local search writes its steps begun, best step and work into it as it runs
+    local_search_progress : (3,) or (4,) int64, optional
+        The local search writes its steps begun, best step and work into it as it runs, and the
+        entries it scans to list the columns' neighbours before its first step
         (`viewplan.selection.localsearch.improve_cover`); it changes nothing computed.
 
     Returns

@@ -25,7 +25,7 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["LocalSearchResult", "improve_cover", "projected_steps"]
+__all__ = ["LocalSearchResult", "estimate_step_entries", "improve_cover", "neighbour_list_entries", "projected_steps"]
 
 
 @numba.njit(cache=True)
@@ -119,21 +119,65 @@ def _scan_neighbours(j, col_ptr, col_idx, row_ptr, row_idx, seen, idx, at, write
 
 
 @numba.njit(cache=True, nogil=True)
-def _neighbour_lists(col_ptr, col_idx, row_ptr, row_idx):
-    """For every column, the other columns that share a row with it (each once): CSR (ptr, idx)."""
+def _neighbour_lists(col_ptr, col_idx, row_ptr, row_idx, scanned):
+    """For every column, the other columns that share a row with it (each once): CSR (ptr, idx).
+
+    ``scanned`` (1,) int64 gets the row entries scanned so far (`neighbour_list_entries` in
+    all), after each column of each of the two passes (read by a progress line, never here)."""
     c = col_ptr.shape[0] - 1
     seen = np.full(c, -1, dtype=np.int64)
     ptr = np.zeros(c + 1, dtype=np.int64)
     idx = np.empty(0, dtype=np.int32)
     # typed arguments, not literals: each literal would compile `_scan_neighbours` once more
     at0, count_only, fill = np.int64(0), np.bool_(False), np.bool_(True)
+    done = 0
     for j in range(c):  # count, then fill
         ptr[j + 1] = ptr[j] + _scan_neighbours(j, col_ptr, col_idx, row_ptr, row_idx, seen, idx, at0, count_only)
+        for t in range(col_ptr[j], col_ptr[j + 1]):
+            done += row_ptr[col_idx[t] + 1] - row_ptr[col_idx[t]]
+        scanned[0] = done
     idx = np.empty(ptr[c], dtype=np.int32)
     seen[:] = -1
     for j in range(c):
         _scan_neighbours(j, col_ptr, col_idx, row_ptr, row_idx, seen, idx, ptr[j], fill)
+        for t in range(col_ptr[j], col_ptr[j + 1]):
+            done += row_ptr[col_idx[t] + 1] - row_ptr[col_idx[t]]
+        scanned[0] = done
     return ptr, idx
+
+
+def neighbour_list_entries(matrix: sp.sparray) -> int:
+    """Row entries `improve_cover` scans to list the columns' neighbours: twice the sum over
+    rows of their length squared (each column walks its rows' entries, in two passes).
+
+    Parameters
+    ----------
+    matrix : (r, c) sparse bool
+
+    Returns
+    -------
+    int
+    """
+    length = np.diff(sp.csr_array(matrix).indptr).astype(np.int64)  # (r,) columns per row
+    return int(2 * np.dot(length, length))
+
+
+def estimate_step_entries(matrix: sp.sparray) -> float:
+    """Matrix entries a search step of `improve_cover` visits, estimated before it runs: the
+    entries of a mean column's rows (a step removes one column and adds one; each updates the
+    gains of its rows' columns).  The search's own count replaces it once it has stepped.
+
+    Parameters
+    ----------
+    matrix : (r, c) sparse bool
+
+    Returns
+    -------
+    float
+        Entries per step (0 for a matrix without columns).
+    """
+    c = matrix.shape[1]
+    return neighbour_list_entries(matrix) / (2.0 * c) if c else 0.0
 
 
 @numba.njit(cache=True, nogil=True)
@@ -321,10 +365,12 @@ def improve_cover(
     stall : int, optional
         Stop once this many steps have passed without a smaller cover (default: never before ``steps``).
     seed : int
-    progress : (3,) int64, optional
+    progress : (3,) or (4,) int64, optional
         Written while the search runs: steps begun, the step of the best cover so far, work spent
-        (for a progress line that reads it from another thread: `projected_steps`); the search
-        never reads it, so the result is the same with or without.
+        (for a progress line that reads it from another thread: `projected_steps`), and in a fourth
+        slot the row entries scanned while the columns' neighbours are listed, before the first
+        step (`neighbour_list_entries` in all); the search never reads it, so the result is the
+        same with or without.
 
     Returns
     -------
@@ -354,9 +400,10 @@ def improve_cover(
         return LocalSearchResult(start, int(start.size), int(steps), 0)
     col_ptr, col_idx = a.indptr.astype(np.int64), a.indices.astype(np.int64)
     row_ptr, row_idx = csr.indptr.astype(np.int64), csr.indices.astype(np.int64)
-    nb_ptr, nb_idx = _neighbour_lists(col_ptr, col_idx, row_ptr, row_idx)
+    progress = np.zeros(4, dtype=np.int64) if progress is None else progress
+    scanned = progress[3:4] if progress.size >= 4 else np.zeros(1, dtype=np.int64)
+    nb_ptr, nb_idx = _neighbour_lists(col_ptr, col_idx, row_ptr, row_idx, scanned)
     stall = int(steps) if stall is None else int(stall)
-    progress = np.zeros(3, dtype=np.int64) if progress is None else progress
     best, found, done, spent = _rwls(col_ptr, col_idx, row_ptr, row_idx, nb_ptr, nb_idx, start, int(steps),
                                      np.int64(work), stall, int(seed), progress)
     best = np.sort(best).astype(np.int64)

@@ -95,3 +95,19 @@ def test_local_search_calls_its_kernels_with_the_types_the_warm_up_lists():
     # the callees compiled with their caller (none where it came from numba's cache)
     for callee in (localsearch._add, localsearch._remove, localsearch._scan_neighbours, localsearch._touch_neighbours):
         assert len(callee.signatures) <= 1, (callee.py_func.__name__, callee.signatures)
+
+
+def test_the_search_counts_its_neighbour_lists_and_its_steps_without_changing_its_cover():
+    from viewplan.selection.localsearch import estimate_step_entries, neighbour_list_entries
+
+    a = _random_cover(3)
+    start = _repair(a, _greedy_cover(a))
+    progress = np.zeros(4, dtype=np.int64)
+    told = improve_cover(a, start, steps=3000, seed=0, progress=progress)
+    quiet = improve_cover(a, start, steps=3000, seed=0)
+    assert np.array_equal(told.cover, quiet.cover) and told.work == quiet.work
+    assert progress[3] == neighbour_list_entries(a) > 0  # every entry the lists scan, known beforehand
+    assert progress[0] == told.steps and progress[2] == told.work
+    # the estimate of a step's entries, made before the search, is of the order the search counts
+    per_step = told.work / told.steps
+    assert 0.2 < estimate_step_entries(a) / per_step < 5.0
