@@ -25,6 +25,7 @@ from tasks.selection import read_face_unit, _order_by_area_added, _write_selecti
 from viewplan.selection.greedy import SelectionResult
 from viewplan.selection.localsearch import estimate_step_entries, neighbour_list_entries, projected_steps
 from viewplan.selection.exact import (
+    ReductionProgress,
     SetCoverReduction,
     compute_lower_bound,
     estimate_cover_bytes,
@@ -79,10 +80,16 @@ def reduce_cover_task(run_dir: str, measurable: dict, memory_gb: float) -> dict:
     """
     key = current_key()
     m = load_reduced(measurable).matrix
-    with Stopwatch() as sw:
+    progress = ReductionProgress()
+    bar = Progress("cover reduction", 0, unit="entries (est.)", stage="cover_reduction", run_dir=run_dir,
+                   since_start=True)
+    with Stopwatch() as sw, bar:
         skipped = _too_big(m.shape[0], m.shape[1], m.nnz, memory_gb, ("reduce",))
         if skipped is None:
-            red = reduce_set_cover(m)
+            with bar.polling(progress.read):
+                red = reduce_set_cover(m, progress=progress)
+            done = progress.read()[0]
+            bar.update(done, total=done)
             a = sp.csc_array(red.matrix)
             a.sort_indices()
             arrays = {"indptr": a.indptr.astype(np.int64), "indices": a.indices.astype(np.int64),

@@ -75,8 +75,9 @@ DEFAULT_PLAN_KERNELS: tuple[tuple[str, str, str], ...] = (
     # diagnosis: the criteria of the faces nobody covers
     ("viewplan.coverage.visibility", "_codes_kernel", f"{_C2F}, {_C3F}, {_C2F}, {_C2F}, {_C1F}"),
     # lower bound and exact cover: the set-cover reductions
+    ("viewplan.selection.exact", "_rarest_lengths", f"{_C1I}, {_C1I}, {_C1I}"),
     ("viewplan.selection.exact", "_superset_rows_part",
-     f"{_C1I}, {_C1I}, {_C1I}, {_C1I}, {_C1I}, {_C1B}, int64, int64, {_C1B}"),
+     f"{_C1I}, {_C1I}, {_C1I}, {_C1I}, {_C1I}, {_C1B}, int64, int64, {_C1B}, {_C1I}, {_C1I}"),
     ("viewplan.selection.exact", "_dominated_columns", f"{_C1I}, {_C1I}, {_C1I}, {_C1I}"),
     # lower bound: the Lagrangian (smoothed dual ascent, its exact value)
     ("viewplan.selection.lagrangian", "_climb", f"{_C1F}, {_C1F}, float64, int64, int64, {_C1I}, {_C1I}, {_C1I}"),

@@ -43,6 +43,7 @@ from viewplan.selection.greedy import SelectionResult, _check, as_measurable, se
 
 __all__ = [
     "SetCoverReduction",
+    "ReductionProgress",
     "reduce_set_cover",
     "estimate_cover_bytes",
     "compute_lower_bound",
@@ -74,15 +75,39 @@ def _stamp_rarest(s, a_ptr, a_idx, b_ptr, stamp):
 
 
 @numba.njit(cache=True, nogil=True)
-def _superset_rows_part(a_ptr, a_idx, b_ptr, b_idx, order, check, part, parts, superset):
+def _rarest_lengths(a_ptr, a_idx, b_ptr):
+    """(n,) int64: for each line of ``a``, the fewest lines in ``b`` any of its entries has (0 for an
+    empty line): the candidates `_superset_rows_part` compares it with."""
+    n = a_ptr.shape[0] - 1
+    out = np.zeros(n, dtype=np.int64)
+    for s in range(n):
+        best = -1
+        for t in range(a_ptr[s], a_ptr[s + 1]):
+            e = a_idx[t]
+            le = b_ptr[e + 1] - b_ptr[e]
+            if best < 0 or le < best:
+                best = le
+        out[s] = max(best, 0)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _superset_rows_part(a_ptr, a_idx, b_ptr, b_idx, order, check, part, parts, superset, weight, compared):
     """Mark in ``superset`` the rows that strictly contain a row ``order[o]`` with ``o % parts == part``
-    and ``check`` set (compiled, GIL released: the parts run on threads of their own)."""
+    and ``check`` set (compiled, GIL released: the parts run on threads of their own).
+
+    ``compared[part]`` gets the ``weight`` of the rows this part has passed so far (checked or
+    skipped), for a progress line; nothing here reads it."""
     n = a_ptr.shape[0] - 1
     m = b_ptr.shape[0] - 1
     stamp = np.full(m, -1, dtype=np.int64)
+    passed = 0
     for o in range(part, n, parts):
         s = order[o]
         ls = a_ptr[s + 1] - a_ptr[s]
+        if check[s]:
+            passed += weight[s]
+            compared[part] = passed
         if ls == 0 or superset[s] or not check[s]:
             continue
         rare = _stamp_rarest(s, a_ptr, a_idx, b_ptr, stamp)
@@ -104,7 +129,7 @@ def _superset_rows_part(a_ptr, a_idx, b_ptr, b_idx, order, check, part, parts, s
                 superset[r] = True
 
 
-def _superset_rows(a_ptr, a_idx, b_ptr, b_idx, check=None, threads: int = 2):
+def _superset_rows(a_ptr, a_idx, b_ptr, b_idx, check=None, threads: int = 2, weight=None, compared=None):
     """Rows whose column set strictly contains another row's set.
 
     ``a`` is the matrix as CSR (row -> columns), ``b`` its transpose (column ->
@@ -118,18 +143,24 @@ def _superset_rows(a_ptr, a_idx, b_ptr, b_idx, check=None, threads: int = 2):
     (the kernel releases the GIL; numba's own threading layer must not be entered from
     two stages at once); the marks are the same in any order: a row is marked exactly
     when it strictly contains another.  Returns (r,) bool.
+
+    ``weight`` (r,) int64 and ``compared`` (at least ``threads``,) int64, optional: each part
+    writes into ``compared[part]`` the weight of the rows it has passed (a progress line's
+    count, read from another thread; nothing here depends on it).
     """
     n = a_ptr.shape[0] - 1
     superset = np.zeros(n, dtype=np.bool_)
     check = np.ones(n, dtype=np.bool_) if check is None else np.ascontiguousarray(check, dtype=np.bool_)
     order = np.argsort(a_ptr[1:] - a_ptr[:-1], kind="stable")  # short rows first: they mark the most
     parts = max(1, min(int(threads), 8)) if n > 10_000 else 1
+    weight = np.zeros(n, dtype=np.int64) if weight is None else np.ascontiguousarray(weight, dtype=np.int64)
+    compared = np.zeros(parts, dtype=np.int64) if compared is None or compared.size < parts else compared
     if parts == 1:
-        _superset_rows_part(a_ptr, a_idx, b_ptr, b_idx, order, check, 0, 1, superset)
+        _superset_rows_part(a_ptr, a_idx, b_ptr, b_idx, order, check, 0, 1, superset, weight, compared)
         return superset
     with ThreadPoolExecutor(max_workers=parts) as pool:
-        list(pool.map(lambda k: _superset_rows_part(a_ptr, a_idx, b_ptr, b_idx, order, check, k, parts, superset),
-                      range(parts)))
+        list(pool.map(lambda k: _superset_rows_part(a_ptr, a_idx, b_ptr, b_idx, order, check, k, parts, superset,
+                                                    weight, compared), range(parts)))
     return superset
 
 
@@ -218,7 +249,50 @@ class SetCoverReduction:
         return np.asarray(sorted(out), dtype=np.int64)
 
 
-def reduce_set_cover(measurable: sp.sparray, *, max_rounds: int = 20) -> SetCoverReduction:
+#: what the reduction's steps cost, in matrix entries hashed or copied (one entry of the duplicate-row
+#: pass is 1), measured on the bunny and CTC-01: per nonzero, the first copy and sort of the matrix, a
+#: duplicate-row pass, the drop of unused columns, a round's copies and transposes before its subset
+#: check and after it; per candidate row compared in the subset check, ``pair``.  Only for
+#: `ReductionProgress`, never for a result.
+_REDUCE_COST = {"copy": 1.1, "unique": 1.0, "columns": 0.5, "round_before": 1.1, "round_after": 1.4, "pair": 0.56}
+
+
+class ReductionProgress:
+    """How far `reduce_set_cover` is, in entries (est.): its steps weighed by `_REDUCE_COST`.
+
+    The reduction writes it as it goes (its subset checks through ``compared``, from the
+    threads that run them); a progress line reads `read` from a thread of its own.  The total
+    is the steps so far plus the round under way and, while rounds still change the instance,
+    one more of the size of the last; at the end it is what was done.  Nothing the reduction
+    computes depends on it.
+    """
+
+    def __init__(self) -> None:
+        self.done = 0.0  # entries of the steps finished
+        self.ahead = 0.0  # entries still expected, the running subset check's included
+        self.pairs = 0.0  # pair weight of the running subset check (its rows passed: ``compared``)
+        self.compared = np.zeros(8, dtype=np.int64)
+
+    def step(self, entries: float, ahead: float) -> None:
+        """A step of ``entries`` is finished; ``ahead`` entries are expected after it."""
+        self.done += float(entries)
+        self.ahead = max(0.0, float(ahead))
+
+    def read(self) -> tuple[int, int]:
+        """(entries done, entries in all as projected now)."""
+        running = _REDUCE_COST["pair"] * min(float(self.compared.sum()), self.pairs)
+        done = self.done + running
+        return int(done), int(max(done + 1, self.done + self.ahead))
+
+
+def _round_ahead(nnz: int, pairs: float = 0.0) -> float:
+    """Entries a round costs on ``nnz`` nonzeros whose subset check compares ``pairs`` rows."""
+    return (_REDUCE_COST["round_before"] + _REDUCE_COST["unique"] + _REDUCE_COST["round_after"]) * nnz \
+        + _REDUCE_COST["pair"] * pairs
+
+
+def reduce_set_cover(measurable: sp.sparray, *, max_rounds: int = 20,
+                     progress: ReductionProgress | None = None) -> SetCoverReduction:
     """Reduce the cover instance of a measurability matrix (see the module docstring).
 
     Parameters
@@ -226,26 +300,40 @@ def reduce_set_cover(measurable: sp.sparray, *, max_rounds: int = 20) -> SetCove
     measurable : (f, p) sparse bool
     max_rounds : int
         Upper bound on the rounds of (rows, columns, forced columns) reductions.
+    progress : ReductionProgress, optional
+        Kept up to date as the reduction runs (for a progress line; nothing here reads it).
 
     Returns
     -------
     SetCoverReduction
     """
     t0 = time.perf_counter()
+    progress = ReductionProgress() if progress is None else progress
     m = as_measurable(measurable)
     f, p = m.shape
     a = sp.csr_array(m)
     a.sort_indices()
+    nnz0 = int(a.nnz)
+    # the first round's subset check, from the rows' rarest columns: the bulk of the work
+    pairs0 = float(_rarest_lengths(a.indptr.astype(np.int64), a.indices.astype(np.int64),
+                                   np.r_[0, np.cumsum(np.bincount(a.indices, minlength=p))].astype(np.int64)).sum())
+    cost = _REDUCE_COST
+    progress.step(cost["copy"] * nnz0, (cost["unique"] + cost["columns"]) * nnz0 + 2 * _round_ahead(nnz0) + cost["pair"] * pairs0)
     rows = np.flatnonzero(np.diff(a.indptr) > 0)
     stats = {"rows_measurable": int(rows.size), "columns_used": 0}
     a = a[rows]
     a = sp.csr_array(a[_unique_rows(a)])
+    if a.nnz < nnz0:  # duplicates gone: the subset check's rows are fewer
+        pairs0 = float(_rarest_lengths(a.indptr.astype(np.int64), a.indices.astype(np.int64),
+                                       np.r_[0, np.cumsum(np.bincount(a.indices, minlength=p))].astype(np.int64)).sum())
+    progress.step(cost["unique"] * nnz0, cost["columns"] * nnz0 + 2 * _round_ahead(a.nnz) + cost["pair"] * pairs0)
     stats["rows_unique"] = int(a.shape[0])
     cols = np.arange(p, dtype=np.int64)
     used = np.diff(sp.csc_array(a).indptr) > 0
     a = sp.csr_array(a[:, used])
     cols = cols[used]
     stats["columns_used"] = int(cols.size)
+    progress.step(cost["columns"] * nnz0, 2 * _round_ahead(a.nnz) + cost["pair"] * pairs0)
     dominator = np.full(p, -1, dtype=np.int64)
     fixed: list[int] = []
     rounds = 0
@@ -266,14 +354,25 @@ def reduce_set_cover(measurable: sp.sparray, *, max_rounds: int = 20) -> SetCove
         if a.shape[0] == 0:
             break
         a.sort_indices()
+        nnz = int(a.nnz)
         # identical rows (column removal can create new duplicates)
         first = _unique_rows(a)
         a, changed = sp.csr_array(a[first]), changed[first]
         # dominated rows
         at = sp.csr_array(a.T)
         at.sort_indices()
-        dom_r = _superset_rows(a.indptr.astype(np.int64), a.indices.astype(np.int64), at.indptr.astype(np.int64),
-                               at.indices.astype(np.int64), check=changed)
+        a_ptr, a_idx, b_ptr = a.indptr.astype(np.int64), a.indices.astype(np.int64), at.indptr.astype(np.int64)
+        weight = _rarest_lengths(a_ptr, a_idx, b_ptr)
+        weight[~changed] = 0
+        progress.compared[:] = 0
+        progress.pairs = float(weight.sum())
+        progress.step((cost["round_before"] + cost["unique"]) * nnz,
+                      cost["pair"] * progress.pairs + cost["round_after"] * nnz + _round_ahead(a.nnz))
+        dom_r = _superset_rows(a_ptr, a_idx, b_ptr, at.indices.astype(np.int64), check=changed, weight=weight,
+                               compared=progress.compared)
+        progress.step(cost["pair"] * progress.pairs, cost["round_after"] * nnz + _round_ahead(a.nnz))
+        progress.pairs = 0.0
+        progress.compared[:] = 0
         a = sp.csr_array(a[~dom_r])
         a.sort_indices()
         # dominated columns (identical ones: keep the lowest index)
@@ -292,7 +391,10 @@ def reduce_set_cover(measurable: sp.sparray, *, max_rounds: int = 20) -> SetCove
                 a = sp.csr_array(a[:, ~empty_c])
                 cols = cols[~empty_c]
         if a.shape == before:
+            progress.step(cost["round_after"] * nnz, 0.0)
             break
+        progress.step(cost["round_after"] * nnz, _round_ahead(a.nnz))
+    progress.ahead = 0.0
     stats.update(rows=int(a.shape[0]), columns=int(cols.size), fixed=len(fixed), rounds=rounds, seconds=time.perf_counter() - t0)
     return SetCoverReduction(
         matrix=sp.csc_array(a, dtype=bool),

@@ -130,3 +130,36 @@ def test_the_old_round_count_is_refused_naming_the_new_field():
     with pytest.raises(ValueError, match="lp_row_rounds was replaced"):
         PlanConfig.model_validate({"selection": {"exact": {"lp_row_rounds": 3}}})
     assert ExactConfig().lp_max_rounds >= 2 and ExactConfig().lp_rows_per_round is None
+
+
+def test_the_reduction_reports_its_work_from_its_start_without_changing_it():
+    import threading
+
+    from viewplan.selection.exact import ReductionProgress
+
+    rng = np.random.default_rng(5)
+    dense = np.unique(rng.random((30_000, 60)) < 0.15, axis=0)  # distinct rows, as the visibility stage merges them
+    m = sp.csc_array(dense[dense.sum(axis=1) >= 2])  # no row forces a column: the subset check does the work
+    seen: list[tuple[int, int]] = []
+    progress = ReductionProgress()
+    stop = threading.Event()
+
+    def watch() -> None:
+        while not stop.wait(0.001):
+            seen.append(progress.read())
+
+    thread = threading.Thread(target=watch)
+    thread.start()
+    told = reduce_set_cover(m, progress=progress)
+    stop.set()
+    thread.join()
+    quiet = reduce_set_cover(m)
+    assert (told.matrix != quiet.matrix).nnz == 0 and np.array_equal(told.column_index, quiet.column_index)
+    assert np.array_equal(told.fixed_index, quiet.fixed_index) and np.array_equal(told.dominator, quiet.dominator)
+    done, total = progress.read()
+    assert done > 0 and seen and all(dn <= t for dn, t in seen)
+    first = next(t for dn, t in seen if dn > 0)
+    assert 0.5 * done <= first <= 2.0 * done  # the first total shown is within 2x of the work done in all
+    again = ReductionProgress()
+    reduce_set_cover(m, progress=again)
+    assert again.read()[0] == done  # the same instance, the same count
