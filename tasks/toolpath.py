@@ -7,6 +7,7 @@ import numpy as np
 from tasks import store
 from tasks._io import Stopwatch
 from tasks._prefect import current_key, run_logger, stage_task
+from tasks.progress import Progress
 from tasks._stops import part_scene, selected_poses, selected_viewpoint_ids
 from tasks.grid import load_grid
 from viewplan.ordering.toolpath import plan_toolpath
@@ -33,17 +34,35 @@ def export_toolpath_task(
     `tasks.export.export_files_task`, so a deleted file comes back on the next run).
     """
     g = load_grid(grid)
-    with Stopwatch() as sw:
+    stop_poses = selected_poses(poses, visibility, selection, robot_tour)
+    order = store.read_artifact(tour, ["order"])["order"]
+    matrix = store.read_artifact(distances, ["matrix"])["matrix"]
+    viewpoint_id = selected_viewpoint_ids(visibility, selection)
+    scene = part_scene(part)
+    legs_bar = Progress("tool path legs", 0, unit="leg steps", stage="toolpath", run_dir=run_dir)
+    replan_bar: list[Progress] = []  # opened once legs to re-plan are known
+
+    def on_replan(done: int, total: int) -> None:
+        if not replan_bar and total > 0:
+            legs_bar.finish()
+            replan_bar.append(Progress("leg re-planning", total, unit="local grids (at most)", stage="toolpath",
+                                       run_dir=run_dir))
+        if replan_bar:
+            replan_bar[0].update(done, total=total)
+
+    with Stopwatch() as sw, legs_bar:
         path = plan_toolpath(
-            g, selected_poses(poses, visibility, selection, robot_tour), store.read_artifact(tour, ["order"])["order"],
-            store.read_artifact(distances, ["matrix"])["matrix"], selected_viewpoint_ids(visibility, selection),
-            mesh_scene_or_mesh=part_scene(part), home_mm=home_mm, closed=closed,
+            g, stop_poses, order, matrix, viewpoint_id, mesh_scene_or_mesh=scene, home_mm=home_mm, closed=closed,
             provenance={
                 "tour_hash": tour["hash"], "distances_hash": distances["hash"],
                 "selection_hash": selection["hash"], "grid_hash": grid["hash"], "home_mm": home_mm,
                 "home_is_stop_0": home_mm is not None, "viewpoint_id": "candidate index (poses artifact row); -1 = home",
             },
+            on_legs=lambda done, total: legs_bar.update(done, total=total), on_replan=on_replan,
         )
+        legs_bar.finish()
+        for bar in replan_bar:
+            bar.finish()
     clearance = path.document["clearance"]
     replanned = clearance.get("replanned_legs", [])
     if replanned:

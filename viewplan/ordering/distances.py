@@ -56,7 +56,7 @@ from viewplan.geometry.grid import OccupancyGrid, mesh_scene
 from viewplan.ordering._gridpath import (  # noqa: F401
     PULL_BISECTIONS, PULL_SWEEPS, REFINE_ROUNDS, SPLIT_TURN_DEG, _descend, _los, _los_batch, _pull, _taut,
 )
-from viewplan.ordering.replan import LOCAL_SPACING_FRACTION, replan_leg
+from viewplan.ordering.replan import LOCAL_ATTEMPTS, LOCAL_SPACING_FRACTION, replan_leg
 
 __all__ = [
     "MIN_DISTANCE_MM",
@@ -517,6 +517,7 @@ def tour_legs(
     closed: bool,
     clearance_mm: float | None = None,
     field_stride: int | None = None,
+    on_leg: Callable[[int], None] | None = None,
 ) -> list[np.ndarray]:
     """The legs of a tour, each as ``leg_waypoints`` gives it, sharing one set-up.
 
@@ -529,6 +530,9 @@ def tour_legs(
     mesh_scene_or_mesh : trimesh.Trimesh or RaycastingScene
     closed : bool
         Also return the closing leg (last stop back to the first).
+    on_leg : callable(done), optional
+        Called with the number of legs made so far, after each (for a progress line; nothing
+        here depends on it).
 
     Returns
     -------
@@ -544,7 +548,12 @@ def tour_legs(
     b_idx = order[1:] if not closed else np.roll(order, -1)
     ctx = _Context(grid, positions, _as_scene(mesh_scene_or_mesh), field_stride)
     clear = ctx.straight_clear(positions[a_idx], positions[b_idx]) if len(a_idx) else np.zeros(0, bool)
-    return [_leg(ctx, int(a), int(b), bool(ok)) for a, b, ok in zip(a_idx, b_idx, clear)]
+    legs = []
+    for a, b, ok in zip(a_idx, b_idx, clear):
+        legs.append(_leg(ctx, int(a), int(b), bool(ok)))
+        if on_leg is not None:
+            on_leg(len(legs))
+    return legs
 
 
 def polyline_length(points: np.ndarray) -> float:
@@ -690,7 +699,8 @@ def _polyline_bounds(scene, points: np.ndarray, step: float):
     return segs, out_d, out_lb
 
 
-def leg_clearance_bounds(scene_or_mesh, legs: Sequence[np.ndarray], *, step_mm: float) -> np.ndarray:
+def leg_clearance_bounds(scene_or_mesh, legs: Sequence[np.ndarray], *, step_mm: float,
+                         on_leg: Callable[[int], None] | None = None) -> np.ndarray:
     """A lower bound of each leg's distance to the part's surface, over every point of it.
 
     Parameters
@@ -699,6 +709,8 @@ def leg_clearance_bounds(scene_or_mesh, legs: Sequence[np.ndarray], *, step_mm: 
     legs : sequence of (w_i, 3) float, mm
     step_mm : float
         Sample spacing along the legs; the bound is within ``step_mm / 2`` of the true minimum.
+    on_leg : callable(done), optional
+        Called with the number of legs bounded so far, after each (for a progress line).
 
     Returns
     -------
@@ -712,13 +724,13 @@ def leg_clearance_bounds(scene_or_mesh, legs: Sequence[np.ndarray], *, step_mm: 
     out = np.zeros(len(legs))
     for i, leg in enumerate(legs):
         leg = np.asarray(leg, dtype=np.float64).reshape(-1, 3)
-        if len(leg) == 0:
-            continue
         if len(leg) == 1:
             out[i] = float(scene.compute_distance(o3d.core.Tensor(leg.astype(np.float32))).numpy()[0])
-            continue
-        _, _, lb = _polyline_bounds(scene, leg, step_mm)
-        out[i] = float(min(x.min() for x in lb))
+        elif len(leg) > 1:
+            _, _, lb = _polyline_bounds(scene, leg, step_mm)
+            out[i] = float(min(x.min() for x in lb))
+        if on_leg is not None:
+            on_leg(i + 1)
     return out
 
 
@@ -772,6 +784,30 @@ def _reroute(scene, leg: np.ndarray, required: float, target: float, step: float
     return v, bound
 
 
+def _replan_legs(scene, legs: list[np.ndarray], stuck: list[int], below: dict, replanned: np.ndarray,
+                 on_replan: Callable[[int, int], None] | None, **replan) -> None:
+    """`replan_leg` for each leg of ``stuck``: a found leg replaces its entry of ``below`` and is
+    marked in ``replanned``; ``on_replan(grids searched, grids at most)`` as it goes."""
+    searched = 0
+
+    def tell(attempts_left: int, legs_left: int) -> None:
+        if on_replan is not None:
+            on_replan(searched, searched + attempts_left + LOCAL_ATTEMPTS * legs_left)
+
+    tell(0, len(stuck))
+    for k, i in enumerate(stuck):
+        def grid_searched(attempt: int) -> None:
+            nonlocal searched
+            searched += 1
+            tell(LOCAL_ATTEMPTS - attempt - 1, len(stuck) - k - 1)
+
+        local = replan_leg(scene, legs[i], on_grid=grid_searched, **replan)
+        if local is not None:
+            below[i] = (local.leg, local.bound_mm)
+            replanned[i] = True
+        tell(0, len(stuck) - k - 1)
+
+
 def enforce_leg_clearance(
     grid: OccupancyGrid,
     legs: Sequence[np.ndarray],
@@ -779,6 +815,8 @@ def enforce_leg_clearance(
     mesh_scene_or_mesh,
     clearance_mm: float | None = None,
     rounds: int = REROUTE_ROUNDS,
+    on_leg: Callable[[int], None] | None = None,
+    on_replan: Callable[[int, int], None] | None = None,
 ) -> tuple[list[np.ndarray], LegClearance]:
     """Check every leg against the mesh; re-route those that come closer than promised.
 
@@ -804,6 +842,13 @@ def enforce_leg_clearance(
         Checked against ``grid.clearance_mm`` (the clearance is the grid's).
     rounds : int
         Push-out rounds per leg.
+    on_leg : callable(done), optional
+        Called with the leg checks done so far (two per leg: its bound, then its push-out if it
+        needs one), after each (for a progress line; nothing here depends on it).
+    on_replan : callable(done, total), optional
+        Called with the local grids searched so far and, as projected then, in all (at most
+        `viewplan.ordering.replan.LOCAL_ATTEMPTS` a leg), once the legs to re-plan are known and
+        after each grid (for a progress line).
 
     Returns
     -------
@@ -819,29 +864,27 @@ def enforce_leg_clearance(
     required = max(0.0, clearance - tol)
     target = clearance + REROUTE_MARGIN_FRACTION * h_min
     scene = _as_scene(mesh_scene_or_mesh)
-    out: list[np.ndarray] = []
-    bounds = leg_clearance_bounds(scene, legs, step_mm=step)
-    rerouted = np.zeros(len(legs), dtype=bool)
-    replanned = np.zeros(len(legs), dtype=bool)
-    for i, leg in enumerate(legs):
-        leg = np.asarray(leg, dtype=np.float64).reshape(-1, 3)
-        if len(leg) < 2 or bounds[i] >= required:
-            out.append(leg)
-            continue
-        new, bound = _reroute(scene, leg, required, target, step, int(rounds))
-        if bound < required:  # pushing out did not do it: plan the stretch again, finely
-            local = replan_leg(scene, leg, required_mm=required, clearance_mm=clearance,
-                               spacing_mm=LOCAL_SPACING_FRACTION * float(np.max(grid.spacing_mm)), check_step_mm=step,
-                               window_mm=clearance + float(np.max(grid.spacing_mm)))
-            if local is not None:
-                new, bound = local.leg, local.bound_mm
-                replanned[i] = True
-        if bound > bounds[i] and not np.array_equal(new, leg):
+    n = len(legs)
+    tell = on_leg if on_leg is not None else (lambda done: None)
+    bounds = leg_clearance_bounds(scene, legs, step_mm=step, on_leg=tell)
+    rerouted = np.zeros(n, dtype=bool)
+    replanned = np.zeros(n, dtype=bool)
+    out: list[np.ndarray] = [np.asarray(leg, dtype=np.float64).reshape(-1, 3) for leg in legs]
+    below: dict[int, tuple[np.ndarray, float]] = {}  # leg -> (pushed-out leg, its bound)
+    for i, leg in enumerate(out):
+        if len(leg) >= 2 and bounds[i] < required:
+            below[i] = _reroute(scene, leg, required, target, step, int(rounds))
+        tell(n + i + 1)
+    # pushing out did not do it: plan the stretch again, finely (each leg on its own, so in a pass of their own)
+    stuck = [i for i, (_new, bound) in below.items() if bound < required]
+    _replan_legs(scene, out, stuck, below, replanned, on_replan, required_mm=required, clearance_mm=clearance,
+                 spacing_mm=LOCAL_SPACING_FRACTION * float(np.max(grid.spacing_mm)), check_step_mm=step,
+                 window_mm=clearance + float(np.max(grid.spacing_mm)))
+    for i, (new, bound) in below.items():
+        if bound > bounds[i] and not np.array_equal(new, out[i]):
             rerouted[i] = True
             bounds[i] = bound
-            out.append(new)
-        else:
-            out.append(leg)
+            out[i] = new
     ok = bounds >= required
     ok &= np.array([len(np.asarray(x).reshape(-1, 3)) >= 2 for x in out], dtype=bool) if out else ok
     return out, LegClearance(min_distance_mm=bounds, ok=ok, rerouted=rerouted, clearance_mm=clearance,

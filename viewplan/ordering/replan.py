@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -209,6 +210,7 @@ def replan_leg(
     spacing_mm: float,
     check_step_mm: float,
     window_mm: float,
+    on_grid: Callable[[int], None] | None = None,
 ) -> LocalReplan | None:
     """Re-plan the stretch of a leg that comes closer than ``required_mm`` to the part.
 
@@ -230,6 +232,9 @@ def replan_leg(
         The first window: how far along the leg beyond the offending stretch the
         re-planned piece reaches, and the local box's margin around it (doubled per
         attempt), mm.
+    on_grid : callable(attempt), optional
+        Called after each attempt's local grid is searched, with the attempt (from 0; for a
+        progress line, nothing here depends on it).
 
     Returns
     -------
@@ -256,6 +261,7 @@ def replan_leg(
         origin, h, shape = _local_grid(middle, reach, spacing_mm)
         thresholds = _thresholds(clearance_mm, required_mm, h, check_step_mm)
         dist = _box_distance(scene, origin, h, shape, thresholds[0])
+        found = None
         for threshold in thresholds:
             path = _grid_path(np.ascontiguousarray(dist >= threshold), origin, h, middle[0], middle[-1])
             if path is None:
@@ -263,5 +269,10 @@ def replan_leg(
             new = np.vstack([head[:-1], path, tail[1:]])
             new_bound = _leg_bound(scene, new, check_step_mm)[0]
             if new_bound >= required_mm:
-                return LocalReplan(leg=new, bound_mm=new_bound, spacing_mm=h, attempt=attempt)
+                found = LocalReplan(leg=new, bound_mm=new_bound, spacing_mm=h, attempt=attempt)
+                break
+        if on_grid is not None:
+            on_grid(attempt)
+        if found is not None:
+            return found
     return None

@@ -21,7 +21,7 @@ import csv
 import io
 import json
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -456,6 +456,8 @@ def plan_toolpath(
     home_mm: Sequence[float] | None,
     closed: bool,
     provenance: dict | None = None,
+    on_legs: Callable[[int, int], None] | None = None,
+    on_replan: Callable[[int, int], None] | None = None,
 ) -> ToolPath:
     """The tool path stage: legs of the tour, their clearance kept against the mesh, the documents.
 
@@ -466,6 +468,12 @@ def plan_toolpath(
     poses, order, distances, viewpoint_id, home_mm, closed, provenance : as in `assemble_toolpath`
     mesh_scene_or_mesh : trimesh.Trimesh or RaycastingScene
         The part, for the exact leg tests and the clearance check.
+    on_legs : callable(done, total), optional
+        Called as the legs are made, bounded and pushed out (three steps a leg), after each
+        (for a progress line; nothing here depends on it).
+    on_replan : callable(done, total), optional
+        The re-planning of the legs pushing out did not fix, in local grids searched and at most
+        to search (`viewplan.ordering.distances.enforce_leg_clearance`).
 
     Returns
     -------
@@ -477,8 +485,12 @@ def plan_toolpath(
     from viewplan.ordering.distances import enforce_leg_clearance, tour_legs
 
     positions = stop_positions(poses, home_mm)
-    legs = tour_legs(grid, positions, order, mesh_scene_or_mesh=mesh_scene_or_mesh, closed=closed, clearance_mm=grid.clearance_mm)
-    legs, clearance = enforce_leg_clearance(grid, legs, mesh_scene_or_mesh=mesh_scene_or_mesh, clearance_mm=grid.clearance_mm)
+    n = len(order) if closed else max(len(order) - 1, 0)
+    tell = on_legs if on_legs is not None else (lambda done, total: None)
+    legs = tour_legs(grid, positions, order, mesh_scene_or_mesh=mesh_scene_or_mesh, closed=closed, clearance_mm=grid.clearance_mm,
+                     on_leg=lambda done: tell(done, 3 * n))
+    legs, clearance = enforce_leg_clearance(grid, legs, mesh_scene_or_mesh=mesh_scene_or_mesh, clearance_mm=grid.clearance_mm,
+                                            on_leg=lambda done: tell(n + done, 3 * n), on_replan=on_replan)
     return assemble_toolpath(
         poses, order, legs, distances, viewpoint_id, home_mm=home_mm, closed=closed, clearance=clearance, provenance=provenance
     )

@@ -11,7 +11,7 @@ import trimesh
 from viewplan.geometry.grid import build_occupancy_grid, mesh_scene
 from viewplan.ordering.distances import enforce_leg_clearance, tour_legs
 from viewplan.ordering.legcheck import CHECK_STEP_MM, leg_min_distances, sample_polyline, toolpath_document_legs
-from viewplan.ordering.replan import replan_leg
+from viewplan.ordering.replan import LOCAL_ATTEMPTS, replan_leg
 from viewplan.ordering.toolpath import TOOLPATH_SCHEMA, plan_toolpath
 
 CLEARANCE = 1.0
@@ -100,3 +100,23 @@ def test_the_checker_samples_every_quarter_millimetre_and_signs_the_inside():
         assert got[0] == pytest.approx(5.0, abs=1e-4)
         assert got[1] == pytest.approx(-2.0, abs=1e-3)  # (3, 0, 0) is 2 mm inside
         assert np.isnan(got[2])
+
+
+def test_the_tool_path_reports_its_legs_and_its_replanning_without_changing_it(thin_wall):
+    mesh, grid, scene, x_wall, stops = thin_wall
+    pos = np.vstack([stops, [[x_wall - 25.0, -15.0, 8.0], [x_wall + 25.0, 15.0, 8.0]]])
+    poses = np.tile(np.eye(4), (len(pos), 1, 1))
+    poses[:, :3, 3] = pos
+    d = np.linalg.norm(pos[:, None] - pos[None], axis=2)
+    order = np.array([0, 1, 3, 2])
+    legs, grids = [], []
+    quiet = plan_toolpath(grid, poses, order, d, np.arange(len(pos)), mesh_scene_or_mesh=scene, home_mm=None, closed=True)
+    told = plan_toolpath(grid, poses, order, d, np.arange(len(pos)), mesh_scene_or_mesh=scene, home_mm=None, closed=True,
+                         on_legs=lambda done, total: legs.append((done, total)),
+                         on_replan=lambda done, total: grids.append((done, total)))
+    assert told.json_text() == quiet.json_text()  # reported, never acted on
+    assert legs[0] == (1, 12) and legs[-1] == (12, 12)  # three steps for each of the 4 legs, from the first leg on
+    assert [dn for dn, _ in legs] == sorted(dn for dn, _ in legs)
+    replanned = len(told.document["clearance"]["replanned_legs"])
+    assert grids[0] == (0, replanned * LOCAL_ATTEMPTS)  # known before the first grid: at most the attempts of each
+    assert all(dn <= total for dn, total in grids) and grids[-1][0] == grids[-1][1] >= replanned
