@@ -271,8 +271,10 @@ def plan_ordering(run: dict, config: PlanConfig, refs: dict, grid: dict | None =
         extra = {"setups": setups, **_plan_further_setups(run_dir, part, visibility, setups, grid, config, refs)}
     else:
         extra = {}
-    # the tool path and the masks both follow the tour and not each other: the path is made beside the masks
-    toolpath = export_toolpath_task.submit(
+    # the tool path, then the masks (both follow the tour, not each other): side by side, the path would
+    # hold one of the two workers for the first part of the masks' run only, and the masks' line would
+    # measure its rate on one worker for a run that ends on two
+    toolpath = export_toolpath_task(
         run_dir, part, grid, poses, visibility, selection, distances, tour, home, config.tour.closed, **robot
     )
     mask_params = config.masks.model_dump()
@@ -285,7 +287,6 @@ def plan_ordering(run: dict, config: PlanConfig, refs: dict, grid: dict | None =
     masks = assemble_masks_task(run_dir, visibility, selection, tour, chunks, mask_params, cam.fov_h_deg, cam.fov_v_deg)
     # what the camera sees at every stop, its mask tinted
     views = render_views_task(run_dir, part, poses, visibility, selection, tour, masks, **robot)
-    toolpath = toolpath.result()
     return {
         "grid": grid, "distance_rows": list(rows), "distances": distances, "tour": tour, "toolpath": toolpath,
         "mask_chunk": list(chunks), "masks": masks, "stop_views": views, **robot, **extra,
