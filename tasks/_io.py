@@ -11,7 +11,7 @@ import trimesh
 
 from tasks import store
 from viewplan.geometry.raycast import PartScene
-from viewplan.coverage.reduction import ReducedProblem
+from viewplan.coverage.reduction import ReducedProblem, concat_ranges
 
 __all__ = ["load_mesh", "load_scene", "load_reduced", "load_measurable", "load_columns", "load_column_faces", "faces_of_units",
            "Stopwatch"]
@@ -55,9 +55,27 @@ def load_measurable(measurable: store.ArtifactRef) -> sp.csc_array:
     return load_reduced(measurable).expand()
 
 
+@lru_cache(maxsize=2)
+def _column_reader(path: str, digest: str) -> tuple[ReducedProblem, tuple[np.ndarray, np.ndarray]]:
+    red = load_reduced({"stage": "visibility", "path": path, "hash": digest})
+    return red, red.element_faces()
+
+
 def load_columns(measurable: store.ArtifactRef, columns: np.ndarray) -> list[np.ndarray]:
-    """The units (faces, or coverage samples) each given viewpoint (column) measures, as index arrays."""
-    return load_reduced(measurable).expand_columns(np.asarray(columns, dtype=np.int64))
+    """The units (faces, or coverage samples) each given viewpoint (column) measures, as index arrays
+    (the artifact's matrix read once per process: the mask chunks each read a few columns)."""
+    red, element_faces = _column_reader(measurable["path"], measurable["hash"])
+    return red.expand_columns(np.asarray(columns, dtype=np.int64), element_faces)
+
+
+@lru_cache(maxsize=2)
+def _unit_faces(path: str, digest: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``unit_face``, and the units by ``face_unit`` (the order and the sorted values) of a
+    ``visibility`` artifact with coverage samples."""
+    a = store.read_artifact({"stage": "visibility", "path": path, "hash": digest}, ["unit_face", "face_unit"])
+    unit_face, face_unit = np.asarray(a["unit_face"], np.int64), np.asarray(a["face_unit"], np.int64)
+    order = np.argsort(face_unit, kind="stable")
+    return unit_face, order, face_unit[order]
 
 
 def load_column_faces(measurable: store.ArtifactRef, columns: np.ndarray) -> list[np.ndarray]:
@@ -78,14 +96,11 @@ def faces_of_units(measurable: store.ArtifactRef, cols: list[np.ndarray]) -> lis
     """
     if store.read_attrs(measurable)["attrs"].get("unit", "faces") == "faces":
         return [np.unique(np.asarray(c, np.int64)) for c in cols]  # the units are the faces
-    a = store.read_artifact(measurable, ["unit_face", "face_unit"])
-    unit_face, face_unit = np.asarray(a["unit_face"], np.int64), np.asarray(a["face_unit"], np.int64)
-    order = np.argsort(face_unit, kind="stable")
-    sorted_units = face_unit[order]
+    unit_face, order, sorted_units = _unit_faces(measurable["path"], measurable["hash"])
     out = []
     for units in cols:
         lo, hi = np.searchsorted(sorted_units, units, "left"), np.searchsorted(sorted_units, units, "right")
-        held = order[np.concatenate([np.arange(a, b) for a, b in zip(lo, hi)])] if units.size else np.zeros(0, np.int64)
+        held = order[concat_ranges(lo, hi)]
         out.append(np.union1d(unit_face[units], held).astype(np.int64))
     return out
 

@@ -38,6 +38,7 @@ import numpy as np
 import scipy.sparse as sp
 
 __all__ = [
+    "concat_ranges",
     "quantize_area",
     "SignatureAccumulator",
     "ReducedProblem",
@@ -254,15 +255,16 @@ class ReducedProblem:
         np.cumsum(np.bincount(elem, minlength=self.matrix.shape[0]), out=indptr[1:])
         return indptr, measured[order]
 
-    def expand_columns(self, columns: np.ndarray) -> list[np.ndarray]:
-        """The faces each of the given viewpoints measures (as the unreduced matrix's columns)."""
-        ptr, faces = self.element_faces()
+    def expand_columns(self, columns: np.ndarray, element_faces: tuple[np.ndarray, np.ndarray] | None = None
+                       ) -> list[np.ndarray]:
+        """The faces each of the given viewpoints measures (as the unreduced matrix's columns);
+        ``element_faces``: `element_faces` computed before, for many calls."""
+        ptr, faces = self.element_faces() if element_faces is None else element_faces
         m = self.matrix
         out = []
         for j in np.asarray(columns, dtype=np.int64):
-            elems = m.indices[m.indptr[j] : m.indptr[j + 1]]
-            parts = [faces[ptr[e] : ptr[e + 1]] for e in elems]
-            out.append(np.sort(np.concatenate(parts)) if parts else np.zeros(0, dtype=np.int64))
+            elems = np.asarray(m.indices[m.indptr[j] : m.indptr[j + 1]], dtype=np.int64)
+            out.append(np.sort(faces[concat_ranges(ptr[elems], ptr[elems + 1])]).astype(np.int64, copy=False))
         return out
 
     def expand(self) -> sp.csc_array:
@@ -276,6 +278,19 @@ class ReducedProblem:
         out = sp.csc_array(full)
         out.sort_indices()
         return out
+
+
+def concat_ranges(start: np.ndarray, stop: np.ndarray) -> np.ndarray:
+    """The integers of the ranges ``[start[i], stop[i])`` one after the other, (sum of lengths,) int64
+    (``np.concatenate([np.arange(a, b) for a, b in zip(start, stop)])`` without the loop)."""
+    start, stop = np.asarray(start, dtype=np.int64), np.asarray(stop, dtype=np.int64)
+    length = np.maximum(stop - start, 0)
+    total = int(length.sum())
+    if total == 0:
+        return np.zeros(0, dtype=np.int64)
+    # each output position: its range's start plus its offset within the range
+    first = np.cumsum(length) - length  # (n,) where each range begins in the output
+    return np.arange(total, dtype=np.int64) + np.repeat(start - first, length)
 
 
 def reduce_chunks(

@@ -124,3 +124,15 @@ def test_complete_cover_closes_the_gap_with_the_fewest_viewpoints():
     assert np.all(covered[measurable])
     assert 1 <= added.size <= 3
     assert complete_cover(m, full).size == 0
+
+
+def test_concat_ranges_is_the_ranges_one_after_the_other():
+    from viewplan.coverage.reduction import concat_ranges
+
+    rng = np.random.default_rng(3)
+    start = rng.integers(0, 50, 40)
+    stop = start + rng.integers(-2, 6, 40)  # empty and reversed ranges give nothing
+    loop = np.concatenate([np.arange(a, b) for a, b in zip(start, stop)])
+    out = concat_ranges(start, stop)
+    assert out.dtype == np.int64 and np.array_equal(out, loop)
+    assert concat_ranges(np.zeros(0), np.zeros(0)).shape == (0,)
