@@ -291,6 +291,33 @@ def _round_ahead(nnz: int, pairs: float = 0.0) -> float:
         + _REDUCE_COST["pair"] * pairs
 
 
+def _subset_pairs(a: sp.csr_array) -> float:
+    """Rows the subset check compares, in all: each row's rarest column's length, summed."""
+    col_ptr = np.r_[0, np.cumsum(np.bincount(a.indices, minlength=a.shape[1]))].astype(np.int64)
+    return float(_rarest_lengths(a.indptr.astype(np.int64), a.indices.astype(np.int64), col_ptr).sum())
+
+
+def _dominated_rows(a: sp.csr_array, changed: np.ndarray, nnz: int, progress: ReductionProgress) -> np.ndarray:
+    """`_superset_rows` of a round's ``a`` (sorted CSR) for the rows ``changed``, counted into
+    ``progress`` (the round began on ``nnz`` nonzeros); (r,) bool."""
+    cost = _REDUCE_COST
+    at = sp.csr_array(a.T)
+    at.sort_indices()
+    a_ptr, a_idx, b_ptr = a.indptr.astype(np.int64), a.indices.astype(np.int64), at.indptr.astype(np.int64)
+    weight = _rarest_lengths(a_ptr, a_idx, b_ptr)
+    weight[~changed] = 0
+    progress.compared[:] = 0
+    progress.pairs = float(weight.sum())
+    progress.step((cost["round_before"] + cost["unique"]) * nnz,
+                  cost["pair"] * progress.pairs + cost["round_after"] * nnz + _round_ahead(a.nnz))
+    dom_r = _superset_rows(a_ptr, a_idx, b_ptr, at.indices.astype(np.int64), check=changed, weight=weight,
+                           compared=progress.compared)
+    progress.step(cost["pair"] * progress.pairs, cost["round_after"] * nnz + _round_ahead(a.nnz))
+    progress.pairs = 0.0
+    progress.compared[:] = 0
+    return dom_r
+
+
 def reduce_set_cover(measurable: sp.sparray, *, max_rounds: int = 20,
                      progress: ReductionProgress | None = None) -> SetCoverReduction:
     """Reduce the cover instance of a measurability matrix (see the module docstring).
@@ -314,9 +341,7 @@ def reduce_set_cover(measurable: sp.sparray, *, max_rounds: int = 20,
     a = sp.csr_array(m)
     a.sort_indices()
     nnz0 = int(a.nnz)
-    # the first round's subset check, from the rows' rarest columns: the bulk of the work
-    pairs0 = float(_rarest_lengths(a.indptr.astype(np.int64), a.indices.astype(np.int64),
-                                   np.r_[0, np.cumsum(np.bincount(a.indices, minlength=p))].astype(np.int64)).sum())
+    pairs0 = _subset_pairs(a)  # the first round's subset check: the bulk of the work
     cost = _REDUCE_COST
     progress.step(cost["copy"] * nnz0, (cost["unique"] + cost["columns"]) * nnz0 + 2 * _round_ahead(nnz0) + cost["pair"] * pairs0)
     rows = np.flatnonzero(np.diff(a.indptr) > 0)
@@ -324,8 +349,7 @@ def reduce_set_cover(measurable: sp.sparray, *, max_rounds: int = 20,
     a = a[rows]
     a = sp.csr_array(a[_unique_rows(a)])
     if a.nnz < nnz0:  # duplicates gone: the subset check's rows are fewer
-        pairs0 = float(_rarest_lengths(a.indptr.astype(np.int64), a.indices.astype(np.int64),
-                                       np.r_[0, np.cumsum(np.bincount(a.indices, minlength=p))].astype(np.int64)).sum())
+        pairs0 = _subset_pairs(a)
     progress.step(cost["unique"] * nnz0, cost["columns"] * nnz0 + 2 * _round_ahead(a.nnz) + cost["pair"] * pairs0)
     stats["rows_unique"] = int(a.shape[0])
     cols = np.arange(p, dtype=np.int64)
@@ -359,21 +383,7 @@ def reduce_set_cover(measurable: sp.sparray, *, max_rounds: int = 20,
         first = _unique_rows(a)
         a, changed = sp.csr_array(a[first]), changed[first]
         # dominated rows
-        at = sp.csr_array(a.T)
-        at.sort_indices()
-        a_ptr, a_idx, b_ptr = a.indptr.astype(np.int64), a.indices.astype(np.int64), at.indptr.astype(np.int64)
-        weight = _rarest_lengths(a_ptr, a_idx, b_ptr)
-        weight[~changed] = 0
-        progress.compared[:] = 0
-        progress.pairs = float(weight.sum())
-        progress.step((cost["round_before"] + cost["unique"]) * nnz,
-                      cost["pair"] * progress.pairs + cost["round_after"] * nnz + _round_ahead(a.nnz))
-        dom_r = _superset_rows(a_ptr, a_idx, b_ptr, at.indices.astype(np.int64), check=changed, weight=weight,
-                               compared=progress.compared)
-        progress.step(cost["pair"] * progress.pairs, cost["round_after"] * nnz + _round_ahead(a.nnz))
-        progress.pairs = 0.0
-        progress.compared[:] = 0
-        a = sp.csr_array(a[~dom_r])
+        a = sp.csr_array(a[~_dominated_rows(a, changed, nnz, progress)])
         a.sort_indices()
         # dominated columns (identical ones: keep the lowest index)
         at = sp.csr_array(a.T)
