@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 
 from tasks import store
@@ -9,8 +11,9 @@ from tasks._io import Stopwatch, load_mesh
 from tasks._prefect import current_key, run_logger, stage_task
 from tasks.progress import Progress
 from viewplan.coverage.samples import sample_coverage
+from viewplan.coverage.visibility import build_face_blocks
 
-__all__ = ["sample_coverage_task", "read_units"]
+__all__ = ["sample_coverage_task", "read_units", "measure_blocks"]
 
 
 @stage_task("coverage_samples")
@@ -42,7 +45,30 @@ def sample_coverage_task(run_dir: str, part: dict, spacing_mm: float, curved_mm:
         chunks={"face_sample": (1 << 20,), "face_weight": (1 << 20,)},
     )
     ref["meta"] = {"count": s.count, "spacing_mm": float(spacing_mm), "curved_spacing_mm": float(curved_mm)}
+    measure_blocks(part, ref)
     return ref
+
+
+_BLOCKS: dict[str, object] = {}
+_BLOCKS_LOCK = threading.Lock()
+
+
+def measure_blocks(part: dict, units: dict | None):
+    """The blocks of what a viewpoint measures (faces, or with ``units`` the coverage samples:
+    `viewplan.coverage.visibility.build_face_blocks`), built once per process; safe under the
+    thread runner.  The coverage samples' stage builds them as it ends, beside the candidates, so
+    that the visibility chunks find them (on CTC-01 they took the first chunk's first 1.3 s)."""
+    name = part["hash"] + ("" if units is None else units["hash"])
+    with _BLOCKS_LOCK:
+        if name not in _BLOCKS:
+            _BLOCKS.clear()
+            if units is None:
+                mesh = load_mesh(part)
+                _BLOCKS[name] = build_face_blocks(mesh.triangles_center, mesh.face_normals)
+            else:
+                u = read_units(part, units)
+                _BLOCKS[name] = build_face_blocks(u["point"], u["normal"], face=u["face"])
+        return _BLOCKS[name]
 
 
 def read_units(part: dict, units: dict | None, mesh=None) -> dict:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import threading
 
 import numpy as np
 
@@ -11,11 +10,11 @@ from tasks import store
 from tasks._io import Stopwatch, load_mesh, load_scene
 from tasks.progress import chunk_reporter
 from tasks._prefect import current_key, run_logger, stage_task
-from tasks.coverage_samples import read_units
+from tasks.coverage_samples import measure_blocks, read_units
 from viewplan.constants import REASON_NAMES, REASON_TOOL_COLLIDES, REASON_VALID
 from viewplan.coverage.reduction import reduce_chunks
 from viewplan.coverage.samples import face_values
-from viewplan.coverage.visibility import ViewCriteria, build_face_blocks, cast_visibility_chunk
+from viewplan.coverage.visibility import ViewCriteria, cast_visibility_chunk
 
 __all__ = ["visibility_chunks", "chunk_stream", "measure_poses", "cast_visibility_chunk_task", "topup_candidates_task", "assemble_visibility_task"]
 
@@ -32,26 +31,6 @@ def _test_threads() -> int:
     return min(2, cores)
 
 
-_BLOCKS: dict[str, object] = {}
-_BLOCKS_LOCK = threading.Lock()
-
-
-def _blocks(part: dict, units: dict | None):
-    """The blocks of what a viewpoint measures (faces, or samples), built once per process; safe under the
-    thread runner."""
-    name = part["hash"] + ("" if units is None else units["hash"])
-    with _BLOCKS_LOCK:
-        if name not in _BLOCKS:
-            _BLOCKS.clear()
-            if units is None:
-                mesh = load_mesh(part)
-                _BLOCKS[name] = build_face_blocks(mesh.triangles_center, mesh.face_normals)
-            else:
-                u = read_units(part, units)
-                _BLOCKS[name] = build_face_blocks(u["point"], u["normal"], face=u["face"])
-        return _BLOCKS[name]
-
-
 @stage_task("visibility_chunk", retries=2)
 def cast_visibility_chunk_task(
     run_dir: str, part: dict, poses: dict, validity: dict, span: list[int], criteria: dict, units: dict | None = None
@@ -60,7 +39,7 @@ def cast_visibility_chunk_task(
     the coverage samples)."""
     key = current_key()
     scene = load_scene(part)
-    blocks = _blocks(part, units)
+    blocks = measure_blocks(part, units)
     valid_index = store.read_artifact(validity, ["valid_index"])["valid_index"][span[0] : span[1]]
     pose = store.read_artifact(poses, ["poses"])["poses"][valid_index]
     with Stopwatch() as sw:
@@ -85,7 +64,7 @@ def measure_poses(part: dict, poses: np.ndarray, criteria: dict, units: dict | N
     poses = np.asarray(poses, np.float64).reshape(-1, 4, 4)
     if poses.shape[0] == 0:
         return np.zeros(1, np.int64), np.zeros(0, np.int64)
-    indptr, indices, _ = cast_visibility_chunk(load_scene(part), poses, _blocks(part, units), ViewCriteria(**criteria),
+    indptr, indices, _ = cast_visibility_chunk(load_scene(part), poses, measure_blocks(part, units), ViewCriteria(**criteria),
                                                threads=_test_threads())
     return np.asarray(indptr, np.int64), np.asarray(indices, np.int64)
 
