@@ -29,9 +29,11 @@ def sample_coverage_task(run_dir: str, part: dict, spacing_mm: float, curved_mm:
     mesh = load_mesh(part)
     bar = Progress("coverage samples", 1000, unit="per mille (est.)", stage="coverage_samples", run_dir=run_dir,
                    since_start=True)
+    share = np.zeros(1)  # the share of the estimated work done, written as the sampling runs
     with Stopwatch() as sw, bar:
-        s = sample_coverage(mesh, spacing_mm, curved_spacing_mm=curved_mm, turn_deg=turn_deg, seed=seed,
-                            on_progress=bar.on_share)
+        with bar.polling(lambda: (int(share[0] * bar.total), None)):
+            s = sample_coverage(mesh, spacing_mm, curved_spacing_mm=curved_mm, turn_deg=turn_deg, seed=seed,
+                                share=share)
         bar.finish()
     density = s.count / float(mesh.area)
     run_logger().info("%d coverage samples %.3g mm apart (%.3g mm where the surface turns; %.3g per mm^2), %.2f s",

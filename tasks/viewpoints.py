@@ -7,6 +7,7 @@ import numpy as np
 from tasks import store
 from tasks._io import Stopwatch, load_mesh, load_scene
 from tasks._prefect import current_key, stage_task
+from tasks.progress import Progress
 from viewplan.coverage import viewpoints as vp
 from viewplan.constants import REASON_NAMES, REASON_VALID
 from viewplan.coverage.candidate_points import SurfaceSpacing, sample_candidate_points
@@ -33,7 +34,13 @@ def sample_surface_task(run_dir: str, part: dict, rule: str, seed_fraction: floa
         else:
             if spacing is None:
                 raise ValueError("rule 'surface' needs a spacing")
-            points, face_index, info = sample_candidate_points(mesh, SurfaceSpacing(**spacing), seed=seed)
+            share = np.zeros(1)  # the share of the estimated work done, written as the sampling runs
+            with Progress("candidate points", 1000, unit="per mille (est.)", stage="samples", run_dir=run_dir,
+                          since_start=True) as bar:
+                with bar.polling(lambda: (int(share[0] * bar.total), None)):
+                    points, face_index, info = sample_candidate_points(mesh, SurfaceSpacing(**spacing), seed=seed,
+                                                                       share=share)
+                bar.finish()
             info = {"count": int(face_index.size), **info}
     return store.write_artifact(
         run_dir, "samples", key, {"points": points, "face_index": face_index},

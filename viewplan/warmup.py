@@ -51,11 +51,12 @@ _C1B, _C3B = "boolean[::1]", "boolean[:, :, ::1]"
 #: the order of its stages; their callees (``_los``, ``_reverse``, ...) compile with them
 DEFAULT_PLAN_KERNELS: tuple[tuple[str, str, str], ...] = (
     # samples: the dense points tied to space (candidates and coverage samples alike)
-    ("viewplan.coverage.lattice", "_band", f"{_C3F}, {_C2F}, float64, uint64, int64"),
+    ("viewplan.coverage.lattice", "_band", f"{_C3F}, {_C2F}, float64, uint64, int64, {_C1F}, float64, float64, {_C1F}"),
     ("viewplan.coverage.lattice", "_project", f"uint64[::1], {_C1I}, {_C3F}, float64, uint64"),
     # samples: candidate points (sample_candidate_points, thin_faces)
     ("viewplan.coverage.candidate_points", "_cell_keys", f"{_C2F}, {_C1F}, float64, {_C1I}"),
-    ("viewplan.coverage.candidate_points", "_max_turn", f"{_C2F}, {_C2F}, {_C1I}, {_C1I}, {_C1I}, float64, float64"),
+    ("viewplan.coverage.candidate_points", "_max_turn",
+     f"{_C2F}, {_C2F}, {_C1I}, {_C1I}, {_C1I}, float64, float64, float64, float64, {_C1F}"),
     ("viewplan.coverage.candidate_points", "_poisson_thin", f"{_C2F}, {_C1F}, {_C1I}, {_C1F}, float64, {_C1I}"),
     ("viewplan.coverage.lattice", "_cell_priority", f"{_C2F}, float64, uint64"),
     # coverage samples: the hashed grid, the Poisson-disk thinning and the owners

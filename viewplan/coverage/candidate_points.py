@@ -125,11 +125,12 @@ def _cell_keys(points, origin, cell, dims):
 
 
 @numba.njit(cache=True, nogil=True)
-def _max_turn(points, normals, order, keys_sorted, dims, radius, cos_other):
+def _max_turn(points, normals, order, keys_sorted, dims, radius, cos_other, share_lo, share_span, share):
     """Largest angle (rad) between each point's normal and its neighbours' within ``radius``.
 
     Points are bucketed in cells of side >= radius (``order`` sorts them by cell,
-    ``keys_sorted`` are the cells in that order).
+    ``keys_sorted`` are the cells in that order).  ``share[0]`` goes from ``share_lo`` by
+    ``share_span`` as the points are done (a progress line reads it; nothing here does).
     """
     n = points.shape[0]
     r2 = radius * radius
@@ -171,6 +172,7 @@ def _max_turn(points, normals, order, keys_sorted, dims, radius, cos_other):
                         if cs < lowest:
                             lowest = cs
         out[i] = math.acos(min(1.0, max(-1.0, lowest)))
+        share[0] = share_lo + share_span * (a + 1) / n
     return out
 
 
@@ -234,7 +236,7 @@ def _grid(points: np.ndarray, cell: float) -> tuple[np.ndarray, float, np.ndarra
 
 
 def sample_candidate_points(
-    mesh: trimesh.Trimesh, spacing: SurfaceSpacing, *, seed: int | None = None
+    mesh: trimesh.Trimesh, spacing: SurfaceSpacing, *, seed: int | None = None, share: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, dict]:
     """Candidate points on the surface at a spacing set by the camera and the curvature.
 
@@ -250,6 +252,10 @@ def sample_candidate_points(
     mesh : trimesh.Trimesh, mm, outward normals
     spacing : SurfaceSpacing
     seed : int, optional
+    share : (1,) float64, optional
+        Written as the sampling runs: the share (0 .. 1) of its estimated work done (its steps
+        weighed by `_STEP_SHARE`; the fill, where a part needs one, is not in it), for a progress
+        line that reads it from another thread; nothing here depends on it.
 
     Returns
     -------
@@ -261,7 +267,7 @@ def sample_candidate_points(
         cap), ``density_per_mm2`` (s / area), ``turn_deg_median``, ``min_count``,
         ``fill_mm`` (spacing of the fill; 0.0 without one) and ``filled`` (its points).
     """
-    points, face_index, local, info = _sample_at(mesh, spacing, seed)
+    points, face_index, local, info = _sample_at(mesh, spacing, seed, share)
     floor = int(spacing.min_count)
     fill_mm, filled = 0.0, 0
     if face_index.size < floor:
@@ -313,8 +319,13 @@ def _fill_to(
     return allp[keep], np.concatenate([face_index, pool_face])[keep], fill
 
 
+#: the shares of the adaptive sampling's time in its steps (the dense points, their cells, the normal
+#: turn, the thinning), measured on the bunny and CTC-01: only for its progress, never for a result
+_STEP_SHARE = {"lattice": 0.22, "cells": 0.02, "turn": 0.6, "thin": 0.16}
+
+
 def _sample_at(
-    mesh: trimesh.Trimesh, spacing: SurfaceSpacing, seed: int | None
+    mesh: trimesh.Trimesh, spacing: SurfaceSpacing, seed: int | None, share: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
     """The curvature-adaptive sampling of `sample_candidate_points`: points, faces, their spacings (mm), info."""
     area = float(mesh.area)
@@ -325,7 +336,9 @@ def _sample_at(
         count = _DENSE_MAX
     flat = max(float(spacing.flat_mm), curved)
     count = max(count, 1)
-    points, face_index, visit = lattice_points(mesh, count, seed=seed)
+    share = np.zeros(1) if share is None else share
+    at = np.cumsum([0.0] + [_STEP_SHARE[k] for k in ("lattice", "cells", "turn", "thin")])  # where each step begins
+    points, face_index, visit = lattice_points(mesh, count, seed=seed, share=share, share_range=(at[0], at[1]))
     count = face_index.size
     normals = np.asarray(mesh.face_normals, dtype=np.float64)[face_index]
     # (n,) normal turn within half the flat spacing
@@ -333,14 +346,17 @@ def _sample_at(
     origin, cell, dims = _grid(points, radius)
     keys = _cell_keys(points, origin, cell, dims)
     order = np.argsort(keys, kind="stable")
+    share[0] = at[2]
     crease = min(float(spacing.crease_deg), _OTHER_SIDE_DEG)
-    turn = _max_turn(points, normals, order, keys[order], dims, min(radius, cell), math.cos(math.radians(crease)))
+    turn = _max_turn(points, normals, order, keys[order], dims, min(radius, cell), math.cos(math.radians(crease)),
+                     at[2], at[3] - at[2], share)
     # spacing falls geometrically from flat to curved as the turn reaches turn_full_deg
     t = np.clip(np.degrees(turn) / spacing.turn_full_deg, 0.0, 1.0)
     local = flat * (curved / flat) ** t  # (n,) mm
     origin, cell, dims = _grid(points, flat)
     kept = _poisson_thin(points, local, visit, origin, cell, dims)
     keep = np.flatnonzero(kept)
+    share[0] = at[4]
     info = {
         "dense": int(count),
         "curved_mm": curved,

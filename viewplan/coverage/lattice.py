@@ -162,11 +162,13 @@ def _row_span(t, u, v, lo, hi):
 
 
 @numba.njit(cache=True, nogil=True)
-def _band(tri, normals, h, salt, cap):
+def _band(tri, normals, h, salt, cap, area_done, share_lo, share_span, share):
     """Nodes within h/2 of the faces: per (node, side) the closest face and its distance.
 
     Returns (keys, dist, face, filled); ``filled`` < 0 if the table of ``cap``
-    slots (a power of two) reached its load limit (call again with more).
+    slots (a power of two) reached its load limit (call again with more).  After face f,
+    ``share[0]`` is ``share_lo + share_span * area_done[f]`` (``area_done`` (f,): the share of
+    the area in faces 0..f), for a progress line that reads it; nothing here does.
     """
     keys = np.full(cap, _EMPTY, dtype=np.uint64)
     dist = np.empty(cap, dtype=np.float64)
@@ -237,6 +239,7 @@ def _band(tri, normals, h, salt, cap):
                     filled += _keep(keys, dist, face, align, mask, (base << np.uint64(1)) | side, d, f, facing, tie)
                     if filled >= limit:
                         return keys, dist, face, -1
+        share[0] = share_lo + share_span * area_done[f]
     return keys, dist, face, filled
 
 
@@ -289,8 +292,14 @@ def _salt(seed: int | None, stream: int) -> np.uint64:
     return np.uint64(np.random.default_rng([int(seed) & 0xFFFFFFFFFFFFFFFF, 0x1A77, int(stream)]).integers(0, 2**63))
 
 
+#: the share of `lattice_points`' time that its band of nodes near the faces takes (the rest sorts and
+#: projects them), measured on the bunny and CTC-01: only for its progress, never for a result
+_BAND_SHARE = 0.6
+
+
 def lattice_points(
     mesh: trimesh.Trimesh, count: int, *, seed: int | None = 0, stream: int = 0,
+    share: np.ndarray | None = None, share_range: tuple[float, float] = (0.0, 1.0),
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """About ``count`` area-uniform points on the surface, the same on any tessellation of it (see the module).
 
@@ -303,6 +312,10 @@ def lattice_points(
         points, byte for byte; None: fresh ones).
     stream : int
         A second, independent lattice for the same seed (another use of it).
+    share : (1,) float64, optional
+        Written as the points are made: the share of the caller's estimated work done, from
+        ``share_range[0]`` to ``share_range[1]`` over this call (the band face by face, by area;
+        for a progress line that reads it from another thread: nothing here depends on it).
 
     Returns
     -------
@@ -329,8 +342,11 @@ def lattice_points(
     normals = np.require(mesh.face_normals, dtype=np.float64, requirements=("C", "W"))
     salt = _salt(seed, stream)
     cap = 1 << max(10, math.ceil(math.log2(_SLOTS_PER_POINT * count / _MAX_LOAD + 1)))
+    share = np.zeros(1) if share is None else share
+    lo, hi = (float(x) for x in share_range)
+    area_done = np.cumsum(np.asarray(mesh.area_faces, dtype=np.float64)) / area  # (f,)
     while True:
-        keys, dist, face, filled = _band(tri, normals, h, salt, cap)
+        keys, dist, face, filled = _band(tri, normals, h, salt, cap, area_done, lo, _BAND_SHARE * (hi - lo), share)
         if filled >= 0:
             break
         del keys, dist, face
@@ -341,6 +357,7 @@ def lattice_points(
     del dist
     points, prio = _project(keys, face, tri, h, salt)
     visit = np.argsort(prio, kind="stable").astype(np.int64)  # ties (improbable) by node
+    share[0] = hi
     return points, face, visit
 
 

@@ -375,13 +375,15 @@ def _thin(points: np.ndarray, normals: np.ndarray, spacing: float, visit: np.nda
     return kept, owner
 
 
-def _dense_points(mesh: trimesh.Trimesh, count: int, seed: int):
+def _dense_points(mesh: trimesh.Trimesh, count: int, seed: int, share: np.ndarray | None = None,
+                  share_range: tuple[float, float] = (0.0, 1.0)):
     """Area-uniform points tied to space, not to the faces (`viewplan.coverage.lattice`).
 
     Returns (d, 3) points, (d,) face, (d,) area carried (``area_f / n_f``: each face's
-    area exactly), (f,) points per face and (d,) the thinning's visiting order.
+    area exactly), (f,) points per face and (d,) the thinning's visiting order.  ``share``
+    as in `lattice_points`.
     """
-    points, face, visit = lattice_points(mesh, count, seed=seed)
+    points, face, visit = lattice_points(mesh, count, seed=seed, share=share, share_range=share_range)
     area = np.asarray(mesh.area_faces, dtype=np.float64)
     per_face = np.bincount(face, minlength=area.size).astype(np.int64)
     carried = (area / np.maximum(per_face, 1))[face]
@@ -480,6 +482,7 @@ def _adaptive_samples(points, d_normal, spacing, curved, turn_deg, visit, report
 def sample_coverage(
     mesh: trimesh.Trimesh, spacing_mm: float, *, curved_spacing_mm: float | None = None,
     turn_deg: float = TURN_DEG, seed: int = 0, on_progress: Callable[[float], None] | None = None,
+    share: np.ndarray | None = None,
 ) -> CoverageSamples:
     """Blue-noise samples of the surface ``spacing_mm`` apart, with their area shares (see the module).
 
@@ -496,6 +499,9 @@ def sample_coverage(
     on_progress : callable(share), optional
         Called after each step with the share (0 .. 1) of the estimated work done (the steps
         weighed by `_STEP_END_SHARE`); nothing here depends on it.
+    share : (1,) float64, optional
+        The same share, written after each step and, in the dense points' step, face by face
+        (`lattice_points`): for a progress line that reads it from another thread.
 
     Returns
     -------
@@ -515,8 +521,14 @@ def sample_coverage(
     if not (math.isfinite(total) and total > 0):
         raise ValueError("the mesh has no surface area to sample")
     count = int(min(DENSE_MAX, max(64, math.ceil(DENSE_PER_SAMPLE * estimate_sample_count(total, curved)))))
-    report = on_progress if on_progress is not None else (lambda share: None)
-    points, face, carried, per_face, visit = _dense_points(mesh, count, seed)
+    share = np.zeros(1) if share is None else share
+
+    def report(done: float) -> None:
+        share[0] = done
+        if on_progress is not None:
+            on_progress(done)
+
+    points, face, carried, per_face, visit = _dense_points(mesh, count, seed, share, (0.0, _STEP_END_SHARE["dense"]))
     report(_STEP_END_SHARE["dense"])
     normals_f = np.asarray(mesh.face_normals, dtype=np.float64)
     # 2. Poisson-disk thinning in a seeded order; 3. every dense point to the nearest sample on its side
@@ -537,6 +549,7 @@ def sample_coverage(
         np.concatenate([carried, area[empty]]), area.size, kept.size,
     )
     s_area = np.bincount(cols, weights=vals, minlength=kept.size)
+    report(1.0)
     return CoverageSamples(
         point=np.ascontiguousarray(s_point), normal=np.ascontiguousarray(s_normal), face=s_face.astype(np.int64),
         area=s_area, face_unit=face_unit, face_indptr=indptr, face_sample=cols, face_weight=vals,

@@ -111,3 +111,31 @@ def test_density_holds_in_any_pose(case):
             side = np.flatnonzero(np.abs(local[:, k] - sign) < 1e-4)
             got = np.isin(face, side).sum()
             assert got == pytest.approx(box.area_faces[side].sum() / box.area * points.shape[0], rel=0.06)
+
+
+def test_the_samplings_write_their_share_of_work_from_the_band_on_without_changing_a_point():
+    import threading
+
+    mesh = trimesh.creation.icosphere(subdivisions=5, radius=30.0)
+    share = np.zeros(1)
+    seen: list[float] = []
+    stop = threading.Event()
+
+    def watch() -> None:
+        while not stop.wait(0.0005):
+            seen.append(float(share[0]))
+
+    thread = threading.Thread(target=watch)
+    thread.start()
+    told = lattice_points(mesh, 400_000, seed=3, share=share, share_range=(0.2, 0.6))
+    stop.set()
+    thread.join()
+    quiet = lattice_points(mesh, 400_000, seed=3)
+    assert all(np.array_equal(a, b) for a, b in zip(told, quiet))  # reported, never acted on
+    assert share[0] == 0.6 and seen == sorted(seen) and all(0.0 <= s <= 0.6 for s in seen)
+    assert any(0.2 < s < 0.6 for s in seen)  # the band moves the share face by face, before the call returns
+    for sample in (lambda sh: sample_coverage(mesh, 2.0, seed=1, share=sh),
+                   lambda sh: sample_candidate_points(mesh, SurfaceSpacing(4.0, 2.0, 45.0), seed=1, share=sh)):
+        sh = np.zeros(1)
+        sample(sh)
+        assert sh[0] == 1.0  # the whole estimated work, at the end
