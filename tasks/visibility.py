@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import os
+from typing import Callable
 
 import numpy as np
 
 from tasks import store
 from tasks._io import Stopwatch, load_mesh, load_scene
-from tasks.progress import chunk_reporter
+from tasks.progress import Progress, chunk_reporter
 from tasks._prefect import current_key, run_logger, stage_task
 from tasks.coverage_samples import measure_blocks, read_units
 from viewplan.constants import REASON_NAMES, REASON_TOOL_COLLIDES, REASON_VALID
@@ -69,13 +70,16 @@ def measure_poses(part: dict, poses: np.ndarray, criteria: dict, units: dict | N
     return np.asarray(indptr, np.int64), np.asarray(indices, np.int64)
 
 
-def chunk_stream(chunks: list[dict]):
-    """A function returning a fresh iterator over the chunks' CSR pairs, read one at a time."""
+def chunk_stream(chunks: list[dict], on_chunk: Callable[[int], None] | None = None):
+    """A function returning a fresh iterator over the chunks' CSR pairs, read one at a time
+    (``on_chunk(i)`` once the reader has taken chunk i and asks for the next: for a progress line)."""
 
     def reopen():
-        for c in chunks:
+        for i, c in enumerate(chunks):
             a = store.read_artifact(c, ["indptr", "indices"])
             yield a["indptr"], a["indices"]
+            if on_chunk is not None:
+                on_chunk(i)
 
     return reopen
 
@@ -162,6 +166,35 @@ def _keep_rows(reopen, keep: np.ndarray):
     return filtered
 
 
+#: the cost of a pair in the matrix's pass against the signatures' pass, and of a unit's elements step
+#: (sorting the signatures) in pairs of that pass, measured on CTC-01: only for the progress line
+_MATRIX_PASS_COST = 1.5
+_ELEMENTS_COST = 70.0
+
+
+def _matrix_progress(run_dir: str, chunks: list[dict], arm: bool, units: int) -> tuple[Progress, Callable[[int], None]]:
+    """The visibility matrix's line and its ``on_chunk`` (`chunk_stream`).
+
+    The chunks are read twice (signatures, then the matrix), with an arm once more before: each
+    chunk counts its pairs times its pass's cost, and the last pass's first chunk also the
+    elements found before it (`_ELEMENTS_COST` a unit)."""
+    pairs = [int(store.read_attrs(c)["attrs"]["measurable"]) for c in chunks]
+    weights = [1.0] * (3 if arm else 2)
+    weights[-1] = _MATRIX_PASS_COST
+    elements = _ELEMENTS_COST * units
+    bar = Progress("visibility matrix", int(sum(weights) * sum(pairs) + elements), unit="pairs (est.)",
+                   stage="visibility", run_dir=run_dir)
+    taken, done = [0], [0.0]
+
+    def on_chunk(i: int) -> None:
+        at = min(taken[0] // max(len(chunks), 1), len(weights) - 1)  # the pass under way
+        done[0] += weights[at] * pairs[i] + (elements if at == len(weights) - 1 and i == 0 else 0.0)
+        taken[0] += 1
+        bar.update(min(int(done[0]), bar.total - 1))  # a signature collision reads them once more: only the end closes
+
+    return bar, on_chunk
+
+
 @stage_task("visibility")
 def assemble_visibility_task(
     run_dir: str, part: dict, validity: dict, chunks: list[dict], reach: dict | None = None, units: dict | None = None
@@ -188,15 +221,19 @@ def assemble_visibility_task(
     """
     key = current_key()
     mesh = load_mesh(part)
+
     with Stopwatch() as sw:
         u = read_units(part, units, mesh)
         area = np.asarray(u["area"], dtype=np.float64)
-        stream, valid_index, nnz, limits = _reachable_stream(chunks, validity, reach, area.size)
-        red = reduce_chunks(stream, faces=area.size, face_area=area)
-        if valid_index.size != red.matrix.shape[1]:
-            raise RuntimeError(f"chunks hold {red.matrix.shape[1]} viewpoints, validity {valid_index.size}")
-        seen = red.face_element >= 0
-        per_face = _per_face(mesh, units, seen)
+        bar, on_chunk = _matrix_progress(run_dir, chunks, reach is not None, area.size)
+        with bar:
+            stream, valid_index, nnz, limits = _reachable_stream(chunks, validity, reach, area.size, on_chunk)
+            red = reduce_chunks(stream, faces=area.size, face_area=area)
+            if valid_index.size != red.matrix.shape[1]:
+                raise RuntimeError(f"chunks hold {red.matrix.shape[1]} viewpoints, validity {valid_index.size}")
+            seen = red.face_element >= 0
+            per_face = _per_face(mesh, units, seen)
+            bar.finish()
     stats = _chunk_stats(chunks)
     chunk_nnz = stats.pop("nnz")
     m = red.matrix
@@ -222,11 +259,13 @@ def assemble_visibility_task(
     return ref
 
 
-def _reachable_stream(chunks: list[dict], validity: dict, reach: dict | None, units: int):
+def _reachable_stream(chunks: list[dict], validity: dict, reach: dict | None, units: int,
+                      on_chunk: Callable[[int], None] | None = None):
     """The chunks' stream, the valid viewpoints it holds (p,), its nnz (None: the chunks' own) and, with
     ``reach``, the cell's limits: (u,) bool of the units some valid viewpoint measures (the plan without
-    the arm) and of those a viewpoint whose camera body is free measures (the tool-limited bound)."""
-    stream = chunk_stream(chunks)
+    the arm) and of those a viewpoint whose camera body is free measures (the tool-limited bound).
+    ``on_chunk`` as in `chunk_stream`."""
+    stream = chunk_stream(chunks, on_chunk)
     valid_index = store.read_artifact(validity, ["valid_index"])["valid_index"]
     if reach is None:
         return stream, valid_index, None, None

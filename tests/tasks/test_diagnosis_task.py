@@ -91,3 +91,12 @@ def test_recording_shows_a_layer_per_reason(run):
     rec.flush()
     assert out.stat().st_size > 0
     assert recording.DIAGNOSIS_SLUGS is DIAGNOSIS_SLUGS
+
+
+def test_the_matrix_stage_shows_its_work_known_from_its_start(run):
+    from tasks.progress import read_records
+
+    recs = [r for r in read_records(run["args"][0]) if r["what"] == "visibility matrix"]
+    assert recs and recs[0]["total"] > 0 and recs[-1]["final"]
+    assert {r["total"] for r in recs} == {recs[0]["total"]}  # the estimate made before the first chunk holds
+    assert recs[-1]["done"] == recs[-1]["total"] and [r["done"] for r in recs] == sorted(r["done"] for r in recs)
