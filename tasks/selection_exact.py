@@ -165,28 +165,29 @@ def lower_bound_task(run_dir: str, measurable: dict, reduction: dict, exact: dic
     red_problem = load_reduced(measurable)
     m = red_problem.matrix
     counter = np.zeros(2, dtype=np.int64)  # the Lagrangian's evaluations done and planned, as it runs
-    bar = Progress("lower bound", 0, unit="evaluations", stage="lower_bound", run_dir=run_dir)
-    polling = bar.polling(lambda: (int(counter[0]), int(counter[1]) or None))
-    with Stopwatch() as sw, bar, polling:
+    with Stopwatch() as sw:
         lp_max = exact.get("lp_max_nnz", 5_000_000)
         method = exact.get("bound", "lagrangian")
         red, skipped = _reduction_within(
             reduction, memory_gb,
             lambda nnz: ("lp",) if method == "lp" and (lp_max is None or nnz <= lp_max) else ("local_search",))
-        if skipped is None:
-            info = compute_lower_bound(
-                m, reduction=red, ipm_iteration_limit=int(exact["ipm_iteration_limit"]),
-                lp_rows_start=float(exact.get("lp_rows_start", 0.3)), lp_max_rounds=int(exact.get("lp_max_rounds", 20)),
-                lp_rows_per_round=exact.get("lp_rows_per_round"), lp_full_fraction=float(exact.get("lp_full_fraction", 0.5)),
-                lp_row_generation_nnz=int(exact.get("lp_row_generation_nnz", 1_000_000)),
-                lp_max_nnz=lp_max, method=method,
-                lagrangian_evaluations=int(exact.get("lagrangian_evaluations", 400)),
-                lagrangian_work=int(exact.get("lagrangian_work", 2_000_000_000)), time_limit_s=exact.get("time_limit_s"),
-                progress=counter,
-            )
-            stats = dict(red.stats)
-        else:
-            info, stats = {"lower_bound": -1, "method": "skipped"}, {}
+        # the line counts the bound's own work, the reduced instance read
+        bar = Progress("lower bound", 0, unit="evaluations", stage="lower_bound", run_dir=run_dir)
+        with bar, bar.polling(lambda: (int(counter[0]), int(counter[1]) or None)):
+            if skipped is None:
+                info = compute_lower_bound(
+                    m, reduction=red, ipm_iteration_limit=int(exact["ipm_iteration_limit"]),
+                    lp_rows_start=float(exact.get("lp_rows_start", 0.3)), lp_max_rounds=int(exact.get("lp_max_rounds", 20)),
+                    lp_rows_per_round=exact.get("lp_rows_per_round"), lp_full_fraction=float(exact.get("lp_full_fraction", 0.5)),
+                    lp_row_generation_nnz=int(exact.get("lp_row_generation_nnz", 1_000_000)),
+                    lp_max_nnz=lp_max, method=method,
+                    lagrangian_evaluations=int(exact.get("lagrangian_evaluations", 400)),
+                    lagrangian_work=int(exact.get("lagrangian_work", 2_000_000_000)), time_limit_s=exact.get("time_limit_s"),
+                    progress=counter,
+                )
+                stats = dict(red.stats)
+            else:
+                info, stats = {"lower_bound": -1, "method": "skipped"}, {}
     ref = store.write_artifact(
         run_dir, "lower_bound", key, {"lower_bound": np.asarray([info["lower_bound"]], dtype=np.int64)},
         params={"exact": exact, "memory_gb": memory_gb},
