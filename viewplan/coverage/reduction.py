@@ -192,9 +192,16 @@ class SignatureAccumulator:
         face_element = np.full(self.faces, -1, dtype=np.int32)
         if measured.size == 0:
             return face_element, np.zeros(0, dtype=np.int64)
-        keys = np.stack([self.h1[measured], self.h2[measured], self.count[measured].astype(np.uint64)], axis=1)
-        _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
-        inverse = inverse.reshape(-1)
+        h1, h2, count = self.h1[measured], self.h2[measured], self.count[measured].astype(np.uint64)
+        # the signatures sorted (h1, then h2, then the count; stable: a group's first is its lowest face),
+        # as np.unique(axis=0) would sort their rows, a third of its time
+        order = np.lexsort((count, h2, h1))
+        s1, s2, s3 = h1[order], h2[order], count[order]
+        new = np.ones(order.size, dtype=bool)
+        new[1:] = (s1[1:] != s1[:-1]) | (s2[1:] != s2[:-1]) | (s3[1:] != s3[:-1])
+        first = order[new]  # (e,) each group's first position in ``measured``
+        inverse = np.empty(order.size, dtype=np.int64)
+        inverse[order] = np.cumsum(new) - 1
         # number the groups by their lowest face (measured is increasing, so first is that face's position)
         rank = np.empty(first.size, dtype=np.int64)
         rank[np.argsort(first, kind="stable")] = np.arange(first.size)
