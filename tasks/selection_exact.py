@@ -278,34 +278,37 @@ def select_exact_task(run_dir: str, part: dict, measurable: dict, reduction: dic
               "stall": int(exact.get("local_search_stall", 50_000))}
     # the local search's steps, best step, work and neighbour-list entries, as it runs
     counter = np.zeros(4, dtype=np.int64)
-    with Stopwatch() as sw, Progress("exact cover", 0, unit="entries (est.)", stage="select_exact", run_dir=run_dir) as bar:
+    with Stopwatch() as sw:
         mip_max = exact.get("mip_max_nnz", 200_000)
         red, skipped = _reduction_within(
             reduction, memory_gb,
             lambda nnz: ("local_search",) + (("mip",) if mip_max is None or nnz <= mip_max else ()))
-        if skipped is None:
-            work = CoverSearchWork(red.matrix, budget > 0, limits)
-            bar.update(0, total=work.read(counter)[1])
-            with bar.polling(lambda: work.read(counter)):
-                result = select_exact(
-                    m, area, node_limit=exact.get("node_limit"), lp_iteration_limit=exact.get("lp_iteration_limit"),
-                    time_limit_s=exact.get("time_limit_s"), mip_rel_gap=float(exact.get("mip_rel_gap", 0.0)),
-                    warm_start=starts or None, reduction=red, bound=lb["lower_bound"] if lb["lower_bound"] >= 0 else None,
-                    compute_bound=False, local_search_steps=budget, local_search_work=limits["work"],
-                    local_search_stall=limits["stall"], mip_max_nnz=mip_max, seed=seed, local_search_progress=counter,
-                    on_iteration=lambda i, values: bar.hold("then the MIP") if values.get("phase") == "local_search" else None,
+        work = CoverSearchWork(red.matrix, budget > 0, limits) if skipped is None else None
+        # the line counts the cover's own work, from the reduced instance read on
+        with Progress("exact cover", 0 if work is None else work.read(counter)[1], unit="entries (est.)",
+                      stage="select_exact", run_dir=run_dir) as bar:
+            if work is not None:
+                with bar.polling(lambda: work.read(counter)):
+                    result = select_exact(
+                        m, area, node_limit=exact.get("node_limit"), lp_iteration_limit=exact.get("lp_iteration_limit"),
+                        time_limit_s=exact.get("time_limit_s"), mip_rel_gap=float(exact.get("mip_rel_gap", 0.0)),
+                        warm_start=starts or None, reduction=red,
+                        bound=lb["lower_bound"] if lb["lower_bound"] >= 0 else None, compute_bound=False,
+                        local_search_steps=budget, local_search_work=limits["work"], local_search_stall=limits["stall"],
+                        mip_max_nnz=mip_max, seed=seed, local_search_progress=counter,
+                        on_iteration=lambda i, values: bar.hold("then the MIP") if values.get("phase") == "local_search" else None,
+                    )
+                done = work.finished(result.info)
+                bar.update(done, total=done)  # the search's true end: the line is done
+                order, steps = _order_by_area_added(m, area, result.selected_index)
+                result.selected_index = order
+                result.trace.update(steps)
+            else:
+                result = SelectionResult(
+                    selected_index=np.zeros(0, dtype=np.int64),
+                    trace={"area_added": np.zeros(0), "missing_area": np.zeros(0)},
+                    info={"count": 0, "valid": False, "status": "skipped"},
                 )
-            done = work.finished(result.info)
-            bar.update(done, total=done)  # the search's true end: the line is done
-            order, steps = _order_by_area_added(m, area, result.selected_index)
-            result.selected_index = order
-            result.trace.update(steps)
-        else:
-            result = SelectionResult(
-                selected_index=np.zeros(0, dtype=np.int64),
-                trace={"area_added": np.zeros(0), "missing_area": np.zeros(0)},
-                info={"count": 0, "valid": False, "status": "skipped"},
-            )
     return _write_selection(
         run_dir, "select_exact", key, result, red_problem, {"exact": exact, "memory_gb": memory_gb, "seed": seed},
         {"part": part["hash"], "measurable": measurable["hash"], "reduction": reduction["hash"],

@@ -158,7 +158,8 @@ def neighbour_list_entries(matrix: sp.sparray) -> int:
     -------
     int
     """
-    length = np.diff(sp.csr_array(matrix).indptr).astype(np.int64)  # (r,) columns per row
+    a = sp.csc_array(matrix)
+    length = np.bincount(a.indices, minlength=a.shape[0]).astype(np.int64)  # (r,) columns per row
     return int(2 * np.dot(length, length))
 
 
