@@ -142,3 +142,27 @@ def test_a_stage_of_a_second_keeps_a_record_at_its_tenth(tmp_path, monkeypatch):
     later = [r for r in recs if r["t_s"] >= 0.1 * t_end and not r["final"]]
     assert later and later[0]["t_s"] <= 0.1 * t_end + RECORD_INTERVAL_S + 0.1
     assert any(r["eta_s"] is not None for r in recs if r["t_s"] <= 0.4 * t_end)
+
+
+def test_the_exact_covers_work_is_known_before_its_search_and_ends_at_its_counts():
+    import scipy.sparse as sp
+
+    from tasks.selection_exact import CoverSearchWork
+    from viewplan.selection.exact import _greedy_cover, _repair
+    from viewplan.selection.localsearch import improve_cover, neighbour_list_entries
+
+    rng = np.random.default_rng(4)
+    dense = rng.random((600, 90)) < 0.06
+    dense[np.arange(600), rng.integers(0, 90, 600)] = True
+    a = sp.csc_array(dense)
+    limits = {"steps": 4000, "work": 10_000_000_000, "stall": 1000}
+    work = CoverSearchWork(a, True, limits)
+    counter = np.zeros(4, dtype=np.int64)
+    done, total = work.read(counter)
+    assert done == 0 and total > work.list_entries == neighbour_list_entries(a) > 0  # before the first count
+    res = improve_cover(a, _repair(a, _greedy_cover(a)), steps=limits["steps"], work=limits["work"],
+                        stall=limits["stall"], seed=0, progress=counter)
+    end = work.finished({"local_search_work": res.work})
+    assert work.read(counter)[0] == end == work.list_entries + res.work  # the line ends at what was counted
+    assert 0.25 < total / end < 4.0  # the estimate from the instance alone, of the order of the work done
+    assert CoverSearchWork(a, True, limits).read(np.zeros(4, dtype=np.int64)) == (done, total)  # deterministic
