@@ -23,8 +23,9 @@ from tasks._prefect import current_key, stage_task
 from tasks.progress import Progress
 from tasks.selection import read_face_unit, _order_by_area_added, _write_selection, read_lower_bound
 from viewplan.selection.greedy import SelectionResult
-from viewplan.selection.localsearch import projected_steps
+from viewplan.selection.localsearch import estimate_step_entries, neighbour_list_entries, projected_steps
 from viewplan.selection.exact import (
+    ReductionProgress,
     SetCoverReduction,
     compute_lower_bound,
     estimate_cover_bytes,
@@ -79,10 +80,16 @@ def reduce_cover_task(run_dir: str, measurable: dict, memory_gb: float) -> dict:
     """
     key = current_key()
     m = load_reduced(measurable).matrix
-    with Stopwatch() as sw:
+    progress = ReductionProgress()
+    bar = Progress("cover reduction", 0, unit="entries (est.)", stage="cover_reduction", run_dir=run_dir,
+                   since_start=True)
+    with Stopwatch() as sw, bar:
         skipped = _too_big(m.shape[0], m.shape[1], m.nnz, memory_gb, ("reduce",))
         if skipped is None:
-            red = reduce_set_cover(m)
+            with bar.polling(progress.read):
+                red = reduce_set_cover(m, progress=progress)
+            done = progress.read()[0]
+            bar.update(done, total=done)
             a = sp.csc_array(red.matrix)
             a.sort_indices()
             arrays = {"indptr": a.indptr.astype(np.int64), "indices": a.indices.astype(np.int64),
@@ -158,28 +165,29 @@ def lower_bound_task(run_dir: str, measurable: dict, reduction: dict, exact: dic
     red_problem = load_reduced(measurable)
     m = red_problem.matrix
     counter = np.zeros(2, dtype=np.int64)  # the Lagrangian's evaluations done and planned, as it runs
-    bar = Progress("lower bound", 0, unit="evaluations", stage="lower_bound", run_dir=run_dir)
-    polling = bar.polling(lambda: (int(counter[0]), int(counter[1]) or None))
-    with Stopwatch() as sw, bar, polling:
+    with Stopwatch() as sw:
         lp_max = exact.get("lp_max_nnz", 5_000_000)
         method = exact.get("bound", "lagrangian")
         red, skipped = _reduction_within(
             reduction, memory_gb,
             lambda nnz: ("lp",) if method == "lp" and (lp_max is None or nnz <= lp_max) else ("local_search",))
-        if skipped is None:
-            info = compute_lower_bound(
-                m, reduction=red, ipm_iteration_limit=int(exact["ipm_iteration_limit"]),
-                lp_rows_start=float(exact.get("lp_rows_start", 0.3)), lp_max_rounds=int(exact.get("lp_max_rounds", 20)),
-                lp_rows_per_round=exact.get("lp_rows_per_round"), lp_full_fraction=float(exact.get("lp_full_fraction", 0.5)),
-                lp_row_generation_nnz=int(exact.get("lp_row_generation_nnz", 1_000_000)),
-                lp_max_nnz=lp_max, method=method,
-                lagrangian_evaluations=int(exact.get("lagrangian_evaluations", 400)),
-                lagrangian_work=int(exact.get("lagrangian_work", 2_000_000_000)), time_limit_s=exact.get("time_limit_s"),
-                progress=counter,
-            )
-            stats = dict(red.stats)
-        else:
-            info, stats = {"lower_bound": -1, "method": "skipped"}, {}
+        # the line counts the bound's own work, the reduced instance read
+        bar = Progress("lower bound", 0, unit="evaluations", stage="lower_bound", run_dir=run_dir)
+        with bar, bar.polling(lambda: (int(counter[0]), int(counter[1]) or None)):
+            if skipped is None:
+                info = compute_lower_bound(
+                    m, reduction=red, ipm_iteration_limit=int(exact["ipm_iteration_limit"]),
+                    lp_rows_start=float(exact.get("lp_rows_start", 0.3)), lp_max_rounds=int(exact.get("lp_max_rounds", 20)),
+                    lp_rows_per_round=exact.get("lp_rows_per_round"), lp_full_fraction=float(exact.get("lp_full_fraction", 0.5)),
+                    lp_row_generation_nnz=int(exact.get("lp_row_generation_nnz", 1_000_000)),
+                    lp_max_nnz=lp_max, method=method,
+                    lagrangian_evaluations=int(exact.get("lagrangian_evaluations", 400)),
+                    lagrangian_work=int(exact.get("lagrangian_work", 2_000_000_000)), time_limit_s=exact.get("time_limit_s"),
+                    progress=counter,
+                )
+                stats = dict(red.stats)
+            else:
+                info, stats = {"lower_bound": -1, "method": "skipped"}, {}
     ref = store.write_artifact(
         run_dir, "lower_bound", key, {"lower_bound": np.asarray([info["lower_bound"]], dtype=np.int64)},
         params={"exact": exact, "memory_gb": memory_gb},
@@ -189,6 +197,45 @@ def lower_bound_task(run_dir: str, measurable: dict, reduction: dict, exact: dic
     )
     ref["meta"] = {"lower_bound": int(info["lower_bound"]), "skipped": skipped}
     return ref
+
+
+class CoverSearchWork:
+    """The exact cover's work in matrix entries visited, estimated from its reduced instance and
+    counted as the local search runs: what its progress line shows.
+
+    Two parts, both counted by the search's kernels as they run: the columns' neighbour lists
+    (`neighbour_list_entries`) and the search's own work count, projected to its likely end
+    (`projected_steps` times the entries per step: estimated from the instance,
+    `estimate_step_entries`, until the search has stepped, then as counted).  What comes before
+    them (the warm starts) counts nothing, so the line's rate is measured from the lists on; the
+    MIP after them, when it runs, is not in this unit (the line holds).  Nothing computed
+    depends on it.
+
+    Parameters
+    ----------
+    matrix : (r, c) sparse bool, the reduced instance
+    searched : whether the local search is asked for (a step budget above 0)
+    limits : ``steps``, ``work``, ``stall``: the search's limits (`projected_steps`)
+    """
+
+    def __init__(self, matrix, searched: bool, limits: dict) -> None:
+        self.limits = dict(limits)
+        self.list_entries = neighbour_list_entries(matrix) if searched and matrix.shape[0] else 0
+        self.step_entries = estimate_step_entries(matrix) if self.list_entries else 0.0
+
+    def read(self, counter: np.ndarray) -> tuple[int, int]:
+        """(entries done, entries in all as projected now) from the search's ``counter``
+        (steps begun, best step, work, neighbour-list entries scanned)."""
+        steps, best, spent, listed = (int(x) for x in counter[:4])
+        per_step = spent / steps if steps > 0 and spent > 0 else self.step_entries
+        search = max(spent, round(projected_steps(steps, best, spent, **self.limits) * per_step))
+        done = min(listed, self.list_entries) + spent
+        return done, max(self.list_entries + search, done + 1)
+
+    def finished(self, info: dict) -> int:
+        """The entries of the whole search, from its result's ``info`` (deterministic: counts only)."""
+        work = int(info.get("local_search_work", 0))
+        return (self.list_entries if work else 0) + work
 
 
 @stage_task("select_exact")
@@ -229,38 +276,39 @@ def select_exact_task(run_dir: str, part: dict, measurable: dict, reduction: dic
     budget = int(exact.get("local_search_steps", 200_000))
     limits = {"steps": budget, "work": int(exact.get("local_search_work", 10_000_000_000)),
               "stall": int(exact.get("local_search_stall", 50_000))}
-    counter = np.zeros(3, dtype=np.int64)  # the local search's steps, best step and work, as it runs
-
-    def read() -> tuple[int, int]:
-        done, best, spent = (int(x) for x in counter)
-        return done, projected_steps(done, best, spent, **limits)
-
-    with Stopwatch() as sw, Progress("exact cover", budget, unit="steps", stage="select_exact", run_dir=run_dir) as bar:
+    # the local search's steps, best step, work and neighbour-list entries, as it runs
+    counter = np.zeros(4, dtype=np.int64)
+    with Stopwatch() as sw:
         mip_max = exact.get("mip_max_nnz", 200_000)
         red, skipped = _reduction_within(
             reduction, memory_gb,
             lambda nnz: ("local_search",) + (("mip",) if mip_max is None or nnz <= mip_max else ()))
-        if skipped is None:
-            with bar.polling(read):
-                result = select_exact(
-                    m, area, node_limit=exact.get("node_limit"), lp_iteration_limit=exact.get("lp_iteration_limit"),
-                    time_limit_s=exact.get("time_limit_s"), mip_rel_gap=float(exact.get("mip_rel_gap", 0.0)),
-                    warm_start=starts or None, reduction=red, bound=lb["lower_bound"] if lb["lower_bound"] >= 0 else None,
-                    compute_bound=False, local_search_steps=budget, local_search_work=limits["work"],
-                    local_search_stall=limits["stall"], mip_max_nnz=mip_max, seed=seed, local_search_progress=counter,
-                    on_iteration=lambda i, values: bar.hold("then the MIP") if values.get("phase") == "local_search" else None,
+        work = CoverSearchWork(red.matrix, budget > 0, limits) if skipped is None else None
+        # the line counts the cover's own work, from the reduced instance read on
+        with Progress("exact cover", 0 if work is None else work.read(counter)[1], unit="entries (est.)",
+                      stage="select_exact", run_dir=run_dir) as bar:
+            if work is not None:
+                with bar.polling(lambda: work.read(counter)):
+                    result = select_exact(
+                        m, area, node_limit=exact.get("node_limit"), lp_iteration_limit=exact.get("lp_iteration_limit"),
+                        time_limit_s=exact.get("time_limit_s"), mip_rel_gap=float(exact.get("mip_rel_gap", 0.0)),
+                        warm_start=starts or None, reduction=red,
+                        bound=lb["lower_bound"] if lb["lower_bound"] >= 0 else None, compute_bound=False,
+                        local_search_steps=budget, local_search_work=limits["work"], local_search_stall=limits["stall"],
+                        mip_max_nnz=mip_max, seed=seed, local_search_progress=counter,
+                        on_iteration=lambda i, values: bar.hold("then the MIP") if values.get("phase") == "local_search" else None,
+                    )
+                done = work.finished(result.info)
+                bar.update(done, total=done)  # the search's true end: the line is done
+                order, steps = _order_by_area_added(m, area, result.selected_index)
+                result.selected_index = order
+                result.trace.update(steps)
+            else:
+                result = SelectionResult(
+                    selected_index=np.zeros(0, dtype=np.int64),
+                    trace={"area_added": np.zeros(0), "missing_area": np.zeros(0)},
+                    info={"count": 0, "valid": False, "status": "skipped"},
                 )
-            steps_done = int(result.info.get("local_search_steps", 0))
-            bar.update(steps_done, total=steps_done)  # the search's true end: the line is done
-            order, steps = _order_by_area_added(m, area, result.selected_index)
-            result.selected_index = order
-            result.trace.update(steps)
-        else:
-            result = SelectionResult(
-                selected_index=np.zeros(0, dtype=np.int64),
-                trace={"area_added": np.zeros(0), "missing_area": np.zeros(0)},
-                info={"count": 0, "valid": False, "status": "skipped"},
-            )
     return _write_selection(
         run_dir, "select_exact", key, result, red_problem, {"exact": exact, "memory_gb": memory_gb, "seed": seed},
         {"part": part["hash"], "measurable": measurable["hash"], "reduction": reduction["hash"],

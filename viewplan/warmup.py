@@ -51,11 +51,12 @@ _C1B, _C3B = "boolean[::1]", "boolean[:, :, ::1]"
 #: the order of its stages; their callees (``_los``, ``_reverse``, ...) compile with them
 DEFAULT_PLAN_KERNELS: tuple[tuple[str, str, str], ...] = (
     # samples: the dense points tied to space (candidates and coverage samples alike)
-    ("viewplan.coverage.lattice", "_band", f"{_C3F}, {_C2F}, float64, uint64, int64"),
+    ("viewplan.coverage.lattice", "_band", f"{_C3F}, {_C2F}, float64, uint64, int64, {_C1F}, float64, float64, {_C1F}"),
     ("viewplan.coverage.lattice", "_project", f"uint64[::1], {_C1I}, {_C3F}, float64, uint64"),
     # samples: candidate points (sample_candidate_points, thin_faces)
     ("viewplan.coverage.candidate_points", "_cell_keys", f"{_C2F}, {_C1F}, float64, {_C1I}"),
-    ("viewplan.coverage.candidate_points", "_max_turn", f"{_C2F}, {_C2F}, {_C1I}, {_C1I}, {_C1I}, float64, float64"),
+    ("viewplan.coverage.candidate_points", "_max_turn",
+     f"{_C2F}, {_C2F}, {_C1I}, {_C1I}, {_C1I}, float64, float64, float64, float64, {_C1F}"),
     ("viewplan.coverage.candidate_points", "_poisson_thin", f"{_C2F}, {_C1F}, {_C1I}, {_C1F}, float64, {_C1I}"),
     ("viewplan.coverage.lattice", "_cell_priority", f"{_C2F}, float64, uint64"),
     # coverage samples: the hashed grid, the Poisson-disk thinning and the owners
@@ -75,8 +76,9 @@ DEFAULT_PLAN_KERNELS: tuple[tuple[str, str, str], ...] = (
     # diagnosis: the criteria of the faces nobody covers
     ("viewplan.coverage.visibility", "_codes_kernel", f"{_C2F}, {_C3F}, {_C2F}, {_C2F}, {_C1F}"),
     # lower bound and exact cover: the set-cover reductions
+    ("viewplan.selection.exact", "_rarest_lengths", f"{_C1I}, {_C1I}, {_C1I}"),
     ("viewplan.selection.exact", "_superset_rows_part",
-     f"{_C1I}, {_C1I}, {_C1I}, {_C1I}, {_C1I}, {_C1B}, int64, int64, {_C1B}"),
+     f"{_C1I}, {_C1I}, {_C1I}, {_C1I}, {_C1I}, {_C1B}, int64, int64, {_C1B}, {_C1I}, {_C1I}"),
     ("viewplan.selection.exact", "_dominated_columns", f"{_C1I}, {_C1I}, {_C1I}, {_C1I}"),
     # lower bound: the Lagrangian (smoothed dual ascent, its exact value)
     ("viewplan.selection.lagrangian", "_climb", f"{_C1F}, {_C1F}, float64, int64, int64, {_C1I}, {_C1I}, {_C1I}"),
@@ -96,7 +98,7 @@ DEFAULT_PLAN_KERNELS: tuple[tuple[str, str, str], ...] = (
     # exact cover: the row-weighting local search, last although its stage runs before the distance
     # rows: it runs only where the heuristic cover is above the bound (not on the demo part), and the
     # kernels after it in stage order are needed by every plan
-    ("viewplan.selection.localsearch", "_neighbour_lists", f"{_C1I}, {_C1I}, {_C1I}, {_C1I}"),
+    ("viewplan.selection.localsearch", "_neighbour_lists", f"{_C1I}, {_C1I}, {_C1I}, {_C1I}, {_C1I}"),
     ("viewplan.selection.localsearch", "_rwls",
      f"{_C1I}, {_C1I}, {_C1I}, {_C1I}, {_C1I}, int32[::1], {_C1I}, int64, int64, int64, int64, {_C1I}"),
 )
