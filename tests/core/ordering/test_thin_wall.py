@@ -61,13 +61,18 @@ def test_a_leg_across_a_thin_wall_keeps_the_clearance(thin_wall):
     assert np.array_equal(again[0], new)  # deterministic
 
 
-def test_the_tool_path_across_the_wall(thin_wall):
-    mesh, grid, scene, x_wall, stops = thin_wall
+def _across_the_wall(thin_wall):
+    """The thin wall's stops and two more either side of it: (poses (n, 4, 4), order, distances (n, n) mm, pos)."""
+    _, _, _, x_wall, stops = thin_wall
     pos = np.vstack([stops, [[x_wall - 25.0, -15.0, 8.0], [x_wall + 25.0, 15.0, 8.0]]])
     poses = np.tile(np.eye(4), (len(pos), 1, 1))
     poses[:, :3, 3] = pos
-    d = np.linalg.norm(pos[:, None] - pos[None], axis=2)
-    order = np.array([0, 1, 3, 2])
+    return poses, np.array([0, 1, 3, 2]), np.linalg.norm(pos[:, None] - pos[None], axis=2), pos
+
+
+def test_the_tool_path_across_the_wall(thin_wall):
+    mesh, grid, scene, x_wall, stops = thin_wall
+    poses, order, d, pos = _across_the_wall(thin_wall)
     runs = [plan_toolpath(grid, poses, order, d, np.arange(len(pos)), mesh_scene_or_mesh=scene, home_mm=None, closed=True)
             for _ in range(2)]
     assert runs[0].json_text() == runs[1].json_text()  # same inputs, same bytes
@@ -104,11 +109,7 @@ def test_the_checker_samples_every_quarter_millimetre_and_signs_the_inside():
 
 def test_the_tool_path_reports_its_legs_and_its_replanning_without_changing_it(thin_wall):
     mesh, grid, scene, x_wall, stops = thin_wall
-    pos = np.vstack([stops, [[x_wall - 25.0, -15.0, 8.0], [x_wall + 25.0, 15.0, 8.0]]])
-    poses = np.tile(np.eye(4), (len(pos), 1, 1))
-    poses[:, :3, 3] = pos
-    d = np.linalg.norm(pos[:, None] - pos[None], axis=2)
-    order = np.array([0, 1, 3, 2])
+    poses, order, d, pos = _across_the_wall(thin_wall)
     legs, grids = [], []
     quiet = plan_toolpath(grid, poses, order, d, np.arange(len(pos)), mesh_scene_or_mesh=scene, home_mm=None, closed=True)
     told = plan_toolpath(grid, poses, order, d, np.arange(len(pos)), mesh_scene_or_mesh=scene, home_mm=None, closed=True,
