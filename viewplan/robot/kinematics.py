@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from viewplan.robot._matrix4 import matmul4_into
 from viewplan.robot.models import ChainModel, OPWModel, RobotModel, URModel
 
 __all__ = [
@@ -127,6 +128,28 @@ def _inv(T: np.ndarray) -> np.ndarray:
     return Ti
 
 
+def _frames_in_arm(frames: np.ndarray, T_base_solver, T_solver6_tip) -> np.ndarray:
+    """(..., 7, 4, 4) solver frames (DH or OPW, base .. flange) in the arm's base, the last one at the tip.
+
+    ``T_base_solver``, ``T_solver6_tip`` : (4, 4) rows (m) or None (the same frame).
+    """
+    if T_base_solver is not None:
+        frames = np.asarray(T_base_solver) @ frames
+    if T_solver6_tip is not None:
+        frames[..., 6, :, :] = frames[..., 6, :, :] @ np.asarray(T_solver6_tip)
+    return frames
+
+
+def _pose_in_solver(T_base_tip: np.ndarray, T_base_solver, T_solver6_tip) -> np.ndarray:
+    """(n, 4, 4) tip poses in the arm's base -> the solver's flange (frame 6) in the solver's base; inverse of `_frames_in_arm`."""
+    T = T_base_tip
+    if T_base_solver is not None:
+        T = _inv(np.asarray(T_base_solver)) @ T
+    if T_solver6_tip is not None:
+        T = T @ _inv(np.asarray(T_solver6_tip))
+    return T
+
+
 # ---------------------------------------------------------------------------- FK
 
 
@@ -158,13 +181,8 @@ def _dh_chain(q, a, d, ca, sa, out):  # pragma: no cover - compiled
             A[3, 1] = 0.0
             A[3, 2] = 0.0
             A[3, 3] = 1.0
-            Tn = np.zeros((4, 4))
-            for r in range(4):
-                for c in range(4):
-                    acc = 0.0
-                    for m in range(4):
-                        acc += T[r, m] * A[m, c]
-                    Tn[r, c] = acc
+            Tn = np.empty((4, 4))
+            matmul4_into(T, A, Tn)
             T = Tn
             out[k, i + 1] = T
 
@@ -183,10 +201,7 @@ def _ur_frames(model: URModel, q: np.ndarray) -> np.ndarray:
     ca, sa = np.cos(al), np.sin(al)
     ca[np.abs(ca) < 1e-15] = 0.0  # cos(pi/2) exactly 0, as in the published DH
     _dh_chain(flat, a, d, ca, sa, out)
-    if model.T_base_dh is not None:
-        out = np.asarray(model.T_base_dh) @ out
-    if model.T_dh6_tip is not None:
-        out[:, 6] = out[:, 6] @ np.asarray(model.T_dh6_tip)
+    out = _frames_in_arm(out, model.T_base_dh, model.T_dh6_tip)
     return out.reshape(q.shape[:-1] + (7, 4, 4))
 
 
@@ -217,11 +232,7 @@ def _opw_frames(model: OPWModel, q: np.ndarray) -> np.ndarray:
     ):
         frames[..., k, :3, :3] = R
         frames[..., k, :3, 3] = p
-    if model.T_base_opw is not None:
-        frames = np.asarray(model.T_base_opw) @ frames
-    if model.T_opw6_tip is not None:
-        frames[..., 6, :, :] = frames[..., 6, :, :] @ np.asarray(model.T_opw6_tip)
-    return frames
+    return _frames_in_arm(frames, model.T_base_opw, model.T_opw6_tip)
 
 
 def _chain_model_frames(model: ChainModel, q: np.ndarray) -> np.ndarray:
@@ -401,12 +412,7 @@ def ik(model: RobotModel, T_base_flange: np.ndarray) -> tuple[np.ndarray, np.nda
     if T.shape[0] == 0:
         return np.zeros((0, IK_BRANCHES, model.dof)), np.zeros((0, IK_BRANCHES), bool)
     if isinstance(model, URModel):
-        T_dh = T
-        if model.T_base_dh is not None:
-            T_dh = _inv(np.asarray(model.T_base_dh)) @ T_dh
-        if model.T_dh6_tip is not None:
-            T_dh = T_dh @ _inv(np.asarray(model.T_dh6_tip))
-        q, ok = _ur_ik(model, T_dh)
+        q, ok = _ur_ik(model, _pose_in_solver(T, model.T_base_dh, model.T_dh6_tip))
         q = (q - np.asarray(model.joint_offsets_rad, float)) * np.asarray(model.joint_signs, float)
     elif isinstance(model, ChainModel):
         from viewplan.robot.numeric_ik import ik_numeric
@@ -415,12 +421,7 @@ def ik(model: RobotModel, T_base_flange: np.ndarray) -> tuple[np.ndarray, np.nda
                            branches=IK_BRANCHES, redundant_joint=model.redundant_joint,
                            redundancy_step_deg=model.redundancy_step_deg)
     else:
-        T_opw = T
-        if model.T_base_opw is not None:
-            T_opw = _inv(np.asarray(model.T_base_opw)) @ T_opw
-        if model.T_opw6_tip is not None:
-            T_opw = T_opw @ _inv(np.asarray(model.T_opw6_tip))
-        q, ok = _opw_ik(model, T_opw)
+        q, ok = _opw_ik(model, _pose_in_solver(T, model.T_base_opw, model.T_opw6_tip))
     q = np.where(ok[..., None], np.mod(q + math.pi, 2 * math.pi) - math.pi, np.nan)
     # verify every branch by FK: never return garbage
     Tq = fk(model, np.where(ok[..., None], q, 0.0))

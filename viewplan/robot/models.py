@@ -74,20 +74,31 @@ class Capsule:
     b_local_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
-@dataclass(frozen=True)
-class _Limits:
-    #: (6,) lower joint limits, rad
+@dataclass(frozen=True, eq=False, kw_only=True)
+class _ArmModel:
+    """What every arm model holds besides its kinematics: limits and link solids (keyword-only).
+
+    Attributes
+    ----------
+    q_min_rad, q_max_rad : (d,) tuple of float
+        Joint limits, rad.
+    qd_max_rad_s, qdd_max_rad_s2 : (d,) tuple of float
+        Joint speed (rad/s) and acceleration (rad/s^2) limits.
+    link_capsules : tuple of Capsule
+    self_collision_pairs : tuple of (int, int)
+        Capsule index pairs tested for self-collision (tool capsule = ``len(link_capsules)``).
+    """
+
     q_min_rad: tuple[float, ...]
-    #: (6,) upper joint limits, rad
     q_max_rad: tuple[float, ...]
-    #: (6,) joint speed limits, rad/s
     qd_max_rad_s: tuple[float, ...]
-    #: (6,) joint acceleration limits, rad/s^2
     qdd_max_rad_s2: tuple[float, ...]
+    link_capsules: tuple[Capsule, ...]
+    self_collision_pairs: tuple[tuple[int, int], ...]
 
 
 @dataclass(frozen=True)
-class URModel:
+class URModel(_ArmModel):
     """A Universal Robots arm from its standard DH parameters (metres, radians).
 
     Attributes
@@ -112,12 +123,6 @@ class URModel:
     d4_m: float
     d5_m: float
     d6_m: float
-    q_min_rad: tuple[float, ...]
-    q_max_rad: tuple[float, ...]
-    qd_max_rad_s: tuple[float, ...]
-    qdd_max_rad_s2: tuple[float, ...]
-    link_capsules: tuple[Capsule, ...]
-    self_collision_pairs: tuple[tuple[int, int], ...]
     family: str = field(default="ur", init=False)
     #: (6,) ``theta_dh = sign * q + offset``: the URDF's joint values against the DH angles
     joint_signs: tuple[int, ...] = (1, 1, 1, 1, 1, 1)
@@ -154,7 +159,7 @@ class URModel:
 
 
 @dataclass(frozen=True)
-class OPWModel:
+class OPWModel(_ArmModel):
     """An ortho-parallel arm with a spherical wrist (Brandstoetter et al. 2014), metres, radians.
 
     Attributes
@@ -185,12 +190,6 @@ class OPWModel:
     c4_m: float
     offsets_rad: tuple[float, ...]
     sign_corrections: tuple[int, ...]
-    q_min_rad: tuple[float, ...]
-    q_max_rad: tuple[float, ...]
-    qd_max_rad_s: tuple[float, ...]
-    qdd_max_rad_s2: tuple[float, ...]
-    link_capsules: tuple[Capsule, ...]
-    self_collision_pairs: tuple[tuple[int, int], ...]
     family: str = field(default="opw", init=False)
     #: (4, 4) rows, m: the OPW base frame (axis 1 along z) in the arm's base frame (None: the same frame)
     T_base_opw: tuple[tuple[float, ...], ...] | None = None
@@ -211,7 +210,7 @@ class OPWModel:
 
 
 @dataclass(frozen=True, eq=False)
-class ChainModel:
+class ChainModel(_ArmModel):
     """An arm from its URDF with neither UR nor OPW geometry (6 or 7 revolute joints): the chain's own FK, numerical IK.
 
     Attributes
@@ -231,12 +230,6 @@ class ChainModel:
 
     name: str
     chain: object
-    q_min_rad: tuple[float, ...]
-    q_max_rad: tuple[float, ...]
-    qd_max_rad_s: tuple[float, ...]
-    qdd_max_rad_s2: tuple[float, ...]
-    link_capsules: tuple[Capsule, ...]
-    self_collision_pairs: tuple[tuple[int, int], ...]
     family: str = field(default="chain", init=False)
     joint_names: tuple[str, ...] = ()
     source: str = ""

@@ -30,6 +30,7 @@ import math
 import numba
 import numpy as np
 
+from viewplan.robot._matrix4 import matmul4_into
 from viewplan.robot.urdf import UrdfChain
 
 __all__ = ["NUMERIC_TOL_M", "NUMERIC_TOL_RAD", "DEDUP_RAD", "DAMPING", "MAX_STEP_RAD", "ABANDON_AT", "ABANDON_ERROR_M",
@@ -65,12 +66,7 @@ def _tip_and_jacobian(origins, axes, kinds, dof_index, q, free, T, J, W, P, tmp,
         for j in range(4):
             T[i, j] = 1.0 if i == j else 0.0
     for e in range(k):
-        for i in range(4):
-            for j in range(4):
-                s = 0.0
-                for m in range(4):
-                    s += T[i, m] * origins[e, m, j]
-                tmp[i, j] = s
+        matmul4_into(T, origins[e], tmp)
         T[:, :] = tmp
         if kinds[e] == 0:
             continue
@@ -95,12 +91,7 @@ def _tip_and_jacobian(origins, axes, kinds, dof_index, q, free, T, J, W, P, tmp,
             M[2, 0] = z * x * v - y * s_
             M[2, 1] = z * y * v + x * s_
             M[2, 2] = c_ + z * z * v
-        for i in range(4):
-            for j in range(4):
-                s = 0.0
-                for m in range(4):
-                    s += T[i, m] * M[m, j]
-                tmp[i, j] = s
+        matmul4_into(T, M, tmp)
         T[:, :] = tmp
         for i in range(3):
             W[d, i] = T[i, 0] * x + T[i, 1] * y + T[i, 2] * z

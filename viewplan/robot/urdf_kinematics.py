@@ -64,21 +64,40 @@ def _foot(point, p, w) -> np.ndarray:
     return p + float((point - p) @ w) * w
 
 
+def _six_revolute_axes(chain: UrdfChain) -> tuple[str, np.ndarray, np.ndarray]:
+    """The joint axes at the zero configuration: ``(why, w, p)``, why '' for six revolute joints.
+
+    w, p : (6, 3) unit axis directions and a point on each axis (m); empty when ``why`` is set.
+    """
+    if chain.dof != 6 or any(chain.kinds[e] != "revolute" for e in np.flatnonzero(chain.dof_index >= 0)):
+        return f"{chain.dof} joints, not six revolute ones", np.zeros((0, 3)), np.zeros((0, 3))
+    w, p = joint_axes_at(chain, chain_frames(chain, np.zeros(6)))
+    return "", w, p
+
+
+def _axis_pattern_failure(w: np.ndarray, pattern: tuple[tuple[int, str, int], ...]) -> str:
+    """'' when the axes w (6, 3) follow ``pattern``, else one phrase naming the first pair that does not.
+
+    ``pattern`` rows: ``(i, relation, j)``, 1-based axis numbers, relation 'perpendicular' or 'parallel'.
+    """
+    for i, relation, j in pattern:
+        u, v = w[i - 1], w[j - 1]
+        if relation == "perpendicular" and not abs(u @ v) < _AXIS_TOL:
+            return f"axis {i} is not perpendicular to axis {j}"
+        if relation == "parallel" and not np.linalg.norm(np.cross(u, v)) < _AXIS_TOL:
+            return f"axes {i} and {j} are not parallel"
+    return ""
+
+
 def detect_ur(chain: UrdfChain) -> str:
     """'' when the chain has UR geometry, else one phrase saying which condition fails."""
-    if chain.dof != 6 or any(chain.kinds[e] != "revolute" for e in np.flatnonzero(chain.dof_index >= 0)):
-        return f"{chain.dof} joints, not six revolute ones"
-    w, p = joint_axes_at(chain, chain_frames(chain, np.zeros(6)))
-    checks = [
-        (abs(w[0] @ w[1]) < _AXIS_TOL, "axis 1 is not perpendicular to axis 2"),
-        (np.linalg.norm(np.cross(w[1], w[2])) < _AXIS_TOL, "axes 2 and 3 are not parallel"),
-        (np.linalg.norm(np.cross(w[2], w[3])) < _AXIS_TOL, "axes 3 and 4 are not parallel"),
-        (abs(w[3] @ w[4]) < _AXIS_TOL, "axis 4 is not perpendicular to axis 5"),
-        (abs(w[4] @ w[5]) < _AXIS_TOL, "axis 5 is not perpendicular to axis 6"),
-    ]
-    for ok, why in checks:
-        if not ok:
-            return why
+    why, w, p = _six_revolute_axes(chain)
+    if why:
+        return why
+    why = _axis_pattern_failure(w, ((1, "perpendicular", 2), (2, "parallel", 3), (3, "parallel", 4),
+                                     (4, "perpendicular", 5), (5, "perpendicular", 6)))
+    if why:
+        return why
     for i, j in ((0, 1), (3, 4), (4, 5)):
         if _closest_points(p[i], w[i], p[j], w[j])[2] > _AXIS_TOL:
             return f"axes {i + 1} and {j + 1} do not meet"
@@ -204,19 +223,13 @@ def detect_opw(chain: UrdfChain) -> str:
     wrist centre), axis 5 perpendicular to axes 4 and 6.  Axis 1 and axis 2 need not meet
     (the OPW offsets a1 and b).
     """
-    if chain.dof != 6 or any(chain.kinds[e] != "revolute" for e in np.flatnonzero(chain.dof_index >= 0)):
-        return f"{chain.dof} joints, not six revolute ones"
-    w, p = joint_axes_at(chain, chain_frames(chain, np.zeros(6)))
-    checks = [
-        (abs(w[0] @ w[1]) < _AXIS_TOL, "axis 2 is not perpendicular to axis 1"),
-        (np.linalg.norm(np.cross(w[1], w[2])) < _AXIS_TOL, "axes 2 and 3 are not parallel"),
-        (abs(w[2] @ w[3]) < _AXIS_TOL, "axis 4 is not perpendicular to axis 3"),
-        (abs(w[3] @ w[4]) < _AXIS_TOL, "axis 5 is not perpendicular to axis 4"),
-        (abs(w[4] @ w[5]) < _AXIS_TOL, "axis 6 is not perpendicular to axis 5"),
-    ]
-    for ok, why in checks:
-        if not ok:
-            return why
+    why, w, p = _six_revolute_axes(chain)
+    if why:
+        return why
+    why = _axis_pattern_failure(w, ((2, "perpendicular", 1), (2, "parallel", 3), (4, "perpendicular", 3),
+                                     (5, "perpendicular", 4), (6, "perpendicular", 5)))
+    if why:
+        return why
     c45, _, d45 = _closest_points(p[3], w[3], p[4], w[4])
     c56, _, d56 = _closest_points(p[4], w[4], p[5], w[5])
     if d45 > _AXIS_TOL or d56 > _AXIS_TOL or np.linalg.norm(c45 - c56) > _AXIS_TOL:
