@@ -317,6 +317,9 @@ def build_summary(run: dict, refs: dict, recording: str | None) -> dict:
         if refs.get("setups") is not None:
             summary["robot"]["setups"] = setups_summary(run["run_dir"], refs["setups"],
                                                         [refs["robot_tour"], *refs.get("setup_tour", [])])
+            bound = store.read_attrs(refs["setups"])["attrs"].get("tool_limited_any_setup_area_fraction")
+            if bound is not None:  # the setups' arm alternatives are poses the candidates' bound has not seen
+                summary["robot"]["tool_limited_any_setup_area_fraction"] = float(bound)
     if refs.get("diagnosis") is not None:
         _add_diagnosis(summary, refs["diagnosis"])
     return summary
@@ -375,7 +378,8 @@ def robot_summary(run_dir: str, reach: dict, robot_tour: dict | None, visibility
     the arm), ``tool_limited_area_fraction`` what the candidates whose camera body is free
     measure on this table (the tool-limited bound over the directions tried: the arm's own
     limits aside), ``tool_limited_any_setup_area_fraction`` what those whose camera body clears
-    the part itself measure (no placement or setup can do better with this tool).
+    the part itself measure (no placement or setup can do better with these poses; with setups,
+    `summary` widens it by the poses the setups' arm alternatives add).
     """
     r = store.read_attrs(reach)["attrs"]
     out = {

@@ -224,7 +224,9 @@ def setups_task(
     frame), ``viewpoint_unit_indptr`` (n + 1,) into ``viewpoint_unit`` (what each measures:
     faces, or coverage samples), ``q`` (n, c, d) rad and ``reason`` (n, c) uint8 of its
     configurations (`tasks.robot.reach_task`'s layout, ``config_*`` (c,) alike);
-    ``covered_face`` (o, f) bool, the faces each opened setup's viewpoints measure.
+    ``covered_face`` (o, f) bool, the faces each opened setup's viewpoints measure.  Attributes
+    ``tool_limited_any_setup_area_mm2`` and ``_fraction``: the tool-limited bound of any setup
+    over every pose generated, the setups' alternatives included (`_any_setup_bound`).
     """
     config = RobotConfig(**robot)
     mesh = load_mesh(part)
@@ -259,6 +261,9 @@ def setups_task(
     arrays = _per_setup_arrays(offers, choice.columns if choice else (), opened[1:], c, resolve_model(config).dof)
     covered = _covered_faces(visibility, arrays, np.asarray(u["face"], np.int64), len(mesh.faces))
     summary = _setups_summary(offered, opened, added, arrays, total, offers, alt_figures, sw.seconds)
+    bound_mm2 = float(area[_any_setup_bound(visibility, offers, area.size)].sum())
+    summary.update({"tool_limited_any_setup_area_mm2": bound_mm2,
+                    "tool_limited_any_setup_area_fraction": bound_mm2 / total if total else 0.0})
     run_logger().info(
         "setups: %d opened of %d offered (%s); measured %.1f %% of the area (first setup %.1f %%); %d arm alternatives "
         "made in the setups first opened; %.2f s", opened.size, len(offered), ", ".join(offered[k].label for k in opened),
@@ -275,6 +280,29 @@ def setups_task(
     ref["meta"] = {"setups": int(opened.size),
                    "part_rpy_deg": [list(offered[int(k)].part_rpy_deg) for k in opened]}
     return ref
+
+
+def _any_setup_bound(visibility: dict, offers: list[dict], units: int) -> np.ndarray:
+    """(u,) bool: the tool-limited bound of any setup over every pose this plan generated.
+
+    The units measured by a valid viewpoint whose camera body clears the part (the visibility's
+    ``part_free_measurable_unit``: candidates, top-up and the first setup's arm alternatives), by the
+    first setup's reachable viewpoints, and by every viewpoint an offered setup's arm takes (its
+    reachable candidates and the arm alternatives made in its cell: a pose the arm takes has a free
+    camera body).  What the setups measure is a subset of the last two, so never above the bound.
+    """
+    names = store.array_names(visibility)
+    vis = store.read_artifact(visibility, ["measurable_unit"] + (["part_free_measurable_unit"]
+                                                                 if "part_free_measurable_unit" in names else []))
+    bound = np.asarray(vis["measurable_unit"], bool).copy()
+    if "part_free_measurable_unit" in vis:
+        bound |= np.asarray(vis["part_free_measurable_unit"], bool)
+    for offer in offers:
+        for measured in offer["units"]:
+            bound[measured] = True
+    if bound.size != units:
+        raise RuntimeError(f"visibility holds {bound.size} units, the part {units}")
+    return bound
 
 
 def _covered_faces(visibility: dict, arrays: dict, unit_face: np.ndarray, faces: int) -> np.ndarray:

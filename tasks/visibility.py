@@ -205,7 +205,10 @@ def assemble_visibility_task(
 
     With a ``reach`` artifact (a robot cell, `tasks.robot.reach_task`) the rows of valid
     viewpoints the arm cannot reach are dropped while streaming: every column is then a
-    reachable viewpoint, and ``viewpoint_candidate`` names reachable candidates only.
+    reachable viewpoint, and ``viewpoint_candidate`` names reachable candidates only; and
+    ``part_free_measurable_unit`` (u,) bool holds the units that a valid viewpoint whose camera
+    body clears the part measures (the tool-limited bound of any setup over these candidates;
+    `tasks.setups.setups_task` adds what the arm alternatives it makes measure).
     """
     key = current_key()
     mesh = load_mesh(part)
@@ -226,7 +229,7 @@ def assemble_visibility_task(
         {"element_indptr": m.indptr.astype(np.int64), "element_indices": m.indices.astype(np.int32),
          "unit_element": red.face_element, "element_area": red.element_area, "element_unit": red.representative,
          "viewpoint_candidate": valid_index, "measurable_unit": seen, "unit_face": np.asarray(u["face"], np.int64),
-         **per_face},
+         **per_face, **({} if limits is None else {"part_free_measurable_unit": limits["tool_part_free"]})},
         inputs={"chunks": "".join(c["hash"] for c in chunks)},
         attrs={"unit": "faces" if units is None else "samples", "units": int(area.size), "faces": int(len(mesh.faces)),
                "viewpoints": int(m.shape[1]), "nnz": chunk_nnz if nnz is None else nnz,

@@ -189,6 +189,10 @@ def test_a_bottom_the_table_hides_gets_a_second_setup_whose_program_measures_it(
     # the setups add what the first leaves, never more than the plan without the arm measures
     assert a["measured_area_fraction"] * area > first + 1.0
     assert a["measured_area_fraction"] * area <= no_arm + 1e-6
+    # nor more than the tool-limited bound of any setup, which counts the setups' arm alternatives too
+    candidates_bound = store.read_attrs(run["vis"])["attrs"]["tool_limited_any_setup_area_mm2"]
+    assert a["measured_area_fraction"] * area <= a["tool_limited_any_setup_area_mm2"] + 1e-6
+    assert candidates_bound - 1e-6 <= a["tool_limited_any_setup_area_mm2"] <= no_arm + 1e-6
     # the bottom (faces facing -z in the part frame) is measured by a further setup, not by the first
     from tasks._io import load_mesh
 
@@ -209,6 +213,24 @@ def test_a_bottom_the_table_hides_gets_a_second_setup_whose_program_measures_it(
     with pytest.raises(ValueError, match="rests at rpy"):
         setup_tour_task.fn(run["run_dir"], run["part"], setups, 1, robot)
     run["setup_tour_2"] = rt2
+
+
+def test_the_bound_of_any_setup_counts_what_the_setups_arm_alternatives_measure(run):
+    """An arm alternative made in a further setup is a pose the candidates never held: what it measures
+    enters the tool-limited bound, so the measured area with setups stays below the bound."""
+    from tasks.coverage_samples import read_units
+    from tasks._io import load_mesh
+    from tasks.setups import _any_setup_bound
+
+    vis = store.read_artifact(run["vis"], ["measurable_unit", "part_free_measurable_unit"])
+    units = read_units(run["part"], None, load_mesh(run["part"]))["area"].size
+    before = _any_setup_bound(run["vis"], [], units)
+    assert np.array_equal(before, vis["measurable_unit"] | vis["part_free_measurable_unit"])
+    beyond = np.flatnonzero(~before)
+    assert beyond.size  # the table hides the bottom from every candidate of the first setup
+    offer = {"units": [beyond[:3], beyond[3:5]], "alternative": np.array([True, True])}
+    after = _any_setup_bound(run["vis"], [offer], units)
+    assert after[beyond[:5]].all() and np.array_equal(after & ~before, np.isin(np.arange(units), beyond[:5]))
 
 
 def test_further_setups_get_arm_alternatives_made_in_their_own_cells(run):
