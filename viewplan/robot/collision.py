@@ -56,6 +56,7 @@ from viewplan.constants import (  # the reason codes (uint8), continuing REASON_
     ROBOT_REASON_NAMES,
 )
 from viewplan.robot import kinematics as kin
+from viewplan.robot.self_collision import mesh_capsule_collide, meshes_collide
 from viewplan.robot.models import RobotModel
 
 __all__ = [
@@ -596,14 +597,51 @@ def capsules_hit_environment(
     return hit
 
 
-def capsules_self_collide(cell: Cell, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(n, m, 3) capsule ends (links + tool), mm -> (n,) bool: any listed pair closer than its radii."""
+def capsules_self_collide(cell: Cell, a: np.ndarray, b: np.ndarray, *, q: np.ndarray | None = None,
+                          decided: np.ndarray | None = None) -> np.ndarray:
+    """(n, m, 3) capsule ends (links + tool), mm -> (n,) bool: any listed pair closer than its radii.
+
+    With the model's ``link_meshes`` and the configurations ``q`` (n, d) rad, a pair of link capsules
+    (or a link's and the camera body's) that overlap is a broad-phase hit only: the links' meshes decide
+    (`viewplan.robot.self_collision.meshes_collide`), in the states not already ``decided`` (n,) bool
+    (colliding for another reason; they stay colliding).
+    """
     pairs = np.asarray(cell.model.self_collision_pairs, dtype=np.int64)
     if pairs.size == 0:
         return np.zeros(a.shape[0], bool)
     r = cell.radii_mm
     d = segment_segment_distance(a[:, pairs[:, 0]], b[:, pairs[:, 0]], a[:, pairs[:, 1]], b[:, pairs[:, 1]])
-    return np.any(d < r[pairs[:, 0]] + r[pairs[:, 1]], axis=1)
+    over = d < r[pairs[:, 0]] + r[pairs[:, 1]]  # (n, P) the capsules overlap
+    meshes = cell.model.link_meshes
+    if meshes is None or q is None:
+        return over.any(axis=1)
+    link_of = np.r_[np.asarray(meshes.capsule_link, np.int64), -2]  # -2: the tool capsule (the camera body)
+    la, lb = link_of[pairs[:, 0]], link_of[pairs[:, 1]]
+    on_mesh = (la >= 0) & ((lb >= 0) | (lb == -2))
+    hit = over[:, ~on_mesh].any(axis=1)
+    pending = over[:, on_mesh].any(axis=1) & ~hit
+    if decided is not None:
+        hit |= pending & decided
+        pending &= ~decided
+    idx = np.flatnonzero(pending)
+    if idx.size == 0:
+        return hit
+    poses = meshes.link_poses(kin.fk_frames(cell.model, np.asarray(q, float)[idx]))  # (s, l, 4, 4) m
+    sub = over[idx][:, on_mesh]
+    link_pairs = np.stack([la, np.where(lb == -2, -1, lb)], axis=1)[on_mesh]  # (link, link or -1 the tool)
+    link_pairs = np.where((link_pairs[:, 1:] >= 0) & (link_pairs[:, :1] > link_pairs[:, 1:]), link_pairs[:, ::-1],
+                          link_pairs)
+    found = np.zeros(idx.size, bool)
+    for i, j in sorted(set(map(tuple, link_pairs.tolist()))):
+        s = np.flatnonzero(sub[:, (link_pairs[:, 0] == i) & (link_pairs[:, 1] == j)].any(axis=1) & ~found)
+        if s.size:
+            if j < 0:  # a link against the camera body (the tool capsule)
+                ta, tb = a[idx[s], -1] / 1000.0, b[idx[s], -1] / 1000.0
+                found[s] = mesh_capsule_collide(meshes, i, poses[s, i], ta, tb, float(r[-1]) / 1000.0)
+            else:
+                found[s] = meshes_collide(meshes, i, j, poses[s, i], poses[s, j])
+    hit[idx] = found
+    return hit
 
 
 def _tool_objects_hit_links(cell: Cell, a: np.ndarray, b: np.ndarray, T_base_cam: np.ndarray) -> np.ndarray:
@@ -668,7 +706,8 @@ def state_reasons(
         cell, a[:, :m], b[:, :m], cell.radii_mm[:m], turn_rad=tr, table_exempt=_table_exempt(cell)[:m]
     )
     tool = env[:, -1] if check_tool else np.zeros(idx.size, bool)
-    arm = env[:, : cell.n_capsules - 1].any(axis=1) | capsules_self_collide(cell, a, b)
+    arm = env[:, : cell.n_capsules - 1].any(axis=1)
+    arm |= capsules_self_collide(cell, a, b, q=q[idx], decided=arm | tool)
     if any(o.on_tool for o in cell.objects):
         T_base_cam = kin.fk(cell.model, q[idx]).copy()
         T_base_cam[:, :3, 3] *= 1000.0

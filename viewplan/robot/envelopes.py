@@ -5,8 +5,10 @@ upper arm with the joint housings across its ends: one capsule's radius then spa
 length and reaches far below the shoulder) gets up to ``MAX_PIECES`` capsules: the vertices
 are cut into slabs across their principal axis (at ``SPLIT_FRACTIONS`` of its extent), each
 slab gets its own capsule, and the cut of least largest radius is kept where it cuts the
-largest radius by at least ``PIECE_GAIN_FRACTION`` (`fit_envelopes`).  Every vertex lies inside the capsule
-of its slab.  Fitting one capsule to a mesh: for each trial axis
+largest radius by at least ``PIECE_GAIN_FRACTION`` (`fit_envelopes`).  Given the mesh's faces, a slab
+also holds the points where the mesh's edges cross its cut planes, so the capsules hold the whole
+surface, not only the vertices: a face whose corners sit in two capsules can bulge out of both,
+the union of capsules not being convex.  Fitting one capsule to a mesh: for each trial axis
 direction (the mesh's three principal axes and the link frame's three axes), the axis line
 passes through the centre of the vertices' bounding rectangle across that direction; the
 radius is the largest distance of a vertex from that line; the ends are the tightest along
@@ -132,20 +134,36 @@ def outside_distance_m(points_m: np.ndarray, a_m, b_m, radius_m: float) -> np.nd
     return np.linalg.norm(p - (a + t[:, None] * ab), axis=1) - radius_m
 
 
-def _pieces_fit(v: np.ndarray, t: np.ndarray, cuts: tuple[float, ...]) -> tuple[float, float, list[np.ndarray]]:
+def _pieces_fit(v: np.ndarray, t: np.ndarray, cuts: tuple[float, ...], edges: np.ndarray | None = None
+                ) -> tuple[float, float, list[np.ndarray]]:
     """One capsule per slab of ``v`` cut at axial positions ``cuts``: the largest radius (m), the total
-    volume (m^3) and the slabs (inf, inf for a cut leaving a slab empty)."""
-    edges = (-np.inf, *cuts, np.inf)
-    slabs = [v[(t >= lo) & (t < hi)] for lo, hi in zip(edges[:-1], edges[1:])]
+    volume (m^3) and the slabs (inf, inf for a cut leaving a slab empty).
+
+    With the mesh's ``edges`` (e, 2) a slab also holds the points where the edges cross its two cut
+    planes: the corners of every face clipped to the slab, so each slab's capsule (convex) holds the
+    faces' part inside the slab and the capsules together hold the whole surface."""
+    bounds = (-np.inf, *cuts, np.inf)
+    slabs = [v[(t >= lo) & (t < hi)] for lo, hi in zip(bounds[:-1], bounds[1:])]
     if any(s.shape[0] == 0 for s in slabs):
         return math.inf, math.inf, slabs
+    if edges is not None:
+        t0, t1 = t[edges[:, 0]], t[edges[:, 1]]
+        for k, c in enumerate(cuts):
+            across = np.flatnonzero((np.minimum(t0, t1) < c) & (np.maximum(t0, t1) > c))
+            if across.size:
+                w = ((c - t0[across]) / (t1[across] - t0[across]))[:, None]
+                crossing = v[edges[across, 0]] + w * (v[edges[across, 1]] - v[edges[across, 0]])
+                slabs[k] = np.vstack([slabs[k], crossing])  # the slab below the cut
+                slabs[k + 1] = np.vstack([slabs[k + 1], crossing])  # and the one above
     fits = [fit_capsule(s, hull_volume_m3=1.0) for s in slabs]
     return (max(e.radius_m for e in fits), sum(capsule_volume_m3(math.dist(e.a_m, e.b_m), e.radius_m) for e in fits),
             slabs)
 
 
-def fit_envelopes(vertices_m: np.ndarray, *, link: str = "", max_pieces: int = MAX_PIECES) -> tuple[Envelope, ...]:
-    """One to ``max_pieces`` capsules that together hold every vertex of a link (see the module).
+def fit_envelopes(vertices_m: np.ndarray, *, faces: np.ndarray | None = None, link: str = "",
+                  max_pieces: int = MAX_PIECES) -> tuple[Envelope, ...]:
+    """One to ``max_pieces`` capsules that together hold every vertex of a link (see the module), and with
+    ``faces`` its whole surface (each slab's capsule holds the faces clipped to the slab).
 
     The cut is chosen for the least largest radius (to the millimetre; then the least total
     volume): how far a piece reaches beyond the link is what costs reach near the table and the
@@ -155,6 +173,7 @@ def fit_envelopes(vertices_m: np.ndarray, *, link: str = "", max_pieces: int = M
     Parameters
     ----------
     vertices_m : (v, 3) float, m, in the link's frame
+    faces : (f, 3) int, optional, the mesh's triangles (a slab then also holds where their edges cross its cuts)
     link : name kept with each envelope
     max_pieces : most capsules (1: `fit_capsule` alone)
 
@@ -163,6 +182,10 @@ def fit_envelopes(vertices_m: np.ndarray, *, link: str = "", max_pieces: int = M
     tuple of Envelope, each with the inflation of its piece (its volume over its slab's hull volume)
     """
     v = np.asarray(vertices_m, float)
+    mesh_edges = None
+    if faces is not None:
+        f = np.asarray(faces, np.int64).reshape(-1, 3)
+        mesh_edges = np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0)
     one = fit_capsule(v, link=link)
     if max_pieces < 2 or v.shape[0] < 8:
         return (one,)
@@ -175,7 +198,7 @@ def fit_envelopes(vertices_m: np.ndarray, *, link: str = "", max_pieces: int = M
     if max_pieces >= 3:
         by_pieces.append([(c0, c1) for i, c0 in enumerate(cuts) for c1 in cuts[i + 1:]])
     for trials in by_pieces:  # one more piece only where it saves enough over the best with fewer
-        r, _, slabs = min((_pieces_fit(v, t, trial) for trial in trials), key=lambda x: (math.floor(x[0] * 1000.0 + 0.5) if math.isfinite(x[0]) else math.inf, x[1]))
+        r, _, slabs = min((_pieces_fit(v, t, trial, mesh_edges) for trial in trials), key=lambda x: (math.floor(x[0] * 1000.0 + 0.5) if math.isfinite(x[0]) else math.inf, x[1]))
         if r < best_r * (1.0 - PIECE_GAIN_FRACTION):
             best_r, best_slabs = r, slabs
     if len(best_slabs) == 1:

@@ -35,8 +35,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from viewplan.robot.self_collision import LinkMeshes
 
 __all__ = [
     "Capsule",
@@ -87,6 +91,8 @@ class _ArmModel:
     link_capsules : tuple of Capsule
     self_collision_pairs : tuple of (int, int)
         Capsule index pairs tested for self-collision (tool capsule = ``len(link_capsules)``).
+    link_meshes : LinkMeshes or None
+        The links' collision meshes (an arm from its URDF), the narrow phase of the link pairs.
     """
 
     q_min_rad: tuple[float, ...]
@@ -95,6 +101,9 @@ class _ArmModel:
     qdd_max_rad_s2: tuple[float, ...]
     link_capsules: tuple[Capsule, ...]
     self_collision_pairs: tuple[tuple[int, int], ...]
+    #: an arm from its URDF: its links' collision meshes, which decide the checked link pairs whose
+    #: capsules overlap (:mod:`viewplan.robot.self_collision`); None: the capsules decide
+    link_meshes: LinkMeshes | None = None
 
 
 @dataclass(frozen=True)

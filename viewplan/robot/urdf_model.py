@@ -9,10 +9,12 @@ chain's FK at 1,000 configurations; and gives each link with collision geometry 
 capsules fitted to its mesh (:mod:`viewplan.robot.envelopes`), fixed in the model frame that
 moves with that link.
 
-Self-collision pairs: every pair of link envelopes two or more joints apart whose
-envelopes are clear of each other at the URDF's zero configuration (a pair that overlaps
-there overlaps by construction, as MoveIt's SRDF "Adjacent"/"Default" pairs), and the camera
-body against every link up to the wrist's first axis (the last two links hold the camera).
+Self-collision pairs: the links' own collision meshes are kept with the model, and the link
+pairs to check are chosen on them as MoveIt's setup assistant chooses an SRDF's (adjacent,
+default, always and never colliding pairs left out, over seeded random configurations:
+:mod:`viewplan.robot.self_collision`); every capsule pair of a checked link pair is tested, the
+meshes deciding where the capsules overlap; and the camera body against every link up to the
+wrist's first axis (the last two links hold the camera).
 
 A chain of six revolute joints with neither geometry (no spherical wrist, skewed axes), or of
 seven (a redundant arm such as the Panda), becomes a :class:`~viewplan.robot.models.ChainModel`:
@@ -25,6 +27,7 @@ another length, or with a prismatic joint, is refused here in one line.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from pathlib import Path
@@ -33,6 +36,7 @@ import numpy as np
 
 from viewplan.robot.envelopes import Envelope, fit_envelopes
 from viewplan.robot.models import Capsule, ChainModel, OPWModel, URModel
+from viewplan.robot.self_collision import LinkMeshes, classify_link_pairs, link_meshes_of_chain
 from viewplan.robot.urdf import UrdfChain, UrdfError, chain_frames, load_urdf
 from viewplan.robot.urdf_kinematics import detect_opw, detect_ur, opw_model_from_chain, ur_model_from_chain
 
@@ -70,9 +74,9 @@ def model_frame_of_links(chain: UrdfChain) -> np.ndarray:
 
 
 def link_envelopes(chain: UrdfChain) -> tuple[Envelope, ...]:
-    """The capsules of every link with collision geometry (one to three each, `fit_envelopes`), in the
-    link's own frame (m), in chain order."""
-    return tuple(e for g in chain.geometry for e in fit_envelopes(g.vertices_m, link=g.link))
+    """The capsules of every link with collision geometry (one to three each, `fit_envelopes`, holding its
+    whole surface), in the link's own frame (m), in chain order."""
+    return tuple(e for g in chain.geometry for e in fit_envelopes(g.vertices_m, faces=g.faces, link=g.link))
 
 
 def _capsules_in_model_frames(chain: UrdfChain, model: URModel | OPWModel, envelopes) -> tuple[Capsule, ...]:
@@ -93,24 +97,50 @@ def _capsules_in_model_frames(chain: UrdfChain, model: URModel | OPWModel, envel
     return tuple(caps)
 
 
-def _self_pairs(model: URModel | OPWModel, caps: tuple[Capsule, ...]) -> tuple[tuple[int, int], ...]:
+def _link_meshes(chain: UrdfChain, model) -> LinkMeshes:
+    """The chain links' collision meshes in the model frames they move with (unclassified)."""
+    from viewplan.robot import kinematics as kin
+
+    F_chain = chain_frames(chain, np.zeros(chain.dof))  # (k + 1, 4, 4) link frames at zero
+    F_model = kin.fk_frames(model, np.zeros(model.dof))  # (d + 1, 4, 4) model frames at zero
+    frame_of = model_frame_of_links(chain)
+    index = {name: i for i, name in enumerate(chain.link_names)}
+    T_frame_link = {g.link: np.linalg.inv(F_model[frame_of[index[g.link]]]) @ F_chain[index[g.link]] for g in chain.geometry}
+    return link_meshes_of_chain(chain, frame_of, T_frame_link)
+
+
+def _self_pairs(model, caps: tuple[Capsule, ...], meshes: LinkMeshes) -> tuple[tuple[tuple[int, int], ...], LinkMeshes]:
+    """The capsule pairs checked for self-collision, and the meshes with their link pairs classified.
+
+    Link pairs as `viewplan.robot.self_collision.classify_link_pairs` (MoveIt's adjacent, default,
+    always and never pairs left out, over seeded samples, the capsules as the broad phase); every
+    capsule pair of a checked link pair; and the camera body against every link up to the wrist's
+    first axis.
+    """
     from viewplan.robot import kinematics as kin
     from viewplan.robot.collision import segment_segment_distance
 
-    F = kin.fk_frames(model, np.zeros(model.dof))
-    ends = [(F[c.frame][:3, :3] @ np.asarray(c.a_local_m) + F[c.frame][:3, 3],
-             F[c.frame][:3, :3] @ np.asarray(c.b_local_m) + F[c.frame][:3, 3]) for c in caps]
-    pairs = []
-    for i in range(len(caps)):
-        for j in range(i + 1, len(caps)):
-            if abs(caps[i].frame - caps[j].frame) < 2:
-                continue
-            d = float(segment_segment_distance(ends[i][0], ends[i][1], ends[j][0], ends[j][1]))
-            if d > caps[i].radius_m + caps[j].radius_m:
-                pairs.append((i, j))
+    link_of = np.array([meshes.names.index(c.name) for c in caps], np.int64)
+
+    def broad(i: int, j: int, F: np.ndarray) -> np.ndarray:
+        ci, cj = np.flatnonzero(link_of == i), np.flatnonzero(link_of == j)
+        near = np.zeros(F.shape[0], bool)
+        for u in ci:
+            for v in cj:
+                ends = [F[:, caps[k].frame, :3, :3] @ np.asarray(e) + F[:, caps[k].frame, :3, 3]
+                        for k in (u, v) for e in (caps[k].a_local_m, caps[k].b_local_m)]
+                near |= segment_segment_distance(*ends) < caps[u].radius_m + caps[v].radius_m
+        return near
+
+    checked, classes = classify_link_pairs(meshes, lambda q: kin.fk_frames(model, q), model.q_min_rad,
+                                           model.q_max_rad, broad=broad)
+    links = set(checked)
+    pairs = [(i, j) for i in range(len(caps)) for j in range(i + 1, len(caps))
+             if (min(link_of[i], link_of[j]), max(link_of[i], link_of[j])) in links]
     tool = len(caps)
     pairs += [(i, tool) for i, c in enumerate(caps) if c.frame <= model.dof - 2]
-    return tuple(pairs)
+    return tuple(pairs), dataclasses.replace(meshes, checked=checked, classes=classes,
+                                             capsule_link=tuple(int(x) for x in link_of))
 
 
 @functools.lru_cache(maxsize=8)
@@ -140,9 +170,8 @@ def _cached(path: str, mtime_ns: int, base_link: str, tip_link: str, package_pat
         extract = opw_model_from_chain if why_ur else ur_model_from_chain
         bare = extract(chain, name=name, qdd_max_rad_s2=qdd)
     caps = _capsules_in_model_frames(chain, bare, envelopes)
-    import dataclasses
-
-    model = dataclasses.replace(bare, link_capsules=caps, self_collision_pairs=_self_pairs(bare, caps))
+    pairs, meshes = _self_pairs(bare, caps, _link_meshes(chain, bare))
+    model = dataclasses.replace(bare, link_capsules=caps, self_collision_pairs=pairs, link_meshes=meshes)
     return ArmFromUrdf((model, chain, envelopes))
 
 

@@ -210,14 +210,31 @@ def test_every_link_vertex_lies_inside_its_envelope(path, base, tip):
     chain = load_urdf(path, base, tip)
     assert chain.geometry
     for g in chain.geometry:
-        envs = fit_envelopes(g.vertices_m, link=g.link)
+        envs = fit_envelopes(g.vertices_m, faces=g.faces, link=g.link)
         assert 1 <= len(envs) <= 3 and all(e.link == g.link and e.inflation > 0 for e in envs)
         out = np.min([outside_distance_m(g.vertices_m, e.a_m, e.b_m, e.radius_m) for e in envs], axis=0)
         assert out.max() <= 0.0, g.link
+        # the whole surface too, not only the corners: points across every face (capsules are convex,
+        # their union is not)
+        assert _outside_m(_face_points(g.vertices_m, g.faces), envs).max() <= 1e-9, g.link
         assert max(e.radius_m for e in envs) <= fit_capsule(g.vertices_m).radius_m + 1e-12
     if path == UR5:
         upper = [g for g in chain.geometry if g.link == "upper_arm_link"][0]
-        assert max(e.radius_m for e in fit_envelopes(upper.vertices_m)) < 0.075  # one capsule: 89 mm
+        assert max(e.radius_m for e in fit_envelopes(upper.vertices_m, faces=upper.faces)) < 0.080  # one capsule: 89 mm
+    if path == PANDA:  # fitted to the vertices alone, faces across a cut bulge out of both pieces
+        link5 = [g for g in chain.geometry if g.link == "panda_link5"][0]
+        assert _outside_m(_face_points(link5.vertices_m, link5.faces), fit_envelopes(link5.vertices_m)).max() > 0.01
+
+
+def _face_points(vertices: np.ndarray, faces: np.ndarray, n: int = 8) -> np.ndarray:
+    """(f * m, 3): points of a barycentric grid of n steps on every face."""
+    w = np.array([(i, j, n - i - j) for i in range(n + 1) for j in range(n + 1 - i)], float) / n  # (m, 3)
+    return np.einsum("mk,fkd->fmd", w, vertices[faces]).reshape(-1, 3)
+
+
+def _outside_m(points: np.ndarray, envs) -> np.ndarray:
+    """(p,) how far each point lies outside the nearest of the capsules, m."""
+    return np.min([outside_distance_m(points, e.a_m, e.b_m, e.radius_m) for e in envs], axis=0)
 
 
 @needs_robots
@@ -528,3 +545,65 @@ def test_an_opw_arm_from_its_urdf_writes_programs_in_the_urdfs_joints(tmp_path):
     assert "joint_names: [axis_1, axis_2, axis_3, axis_4, axis_5, axis_6]" in text
     with pytest.raises(ValueError, match="RAPID is for ABB arms"):
         write_format(program, "rapid")
+
+
+def _fcl_collide(meshes, i: int, j: int, T_i: np.ndarray, T_j: np.ndarray) -> np.ndarray:
+    """(n,) bool: python-fcl's verdict on links i and j of ``meshes`` at poses (n, 4, 4) m (an independent check)."""
+    fcl = pytest.importorskip("fcl")
+
+    def body(k):
+        m = fcl.BVHModel()
+        m.beginModel(len(meshes.vertices[k]), len(meshes.faces[k]))
+        m.addSubModel(meshes.vertices[k], meshes.faces[k])
+        m.endModel()
+        return fcl.CollisionObject(m, fcl.Transform())
+
+    a, b = body(i), body(j)
+    out = np.zeros(T_i.shape[0], bool)
+    for s in range(T_i.shape[0]):
+        a.setTransform(fcl.Transform(T_i[s, :3, :3], T_i[s, :3, 3]))
+        b.setTransform(fcl.Transform(T_j[s, :3, :3], T_j[s, :3, 3]))
+        out[s] = fcl.collide(a, b, fcl.CollisionRequest(), fcl.CollisionResult())
+    return out
+
+
+@needs_robots
+def test_the_panda_self_collision_is_decided_on_its_meshes_for_the_pairs_an_srdf_would_check():
+    """MoveIt-style disabled pairs (adjacent, default, always, never over seeded samples) and, for the
+    checked pairs, the meshes deciding where the capsules overlap: the checker's verdict on the links
+    equals python-fcl's on the meshes, where the capsules alone reject free states too."""
+    import dataclasses
+
+    from viewplan.robot.collision import arm_capsules_mm, capsules_self_collide
+    from viewplan.robot.self_collision import classify_link_pairs
+    from viewplan.robot.urdf_model import arm_from_urdf
+
+    cell = _panda_cell()
+    model = cell.model
+    meshes = model.link_meshes
+    why = {(a, b): w for a, b, w in meshes.classes}
+    assert why[("panda_link5", "panda_link6")] == "adjacent" and why[("panda_link6", "panda_hand")] == "adjacent"
+    assert why[("panda_link5", "panda_link7")] == "default"  # touching in MoveIt's default state (q6 = 0)
+    assert why[("panda_link0", "panda_link2")] == "never"
+    checked = {(meshes.names[i], meshes.names[j]) for i, j in meshes.checked}
+    assert ("panda_link0", "panda_hand") in checked and ("panda_link2", "panda_link7") in checked
+    assert not checked & set(why)
+    again = classify_link_pairs(meshes, lambda q: kin.fk_frames(model, q), model.q_min_rad, model.q_max_rad)
+    assert again == (meshes.checked, meshes.classes)  # deterministic (no broad phase: the same verdicts)
+    assert arm_from_urdf(PANDA, "panda_link0", "panda_hand").model.self_collision_pairs == model.self_collision_pairs
+
+    rng = np.random.default_rng(7)
+    lo, hi = np.asarray(model.q_min_rad), np.asarray(model.q_max_rad)
+    q = lo + (hi - lo) * rng.random((600, 7))
+    tool = len(model.link_capsules)
+    links_only = dataclasses.replace(model, self_collision_pairs=tuple(p for p in model.self_collision_pairs if p[1] != tool))
+    c = dataclasses.replace(cell, model=links_only, _cache=cell._cache)
+    a, b = arm_capsules_mm(c, q)
+    mine = capsules_self_collide(c, a, b, q=q)
+    T = meshes.link_poses(kin.fk_frames(model, q))
+    ref = np.zeros(q.shape[0], bool)
+    for i, j in meshes.checked:
+        ref |= _fcl_collide(meshes, i, j, T[:, i], T[:, j])
+    assert np.array_equal(mine, ref)
+    capsules_alone = capsules_self_collide(c, a, b)  # the broad phase: never misses, rejects free states
+    assert not (mine & ~capsules_alone).any() and capsules_alone.sum() > mine.sum()
