@@ -24,6 +24,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from viewplan._open3d import o3d
@@ -111,25 +112,43 @@ class LinkMeshes:
         return F_base_frame[:, list(self.frame)] @ self.T_frame_link[None]
 
 
+@numba.njit(cache=True, nogil=True)
+def _posed_near_edges(V, E, R, t, lo, hi, P, near):  # pragma: no cover - compiled
+    """P (s, v, 3) <- the vertices V (v, 3) posed by R (s, 3, 3), t (s, 3); near (s, e) <- edge e's box meets [lo, hi]."""
+    for k in range(R.shape[0]):
+        for i in range(V.shape[0]):
+            for r in range(3):
+                P[k, i, r] = R[k, r, 0] * V[i, 0] + R[k, r, 1] * V[i, 1] + R[k, r, 2] * V[i, 2] + t[k, r]
+        for e in range(E.shape[0]):
+            a, b = E[e, 0], E[e, 1]
+            ok = True
+            for r in range(3):
+                if min(P[k, a, r], P[k, b, r]) > hi[r] or max(P[k, a, r], P[k, b, r]) < lo[r]:
+                    ok = False
+                    break
+            near[k, e] = ok
+
+
 def _edges_cross(meshes: LinkMeshes, a: int, b: int, T_b_a: np.ndarray) -> np.ndarray:
     """(n,) bool: an edge of link ``a`` posed at ``T_b_a`` (n, 4, 4) in ``b``'s frame crosses ``b``'s surface,
-    or ``a`` lies inside ``b``."""
-    V = np.asarray(meshes.vertices[a], np.float64)
-    E = meshes.edges(a)
+    or ``a`` lies inside ``b``.  Only the edges whose own box meets ``b``'s are cast (a far edge cannot cross)."""
+    V = np.ascontiguousarray(meshes.vertices[a], np.float64)
+    E = np.ascontiguousarray(meshes.edges(a))
     scene = meshes.scene(b)
     lo, hi = meshes.box(b)
     out = np.zeros(T_b_a.shape[0], bool)
     for s0 in range(0, T_b_a.shape[0], STATES_PER_CAST):
-        T = T_b_a[s0 : s0 + STATES_PER_CAST]
-        P = V[None] @ np.swapaxes(T[:, :3, :3], 1, 2) + T[:, None, :3, 3]  # (s, v, 3) in b's frame
-        p0, p1 = P[:, E[:, 0]], P[:, E[:, 1]]  # (s, e, 3)
-        # only an edge whose bounding box meets b's can cross b's surface
-        near_s, near_e = np.nonzero(np.all((np.minimum(p0, p1) <= hi) & (np.maximum(p0, p1) >= lo), axis=2))
+        T = np.ascontiguousarray(T_b_a[s0 : s0 + STATES_PER_CAST])
+        P = np.empty((T.shape[0], V.shape[0], 3))
+        near = np.empty((T.shape[0], E.shape[0]), np.bool_)
+        _posed_near_edges(V, E, np.ascontiguousarray(T[:, :3, :3]), np.ascontiguousarray(T[:, :3, 3]), lo, hi, P, near)
+        near_s, near_e = np.nonzero(near)
         if near_s.size:
-            o, d = p0[near_s, near_e], p1[near_s, near_e] - p0[near_s, near_e]  # rays of the edges' own length
+            o = P[near_s, E[near_e, 0]]
+            d = P[near_s, E[near_e, 1]] - o  # rays of the edges' own length
             rays = np.ascontiguousarray(np.hstack([o, d]), np.float32)
-            t = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
-            out[s0 + np.unique(near_s[t <= 1.0])] = True
+            t_hit = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+            out[s0 + np.unique(near_s[t_hit <= 1.0])] = True
         # a inside b: a vertex of a inside b (only where it lies in b's box)
         first = P[:, 0]
         maybe = np.flatnonzero(np.all((first >= lo) & (first <= hi), axis=1) & ~out[s0 : s0 + T.shape[0]])
