@@ -6,8 +6,9 @@ configuration; ``cartesian_dp``: the Cartesian order with configurations by dyna
 programming; ``joint_space``: the order searched in joint space with local search), plans every leg of the
 best one (:mod:`viewplan.robot.motion`), feeds the real times of replanned or failed legs
 back into the joint-space search as ``overrides`` (``feedback_rounds`` times, keeping a
-round's result only if its real cycle time is lower), and returns the chosen tour with its
-legs and the ``robot_program.json`` document.  Times reported for the two Cartesian-order tours are their
+round's result only if its real cycle time is lower), gives a stop whose leg still could not
+be planned another of its IK configurations where one serves (`repair_failed_legs`), and
+returns the chosen tour with its legs and the ``robot_program.json`` document.  Times reported for the two Cartesian-order tours are their
 trapezoidal estimates; the chosen tour's are the planned legs' real times.
 """
 
@@ -18,12 +19,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from viewplan.robot.collision import Cell
-from viewplan.robot.motion import LegPlan, axis_limits, plan_legs
+from viewplan.robot.motion import LegPlan, axis_limits, plan_leg, plan_legs
 from viewplan.robot.ordering import TourResult, tour_cartesian_dp, tour_cartesian_nearest, tour_joint_space
 from viewplan.robot.program import build_program
 from viewplan.robot.reach import ReachResult
 
-__all__ = ["RobotTour", "reach_configs", "plan_robot_tour"]
+__all__ = ["RobotTour", "reach_configs", "plan_robot_tour", "repair_failed_legs", "REPAIR_TRIES"]
 
 
 def reach_configs(reach: ReachResult, index: np.ndarray, *, turntable: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -38,6 +39,74 @@ def reach_configs(reach: ReachResult, index: np.ndarray, *, turntable: bool) -> 
         turn = np.broadcast_to(np.radians(reach.config_turn_deg)[None, :, None], q.shape[:2] + (1,))
         q = np.concatenate([q, turn], axis=2)
     return np.where(valid[..., None], q, 0.0), valid
+
+
+#: other configurations of a stop tried for a leg that could not be planned (nearest first)
+REPAIR_TRIES = 6
+
+
+def _tour_position(li: int, k: int, *, home: bool, closed: bool) -> int:
+    """The tour position (0..k-1) of the ``li``-th configuration of the legs' sequence, -1 for home."""
+    if home:
+        return li - 1 if 1 <= li <= k else -1
+    return li % k if closed else li
+
+
+def repair_failed_legs(
+    cell: Cell, configs: np.ndarray, valid: np.ndarray, order: np.ndarray, config_index: np.ndarray,
+    stops_q: np.ndarray, legs: list[LegPlan], *, home: np.ndarray | None, closed: bool, retract_mm: float, seed: int,
+    iterations: int,
+) -> tuple[np.ndarray, np.ndarray, list[LegPlan]]:
+    """Another IK configuration for a stop whose leg could not be planned.
+
+    For each failed leg, the stop it goes to, then the stop it leaves, tries its other valid
+    configurations (at most ``REPAIR_TRIES``, nearest in joint space to the one chosen first): the
+    first with which both of that stop's legs are planned is kept.  The same camera pose, so the
+    same measurement; only where no configuration serves does the leg stay failed.
+
+    Returns ``config_index`` (n,), ``stops_q`` (n, d) and the legs, updated (copies).
+    """
+    config_index, stops_q, legs = np.array(config_index, np.int64), np.array(stops_q, float), list(legs)
+    k = stops_q.shape[0]
+    if k == 0:
+        return config_index, stops_q, legs
+    seq_of = {p: (p + 1 if home is not None else p) for p in range(k)}
+
+    def configuration(q: np.ndarray, li: int) -> np.ndarray:
+        """The ``li``-th configuration of the legs' sequence with the stops at ``q`` (n, d)."""
+        p = _tour_position(li, k, home=home is not None, closed=closed)
+        return np.asarray(home, float) if p < 0 else q[p]
+
+    def touching(p: int) -> list[int]:
+        """The legs into and out of tour position p."""
+        j = seq_of[p]
+        found = [li for li in (j - 1, j) if 0 <= li < len(legs)]
+        if home is None and closed and p == 0 and k > 1:
+            found.append(len(legs) - 1)  # the closing leg comes back to the first stop
+        return sorted(set(found))
+
+    for li in range(len(legs)):
+        if legs[li].status != "failed":
+            continue
+        for p in (_tour_position(li + 1, k, home=home is not None, closed=closed),
+                  _tour_position(li, k, home=home is not None, closed=closed)):
+            if p < 0 or legs[li].status != "failed":
+                continue
+            stop = int(order[p])
+            current = configs[stop, config_index[p]]
+            others = [c for c in np.flatnonzero(valid[stop]) if c != config_index[p]]
+            others.sort(key=lambda c: (float(np.max(np.abs(configs[stop, c] - current))), int(c)))
+            for c in others[:REPAIR_TRIES]:
+                trial_q = stops_q.copy()
+                trial_q[p] = configs[stop, c]
+                trial = {m: plan_leg(cell, configuration(trial_q, m), configuration(trial_q, m + 1), retract_mm=retract_mm,
+                                     seed=seed + m, iterations=iterations) for m in touching(p)}
+                if all(leg.status != "failed" for leg in trial.values()):
+                    stops_q, config_index[p] = trial_q, int(c)
+                    for m, leg in trial.items():
+                        legs[m] = leg
+                    break
+    return config_index, stops_q, legs
 
 
 @dataclass(frozen=True)
@@ -139,10 +208,13 @@ def plan_robot_tour(
             best_t, best_q, best_legs, best_real = cand, q2, legs2, real2
         else:
             learn(cand, legs2)
+    config_index, best_q, best_legs = repair_failed_legs(
+        cell, configs, valid, best_t.order, best_t.config_index, best_q, best_legs, home=home, closed=closed,
+        retract_mm=retract_mm, seed=seed, iterations=iterations)
     motion = float(sum(leg.time_s for leg in best_legs))
     chosen = TourResult(
         order=best_t.order,
-        config_index=best_t.config_index,
+        config_index=config_index,
         leg_time_s=np.asarray([leg.time_s for leg in best_legs]),
         motion_time_s=motion,
         dwell_time_s=dwell_s * k,

@@ -159,3 +159,37 @@ def test_urscript_refused_for_opw_arms():
     jsonschema.validate(prog, PROGRAM_SCHEMA)
     with pytest.raises(ValueError, match="URScript is for UR arms"):
         program_urscript(prog, trigger_line="x()")
+
+
+def test_a_stop_whose_leg_failed_takes_another_of_its_configurations(planned):
+    """`repair_failed_legs`: the stop a failed leg goes to gets the nearest other valid configuration with
+    which both its legs are planned (the same camera pose); without another configuration the leg stays failed."""
+    from viewplan.robot.motion import LegPlan
+    from viewplan.robot.pipeline import repair_failed_legs
+
+    _, cell, reach, tour = planned
+    index = np.asarray(tour.viewpoint_ids)[np.argsort(tour.chosen.order)]  # the selection's stops, as planned
+    configs, valid = reach_configs(reach, index, turntable=False)
+    order, ci = np.asarray(tour.chosen.order), np.asarray(tour.chosen.config_index)
+    p = 1 + int(np.argmax(valid[order[1:]].sum(axis=1) > 1))  # a tour position whose stop has another configuration
+    assert valid[order[p]].sum() > 1
+    failed = LegPlan(waypoints=np.stack([tour.stops_q[p - 1], tour.stops_q[p]]), segment_time_s=np.ones(1), time_s=1.0,
+                     status="failed", detail="no path found")
+    legs = list(tour.legs)
+    legs[p - 1] = failed  # the leg into position p (no home: leg m goes from stop m to stop m + 1)
+    kw = dict(home=None, closed=True, retract_mm=60.0, seed=0, iterations=3000)
+    ci2, q2, legs2 = repair_failed_legs(cell, configs, valid, order, ci, tour.stops_q, legs, **kw)
+    assert ci2[p] != ci[p] and valid[order[p], ci2[p]] and np.array_equal(q2[p], configs[order[p], ci2[p]])
+    assert np.array_equal(np.delete(ci2, p), np.delete(ci, p))
+    assert all(leg.status != "failed" for leg in legs2)
+    for m in (p - 1, p):  # both legs of the stop end or start at its new configuration
+        assert np.allclose(legs2[m].waypoints[-1 if m == p - 1 else 0], q2[p])
+        w = legs2[m].waypoints
+        assert all(motion_valid(cell, a, b)[0] for a, b in zip(w[:-1], w[1:]))
+    only = valid.copy()
+    only[order[p]] = False
+    only[order[p], ci[p]] = True
+    only[order[p - 1]] = False  # neither end has another configuration
+    only[order[p - 1], ci[p - 1]] = True
+    ci3, _, legs3 = repair_failed_legs(cell, configs, only, order, ci, tour.stops_q, legs, **kw)
+    assert np.array_equal(ci3, ci) and legs3[p - 1].status == "failed"
