@@ -91,6 +91,19 @@ def _edge_arg(text: str) -> float | str:
         raise argparse.ArgumentTypeError(f"expected a length in mm, 'auto' or 'off', got {text!r}") from None
 
 
+def _arm_kernels(robot) -> dict[str, bool]:
+    """Which of the arm's kernels the plan calls (`viewplan.warmup.plan_kernels`): none without an arm;
+    an arm from its URDF adds its mesh self-collision, and the numerical IK where it has neither UR
+    nor OPW geometry (the model is the one `preflight` has read, cached)."""
+    if robot.model == "none":
+        return {"robot": False}
+    if robot.model != "urdf":
+        return {"robot": True}
+    from viewplan.robot.config import resolve_model
+
+    return {"robot": True, "urdf": True, "numeric_ik": resolve_model(robot).family == "chain"}
+
+
 def preflight(part: str, args: argparse.Namespace):
     """Refuse, before any planning, what can be refused without it; returns the configuration.
 
@@ -163,7 +176,7 @@ def _invoke(part: str, args: argparse.Namespace, flow_name: str) -> tuple[dict, 
     _load_config(args)  # a configuration error is answered before any server starts
     with PlanRuntime(args.out, quiet=getattr(args, "quiet", False)) as runtime:
         config = preflight(part, args)
-        runtime.warm(robot=config.robot.model != "none")
+        runtime.warm(**_arm_kernels(config.robot))
         configure_environment(args.out)
         live_options(args, runtime.environ)
         from flows.log_filter import install_log_filters

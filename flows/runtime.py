@@ -204,7 +204,7 @@ WARM_JOIN_S = 300.0
 
 
 
-def warm_kernels_in_background(*, quiet: bool = False, robot: bool = False):
+def warm_kernels_in_background(*, quiet: bool = False, robot: bool = False, urdf: bool = False, numeric_ik: bool = False):
     """Compile the default plan's numba kernels in a daemon thread (`viewplan.warmup`); the thread.
 
     It overlaps the Prefect server's start, Prefect's imports and the first stages;
@@ -212,7 +212,8 @@ def warm_kernels_in_background(*, quiet: bool = False, robot: bool = False):
     one being compiled).  A thread rather than a child process: on two cores (tried
     here once) a child made the flow 19 s faster and the server's start 23 s slower.  When a kernel is
     not in numba's cache, `WARM_LINE` goes to stderr once, unless ``quiet``.  With ``robot``
-    (a plan with an arm) the arm's kernels (`viewplan.warmup.ROBOT_KERNELS`) are warmed where their stages run.
+    (a plan with an arm) the arm's kernels (`viewplan.warmup.ROBOT_KERNELS`) are warmed where their stages run,
+    with ``urdf`` and ``numeric_ik`` those of an arm from its URDF and of the numerical IK.
     Warming runs nothing, so it changes no result; a failure of it costs only the
     time it would have saved.  None: nothing to warm.
     """
@@ -222,7 +223,7 @@ def warm_kernels_in_background(*, quiet: bool = False, robot: bool = False):
 
     try:
         # imported here: the flow imports these modules anyway, and one thread imports at a time
-        kernels = load_kernels(plan_kernels(robot=robot))
+        kernels = load_kernels(plan_kernels(robot=robot, urdf=urdf, numeric_ik=numeric_ik))
     except (ImportError, AttributeError):
         return None
 
@@ -423,9 +424,9 @@ class PlanRuntime:
         self._stack.enter_context(on_interrupt(self.server))
         return self
 
-    def warm(self, *, robot: bool = False) -> None:
+    def warm(self, *, robot: bool = False, urdf: bool = False, numeric_ik: bool = False) -> None:
         """The input is accepted: compile the plan's kernels beside the server's start."""
-        warm_kernels_in_background(quiet=self.quiet, robot=robot)
+        warm_kernels_in_background(quiet=self.quiet, robot=robot, urdf=urdf, numeric_ik=numeric_ik)
 
     @contextlib.contextmanager
     def flow_run(self) -> Iterator[None]:

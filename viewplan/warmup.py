@@ -40,7 +40,7 @@ import time
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
-__all__ = ["DEFAULT_PLAN_KERNELS", "ROBOT_KERNELS", "WarmReport", "kernel_signature", "load_kernels", "plan_kernels",
+__all__ = ["DEFAULT_PLAN_KERNELS", "ROBOT_KERNELS", "URDF_KERNELS", "NUMERIC_IK_KERNELS", "WarmReport", "kernel_signature", "load_kernels", "plan_kernels",
            "warm_kernels"]
 
 _C1F, _C2F, _C3F = "float64[::1]", "float64[:, ::1]", "float64[:, :, ::1]"
@@ -110,13 +110,28 @@ ROBOT_KERNELS: tuple[tuple[str, str, str], ...] = (
     ("viewplan.robot.ordering", "_min_pair_times", f"{_C3F}, boolean[:, ::1], {_C1F}, {_C1F}, {_C2F}"),
 )
 
-#: the kernel of the default list after which each of `ROBOT_KERNELS` runs in a plan with an arm:
+#: the kernels an arm read from its URDF adds, in the reach stage: its links' mesh self-collision
+#: (`viewplan.robot.self_collision`), and for an arm with neither UR nor OPW geometry (a ``chain``
+#: model, such as the Panda) the numerical IK (`viewplan.robot.numeric_ik`, its callees with it)
+URDF_KERNELS: tuple[tuple[str, str, str], ...] = (
+    ("viewplan.robot.self_collision", "_posed_near_edges",
+     f"{_C2F}, {_C2I}, {_C3F}, {_C2F}, {_C1F}, {_C1F}, {_C3F}, boolean[:, ::1]"),
+)
+NUMERIC_IK_KERNELS: tuple[tuple[str, str, str], ...] = (
+    ("viewplan.robot.numeric_ik", "_ik_kernel",
+     f"{_C3F}, {_C2F}, {_C1I}, {_C1I}, {_C3F}, {_C2F}, {_C1F}, {_C1F}, {_C1F}, int64, float64, float64, float64, "
+     f"float64, float64, int64, float64, {_C3F}, boolean[:, ::1]"),
+)
+
+#: the kernel of the default list after which each of the arm's kernels runs in a plan with an arm:
 #: reach after the visibility chunks (before their merge), the joint-space tour after the Cartesian tour
-_ROBOT_AFTER = {"_dh_chain": "_candidates", "_min_pair_times": "_deposit"}
+_ROBOT_AFTER = {"_dh_chain": "_candidates", "_ik_kernel": "_candidates", "_posed_near_edges": "_candidates",
+                "_min_pair_times": "_deposit"}
 
 
-def plan_kernels(*, robot: bool = False) -> tuple[tuple[str, str, str], ...]:
-    """The kernels of a plan in the order its stages call them; with ``robot`` the arm's inserted.
+def plan_kernels(*, robot: bool = False, urdf: bool = False, numeric_ik: bool = False) -> tuple[tuple[str, str, str], ...]:
+    """The kernels of a plan in the order its stages call them; with ``robot`` the arm's inserted,
+    with ``urdf`` (an arm from its URDF) `URDF_KERNELS` too, with ``numeric_ik`` `NUMERIC_IK_KERNELS`.
 
     In stage order, because a stage that calls a kernel the warm-up has not reached yet waits
     for numba's compiler lock while the warm-up compiles the kernels before it: with the arm's
@@ -124,12 +139,14 @@ def plan_kernels(*, robot: bool = False) -> tuple[tuple[str, str, str], ...]:
     """
     if not robot:
         return DEFAULT_PLAN_KERNELS
-    after = {_ROBOT_AFTER[name]: (module, name, types) for module, name, types in ROBOT_KERNELS}
+    arm = ROBOT_KERNELS[:1] + (NUMERIC_IK_KERNELS if numeric_ik else ()) + (URDF_KERNELS if urdf else ()) + ROBOT_KERNELS[1:]
+    after: dict[str, list[tuple[str, str, str]]] = {}
+    for module, name, types in arm:
+        after.setdefault(_ROBOT_AFTER[name], []).append((module, name, types))
     out: list[tuple[str, str, str]] = []
     for entry in DEFAULT_PLAN_KERNELS:
         out.append(entry)
-        if entry[1] in after:
-            out.append(after[entry[1]])
+        out.extend(after.get(entry[1], ()))
     return tuple(out)
 
 
@@ -164,9 +181,9 @@ def load_kernels(kernels: Sequence[tuple[str, str, str]] = DEFAULT_PLAN_KERNELS)
     modules = {m.__name__: m for m in (lattice, candidate_points, samples, visibility, reduction, exact, lagrangian,
                                        localsearch, distances, tour, masks)}
     if any(module.startswith("viewplan.robot.") for module, _, _ in kernels):
-        from viewplan.robot import kinematics, ordering
+        from viewplan.robot import kinematics, numeric_ik, ordering, self_collision
 
-        modules.update({m.__name__: m for m in (kinematics, ordering)})
+        modules.update({m.__name__: m for m in (kinematics, ordering, numeric_ik, self_collision)})
     return [(getattr(modules[module], name), kernel_signature(types)) for module, name, types in kernels]
 
 

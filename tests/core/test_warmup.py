@@ -10,6 +10,7 @@ listed one: checked for the cheap kernels of the sampling stage).
 from __future__ import annotations
 
 import inspect
+from pathlib import Path
 
 import numpy as np
 import trimesh
@@ -80,3 +81,38 @@ def test_a_plan_with_an_arm_warms_its_kernels_where_their_stages_run():
     # reach runs after the visibility chunks and before their merge; the joint-space tour after the tour
     assert names.index("_candidates") < names.index("_dh_chain") < names.index("_accumulate")
     assert names.index("_deposit") < names.index("_min_pair_times")
+
+
+def test_an_arm_from_its_urdf_calls_its_kernels_with_the_listed_types():
+    """A URDF arm warms its mesh self-collision; a chain model (the Panda) its numerical IK too, each
+    where the reach stage runs; a call of each compiles no signature other than the listed one."""
+    import pytest
+
+    from viewplan.warmup import NUMERIC_IK_KERNELS, URDF_KERNELS, plan_kernels
+
+    panda = Path(__file__).resolve().parents[2].parent / "shared" / "robots" / "panda_description" / "urdf" / "panda.urdf"
+    names = [name for _, name, _ in plan_kernels(robot=True, urdf=True, numeric_ik=True)]
+    i = names.index("_candidates")
+    assert names[i + 1 : i + 4] == ["_dh_chain", "_ik_kernel", "_posed_near_edges"]
+    assert "_ik_kernel" not in [n for _, n, _ in plan_kernels(robot=True, urdf=True)]
+    assert plan_kernels(robot=True) == plan_kernels(robot=True, urdf=False)
+    if not panda.is_file():
+        pytest.skip("../shared/robots is not here")
+    from viewplan.robot import kinematics
+    from viewplan.robot.collision import state_reasons
+    from viewplan.robot.config import RobotConfig, build_cell
+
+    pairs = load_kernels(DEFAULT_PLAN_KERNELS[:1] + URDF_KERNELS + NUMERIC_IK_KERNELS)[1:]
+    warm_kernels(pairs)
+    before = {d.py_func.__name__: set(d.signatures) for d, _ in pairs}
+    box = trimesh.creation.box(extents=(120, 80, 60))
+    cell = build_cell(RobotConfig(urdf=str(panda), tip_link="panda_hand"), box.vertices, box.faces)
+    model = cell.model
+    rng = np.random.default_rng(0)
+    q = np.asarray(model.q_min_rad) + (np.asarray(model.q_max_rad) - np.asarray(model.q_min_rad)) * rng.random((200, 7))
+    state_reasons(cell, q)
+    kinematics.ik(model, kinematics.fk(model, q[:2]))
+    for dispatcher, signature in pairs:
+        name = dispatcher.py_func.__name__
+        assert set(dispatcher.signatures) - before[name] == set(), f"{name} compiled a signature not listed"
+        assert signature in before[name]
