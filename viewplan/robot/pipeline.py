@@ -42,7 +42,7 @@ def reach_configs(reach: ReachResult, index: np.ndarray, *, turntable: bool) -> 
 
 
 #: other configurations of a stop tried for a leg that could not be planned (nearest first)
-REPAIR_TRIES = 6
+REPAIR_TRIES = 4
 
 
 def _tour_position(li: int, k: int, *, home: bool, closed: bool) -> int:
@@ -54,15 +54,16 @@ def _tour_position(li: int, k: int, *, home: bool, closed: bool) -> int:
 
 def repair_failed_legs(
     cell: Cell, configs: np.ndarray, valid: np.ndarray, order: np.ndarray, config_index: np.ndarray,
-    stops_q: np.ndarray, legs: list[LegPlan], *, home: np.ndarray | None, closed: bool, retract_mm: float, seed: int,
-    iterations: int,
+    stops_q: np.ndarray, legs: list[LegPlan], *, home: np.ndarray | None, closed: bool, retract_mm: float,
 ) -> tuple[np.ndarray, np.ndarray, list[LegPlan]]:
     """Another IK configuration for a stop whose leg could not be planned.
 
     For each failed leg, the stop it goes to, then the stop it leaves, tries its other valid
-    configurations (at most ``REPAIR_TRIES``, nearest in joint space to the one chosen first): the
-    first with which both of that stop's legs are planned is kept.  The same camera pose, so the
-    same measurement; only where no configuration serves does the leg stay failed.
+    configurations (at most ``REPAIR_TRIES``, nearest in joint space to the one chosen first; each
+    trial's legs direct or retract-transfer-approach, without RRT-Connect, which has already failed
+    on the leg: a trial costs milliseconds, not seconds; dropped at its first failed leg): the first
+    with which both of that stop's legs are planned is kept.  The same camera pose, so the same
+    measurement; only where no configuration serves does the leg stay failed.
 
     Returns ``config_index`` (n,), ``stops_q`` (n, d) and the legs, updated (copies).
     """
@@ -99,8 +100,12 @@ def repair_failed_legs(
             for c in others[:REPAIR_TRIES]:
                 trial_q = stops_q.copy()
                 trial_q[p] = configs[stop, c]
-                trial = {m: plan_leg(cell, configuration(trial_q, m), configuration(trial_q, m + 1), retract_mm=retract_mm,
-                                     seed=seed + m, iterations=iterations) for m in touching(p)}
+                trial: dict[int, LegPlan] = {}
+                for m in touching(p):
+                    trial[m] = plan_leg(cell, configuration(trial_q, m), configuration(trial_q, m + 1),
+                                        retract_mm=retract_mm, iterations=0)
+                    if trial[m].status == "failed":
+                        break
                 if all(leg.status != "failed" for leg in trial.values()):
                     stops_q, config_index[p] = trial_q, int(c)
                     for m, leg in trial.items():
@@ -210,7 +215,7 @@ def plan_robot_tour(
             learn(cand, legs2)
     config_index, best_q, best_legs = repair_failed_legs(
         cell, configs, valid, best_t.order, best_t.config_index, best_q, best_legs, home=home, closed=closed,
-        retract_mm=retract_mm, seed=seed, iterations=iterations)
+        retract_mm=retract_mm)
     motion = float(sum(leg.time_s for leg in best_legs))
     chosen = TourResult(
         order=best_t.order,

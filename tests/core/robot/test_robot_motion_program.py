@@ -177,7 +177,7 @@ def test_a_stop_whose_leg_failed_takes_another_of_its_configurations(planned):
                      status="failed", detail="no path found")
     legs = list(tour.legs)
     legs[p - 1] = failed  # the leg into position p (no home: leg m goes from stop m to stop m + 1)
-    kw = dict(home=None, closed=True, retract_mm=60.0, seed=0, iterations=3000)
+    kw = dict(home=None, closed=True, retract_mm=60.0)
     ci2, q2, legs2 = repair_failed_legs(cell, configs, valid, order, ci, tour.stops_q, legs, **kw)
     assert ci2[p] != ci[p] and valid[order[p], ci2[p]] and np.array_equal(q2[p], configs[order[p], ci2[p]])
     assert np.array_equal(np.delete(ci2, p), np.delete(ci, p))
