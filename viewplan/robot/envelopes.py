@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["CONTAIN_MARGIN_M", "MAX_PIECES", "SPLIT_FRACTIONS", "Envelope", "fit_capsule", "fit_envelopes",
-           "capsule_volume_m3", "outside_distance_m"]
+           "capsule_volume_m3", "outside_distance_m", "unique_edges"]
 
 #: added to every fitted radius so round-off never leaves a vertex outside (m)
 CONTAIN_MARGIN_M = 1e-6
@@ -61,6 +61,12 @@ class Envelope:
     b_m: tuple[float, float, float]
     radius_m: float
     inflation: float
+
+
+def unique_edges(faces: np.ndarray) -> np.ndarray:
+    """(e, 2) int64: the unique edges of triangles (f, 3), each as (lower, higher) vertex index."""
+    f = np.asarray(faces, np.int64).reshape(-1, 3)
+    return np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0)
 
 
 def capsule_volume_m3(length_m: float, radius_m: float) -> float:
@@ -182,10 +188,7 @@ def fit_envelopes(vertices_m: np.ndarray, *, faces: np.ndarray | None = None, li
     tuple of Envelope, each with the inflation of its piece (its volume over its slab's hull volume)
     """
     v = np.asarray(vertices_m, float)
-    mesh_edges = None
-    if faces is not None:
-        f = np.asarray(faces, np.int64).reshape(-1, 3)
-        mesh_edges = np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0)
+    mesh_edges = None if faces is None else unique_edges(faces)
     one = fit_capsule(v, link=link)
     if max_pieces < 2 or v.shape[0] < 8:
         return (one,)

@@ -1,20 +1,22 @@
 """Self-collision on the links' own meshes: which link pairs to check, and the exact test for them.
 
 Which pairs, as MoveIt's setup assistant computes an SRDF's disabled collisions: over
-``SAMPLES`` seeded random configurations within the joint limits (and the zero
-configuration), a pair of links with collision meshes is left unchecked when it is
-*adjacent* (fewer than two movable joints apart), collides in the default configuration
-(*default*: each joint at 0, or mid-range where 0 is outside its limits, as MoveIt's), collides in at least ``ALWAYS_FRACTION`` of
-the samples (*always*) or in none of them (*never*).  Every other pair is checked.
+``SAMPLES`` seeded random configurations within the joint limits (and the default one), a
+pair of links with collision meshes is left unchecked when it is *adjacent* (fewer than two
+movable joints apart), collides in the default configuration (*default*: each joint at 0, or
+mid-range where 0 is outside its limits, as MoveIt's default state), collides in at least
+``ALWAYS_FRACTION`` of the samples (*always*) or in none of them (*never*).  Every other pair is
+checked.
 
 How: the links' capsules (:mod:`viewplan.robot.envelopes`, the whole surface inside) are the
 broad phase; where the capsules of a checked pair overlap, the meshes decide (`meshes_collide`):
 two closed triangle meshes intersect when an edge of one crosses the other's surface
 (edges cast as rays of their own length on an Open3D RaycastingScene) or when one lies
 inside the other (a vertex of it inside the other, by Open3D's occupancy).  The camera body
-(a capsule) against a link: the link's mesh decides too (`mesh_capsule_collide`).  Envelopes alone
-reject free states: on the Panda the capsules of link 5 against link 7 and the hand
-overlapped in 30 % and 16 % of random configurations, their meshes in 7 % and 8 %.
+(a capsule) against a link: the link's mesh decides too (`mesh_capsule_collide`).  Envelopes
+alone reject free states: on the Panda the capsules of link 5 against link 7 and the hand
+overlapped in 30 % and 16 % of random configurations, their meshes in 7 % and 8 % (both pairs
+touch in the default state and are left out); the UR5's base against its upper arm, 78 % and 3 %.
 
 Deterministic: the samples come from ``numpy.random.default_rng(seed)``; the ray casts are
 exact per ray.  Lengths in metres, as the URDF's.
@@ -28,6 +30,7 @@ import numba
 import numpy as np
 
 from viewplan._open3d import o3d
+from viewplan.robot.envelopes import unique_edges
 
 __all__ = ["SAMPLES", "ALWAYS_FRACTION", "STATES_PER_CAST", "CAPSULE_STEP_M", "LinkMeshes", "meshes_collide",
            "mesh_capsule_collide", "classify_link_pairs", "link_meshes_of_chain"]
@@ -41,12 +44,6 @@ ALWAYS_FRACTION = 0.95
 STATES_PER_CAST = 512
 #: spacing of the points along a capsule's segment tested against a link's mesh, m
 CAPSULE_STEP_M = 0.002
-
-
-def _edges(faces: np.ndarray) -> np.ndarray:
-    """(e, 2) int: the unique edges of triangles (f, 3)."""
-    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    return np.unique(e, axis=0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -99,7 +96,7 @@ class LinkMeshes:
         key = ("edges", i)
         got = self._scenes.get(key)
         if got is None:
-            got = self._scenes[key] = _edges(np.asarray(self.faces[i], np.int64))
+            got = self._scenes[key] = unique_edges(self.faces[i])
         return got
 
     def box(self, i: int) -> tuple[np.ndarray, np.ndarray]:
