@@ -176,8 +176,8 @@ def _save_cached_imports(current: Mapping[str, str]) -> None:
     if not _imports_cache_dirty:
         return
     cache = _cached_imports()
-    stale = {k for k in cache if k.partition("@")[0] in current and k not in current.values()}
-    keep = {k: v for k, v in cache.items() if k not in stale}
+    # an entry of a module this process read, under another content hash than the one read, is stale
+    keep = {k: v for k, v in cache.items() if current.get(k.partition("@")[0], k) == k}
     try:
         _IMPORTS_CACHE.parent.mkdir(parents=True, exist_ok=True)
         tmp = _IMPORTS_CACHE.with_name(f".{_IMPORTS_CACHE.name}.{uuid.uuid4().hex}")
