@@ -415,7 +415,9 @@ def robot_tour_task(
 
 
 def finish_tour(run_dir: str, cell, config: RobotConfig, ids: np.ndarray, r: dict, configs: np.ndarray,
-                valid: np.ndarray, order0: np.ndarray, *, setup_index: int, covered_faces: np.ndarray) -> dict:
+                valid: np.ndarray, order0: np.ndarray, *, setup_index: int, covered_faces: np.ndarray,
+                previous_T_base_part: np.ndarray | None = None, added_faces: np.ndarray | None = None,
+                added_area_mm2: float | None = None) -> dict:
     """Plan, re-check and export one setup's tour; write the ``robot_tour`` artifact (see `robot_tour_task`).
 
     Parameters
@@ -423,6 +425,9 @@ def finish_tour(run_dir: str, cell, config: RobotConfig, ids: np.ndarray, r: dic
     ids : (k,) int64, candidate index per viewpoint; r : ``config_roll_deg``, ``config_turn_deg`` (c,) deg
     configs : (k, c, d) rad; valid : (k, c) bool; order0 : (k,) int, the order that seeds the search
     setup_index : int, 1-based; covered_faces : (f,) bool, what this setup's viewpoints measure (its sheet)
+    previous_T_base_part : (4, 4) mm, the previous setup's placement (None: the first setup, turned over from
+        the model's orientation); added_faces : (f,) bool, what no earlier setup measures (None: all it
+        measures); added_area_mm2 : the area it adds (None: that of the added faces); all three for the sheet
     """
     k = ids.size
     axes = cell.model.dof + (1 if cell.turntable is not None else 0)
@@ -434,8 +439,10 @@ def finish_tour(run_dir: str, cell, config: RobotConfig, ids: np.ndarray, r: dic
     summary = {**_tour_summary(config, cell, rt, k, recheck, unplannable, plan_seconds), "setup": int(setup_index)}
     arrays = _tour_arrays(config, rt, r, k, configs.shape[2], status, recheck)
     stops = np.asarray([s["camera_pose_base_mm"] for s in rt.program["stops"]], float).reshape(-1, 4, 4)[:, :3, 3]
-    sheet = render_setup_sheet(cell, covered_faces, title=f"setup {setup_index}: {k} viewpoints",
-                               stop_positions_base_mm=stops)
+    sheet = render_setup_sheet(
+        cell, covered_faces, title=f"setup {setup_index}: {k} viewpoints", stop_positions_base_mm=stops,
+        previous_T_base_part=previous_T_base_part, added_faces=added_faces, added_area_mm2=added_area_mm2,
+        previous_label=None if previous_T_base_part is None else f"as it lay in setup {setup_index - 1}")
     arrays["setup_sheet_png"] = _bytes_of(sheet)
     ref = store.write_artifact(
         run_dir, "robot_tour", current_key(), arrays,

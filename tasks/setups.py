@@ -25,7 +25,7 @@ from tasks.coverage_samples import read_units
 from tasks.robot import finish_tour, rolls_of
 from tasks.visibility import chunk_stream, measure_poses
 from viewplan.constants import REASON_VALID
-from viewplan.robot.config import RobotConfig, resolve_model
+from viewplan.robot.config import RobotConfig, part_placement, resolve_model
 from viewplan.robot.reach import compute_reach
 from viewplan.robot.setups import candidate_setups, select_across_setups
 
@@ -352,7 +352,7 @@ def setup_tour_task(run_dir: str, part: dict, setups: dict, index: int, robot: d
     (no Cartesian tour).
     """
     a = store.read_artifact(setups, ["opened", "offered_rpy_deg", "setup_indptr", "viewpoint_candidate", "q", "reason",
-                                     "config_roll_deg", "config_turn_deg", "covered_face"])
+                                     "config_roll_deg", "config_turn_deg", "covered_face", "area_added_mm2"])
     rpy = a["offered_rpy_deg"][int(a["opened"][index])]
     if not np.allclose(rpy, RobotConfig(**robot).part_rpy_deg):
         raise ValueError(f"setup {index + 1} rests at rpy {rpy.tolist()} deg, the [robot] section given says "
@@ -367,8 +367,14 @@ def setup_tour_task(run_dir: str, part: dict, setups: dict, index: int, robot: d
         q = np.concatenate([q, turn], axis=2)
     configs = np.where(valid[..., None], q, 0.0)
     r = {"config_roll_deg": a["config_roll_deg"], "config_turn_deg": a["config_turn_deg"]}
+    # the sheet: the part turned over from where it lay in the previous setup, what this one adds
+    before = setup_robot(robot, a["offered_rpy_deg"][int(a["opened"][index - 1])])
+    previous = part_placement(RobotConfig(**before), np.asarray(cell.part_vertices_mm, float))
+    covered = np.asarray(a["covered_face"], bool)
+    added = covered[index] & ~covered[:index].any(axis=0)
     return finish_tour(run_dir, cell, RobotConfig(**robot), ids, r, configs, valid, np.arange(ids.size),
-                       setup_index=index + 1, covered_faces=a["covered_face"][index])
+                       setup_index=index + 1, covered_faces=covered[index], previous_T_base_part=previous,
+                       added_faces=added, added_area_mm2=float(a["area_added_mm2"][index]))
 
 
 def _default_anchor_mm(config: RobotConfig, vertices: np.ndarray) -> np.ndarray:

@@ -1,14 +1,24 @@
 """The setup sheet: a PNG an operator follows to place the part on the table for one setup.
 
-Two views of the cell in the arm's base frame (mm): from above (x-y) and from the side
-(x-z, looking along +y).  The arm's base is its base capsule (a circle from above, a
-rectangle from the side, labelled), with the base frame's +x and +y; the part's faces are
-projected as ``cell.T_base_part`` places them (faces facing the viewer, far ones first),
-the faces this setup covers in green, the rest grey; its bounding box (dashed) and its
-anchor (the bottom centre of the bounding box, what ``robot.part_position_mm`` places);
-the table plane, keep-out boxes, the turntable's axis and the camera stops (numbered in
-visiting order when there are few).  A text block gives the part's roll-pitch-yaw, the
-anchor's position, the bounding box's size and corners, and the area covered.
+Three steps, each a picture (`viewplan.robot.operator`):
+
+1. Turn it over: the part as it lies in the previous setup (the first setup: as modelled,
+   its own +Z up), seen from the side its resting faces then face, those faces blue: they go
+   down on the table.
+2. Place it: the part rendered in its resting pose from the operator's side (the side away
+   from the arm's base) and from above (base x right, y up), the faces this setup adds in
+   green, the table's line and the anchor (the bottom centre of the part's bounding box, what
+   ``robot.part_position_mm`` places) marked, with an arrow towards the arm's base.
+3. The cell in the arm's base frame (mm), from above (x-y) and from the side (x-z, looking
+   along +y): the arm's base capsule with the base frame's +x and +y, the part's faces as
+   ``cell.T_base_part`` places them (faces facing the viewer, far ones first; green what this
+   setup adds, pale green what it measures again, grey the rest), its bounding box (dashed)
+   and anchor, the table plane, keep-out boxes, the turntable's axis and the camera stops
+   (numbered in visiting order when there are few).
+
+A text block says the same in words: which of the part's own sides (or how many separate
+contact areas) rests on the table, the anchor's position, what this setup adds (area and
+share) and its stops, then the part's roll-pitch-yaw and bounding box for reference.
 
 Matplotlib's Agg canvas is used directly (no pyplot, no global backend switch) and the
 PNG carries no software or time stamp, so equal inputs give equal bytes.
@@ -21,16 +31,22 @@ import io
 import numpy as np
 
 from viewplan.robot.collision import Cell, arm_capsules_mm, transform_points
+from viewplan.robot.operator import OperatorViews, operator_views, resting_sentence
 from viewplan.robot.program import setup_from_pose
+from viewplan.views import project_orthographic
 
 __all__ = ["render_setup_sheet", "SHEET_SIZE_IN", "SHEET_DPI"]
 
-#: figure size, inches (width, height), and resolution: 1400 x 900 pixels
-SHEET_SIZE_IN = (14.0, 9.0)
+#: figure size, inches (width, height), and resolution: 1400 x 1200 pixels
+SHEET_SIZE_IN = (14.0, 12.0)
 SHEET_DPI = 100
 #: stops drawn with their number at most (above it: dots only)
 _MAX_LABELLED_STOPS = 60
 _COVERED = (0.16, 0.67, 0.31, 1.0)
+#: measured in this setup, but by an earlier setup too
+_AGAIN = (0.66, 0.85, 0.68, 1.0)
+#: side (pixels) of each rendered picture of the part
+_PICTURE_PX = 420
 _UNCOVERED = (0.72, 0.72, 0.72, 1.0)
 _BASE = (0.35, 0.43, 0.55, 0.9)
 _STOP = (0.12, 0.35, 0.85, 1.0)
@@ -144,55 +160,121 @@ def _limits(ax, points: np.ndarray, axes: tuple[int, int]) -> None:
     ax.set_ylabel(f"{names[j]} (mm, base frame)")
 
 
-def _text(cell: Cell, covered: np.ndarray, area: np.ndarray, lo: np.ndarray, hi: np.ndarray, anchor: np.ndarray,
-          stops: np.ndarray | None) -> str:
-    """The sheet's figures, one per line."""
+def _text(cell: Cell, ov: OperatorViews, covered: np.ndarray, added: np.ndarray, added_area_mm2: float | None,
+          area: np.ndarray, lo: np.ndarray, hi: np.ndarray, stops: np.ndarray | None, previous: str) -> str:
+    """The sheet's words, one instruction or figure per line."""
     rpy = np.round(setup_from_pose(cell)[0], 2) + 0.0  # + 0.0: no "-0.00"
     own = np.asarray(cell.part_max_mm, float) - np.asarray(cell.part_min_mm, float)
     total = float(area.sum())
     got = float(area[covered].sum())
+    gain = float(area[added].sum()) if added_area_mm2 is None else float(added_area_mm2)
+    anchor = ov.anchor_mm
+    n = 0 if stops is None else stops.shape[0]
     lines = [
+        f"1. Turn it over ({previous}): {resting_sentence(ov.resting)} (blue in picture 1).",
+        f"2. Place it so: anchor (red +, bottom centre of the bounding box) at x = {anchor[0]:.1f}, "
+        f"y = {anchor[1]:.1f}, z = {anchor[2]:.1f} mm in the arm's base frame; it lies as in pictures 2 and 3.",
+        f"3. This setup adds {gain:.0f} mm^2 ({100.0 * gain / max(total, 1e-300):.1f} % of the part's surface, green); "
+        f"it measures {int(covered.sum())} of {covered.size} faces ({got:.0f} mm^2) in all, "
+        f"from {n} camera stops" + ("" if stops is None else " (blue, numbered in visiting order)") + ".",
+        "",
         f"robot: {cell.model.name}    table plane: "
-        + ("none" if cell.table_z_mm is None else f"z = {cell.table_z_mm:.1f} mm"),
-        f"part rotation (roll, pitch, yaw about base x, y, z): ({rpy[0]:.2f}, {rpy[1]:.2f}, {rpy[2]:.2f}) deg",
-        f"anchor (bottom centre of the bounding box): x = {anchor[0]:.1f}, y = {anchor[1]:.1f}, z = {anchor[2]:.1f} mm",
+        + ("none" if cell.table_z_mm is None else f"z = {cell.table_z_mm:.1f} mm")
+        + f"    part rotation (roll, pitch, yaw about base x, y, z), for reference: ({rpy[0]:.2f}, {rpy[1]:.2f}, "
+        f"{rpy[2]:.2f}) deg",
         f"bounding box in the base frame: {hi[0] - lo[0]:.1f} x {hi[1] - lo[1]:.1f} x {hi[2] - lo[2]:.1f} mm (x, y, z), "
-        f"from ({lo[0]:.1f}, {lo[1]:.1f}, {lo[2]:.1f}) to ({hi[0]:.1f}, {hi[1]:.1f}, {hi[2]:.1f}) mm",
-        f"part size in its own frame: {own[0]:.1f} x {own[1]:.1f} x {own[2]:.1f} mm",
-        f"this setup covers {int(covered.sum())} of {covered.size} faces, "
-        f"{got:.0f} of {total:.0f} mm^2 ({100.0 * got / max(total, 1e-300):.1f} %): green covered, grey not",
-        f"camera stops: {0 if stops is None else stops.shape[0]}" + ("" if stops is None else " (blue, numbered in visiting order)"),
+        f"from ({lo[0]:.1f}, {lo[1]:.1f}, {lo[2]:.1f}) to ({hi[0]:.1f}, {hi[1]:.1f}, {hi[2]:.1f}) mm; "
+        f"in its own frame {own[0]:.1f} x {own[1]:.1f} x {own[2]:.1f} mm",
     ]
     return "\n".join(lines)
 
 
+def _picture(ax, image: np.ndarray, title: str) -> None:
+    ax.imshow(image, interpolation="nearest")
+    ax.set_title(title, fontsize=10)
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
+def _mark_placed(ax, ov: OperatorViews, lo: np.ndarray, hi: np.ndarray, direction: np.ndarray, size_px: int,
+                 above: bool) -> None:
+    """On a picture of the placed part: from above the anchor and a compass towards the arm's base; from the
+    side the table's near edge under the part and the anchor's place along it."""
+    from matplotlib.patches import FancyArrow
+
+    if above:
+        anchor_px = project_orthographic(ov.anchor_mm[None], direction, lo, hi, size_px)[0]
+        ax.plot([anchor_px[0]], [anchor_px[1]], marker="+", color="crimson", ms=16, mew=2.5, zorder=8)
+        to_base = -np.array([ov.anchor_mm[0], ov.anchor_mm[1]])
+        if np.linalg.norm(to_base) > 1e-9:
+            d = to_base / np.linalg.norm(to_base) * 0.09 * size_px  # image x right = base x, image y down = -base y
+            cx, cy = 0.13 * size_px, 0.87 * size_px
+            ax.add_patch(FancyArrow(cx - d[0], cy + d[1], 2 * d[0], -2 * d[1], width=0.006 * size_px,
+                                    head_width=0.03 * size_px, length_includes_head=True, color="k", zorder=6))
+            ax.text(cx, cy - 0.11 * size_px, "to the arm base", fontsize=8, ha="center", va="bottom", zorder=6)
+    else:
+        horizontal = np.cross(direction, (0.0, 0.0, 1.0))
+        horizontal /= max(float(np.linalg.norm(horizontal)), 1e-12)
+        toward = ov.operator_direction / max(float(np.linalg.norm(ov.operator_direction)), 1e-12)
+        depth = float(np.abs((hi - lo) @ toward)) / 2.0
+        near = ov.anchor_mm + depth * toward  # the table under the part's near bottom edge
+        left, right, mark = project_orthographic(np.array([near - 1e4 * horizontal, near + 1e4 * horizontal, near]),
+                                                 direction, lo, hi, size_px)
+        ax.plot([left[0], right[0]], [left[1], right[1]], color="saddlebrown", lw=2.5, zorder=2)
+        ax.text(4, left[1] + 4 if left[0] < right[0] else right[1] + 4, "table", color="saddlebrown", fontsize=9,
+                va="top", zorder=6)
+        ax.plot([mark[0]], [mark[1] + 0.03 * size_px], marker="^", color="crimson", ms=9, zorder=8)
+        ax.text(mark[0], mark[1] + 0.06 * size_px, "anchor (its x, y)", color="crimson", fontsize=8, ha="center",
+                va="top", zorder=8)
+    ax.set_xlim(-0.5, size_px - 0.5)
+    ax.set_ylim(size_px - 0.5, -0.5)
+
+
 def render_setup_sheet(cell: Cell, covered_faces: np.ndarray, *, title: str,
-                       stop_positions_base_mm: np.ndarray | None = None) -> bytes:
+                       stop_positions_base_mm: np.ndarray | None = None,
+                       previous_T_base_part: np.ndarray | None = None, previous_label: str | None = None,
+                       added_faces: np.ndarray | None = None, added_area_mm2: float | None = None) -> bytes:
     """The setup sheet of one setup as PNG bytes (see the module docstring).
 
     Parameters
     ----------
     cell : Cell of this setup (its ``T_base_part`` places the part; needs the part mesh)
-    covered_faces : (f,) bool, the faces this setup covers (f = ``cell.part_faces`` rows)
+    covered_faces : (f,) bool, the faces this setup measures (f = ``cell.part_faces`` rows)
     title : str, the sheet's heading (e.g. "bunny - setup 2 of 3")
     stop_positions_base_mm : (n, 3) float, mm, base frame, the camera stops in visiting order, or None
+    previous_T_base_part : (4, 4) float, mm, the previous setup's placement, or None: the part is turned
+        over from its model's own orientation (the first setup)
+    previous_label : str or None, how the first picture names where the part comes from ("as it lay in
+        setup 1"); default from ``previous_T_base_part``
+    added_faces : (f,) bool or None, the faces no earlier setup measures (green); None: ``covered_faces``
+    added_area_mm2 : float or None, the area this setup adds (its text); None: the area of ``added_faces``
 
     Returns
     -------
-    bytes : a PNG, 1400 x 900 pixels; equal inputs give equal bytes
+    bytes : a PNG, 1400 x 1200 pixels; equal inputs give equal bytes
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     faces, covered, stops = _check(cell, covered_faces, stop_positions_base_mm)
+    added = covered if added_faces is None else np.asarray(added_faces)
+    if added.shape != covered.shape or added.dtype != bool:
+        raise ValueError(f"added_faces must be ({faces.shape[0]},) bool, got {added.shape} {added.dtype}")
     T = np.asarray(cell.T_base_part, float)
+    previous = np.eye(4) if previous_T_base_part is None else np.asarray(previous_T_base_part, float)
+    if previous.shape != (4, 4) or not np.isfinite(previous).all():
+        raise ValueError(f"previous_T_base_part must be (4, 4) finite, got {previous.shape}")
+    if previous_label is None:
+        previous_label = "from its model's orientation, +Z up" if previous_T_base_part is None else "from the last setup"
     vb = transform_points(T, np.asarray(cell.part_vertices_mm, float))  # (v, 3) mm, base frame
     tri = vb[faces]  # (f, 3, 3)
     cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     area = 0.5 * np.linalg.norm(cross, axis=1)
-    colors = np.where(covered[:, None], np.asarray(_COVERED), np.asarray(_UNCOVERED))  # (f, 4)
+    colors = np.where(added[:, None], np.asarray(_COVERED),
+                      np.where(covered[:, None], np.asarray(_AGAIN), np.asarray(_UNCOVERED)))  # (f, 4)
     lo, hi = vb.min(axis=0), vb.max(axis=0)
-    anchor = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]])
+    ov = operator_views(cell.part_vertices_mm, faces, T, previous, covered_faces=added, size_px=_PICTURE_PX)
+    anchor = ov.anchor_mm
     a, b = arm_capsules_mm(cell, np.zeros((1, cell.model.dof)))
     base_a, base_b, radius = a[0, 0], b[0, 0], cell.model.link_capsules[0].radius_m * 1000.0
     view_points = [vb, base_a[None] + [[-radius, -radius, 0]], base_b[None] + [[radius, radius, 0]]]
@@ -202,22 +284,33 @@ def render_setup_sheet(cell: Cell, covered_faces: np.ndarray, *, title: str,
 
     fig = Figure(figsize=SHEET_SIZE_IN, dpi=SHEET_DPI)
     FigureCanvasAgg(fig)
-    grid = fig.add_gridspec(2, 2, width_ratios=[1.0, 1.0], height_ratios=[3.2, 1.0], left=0.06, right=0.98,
-                            top=0.92, bottom=0.04, wspace=0.18, hspace=0.22)
-    for col, (name, axes, toward) in enumerate((("from above (x-y)", (0, 1), (0.0, 0.0, 1.0)),
-                                                 ("from the side, looking along +y (x-z)", (0, 2), (0.0, -1.0, 0.0)))):
-        ax = fig.add_subplot(grid[0, col])
-        ax.set_title(name, fontsize=11)
+    grid = fig.add_gridspec(3, 6, height_ratios=[1.5, 1.15, 0.5], left=0.05, right=0.98, top=0.93, bottom=0.02,
+                            wspace=0.5, hspace=0.2)
+    side_dir = ov.operator_direction + np.array([0.0, 0.0, 0.35])
+    side_dir = side_dir / np.linalg.norm(side_dir)
+    _picture(fig.add_subplot(grid[0, 0:2]), ov.turn,
+             f"1. turn it over ({previous_label}), seen from the side\nthe blue faces face: they go down on the table")
+    ax = fig.add_subplot(grid[0, 2:4])
+    _picture(ax, ov.side, "2. on the table, from the operator's side\n(looking towards the arm)")
+    _mark_placed(ax, ov, lo, hi, side_dir, _PICTURE_PX, above=False)
+    ax = fig.add_subplot(grid[0, 4:6])
+    _picture(ax, ov.above, "3. on the table, from above\n(base x right, y up)")
+    _mark_placed(ax, ov, lo, hi, np.array([0.0, 0.0, 1.0]), _PICTURE_PX, above=True)
+    for col, (name, axes, toward) in enumerate((("the cell from above (x-y)", (0, 1), (0.0, 0.0, 1.0)),
+                                                 ("the cell from the side, looking along +y (x-z)", (0, 2),
+                                                  (0.0, -1.0, 0.0)))):
+        ax = fig.add_subplot(grid[1, 3 * col:3 * col + 3])
+        ax.set_title(name, fontsize=10)
         _draw_cell(ax, cell, axes, lo, hi)
         _draw_base(ax, base_a, base_b, radius, side=axes[1] == 2)
         _view_polygons(ax, tri, cross, colors, axes, np.asarray(toward))
         _draw_part_frame(ax, lo, hi, anchor, axes)
         _draw_stops(ax, stops, axes, numbered=axes[1] == 1)
         _limits(ax, np.concatenate(view_points), axes)
-    text_ax = fig.add_subplot(grid[1, :])
+    text_ax = fig.add_subplot(grid[2, :])
     text_ax.axis("off")
-    text_ax.text(0.0, 1.0, _text(cell, covered, area, lo, hi, anchor, stops), va="top", ha="left", fontsize=10,
-                 family="monospace", transform=text_ax.transAxes)
+    text_ax.text(0.0, 1.0, _text(cell, ov, covered, added, added_area_mm2, area, lo, hi, stops, previous_label),
+                 va="top", ha="left", fontsize=10, family="monospace", transform=text_ax.transAxes, wrap=True)
     fig.suptitle(title, fontsize=14, fontweight="bold")
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=SHEET_DPI, metadata={"Software": None})
