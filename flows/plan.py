@@ -33,7 +33,7 @@ from tasks.selection_exact import lower_bound_task, reduce_cover_task, select_ex
 from tasks.selection_weighted import select_weighted_task
 from tasks.selection_annealing import select_annealing_task
 from tasks.toolpath import export_toolpath_task
-from tasks.views import render_views_task
+from tasks.views import render_setup_views_task, render_views_task
 from tasks.tour import order_tour_task
 from tasks.viewpoints import check_validity_task, compute_poses_task, sample_surface_task, select_seeds_task
 from tasks.visibility import assemble_visibility_task, cast_visibility_chunk_task, topup_candidates_task, visibility_chunks
@@ -228,7 +228,7 @@ def setup_alternatives(config: PlanConfig) -> dict | None:
 
 def _plan_further_setups(run_dir: str, part: dict, visibility: dict, setups: dict, grid: dict, config: PlanConfig,
                          refs: dict) -> dict:
-    """Each further setup's program, then its Cartesian tool path and masks in that program's order."""
+    """Each further setup's program, then its Cartesian tool path, masks and views in that program's order."""
     cam = config.camera
     rpy = setups["meta"]["part_rpy_deg"]
     tours = [setup_tour_task(run_dir, part, setups, i, setup_robot(robot_section(config, refs), rpy[i]))
@@ -236,7 +236,9 @@ def _plan_further_setups(run_dir: str, part: dict, visibility: dict, setups: dic
     paths = [setup_toolpath_task.submit(run_dir, part, grid, setups, t, config.tour.closed) for t in tours]
     masks = [setup_masks_task(run_dir, part, visibility, setups, t, config.masks.model_dump(), cam.fov_h_deg,
                               cam.fov_v_deg) for t in tours]
-    return {"setup_tour": tours, "setup_toolpath": [p.result() for p in paths], "setup_masks": masks}
+    views = [render_setup_views_task(run_dir, part, setups, t, m) for t, m in zip(tours, masks)]
+    return {"setup_tour": tours, "setup_toolpath": [p.result() for p in paths], "setup_masks": masks,
+            "setup_views": views}
 
 
 def plan_ordering(run: dict, config: PlanConfig, refs: dict, grid: dict | None = None) -> dict:

@@ -25,6 +25,13 @@ Hierarchy::
       camera                            Transform3D of the current stop (tour_step)
       camera/image                      Pinhole with the masks' intrinsics (static)
       camera/image/mask                 SegmentationImage, that stop's mask (tour_step)
+      camera/view                       Pinhole with the views' intrinsics (static)
+      camera/view/image                 EncodedImage, what the camera sees at that stop (tour_step)
+      setups/setup_<k>/toolpath         LineStrips3D, a further setup's tool path (static)
+      setups/setup_<k>/base             that setup's arm base and arm (robot_time_setup_<k>)
+      setups/setup_<k>/camera           Transform3D of that setup's current stop (tour_step_setup_<k>)
+      setups/setup_<k>/camera/view      Pinhole with the views' intrinsics (static)
+      setups/setup_<k>/camera/view/image  EncodedImage, what the camera sees there (tour_step_setup_<k>)
       diagnosis/<reason>                Mesh3D, uncovered faces per reason (static)
       measurable                        Mesh3D, faces some valid viewpoint measures (static)
       robot/base                        Transform3D of the arm's base in the part frame (static;
@@ -69,6 +76,11 @@ class Timelines:
     def iteration(method: str) -> str:
         """Per-iteration (or per-evaluation) timeline of one selection method's solver."""
         return f"{method}_iteration"
+
+    @staticmethod
+    def setup_step(setup: int) -> str:
+        """One tick per stop of a further setup's program, in its order: ``tour_step_setup_<k>``."""
+        return f"tour_step_setup_{int(setup)}"
 
     @staticmethod
     def robot_setup_time(setup: int) -> str:
@@ -177,6 +189,21 @@ class Paths:
     def setup_toolpath(setup: int) -> str:
         """A further setup's Cartesian tool path (part frame, static): ``world/setups/setup_<k>/toolpath``."""
         return f"world/setups/setup_{int(setup)}/toolpath"
+
+    @staticmethod
+    def setup_camera(setup: int) -> str:
+        """A further setup's camera at its current stop (part frame): ``world/setups/setup_<k>/camera``."""
+        return f"world/setups/setup_{int(setup)}/camera"
+
+    @staticmethod
+    def setup_camera_view(setup: int) -> str:
+        """Its Pinhole with the views' intrinsics: ``world/setups/setup_<k>/camera/view``."""
+        return f"{Paths.setup_camera(setup)}/view"
+
+    @staticmethod
+    def setup_camera_view_image(setup: int) -> str:
+        """What its camera sees at the current stop: ``world/setups/setup_<k>/camera/view/image``."""
+        return f"{Paths.setup_camera_view(setup)}/image"
 
     @staticmethod
     def robot_setup_base(setup: int) -> str:

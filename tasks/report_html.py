@@ -5,14 +5,16 @@ that made it (a run folder copied to a USB stick opens anywhere): the part and i
 hash, the settings that differ from the defaults, the plan's figures (read from
 ``summary.json``'s values, each tagged ``data-key`` / ``data-value`` so a reader or a test can
 check them against it), the coverage map from six directions, the coverage-cost curve, per
-setup its sheet, cycle time and stops in tour order with thumbnails of each view and mask,
+setup its sheet (with what rests on the table in words), cycle time and stops in visiting order
+with thumbnails of each view and mask,
 the diagnosis of every unmeasured region with a picture of where it is and what would help,
 and the lineage (every artifact's content hash) with how to audit it.  The stops sit in
 closed ``<details>`` sections of small JPEG thumbnails, so a plan of 1,000 stops stays a few
 megabytes that a browser opens in seconds.
 
 Not a cached stage: it runs at the end of every plan and also writes each stop's view as
-``views/stop<i>_vp<id>.png``, named as its mask in ``masks/``; but a rerun made from the same
+``views/stop<i>_vp<id>.png`` (a further setup k's as ``setup_<k>/views/...``), named as its mask in
+``masks/``; but a rerun made from the same
 inputs (every figure, artifact and setting, and this code) finds ``.report.json`` naming them
 and every file it wrote still there, and writes nothing.
 """
@@ -34,7 +36,7 @@ from tasks import store
 from tasks._io import load_mesh, load_reduced, load_scene
 from tasks._prefect import stage_code_version
 from tasks.curve import curve_table_lines
-from tasks.export import mask_png_name
+from tasks.export import mask_png_name, setup_dir_name
 from tasks.report import atomic_write_text
 from tasks.views import view_png_name
 from viewplan.config import PlanConfig
@@ -229,11 +231,10 @@ def _curve_section(summary: Mapping[str, Any], run_dir: Path) -> str:
             f"<pre>{html.escape(chr(10).join(curve_table_lines(rows)))}</pre>")
 
 
-def _write_view_pngs(run_dir: Path, views_ref: Mapping[str, Any], views: np.ndarray, ids: np.ndarray) -> None:
-    """Each stop's view in ``views/`` under its mask's name; views of stops no longer in the plan are
-    removed.  A record of the views' content hash (``views/.views``) skips the writing when every file
-    is there already."""
-    folder = run_dir / "views"
+def _write_view_pngs(folder: Path, views_ref: Mapping[str, Any], views: np.ndarray, ids: np.ndarray) -> None:
+    """Each stop's view in ``folder`` (a run's ``views/``, or a further setup's ``setup_<k>/views/``) under its
+    mask's name; views of stops no longer in the plan are removed.  A record of the views' content hash
+    (``.views``) skips the writing when every file is there already."""
     folder.mkdir(parents=True, exist_ok=True)
     names = [view_png_name(stop, int(vid)) for stop, vid in enumerate(ids)]
     record = folder / ".views"
@@ -252,24 +253,40 @@ def _write_view_pngs(run_dir: Path, views_ref: Mapping[str, Any], views: np.ndar
     record.write_text(views_ref["hash"])
 
 
-def _stops_html(refs: Mapping[str, Any], run_dir: Path) -> str:
-    """The plan's camera stops in tour order: thumbnails of each view and mask (closed section)."""
-    if refs.get("masks") is None:
+def _stops_html(masks_ref: Mapping[str, Any] | None, views_ref: Mapping[str, Any] | None, run_dir: Path,
+                folder: str = "") -> str:
+    """One setup's camera stops in visiting order: thumbnails of each view and mask (closed section).
+
+    ``folder`` is where that setup's ``masks/`` and ``views/`` are in the run folder ("" for the first
+    setup's, ``setup_<k>`` for a further one's); the views' PNG files are written there."""
+    if masks_ref is None:
         return ""
-    m = store.read_artifact(refs["masks"], ["masks", "viewpoint_id"])
-    views = (store.read_artifact(refs["stop_views"], ["views"])["views"] if refs.get("stop_views") is not None
-             else None)
+    m = store.read_artifact(masks_ref, ["masks", "viewpoint_id"])
+    views = store.read_artifact(views_ref, ["views"])["views"] if views_ref is not None else None
     if views is not None:
-        _write_view_pngs(run_dir, refs["stop_views"], views, m["viewpoint_id"])
+        _write_view_pngs(run_dir / folder / "views", views_ref, views, m["viewpoint_id"])
+    prefix = f"{folder}/" if folder else ""
     cells = []
     for stop, (mask, vid) in enumerate(zip(m["masks"], m["viewpoint_id"])):
         view = _img(_thumb(views[stop], jpeg=True), f"view of stop {stop}", lazy=True) if views is not None else ""
         mk = _img(_thumb(mask.astype(np.uint8) * 255, jpeg=False), f"mask of stop {stop}", lazy=True)
         cells.append(f'<div class="stop">{view}{mk}<br>stop {stop} · viewpoint {int(vid)}<br>'
-                     f'<code>masks/{mask_png_name(stop, int(vid))}</code></div>')
-    return (f"<details><summary>{len(cells)} stops in tour order: what the camera sees (part shaded, the "
+                     f'<code>{prefix}masks/{mask_png_name(stop, int(vid))}</code></div>')
+    order = "tour order" if not folder else "its program's order"
+    return (f"<details><summary>{len(cells)} stops in {order}: what the camera sees (part shaded, the "
             "stop's measured surface tinted green, the mask's outline magenta) and the mask</summary>"
             f"{''.join(cells)}</details>")
+
+
+def _setup_outputs(refs: Mapping[str, Any], setup: int) -> tuple[Mapping[str, Any] | None, Mapping[str, Any] | None]:
+    """The ``setup_masks`` and ``setup_views`` references of further setup ``setup`` (2, 3, ...), or None."""
+    def of(name: str) -> Mapping[str, Any] | None:
+        items = refs.get(name) or []
+        found = [r for r in (items if isinstance(items, list) else [items])
+                 if int(store.read_attrs(r)["attrs"].get("setup", 0)) == setup]
+        return found[0] if found else None
+
+    return of("setup_masks"), of("setup_views")
 
 
 def _setups_html(summary: Mapping[str, Any], refs: Mapping[str, Any], run_dir: Path, mesh) -> str:
@@ -289,7 +306,7 @@ def _setups_html(summary: Mapping[str, Any], refs: Mapping[str, Any], run_dir: P
     if not rows:
         out.append("<p>A plan without an arm: one setup, the camera stops in tour order "
                    f"(tour length {html.escape(figure_text(summary.get('tour_length_mm')))} mm).</p>")
-        return "".join(out) + _stops_html(refs, run_dir)
+        return "".join(out) + _stops_html(refs.get("masks"), refs.get("stop_views"), run_dir)
     for i, row in enumerate(rows):
         out.append(f"<h3>Setup {row['setup']}: {html.escape(str(row.get('label', '')))}</h3><table><tr>"
                    f"<th>viewpoints</th>{_figure(key(i, 'viewpoints'), row.get('viewpoints'))}"
@@ -299,14 +316,16 @@ def _setups_html(summary: Mapping[str, Any], refs: Mapping[str, Any], run_dir: P
         T = row.get("T_base_part") or (store.read_attrs(tours[i])["attrs"].get("T_base_part") if i < len(tours) else None)
         if T is not None:
             previous = rows[i - 1].get("T_base_part") if i > 0 else None
-            out.append(_operator_html(mesh, np.asarray(T), None if previous is None else np.asarray(previous),
-                                      int(row["setup"]), run_dir))
+            out.append(_resting_html(mesh, np.asarray(T), None if previous is None else np.asarray(previous),
+                                     int(row["setup"])))
         if i < len(tours) and "setup_sheet_png" in store.array_names(tours[i]):
             png = store.read_artifact(tours[i], ["setup_sheet_png"])["setup_sheet_png"]
             if png.size:
-                out.append(_img(_uri(png.tobytes(), "image/png"), f"setup sheet {row['setup']}", width=760))
+                out.append(_img(_uri(png.tobytes(), "image/png"), f"setup sheet {row['setup']}", width=1000))
         if i == 0:
-            out.append(_stops_html(refs, run_dir))
+            out.append(_stops_html(refs.get("masks"), refs.get("stop_views"), run_dir))
+        else:
+            out.append(_stops_html(*_setup_outputs(refs, int(row["setup"])), run_dir, setup_dir_name(int(row["setup"]))))
     return "".join(out)
 
 
@@ -450,9 +469,9 @@ def write_report_task(run: dict, config: PlanConfig, summary: dict, refs: dict) 
     except (OSError, ValueError, KeyError, TypeError):
         pass
     path = write_report(run, config, summary, refs)
-    # the files it writes beside itself: the curve's picture, the stops' views, the operator sheets
+    # the files it writes beside itself: the curve's picture, the stops' views (every setup's)
     extra = [*run_dir.glob("plots/coverage_curve.png"), *run_dir.glob("views/stop*_vp*.png"),
-             *run_dir.glob("setup_*/operator_sheet.png")]
+             *run_dir.glob("setup_*/views/stop*_vp*.png")]
     files = [REPORT_NAME, *sorted(str(p.relative_to(run_dir)) for p in extra)]
     atomic_write_text(manifest, json.dumps({"digest": digest, "files": files}, indent=2) + "\n")
     return path
@@ -470,34 +489,18 @@ def publish_report_task(report_path: str) -> None:
                          description="The plan as one self-contained document (opens from any folder)")
 
 
-def _side_name(direction: np.ndarray) -> str:
-    """The axis side of the part's own frame nearest a direction ("-Z", "+X", ...)."""
-    i = int(np.argmax(np.abs(direction)))
-    return ("+" if direction[i] > 0 else "-") + "XYZ"[i]
-
-
-def _operator_html(mesh, T: np.ndarray, previous: np.ndarray | None, setup: int, run_dir: Path) -> str:
-    """An operator's pictures of one setup (`viewplan.robot.operator`), also ``setup_<k>/operator_sheet.png``."""
-    from tasks.export import setup_dir_name
-    from viewplan.robot.operator import operator_views
+def _resting_html(mesh, T: np.ndarray, previous: np.ndarray | None, setup: int) -> str:
+    """What rests on the table in one setup, and where its anchor goes, in words (the sheet shows it)."""
+    from viewplan.robot.operator import describe_resting, resting_sentence
 
     T = np.asarray(T, float)
-    ov = operator_views(mesh.vertices, mesh.faces, T, previous)
-    down_own = T[:3, :3].T @ np.array([0.0, 0.0, -1.0])  # the table's normal (down) in the part's own frame
-    pictures = [(ov.side, "on the table, from the operator's side (away from the arm)"), (ov.above, "from above")]
-    if ov.turn is not None:
-        pictures.append((ov.turn, f"as it lay in setup {setup - 1}: the blue faces go down on the table"))
-    strip = np.concatenate([p for p, _ in pictures], axis=1)
-    folder = run_dir / setup_dir_name(setup)
-    folder.mkdir(parents=True, exist_ok=True)
-    (folder / "operator_sheet.png").write_bytes(_png(strip))
-    figs = "".join(f"<figure>{_img(_uri(_png(p), 'image/png'), c)}<figcaption>{html.escape(c)}</figcaption></figure>"
-                   for p, c in pictures)
-    x, y, z = ov.anchor_mm
-    return (f"<div class='grid'>{figs}</div><p>Rests on its own <b>{_side_name(down_own)}</b> side "
-            f"({ov.resting_face_index.size:,} faces, {ov.resting_area_mm2:,.1f} mm² touching the table"
-            + (", blue in the last picture" if ov.turn is not None else "") + "). Anchor (bottom centre of the "
-            f"part's bounding box) at x {x:,.1f}, y {y:,.1f}, z {z:,.1f} mm in the arm's base frame.</p>")
+    resting = describe_resting(mesh.vertices, mesh.faces, T)
+    v = np.asarray(mesh.vertices, float) @ T[:3, :3].T + T[:3, 3]
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    came = "from its model's orientation" if previous is None else f"as it lay in setup {setup - 1}"
+    return (f"<p>Turn it over ({came}): {html.escape(resting_sentence(resting).replace('mm^2', 'mm²'))}. Anchor "
+            f"(bottom centre of the part's bounding box) at x {(lo[0] + hi[0]) / 2:,.1f}, y {(lo[1] + hi[1]) / 2:,.1f}, "
+            f"z {lo[2]:,.1f} mm in the arm's base frame. The setup sheet below shows both.</p>")
 
 
 def refs_from_lineage(run_dir: str | Path) -> dict[str, Any]:
@@ -510,7 +513,7 @@ def refs_from_lineage(run_dir: str | Path) -> dict[str, Any]:
             prev = refs[a["artifact"]]
             refs[a["artifact"]] = (prev if isinstance(prev, list) else [prev]) + [ref]
         else:
-            refs[a["artifact"]] = [ref] if a["artifact"] in ("setup_tour", "setup_toolpath", "setup_masks") else ref
+            refs[a["artifact"]] = [ref] if a["artifact"] in ("setup_tour", "setup_toolpath", "setup_masks", "setup_views") else ref
     return refs
 
 

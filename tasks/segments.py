@@ -80,6 +80,7 @@ STAGE_ORDER: tuple[str, ...] = (
     "part", "samples", "seeds", "poses", "validity", "visibility_chunk", "topup", "placement", "reach", "reach_topup", "visibility",
     "cover_reduction", *(f"select_{m}" for m in METHODS), "lower_bound", "selection", "diagnosis",
     "grid", "distance_rows", "distances", "tour", "robot_tour", "setups", "toolpath", "setup_toolpath", "mask_chunk", "masks", "setup_masks", "stop_views",
+    "setup_views",
 )
 
 _log = logging.getLogger("viewplan.segments")

@@ -29,6 +29,26 @@ def planned(tmp_path_factory, prefect_harness, demo_part):
     return full, partial
 
 
+@pytest.fixture(scope="module")
+def planned_robot(tmp_path_factory, prefect_harness, demo_part):
+    """The small plan of the demo part in the default UR5e cell: its bottom on the table needs further setups."""
+    from flows.plan import plan_part_for
+    from viewplan.config import PlanConfig
+
+    out = tmp_path_factory.mktemp("report_robot") / "runs"
+    config = PlanConfig().updated(**SMALL_PLAN, robot={"model": "ur5e"})
+    summary = plan_part_for(config)(part=str(demo_part), config=config, out_dir=str(out))
+    assert len(summary["robot"]["setups"]["per_setup"]) >= 2, "the demo part should need a further setup"
+    return summary
+
+
+def _setup_folders(summary: dict) -> list[tuple[int, Path, int]]:
+    """(setup, the folder holding its masks/ and views/, its stops) of every setup of a plan with an arm."""
+    run_dir = Path(summary["run_dir"])
+    return [(int(r["setup"]), run_dir if int(r["setup"]) == 1 else run_dir / f"setup_{r['setup']}", int(r["viewpoints"]))
+            for r in summary["robot"]["setups"]["per_setup"]]
+
+
 @pytest.fixture(scope="session")
 def chromium() -> Path:
     """Debian's chromium, installed by the suite where it is missing and it runs as root (one worker at a time)."""
@@ -66,20 +86,62 @@ def test_the_curve_is_in_the_summary_monotone_and_ends_at_the_plan(planned):
     assert partial["lower_bound"] <= partial["selected_count"] < full["selected_count"]
 
 
-@pytest.mark.slow
-def test_every_stop_has_a_view_beside_its_mask_that_tints_exactly_the_mask(planned):
+def _assert_views_tint_their_masks(folder: Path, stops: int) -> None:
+    """``folder/views`` holds one PNG per PNG of ``folder/masks``, under its name, tinted exactly where it is 1."""
     from PIL import Image
 
-    full, _ = planned
-    masks = sorted(Path(full["masks_dir"]).glob("stop*_vp*.png"))
-    views = sorted((Path(full["masks_dir"]).parent / "views").glob("stop*_vp*.png"))
-    assert len(views) == len(masks) == full["selected_count"]
+    masks = sorted((folder / "masks").glob("stop*_vp*.png"))
+    views = sorted((folder / "views").glob("stop*_vp*.png"))
+    assert len(views) == len(masks) == stops, folder
     for mask_path, view_path in zip(masks, views):
         assert view_path.name == mask_path.name
         mask = np.asarray(Image.open(mask_path)) > 0
         rgb = np.asarray(Image.open(view_path).convert("RGB"))
         coloured = ~((rgb[..., 0] == rgb[..., 1]) & (rgb[..., 1] == rgb[..., 2]))
-        np.testing.assert_array_equal(coloured, mask)  # the small plan's views have the masks' resolution
+        np.testing.assert_array_equal(coloured, mask, err_msg=str(view_path))  # the small plan's views: the masks' resolution
+
+
+@pytest.mark.slow
+def test_every_stop_has_a_view_beside_its_mask_that_tints_exactly_the_mask(planned):
+    full, _ = planned
+    _assert_views_tint_their_masks(Path(full["masks_dir"]).parent, full["selected_count"])
+
+
+@pytest.mark.slow
+def test_every_stop_of_every_setup_has_a_view_that_tints_exactly_its_mask(planned_robot):
+    folders = _setup_folders(planned_robot)
+    assert [k for k, _, _ in folders] == list(range(1, len(folders) + 1))
+    for _, folder, stops in folders:
+        _assert_views_tint_their_masks(folder, stops)
+    # in the recording as the first setup's: a camera per further setup, its pinhole and its views on its own timeline
+    from rerun.chunk import RrdReader
+
+    entities: dict[str, set] = {}
+    for chunk in RrdReader(str(Path(planned_robot["run_dir"]) / "recording.rrd")).stream():
+        entities.setdefault(str(chunk.entity_path), set()).update(chunk.timeline_names)
+    for k, _, _ in folders[1:]:
+        assert entities[f"/world/setups/setup_{k}/camera"] == {f"tour_step_setup_{k}"}
+        assert entities[f"/world/setups/setup_{k}/camera/view/image"] == {f"tour_step_setup_{k}"}
+        assert f"/world/setups/setup_{k}/camera/view" in entities
+
+
+@pytest.mark.slow
+def test_the_report_lists_every_setups_stops_and_opens_in_a_browser(planned_robot, chromium):
+    from bench.curve import browse_report
+
+    run_dir = Path(planned_robot["run_dir"])
+    text = (run_dir / "report.html").read_text()
+    folders = _setup_folders(planned_robot)
+    for k, folder, stops in folders:
+        prefix = "" if k == 1 else f"setup_{k}/"
+        names = sorted(p.name for p in (folder / "masks").glob("stop*_vp*.png"))
+        assert len(names) == stops and all(f"<code>{prefix}masks/{n}</code>" in text for n in names), k
+        assert f'alt="setup sheet {k}"' in text
+    assert not list(run_dir.glob("setup_*/operator_sheet.png"))  # one sheet per setup: setup_sheet.png
+    seen = browse_report(run_dir / "report.html", chromium)
+    assert seen["errors"] == [] and all(seen["decoded"])
+    # the coverage map, the curve, every setup's sheet and every stop's view and mask
+    assert len(seen["decoded"]) >= 6 + 1 + len(folders) + 2 * sum(stops for _, _, stops in folders)
 
 
 @pytest.mark.slow
