@@ -171,3 +171,14 @@ def test_the_report_opens_in_a_browser_with_every_image_and_the_summarys_figures
     for key, value, text in figures:
         assert json.loads(value) == _lookup(summary, key), key
         assert text == figure_text(json.loads(value)), key
+
+
+@pytest.mark.slow
+def test_a_setups_views_refuse_masks_of_other_stops(planned_robot):
+    from tasks.report_html import refs_from_lineage
+    from tasks.views import render_setup_views_task
+
+    refs = refs_from_lineage(planned_robot["run_dir"])
+    with pytest.raises(ValueError, match="not setup 2's"):  # the first setup's masks for the second setup's program
+        render_setup_views_task.fn(planned_robot["run_dir"], refs["part"], refs["setups"], refs["setup_tour"][0],
+                                   refs["masks"])
