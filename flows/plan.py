@@ -234,11 +234,13 @@ def _plan_further_setups(run_dir: str, part: dict, visibility: dict, setups: dic
     tours = [setup_tour_task(run_dir, part, setups, i, setup_robot(robot_section(config, refs), rpy[i]))
              for i in range(1, len(rpy))]
     paths = [setup_toolpath_task.submit(run_dir, part, grid, setups, t, config.tour.closed) for t in tours]
-    masks = [setup_masks_task(run_dir, part, visibility, setups, t, config.masks.model_dump(), cam.fov_h_deg,
-                              cam.fov_v_deg) for t in tours]
-    views = [render_setup_views_task(run_dir, part, setups, t, m) for t, m in zip(tours, masks)]
+    masks, views = [], []
+    for t in tours:  # each setup's views beside the next setup's masks
+        masks.append(setup_masks_task(run_dir, part, visibility, setups, t, config.masks.model_dump(), cam.fov_h_deg,
+                                      cam.fov_v_deg))
+        views.append(render_setup_views_task.submit(run_dir, part, setups, t, masks[-1]))
     return {"setup_tour": tours, "setup_toolpath": [p.result() for p in paths], "setup_masks": masks,
-            "setup_views": views}
+            "setup_views": [v.result() for v in views]}
 
 
 def plan_ordering(run: dict, config: PlanConfig, refs: dict, grid: dict | None = None) -> dict:
