@@ -497,10 +497,11 @@ def _resting_html(mesh, T: np.ndarray, previous: np.ndarray | None, setup: int) 
     resting = describe_resting(mesh.vertices, mesh.faces, T)
     v = np.asarray(mesh.vertices, float) @ T[:3, :3].T + T[:3, 3]
     lo, hi = v.min(axis=0), v.max(axis=0)
+    x, y, z = np.round([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]], 1) + 0.0  # + 0.0: no "-0.0"
     came = "from its model's orientation" if previous is None else f"as it lay in setup {setup - 1}"
     return (f"<p>Turn it over ({came}): {html.escape(resting_sentence(resting).replace('mm^2', 'mm²'))}. Anchor "
-            f"(bottom centre of the part's bounding box) at x {(lo[0] + hi[0]) / 2:,.1f}, y {(lo[1] + hi[1]) / 2:,.1f}, "
-            f"z {lo[2]:,.1f} mm in the arm's base frame. The setup sheet below shows both.</p>")
+            f"(bottom centre of the part's bounding box) at x {x:,.1f}, y {y:,.1f}, z {z:,.1f} mm in the arm's base "
+            "frame. The setup sheet below shows both.</p>")
 
 
 def refs_from_lineage(run_dir: str | Path) -> dict[str, Any]:

@@ -168,7 +168,7 @@ def _text(cell: Cell, ov: OperatorViews, covered: np.ndarray, added: np.ndarray,
     total = float(area.sum())
     got = float(area[covered].sum())
     gain = float(area[added].sum()) if added_area_mm2 is None else float(added_area_mm2)
-    anchor = ov.anchor_mm
+    anchor, lo, hi = (np.round(np.asarray(x, float), 1) + 0.0 for x in (ov.anchor_mm, lo, hi))  # no "-0.0"
     n = 0 if stops is None else stops.shape[0]
     lines = [
         f"1. Turn it over ({previous}): {resting_sentence(ov.resting)} (blue in picture 1).",
