@@ -499,7 +499,8 @@ def _resting_html(mesh, T: np.ndarray, previous: np.ndarray | None, setup: int) 
     lo, hi = v.min(axis=0), v.max(axis=0)
     x, y, z = np.round([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]], 1) + 0.0  # + 0.0: no "-0.0"
     came = "from its model's orientation" if previous is None else f"as it lay in setup {setup - 1}"
-    return (f"<p>Turn it over ({came}): {html.escape(resting_sentence(resting).replace('mm^2', 'mm²'))}. Anchor "
+    verb = "Set it down" if previous is None else "Turn it over"
+    return (f"<p>{verb} ({came}): {html.escape(resting_sentence(resting).replace('mm^2', 'mm²'))}. Anchor "
             f"(bottom centre of the part's bounding box) at x {x:,.1f}, y {y:,.1f}, z {z:,.1f} mm in the arm's base "
             "frame. The setup sheet below shows both.</p>")
 

@@ -408,10 +408,14 @@ def robot_tour_task(
     order0 = camera_stops(store.read_artifact(tour, ["order"])["order"], ids.size)
     selected = store.read_artifact(selection, ["selected_index"])["selected_index"]
     faces = load_column_faces(visibility, np.asarray(selected, np.int64))
-    covered = np.zeros(int(store.read_attrs(visibility)["attrs"]["faces"]), bool)
+    vis = store.read_attrs(visibility)["attrs"]
+    covered = np.zeros(int(vis["faces"]), bool)
     for f in faces:
         covered[f] = True
-    return finish_tour(run_dir, cell, config, ids, r, configs, valid, order0, setup_index=1, covered_faces=covered)
+    # what the first setup adds: the measurable area less what the selection leaves (a partial cover)
+    measured = float(vis["measurable_area_mm2"]) - float(store.read_attrs(selection)["attrs"].get("missing_area_mm2", 0.0))
+    return finish_tour(run_dir, cell, config, ids, r, configs, valid, order0, setup_index=1, covered_faces=covered,
+                       added_area_mm2=measured)
 
 
 def finish_tour(run_dir: str, cell, config: RobotConfig, ids: np.ndarray, r: dict, configs: np.ndarray,

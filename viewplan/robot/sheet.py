@@ -161,21 +161,22 @@ def _limits(ax, points: np.ndarray, axes: tuple[int, int]) -> None:
 
 
 def _text(cell: Cell, ov: OperatorViews, covered: np.ndarray, added: np.ndarray, added_area_mm2: float | None,
-          area: np.ndarray, lo: np.ndarray, hi: np.ndarray, stops: np.ndarray | None, previous: str) -> str:
+          area: np.ndarray, lo: np.ndarray, hi: np.ndarray, stops: np.ndarray | None, previous: str,
+          turned: bool) -> str:
     """The sheet's words, one instruction or figure per line."""
     rpy = np.round(setup_from_pose(cell)[0], 2) + 0.0  # + 0.0: no "-0.00"
     own = np.asarray(cell.part_max_mm, float) - np.asarray(cell.part_min_mm, float)
     total = float(area.sum())
-    got = float(area[covered].sum())
     gain = float(area[added].sum()) if added_area_mm2 is None else float(added_area_mm2)
     anchor, lo, hi = (np.round(np.asarray(x, float), 1) + 0.0 for x in (ov.anchor_mm, lo, hi))  # no "-0.0"
     n = 0 if stops is None else stops.shape[0]
     lines = [
-        f"1. Turn it over ({previous}): {resting_sentence(ov.resting)} (blue in picture 1).",
+        f"1. {'Turn it over' if turned else 'Set it down'} ({previous}): {resting_sentence(ov.resting)} "
+        "(blue in picture 1).",
         f"2. Place it so: anchor (red +, bottom centre of the bounding box) at x = {anchor[0]:.1f}, "
         f"y = {anchor[1]:.1f}, z = {anchor[2]:.1f} mm in the arm's base frame; it lies as in pictures 2 and 3.",
         f"3. This setup adds {gain:.0f} mm^2 ({100.0 * gain / max(total, 1e-300):.1f} % of the part's surface, green); "
-        f"it measures {int(covered.sum())} of {covered.size} faces ({got:.0f} mm^2) in all, "
+        f"in all it measures on {int(covered.sum())} of the part's {covered.size} faces, "
         f"from {n} camera stops" + ("" if stops is None else " (blue, numbered in visiting order)") + ".",
         "",
         f"robot: {cell.model.name}    table plane: "
@@ -289,7 +290,8 @@ def render_setup_sheet(cell: Cell, covered_faces: np.ndarray, *, title: str,
     side_dir = ov.operator_direction + np.array([0.0, 0.0, 0.35])
     side_dir = side_dir / np.linalg.norm(side_dir)
     _picture(fig.add_subplot(grid[0, 0:2]), ov.turn,
-             f"1. turn it over ({previous_label}), seen from the side\nthe blue faces face: they go down on the table")
+             f"1. {'turn it over' if previous_T_base_part is not None else 'set it down'} ({previous_label}), seen "
+             "from the side\nthe blue faces face: they go down on the table")
     ax = fig.add_subplot(grid[0, 2:4])
     _picture(ax, ov.side, "2. on the table, from the operator's side\n(looking towards the arm)")
     _mark_placed(ax, ov, lo, hi, side_dir, _PICTURE_PX, above=False)
@@ -309,7 +311,8 @@ def render_setup_sheet(cell: Cell, covered_faces: np.ndarray, *, title: str,
         _limits(ax, np.concatenate(view_points), axes)
     text_ax = fig.add_subplot(grid[2, :])
     text_ax.axis("off")
-    text_ax.text(0.0, 1.0, _text(cell, ov, covered, added, added_area_mm2, area, lo, hi, stops, previous_label),
+    text_ax.text(0.0, 1.0, _text(cell, ov, covered, added, added_area_mm2, area, lo, hi, stops, previous_label,
+                       previous_T_base_part is not None),
                  va="top", ha="left", fontsize=10, family="monospace", transform=text_ax.transAxes, wrap=True)
     fig.suptitle(title, fontsize=14, fontweight="bold")
     buf = io.BytesIO()
