@@ -128,6 +128,7 @@ class Paths:
     ROBOT_PLOTS = "plots/robot"
     ROBOT_REACH_PLOT = "plots/robot/reach_by_reason"
     ROBOT_JOINTS = "plots/robot/joints"
+    SETUPS = "world/setups"
     META = "meta"
     META_SUMMARY = "meta/summary"
     META_STAGES = "meta/stages"
@@ -188,12 +189,12 @@ class Paths:
     @staticmethod
     def setup_toolpath(setup: int) -> str:
         """A further setup's Cartesian tool path (part frame, static): ``world/setups/setup_<k>/toolpath``."""
-        return f"world/setups/setup_{int(setup)}/toolpath"
+        return f"{Paths.SETUPS}/setup_{int(setup)}/toolpath"
 
     @staticmethod
     def setup_camera(setup: int) -> str:
         """A further setup's camera at its current stop (part frame): ``world/setups/setup_<k>/camera``."""
-        return f"world/setups/setup_{int(setup)}/camera"
+        return f"{Paths.SETUPS}/setup_{int(setup)}/camera"
 
     @staticmethod
     def setup_camera_view(setup: int) -> str:
@@ -209,7 +210,7 @@ class Paths:
     def robot_setup_base(setup: int) -> str:
         """The robot's base in setup ``setup`` (1-based): the first setup's is ``ROBOT_BASE``, a further one's
         ``world/setups/setup_<k>/base`` (its own subtree: the part is the world, the arm stands elsewhere)."""
-        return Paths.ROBOT_BASE if setup <= 1 else f"world/setups/setup_{setup}/base"
+        return Paths.ROBOT_BASE if setup <= 1 else f"{Paths.SETUPS}/setup_{setup}/base"
 
     @staticmethod
     def robot_setup_joint(setup: int, j: int) -> str:

@@ -4,7 +4,8 @@ One tab per stage of the plan: candidates, one per selection method, the
 occupancy grid, the tour (3D path, the moving camera's mask, the distance
 matrix, the solver's trace), the robot cell (the arm along its program on the
 ``robot_time`` timeline, reach per candidate, joint angles, candidates per reach
-reason) and the diagnosis of uncovered faces.  Tabs whose entities a run did not
+reason), the further setups (each one's arm, tool path and moving camera with
+what it sees, on its own timelines) and the diagnosis of uncovered faces.  Tabs whose entities a run did not
 log (a plan without a robot) simply stay empty.
 
 ``python -m rerun_blueprints [PATH]`` writes the layout as ``plan.rbl``
@@ -153,6 +154,15 @@ def diagnosis_tab() -> rrb.Container:
     )
 
 
+def setups_view() -> rrb.View:
+    """The further setups: each one's arm, tool path and moving camera with what it sees, about the part.
+
+    Each setup k moves on its own timelines (``robot_time_setup_<k>`` for its arm, ``tour_step_setup_<k>``
+    for its camera and views)."""
+    return rrb.Spatial3DView(name="Further setups", origin=Paths.WORLD,
+                             contents=[f"+ {Paths.PART}", f"+ {Paths.SETUPS}/**"])
+
+
 def plan_blueprint(methods: Iterable[str] = METHODS, *, active: str | None = None) -> rrb.Blueprint:
     """The recording's default layout.
 
@@ -168,7 +178,7 @@ def plan_blueprint(methods: Iterable[str] = METHODS, *, active: str | None = Non
     methods = list(methods)
     tabs: list[rrb.Container | rrb.View] = [candidates_view()]
     tabs += [selection_tab(m) for m in methods]
-    tabs += [grid_view(), tour_tab(), robot_tab(), diagnosis_tab()]
+    tabs += [grid_view(), tour_tab(), robot_tab(), setups_view(), diagnosis_tab()]
     names = [t.name for t in tabs]
     if active is None:
         index = 1 if methods else 0

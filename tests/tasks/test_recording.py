@@ -344,12 +344,12 @@ def test_decimation_keeps_extremes():
 def test_blueprint_saves_and_loads(tmp_path):
     path = save_plan_blueprint(tmp_path / "plan.rbl")
     views = blueprint_views(path)
-    assert len(views) == 1 + 4 * len(METHODS) + 1 + 4 + 4 + 2
+    assert len(views) == 1 + 4 * len(METHODS) + 1 + 4 + 4 + 1 + 2
     assert {origin for _, _, origin in views} >= {Paths.WORLD, Paths.CAMERA_IMAGE, Paths.DISTANCE_MATRIX,
                                                  Paths.TOUR_PLOTS, Paths.DIAGNOSIS_PLOT, Paths.ROBOT_JOINTS,
                                                  Paths.ROBOT_REACH_PLOT}
     assert {name for _, name, _ in views} >= {"Robot cell", "Reach per candidate", "Joint angles (deg)",
-                                             "Candidates per reach reason"}
+                                             "Candidates per reach reason", "Further setups"}
     assert isinstance(plan_blueprint(["greedy"], active="Tour"), rrb.Blueprint)
     with pytest.raises(ValueError, match="no tab named"):
         plan_blueprint(active="no such tab")
