@@ -14,7 +14,7 @@ from tests.flows.conftest import run_cli
 from tests.flows.test_plan_flow import FAST_SELECTION, _states
 
 ROBOT_STAGES = ["reach", "reach_topup", "visibility", "select_greedy", "selection", "tour", "robot_tour", "setups",
-                "toolpath", "masks", "setup_toolpath", "setup_masks"]
+                "toolpath", "masks", "setup_toolpath", "setup_masks", "setup_views"]
 _NUM = r"-?\d+\.\d+"
 _MOVEJ = re.compile(rf"^  movej\(\[({_NUM}), ({_NUM}), ({_NUM}), ({_NUM}), ({_NUM}), ({_NUM})\], a=({_NUM}), v=({_NUM})\)$")
 
@@ -84,6 +84,7 @@ def test_robot_plan_then_cached_rerun(tmp_path, demo_part, prefect_server):
         path = json.loads((folder / "toolpath.json").read_text())
         assert [s["viewpoint_id"] for s in path["stops"]] == [s["viewpoint_id"] for s in program["stops"]]
         assert len(list((folder / "masks").glob("stop*_vp*.png"))) == len(program["stops"])
+        assert len(list((folder / "views").glob("stop*_vp*.png"))) == len(program["stops"])
     # the recording shows each further setup's program in its own subtree, on robot_time
     from rerun.chunk import RrdReader
 
