@@ -5,6 +5,8 @@ Wiring only: every value comes from the configuration; every computation is a ta
 
 from __future__ import annotations
 
+from typing import Callable
+
 from prefect import flow, unmapped
 from prefect.task_runners import ThreadPoolTaskRunner
 
@@ -239,8 +241,14 @@ def _plan_further_setups(run_dir: str, part: dict, visibility: dict, setups: dic
     return {"setup_tour": tours, "setup_toolpath": [p.result() for p in paths], "setup_masks": masks}
 
 
-def plan_ordering(run: dict, config: PlanConfig, refs: dict, grid: dict | None = None) -> dict:
-    """Wire grid (unless given), distance matrix, tour, tool path and masks for the chosen selection."""
+def plan_ordering(run: dict, config: PlanConfig, refs: dict, grid: dict | None = None,
+                  after_tour: Callable[[dict], None] | None = None) -> dict:
+    """Wire grid (unless given), distance matrix, tour, tool path and masks for the chosen selection.
+
+    ``after_tour`` is called with ``{"tour", "distances", "robot_tour"}`` (the last None without an
+    arm) once the mask chunks are submitted: a stage that needs only these is submitted there and
+    runs beside the last chunks, the stops' views and the plan's outputs.
+    """
     run_dir = run["run_dir"]
     cam = config.camera
     part, poses, visibility, selection = refs["part"], refs["poses"], refs["visibility"], refs["selection"]
@@ -279,11 +287,16 @@ def plan_ordering(run: dict, config: PlanConfig, refs: dict, grid: dict | None =
     )
     mask_params = config.masks.model_dump()
     mask_spans = mask_chunks(selection["meta"]["count"], config.masks.chunk_stops)
-    chunks = gather(render_masks_task.map(
+    mask_futures = render_masks_task.map(
         unmapped(run_dir), unmapped(part), unmapped(poses), unmapped(visibility), unmapped(selection), unmapped(tour),
         unmapped(mask_params), unmapped(cam.fov_h_deg), unmapped(cam.fov_v_deg), mask_spans,
         **{k: unmapped(v) for k, v in robot.items()},
-    ), "masks", run_dir=run_dir, stage="mask_chunk", spans=mask_spans, unit="stops")
+    )
+    if after_tour is not None:
+        # submitted after the mask chunks: the task runner starts them first (in order), so that the masks
+        # keep both workers for most of their run and the stage submitted here fills in at their end
+        after_tour({"tour": tour, "distances": distances, "robot_tour": robot.get("robot_tour")})
+    chunks = gather(mask_futures, "masks", run_dir=run_dir, stage="mask_chunk", spans=mask_spans, unit="stops")
     masks = assemble_masks_task(run_dir, visibility, selection, tour, chunks, mask_params, cam.fov_h_deg, cam.fov_v_deg)
     # what the camera sees at every stop, its mask tinted
     views = render_views_task(run_dir, part, poses, visibility, selection, tour, masks, **robot)
@@ -318,14 +331,20 @@ def _plan_prepared(run: dict, config: PlanConfig) -> dict:
     refs["tour_selection"] = refs["select_" + refs["selection"]["meta"]["method"]]
     methods = [refs[k] for k in ("select_greedy", "select_weighted", "select_annealing", "select_exact") if k in refs]
     plots = plot_selection_task.submit(run["run_dir"], refs["part"], refs["visibility"], methods, config.seed)
-    refs.update(plan_ordering(run, config, refs, grid=grid.result()))
+    curve = []
+
+    def submit_curve(ordered: dict) -> None:
+        # what 90 .. 100 % of the measurable area costs, from this plan's matrix, selections and tours:
+        # it needs the tour only, so it runs beside the last mask chunks and the stops' views
+        curve.append(coverage_curve_task.submit(
+            run["run_dir"], refs["visibility"], refs["selection"], methods, ordered["tour"], ordered["distances"],
+            ordered["robot_tour"], refs.get("lower_bound")))
+
+    refs.update(plan_ordering(run, config, refs, grid=grid.result(), after_tour=submit_curve))
     plots.result()
     if "lower_bound" in refs:
         refs["lower_bound"] = refs["lower_bound"].result()
-    # what 90 .. 100 % of the measurable area costs, from this plan's matrix, selections and tours
-    refs["coverage_curve"] = coverage_curve_task(
-        run["run_dir"], refs["visibility"], refs["selection"], methods, refs["tour"],
-        refs["distances"], refs.get("robot_tour"), refs.get("lower_bound"))
+    refs["coverage_curve"] = curve[0].result()
     tours = [refs["robot_tour"], *refs.get("setup_tour", [])] if refs.get("robot_tour") is not None else None
     programs = {"robot": config.robot.model_dump(), "part_path": run["part_path"]} if tours else None
     outputs = [{"toolpath": t, "masks": m} for t, m in zip(refs.get("setup_toolpath", []), refs.get("setup_masks", []))]

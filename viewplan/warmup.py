@@ -95,6 +95,9 @@ DEFAULT_PLAN_KERNELS: tuple[tuple[str, str, str], ...] = (
     ("viewplan.ordering.tour", "_deposit", f"{_C2F}, {_C2I}, {_C1F}, float64, boolean"),
     # masks
     ("viewplan.masks", "_cover", f"{_C3F}, int64, int64, float64"),
+    # coverage curve: the partial covers' Lagrangian bounds
+    ("viewplan.selection.partial", "_subgradient_products", f"{_C1I}, {_C1I}, {_C1F}, {_C1F}, {_C1F}"),
+    ("viewplan.selection.partial", "_knapsack_into", f"{_C1F}, {_C1I}, {_C1F}, float64, {_C1F}"),
     # exact cover: the row-weighting local search, last although its stage runs before the distance
     # rows: it runs only where the heuristic cover is above the bound (not on the demo part), and the
     # kernels after it in stage order are needed by every plan
@@ -178,10 +181,10 @@ def load_kernels(kernels: Sequence[tuple[str, str, str]] = DEFAULT_PLAN_KERNELS)
     from viewplan import masks
     from viewplan.coverage import candidate_points, lattice, reduction, samples, visibility
     from viewplan.ordering import distances, tour
-    from viewplan.selection import exact, lagrangian, localsearch
+    from viewplan.selection import exact, lagrangian, localsearch, partial
 
     modules = {m.__name__: m for m in (lattice, candidate_points, samples, visibility, reduction, exact, lagrangian,
-                                       localsearch, distances, tour, masks)}
+                                       localsearch, partial, distances, tour, masks)}
     if any(module.startswith("viewplan.robot.") for module, _, _ in kernels):
         from viewplan.robot import kinematics, numeric_ik, ordering, self_collision
 

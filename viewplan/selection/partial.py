@@ -27,6 +27,7 @@ import math
 from typing import Callable
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import scipy.sparse as sp
 
@@ -121,31 +122,111 @@ def greedy_order_of(measurable: sp.csc_array, element_area: np.ndarray, pool_ind
     return pool[sub.selected_index], np.cumsum(sub.trace["area_added"])
 
 
-def _knapsack(u: np.ndarray, area: np.ndarray, need: float) -> tuple[np.ndarray, float]:
-    """min sum u_i y_i s.t. sum a_i y_i >= need, 0 <= y <= 1 (rows of zero area stay 0)."""
-    y = np.zeros(u.size)
-    rows = np.flatnonzero(area > 0)
-    order = rows[np.argsort(u[rows] / area[rows], kind="stable")]
-    cum = np.cumsum(area[order])
-    full = int(np.searchsorted(cum, need, side="left"))
-    y[order[:full]] = 1.0
-    if full < order.size:
+@numba.njit(cache=True, nogil=True)
+def _stable_argsort(values: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
+    """``np.argsort(values, kind="stable")`` of (n,) float64 without NaN, by a 6-pass LSD radix sort
+    (11 bits a pass: the counts stay in the cache).
+
+    Each float's bits are mapped to a uint64 of the same order (-0.0 to +0.0 first, as a
+    comparison sort sees them equal); a radix sort is stable, so equal values keep their index
+    order: the same permutation, in a few passes over the data instead of n log n comparisons.
+    """
+    n = values.size
+    top = np.uint64(1) << np.uint64(63)
+    keys = (values + 0.0).view(np.uint64)  # a new array: -0.0 + 0.0 is +0.0
+    for i in range(n):
+        k = keys[i]
+        keys[i] = ~k if k & top else k | top
+    order = np.arange(n)
+    keys_out = np.empty(n, np.uint64)
+    order_out = np.empty(n, np.int64)
+    mask = np.uint64(0x7FF)
+    for p in range(6):
+        shift = np.uint64(11 * p)
+        count = np.zeros(2049, np.int64)
+        for i in range(n):
+            count[np.int64((keys[i] >> shift) & mask) + 1] += 1
+        if count.max() == n:  # every key has this digit: the order stays
+            continue
+        for d in range(2048):
+            count[d + 1] += count[d]
+        for i in range(n):
+            d = np.int64((keys[i] >> shift) & mask)
+            at = count[d]
+            keys_out[at] = keys[i]
+            order_out[at] = order[i]
+            count[d] = at + 1
+        keys, keys_out = keys_out, keys
+        order, order_out = order_out, order
+    return order
+
+
+@numba.njit(cache=True, nogil=True)
+def _knapsack_into(u: np.ndarray, rows: np.ndarray, row_area: np.ndarray, need: float,
+                   y: np.ndarray) -> None:  # pragma: no cover - compiled
+    """`_knapsack`'s y into ``y`` (zeros on entry): the rows by ``u / a`` ascending (stable), whole
+    until the next would pass ``need``, then that one in part; the same operations as numpy's
+    (a sequential cumulative sum, a left search), so the same values."""
+    r = rows.size
+    ratio = np.empty(r)
+    for i in range(r):
+        ratio[i] = u[rows[i]] / row_area[i]
+    order = _stable_argsort(ratio)
+    cum = np.empty(r)
+    total = 0.0
+    for i in range(r):
+        total += row_area[order[i]]
+        cum[i] = total
+    full = np.searchsorted(cum, need)
+    for i in range(full):
+        y[rows[order[i]]] = 1.0
+    if full < r:
         done = cum[full - 1] if full else 0.0
-        y[order[full]] = min(1.0, max(0.0, (need - done) / area[order[full]]))
+        y[rows[order[full]]] = min(1.0, max(0.0, (need - done) / row_area[order[full]]))
+
+
+def _knapsack(u: np.ndarray, area: np.ndarray, need: float,
+              rows: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, float]:
+    """min sum u_i y_i s.t. sum a_i y_i >= need, 0 <= y <= 1 (rows of zero area stay 0).
+
+    ``rows`` : ((r,) int64, (r,) float64), the rows of positive area and their areas (given by a
+    caller that solves many knapsacks over one ``area``; computed here when None).
+    """
+    y = np.zeros(u.size)
+    if rows is None:
+        index = np.flatnonzero(area > 0).astype(np.int64)
+        rows = (index, np.ascontiguousarray(area[index], dtype=np.float64))
+    _knapsack_into(np.ascontiguousarray(u, dtype=np.float64), rows[0], rows[1], float(need), y)
     return y, float(u @ y)
+
+
+@numba.njit(cache=True, nogil=True)
+def _subgradient_products(indptr: np.ndarray, indices: np.ndarray, u: np.ndarray, reduced: np.ndarray,
+                          counts: np.ndarray) -> None:  # pragma: no cover - compiled
+    """One pass over the (e, p) matrix's columns: ``reduced = 1 - M^T u`` (each column's sum in its
+    stored order, as scipy's product adds it) and ``counts = M x`` for ``x = reduced < 0`` (sums of
+    ones: exact).  ``counts`` is zeros on entry."""
+    for j in range(indptr.size - 1):
+        s = 0.0
+        for k in range(indptr[j], indptr[j + 1]):
+            s += u[indices[k]]
+        reduced[j] = 1.0 - s
+        if reduced[j] < 0.0:
+            for k in range(indptr[j], indptr[j + 1]):
+                counts[indices[k]] += 1.0
 
 
 _FLOAT_VIEWS: dict[int, tuple] = {}
 
 
-def _float_views(m: sp.csc_array) -> tuple[sp.csr_array, sp.csc_array]:
-    """(p, e) and (e, p) float copies of the matrix for the subgradient's products (kept for the last matrix)."""
+def _float_views(m: sp.csc_array) -> sp.csr_array:
+    """The (p, e) float copy of the matrix for the subgradient's reduced costs (kept for the last matrix)."""
     hit = _FLOAT_VIEWS.get(id(m))
     if hit is None or hit[0] is not m:
         _FLOAT_VIEWS.clear()
-        hit = (m, m.T.astype(np.float64).tocsr(), m.astype(np.float64))
+        hit = (m, m.T.astype(np.float64).tocsr())
         _FLOAT_VIEWS[id(m)] = hit
-    return hit[1], hit[2]
+    return hit[1]
 
 
 def bound_partial_cover(
@@ -187,7 +268,7 @@ def bound_partial_cover(
     need = t * float(area.sum())
     if need <= 0.0:
         return 0, 0.0, np.zeros(m.shape[0])
-    col_area = np.asarray(_float_views(m)[0] @ area).ravel()
+    col_area = np.asarray(_float_views(m) @ area).ravel()
     if start is None:
         # feasible start: every column's multipliers sum to at most 1
         heaviest = np.zeros(m.shape[0])
@@ -197,13 +278,18 @@ def bound_partial_cover(
         u = np.divide(area, heaviest, out=np.zeros_like(area), where=heaviest > 0)
     else:
         u = np.asarray(start, dtype=np.float64).copy()
-    mt, mf = _float_views(m)
+    indptr = np.ascontiguousarray(m.indptr, dtype=np.int64)
+    indices = np.ascontiguousarray(m.indices, dtype=np.int64)
+    positive = np.flatnonzero(area > 0).astype(np.int64)
+    rows = (positive, np.ascontiguousarray(area[positive]))
+    reduced, counts = np.empty(m.shape[1]), np.empty(m.shape[0])
     best, best_u, step, stall = -np.inf, u.copy(), 2.0, 0
     ub = float(upper) if upper is not None else float(m.shape[1])
     for done in range(1, int(iterations) + 1):
-        reduced = 1.0 - mt @ u  # (p,) reduced cost of each column
-        x = (reduced < 0.0).astype(np.float64)
-        y, knap = _knapsack(u, area, need)
+        counts[:] = 0.0
+        # (p,) reduced cost of each column, and (e,) how many columns of negative cost hold each row
+        _subgradient_products(indptr, indices, u, reduced, counts)
+        y, knap = _knapsack(u, area, need, rows)
         value = float(np.minimum(reduced, 0.0).sum()) + knap
         if value > best + 1e-9:
             best, best_u, stall = value, u.copy(), 0
@@ -211,7 +297,7 @@ def bound_partial_cover(
             stall += 1
             if stall >= 10:
                 step, stall = step / 2.0, 0
-        g = y - mf @ x  # (e,) subgradient
+        g = y - counts  # (e,) subgradient
         norm = float(g @ g)
         if norm <= 0.0 or step < 1e-4 or math.ceil(best - _INTEGRAL_TOL) >= ub:
             break

@@ -92,3 +92,49 @@ def test_bad_targets_are_refused_by_name():
     for bad in (0.0, -0.1, 1.5, float("nan")):
         with pytest.raises(ValueError, match="target_area_fraction"):
             select_partial_cover(m, area, bad)
+
+
+def _knapsack_reference(u, area, need):
+    """The fractional knapsack as numpy writes it (a stable argsort of u / a), the kernel's reference."""
+    y = np.zeros(u.size)
+    rows = np.flatnonzero(area > 0)
+    order = rows[np.argsort(u[rows] / area[rows], kind="stable")]
+    cum = np.cumsum(area[order])
+    full = int(np.searchsorted(cum, need, side="left"))
+    y[order[:full]] = 1.0
+    if full < order.size:
+        done = cum[full - 1] if full else 0.0
+        y[order[full]] = min(1.0, max(0.0, (need - done) / area[order[full]]))
+    return y, float(u @ y)
+
+
+def test_the_radix_argsort_is_numpys_stable_argsort():
+    from viewplan.selection.partial import _stable_argsort
+
+    rng = np.random.default_rng(7)
+    for trial in range(60):
+        n = int(rng.integers(1, 2000))
+        values = [rng.random(n), rng.normal(size=n), np.round(rng.random(n) * 4) / 4, np.zeros(n)][trial % 4].copy()
+        for special, share in ((-0.0, 0.1), (np.inf, 0.03), (-np.inf, 0.03), (5e-324, 0.03), (-5e-324, 0.03)):
+            values[rng.random(n) < share] = special
+        assert np.array_equal(_stable_argsort(values), np.argsort(values, kind="stable")), trial
+
+
+def test_the_knapsack_and_the_subgradient_products_equal_numpys_bit_for_bit():
+    from viewplan.selection.partial import _knapsack, _subgradient_products
+
+    rng = np.random.default_rng(3)
+    for seed in range(12):
+        m, area = _instance(seed, rows=400, cols=60)
+        area[rng.random(area.size) < 0.1] = 0.0
+        u = np.maximum(0.0, rng.normal(size=area.size))
+        u[rng.random(u.size) < 0.2] = 0.0  # ties at zero, as the subgradient leaves them
+        need = rng.uniform(0.5, 1.0) * area.sum()
+        y, value = _knapsack(u, area, need)
+        ref_y, ref_value = _knapsack_reference(u, area, need)
+        assert np.array_equal(y, ref_y) and value == ref_value, seed
+        reduced, counts = np.empty(m.shape[1]), np.zeros(m.shape[0])
+        _subgradient_products(m.indptr.astype(np.int64), m.indices.astype(np.int64), u, reduced, counts)
+        expected = 1.0 - m.T.astype(np.float64).tocsr() @ u
+        assert np.array_equal(reduced, expected), seed
+        assert np.array_equal(counts, m.astype(np.float64) @ (expected < 0.0).astype(np.float64)), seed
