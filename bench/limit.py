@@ -337,13 +337,19 @@ def main(argv: list[str] | None = None) -> int:
         print(f"part not found: {missing[0]} (the benchmark needs ../shared/parts)", file=sys.stderr)
         return 2
     timed: list[tuple[str, float, float]] = []
+    from flows.kept_server import stop_kept_server
+
     for part in parts:
         print(f"== {part.name}: the default plan's stages against their kernels (load "
               f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores, default settings) ==", flush=True)
         start = time.time()
-        seconds, run_dir = plan_once(part.resolve(), out / part.stem)
-        _report(run_dir, seconds, start)
-        timed.append((part.name, seconds, plan_once(part.resolve(), out / part.stem)[0]))
+        try:
+            seconds, run_dir = plan_once(part.resolve(), out / part.stem)
+            _report(run_dir, seconds, start)
+            # the same command again: it finds the folder's server (kept by default) and every stage cached
+            timed.append((part.name, seconds, plan_once(part.resolve(), out / part.stem)[0]))
+        finally:
+            stop_kept_server(out / part.stem / ".viewplan" / "server")  # not left running after the benchmark
     if timed:
         print(f"\n== the targets, cold (a new folder) and fully cached (the same command again); load "
               f"{os.getloadavg()[0]:.1f} ==")

@@ -127,7 +127,11 @@ def _cold_cli_seconds(part: Path, out: Path) -> tuple[float, int]:
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, "-m", "flows.cli", "plan", str(part), "--out", str(folder), "--quiet"],
                           cwd=ROOT, env=env, capture_output=True, text=True, check=False)
-    return time.perf_counter() - t0, proc.returncode
+    seconds = time.perf_counter() - t0
+    from flows.kept_server import stop_kept_server
+
+    stop_kept_server(folder / ".viewplan" / "server")  # kept for a next plan by default: not after the benchmark
+    return seconds, proc.returncode
 
 
 def quality(parts_dir: Path, out: Path) -> dict:

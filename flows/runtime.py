@@ -24,9 +24,9 @@ from Python's wake-up file descriptor by a thread of its own: the C-level handle
 writes the signal's number there the moment it arrives, while the Python-level handler
 would wait for the main thread to come back from the stage it runs (a solver, a ray
 cast).  The terminal's Ctrl-C signals the whole foreground process group: the private
-server runs in a session of its own (`flows.server.start_server` with
-``own_session``), so only the plan gets it and the plan stops the server, whichever
-process would have got the signal first.
+server runs in a session of its own (`flows.kept_server`, or `flows.server.start_server`
+with ``own_session``), so only the plan gets it and the plan stops the server (unless
+another plan uses it), whichever process would have got the signal first.
 """
 
 from __future__ import annotations
@@ -71,7 +71,7 @@ def _stop_now(signum: int, server: Any) -> None:
         sys.stdout.flush()
         _silence_console()  # nor a progress line of a stage still running while the server stops
         if server is not None:
-            server.stop(timeout_s=SERVER_STOP_S)
+            getattr(server, "stop_now", server.stop)(timeout_s=SERVER_STOP_S)
     finally:
         os._exit(128 + signum)  # Prefect's exit handlers would report a crash and retry a stopped server
 
@@ -391,14 +391,17 @@ class DeadLinkFilter(logging.Filter):
 class PlanRuntime:
     """The machinery around one flow run of the command line, as a context manager.
 
-    On entry: with no ``PREFECT_API_URL``, a private Prefect server (`flows.server`,
-    its database in ``<out>/.viewplan/server``, a session of its own) is started without
+    On entry: with no ``PREFECT_API_URL``, the private Prefect server of the output folder
+    (its database in ``<out>/.viewplan/server``, a session of its own): the one an earlier
+    plan into the folder left running (`flows.kept_server`), else one started without
     waiting, so that its start overlaps the mesh check and the imports; and Ctrl-C ends
     the plan in one line (`on_interrupt`).  `warm` compiles the kernels beside it;
     `flow_run` points Prefect at the server once it answers and watches it while the
-    flow runs.  On exit the server is stopped; on a refusal before the flow started it
-    is killed, and an output folder this run created goes with it (no run folder is
-    left for a refused input).
+    flow runs.  On exit the plan lets the server go (it stays `flows.kept_server.keep_seconds`
+    for the next plan; with 0 it is stopped); interrupted, the plan stops it unless another
+    plan uses it; on a refusal before the flow started a server this plan started is
+    killed, and an output folder this run created goes with it (no run folder is left for
+    a refused input).
 
     Parameters
     ----------
@@ -417,10 +420,16 @@ class PlanRuntime:
 
     def __enter__(self) -> "PlanRuntime":
         if not os.environ.get("PREFECT_API_URL"):
-            from flows.server import PLAN_SERVER_SETTINGS, start_server
+            from flows.kept_server import acquire_server, keep_seconds
 
-            self.server = start_server(self.out / ".viewplan" / "server", settings=PLAN_SERVER_SETTINGS,
-                                       wait=False, own_session=True)
+            db = self.out / ".viewplan" / "server"
+            keep_s = keep_seconds()
+            if keep_s > 0:
+                self.server = acquire_server(db, keep_s)  # the folder's kept server, or a new one
+            else:
+                from flows.server import PLAN_SERVER_SETTINGS, start_server
+
+                self.server = start_server(db, settings=PLAN_SERVER_SETTINGS, wait=False, own_session=True)
         self._stack.enter_context(on_interrupt(self.server))
         return self
 
@@ -437,7 +446,8 @@ class PlanRuntime:
 
     @contextlib.contextmanager
     def _no_dead_links(self) -> Iterator[None]:
-        """No ``View at http://...`` line for a private server: it stops with the plan, and the link with it."""
+        """No ``View at http://...`` line for a private server: it serves no web UI, and it stops with the plan or
+        once idle, and the link with it."""
         if self.server is None:
             yield
             return

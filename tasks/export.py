@@ -132,12 +132,55 @@ def _remove_masks(folder: Path, wanted: set[str] | None) -> None:
             old.unlink()
     if wanted is None:
         (folder / "intrinsics.json").unlink(missing_ok=True)
+        _manifest_of(folder).unlink(missing_ok=True)
         if not any(folder.iterdir()):
             folder.rmdir()
 
 
+#: beside a masks folder (not in it: the folder holds the masks alone): the artifact its files were
+#: written from, and each file's size and time
+MASKS_MANIFEST = ".masks.json"
+
+
+def _manifest_of(folder: Path) -> Path:
+    return folder.parent / MASKS_MANIFEST
+
+
+def _masks_signature(folder: Path, names: Sequence[str]) -> dict[str, list[int]] | None:
+    """Per file its (size, modification time in ns); None when one is missing."""
+    out = {}
+    for name in names:
+        try:
+            st = (folder / name).stat()
+        except OSError:
+            return None
+        out[name] = [st.st_size, st.st_mtime_ns]
+    return out
+
+
+def _masks_written(folder: Path, masks: Mapping[str, Any]) -> list[str] | None:
+    """The file names when `MASKS_MANIFEST` says the folder holds this artifact's files, untouched since."""
+    try:
+        saved = json.loads(_manifest_of(folder).read_text(encoding="utf-8"))
+        names = list(saved["files"])
+        if saved["hash"] != masks["hash"] or _masks_signature(folder, [*names, "intrinsics.json"]) != saved["stat"]:
+            return None
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return names
+
+
 def _write_masks(folder: Path, masks: Mapping[str, Any]) -> list[str]:
-    """One PNG per mask of a ``masks`` (or ``setup_masks``) artifact and ``intrinsics.json``; the file names."""
+    """One PNG per mask of a ``masks`` (or ``setup_masks``) artifact and ``intrinsics.json``; the file names.
+
+    Skipped when the folder holds the files of this very artifact, each as it was written (a fully
+    cached rerun: the same files, the PNGs not encoded again); else every file is written (an
+    unchanged one keeps its time) and the manifest after them.
+    """
+    done = _masks_written(folder, masks)
+    if done is not None:
+        return done
+    _manifest_of(folder).unlink(missing_ok=True)
     a = store.read_artifact(masks, ["masks", "viewpoint_id", "stop"])
     attrs = store.read_attrs(masks)["attrs"]
     names = []
@@ -154,6 +197,8 @@ def _write_masks(folder: Path, masks: Mapping[str, Any]) -> list[str]:
                     "convention": "pinhole; +Z optical axis, +X right (columns), +Y down (rows); pixel = 1 measurable"},
                    indent=2) + "\n",
     )
+    atomic_write_text(_manifest_of(folder), json.dumps(
+        {"hash": masks["hash"], "files": names, "stat": _masks_signature(folder, [*names, "intrinsics.json"])}) + "\n")
     return names
 
 

@@ -8,6 +8,11 @@ from pathlib import Path
 
 import pytest
 
+#: every plan of the suite starts and stops a private server of its own (the default keeps it ten minutes
+#: for the next plan into the same folder: a server per test folder would outlive its test); the tests of
+#: the kept server set it themselves
+os.environ.setdefault("VIEWPLAN_SERVER_KEEP_S", "0")
+
 #: the shared reference parts live beside the repository, never inside it
 SHARED_PARTS = Path(__file__).resolve().parents[1].parent / "shared" / "parts"  # tests/ -> repo -> sibling
 

@@ -76,6 +76,8 @@ def test_sigint_stops_at_once_with_one_line_and_the_rerun_resumes(part_and_confi
     api_url = session_server(request.config).api_url if to == "group" else None
     out = tmp_path / "runs"
     env = _env(tmp_path)
+    if to == "group":
+        env.pop("VIEWPLAN_SERVER_KEEP_S", None)  # a user's default: the server kept for the next plan, by a keeper
     proc = _start(part, cfg, out, env)
     deadline = time.monotonic() + 300
     while not any(p.name.startswith("visibility_chunk") for p in _finished_stages(out)):

@@ -74,7 +74,7 @@ def test_records_keep_time_done_total_and_eta(tmp_path, monkeypatch):
 
 def test_polling_reports_a_running_kernels_counter(monkeypatch):
     monkeypatch.setenv(QUIET_ENV, "1")
-    counter = np.zeros(1, dtype=np.int64)
+    counter = np.full(1, 100, dtype=np.int64)  # a value before the first poll: none can see 0
     seen = []
     with Progress("search", 1000, unit="steps") as bar:
         orig = bar.update
