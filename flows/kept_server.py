@@ -40,8 +40,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import Iterator
 
-from flows.server import (PLAN_SERVER_SETTINGS, _end_with_parent, _save_template, _seed_database, api_url, free_port,
-                          server_command, server_environment, server_healthy)
+from flows.server import (PLAN_SERVER_SETTINGS, ServerHandle, _end_with_parent, _save_template, _seed_database, api_url,
+                          free_port, server_command, server_environment, server_healthy)
 
 __all__ = ["KEEP_ENV", "DEFAULT_KEEP_S", "KeptServer", "keep_seconds", "acquire_server", "stop_kept_server", "main"]
 
@@ -120,6 +120,13 @@ def _write_state(db: Path, state: dict) -> None:
     part.replace(db / STATE_NAME)
 
 
+def _forget(db: Path, keeper_pid: int) -> None:
+    """Remove the state file if it names this keeper (no plan finds the server from here on)."""
+    state = _read_state(db)
+    if state is not None and int(state["keeper_pid"]) == int(keeper_pid):
+        (db / STATE_NAME).unlink(missing_ok=True)
+
+
 def _live_leases(db: Path) -> list[int]:
     """The pids of the plans holding a lease (stale leases removed)."""
     live = []
@@ -191,9 +198,7 @@ class KeptServer:
         with _locked(self.db_dir):
             if _live_leases(self.db_dir):
                 return 0
-            state = _read_state(self.db_dir)
-            if state is not None and int(state["keeper_pid"]) == self.keeper_pid:
-                (self.db_dir / STATE_NAME).unlink(missing_ok=True)  # no plan finds it from here on
+            _forget(self.db_dir, self.keeper_pid)
         return _end_keeper(self.keeper_pid, timeout_s)
 
     def kill(self) -> None:
@@ -294,23 +299,13 @@ def main(argv: list[str] | None = None) -> int:
             if time.monotonic() - idle_since >= args.keep_s:
                 with _locked(db):
                     if not _live_leases(db):  # no plan took a lease meanwhile: none will find this server
-                        state = _read_state(db)
-                        if state is not None and int(state["keeper_pid"]) == os.getpid():
-                            (db / STATE_NAME).unlink(missing_ok=True)
+                        _forget(db, os.getpid())
                         break
         stop.wait(POLL_S)
-    if server.poll() is None:
-        server.send_signal(signal.SIGINT)
-        try:
-            server.wait(30)
-        except subprocess.TimeoutExpired:
-            server.kill()
-            server.wait(10)
+    ServerHandle(server, api_url(args.port), db / "server.log", db).stop(timeout_s=30.0)
     with contextlib.suppress(OSError):
         with _locked(db):
-            state = _read_state(db)
-            if state is not None and int(state["keeper_pid"]) == os.getpid():
-                (db / STATE_NAME).unlink(missing_ok=True)
+            _forget(db, os.getpid())
     return 0
 
 
