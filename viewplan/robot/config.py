@@ -14,14 +14,15 @@ capsule is moved out along x until it does not (a 0.5 m part stays at -450 mm on
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 from pydantic import Field, model_validator
 
 from viewplan._strict import MAX_LENGTH_MM, MAX_SECONDS, AngleDeg, Coordinate, JointDeg, StrictSettings
-from viewplan.robot.collision import Box, Cell, Tool, Turntable
-from viewplan.robot.models import get_model
+
+if TYPE_CHECKING:  # the cell's classes are needed to build one, not to read a configuration
+    from viewplan.robot.collision import Cell
 
 __all__ = [
     "BoxConfig",
@@ -306,6 +307,8 @@ def resolve_model(config: RobotConfig):
     if config.model == "none":
         raise ValueError("robot.model is 'none': there is no arm")
     if config.model != "urdf":
+        from viewplan.robot.models import get_model
+
         return get_model(config.model)
     from viewplan.robot.urdf_model import arm_from_urdf
 
@@ -417,6 +420,7 @@ def build_cell(config: RobotConfig, part_vertices_mm: np.ndarray, part_faces: np
     import trimesh
 
     from viewplan.geometry.raycast import PartScene
+    from viewplan.robot.collision import Box, Cell, Tool, Turntable
 
     if config.model == "none":
         raise ValueError("robot.model is 'none': there is no cell to build")
