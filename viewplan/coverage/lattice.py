@@ -293,8 +293,9 @@ def _salt(seed: int | None, stream: int) -> np.uint64:
 
 
 #: the share of `lattice_points`' time that its band of nodes near the faces takes (the rest sorts and
-#: projects them), measured on the bunny and CTC-01: only for its progress, never for a result
-_BAND_SHARE = 0.6
+#: projects them), measured in the coverage samples of default plans of the bunny (0.75) and CTC-01
+#: from STEP (0.66): only for its progress, never for a result
+_BAND_SHARE = 0.7
 
 
 def lattice_points(
