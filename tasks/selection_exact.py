@@ -14,6 +14,8 @@ where it would exceed ``execution.memory_gb``.
 
 from __future__ import annotations
 
+from typing import Sequence
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -199,43 +201,66 @@ def lower_bound_task(run_dir: str, measurable: dict, reduction: dict, exact: dic
     return ref
 
 
-class CoverSearchWork:
-    """The exact cover's work in matrix entries visited, estimated from its reduced instance and
-    counted as the local search runs: what its progress line shows.
+#: what a neighbour-list entry costs against an entry the search visits (the lists' kernel is the
+#: slower per entry), measured in default plans of the bunny (1.2) and CTC-01 from STEP (1.4): only
+#: for the exact cover's progress line, never for a result
+LIST_ENTRY_COST = 1.3
 
-    Two parts, both counted by the search's kernels as they run: the columns' neighbour lists
-    (`neighbour_list_entries`) and the search's own work count, projected to its likely end
-    (`projected_steps` times the entries per step: estimated from the instance,
-    `estimate_step_entries`, until the search has stepped, then as counted).  What comes before
-    them (the warm starts) counts nothing, so the line's rate is measured from the lists on; the
-    MIP after them, when it runs, is not in this unit (the line holds).  Nothing computed
-    depends on it.
+#: what one pick of the warm start's greedy cover costs, in search entries (the lazy greedy is
+#: Python over the columns' rows), measured on the reduced instances of the bunny (about 290,000
+#: for each pick estimated) and CTC-01 from STEP (about 190,000): only for the progress line
+PICK_ENTRIES = 240_000
+
+
+class CoverSearchWork:
+    """The exact cover's work in matrix entries visited (est.), estimated from its reduced instance and
+    its warm starts and counted as it runs: what its progress line shows.
+
+    Three parts, each counted by the cover's own loops as they run: the warm start's greedy cover,
+    in picks (about as many as the smallest warm start has columns outside the forced ones, each
+    `PICK_ENTRIES`), the columns' neighbour lists (`neighbour_list_entries`, each `LIST_ENTRY_COST`)
+    and the search's own work count, projected to its likely end (`projected_steps` times the
+    entries per step: estimated from the instance, `estimate_step_entries`, until the search has
+    stepped, then as counted).  All of the line's work is counted from its start, so its rate is
+    measured from the start (``since_start``); the MIP after them, when it runs, is not in this
+    unit (the line holds).  Nothing computed depends on it.
 
     Parameters
     ----------
     matrix : (r, c) sparse bool, the reduced instance
     searched : whether the local search is asked for (a step budget above 0)
     limits : ``steps``, ``work``, ``stall``: the search's limits (`projected_steps`)
+    warm_sizes : the warm starts' sizes (columns, forced ones included)
+    fixed : the reduced instance's forced columns
     """
 
-    def __init__(self, matrix, searched: bool, limits: dict) -> None:
+    def __init__(self, matrix, searched: bool, limits: dict, warm_sizes: Sequence[int] = (), fixed: int = 0) -> None:
         self.limits = dict(limits)
         self.list_entries = neighbour_list_entries(matrix) if searched and matrix.shape[0] else 0
         self.step_entries = estimate_step_entries(matrix) if self.list_entries else 0.0
+        self.picks = max(1, min(warm_sizes) - int(fixed)) if matrix.shape[0] and len(warm_sizes) else 0
+
+    def _start(self, counter: np.ndarray) -> float:
+        """Entries of the warm start done, from the greedy's picks (``counter[4]``) and the lists' start."""
+        picked = int(counter[4]) if counter.size >= 5 else 0
+        if int(counter[3]) > 0 or int(counter[0]) > 0:  # the greedy is over once the search lists
+            picked = self.picks
+        return PICK_ENTRIES * min(picked, self.picks)
 
     def read(self, counter: np.ndarray) -> tuple[int, int]:
-        """(entries done, entries in all as projected now) from the search's ``counter``
-        (steps begun, best step, work, neighbour-list entries scanned)."""
+        """(entries done, entries in all as projected now) from the cover's ``counter``
+        (steps begun, best step, work, neighbour-list entries scanned, greedy picks)."""
         steps, best, spent, listed = (int(x) for x in counter[:4])
         per_step = spent / steps if steps > 0 and spent > 0 else self.step_entries
         search = max(spent, round(projected_steps(steps, best, spent, **self.limits) * per_step))
-        done = min(listed, self.list_entries) + spent
-        return done, max(self.list_entries + search, done + 1)
+        start, lists = PICK_ENTRIES * self.picks, LIST_ENTRY_COST * self.list_entries
+        done = round(self._start(counter) + LIST_ENTRY_COST * min(listed, self.list_entries)) + spent
+        return done, max(round(start + lists) + search, done + 1)
 
     def finished(self, info: dict) -> int:
-        """The entries of the whole search, from its result's ``info`` (deterministic: counts only)."""
+        """The entries of the whole cover, from its result's ``info`` (deterministic: counts only)."""
         work = int(info.get("local_search_work", 0))
-        return (self.list_entries if work else 0) + work
+        return round(PICK_ENTRIES * self.picks + (LIST_ENTRY_COST * self.list_entries if work else 0)) + work
 
 
 @stage_task("select_exact")
@@ -276,17 +301,18 @@ def select_exact_task(run_dir: str, part: dict, measurable: dict, reduction: dic
     budget = int(exact.get("local_search_steps", 200_000))
     limits = {"steps": budget, "work": int(exact.get("local_search_work", 10_000_000_000)),
               "stall": int(exact.get("local_search_stall", 50_000))}
-    # the local search's steps, best step, work and neighbour-list entries, as it runs
-    counter = np.zeros(4, dtype=np.int64)
+    # the local search's steps, best step, work and neighbour-list entries, and the greedy's picks, as they run
+    counter = np.zeros(5, dtype=np.int64)
     with Stopwatch() as sw:
         mip_max = exact.get("mip_max_nnz", 200_000)
         red, skipped = _reduction_within(
             reduction, memory_gb,
             lambda nnz: ("local_search",) + (("mip",) if mip_max is None or nnz <= mip_max else ()))
-        work = CoverSearchWork(red.matrix, budget > 0, limits) if skipped is None else None
-        # the line counts the cover's own work, from the reduced instance read on
+        work = CoverSearchWork(red.matrix, budget > 0, limits, [len(s) for s in starts],
+                               red.fixed_index.size) if skipped is None else None
+        # the line counts the cover's own work, from the reduced instance read on: all of it, so its rate is from its start
         with Progress("exact cover", 0 if work is None else work.read(counter)[1], unit="entries (est.)",
-                      stage="select_exact", run_dir=run_dir) as bar:
+                      stage="select_exact", run_dir=run_dir, since_start=True) as bar:
             if work is not None:
                 with bar.polling(lambda: work.read(counter)):
                     result = select_exact(

@@ -147,7 +147,7 @@ def test_a_stage_of_a_second_keeps_a_record_at_its_tenth(tmp_path, monkeypatch):
 def test_the_exact_covers_work_is_known_before_its_search_and_ends_at_its_counts():
     import scipy.sparse as sp
 
-    from tasks.selection_exact import CoverSearchWork
+    from tasks.selection_exact import LIST_ENTRY_COST, PICK_ENTRIES, CoverSearchWork
     from viewplan.selection.exact import _greedy_cover, _repair
     from viewplan.selection.localsearch import improve_cover, neighbour_list_entries
 
@@ -156,13 +156,20 @@ def test_the_exact_covers_work_is_known_before_its_search_and_ends_at_its_counts
     dense[np.arange(600), rng.integers(0, 90, 600)] = True
     a = sp.csc_array(dense)
     limits = {"steps": 4000, "work": 10_000_000_000, "stall": 1000}
-    work = CoverSearchWork(a, True, limits)
-    counter = np.zeros(4, dtype=np.int64)
+    work = CoverSearchWork(a, True, limits, warm_sizes=[40, 30], fixed=2)
+    assert work.picks == 28  # the smallest warm start, less the forced columns
+    counter = np.zeros(5, dtype=np.int64)
     done, total = work.read(counter)
-    assert done == 0 and total > work.list_entries == neighbour_list_entries(a) > 0  # before the first count
-    res = improve_cover(a, _repair(a, _greedy_cover(a)), steps=limits["steps"], work=limits["work"],
+    lists = LIST_ENTRY_COST * neighbour_list_entries(a)
+    assert done == 0 and total > PICK_ENTRIES * 28 + lists > 0  # before the first count
+    greedy = _greedy_cover(a, counter[4:5])
+    assert counter[4] == len(greedy) > 0  # the greedy counts its picks as it makes them
+    assert 0 < work.read(counter)[0] <= PICK_ENTRIES * 28  # the warm start moves the line before the lists
+    res = improve_cover(a, _repair(a, greedy), steps=limits["steps"], work=limits["work"],
                         stall=limits["stall"], seed=0, progress=counter)
     end = work.finished({"local_search_work": res.work})
-    assert work.read(counter)[0] == end == work.list_entries + res.work  # the line ends at what was counted
+    assert work.read(counter)[0] == end == round(PICK_ENTRIES * 28 + lists) + res.work  # the line ends at what was counted
     assert 0.25 < total / end < 4.0  # the estimate from the instance alone, of the order of the work done
-    assert CoverSearchWork(a, True, limits).read(np.zeros(4, dtype=np.int64)) == (done, total)  # deterministic
+    again = CoverSearchWork(a, True, limits, warm_sizes=[40, 30], fixed=2)
+    assert again.read(np.zeros(5, dtype=np.int64)) == (done, total)  # deterministic
+    assert CoverSearchWork(a, True, limits).read(np.zeros(4, dtype=np.int64))[0] == 0  # no warm starts: no picks

@@ -415,10 +415,14 @@ def reduce_set_cover(measurable: sp.sparray, *, max_rounds: int = 20,
     )
 
 
-def _greedy_cover(a: sp.csc_array) -> np.ndarray:
+def _greedy_cover(a: sp.csc_array, picks: np.ndarray | None = None) -> np.ndarray:
     """Unweighted greedy cover of the reduced rows (column positions, pick order): `select_greedy`
-    with every row weighing one, so the most rows still uncovered first, ties to the lowest column."""
-    return select_greedy(a, np.ones(a.shape[0])).selected_index
+    with every row weighing one, so the most rows still uncovered first, ties to the lowest column.
+    ``picks`` (1,) int64, optional: advanced by one at each pick (for a progress line, never read here)."""
+    def count(_step: int, _values: dict) -> None:
+        picks[0] += 1
+
+    return select_greedy(a, np.ones(a.shape[0]), on_iteration=None if picks is None else count).selected_index
 
 
 def _repair(a: sp.csc_array, chosen: np.ndarray) -> np.ndarray:
@@ -794,16 +798,18 @@ def _start_bound(m: sp.csc_array, red: SetCoverReduction, *, bound: int | None, 
     return int(bound), float("nan")
 
 
-def _warm_start(red: SetCoverReduction, warm_start: np.ndarray | Sequence[np.ndarray] | None) -> np.ndarray:
+def _warm_start(red: SetCoverReduction, warm_start: np.ndarray | Sequence[np.ndarray] | None,
+                picks: np.ndarray | None = None) -> np.ndarray:
     """The smallest of the given selections and a greedy, each repaired to a full cover of the
-    reduced rows (reduced-column positions; empty when no row is left)."""
+    reduced rows (reduced-column positions; empty when no row is left); the greedy's picks are
+    counted into ``picks`` (1,) as it runs, if given."""
     a = red.matrix
     starts = []
     if warm_start is not None:
         ws = [warm_start] if isinstance(warm_start, np.ndarray) and warm_start.ndim == 1 else list(warm_start)
         starts = [_repair(a, red.map_cover(np.asarray(s, dtype=np.int64))) for s in ws]
     if a.shape[0] > 0:
-        starts.append(_repair(a, _greedy_cover(a)))
+        starts.append(_repair(a, _greedy_cover(a, picks)))
     return min(starts, key=len) if starts else np.zeros(0, dtype=np.int64)
 
 
@@ -984,10 +990,11 @@ def select_exact(
         HiGHS ``random_seed`` (default 0).
     on_iteration : callable(step, values), optional
         Called once per phase (``"reduce"``, ``"lp"``, ``"local_search"``, ``"mip"``) with its numbers.
-    local_search_progress : (3,) or (4,) int64, optional
+    local_search_progress : (3,), (4,) or (5,) int64, optional
         The local search writes its steps begun, best step and work into it as it runs, and the
         entries it scans to list the columns' neighbours before its first step
-        (`viewplan.selection.localsearch.improve_cover`); it changes nothing computed.
+        (`viewplan.selection.localsearch.improve_cover`); a fifth entry counts the warm start's
+        greedy picks, before both; it changes nothing computed.
 
     Returns
     -------
@@ -1016,7 +1023,8 @@ def select_exact(
         on_iteration(1, {"phase": "lp", "lp_value": lp_value, "lower_bound": lp_bound, "seconds": t_lp})
 
     # warm start: best of the given selections and a greedy, as full covers of the reduced rows
-    start = _warm_start(red, warm_start)
+    progress = local_search_progress
+    start = _warm_start(red, warm_start, progress[4:5] if progress is not None and progress.size >= 5 else None)
     warm_count = int(len(start) + red.fixed_index.size)
     # local search from it, unless it already meets the bound
     t_ls0 = time.perf_counter()

@@ -111,3 +111,17 @@ def test_the_search_counts_its_neighbour_lists_and_its_steps_without_changing_it
     # the estimate of a step's entries, made before the search, is of the order the search counts
     per_step = told.work / told.steps
     assert 0.2 < estimate_step_entries(a) / per_step < 5.0
+
+
+def test_the_exact_covers_progress_counter_counts_the_greedy_picks_and_changes_nothing():
+    a = _random_cover(5)
+    area = np.ones(a.shape[0])
+    plain = select_exact(a, area, local_search_steps=3000, mip_max_nnz=0)
+    counter = np.zeros(5, dtype=np.int64)
+    counted = select_exact(a, area, local_search_steps=3000, mip_max_nnz=0, local_search_progress=counter)
+    assert np.array_equal(plain.selected_index, counted.selected_index)
+    from viewplan.selection.exact import reduce_set_cover
+
+    picks = len(_greedy_cover(reduce_set_cover(a).matrix))
+    assert counter[4] == picks > 0  # the warm start's greedy picks (on the reduced rows), counted as it made them
+    assert counter[0] == counted.info["local_search_steps"] > 0
