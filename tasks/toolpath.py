@@ -45,7 +45,7 @@ def export_toolpath_task(
     def on_replan(done: int, total: int) -> None:
         if not replan_bar and total > 0:
             legs_bar.finish()
-            replan_bar.append(Progress("leg re-planning", total, unit="local grids (at most)", stage="toolpath",
+            replan_bar.append(Progress("leg re-planning", total, unit="local grids (est.)", stage="toolpath",
                                        run_dir=run_dir))
         if replan_bar:
             replan_bar[0].update(done, total=total)

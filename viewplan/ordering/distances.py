@@ -784,24 +784,53 @@ def _reroute(scene, leg: np.ndarray, required: float, target: float, step: float
     return v, bound
 
 
+def _projected_replan_grids(searched: int, attempts_done: Sequence[int], current: int, legs_left: int) -> int:
+    """Local grids a running re-planning will likely search in all (for its progress line).
+
+    Most legs are found before their last attempt, so the most there can be (``LOCAL_ATTEMPTS``
+    a leg) overstates the work: each leg still to come is taken to need as many attempts as
+    the finished legs did on average; before any has finished, as many as the current leg will
+    have with one more.  Never above the most there can be.
+
+    Parameters
+    ----------
+    searched : grids searched so far
+    attempts_done : the grids each finished leg took
+    current : the grids the current leg has taken so far (0 between legs)
+    legs_left : legs after the current one (or, between legs, the legs still to start)
+
+    Returns
+    -------
+    int
+        In [searched, the most there can be].
+    """
+    most = searched + (LOCAL_ATTEMPTS - current if current else 0) + LOCAL_ATTEMPTS * legs_left
+    per_leg = float(np.mean(attempts_done)) if len(attempts_done) else float(current + 1)
+    this = min(max(round(per_leg) - current, 1), LOCAL_ATTEMPTS - current) if current else 0
+    return int(min(most, searched + this + round(per_leg * legs_left)))
+
+
 def _replan_legs(scene, legs: list[np.ndarray], stuck: list[int], below: dict, replanned: np.ndarray,
                  on_replan: Callable[[int, int], None] | None, **replan) -> None:
     """`replan_leg` for each leg of ``stuck``: a found leg replaces its entry of ``below`` and is
-    marked in ``replanned``; ``on_replan(grids searched, grids at most)`` as it goes."""
-    searched = 0
+    marked in ``replanned``; ``on_replan(grids searched, grids in all as projected then)`` as it goes
+    (`_projected_replan_grids`; at most ``LOCAL_ATTEMPTS`` a leg before the first grid)."""
+    searched, used = 0, []
 
-    def tell(attempts_left: int, legs_left: int) -> None:
+    def tell(current: int, legs_left: int) -> None:
         if on_replan is not None:
-            on_replan(searched, searched + attempts_left + LOCAL_ATTEMPTS * legs_left)
+            on_replan(searched, _projected_replan_grids(searched, used, current, legs_left))
 
-    tell(0, len(stuck))
+    if on_replan is not None:
+        on_replan(0, LOCAL_ATTEMPTS * len(stuck))
     for k, i in enumerate(stuck):
         def grid_searched(attempt: int) -> None:
             nonlocal searched
             searched += 1
-            tell(LOCAL_ATTEMPTS - attempt - 1, len(stuck) - k - 1)
+            tell(attempt + 1, len(stuck) - k - 1)
 
         local = replan_leg(scene, legs[i], on_grid=grid_searched, **replan)
+        used.append(searched - sum(used))
         if local is not None:
             below[i] = (local.leg, local.bound_mm)
             replanned[i] = True
@@ -847,8 +876,9 @@ def enforce_leg_clearance(
         needs one), after each (for a progress line; nothing here depends on it).
     on_replan : callable(done, total), optional
         Called with the local grids searched so far and, as projected then, in all (at most
-        `viewplan.ordering.replan.LOCAL_ATTEMPTS` a leg), once the legs to re-plan are known and
-        after each grid (for a progress line).
+        `viewplan.ordering.replan.LOCAL_ATTEMPTS` a leg once the legs to re-plan are known, then
+        as many a leg as the finished legs took: `_projected_replan_grids`), after each grid
+        (for a progress line).
 
     Returns
     -------

@@ -472,8 +472,8 @@ def plan_toolpath(
         Called as the legs are made, bounded and pushed out (three steps a leg), after each
         (for a progress line; nothing here depends on it).
     on_replan : callable(done, total), optional
-        The re-planning of the legs pushing out did not fix, in local grids searched and at most
-        to search (`viewplan.ordering.distances.enforce_leg_clearance`).
+        The re-planning of the legs pushing out did not fix, in local grids searched and likely
+        to search in all (`viewplan.ordering.distances.enforce_leg_clearance`).
 
     Returns
     -------

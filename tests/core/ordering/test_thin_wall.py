@@ -121,3 +121,14 @@ def test_the_tool_path_reports_its_legs_and_its_replanning_without_changing_it(t
     replanned = len(told.document["clearance"]["replanned_legs"])
     assert grids[0] == (0, replanned * LOCAL_ATTEMPTS)  # known before the first grid: at most the attempts of each
     assert all(dn <= total for dn, total in grids) and grids[-1][0] == grids[-1][1] >= replanned
+
+
+def test_the_re_planning_projects_its_grids_from_the_legs_it_has_finished():
+    from viewplan.ordering.distances import _projected_replan_grids
+
+    assert _projected_replan_grids(0, [], 0, 4) == 4  # between legs, none finished: one grid a leg
+    assert _projected_replan_grids(3, [], 3, 3) == 3 + 1 + 3 * 4  # the current leg's three and one more, for each
+    assert _projected_replan_grids(7, [4, 3], 0, 2) == 7 + 7  # the finished legs' mean, 3.5 a leg
+    assert _projected_replan_grids(9, [4], 5, 0) == 9  # a leg at its last attempt has none left
+    most = 2 + (LOCAL_ATTEMPTS - 2) + LOCAL_ATTEMPTS * 3
+    assert _projected_replan_grids(2, [LOCAL_ATTEMPTS] * 4, 2, 3) == most  # never above the most there can be
