@@ -250,11 +250,17 @@ class SetCoverReduction:
 
 
 #: what the reduction's steps cost, in matrix entries hashed or copied (one entry of the duplicate-row
-#: pass is 1), measured on the bunny and CTC-01: per nonzero, the first copy and sort of the matrix, a
-#: duplicate-row pass, the drop of unused columns, a round's copies and transposes before its subset
-#: check and after it; per candidate row compared in the subset check, ``pair``.  Only for
-#: `ReductionProgress`, never for a result.
-_REDUCE_COST = {"copy": 1.1, "unique": 1.0, "columns": 0.5, "round_before": 1.1, "round_after": 1.4, "pair": 0.56}
+#: pass is 1), measured on the bunny and CTC-01: per nonzero, the first copy and sort of the matrix,
+#: the count of the first subset check's rows (each row's rarest column), a duplicate-row pass, the
+#: drop of unused columns, a round's copies and transposes before its subset check and after it; per
+#: candidate row compared in the subset check, ``pair``.  Only for `ReductionProgress`, never for a result.
+_REDUCE_COST = {"copy": 0.7, "rarest": 0.4, "unique": 1.0, "columns": 0.5, "round_before": 1.1, "round_after": 1.4,
+                "pair": 0.56}
+
+#: the first subset check's candidate rows for each row, until they are counted, as a share of a mean
+#: column's length (a row's rarest column is at most of about that length: 0.47 on the bunny, 0.69 on
+#: CTC-01 from STEP): only for `ReductionProgress`
+_RAREST_SHARE = 0.65
 
 
 class ReductionProgress:
@@ -341,9 +347,11 @@ def reduce_set_cover(measurable: sp.sparray, *, max_rounds: int = 20,
     a = sp.csr_array(m)
     a.sort_indices()
     nnz0 = int(a.nnz)
-    pairs0 = _subset_pairs(a)  # the first round's subset check: the bulk of the work
     cost = _REDUCE_COST
-    progress.step(cost["copy"] * nnz0, (cost["unique"] + cost["columns"]) * nnz0 + 2 * _round_ahead(nnz0) + cost["pair"] * pairs0)
+    progress.step(cost["copy"] * nnz0, (cost["rarest"] + cost["unique"] + cost["columns"]) * nnz0 + 2 * _round_ahead(nnz0)
+                  + cost["pair"] * _RAREST_SHARE * a.shape[0] * nnz0 / max(p, 1))
+    pairs0 = _subset_pairs(a)  # the first round's subset check: the bulk of the work
+    progress.step(cost["rarest"] * nnz0, (cost["unique"] + cost["columns"]) * nnz0 + 2 * _round_ahead(nnz0) + cost["pair"] * pairs0)
     rows = np.flatnonzero(np.diff(a.indptr) > 0)
     stats = {"rows_measurable": int(rows.size), "columns_used": 0}
     a = a[rows]
