@@ -78,6 +78,8 @@ __all__ = [
 MIN_DISTANCE_MM = 1e-3
 #: line-of-sight sampling step as a fraction of the smallest grid spacing
 LOS_STEP_FRACTION = 0.5
+#: legs whose straight segments `tour_legs` checks in one call (its progress moves between calls)
+STRAIGHT_CHECK_LEGS = 64
 #: the coarse grid for distance fields gets at most this many points (sets the stride)
 COARSE_POINTS_MAX = 200_000
 #: clearance check of exported legs: sample step as a fraction of the smallest grid spacing
@@ -531,8 +533,9 @@ def tour_legs(
     closed : bool
         Also return the closing leg (last stop back to the first).
     on_leg : callable(done), optional
-        Called with the number of legs made so far, after each (for a progress line; nothing
-        here depends on it).
+        Called with the steps done so far, three a leg: the set-up (the legs' entry points, all
+        at once), the straight segments checked (`STRAIGHT_CHECK_LEGS` at a time) and the legs
+        made (after each); for a progress line, nothing here depends on it.
 
     Returns
     -------
@@ -546,13 +549,20 @@ def tour_legs(
         raise ValueError("order indexes positions out of range")
     a_idx = order[:-1] if not closed else order
     b_idx = order[1:] if not closed else np.roll(order, -1)
+    tell = on_leg if on_leg is not None else (lambda done: None)
+    n = len(a_idx)
     ctx = _Context(grid, positions, _as_scene(mesh_scene_or_mesh), field_stride)
-    clear = ctx.straight_clear(positions[a_idx], positions[b_idx]) if len(a_idx) else np.zeros(0, bool)
+    tell(n)
+    # the straight segments, a batch at a time (each segment's answer is its own: the same as in one call)
+    clear = np.zeros(n, dtype=bool)
+    for lo in range(0, n, STRAIGHT_CHECK_LEGS):
+        hi = min(lo + STRAIGHT_CHECK_LEGS, n)
+        clear[lo:hi] = ctx.straight_clear(positions[a_idx[lo:hi]], positions[b_idx[lo:hi]])
+        tell(n + hi)
     legs = []
     for a, b, ok in zip(a_idx, b_idx, clear):
         legs.append(_leg(ctx, int(a), int(b), bool(ok)))
-        if on_leg is not None:
-            on_leg(len(legs))
+        tell(2 * n + len(legs))
     return legs
 
 
