@@ -206,10 +206,11 @@ def lower_bound_task(run_dir: str, measurable: dict, reduction: dict, exact: dic
 #: for the exact cover's progress line, never for a result
 LIST_ENTRY_COST = 1.3
 
-#: what one pick of the warm start's greedy cover costs, in search entries (the lazy greedy is
-#: Python over the columns' rows), measured on the reduced instances of the bunny (about 290,000
-#: for each pick estimated) and CTC-01 from STEP (about 190,000): only for the progress line
-PICK_ENTRIES = 240_000
+#: what one pick of the warm start's greedy cover costs, in search entries for each entry of a mean
+#: column (the lazy greedy re-reads stale columns' rows, in Python), measured in default plans of the
+#: bunny (600-1,700 under load, its columns of 730 rows) and CTC-01 from STEP (about 1,250, of 196):
+#: only for the progress line, which measures the lists' rate afresh once they begin
+PICK_COLUMNS = 1000
 
 
 class CoverSearchWork:
@@ -218,11 +219,13 @@ class CoverSearchWork:
 
     Three parts, each counted by the cover's own loops as they run: the warm start's greedy cover,
     in picks (about as many as the smallest warm start has columns outside the forced ones, each
-    `PICK_ENTRIES`), the columns' neighbour lists (`neighbour_list_entries`, each `LIST_ENTRY_COST`)
-    and the search's own work count, projected to its likely end (`projected_steps` times the
-    entries per step: estimated from the instance, `estimate_step_entries`, until the search has
-    stepped, then as counted).  All of the line's work is counted from its start, so its rate is
-    measured from the start (``since_start``); the MIP after them, when it runs, is not in this
+    `PICK_COLUMNS` mean columns' entries: ``pick_entries``), the columns' neighbour lists
+    (`neighbour_list_entries`, each `LIST_ENTRY_COST`) and the search's own work count, projected
+    to its likely end (`projected_steps` times the entries per step: estimated from the instance,
+    `estimate_step_entries`, until the search has stepped, then as counted).  All of the line's
+    work is counted from its start, so its rate is measured from the start (``since_start``), and
+    afresh from the lists on (`searching`: the greedy is Python, and how fast it goes against the
+    compiled lists depends on the machine's load); the MIP after them, when it runs, is not in this
     unit (the line holds).  Nothing computed depends on it.
 
     Parameters
@@ -239,13 +242,19 @@ class CoverSearchWork:
         self.list_entries = neighbour_list_entries(matrix) if searched and matrix.shape[0] else 0
         self.step_entries = estimate_step_entries(matrix) if self.list_entries else 0.0
         self.picks = max(1, min(warm_sizes) - int(fixed)) if matrix.shape[0] and len(warm_sizes) else 0
+        self.pick_entries = PICK_COLUMNS * matrix.nnz / max(matrix.shape[1], 1)
+
+    @staticmethod
+    def searching(counter: np.ndarray) -> bool:
+        """Whether the local search has begun (its lists or its steps), from the cover's ``counter``."""
+        return int(counter[3]) > 0 or int(counter[0]) > 0
 
     def _start(self, counter: np.ndarray) -> float:
         """Entries of the warm start done, from the greedy's picks (``counter[4]``) and the lists' start."""
         picked = int(counter[4]) if counter.size >= 5 else 0
-        if int(counter[3]) > 0 or int(counter[0]) > 0:  # the greedy is over once the search lists
+        if self.searching(counter):  # the greedy is over once the search lists
             picked = self.picks
-        return PICK_ENTRIES * min(picked, self.picks)
+        return self.pick_entries * min(picked, self.picks)
 
     def read(self, counter: np.ndarray) -> tuple[int, int]:
         """(entries done, entries in all as projected now) from the cover's ``counter``
@@ -253,14 +262,14 @@ class CoverSearchWork:
         steps, best, spent, listed = (int(x) for x in counter[:4])
         per_step = spent / steps if steps > 0 and spent > 0 else self.step_entries
         search = max(spent, round(projected_steps(steps, best, spent, **self.limits) * per_step))
-        start, lists = PICK_ENTRIES * self.picks, LIST_ENTRY_COST * self.list_entries
+        start, lists = self.pick_entries * self.picks, LIST_ENTRY_COST * self.list_entries
         done = round(self._start(counter) + LIST_ENTRY_COST * min(listed, self.list_entries)) + spent
         return done, max(round(start + lists) + search, done + 1)
 
     def finished(self, info: dict) -> int:
         """The entries of the whole cover, from its result's ``info`` (deterministic: counts only)."""
         work = int(info.get("local_search_work", 0))
-        return round(PICK_ENTRIES * self.picks + (LIST_ENTRY_COST * self.list_entries if work else 0)) + work
+        return round(self.pick_entries * self.picks + (LIST_ENTRY_COST * self.list_entries if work else 0)) + work
 
 
 @stage_task("select_exact")
@@ -314,7 +323,15 @@ def select_exact_task(run_dir: str, part: dict, measurable: dict, reduction: dic
         with Progress("exact cover", 0 if work is None else work.read(counter)[1], unit="entries (est.)",
                       stage="select_exact", run_dir=run_dir, since_start=True) as bar:
             if work is not None:
-                with bar.polling(lambda: work.read(counter)):
+                searching = [False]
+
+                def read() -> tuple[int, int]:
+                    if not searching[0] and work.searching(counter):  # the lists' rate, not the greedy's
+                        searching[0] = True
+                        bar.rebase()
+                    return work.read(counter)
+
+                with bar.polling(read):
                     result = select_exact(
                         m, area, node_limit=exact.get("node_limit"), lp_iteration_limit=exact.get("lp_iteration_limit"),
                         time_limit_s=exact.get("time_limit_s"), mip_rel_gap=float(exact.get("mip_rel_gap", 0.0)),

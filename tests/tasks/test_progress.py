@@ -34,6 +34,25 @@ def test_eta_leaves_out_the_stages_start():
     assert mean_rate_eta > 1.9 * estimate_eta_s(reference, *updates[9], 100)
 
 
+def test_a_rebased_line_takes_its_rate_from_its_next_phase(monkeypatch):
+    # a first phase counted at one unit a second (an estimate of its weight), then a phase of ten a second
+    clock = [0.0]
+    monkeypatch.setattr(time, "perf_counter", lambda: clock[0])
+    monkeypatch.setenv(QUIET_ENV, "1")
+    bar = Progress("phases", 1000, stream=io.StringIO(), since_start=True)
+    for k in range(1, 11):
+        clock[0] = float(k)
+        bar.update(k)
+    assert math.isclose(bar.eta_s(), 990.0)  # the first phase's rate, from the start
+    bar.rebase()  # the next phase begins after the last update (t = 10 s, 10 done)
+    for k in range(1, 6):
+        clock[0] = 10.0 + k
+        bar.update(10 + 10 * k)
+    assert bar.reference == (10.0, 10.0)
+    assert math.isclose(bar.eta_s(), (1000 - 60) / 10.0)  # ten a second: the new phase's rate alone
+    bar.close()
+
+
 def test_eta_is_unknown_rather_than_wrong():
     assert math.isnan(estimate_eta_s(None, 5.0, 0, 100))  # nothing done yet
     assert math.isnan(estimate_eta_s((5.0, 1.0), 5.0, 1, 100))  # one point: no rate yet
@@ -147,7 +166,7 @@ def test_a_stage_of_a_second_keeps_a_record_at_its_tenth(tmp_path, monkeypatch):
 def test_the_exact_covers_work_is_known_before_its_search_and_ends_at_its_counts():
     import scipy.sparse as sp
 
-    from tasks.selection_exact import LIST_ENTRY_COST, PICK_ENTRIES, CoverSearchWork
+    from tasks.selection_exact import LIST_ENTRY_COST, PICK_COLUMNS, CoverSearchWork
     from viewplan.selection.exact import _greedy_cover, _repair
     from viewplan.selection.localsearch import improve_cover, neighbour_list_entries
 
@@ -158,17 +177,21 @@ def test_the_exact_covers_work_is_known_before_its_search_and_ends_at_its_counts
     limits = {"steps": 4000, "work": 10_000_000_000, "stall": 1000}
     work = CoverSearchWork(a, True, limits, warm_sizes=[40, 30], fixed=2)
     assert work.picks == 28  # the smallest warm start, less the forced columns
+    pick = PICK_COLUMNS * a.nnz / a.shape[1]
+    assert work.pick_entries == pick
     counter = np.zeros(5, dtype=np.int64)
     done, total = work.read(counter)
     lists = LIST_ENTRY_COST * neighbour_list_entries(a)
-    assert done == 0 and total > PICK_ENTRIES * 28 + lists > 0  # before the first count
+    assert done == 0 and total > pick * 28 + lists > 0  # before the first count
+    assert not work.searching(counter)
     greedy = _greedy_cover(a, counter[4:5])
     assert counter[4] == len(greedy) > 0  # the greedy counts its picks as it makes them
-    assert 0 < work.read(counter)[0] <= PICK_ENTRIES * 28  # the warm start moves the line before the lists
+    assert 0 < work.read(counter)[0] <= pick * 28  # the warm start moves the line before the lists
     res = improve_cover(a, _repair(a, greedy), steps=limits["steps"], work=limits["work"],
                         stall=limits["stall"], seed=0, progress=counter)
+    assert work.searching(counter)
     end = work.finished({"local_search_work": res.work})
-    assert work.read(counter)[0] == end == round(PICK_ENTRIES * 28 + lists) + res.work  # the line ends at what was counted
+    assert work.read(counter)[0] == end == round(pick * 28 + lists) + res.work  # the line ends at what was counted
     assert 0.25 < total / end < 4.0  # the estimate from the instance alone, of the order of the work done
     again = CoverSearchWork(a, True, limits, warm_sizes=[40, 30], fixed=2)
     assert again.read(np.zeros(5, dtype=np.int64)) == (done, total)  # deterministic
