@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 import time
 from functools import lru_cache
 
@@ -55,6 +56,11 @@ def load_measurable(measurable: store.ArtifactRef) -> sp.csc_array:
     return load_reduced(measurable).expand()
 
 
+#: held while a visibility artifact's column readers are looked up or built: the mask chunks that start
+#: together (one a worker) wait for one build instead of each building its own
+_READERS_LOCK = threading.Lock()
+
+
 @lru_cache(maxsize=2)
 def _column_reader(path: str, digest: str) -> tuple[ReducedProblem, tuple[np.ndarray, np.ndarray]]:
     red = load_reduced({"stage": "visibility", "path": path, "hash": digest})
@@ -64,7 +70,8 @@ def _column_reader(path: str, digest: str) -> tuple[ReducedProblem, tuple[np.nda
 def load_columns(measurable: store.ArtifactRef, columns: np.ndarray) -> list[np.ndarray]:
     """The units (faces, or coverage samples) each given viewpoint (column) measures, as index arrays
     (the artifact's matrix read once per process: the mask chunks each read a few columns)."""
-    red, element_faces = _column_reader(measurable["path"], measurable["hash"])
+    with _READERS_LOCK:
+        red, element_faces = _column_reader(measurable["path"], measurable["hash"])
     return red.expand_columns(np.asarray(columns, dtype=np.int64), element_faces)
 
 
@@ -96,7 +103,8 @@ def faces_of_units(measurable: store.ArtifactRef, cols: list[np.ndarray]) -> lis
     """
     if store.read_attrs(measurable)["attrs"].get("unit", "faces") == "faces":
         return [np.unique(np.asarray(c, np.int64)) for c in cols]  # the units are the faces
-    unit_face, order, sorted_units = _unit_faces(measurable["path"], measurable["hash"])
+    with _READERS_LOCK:
+        unit_face, order, sorted_units = _unit_faces(measurable["path"], measurable["hash"])
     out = []
     for units in cols:
         lo, hi = np.searchsorted(sorted_units, units, "left"), np.searchsorted(sorted_units, units, "right")

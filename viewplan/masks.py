@@ -35,9 +35,9 @@ from viewplan.geometry.grid import mesh_scene
 
 __all__ = ["camera_intrinsics", "pixel_rays", "otsu_threshold", "render_mask", "render_masks"]
 
-#: rays per Open3D call when batching many poses (about a second's casting on CTC-01: the progress moves
-#: between calls)
-RAYS_PER_CALL = 1_000_000
+#: rays per Open3D call when batching many poses (about a quarter of a second's casting on CTC-01, a
+#: tenth on the bunny: the progress moves between calls, a mask chunk's rays in a few steps, not one)
+RAYS_PER_CALL = 250_000
 #: the shares of a mask's time in its steps (finding its candidate pixels, casting their rays,
 #: smoothing), measured on the bunny and CTC-01: only for the progress, never for a result
 _STEP_SHARE = {"pixels": 0.1, "rays": 0.8, "smooth": 0.1}
