@@ -208,18 +208,20 @@ LIST_ENTRY_COST = 1.3
 
 #: what one pick of the warm start's greedy cover costs, in search entries for each entry of a mean
 #: column (the lazy greedy re-reads stale columns' rows, in Python), measured in default plans of the
-#: bunny (600-1,700 under load, its columns of 730 rows) and CTC-01 from STEP (about 1,250, of 196):
+#: bunny (860-2,300 under load, its columns of 730 rows) and CTC-01 from STEP (1,300-1,600, of 196):
 #: only for the progress line, which measures the lists' rate afresh once they begin
-PICK_COLUMNS = 1000
+PICK_COLUMNS = 1400
 
 
 class CoverSearchWork:
     """The exact cover's work in matrix entries visited (est.), estimated from its reduced instance and
     its warm starts and counted as it runs: what its progress line shows.
 
-    Three parts, each counted by the cover's own loops as they run: the warm start's greedy cover,
-    in picks (about as many as the smallest warm start has columns outside the forced ones, each
-    `PICK_COLUMNS` mean columns' entries: ``pick_entries``), the columns' neighbour lists
+    Three parts, each counted by the cover's own loops as they run: the warm start's greedy cover
+    (about as many picks as the smallest warm start has columns outside the forced ones, each
+    `PICK_COLUMNS` mean columns' entries: ``pick_entries``), its share done the mean of its picks'
+    share and its rows covered's (the lazy greedy's first picks cover most rows and take longest:
+    at half its time a fifth of its picks, three quarters of its rows), the columns' neighbour lists
     (`neighbour_list_entries`, each `LIST_ENTRY_COST`) and the search's own work count, projected
     to its likely end (`projected_steps` times the entries per step: estimated from the instance,
     `estimate_step_entries`, until the search has stepped, then as counted).  All of the line's
@@ -238,6 +240,7 @@ class CoverSearchWork:
     """
 
     def __init__(self, matrix, searched: bool, limits: dict, warm_sizes: Sequence[int] = (), fixed: int = 0) -> None:
+        self.rows = int(matrix.shape[0])
         self.limits = dict(limits)
         self.list_entries = neighbour_list_entries(matrix) if searched and matrix.shape[0] else 0
         self.step_entries = estimate_step_entries(matrix) if self.list_entries else 0.0
@@ -250,15 +253,18 @@ class CoverSearchWork:
         return int(counter[3]) > 0 or int(counter[0]) > 0
 
     def _start(self, counter: np.ndarray) -> float:
-        """Entries of the warm start done, from the greedy's picks (``counter[4]``) and the lists' start."""
-        picked = int(counter[4]) if counter.size >= 5 else 0
+        """Entries of the warm start done, from the greedy's picks and rows covered (``counter[4:6]``)."""
+        if not self.picks:
+            return 0.0
         if self.searching(counter):  # the greedy is over once the search lists
-            picked = self.picks
-        return self.pick_entries * min(picked, self.picks)
+            return self.pick_entries * self.picks
+        picked, covered = (int(x) for x in counter[4:6]) if counter.size >= 6 else (0, 0)
+        share = 0.5 * min(picked / self.picks, 1.0) + 0.5 * min(covered / max(self.rows, 1), 1.0)
+        return self.pick_entries * self.picks * share
 
     def read(self, counter: np.ndarray) -> tuple[int, int]:
         """(entries done, entries in all as projected now) from the cover's ``counter``
-        (steps begun, best step, work, neighbour-list entries scanned, greedy picks)."""
+        (steps begun, best step, work, neighbour-list entries scanned, greedy picks, rows they cover)."""
         steps, best, spent, listed = (int(x) for x in counter[:4])
         per_step = spent / steps if steps > 0 and spent > 0 else self.step_entries
         search = max(spent, round(projected_steps(steps, best, spent, **self.limits) * per_step))
@@ -310,8 +316,8 @@ def select_exact_task(run_dir: str, part: dict, measurable: dict, reduction: dic
     budget = int(exact.get("local_search_steps", 200_000))
     limits = {"steps": budget, "work": int(exact.get("local_search_work", 10_000_000_000)),
               "stall": int(exact.get("local_search_stall", 50_000))}
-    # the local search's steps, best step, work and neighbour-list entries, and the greedy's picks, as they run
-    counter = np.zeros(5, dtype=np.int64)
+    # the local search's steps, best step, work and neighbour-list entries, and the greedy's picks and rows, as they run
+    counter = np.zeros(6, dtype=np.int64)
     with Stopwatch() as sw:
         mip_max = exact.get("mip_max_nnz", 200_000)
         red, skipped = _reduction_within(

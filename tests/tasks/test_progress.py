@@ -179,14 +179,14 @@ def test_the_exact_covers_work_is_known_before_its_search_and_ends_at_its_counts
     assert work.picks == 28  # the smallest warm start, less the forced columns
     pick = PICK_COLUMNS * a.nnz / a.shape[1]
     assert work.pick_entries == pick
-    counter = np.zeros(5, dtype=np.int64)
+    counter = np.zeros(6, dtype=np.int64)
     done, total = work.read(counter)
     lists = LIST_ENTRY_COST * neighbour_list_entries(a)
     assert done == 0 and total > pick * 28 + lists > 0  # before the first count
     assert not work.searching(counter)
-    greedy = _greedy_cover(a, counter[4:5])
-    assert counter[4] == len(greedy) > 0  # the greedy counts its picks as it makes them
-    assert 0 < work.read(counter)[0] <= pick * 28  # the warm start moves the line before the lists
+    greedy = _greedy_cover(a, counter[4:6])
+    assert counter[4] == len(greedy) > 0 and counter[5] == a.shape[0]  # the greedy counts its picks and rows as it goes
+    assert 0 < work.read(counter)[0] <= round(pick * 28)  # the warm start moves the line before the lists
     res = improve_cover(a, _repair(a, greedy), steps=limits["steps"], work=limits["work"],
                         stall=limits["stall"], seed=0, progress=counter)
     assert work.searching(counter)
@@ -194,5 +194,8 @@ def test_the_exact_covers_work_is_known_before_its_search_and_ends_at_its_counts
     assert work.read(counter)[0] == end == round(pick * 28 + lists) + res.work  # the line ends at what was counted
     assert 0.25 < total / end < 4.0  # the estimate from the instance alone, of the order of the work done
     again = CoverSearchWork(a, True, limits, warm_sizes=[40, 30], fixed=2)
-    assert again.read(np.zeros(5, dtype=np.int64)) == (done, total)  # deterministic
+    assert again.read(np.zeros(6, dtype=np.int64)) == (done, total)  # deterministic
+    half = np.zeros(6, dtype=np.int64)
+    half[4:6] = 14, a.shape[0]  # half the picks estimated, every row covered: three quarters of the greedy
+    assert again.read(half)[0] == round(0.75 * pick * 28)
     assert CoverSearchWork(a, True, limits).read(np.zeros(4, dtype=np.int64))[0] == 0  # no warm starts: no picks

@@ -426,9 +426,11 @@ def reduce_set_cover(measurable: sp.sparray, *, max_rounds: int = 20,
 def _greedy_cover(a: sp.csc_array, picks: np.ndarray | None = None) -> np.ndarray:
     """Unweighted greedy cover of the reduced rows (column positions, pick order): `select_greedy`
     with every row weighing one, so the most rows still uncovered first, ties to the lowest column.
-    ``picks`` (1,) int64, optional: advanced by one at each pick (for a progress line, never read here)."""
-    def count(_step: int, _values: dict) -> None:
+    ``picks`` (2,) int64, optional: the picks made and the rows they cover, advanced at each pick
+    (for a progress line, never read here)."""
+    def count(_step: int, values: dict) -> None:
         picks[0] += 1
+        picks[1] += int(round(values["area_added"]))  # every row weighs one: the rows it newly covers
 
     return select_greedy(a, np.ones(a.shape[0]), on_iteration=None if picks is None else count).selected_index
 
@@ -810,7 +812,7 @@ def _warm_start(red: SetCoverReduction, warm_start: np.ndarray | Sequence[np.nda
                 picks: np.ndarray | None = None) -> np.ndarray:
     """The smallest of the given selections and a greedy, each repaired to a full cover of the
     reduced rows (reduced-column positions; empty when no row is left); the greedy's picks are
-    counted into ``picks`` (1,) as it runs, if given."""
+    counted into ``picks`` (2,: picks, rows covered) as it runs, if given."""
     a = red.matrix
     starts = []
     if warm_start is not None:
@@ -998,11 +1000,11 @@ def select_exact(
         HiGHS ``random_seed`` (default 0).
     on_iteration : callable(step, values), optional
         Called once per phase (``"reduce"``, ``"lp"``, ``"local_search"``, ``"mip"``) with its numbers.
-    local_search_progress : (3,), (4,) or (5,) int64, optional
+    local_search_progress : (3,), (4,) or (6,) int64, optional
         The local search writes its steps begun, best step and work into it as it runs, and the
         entries it scans to list the columns' neighbours before its first step
-        (`viewplan.selection.localsearch.improve_cover`); a fifth entry counts the warm start's
-        greedy picks, before both; it changes nothing computed.
+        (`viewplan.selection.localsearch.improve_cover`); a fifth and sixth entry count the warm
+        start's greedy picks and the rows they cover, before both; it changes nothing computed.
 
     Returns
     -------
@@ -1032,7 +1034,7 @@ def select_exact(
 
     # warm start: best of the given selections and a greedy, as full covers of the reduced rows
     progress = local_search_progress
-    start = _warm_start(red, warm_start, progress[4:5] if progress is not None and progress.size >= 5 else None)
+    start = _warm_start(red, warm_start, progress[4:6] if progress is not None and progress.size >= 6 else None)
     warm_count = int(len(start) + red.fixed_index.size)
     # local search from it, unless it already meets the bound
     t_ls0 = time.perf_counter()

@@ -117,11 +117,12 @@ def test_the_exact_covers_progress_counter_counts_the_greedy_picks_and_changes_n
     a = _random_cover(5)
     area = np.ones(a.shape[0])
     plain = select_exact(a, area, local_search_steps=3000, mip_max_nnz=0)
-    counter = np.zeros(5, dtype=np.int64)
+    counter = np.zeros(6, dtype=np.int64)
     counted = select_exact(a, area, local_search_steps=3000, mip_max_nnz=0, local_search_progress=counter)
     assert np.array_equal(plain.selected_index, counted.selected_index)
     from viewplan.selection.exact import reduce_set_cover
 
     picks = len(_greedy_cover(reduce_set_cover(a).matrix))
     assert counter[4] == picks > 0  # the warm start's greedy picks (on the reduced rows), counted as it made them
+    assert counter[5] == reduce_set_cover(a).matrix.shape[0]  # and the rows they cover: all
     assert counter[0] == counted.info["local_search_steps"] > 0
