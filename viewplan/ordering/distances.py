@@ -80,6 +80,10 @@ MIN_DISTANCE_MM = 1e-3
 LOS_STEP_FRACTION = 0.5
 #: legs whose straight segments `tour_legs` checks in one call (its progress moves between calls)
 STRAIGHT_CHECK_LEGS = 64
+#: the shares of making a leg that `tour_legs` reports for its set-up (the entry points: all legs at
+#: once) and for the leg's straight-segment check, the rest once the leg is made; measured in CTC-01's
+#: plan (for 641 legs: set-up 0.25 s, checks 0.24 s, the legs 1.5 s): only for the progress
+LEG_STEP_SHARE = {"setup": 0.15, "straight": 0.15}
 #: the coarse grid for distance fields gets at most this many points (sets the stride)
 COARSE_POINTS_MAX = 200_000
 #: clearance check of exported legs: sample step as a fraction of the smallest grid spacing
@@ -533,9 +537,10 @@ def tour_legs(
     closed : bool
         Also return the closing leg (last stop back to the first).
     on_leg : callable(done), optional
-        Called with the steps done so far, three a leg: the set-up (the legs' entry points, all
-        at once), the straight segments checked (`STRAIGHT_CHECK_LEGS` at a time) and the legs
-        made (after each); for a progress line, nothing here depends on it.
+        Called with the legs made so far, in fractions of a leg (`LEG_STEP_SHARE`): the set-up
+        (the legs' entry points, all at once), the straight segments checked
+        (`STRAIGHT_CHECK_LEGS` at a time), then each leg made; for a progress line, nothing
+        here depends on it.
 
     Returns
     -------
@@ -551,18 +556,19 @@ def tour_legs(
     b_idx = order[1:] if not closed else np.roll(order, -1)
     tell = on_leg if on_leg is not None else (lambda done: None)
     n = len(a_idx)
+    setup, straight = LEG_STEP_SHARE["setup"], LEG_STEP_SHARE["straight"]
     ctx = _Context(grid, positions, _as_scene(mesh_scene_or_mesh), field_stride)
-    tell(n)
+    tell(setup * n)
     # the straight segments, a batch at a time (each segment's answer is its own: the same as in one call)
     clear = np.zeros(n, dtype=bool)
     for lo in range(0, n, STRAIGHT_CHECK_LEGS):
         hi = min(lo + STRAIGHT_CHECK_LEGS, n)
         clear[lo:hi] = ctx.straight_clear(positions[a_idx[lo:hi]], positions[b_idx[lo:hi]])
-        tell(n + hi)
+        tell(setup * n + straight * hi)
     legs = []
     for a, b, ok in zip(a_idx, b_idx, clear):
         legs.append(_leg(ctx, int(a), int(b), bool(ok)))
-        tell(2 * n + len(legs))
+        tell((setup + straight) * n + (1.0 - setup - straight) * len(legs))
     return legs
 
 

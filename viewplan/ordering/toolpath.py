@@ -469,9 +469,9 @@ def plan_toolpath(
     mesh_scene_or_mesh : trimesh.Trimesh or RaycastingScene
         The part, for the exact leg tests and the clearance check.
     on_legs : callable(done, total), optional
-        Called as the legs are set up, checked straight, made, bounded and pushed out (five steps
-        a leg: `viewplan.ordering.distances.tour_legs`, then `enforce_leg_clearance`), after each
-        (for a progress line; nothing here depends on it).
+        Called as the legs are made (their set-up and straight checks first, in shares of a leg:
+        `viewplan.ordering.distances.tour_legs`), bounded and pushed out (three steps a leg), after
+        each (for a progress line; nothing here depends on it).
     on_replan : callable(done, total), optional
         The re-planning of the legs pushing out did not fix, in local grids searched and likely
         to search in all (`viewplan.ordering.distances.enforce_leg_clearance`).
@@ -489,9 +489,9 @@ def plan_toolpath(
     n = len(order) if closed else max(len(order) - 1, 0)
     tell = on_legs if on_legs is not None else (lambda done, total: None)
     legs = tour_legs(grid, positions, order, mesh_scene_or_mesh=mesh_scene_or_mesh, closed=closed, clearance_mm=grid.clearance_mm,
-                     on_leg=lambda done: tell(done, 5 * n))
+                     on_leg=lambda done: tell(done, 3 * n))
     legs, clearance = enforce_leg_clearance(grid, legs, mesh_scene_or_mesh=mesh_scene_or_mesh, clearance_mm=grid.clearance_mm,
-                                            on_leg=lambda done: tell(3 * n + done, 5 * n), on_replan=on_replan)
+                                            on_leg=lambda done: tell(n + done, 3 * n), on_replan=on_replan)
     return assemble_toolpath(
         poses, order, legs, distances, viewpoint_id, home_mm=home_mm, closed=closed, clearance=clearance, provenance=provenance
     )

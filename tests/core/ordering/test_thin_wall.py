@@ -116,8 +116,8 @@ def test_the_tool_path_reports_its_legs_and_its_replanning_without_changing_it(t
                          on_legs=lambda done, total: legs.append((done, total)),
                          on_replan=lambda done, total: grids.append((done, total)))
     assert told.json_text() == quiet.json_text()  # reported, never acted on
-    assert legs[0] == (4, 20) and legs[-1] == (20, 20)  # five steps for each of the 4 legs, the set-up's first
-    assert (8, 20) in legs  # the straight segments checked before the first leg is made
+    assert legs[0] == (pytest.approx(0.6), 12) and legs[-1] == (12, 12)  # three steps for each of the 4 legs
+    assert legs[1] == (pytest.approx(1.2), 12)  # the set-up and the straight checks count before the first leg is made
     assert [dn for dn, _ in legs] == sorted(dn for dn, _ in legs)
     replanned = len(told.document["clearance"]["replanned_legs"])
     assert grids[0] == (0, replanned * LOCAL_ATTEMPTS)  # known before the first grid: at most the attempts of each
