@@ -17,7 +17,9 @@ on the stage's iteration timeline), so a solver's cost is seen as it goes.
 The ETA is the work left at the rate measured since the first update that
 counted work (`estimate_eta_s`): a stage's one-off start (reading its inputs,
 compiling a kernel, the first chunk of a pool) is left out of the rate, and
-until a second such update the line says ``ETA ?`` rather than a guess.  A
+until a second such update the line says ``ETA ?`` rather than a guess; a
+stage whose next phase goes at a rate of its own measures it afresh from there
+(`Progress.rebase`).  A
 stage whose end is not known in advance (a search ended by a stall) updates its
 total as it goes (``update(done, total=...)``).  A kernel that runs for long
 without returning counts its work into an array that `Progress.polling` reads
