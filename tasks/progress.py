@@ -19,9 +19,8 @@ counted work (`estimate_eta_s`): a stage's one-off start (reading its inputs,
 compiling a kernel, the first chunk of a pool) is left out of the rate, and
 until a second such update the line says ``ETA ?`` rather than a guess; a
 stage whose next phase goes at a rate of its own measures it afresh from there
-(`Progress.rebase`).  A
-stage whose end is not known in advance (a search ended by a stall) updates its
-total as it goes (``update(done, total=...)``).  A kernel that runs for long
+(`Progress.rebase`).  A stage whose end is not known in advance (a search ended
+by a stall) updates its total as it goes (``update(done, total=...)``).  A kernel that runs for long
 without returning counts its work into an array that `Progress.polling` reads
 from a thread of its own.  With a run folder every line is also kept as a
 record (`RECORD_NAME`, JSON lines: time, done, total, ETA), never part of an

@@ -202,9 +202,9 @@ def lower_bound_task(run_dir: str, measurable: dict, reduction: dict, exact: dic
 
 
 #: what a neighbour-list entry costs against an entry the search visits (the lists' kernel is the
-#: slower per entry), measured in default plans of the bunny (1.2) and CTC-01 from STEP (1.4): only
-#: for the exact cover's progress line, never for a result
-LIST_ENTRY_COST = 1.3
+#: slower per entry), measured in default plans of the bunny (1.2 and 1.9, the lower bound running
+#: beside both) and CTC-01 from STEP (1.4): only for the exact cover's progress line, never for a result
+LIST_ENTRY_COST = 1.5
 
 #: what one pick of the warm start's greedy cover costs, in search entries for each entry of a mean
 #: column (the lazy greedy re-reads stale columns' rows, in Python), measured in default plans of the
