@@ -162,3 +162,16 @@ def test_tour_legs_match_leg_waypoints(sphere_case):
         assert polyline_length(leg) == pytest.approx(d[a, b], rel=1e-9)
         assert np.array_equal(leg, leg_waypoints(grid, positions[a], positions[b], mesh_scene_or_mesh=mesh))
     assert len(tour_legs(grid, positions, order, mesh_scene_or_mesh=mesh, closed=False)) == len(order) - 1
+
+
+def test_tour_legs_checked_a_few_at_a_time_are_the_same_legs(sphere_case, monkeypatch):
+    import viewplan.ordering.distances as distances_module
+
+    mesh, grid, positions, _d = sphere_case
+    order = np.array([0, 5, 2, 7, 3, 9])
+    whole = tour_legs(grid, positions, order, mesh_scene_or_mesh=mesh, closed=True)
+    monkeypatch.setattr(distances_module, "STRAIGHT_CHECK_LEGS", 1)  # one straight segment a call
+    seen = []
+    legs = tour_legs(grid, positions, order, mesh_scene_or_mesh=mesh, closed=True, on_leg=seen.append)
+    assert len(legs) == len(whole) and all(np.array_equal(a, b) for a, b in zip(legs, whole))
+    assert seen == sorted(seen) and len(seen) == 1 + 2 * len(order) and seen[-1] == pytest.approx(len(order))
