@@ -293,9 +293,9 @@ def _salt(seed: int | None, stream: int) -> np.uint64:
 
 
 #: the share of `lattice_points`' time that its band of nodes near the faces takes (the rest sorts and
-#: projects them), measured in the coverage samples of default plans of the bunny (0.75) and CTC-01
-#: from STEP (0.66): only for its progress, never for a result
-_BAND_SHARE = 0.7
+#: projects them), measured in the coverage samples of default plans of the bunny (0.75 and 0.72) and
+#: CTC-01 from STEP (0.66 and 0.59): only for its progress, never for a result
+_BAND_SHARE = 0.68
 
 
 def lattice_points(

@@ -444,10 +444,11 @@ def _turn_deg(point: np.ndarray, normal: np.ndarray, radius: float) -> np.ndarra
 
 
 #: the shares of `sample_coverage`'s time that its steps end at (the dense points, the thinning,
-#: the curved regions' thinning; the owners take the rest), measured in default plans of the bunny
-#: (dense 0.53, thin 0.74, curved 0.965) and CTC-01 from STEP (0.46, 0.79, 0.955), the candidate
-#: points running beside them: only for its progress, never for a result
-_STEP_END_SHARE = {"dense": 0.50, "thin": 0.765, "curved": 0.96}
+#: the curved regions' thinning; the owners take the rest), the means of two default plans each of
+#: the bunny (dense 0.53 and 0.61, thin 0.74 and 0.76, curved 0.965 and 0.98) and CTC-01 from STEP
+#: (0.46 and 0.51, 0.79 and 0.81, 0.955 and 0.95), the candidate points running beside them: only
+#: for its progress, never for a result
+_STEP_END_SHARE = {"dense": 0.53, "thin": 0.775, "curved": 0.96}
 
 
 def _adaptive_samples(points, d_normal, spacing, curved, turn_deg, visit, report=lambda share: None):
