@@ -17,10 +17,9 @@ on the stage's iteration timeline), so a solver's cost is seen as it goes.
 The ETA is the work left at the rate measured since the first update that
 counted work (`estimate_eta_s`): a stage's one-off start (reading its inputs,
 compiling a kernel, the first chunk of a pool) is left out of the rate, and
-until a second such update the line says ``ETA ?`` rather than a guess; a
-stage whose next phase goes at a rate of its own measures it afresh from there
-(`Progress.rebase`).  A stage whose end is not known in advance (a search ended
-by a stall) updates its total as it goes (``update(done, total=...)``).  A kernel that runs for long
+until a second such update the line says ``ETA ?`` rather than a guess.  A
+stage whose end is not known in advance (a search ended by a stall) updates its
+total as it goes (``update(done, total=...)``).  A kernel that runs for long
 without returning counts its work into an array that `Progress.polling` reads
 from a thread of its own.  With a run folder every line is also kept as a
 record (`RECORD_NAME`, JSON lines: time, done, total, ETA), never part of an
@@ -174,7 +173,6 @@ class Progress:
         self.timeline = timeline or f"{self.stage}_iteration"
         self.done = 0.0
         self.reference: tuple[float, float] | None = None
-        self._last_update = (0.0, 0.0)  # (elapsed_s, done) of the last update
         self._stream = stream if stream is not None else sys.stderr
         self._quiet = os.environ.get(QUIET_ENV, "") not in ("", "0")
         self._tty = bool(getattr(self._stream, "isatty", lambda: False)())
@@ -215,12 +213,6 @@ class Progress:
         if self._held:
             return float("nan")
         return estimate_eta_s(self.reference, self.elapsed(), self.done, self.total)
-
-    def rebase(self) -> None:
-        """The work from the last update on is of another kind than before it (a stage's next phase,
-        whose units go at their own rate): the rate is measured from that update on (its time and
-        count), so that the ETA is the new phase's rate, not a blend with the one before."""
-        self.reference = self._last_update
 
     def hold(self, note: str) -> None:
         """The rest of the stage is not counted in the line's unit (a solver's last phase): from now on
@@ -306,11 +298,9 @@ class Progress:
         if self.total > 0 and self.done >= self.total:
             self.close(note=note)
             return
-        now = self.elapsed()
         first = self.reference is None and self.done > 0
         if first:  # the rate is measured from here: the stage's start is not in it
-            self.reference = (now, float(self.done))
-        self._last_update = (now, float(self.done))
+            self.reference = (self.elapsed(), float(self.done))
         self._print(final=False, note=note or self._note)
         self._artifact(force=False)
         self._record(force=first)

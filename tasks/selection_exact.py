@@ -208,8 +208,8 @@ LIST_ENTRY_COST = 1.5
 
 #: what one pick of the warm start's greedy cover costs, in search entries for each entry of a mean
 #: column (the lazy greedy re-reads stale columns' rows, in Python), measured in default plans of the
-#: bunny (860-2,300 under load, its columns of 730 rows) and CTC-01 from STEP (1,300-1,600, of 196):
-#: only for the progress line, which measures the lists' rate afresh once they begin
+#: bunny (830-2,300 under load, its columns of 730 rows) and CTC-01 from STEP (1,000-1,600, of 196):
+#: only for the progress line
 PICK_COLUMNS = 1400
 
 
@@ -225,10 +225,10 @@ class CoverSearchWork:
     (`neighbour_list_entries`, each `LIST_ENTRY_COST`) and the search's own work count, projected
     to its likely end (`projected_steps` times the entries per step: estimated from the instance,
     `estimate_step_entries`, until the search has stepped, then as counted).  All of the line's
-    work is counted from its start, so its rate is measured from the start (``since_start``), and
-    afresh from the lists on (`searching`: the greedy is Python, and how fast it goes against the
-    compiled lists depends on the machine's load); the MIP after them, when it runs, is not in this
-    unit (the line holds).  Nothing computed depends on it.
+    work is counted from its start, so its rate is measured from the start (``since_start``: a
+    longer window than the lists' first counts, whose rate beside a neighbour stage swings by 2x);
+    the MIP after them, when it runs, is not in this unit (the line holds).  Nothing computed
+    depends on it.
 
     Parameters
     ----------
@@ -329,15 +329,7 @@ def select_exact_task(run_dir: str, part: dict, measurable: dict, reduction: dic
         with Progress("exact cover", 0 if work is None else work.read(counter)[1], unit="entries (est.)",
                       stage="select_exact", run_dir=run_dir, since_start=True) as bar:
             if work is not None:
-                searching = [False]
-
-                def read() -> tuple[int, int]:
-                    if not searching[0] and work.searching(counter):  # the lists' rate, not the greedy's
-                        searching[0] = True
-                        bar.rebase()
-                    return work.read(counter)
-
-                with bar.polling(read):
+                with bar.polling(lambda: work.read(counter)):
                     result = select_exact(
                         m, area, node_limit=exact.get("node_limit"), lp_iteration_limit=exact.get("lp_iteration_limit"),
                         time_limit_s=exact.get("time_limit_s"), mip_rel_gap=float(exact.get("mip_rel_gap", 0.0)),

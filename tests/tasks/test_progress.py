@@ -34,25 +34,6 @@ def test_eta_leaves_out_the_stages_start():
     assert mean_rate_eta > 1.9 * estimate_eta_s(reference, *updates[9], 100)
 
 
-def test_a_rebased_line_takes_its_rate_from_its_next_phase(monkeypatch):
-    # a first phase counted at one unit a second (an estimate of its weight), then a phase of ten a second
-    clock = [0.0]
-    monkeypatch.setattr(time, "perf_counter", lambda: clock[0])
-    monkeypatch.setenv(QUIET_ENV, "1")
-    bar = Progress("phases", 1000, stream=io.StringIO(), since_start=True)
-    for k in range(1, 11):
-        clock[0] = float(k)
-        bar.update(k)
-    assert math.isclose(bar.eta_s(), 990.0)  # the first phase's rate, from the start
-    bar.rebase()  # the next phase begins after the last update (t = 10 s, 10 done)
-    for k in range(1, 6):
-        clock[0] = 10.0 + k
-        bar.update(10 + 10 * k)
-    assert bar.reference == (10.0, 10.0)
-    assert math.isclose(bar.eta_s(), (1000 - 60) / 10.0)  # ten a second: the new phase's rate alone
-    bar.close()
-
-
 def test_eta_is_unknown_rather_than_wrong():
     assert math.isnan(estimate_eta_s(None, 5.0, 0, 100))  # nothing done yet
     assert math.isnan(estimate_eta_s((5.0, 1.0), 5.0, 1, 100))  # one point: no rate yet
