@@ -369,8 +369,9 @@ def _candidate_pairs(origins, rots, blocks: FaceBlocks, prm, threads: int):
 
 #: rays a chunk casts at once: its viewpoints are cast in batches of about this many candidate
 #: pairs (about 100 bytes each with Open3D's outputs), so a chunk's memory does not grow with
-#: the face density (a 4.7 M-face part's chunk of 1,024 viewpoints has some 37 M pairs)
-RAY_BATCH = 4_000_000
+#: the face density (a 4.7 M-face part's chunk of 1,024 viewpoints has some 37 M pairs); about a
+#: sixth of a second's casting, so that a chunk's progress moves several times a second
+RAY_BATCH = 1_000_000
 
 
 def _cast_batch(scene: PartScene, origins, rots, blocks: FaceBlocks, centroids32, prm, threads: int):
