@@ -383,9 +383,10 @@ def _components_inside(
 
 #: seconds per unit of each step of `build_occupancy_grid` (surface lattice points made, cells of the
 #: band's crop, band points decided, cells of the crop labelled), measured on the bunny and CTC-01 at
-#: 200^3 (they agree within 1.5x): the part's own sizes times these are its estimated work, only for
-#: its progress, never for a result
-_STEP_COST_S = {"lattice": 250e-9, "band": 300e-9, "occupied": 5e-6, "components": 100e-9}
+#: 200^3, the lattice's in default plans (CTC-01's lattice took 0.86-0.93 of its grid's time, beside
+#: the cover's stages, where 250e-9 gave it 0.69; the bunny's is 0.03-0.05 either way): the part's own
+#: sizes times these are its estimated work, only for its progress, never for a result
+_STEP_COST_S = {"lattice": 500e-9, "band": 300e-9, "occupied": 5e-6, "components": 100e-9}
 #: band points per marked grid point (about 9 on the bunny, 7 on CTC-01): the band's size before it is made
 _BAND_PER_MARK = 8.0
 
