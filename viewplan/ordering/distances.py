@@ -78,6 +78,10 @@ __all__ = [
 MIN_DISTANCE_MM = 1e-3
 #: line-of-sight sampling step as a fraction of the smallest grid spacing
 LOS_STEP_FRACTION = 0.5
+#: the share of a distance-row chunk's time its set-up takes (entry points, straight segments), reported
+#: as that share of each of its rows once made: about 0.2 on the bunny's chunks of 32 rows, 0.1 on
+#: CTC-01's (more stops, longer rows); only for the progress
+ROW_SETUP_SHARE = 0.15
 #: legs whose straight segments `tour_legs` checks in one call (its progress moves between calls)
 STRAIGHT_CHECK_LEGS = 64
 #: the shares of making a leg that `tour_legs` reports for its set-up (the entry points: all legs at
@@ -376,8 +380,9 @@ def compute_distance_rows(
         Subsampling of the grid for the distance fields; default keeps the coarse grid
         under ``COARSE_POINTS_MAX`` points (4 for 200^3, 1 for 58^3 and smaller).
     on_progress : callable(done), optional
-        Called with the number of rows done after each row's detours (for a progress line;
-        nothing here depends on it).
+        Called with the rows done, in fractions of a row: the chunk's set-up (the entry points and
+        its straight segments) counts `ROW_SETUP_SHARE` of each row, reported once it is made,
+        the rest after each row's detours (for a progress line; nothing here depends on it).
 
     Returns
     -------
@@ -406,6 +411,9 @@ def compute_distance_rows(
     clear = ctx.straight_clear(positions[src], positions[dst]).reshape(len(source_index), n)
     rows[:] = straight.reshape(len(source_index), n)
 
+    setup = ROW_SETUP_SHARE * len(source_index)
+    if on_progress is not None:
+        on_progress(setup)
     clear |= straight.reshape(clear.shape) == 0.0  # one position twice: the floor, no path
     # a blocked pair is computed by the row of its lexicographically first position only
     owned = _owns(positions[src], positions[dst]).reshape(clear.shape)
@@ -416,7 +424,7 @@ def compute_distance_rows(
             lengths, _verts, _off = ctx.detours(int(s), targets)
             rows[r, targets] = lengths
         if on_progress is not None:
-            on_progress(r + 1)
+            on_progress(setup + (1.0 - ROW_SETUP_SHARE) * (r + 1))
     rows = np.maximum(rows, MIN_DISTANCE_MM)
     rows[np.arange(len(source_index)), source_index] = 0.0
     return rows

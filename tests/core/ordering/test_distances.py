@@ -175,3 +175,16 @@ def test_tour_legs_checked_a_few_at_a_time_are_the_same_legs(sphere_case, monkey
     legs = tour_legs(grid, positions, order, mesh_scene_or_mesh=mesh, closed=True, on_leg=seen.append)
     assert len(legs) == len(whole) and all(np.array_equal(a, b) for a, b in zip(legs, whole))
     assert seen == sorted(seen) and len(seen) == 1 + 2 * len(order) and seen[-1] == pytest.approx(len(order))
+
+
+def test_distance_rows_count_their_set_up_then_each_row(sphere_case):
+    from viewplan.ordering.distances import ROW_SETUP_SHARE, compute_distance_rows
+
+    mesh, grid, positions, _d = sphere_case
+    source = np.arange(4)
+    quiet = compute_distance_rows(grid, positions, source, mesh_scene_or_mesh=mesh)
+    seen = []
+    told = compute_distance_rows(grid, positions, source, mesh_scene_or_mesh=mesh, on_progress=seen.append)
+    assert np.array_equal(quiet, told)  # reported, never acted on
+    assert seen[0] == pytest.approx(ROW_SETUP_SHARE * 4) and seen == sorted(seen) and seen[-1] == pytest.approx(4.0)
+    assert len(seen) == 1 + 4
