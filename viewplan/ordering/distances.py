@@ -78,6 +78,16 @@ __all__ = [
 MIN_DISTANCE_MM = 1e-3
 #: line-of-sight sampling step as a fraction of the smallest grid spacing
 LOS_STEP_FRACTION = 0.5
+#: the share of a distance-row chunk's time its set-up takes (entry points, straight segments), reported
+#: as that share of each of its rows once made: about 0.2 on the bunny's chunks of 32 rows, 0.1 on
+#: CTC-01's (more stops, longer rows); only for the progress
+ROW_SETUP_SHARE = 0.15
+#: legs whose straight segments `tour_legs` checks in one call (its progress moves between calls)
+STRAIGHT_CHECK_LEGS = 64
+#: the shares of making a leg that `tour_legs` reports for its set-up (the entry points: all legs at
+#: once) and for the leg's straight-segment check, the rest once the leg is made; measured in CTC-01's
+#: plan (for 641 legs: set-up 0.25 s, checks 0.24 s, the legs 1.5 s): only for the progress
+LEG_STEP_SHARE = {"setup": 0.15, "straight": 0.15}
 #: the coarse grid for distance fields gets at most this many points (sets the stride)
 COARSE_POINTS_MAX = 200_000
 #: clearance check of exported legs: sample step as a fraction of the smallest grid spacing
@@ -370,8 +380,9 @@ def compute_distance_rows(
         Subsampling of the grid for the distance fields; default keeps the coarse grid
         under ``COARSE_POINTS_MAX`` points (4 for 200^3, 1 for 58^3 and smaller).
     on_progress : callable(done), optional
-        Called with the number of rows done after each row's detours (for a progress line;
-        nothing here depends on it).
+        Called with the rows done, in fractions of a row: the chunk's set-up (the entry points and
+        its straight segments) counts `ROW_SETUP_SHARE` of each row, reported once it is made,
+        the rest after each row's detours (for a progress line; nothing here depends on it).
 
     Returns
     -------
@@ -400,6 +411,9 @@ def compute_distance_rows(
     clear = ctx.straight_clear(positions[src], positions[dst]).reshape(len(source_index), n)
     rows[:] = straight.reshape(len(source_index), n)
 
+    setup = ROW_SETUP_SHARE * len(source_index)
+    if on_progress is not None:
+        on_progress(setup)
     clear |= straight.reshape(clear.shape) == 0.0  # one position twice: the floor, no path
     # a blocked pair is computed by the row of its lexicographically first position only
     owned = _owns(positions[src], positions[dst]).reshape(clear.shape)
@@ -410,7 +424,7 @@ def compute_distance_rows(
             lengths, _verts, _off = ctx.detours(int(s), targets)
             rows[r, targets] = lengths
         if on_progress is not None:
-            on_progress(r + 1)
+            on_progress(setup + (1.0 - ROW_SETUP_SHARE) * (r + 1))
     rows = np.maximum(rows, MIN_DISTANCE_MM)
     rows[np.arange(len(source_index)), source_index] = 0.0
     return rows
@@ -531,8 +545,10 @@ def tour_legs(
     closed : bool
         Also return the closing leg (last stop back to the first).
     on_leg : callable(done), optional
-        Called with the number of legs made so far, after each (for a progress line; nothing
-        here depends on it).
+        Called with the legs made so far, in fractions of a leg (`LEG_STEP_SHARE`): the set-up
+        (the legs' entry points, all at once), the straight segments checked
+        (`STRAIGHT_CHECK_LEGS` at a time), then each leg made; for a progress line, nothing
+        here depends on it.
 
     Returns
     -------
@@ -546,13 +562,21 @@ def tour_legs(
         raise ValueError("order indexes positions out of range")
     a_idx = order[:-1] if not closed else order
     b_idx = order[1:] if not closed else np.roll(order, -1)
+    tell = on_leg if on_leg is not None else (lambda done: None)
+    n = len(a_idx)
+    setup, straight = LEG_STEP_SHARE["setup"], LEG_STEP_SHARE["straight"]
     ctx = _Context(grid, positions, _as_scene(mesh_scene_or_mesh), field_stride)
-    clear = ctx.straight_clear(positions[a_idx], positions[b_idx]) if len(a_idx) else np.zeros(0, bool)
+    tell(setup * n)
+    # the straight segments, a batch at a time (each segment's answer is its own: the same as in one call)
+    clear = np.zeros(n, dtype=bool)
+    for lo in range(0, n, STRAIGHT_CHECK_LEGS):
+        hi = min(lo + STRAIGHT_CHECK_LEGS, n)
+        clear[lo:hi] = ctx.straight_clear(positions[a_idx[lo:hi]], positions[b_idx[lo:hi]])
+        tell(setup * n + straight * hi)
     legs = []
     for a, b, ok in zip(a_idx, b_idx, clear):
         legs.append(_leg(ctx, int(a), int(b), bool(ok)))
-        if on_leg is not None:
-            on_leg(len(legs))
+        tell((setup + straight) * n + (1.0 - setup - straight) * len(legs))
     return legs
 
 
@@ -784,24 +808,53 @@ def _reroute(scene, leg: np.ndarray, required: float, target: float, step: float
     return v, bound
 
 
+def _projected_replan_grids(searched: int, attempts_done: Sequence[int], current: int, legs_left: int) -> int:
+    """Local grids a running re-planning will likely search in all (for its progress line).
+
+    Most legs are found before their last attempt, so the most there can be (``LOCAL_ATTEMPTS``
+    a leg) overstates the work: each leg still to come is taken to need as many attempts as
+    the finished legs did on average; before any has finished, as many as the current leg will
+    have with one more.  Never above the most there can be.
+
+    Parameters
+    ----------
+    searched : grids searched so far
+    attempts_done : the grids each finished leg took
+    current : the grids the current leg has taken so far (0 between legs)
+    legs_left : legs after the current one (or, between legs, the legs still to start)
+
+    Returns
+    -------
+    int
+        In [searched, the most there can be].
+    """
+    most = searched + (LOCAL_ATTEMPTS - current if current else 0) + LOCAL_ATTEMPTS * legs_left
+    per_leg = float(np.mean(attempts_done)) if len(attempts_done) else float(current + 1)
+    this = min(max(round(per_leg) - current, 1), LOCAL_ATTEMPTS - current) if current else 0
+    return int(min(most, searched + this + round(per_leg * legs_left)))
+
+
 def _replan_legs(scene, legs: list[np.ndarray], stuck: list[int], below: dict, replanned: np.ndarray,
                  on_replan: Callable[[int, int], None] | None, **replan) -> None:
     """`replan_leg` for each leg of ``stuck``: a found leg replaces its entry of ``below`` and is
-    marked in ``replanned``; ``on_replan(grids searched, grids at most)`` as it goes."""
-    searched = 0
+    marked in ``replanned``; ``on_replan(grids searched, grids in all as projected then)`` as it goes
+    (`_projected_replan_grids`; at most ``LOCAL_ATTEMPTS`` a leg before the first grid)."""
+    searched, used = 0, []
 
-    def tell(attempts_left: int, legs_left: int) -> None:
+    def tell(current: int, legs_left: int) -> None:
         if on_replan is not None:
-            on_replan(searched, searched + attempts_left + LOCAL_ATTEMPTS * legs_left)
+            on_replan(searched, _projected_replan_grids(searched, used, current, legs_left))
 
-    tell(0, len(stuck))
+    if on_replan is not None:
+        on_replan(0, LOCAL_ATTEMPTS * len(stuck))
     for k, i in enumerate(stuck):
         def grid_searched(attempt: int) -> None:
             nonlocal searched
             searched += 1
-            tell(LOCAL_ATTEMPTS - attempt - 1, len(stuck) - k - 1)
+            tell(attempt + 1, len(stuck) - k - 1)
 
         local = replan_leg(scene, legs[i], on_grid=grid_searched, **replan)
+        used.append(searched - sum(used))
         if local is not None:
             below[i] = (local.leg, local.bound_mm)
             replanned[i] = True
@@ -847,8 +900,9 @@ def enforce_leg_clearance(
         needs one), after each (for a progress line; nothing here depends on it).
     on_replan : callable(done, total), optional
         Called with the local grids searched so far and, as projected then, in all (at most
-        `viewplan.ordering.replan.LOCAL_ATTEMPTS` a leg), once the legs to re-plan are known and
-        after each grid (for a progress line).
+        `viewplan.ordering.replan.LOCAL_ATTEMPTS` a leg once the legs to re-plan are known, then
+        as many a leg as the finished legs took: `_projected_replan_grids`), after each grid
+        (for a progress line).
 
     Returns
     -------

@@ -469,11 +469,12 @@ def plan_toolpath(
     mesh_scene_or_mesh : trimesh.Trimesh or RaycastingScene
         The part, for the exact leg tests and the clearance check.
     on_legs : callable(done, total), optional
-        Called as the legs are made, bounded and pushed out (three steps a leg), after each
-        (for a progress line; nothing here depends on it).
+        Called as the legs are made (their set-up and straight checks first, in shares of a leg:
+        `viewplan.ordering.distances.tour_legs`), bounded and pushed out (three steps a leg), after
+        each (for a progress line; nothing here depends on it).
     on_replan : callable(done, total), optional
-        The re-planning of the legs pushing out did not fix, in local grids searched and at most
-        to search (`viewplan.ordering.distances.enforce_leg_clearance`).
+        The re-planning of the legs pushing out did not fix, in local grids searched and likely
+        to search in all (`viewplan.ordering.distances.enforce_leg_clearance`).
 
     Returns
     -------

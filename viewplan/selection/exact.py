@@ -250,11 +250,17 @@ class SetCoverReduction:
 
 
 #: what the reduction's steps cost, in matrix entries hashed or copied (one entry of the duplicate-row
-#: pass is 1), measured on the bunny and CTC-01: per nonzero, the first copy and sort of the matrix, a
-#: duplicate-row pass, the drop of unused columns, a round's copies and transposes before its subset
-#: check and after it; per candidate row compared in the subset check, ``pair``.  Only for
-#: `ReductionProgress`, never for a result.
-_REDUCE_COST = {"copy": 1.1, "unique": 1.0, "columns": 0.5, "round_before": 1.1, "round_after": 1.4, "pair": 0.56}
+#: pass is 1), measured on the bunny and CTC-01: per nonzero, the first copy and sort of the matrix,
+#: the count of the first subset check's rows (each row's rarest column), a duplicate-row pass, the
+#: drop of unused columns, a round's copies and transposes before its subset check and after it; per
+#: candidate row compared in the subset check, ``pair``.  Only for `ReductionProgress`, never for a result.
+_REDUCE_COST = {"copy": 0.7, "rarest": 0.4, "unique": 1.0, "columns": 0.5, "round_before": 1.1, "round_after": 1.4,
+                "pair": 0.56}
+
+#: the first subset check's candidate rows for each row, until they are counted, as a share of a mean
+#: column's length (a row's rarest column is at most of about that length: 0.47 on the bunny, 0.69 on
+#: CTC-01 from STEP): only for `ReductionProgress`
+_RAREST_SHARE = 0.65
 
 
 class ReductionProgress:
@@ -341,9 +347,11 @@ def reduce_set_cover(measurable: sp.sparray, *, max_rounds: int = 20,
     a = sp.csr_array(m)
     a.sort_indices()
     nnz0 = int(a.nnz)
-    pairs0 = _subset_pairs(a)  # the first round's subset check: the bulk of the work
     cost = _REDUCE_COST
-    progress.step(cost["copy"] * nnz0, (cost["unique"] + cost["columns"]) * nnz0 + 2 * _round_ahead(nnz0) + cost["pair"] * pairs0)
+    progress.step(cost["copy"] * nnz0, (cost["rarest"] + cost["unique"] + cost["columns"]) * nnz0 + 2 * _round_ahead(nnz0)
+                  + cost["pair"] * _RAREST_SHARE * a.shape[0] * nnz0 / max(p, 1))
+    pairs0 = _subset_pairs(a)  # the first round's subset check: the bulk of the work
+    progress.step(cost["rarest"] * nnz0, (cost["unique"] + cost["columns"]) * nnz0 + 2 * _round_ahead(nnz0) + cost["pair"] * pairs0)
     rows = np.flatnonzero(np.diff(a.indptr) > 0)
     stats = {"rows_measurable": int(rows.size), "columns_used": 0}
     a = a[rows]
@@ -415,10 +423,16 @@ def reduce_set_cover(measurable: sp.sparray, *, max_rounds: int = 20,
     )
 
 
-def _greedy_cover(a: sp.csc_array) -> np.ndarray:
+def _greedy_cover(a: sp.csc_array, picks: np.ndarray | None = None) -> np.ndarray:
     """Unweighted greedy cover of the reduced rows (column positions, pick order): `select_greedy`
-    with every row weighing one, so the most rows still uncovered first, ties to the lowest column."""
-    return select_greedy(a, np.ones(a.shape[0])).selected_index
+    with every row weighing one, so the most rows still uncovered first, ties to the lowest column.
+    ``picks`` (2,) int64, optional: the picks made and the rows they cover, advanced at each pick
+    (for a progress line, never read here)."""
+    def count(_step: int, values: dict) -> None:
+        picks[0] += 1
+        picks[1] += int(round(values["area_added"]))  # every row weighs one: the rows it newly covers
+
+    return select_greedy(a, np.ones(a.shape[0]), on_iteration=None if picks is None else count).selected_index
 
 
 def _repair(a: sp.csc_array, chosen: np.ndarray) -> np.ndarray:
@@ -794,16 +808,18 @@ def _start_bound(m: sp.csc_array, red: SetCoverReduction, *, bound: int | None, 
     return int(bound), float("nan")
 
 
-def _warm_start(red: SetCoverReduction, warm_start: np.ndarray | Sequence[np.ndarray] | None) -> np.ndarray:
+def _warm_start(red: SetCoverReduction, warm_start: np.ndarray | Sequence[np.ndarray] | None,
+                picks: np.ndarray | None = None) -> np.ndarray:
     """The smallest of the given selections and a greedy, each repaired to a full cover of the
-    reduced rows (reduced-column positions; empty when no row is left)."""
+    reduced rows (reduced-column positions; empty when no row is left); the greedy's picks are
+    counted into ``picks`` (2,: picks, rows covered) as it runs, if given."""
     a = red.matrix
     starts = []
     if warm_start is not None:
         ws = [warm_start] if isinstance(warm_start, np.ndarray) and warm_start.ndim == 1 else list(warm_start)
         starts = [_repair(a, red.map_cover(np.asarray(s, dtype=np.int64))) for s in ws]
     if a.shape[0] > 0:
-        starts.append(_repair(a, _greedy_cover(a)))
+        starts.append(_repair(a, _greedy_cover(a, picks)))
     return min(starts, key=len) if starts else np.zeros(0, dtype=np.int64)
 
 
@@ -984,10 +1000,11 @@ def select_exact(
         HiGHS ``random_seed`` (default 0).
     on_iteration : callable(step, values), optional
         Called once per phase (``"reduce"``, ``"lp"``, ``"local_search"``, ``"mip"``) with its numbers.
-    local_search_progress : (3,) or (4,) int64, optional
+    local_search_progress : (3,), (4,) or (6,) int64, optional
         The local search writes its steps begun, best step and work into it as it runs, and the
         entries it scans to list the columns' neighbours before its first step
-        (`viewplan.selection.localsearch.improve_cover`); it changes nothing computed.
+        (`viewplan.selection.localsearch.improve_cover`); a fifth and sixth entry count the warm
+        start's greedy picks and the rows they cover, before both; it changes nothing computed.
 
     Returns
     -------
@@ -1016,7 +1033,8 @@ def select_exact(
         on_iteration(1, {"phase": "lp", "lp_value": lp_value, "lower_bound": lp_bound, "seconds": t_lp})
 
     # warm start: best of the given selections and a greedy, as full covers of the reduced rows
-    start = _warm_start(red, warm_start)
+    progress = local_search_progress
+    start = _warm_start(red, warm_start, progress[4:6] if progress is not None and progress.size >= 6 else None)
     warm_count = int(len(start) + red.fixed_index.size)
     # local search from it, unless it already meets the bound
     t_ls0 = time.perf_counter()

@@ -116,8 +116,20 @@ def test_the_tool_path_reports_its_legs_and_its_replanning_without_changing_it(t
                          on_legs=lambda done, total: legs.append((done, total)),
                          on_replan=lambda done, total: grids.append((done, total)))
     assert told.json_text() == quiet.json_text()  # reported, never acted on
-    assert legs[0] == (1, 12) and legs[-1] == (12, 12)  # three steps for each of the 4 legs, from the first leg on
+    assert legs[0] == (pytest.approx(0.6), 12) and legs[-1] == (12, 12)  # three steps for each of the 4 legs
+    assert legs[1] == (pytest.approx(1.2), 12)  # the set-up and the straight checks count before the first leg is made
     assert [dn for dn, _ in legs] == sorted(dn for dn, _ in legs)
     replanned = len(told.document["clearance"]["replanned_legs"])
     assert grids[0] == (0, replanned * LOCAL_ATTEMPTS)  # known before the first grid: at most the attempts of each
     assert all(dn <= total for dn, total in grids) and grids[-1][0] == grids[-1][1] >= replanned
+
+
+def test_the_re_planning_projects_its_grids_from_the_legs_it_has_finished():
+    from viewplan.ordering.distances import _projected_replan_grids
+
+    assert _projected_replan_grids(0, [], 0, 4) == 4  # between legs, none finished: one grid a leg
+    assert _projected_replan_grids(3, [], 3, 3) == 3 + 1 + 3 * 4  # the current leg's three and one more, for each
+    assert _projected_replan_grids(7, [4, 3], 0, 2) == 7 + 7  # the finished legs' mean, 3.5 a leg
+    assert _projected_replan_grids(9, [4], 5, 0) == 9  # a leg at its last attempt has none left
+    most = 2 + (LOCAL_ATTEMPTS - 2) + LOCAL_ATTEMPTS * 3
+    assert _projected_replan_grids(2, [LOCAL_ATTEMPTS] * 4, 2, 3) == most  # never above the most there can be
