@@ -250,7 +250,7 @@ def acquire_server(db_dir: str | Path, keep_s: float) -> KeptServer:
             log.close()
         # written by the plan under the lock, so that the next plan finds the keeper before it has started
         _write_state(db, {"keeper_pid": keeper.pid, "port": port, "api_url": api_url(port),
-                          "prefect": _prefect_version(), "keep_s": float(keep_s)})
+                          "prefect": _prefect_version()})
     return KeptServer(api_url(port), db, keeper.pid, False, lease)
 
 

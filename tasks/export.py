@@ -138,7 +138,7 @@ def _remove_masks(folder: Path, wanted: set[str] | None) -> None:
 
 
 #: beside a masks folder (not in it: the folder holds the masks alone): the artifact its files were
-#: written from, and each file's size and time
+#: written from, and the folder's files' names, sizes and times (`tasks.store.stat_signature`)
 MASKS_MANIFEST = ".masks.json"
 
 
@@ -146,24 +146,12 @@ def _manifest_of(folder: Path) -> Path:
     return folder.parent / MASKS_MANIFEST
 
 
-def _masks_signature(folder: Path, names: Sequence[str]) -> dict[str, list[int]] | None:
-    """Per file its (size, modification time in ns); None when one is missing."""
-    out = {}
-    for name in names:
-        try:
-            st = (folder / name).stat()
-        except OSError:
-            return None
-        out[name] = [st.st_size, st.st_mtime_ns]
-    return out
-
-
 def _masks_written(folder: Path, masks: Mapping[str, Any]) -> list[str] | None:
     """The file names when `MASKS_MANIFEST` says the folder holds this artifact's files, untouched since."""
     try:
         saved = json.loads(_manifest_of(folder).read_text(encoding="utf-8"))
         names = list(saved["files"])
-        if saved["hash"] != masks["hash"] or _masks_signature(folder, [*names, "intrinsics.json"]) != saved["stat"]:
+        if saved["hash"] != masks["hash"] or store.stat_signature(folder) != saved["stat"]:
             return None
     except (OSError, ValueError, KeyError, TypeError):
         return None
@@ -198,7 +186,7 @@ def _write_masks(folder: Path, masks: Mapping[str, Any]) -> list[str]:
                    indent=2) + "\n",
     )
     atomic_write_text(_manifest_of(folder), json.dumps(
-        {"hash": masks["hash"], "files": names, "stat": _masks_signature(folder, [*names, "intrinsics.json"])}) + "\n")
+        {"hash": masks["hash"], "files": names, "stat": store.stat_signature(folder)}) + "\n")
     return names
 
 

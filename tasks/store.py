@@ -282,7 +282,7 @@ def _stat_path(path: Path) -> Path:
     return path.with_name(path.name + ".stat")
 
 
-def _stat_signature(path: Path) -> str:
+def stat_signature(path: Path) -> str:
     """Names, sizes and modification times of every file of a Zarr group, hashed."""
     h = hashlib.sha256()
     for f in sorted(path.rglob("*")):
@@ -296,7 +296,7 @@ def record_stat(ref: ArtifactRef) -> None:
     """Remember the files of a verified artifact, so that `unchanged_since_verified` can skip re-hashing."""
     path = Path(ref["path"])
     tmp = _stat_path(path).with_suffix(f".{uuid.uuid4().hex[:8]}.tmp")
-    tmp.write_text(json.dumps({"hash": ref["hash"], "files": _stat_signature(path)}))
+    tmp.write_text(json.dumps({"hash": ref["hash"], "files": stat_signature(path)}))
     os.replace(tmp, _stat_path(path))
 
 
@@ -311,7 +311,7 @@ def unchanged_since_verified(ref: ArtifactRef) -> bool:
         saved = json.loads(_stat_path(path).read_text())
     except (OSError, ValueError):
         return False
-    return saved.get("hash") == ref["hash"] and saved.get("files") == _stat_signature(path)
+    return saved.get("hash") == ref["hash"] and saved.get("files") == stat_signature(path)
 
 
 def read_attrs(ref: ArtifactRef) -> dict:
