@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
+
 import numpy as np
 
 from tasks import store
@@ -13,16 +16,34 @@ from viewplan.geometry.grid import OccupancyGrid, build_occupancy_grid
 __all__ = ["build_grid_task", "load_grid"]
 
 
+#: grids read in this process, by (path, content hash): the distance rows' chunks, the tool path and the
+#: further setups' outputs share one object (and so the core's caches keyed by it: the coarse grid,
+#: the chunks' context); a grid is immutable
+_GRIDS: "OrderedDict[tuple[str, str], OccupancyGrid]" = OrderedDict()
+_GRIDS_MAX = 2
+_GRIDS_LOCK = threading.Lock()
+
+
 def load_grid(grid: store.ArtifactRef) -> OccupancyGrid:
-    """The occupancy grid of a ``grid`` artifact."""
-    a = store.read_artifact(grid, ["occupied"])
-    attrs = store.read_attrs(grid)["attrs"]
-    return OccupancyGrid(
-        occupied=a["occupied"],
-        origin_mm=np.asarray(attrs["origin_mm"]),
-        spacing_mm=np.asarray(attrs["spacing_mm"]),
-        clearance_mm=attrs["clearance_mm"],
-    )
+    """The occupancy grid of a ``grid`` artifact (read once per process, under a lock: a second
+    chunk asking while the first reads waits for it)."""
+    key = (str(grid["path"]), str(grid["hash"]))
+    with _GRIDS_LOCK:
+        if key in _GRIDS:
+            _GRIDS.move_to_end(key)
+            return _GRIDS[key]
+        a = store.read_artifact(grid, ["occupied"])
+        attrs = store.read_attrs(grid)["attrs"]
+        g = OccupancyGrid(
+            occupied=a["occupied"],
+            origin_mm=np.asarray(attrs["origin_mm"]),
+            spacing_mm=np.asarray(attrs["spacing_mm"]),
+            clearance_mm=attrs["clearance_mm"],
+        )
+        _GRIDS[key] = g
+        while len(_GRIDS) > _GRIDS_MAX:
+            _GRIDS.popitem(last=False)
+        return g
 
 
 @stage_task("grid")

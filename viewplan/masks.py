@@ -38,9 +38,10 @@ __all__ = ["camera_intrinsics", "pixel_rays", "otsu_threshold", "render_mask", "
 #: rays per Open3D call when batching many poses (about a quarter of a second's casting on CTC-01, a
 #: tenth on the bunny: the progress moves between calls, a mask chunk's rays in a few steps, not one)
 RAYS_PER_CALL = 250_000
-#: the shares of a mask's time in its steps (finding its candidate pixels, casting their rays,
-#: smoothing), measured on the bunny and CTC-01: only for the progress, never for a result
-_STEP_SHARE = {"pixels": 0.1, "rays": 0.8, "smooth": 0.1}
+#: the share of a mask's time in finding its candidate pixels (the rest: casting their rays and
+#: smoothing the masks of each call's poses, counted by rays), measured on the bunny and CTC-01:
+#: only for the progress, never for a result
+_PIXELS_SHARE = 0.1
 #: margin (pixels) by which projected measurable triangles are grown before casting
 COVER_MARGIN_PX = 1.0
 #: Gaussian kernel radius in sigmas (scipy's default truncate)
@@ -289,10 +290,11 @@ def render_masks(
     return_raw : bool
         Also return the masks before smoothing.
     on_progress : callable(done), optional
-        Called with the viewpoints done so far, in fractions of a viewpoint: each counts its
-        steps by `_STEP_SHARE` (its pixels found, its rays cast, its mask smoothed), called
-        after each pose, each batch of rays and each mask (for a progress line; nothing here
-        depends on it).
+        Called with the viewpoints done so far, in fractions of a viewpoint: finding a pose's
+        candidate pixels counts `_PIXELS_SHARE` of it, after each pose; the rest is counted by
+        rays, after each call's rays are cast and its poses' masks smoothed (smoothing goes
+        with the rays, not after all of them: its share of the time depends on the cores free
+        for the casting; for a progress line, nothing here depends on it).
 
     Returns
     -------
@@ -320,14 +322,15 @@ def render_masks(
     k = len(poses)
     raw = np.zeros((k, h, w), dtype=bool)
 
-    share, report = _STEP_SHARE, (on_progress if on_progress is not None else (lambda done: None))
+    report = on_progress if on_progress is not None else (lambda done: None)
     # per pose: the candidate pixels, then their rays in the part frame
     jobs = _mask_jobs(poses, measurable_face_index, vertices, faces, intr,
-                      on_pose=None if on_progress is None else (lambda i: report(share["pixels"] * i)))
+                      on_pose=None if on_progress is None else (lambda i: report(_PIXELS_SHARE * i)))
     rays_in_all, rays_cast = max(sum(len(pix) for _i, pix, _x in jobs), 1), 0
 
     lookup = np.zeros((n_faces if n_faces is not None else 0) + 1, dtype=bool)
     raw_flat = raw.reshape(k, h * w)  # a view: writes land in raw
+    out = np.empty_like(raw)
 
     def flush(batch):
         nonlocal lookup, rays_cast
@@ -352,8 +355,10 @@ def render_masks(
             ids = np.where(ids == INVALID, lookup.size - 1, ids)  # last slot stays False
             raw_flat[i, pix] = lookup[ids]
             lookup[idx] = False
+        for i, _pix, _idx in batch:  # a pose's rays are all in one call: its raw mask is final
+            out[i] = _smooth_and_threshold(raw[i], sigma_px)
         rays_cast += len(rays)
-        report(k * (share["pixels"] + share["rays"] * rays_cast / rays_in_all))
+        report(k * (_PIXELS_SHARE + (1.0 - _PIXELS_SHARE) * rays_cast / rays_in_all))
 
     batch, count = [], 0
     for job in jobs:
@@ -363,11 +368,8 @@ def render_masks(
         batch.append(job)
         count += len(job[1])
     flush(batch)
-
-    out = np.empty_like(raw)
-    for i in range(k):
+    for i in sorted(set(range(k)) - {job[0] for job in jobs}):  # no candidate pixel: smoothed as they were
         out[i] = _smooth_and_threshold(raw[i], sigma_px)
-        report(k * (share["pixels"] + share["rays"]) + share["smooth"] * (i + 1))
     return (out, raw) if return_raw else out
 
 

@@ -39,7 +39,9 @@ Glossary: n viewpoints (tour stops), c sources of one chunk, w waypoints of one 
 
 from __future__ import annotations
 
+import hashlib
 import math
+import threading
 import weakref
 from dataclasses import dataclass
 from typing import Callable, Sequence
@@ -78,10 +80,10 @@ __all__ = [
 MIN_DISTANCE_MM = 1e-3
 #: line-of-sight sampling step as a fraction of the smallest grid spacing
 LOS_STEP_FRACTION = 0.5
-#: the share of a distance-row chunk's time its set-up takes (entry points, straight segments), reported
-#: as that share of each of its rows once made: about 0.2 on the bunny's chunks of 32 rows, 0.1 on
-#: CTC-01's (more stops, longer rows); only for the progress
-ROW_SETUP_SHARE = 0.15
+#: the share of a distance-row chunk's time its set-up takes (its straight segments; the entry points
+#: are made once per process, `_context`), reported as that share of each of its rows once made:
+#: about 0.01 on the bunny's chunks of 32 rows; only for the progress
+ROW_SETUP_SHARE = 0.02
 #: legs whose straight segments `tour_legs` checks in one call (its progress moves between calls)
 STRAIGHT_CHECK_LEGS = 64
 #: the shares of making a leg that `tour_legs` reports for its set-up (the entry points: all legs at
@@ -201,7 +203,8 @@ def _coarse_free(grid: OccupancyGrid, stride: int) -> np.ndarray:
 
 
 class _Context:
-    """Per-chunk arrays shared by every source: fine and coarse grid, entries, scene."""
+    """Arrays shared by every source of the viewpoints: fine and coarse grid, entries, scene
+    (one per grid, viewpoints, scene and stride in a process: `_context`)."""
 
     def __init__(self, grid: OccupancyGrid, positions: np.ndarray, scene, stride: int | None):
         self.grid = grid
@@ -264,6 +267,30 @@ class _Context:
             REFINE_ROUNDS,
             math.cos(math.radians(SPLIT_TURN_DEG)),
         )
+
+
+_CONTEXTS: "weakref.WeakKeyDictionary[OccupancyGrid, dict]" = weakref.WeakKeyDictionary()
+_CONTEXTS_LOCK = threading.Lock()
+#: contexts kept per grid object (the distance rows' viewpoints, a setup's, a tool path's pairs)
+_CONTEXTS_PER_GRID = 4
+
+
+def _context(grid: OccupancyGrid, positions: np.ndarray, scene, stride: int | None) -> _Context:
+    """The `_Context` of these viewpoints, made once per process and shared by the chunks that ask
+    for it (the distance rows' chunks all share the grid and the viewpoints); a chunk asking while
+    another makes it waits for that one.  Keyed by the grid object, the positions' bytes, the
+    scene object and the stride; nothing in a context changes once made."""
+    positions = np.ascontiguousarray(positions, dtype=np.float64)
+    key = (hashlib.blake2b(positions.tobytes(), digest_size=16).hexdigest(), positions.shape, id(scene), stride)
+    with _CONTEXTS_LOCK:
+        per_grid = _CONTEXTS.setdefault(grid, {})
+        ctx = per_grid.get(key)
+        if ctx is None:
+            ctx = _Context(grid, positions, scene, stride)  # holds the scene: its id stays unique
+            per_grid[key] = ctx
+            while len(per_grid) > _CONTEXTS_PER_GRID:
+                per_grid.pop(next(iter(per_grid)))
+        return ctx
 
 
 def _owns(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -380,9 +407,10 @@ def compute_distance_rows(
         Subsampling of the grid for the distance fields; default keeps the coarse grid
         under ``COARSE_POINTS_MAX`` points (4 for 200^3, 1 for 58^3 and smaller).
     on_progress : callable(done), optional
-        Called with the rows done, in fractions of a row: the chunk's set-up (the entry points and
-        its straight segments) counts `ROW_SETUP_SHARE` of each row, reported once it is made,
-        the rest after each row's detours (for a progress line; nothing here depends on it).
+        Called with the rows done, in fractions of a row: the chunk's set-up (its straight
+        segments; the entry points are made once per process, `_context`) counts
+        `ROW_SETUP_SHARE` of each row, reported once it is made, the rest after each row's
+        detours (for a progress line; nothing here depends on it).
 
     Returns
     -------
@@ -402,7 +430,7 @@ def compute_distance_rows(
     rows = np.zeros((len(source_index), n), dtype=np.float64)
     if len(source_index) == 0 or n == 0:
         return rows
-    ctx = _Context(grid, positions, _as_scene(mesh_scene_or_mesh), field_stride)
+    ctx = _context(grid, positions, _as_scene(mesh_scene_or_mesh), field_stride)
 
     # (c, n) straight segments, all at once
     src = np.repeat(source_index, n)

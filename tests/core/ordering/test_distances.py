@@ -119,6 +119,36 @@ def test_chunks_are_independent(sphere_case):
     assert np.array_equal(assemble_distance_matrix([b, a], [np.arange(6, 14), np.arange(0, 6)]), d)
 
 
+def test_chunks_of_one_process_share_one_context_and_threads_get_the_same_rows(sphere_case):
+    from concurrent.futures import ThreadPoolExecutor
+
+    from viewplan.ordering import distances
+
+    mesh, grid, positions, d = sphere_case
+    scene = mesh_scene(mesh)
+    made = []
+    real = distances._Context
+
+    class Counting(real):
+        def __init__(self, *args, **kwargs):
+            made.append(1)
+            super().__init__(*args, **kwargs)
+
+    distances._CONTEXTS.pop(grid, None)
+    try:
+        distances._Context = Counting
+        spans = [np.arange(s, min(s + 3, 14)) for s in range(0, 14, 3)]
+        with ThreadPoolExecutor(2) as pool:
+            rows = list(pool.map(lambda src: compute_distance_rows(grid, positions, src, mesh_scene_or_mesh=scene), spans))
+    finally:
+        distances._Context = real
+    assert len(made) == 1  # five chunks, two at a time: one context
+    assert np.array_equal(assemble_distance_matrix(rows, spans), d)
+    # other viewpoints on the same grid get their own
+    other = compute_distance_rows(grid, positions[:5] * 1.1, np.arange(5), mesh_scene_or_mesh=scene)
+    assert other.shape == (5, 5) and len(distances._CONTEXTS[grid]) == 2
+
+
 def test_shared_grid_point_and_occupied_viewpoint(sphere_case):
     mesh, grid, _positions, _d = sphere_case
     p = np.array([[13.0, 0.0, 0.0], [13.0 + 0.01, 0.0, 0.0], [13.0, 0.0, 0.0], [-13.0, 0.0, 0.0]])
