@@ -21,7 +21,7 @@ from tasks._prefect import current_key, stage_task
 from tasks.progress import Progress
 from viewplan.ordering.stops import camera_stops
 from viewplan.ordering.subset import subset_cycle_time_s, subset_tour_length_mm
-from viewplan.selection.partial import CURVE_TARGETS, CurvePoint, coverage_curve, curve_bound_iterations
+from viewplan.selection.partial import CURVE_TARGETS, CurvePoint, coverage_curve, curve_progress_total
 
 __all__ = ["coverage_curve_task", "select_target_share_task", "read_curve", "curve_table_lines"]
 
@@ -110,7 +110,8 @@ def coverage_curve_task(
         selected = store.read_artifact(selection, ["selected_index"])["selected_index"].astype(np.int64)
         pools = {_method(r): store.read_artifact(r, ["selected_index"])["selected_index"].astype(np.int64)
                  for r in selections}
-        with Progress("coverage curve", curve_bound_iterations(CURVE_TARGETS, bound_iterations), unit="bound iterations",
+        total = curve_progress_total(red.matrix.shape[1], pools, selected, CURVE_TARGETS, bound_iterations)
+        with Progress("coverage curve", total, unit="bound iterations",
                       stage="coverage_curve", run_dir=run_dir) as bar:
             points = coverage_curve(red.matrix, red.element_area, pools, selected, bound_iterations=bound_iterations,
                                     on_progress=bar.update)

@@ -6,7 +6,7 @@ import numpy as np
 
 from tasks import store
 from tasks._io import Stopwatch, load_column_faces, load_mesh
-from tasks.progress import chunk_reporter
+from tasks.progress import Progress, chunk_reporter
 from tasks._prefect import current_key, run_logger, stage_task
 from tasks._stops import part_scene, selected_poses, selected_viewpoint_ids
 from viewplan.masks import camera_intrinsics, render_masks
@@ -59,8 +59,12 @@ def assemble_masks_task(
     fov_h_deg: float, fov_v_deg: float,
 ) -> dict:
     """All masks in tour order: ``masks`` (n, h, w) bool (one chunk per stop), ``viewpoint_id`` (n,)."""
-    with Stopwatch() as sw:
-        parts = [store.read_artifact(c, ["masks"])["masks"] for c in chunks]
+    with Stopwatch() as sw, Progress("masks assembled", len(chunks), unit="chunks", stage="masks_assembled",
+                                     run_dir=run_dir) as bar:
+        parts = []
+        for i, c in enumerate(chunks):
+            parts.append(store.read_artifact(c, ["masks"])["masks"])
+            bar.update(i + 1)
         h, w = masks["height_px"], masks["width_px"]
         arr = np.concatenate(parts) if parts else np.zeros((0, h, w), dtype=bool)
         viewpoint_id = selected_viewpoint_ids(visibility, selection)

@@ -33,7 +33,7 @@ import scipy.sparse as sp
 
 from viewplan.selection.greedy import SelectionResult, as_measurable, coverage_counts, select_greedy
 
-__all__ = ["CURVE_TARGETS", "CurvePoint", "curve_bound_iterations", "select_partial_cover", "greedy_order_of", "bound_partial_cover", "coverage_curve"]
+__all__ = ["CURVE_TARGETS", "CurvePoint", "curve_bound_iterations", "curve_progress_total", "select_partial_cover", "greedy_order_of", "bound_partial_cover", "coverage_curve"]
 
 #: the target shares of the measurable area the curve reports (fractions)
 CURVE_TARGETS: tuple[float, ...] = (0.90, 0.95, 0.98, 0.99, 0.995, 1.0)
@@ -338,9 +338,34 @@ def _target_budget(bound_iterations: int, *, first: bool) -> int:
 
 
 def curve_bound_iterations(targets: tuple[float, ...] = CURVE_TARGETS, bound_iterations: int = 80) -> int:
-    """The bound iterations `coverage_curve` budgets for ``targets`` (its progress line's total)."""
+    """The bound iterations `coverage_curve` budgets for ``targets``."""
     n = len({_check_target(x) for x in targets})
     return _target_budget(bound_iterations, first=True) + (n - 1) * _target_budget(bound_iterations, first=False) if n else 0
+
+
+#: what one pool's greedy order costs in bound iterations, for a pool of every viewpoint (a smaller
+#: pool in proportion to its size): 6.4 on the bunny, 12.7 on CTC-01 (their geometric mean); only
+#: for the progress, never for a result
+ORDER_ITERATIONS = 9.0
+
+
+def _curve_pools(columns: int, pools: dict[str, np.ndarray], plan_index: np.ndarray) -> dict[str, np.ndarray]:
+    """The pools `coverage_curve` tries, by name: every viewpoint (``"greedy"``), each method's full cover, the plan."""
+    return {"greedy": np.arange(columns, dtype=np.int64),
+            **{n: np.asarray(i, np.int64) for n, i in pools.items() if n != "greedy" and len(i)},
+            "plan": np.asarray(plan_index, dtype=np.int64)}
+
+
+def _order_units(size: int, columns: int) -> float:
+    return ORDER_ITERATIONS * size / max(columns, 1)
+
+
+def curve_progress_total(columns: int, pools: dict[str, np.ndarray], plan_index: np.ndarray,
+                         targets: tuple[float, ...] = CURVE_TARGETS, bound_iterations: int = 80) -> int:
+    """The units of `coverage_curve`'s ``on_progress`` (its progress line's total): its bound iterations,
+    and each pool's greedy order counted as `ORDER_ITERATIONS` in proportion to its size (rounded up)."""
+    orders = sum(_order_units(len(i), columns) for i in _curve_pools(columns, pools, plan_index).values())
+    return curve_bound_iterations(targets, bound_iterations) + int(math.ceil(orders))
 
 
 def coverage_curve(
@@ -364,10 +389,11 @@ def coverage_curve(
     targets : shares in (0, 1], any order (computed from the largest down, bounds warm-started)
     bound_iterations : subgradient iterations per target
     on_progress : callable(done), optional
-        Called with the bound iterations of the budget done (`curve_bound_iterations` in all),
-        after each iteration and after each target (a bound that ends before its budget counts
-        it whole); the bounds take most of the curve's time (for a progress line; nothing here
-        depends on it).
+        Called with the work done in bound iterations (`curve_progress_total` in all): each pool's
+        greedy order once made (`ORDER_ITERATIONS` in proportion to its size), then each bound
+        iteration of the budget, and after each target (a bound that ends before its budget
+        counts it whole); the bounds take most of the curve's time (for a progress line; nothing
+        here depends on it).
 
     Returns
     -------
@@ -379,12 +405,15 @@ def coverage_curve(
     points: dict[float, CurvePoint] = {}
     previous: CurvePoint | None = None
     start = None
-    spent = 0  # bound iterations of the budget done
+    spent = 0.0  # work done, in bound iterations
     area = np.asarray(element_area, dtype=np.float64)
-    every = np.arange(m.shape[1], dtype=np.int64)
-    named = {"greedy": every, **{n: np.asarray(i, np.int64) for n, i in pools.items() if n != "greedy" and len(i)},
-             "plan": plan_index}
-    orders = {n: greedy_order_of(m, area, idx) for n, idx in named.items()}  # each pool's order, once
+    named = _curve_pools(m.shape[1], pools, plan_index)
+    orders = {}
+    for n, idx in named.items():  # each pool's order, once
+        orders[n] = greedy_order_of(m, area, idx)
+        spent += _order_units(idx.size, m.shape[1])
+        if on_progress is not None:
+            on_progress(spent)
     for t in sorted({_check_target(x) for x in targets}, reverse=True):
         tries = {n: select_partial_cover(m, area, t, pool_index=named[n], greedy_order=orders[n]) for n in named}
         plan = tries["plan"]

@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
 from scipy.optimize import linprog
 
 from viewplan.selection.greedy import coverage_counts, select_greedy
-from viewplan.selection.partial import (CURVE_TARGETS, bound_partial_cover, coverage_curve, curve_bound_iterations,
-                                       select_partial_cover)
+from viewplan.selection.partial import (CURVE_TARGETS, ORDER_ITERATIONS, bound_partial_cover, coverage_curve,
+                                        curve_bound_iterations, curve_progress_total,
+                                        select_partial_cover)
 
 
 def _instance(seed: int = 0, rows: int = 600, cols: int = 80):
@@ -80,9 +83,13 @@ def test_the_curves_progress_counts_its_bound_iterations_and_changes_nothing():
     seen = []
     plain = coverage_curve(m, area, {"greedy": greedy}, greedy, bound_iterations=40)
     counted = coverage_curve(m, area, {"greedy": greedy}, greedy, bound_iterations=40, on_progress=seen.append)
-    total = curve_bound_iterations(CURVE_TARGETS, 40)
-    assert total == 40 + (len(CURVE_TARGETS) - 1) * 12
-    assert seen == sorted(seen) and seen[-1] == total and len(seen) > len(CURVE_TARGETS)  # finer than per target
+    assert curve_bound_iterations(CURVE_TARGETS, 40) == 40 + (len(CURVE_TARGETS) - 1) * 12
+    # the bounds' iterations, and the two pools' greedy orders (every viewpoint: ORDER_ITERATIONS; the plan's, its share)
+    total = curve_progress_total(m.shape[1], {"greedy": greedy}, greedy, CURVE_TARGETS, 40)
+    assert total == 40 + (len(CURVE_TARGETS) - 1) * 12 + math.ceil(ORDER_ITERATIONS * (1 + greedy.size / m.shape[1]))
+    assert seen[0] == pytest.approx(ORDER_ITERATIONS)  # the first pool's order counts once made
+    assert seen == sorted(seen) and seen[-1] <= total and total - seen[-1] < 1  # the orders' share, rounded up
+    assert len(seen) > len(CURVE_TARGETS) + 2  # finer than per target
     for a, b in zip(plain, counted):
         assert a.lower_bound == b.lower_bound and np.array_equal(a.selected_index, b.selected_index)
 
