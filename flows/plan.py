@@ -81,13 +81,8 @@ def unit_check(config: PlanConfig) -> dict:
     return {"footprint_mm": config.footprint_mm(), "units_given": "units" in config.mesh.model_fields_set}
 
 
-def plan_viewpoints(run: dict, config: PlanConfig, after_part: Callable[[dict], None] | None = None) -> dict:
-    """Wire the viewpoint-generation and selection stages; returns the artifact refs by stage.
-
-    ``after_part`` is called with the ``part`` artifact once it is made: a stage that needs only the
-    part is submitted there, beside the candidates (which run in the flow's own thread, leaving one
-    worker free while the coverage samples take the other).
-    """
+def plan_viewpoints(run: dict, config: PlanConfig) -> dict:
+    """Wire the viewpoint-generation and selection stages; returns the artifact refs by stage."""
     run_dir = run["run_dir"]
     cam = config.camera
     mesh = {**config.mesh.model_dump(), "max_edge_mm_resolved": config.resolved_max_edge_mm(),
@@ -100,8 +95,6 @@ def plan_viewpoints(run: dict, config: PlanConfig, after_part: Callable[[dict], 
     spacing = config.sample_spacing_mm()
     pending = (sample_coverage_task.submit(run_dir, part, spacing, config.curved_sample_spacing_mm(),
                                            config.coverage.turn_deg, config.seed) if spacing is not None else None)
-    if after_part is not None:
-        after_part(part)
     samples = sample_surface_task(run_dir, part, sampling.rule, sampling.seed_fraction, config.candidate_spacing(), config.seed)
     seeds = select_seeds_task(run_dir, part, samples, sampling.rule)
     poses = compute_poses_task(run_dir, part, seeds, cam.scan_distance_mm)
@@ -220,8 +213,7 @@ def plan_selection(run_dir: str, refs: dict, config: PlanConfig) -> dict:
 
 
 def submit_grid(run_dir: str, part: dict, config: PlanConfig):
-    """The occupancy grid depends on the part only: submitted early, it builds beside the candidates
-    and the coverage samples."""
+    """The occupancy grid depends on the part only: submitted early, it builds beside the selection."""
     return build_grid_task.submit(run_dir, part, config.grid.points_per_axis, config.camera.scan_distance_mm,
                                   config.clearance_mm)
 
@@ -336,10 +328,8 @@ def plan_part(part: str, config: PlanConfig = PlanConfig(), out_dir: str = "runs
 
 def _plan_prepared(run: dict, config: PlanConfig) -> dict:
     """The body of `plan_part` once its run folder is prepared."""
-    early: list = []
-    # the grid needs the part only: it builds on the worker the coverage samples leave free
-    refs = plan_viewpoints(run, config, after_part=lambda part: early.append(submit_grid(run["run_dir"], part, config)))
-    grid = early[0]
+    refs = plan_viewpoints(run, config)
+    grid = submit_grid(run["run_dir"], refs["part"], config)
     refs.update(plan_selection(run["run_dir"], refs, config))
     refs["diagnosis"] = refs["diagnosis"].result()
     refs["tour_selection"] = refs["select_" + refs["selection"]["meta"]["method"]]
