@@ -334,24 +334,23 @@ def _plan_prepared(run: dict, config: PlanConfig) -> dict:
     refs["diagnosis"] = refs["diagnosis"].result()
     refs["tour_selection"] = refs["select_" + refs["selection"]["meta"]["method"]]
     methods = [refs[k] for k in ("select_greedy", "select_weighted", "select_annealing", "select_exact") if k in refs]
-    late = []
+    curve = []
 
-    def submit_late(ordered: dict) -> None:
+    def submit_curve(ordered: dict) -> None:
         # what 90 .. 100 % of the measurable area costs, from this plan's matrix, selections and tours:
-        # it needs the tour only, so it runs beside the last mask chunks and the stops' views; so do the
-        # selection's plots (the report's, needed at the end only): submitted with the selection, they
-        # held one of the two workers for most of the distance rows
-        late.append(coverage_curve_task.submit(
+        # it needs the tour only, so it runs beside the last mask chunks and the stops' views
+        curve.append(coverage_curve_task.submit(
             run["run_dir"], refs["visibility"], refs["selection"], methods, ordered["tour"], ordered["distances"],
             ordered["robot_tour"], refs.get("lower_bound")))
-        late.append(plot_selection_task.submit(run["run_dir"], refs["part"], refs["visibility"], methods, config.seed))
 
-    refs.update(plan_ordering(run, config, refs, grid=grid.result(), after_tour=submit_late))
-    curve, plots = late
-    plots.result()
+    refs.update(plan_ordering(run, config, refs, grid=grid.result(), after_tour=submit_curve))
+    # the selection's plots (the report's, needed at the end only) in the flow's thread once the views are
+    # made, beside the curve's end: submitted with the selection they held one of the two workers for most
+    # of the distance rows, and beside the curve and the views the three shared two cores
+    plot_selection_task(run["run_dir"], refs["part"], refs["visibility"], methods, config.seed)
     if "lower_bound" in refs:
         refs["lower_bound"] = refs["lower_bound"].result()
-    refs["coverage_curve"] = curve.result()
+    refs["coverage_curve"] = curve[0].result()
     tours = [refs["robot_tour"], *refs.get("setup_tour", [])] if refs.get("robot_tour") is not None else None
     programs = {"robot": config.robot.model_dump(), "part_path": run["part_path"]} if tours else None
     outputs = [{"toolpath": t, "masks": m} for t, m in zip(refs.get("setup_toolpath", []), refs.get("setup_masks", []))]
