@@ -250,8 +250,8 @@ def bound_partial_cover(
     iterations : subgradient iterations (a fixed budget: the same bound on any machine)
     start : (e,) float, multipliers to start from (e.g. a neighbouring target's), optional
     on_iteration : callable(done), optional
-        Called with the number of iterations done after each (for a progress line; nothing
-        here depends on it).
+        Called with 0 once the set-up is made, then with the number of iterations done after
+        each (for a progress line; nothing here depends on it).
 
     Returns
     -------
@@ -285,6 +285,8 @@ def bound_partial_cover(
     reduced, counts = np.empty(m.shape[1]), np.empty(m.shape[0])
     best, best_u, step, stall = -np.inf, u.copy(), 2.0, 0
     ub = float(upper) if upper is not None else float(m.shape[1])
+    if on_iteration is not None:
+        on_iteration(0)
     for done in range(1, int(iterations) + 1):
         counts[:] = 0.0
         # (p,) reduced cost of each column, and (e,) how many columns of negative cost hold each row
@@ -343,10 +345,13 @@ def curve_bound_iterations(targets: tuple[float, ...] = CURVE_TARGETS, bound_ite
     return _target_budget(bound_iterations, first=True) + (n - 1) * _target_budget(bound_iterations, first=False) if n else 0
 
 
-#: what one pool's greedy order costs in bound iterations, for a pool of every viewpoint (a smaller
-#: pool in proportion to its size): 6.4 on the bunny, 12.7 on CTC-01 (their geometric mean); only
-#: for the progress, never for a result
-ORDER_ITERATIONS = 9.0
+#: what the curve's steps besides the bound iterations cost, in bound iterations (measured on the bunny
+#: and CTC-01 at loads 1-7; only for the progress, never for a result): one pool's greedy order, for a
+#: pool of every viewpoint (a smaller pool in proportion to its size; 6.4-16.7), one partial cover
+#: tried from one pool at one target (0.7-1.2), and a bound's set-up before its first iteration (2-5)
+ORDER_ITERATIONS = 12.0
+TRY_ITERATIONS = 1.0
+BOUND_SETUP_ITERATIONS = 3.0
 
 
 def _curve_pools(columns: int, pools: dict[str, np.ndarray], plan_index: np.ndarray) -> dict[str, np.ndarray]:
@@ -362,10 +367,13 @@ def _order_units(size: int, columns: int) -> float:
 
 def curve_progress_total(columns: int, pools: dict[str, np.ndarray], plan_index: np.ndarray,
                          targets: tuple[float, ...] = CURVE_TARGETS, bound_iterations: int = 80) -> int:
-    """The units of `coverage_curve`'s ``on_progress`` (its progress line's total): its bound iterations,
-    and each pool's greedy order counted as `ORDER_ITERATIONS` in proportion to its size (rounded up)."""
-    orders = sum(_order_units(len(i), columns) for i in _curve_pools(columns, pools, plan_index).values())
-    return curve_bound_iterations(targets, bound_iterations) + int(math.ceil(orders))
+    """The units of `coverage_curve`'s ``on_progress`` (its progress line's total): its bound iterations
+    and its other steps in bound iterations (`ORDER_ITERATIONS`, `TRY_ITERATIONS`,
+    `BOUND_SETUP_ITERATIONS`), rounded up."""
+    named = _curve_pools(columns, pools, plan_index)
+    steps = sum(_order_units(len(i), columns) for i in named.values())
+    steps += len({_check_target(x) for x in targets}) * (len(named) * TRY_ITERATIONS + BOUND_SETUP_ITERATIONS)
+    return curve_bound_iterations(targets, bound_iterations) + int(math.ceil(steps))
 
 
 def coverage_curve(
@@ -390,10 +398,11 @@ def coverage_curve(
     bound_iterations : subgradient iterations per target
     on_progress : callable(done), optional
         Called with the work done in bound iterations (`curve_progress_total` in all): each pool's
-        greedy order once made (`ORDER_ITERATIONS` in proportion to its size), then each bound
-        iteration of the budget, and after each target (a bound that ends before its budget
-        counts it whole); the bounds take most of the curve's time (for a progress line; nothing
-        here depends on it).
+        greedy order once made (`ORDER_ITERATIONS` in proportion to its size), then per target each
+        pool's partial cover (`TRY_ITERATIONS`), the bound's set-up (`BOUND_SETUP_ITERATIONS`) and
+        each bound iteration of the budget, and after each target (a bound that ends before its
+        budget counts it whole); the bounds take most of the curve's time (for a progress line;
+        nothing here depends on it).
 
     Returns
     -------
@@ -415,7 +424,12 @@ def coverage_curve(
         if on_progress is not None:
             on_progress(spent)
     for t in sorted({_check_target(x) for x in targets}, reverse=True):
-        tries = {n: select_partial_cover(m, area, t, pool_index=named[n], greedy_order=orders[n]) for n in named}
+        tries = {}
+        for n in named:
+            tries[n] = select_partial_cover(m, area, t, pool_index=named[n], greedy_order=orders[n])
+            spent += TRY_ITERATIONS
+            if on_progress is not None:
+                on_progress(spent)
         plan = tries["plan"]
         reached = {n: r for n, r in tries.items() if r.info["reached"]} or tries
         name = min(reached, key=lambda n: (reached[n].info["count"], list(tries).index(n)))
@@ -428,10 +442,10 @@ def coverage_curve(
             plan_sub = previous.plan_subset_index
         # warm-started from the larger target's multipliers: 30 % of the budget
         budget = _target_budget(bound_iterations, first=start is None)
-        counted = None if on_progress is None else (lambda i, base=spent: on_progress(base + i))
+        counted = None if on_progress is None else (lambda i, base=spent: on_progress(base + BOUND_SETUP_ITERATIONS + i))
         bound, _, start = bound_partial_cover(m, area, t, upper=int(best.selected_index.size),
                                               iterations=budget, start=start, on_iteration=counted)
-        spent += budget
+        spent += BOUND_SETUP_ITERATIONS + budget
         previous = CurvePoint(t, best.selected_index, name, min(bound, int(best.selected_index.size)),
                               float(best.info["covered_area_mm2"]), float(plan.info["measurable_area_mm2"]), plan_sub)
         points[t] = previous

@@ -10,7 +10,8 @@ import scipy.sparse as sp
 from scipy.optimize import linprog
 
 from viewplan.selection.greedy import coverage_counts, select_greedy
-from viewplan.selection.partial import (CURVE_TARGETS, ORDER_ITERATIONS, bound_partial_cover, coverage_curve,
+from viewplan.selection.partial import (BOUND_SETUP_ITERATIONS, CURVE_TARGETS, ORDER_ITERATIONS, TRY_ITERATIONS,
+                                        bound_partial_cover, coverage_curve,
                                         curve_bound_iterations, curve_progress_total,
                                         select_partial_cover)
 
@@ -84,9 +85,11 @@ def test_the_curves_progress_counts_its_bound_iterations_and_changes_nothing():
     plain = coverage_curve(m, area, {"greedy": greedy}, greedy, bound_iterations=40)
     counted = coverage_curve(m, area, {"greedy": greedy}, greedy, bound_iterations=40, on_progress=seen.append)
     assert curve_bound_iterations(CURVE_TARGETS, 40) == 40 + (len(CURVE_TARGETS) - 1) * 12
-    # the bounds' iterations, and the two pools' greedy orders (every viewpoint: ORDER_ITERATIONS; the plan's, its share)
+    # the bounds' iterations, the two pools' greedy orders (every viewpoint: ORDER_ITERATIONS; the plan's, its share),
+    # at each target the two pools' tries and the bound's set-up
     total = curve_progress_total(m.shape[1], {"greedy": greedy}, greedy, CURVE_TARGETS, 40)
-    assert total == 40 + (len(CURVE_TARGETS) - 1) * 12 + math.ceil(ORDER_ITERATIONS * (1 + greedy.size / m.shape[1]))
+    steps = ORDER_ITERATIONS * (1 + greedy.size / m.shape[1]) + len(CURVE_TARGETS) * (2 * TRY_ITERATIONS + BOUND_SETUP_ITERATIONS)
+    assert total == 40 + (len(CURVE_TARGETS) - 1) * 12 + math.ceil(steps)
     assert seen[0] == pytest.approx(ORDER_ITERATIONS)  # the first pool's order counts once made
     assert seen == sorted(seen) and seen[-1] <= total and total - seen[-1] < 1  # the orders' share, rounded up
     assert len(seen) > len(CURVE_TARGETS) + 2  # finer than per target
