@@ -42,6 +42,9 @@ RAYS_PER_CALL = 250_000
 #: smoothing the masks of each call's poses, counted by rays), measured on the bunny and CTC-01:
 #: only for the progress, never for a result
 _PIXELS_SHARE = 0.1
+#: of a call's share (its rays), what casting them takes; the rest is smoothing its stops' masks, counted
+#: stop by stop in proportion to their rays (only for the progress)
+_CAST_SHARE = 0.8
 #: margin (pixels) by which projected measurable triangles are grown before casting
 COVER_MARGIN_PX = 1.0
 #: Gaussian kernel radius in sigmas (scipy's default truncate)
@@ -292,9 +295,10 @@ def render_masks(
     on_progress : callable(done), optional
         Called with the viewpoints done so far, in fractions of a viewpoint: finding a pose's
         candidate pixels counts `_PIXELS_SHARE` of it, after each pose; the rest is counted by
-        rays, after each call's rays are cast and its poses' masks smoothed (smoothing goes
-        with the rays, not after all of them: its share of the time depends on the cores free
-        for the casting; for a progress line, nothing here depends on it).
+        rays: `_CAST_SHARE` of a call's once its rays are cast, the rest as each of its poses'
+        masks is smoothed (smoothing goes with the rays, not after all of them: its share of the
+        time depends on the cores free for the casting; for a progress line, nothing here
+        depends on it).
 
     Returns
     -------
@@ -344,6 +348,7 @@ def render_masks(
             rays[at : at + len(pix), 3:] = d
             at += len(pix)
         hit = scene.cast_rays(o3d.core.Tensor(rays))["primitive_ids"].numpy().astype(np.int64)
+        report(k * (_PIXELS_SHARE + (1.0 - _PIXELS_SHARE) * (rays_cast + _CAST_SHARE * len(rays)) / rays_in_all))
         at = 0
         for i, pix, idx in batch:
             ids = hit[at : at + len(pix)]
@@ -355,10 +360,13 @@ def render_masks(
             ids = np.where(ids == INVALID, lookup.size - 1, ids)  # last slot stays False
             raw_flat[i, pix] = lookup[ids]
             lookup[idx] = False
-        for i, _pix, _idx in batch:  # a pose's rays are all in one call: its raw mask is final
+        smoothed = 0
+        for i, pix, _idx in batch:  # a pose's rays are all in one call: its raw mask is final
             out[i] = _smooth_and_threshold(raw[i], sigma_px)
+            smoothed += len(pix)
+            report(k * (_PIXELS_SHARE + (1.0 - _PIXELS_SHARE)
+                        * (rays_cast + _CAST_SHARE * len(rays) + (1.0 - _CAST_SHARE) * smoothed) / rays_in_all))
         rays_cast += len(rays)
-        report(k * (_PIXELS_SHARE + (1.0 - _PIXELS_SHARE) * rays_cast / rays_in_all))
 
     batch, count = [], 0
     for job in jobs:

@@ -87,7 +87,8 @@ def test_batch_box_and_full_cast_agree_and_rerun_identical(monkeypatch):
     assert not a[3].any()
     single = render_mask(mesh, poses[1], faces[1], fov_h_deg=FOV_H, fov_v_deg=FOV_V, width_px=W, height_px=H)
     assert np.array_equal(single, a[1])
-    # the progress counts each pose's pixels, then its rays with its smoothing, one call per batch of rays: same masks
+    # the progress counts each pose's pixels, then each call's rays once cast and each of its poses once smoothed
+    # (one pose a call here): the same masks
     import viewplan.masks as masks_module
 
     seen = []
@@ -95,7 +96,7 @@ def test_batch_box_and_full_cast_agree_and_rerun_identical(monkeypatch):
     d = render_masks(mesh, poses, faces, fov_h_deg=FOV_H, fov_v_deg=FOV_V, width_px=W, height_px=H,
                      on_progress=seen.append)
     assert np.array_equal(a, d)
-    assert seen == sorted(seen) and seen[-1] == pytest.approx(4.0) and len(seen) >= 3 + 3  # (pose 3 has no faces)
+    assert seen == sorted(seen) and seen[-1] == pytest.approx(4.0) and len(seen) >= 3 + 3 * 2  # (pose 3 has no faces)
 
 
 def test_otsu_edge_cases():
