@@ -258,6 +258,18 @@ def _mask_jobs(
     return jobs
 
 
+def _batch_rays(batch: Sequence[tuple[int, np.ndarray, np.ndarray]], intr: dict, poses: np.ndarray, w: int) -> np.ndarray:
+    """(r, 6) float32 rays (origin, direction; part frame) of a call's jobs' candidate pixels, in job order."""
+    rays = np.empty((sum(len(p) for _i, p, _x in batch), 6), dtype=np.float32)
+    at = 0
+    for i, pix, _idx in batch:
+        d = pixel_rays(intr, pix // w, pix % w) @ poses[i][:3, :3].T  # (p, 3) part frame
+        rays[at : at + len(pix), :3] = poses[i][:3, 3]
+        rays[at : at + len(pix), 3:] = d
+        at += len(pix)
+    return rays
+
+
 def render_masks(
     scene_or_mesh,
     poses: np.ndarray,
@@ -336,19 +348,16 @@ def render_masks(
     raw_flat = raw.reshape(k, h * w)  # a view: writes land in raw
     out = np.empty_like(raw)
 
+    def told(rays_done: float) -> None:  # the pixels of every pose found, and these rays' share of the rest
+        report(k * (_PIXELS_SHARE + (1.0 - _PIXELS_SHARE) * rays_done / rays_in_all))
+
     def flush(batch):
         nonlocal lookup, rays_cast
         if not batch:
             return
-        rays = np.empty((sum(len(p) for _i, p, _x in batch), 6), dtype=np.float32)
-        at = 0
-        for i, pix, _idx in batch:
-            d = pixel_rays(intr, pix // w, pix % w) @ poses[i][:3, :3].T  # (p, 3) part frame
-            rays[at : at + len(pix), :3] = poses[i][:3, 3]
-            rays[at : at + len(pix), 3:] = d
-            at += len(pix)
+        rays = _batch_rays(batch, intr, poses, w)
         hit = scene.cast_rays(o3d.core.Tensor(rays))["primitive_ids"].numpy().astype(np.int64)
-        report(k * (_PIXELS_SHARE + (1.0 - _PIXELS_SHARE) * (rays_cast + _CAST_SHARE * len(rays)) / rays_in_all))
+        told(rays_cast + _CAST_SHARE * len(rays))
         at = 0
         for i, pix, idx in batch:
             ids = hit[at : at + len(pix)]
@@ -364,8 +373,7 @@ def render_masks(
         for i, pix, _idx in batch:  # a pose's rays are all in one call: its raw mask is final
             out[i] = _smooth_and_threshold(raw[i], sigma_px)
             smoothed += len(pix)
-            report(k * (_PIXELS_SHARE + (1.0 - _PIXELS_SHARE)
-                        * (rays_cast + _CAST_SHARE * len(rays) + (1.0 - _CAST_SHARE) * smoothed) / rays_in_all))
+            told(rays_cast + _CAST_SHARE * len(rays) + (1.0 - _CAST_SHARE) * smoothed)
         rays_cast += len(rays)
 
     batch, count = [], 0
