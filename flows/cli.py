@@ -33,9 +33,10 @@ import sys
 import time
 import traceback
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
-from flows.runtime import EXIT_FAILED, configure_environment, environment_failure, live_options, quit_now
+from flows.runtime import (CONSOLE_LEVEL_ENV, EXIT_FAILED, configure_environment, console_level, environment_failure,
+                           live_options, quit_now)
 from viewplan._text import one_line
 
 __all__ = ["main", "build_parser", "configure_environment", "preflight", "DESCRIPTION"]
@@ -113,7 +114,9 @@ def preflight(part: str, args: argparse.Namespace):
     corrupt or truncated data, NaN/inf coordinates, an open mesh without
     ``--repair``, implausible units), then the plan's size (`viewplan.estimate`: refused
     above ``execution.memory_gb`` or ``execution.max_rays``; within them, the estimate is
-    one line on stderr unless ``--quiet``).  Imports neither Prefect nor the tasks.
+    one line on stderr unless ``--quiet``).  Imports neither Prefect nor the tasks.  The lines
+    it prints (also under ``--quiet``, where it prints none) are left on ``args.preflight_lines``:
+    the plan's record keeps them for its fully cached reruns.
 
     Raises
     ------
@@ -144,19 +147,23 @@ def preflight(part: str, args: argparse.Namespace):
         units_given="units" in mesh.model_fields_set,
     )
     quiet = getattr(args, "quiet", False)
+    # the unit hint: said before the plan starts, and again in the summary
+    said = [f"warning: {line}" for line in loaded.report.get("warnings", []) if "--units" in line]
     if not quiet:
-        for line in loaded.report.get("warnings", []):
-            if "--units" in line:  # said before the plan starts, and again in the summary
-                print(f"warning: {line}", file=sys.stderr, flush=True)
+        for line in said:
+            print(line, file=sys.stderr, flush=True)
     from viewplan.estimate import check_plan_size
 
     estimate = check_plan_size(loaded.mesh, config)  # the size guard: refuses above the budget
+    said.append(estimate.describe())
     if not quiet:
-        print(estimate.describe(), file=sys.stderr, flush=True)
+        print(said[-1], file=sys.stderr, flush=True)
+    args.preflight_lines = said  # what a fully cached rerun says in its place (`tasks.plan_record`)
     return config
 
 
-def _invoke(part: str, args: argparse.Namespace, flow_name: str) -> tuple[dict, float]:
+def _invoke(part: str, args: argparse.Namespace, flow_name: str,
+            accepted: Callable[[Any], None] | None = None) -> tuple[dict, float]:
     """Check the input, then run one flow in its runtime (`flows.runtime.PlanRuntime`); (its result,
     start time of the flow).
 
@@ -164,6 +171,8 @@ def _invoke(part: str, args: argparse.Namespace, flow_name: str) -> tuple[dict, 
     server (with no ``PREFECT_API_URL``) starts before the mesh is checked, so that its
     start overlaps that check and the imports; once the mesh passes, the default plan's
     numba kernels are compiled beside it.
+
+    ``accepted`` is called with the configuration once the input has passed, before the flow.
 
     Raises `viewplan.errors.InputError` for bad input (caught in `main`), which
     leaves no run folder: one the flow created before failing on its input is
@@ -176,6 +185,8 @@ def _invoke(part: str, args: argparse.Namespace, flow_name: str) -> tuple[dict, 
     _load_config(args)  # a configuration error is answered before any server starts
     with PlanRuntime(args.out, quiet=getattr(args, "quiet", False)) as runtime:
         config = preflight(part, args)
+        if accepted is not None:
+            accepted(config)
         runtime.warm(**_arm_kernels(config.robot))
         configure_environment(args.out)
         live_options(args, runtime.environ)
@@ -226,14 +237,102 @@ def _write_error_log(args: argparse.Namespace, argv: Sequence[str], exc: BaseExc
     return path
 
 
+#: what a plan answered from its record says in place of the progress lines (stderr, unless ``--quiet``)
+CACHED_LINE = ("every stage read from the cache: this plan's artifacts and files are in its run folder as its "
+               "last run left them (no flow run)")
+
+_LEVELS = {"DEBUG": 10, "INFO": 20, "WARNING": 30, "ERROR": 40, "CRITICAL": 50}
+
+
+def _may_skip_the_flow(args: argparse.Namespace) -> bool:
+    """Whether a fully cached plan may be answered from its record (`tasks.plan_record`) instead of a flow run.
+
+    Not against a Prefect server of the user's (``PREFECT_API_URL``: the run belongs in its UI), not
+    with ``--viewer`` (the flow streams every cached stage), and not where Prefect's own lines are
+    asked for (``--verbose``, or an environment that sets Prefect's console level below WARNING:
+    scripts that read the task states from the log).
+    """
+    if os.environ.get("PREFECT_API_URL") or getattr(args, "viewer", None) is not None:
+        return False
+    level = (console_level(quiet=getattr(args, "quiet", False), verbose=getattr(args, "verbose", False))
+             or os.environ.get(CONSOLE_LEVEL_ENV) or os.environ.get("PREFECT_LOGGING_LEVEL") or "WARNING")
+    return _LEVELS.get(str(level).strip().upper(), 0) >= _LEVELS["WARNING"]
+
+
+def _plan_key(part: str, config: Any, out: str) -> tuple[str, str]:
+    """The plan's key (`tasks.plan_record.plan_key`) and the part's sha256, from the file as it is now."""
+    from tasks._files import hash_file
+    from tasks.plan_record import plan_key
+
+    path = Path(part).expanduser().resolve()
+    sha256 = hash_file(path)
+    return plan_key(path, sha256, config, out), sha256
+
+
+def _cached_plan(part: str, args: argparse.Namespace) -> dict | None:
+    """The summary of the plan's record when every stage and file of it is as its last run left them
+    (`tasks.plan_record.find_cached_plan`), after the lines that run printed before planning; None:
+    the flow runs.  Checks the file and the configuration first, as a plan does."""
+    if not _may_skip_the_flow(args):
+        return None
+    from tasks.plan_record import find_cached_plan
+    from viewplan.errors import check_part_file
+
+    check_part_file(part)
+    config = _load_config(args)
+    try:
+        key, _ = _plan_key(part, config, args.out)
+    except OSError:  # the flow's own checks name what is wrong with the file
+        return None
+    plan = find_cached_plan(args.out, key)
+    if plan is None:
+        return None
+    if not getattr(args, "quiet", False):
+        for line in [*plan.console, CACHED_LINE]:
+            print(line, file=sys.stderr, flush=True)
+    plan.restore_summary()
+    return plan.summary
+
+
+def _record_plan(part: str, args: argparse.Namespace, before: dict, summary: dict) -> None:
+    """After the flow: the plan's record, if the part, the settings' files and the code are those its key
+    was made of before the flow ran (``before``: ``key``, ``sha256``, ``config``, ``lines``)."""
+    from tasks.plan_record import discard_plan_record, write_plan_record
+
+    try:
+        key, sha256 = _plan_key(part, before["config"], args.out)
+        if key == before["key"] and sha256 == before["sha256"] == summary.get("part_sha256"):
+            write_plan_record(args.out, key, summary, before["lines"])
+    except OSError:  # a record is an answer saved for later; without it the next run runs its flow
+        discard_plan_record(args.out, before["key"])
+
+
 def _run_plan(part: str, args: argparse.Namespace) -> int:
-    summary, t0 = _invoke(part, args, "plan")
+    t0 = time.perf_counter()
+    summary = _cached_plan(part, args)
+    before: dict = {}
+    if summary is None:
+        def accepted(config: Any) -> None:
+            # the flow rewrites the run folder: the plan's record goes first, and is written again after it
+            from tasks.plan_record import discard_plan_record
+
+            try:
+                key, sha256 = _plan_key(part, config, args.out)
+            except OSError:  # the flow's own checks name what is wrong with the file
+                return
+            discard_plan_record(args.out, key)
+            if getattr(args, "preflight_lines", None) is not None:
+                before.update(key=key, sha256=sha256, config=config, lines=args.preflight_lines)
+
+        summary, t0 = _invoke(part, args, "plan", accepted)
     summary["wall_seconds"] = time.perf_counter() - t0
     from tasks.report_table import format_summary
 
     print(format_summary(summary))
     if args.json:
         print(json.dumps(summary, indent=2))
+    if before:
+        _record_plan(part, args, before, summary)
     return 0
 
 

@@ -16,7 +16,6 @@ import functools
 import hashlib
 import inspect
 import json
-import re
 import sys
 import threading
 import uuid
@@ -27,6 +26,7 @@ from prefect import task
 from prefect.cache_policies import CachePolicy
 
 from tasks import store
+from tasks._files import cell_file_hashes
 
 __all__ = ["split_arguments", "cell_file_hashes", "call_key", "current_key", "current_code", "stage_code_version", "stage_task", "ArtifactCachePolicy",
            "StageListener", "add_stage_listener", "remove_stage_listener"]
@@ -59,58 +59,6 @@ def split_arguments(arguments: Mapping[str, Any]) -> tuple[dict[str, Any], dict[
         else:
             params[name] = value
     return params, inputs
-
-
-_MESH_URI = re.compile(r"""filename\s*=\s*["']([^"']+)["']""")
-
-
-@functools.lru_cache(maxsize=64)
-def _file_hash(path: str, mtime_ns: int, size: int) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
-def _hash_of(path: Path) -> str:
-    """Content hash of a file (memoised on its path, mtime and size); "missing" where it is not there."""
-    try:
-        st = path.stat()
-    except OSError:
-        return "missing"
-    return _file_hash(str(path), st.st_mtime_ns, st.st_size)
-
-
-def cell_file_hashes(robot: Mapping[str, Any]) -> dict[str, str]:
-    """Input hashes of the files a ``[robot]`` section names: its URDF and each cell object's mesh.
-
-    The section names files by path; their contents are inputs of every stage that reads them,
-    so an edited URDF, link mesh or fixture recomputes those stages instead of reading a plan
-    made with the old cell.  The URDF's hash covers its text and every mesh file it references
-    (``filename="..."``, resolved as the loader resolves them); a ``.xacro``'s includes are not
-    followed.
-    """
-    out: dict[str, str] = {}
-    urdf = robot.get("urdf")
-    if urdf:
-        from viewplan.robot.urdf import resolve_mesh_path
-
-        path = Path(urdf)
-        h = hashlib.sha256(_hash_of(path).encode())
-        try:
-            text = path.read_text(encoding="utf-8", errors="replace")
-        except OSError:
-            text = ""
-        package_paths = tuple(Path(p) for p in robot.get("package_paths") or ())
-        for uri in sorted(set(_MESH_URI.findall(text))):
-            mesh = resolve_mesh_path(uri, path, package_paths)
-            h.update(f"{uri}={_hash_of(mesh) if mesh is not None else 'missing'}".encode())
-        out["robot.urdf"] = h.hexdigest()
-    for i, obj in enumerate(robot.get("objects") or ()):
-        if isinstance(obj, Mapping) and obj.get("mesh"):
-            out[f"robot.objects[{i}]"] = _hash_of(Path(obj["mesh"]))
-    return out
 
 
 _PROJECT_PACKAGES = ("viewplan", "tasks")

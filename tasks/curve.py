@@ -19,6 +19,7 @@ from tasks import store
 from tasks._io import Stopwatch, load_reduced
 from tasks._prefect import current_key, stage_task
 from tasks.progress import Progress
+from tasks.report_table import curve_table_lines
 from viewplan.ordering.stops import camera_stops
 from viewplan.ordering.subset import subset_cycle_time_s, subset_tour_length_mm
 from viewplan.selection.partial import CURVE_TARGETS, CurvePoint, coverage_curve, curve_bound_iterations
@@ -178,17 +179,3 @@ def select_target_share_task(run_dir: str, measurable: dict, selection: dict, se
     )
     ref["meta"] = {"method": method, "count": count}
     return ref
-
-
-def curve_table_lines(rows: list[dict]) -> list[str]:
-    """The curve as a fixed-width table (console, benchmark): one line per target share."""
-    def num(v, fmt):
-        return format(v, fmt) if v is not None else "-".rjust(int("".join(c for c in fmt.split(".")[0] if c.isdigit()) or 1))
-
-    out = [f"{'target':>7s} {'viewpoints':>10s} {'bound':>6s} {'gap':>6s} {'measured':>9s} {'plan stops':>10s} "
-           f"{'tour mm':>9s} {'cycle s':>8s}  from"]
-    for r in rows:
-        out.append(f"{100 * r['target_area_fraction']:6.1f}% {r['viewpoints']:10d} {r['lower_bound']:6d} "
-                   f"{100 * r['gap']:5.1f}% {100 * r['measured_area_fraction']:8.2f}% {num(r['plan_stops'], '10d')} "
-                   f"{num(r['tour_length_mm'], '9.1f')} {num(r['cycle_time_s'], '8.1f')}  {r['method']}")
-    return out

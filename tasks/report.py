@@ -7,7 +7,6 @@ import os
 import re
 import shutil
 import time
-import uuid
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
@@ -15,35 +14,13 @@ from typing import Any, Iterator
 from prefect import task
 
 from tasks import store
+from tasks._files import atomic_write_bytes, atomic_write_text
 from viewplan.errors import check_part_file
 from viewplan.config import PlanConfig, dump_toml
 
 __all__ = ["atomic_write_bytes", "prepare_run", "config_digest", "part_store", "build_summary", "robot_summary",
            "write_run_files", "with_deprecated_keys", "DEPRECATED_SUMMARY_KEYS", "atomic_write_text", "stage_seconds"]
 
-
-
-def atomic_write_bytes(path: Path, data: bytes, *, skip_unchanged: bool = False) -> None:
-    """Write beside, then rename: a reader sees the old file or the new one, never half.
-
-    The temporary file has a name of its own, so two plans writing into one run folder at once
-    never share a half-written file; ``skip_unchanged`` leaves a file that already holds ``data``.
-    """
-    path = Path(path)
-    if skip_unchanged and path.is_file() and path.read_bytes() == data:
-        return
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
-    try:
-        tmp.write_bytes(data)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)  # a full disk leaves no half-written file behind
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """`atomic_write_bytes` of UTF-8 text."""
-    atomic_write_bytes(path, text.encode("utf-8"))
 
 
 def _safe_stem(name: str) -> str:

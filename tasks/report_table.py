@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["format_summary", "fmt_seconds", "TABLE_KEYS", "ROBOT_TABLE_KEYS"]
+__all__ = ["format_summary", "fmt_seconds", "curve_table_lines", "TABLE_KEYS", "ROBOT_TABLE_KEYS"]
 
 
 def fmt_seconds(x: float) -> str:
@@ -155,6 +155,20 @@ def _format_times(summary: dict, add) -> None:
         _row(add, "wall time (incl. orchestration)", fmt_seconds(summary["wall_seconds"]))
 
 
+def curve_table_lines(rows: list[dict]) -> list[str]:
+    """The curve as a fixed-width table (console, benchmark): one line per target share."""
+    def num(v, fmt):
+        return format(v, fmt) if v is not None else "-".rjust(int("".join(c for c in fmt.split(".")[0] if c.isdigit()) or 1))
+
+    out = [f"{'target':>7s} {'viewpoints':>10s} {'bound':>6s} {'gap':>6s} {'measured':>9s} {'plan stops':>10s} "
+           f"{'tour mm':>9s} {'cycle s':>8s}  from"]
+    for r in rows:
+        out.append(f"{100 * r['target_area_fraction']:6.1f}% {r['viewpoints']:10d} {r['lower_bound']:6d} "
+                   f"{100 * r['gap']:5.1f}% {100 * r['measured_area_fraction']:8.2f}% {num(r['plan_stops'], '10d')} "
+                   f"{num(r['tour_length_mm'], '9.1f')} {num(r['cycle_time_s'], '8.1f')}  {r['method']}")
+    return out
+
+
 def format_summary(summary: dict) -> str:
     """The human table printed at the end of ``viewplan plan``: one line per figure, each labelled
     as `TABLE_KEYS` (or `ROBOT_TABLE_KEYS`) says, showing that key's ``summary.json`` value."""
@@ -166,8 +180,6 @@ def format_summary(summary: dict) -> str:
     _format_candidates(summary, add)
     _format_selection(summary, add)
     if summary.get("coverage_curve"):
-        from tasks.curve import curve_table_lines
-
         add("coverage-cost curve (share of the measurable area; plan stops: this plan's stops that reach it)")
         for line in curve_table_lines(summary["coverage_curve"]):
             add("  " + line)

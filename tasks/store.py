@@ -31,6 +31,8 @@ import numpy as np
 import zarr
 
 import viewplan
+from tasks._files import (artifacts_dir, hash_bytes, hash_file, record_stat, stat_signature,
+                          unchanged_since_verified)
 
 __all__ = [
     "ArtifactRef",
@@ -50,6 +52,7 @@ __all__ = [
     "hash_bytes",
     "hash_file",
     "record_stat",
+    "stat_signature",
     "unchanged_since_verified",
 ]
 
@@ -108,19 +111,6 @@ def current_call() -> StageCall | None:
     return _CALL.get()
 
 
-def hash_bytes(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()
-
-
-def hash_file(path: str | Path) -> str:
-    """sha256 of a file's bytes."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def _canonical(obj: Any) -> str:
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str)
 
@@ -145,12 +135,6 @@ def content_hash(arrays: Mapping[str, np.ndarray]) -> str:
         h.update(str(a.shape).encode())
         h.update(a.tobytes())
     return h.hexdigest()
-
-
-def artifacts_dir(run_dir: str | Path) -> Path:
-    """The folder of a run folder's artifacts, resolved: ``<run>/artifacts`` is a link to the part's
-    store shared by every configuration of the part (`tasks.report.prepare_run`)."""
-    return (Path(run_dir) / "artifacts").resolve()
 
 
 def artifact_path(run_dir: str | Path, stage: str, key: str) -> Path:
@@ -276,42 +260,6 @@ def _complete(attrs: Mapping[str, Any]) -> bool:
     if isinstance(marker, str):
         return marker == _attributes_hash(attrs)
     return marker is True
-
-
-def _stat_path(path: Path) -> Path:
-    return path.with_name(path.name + ".stat")
-
-
-def stat_signature(path: Path) -> str:
-    """Names, sizes and modification times of every file of a Zarr group, hashed."""
-    h = hashlib.sha256()
-    for f in sorted(path.rglob("*")):
-        if f.is_file():
-            st = f.stat()
-            h.update(f"{f.relative_to(path).as_posix()}:{st.st_size}:{st.st_mtime_ns}".encode())
-    return h.hexdigest()
-
-
-def record_stat(ref: ArtifactRef) -> None:
-    """Remember the files of a verified artifact, so that `unchanged_since_verified` can skip re-hashing."""
-    path = Path(ref["path"])
-    tmp = _stat_path(path).with_suffix(f".{uuid.uuid4().hex[:8]}.tmp")
-    tmp.write_text(json.dumps({"hash": ref["hash"], "files": stat_signature(path)}))
-    os.replace(tmp, _stat_path(path))
-
-
-def unchanged_since_verified(ref: ArtifactRef) -> bool:
-    """Whether no file of the artifact changed (name, size, mtime) since it was last verified.
-
-    Any edit, truncation, deletion or addition changes the signature; then the
-    caller re-hashes the arrays (`verify_artifact` with ``deep=True``).
-    """
-    path = Path(ref["path"])
-    try:
-        saved = json.loads(_stat_path(path).read_text())
-    except (OSError, ValueError):
-        return False
-    return saved.get("hash") == ref["hash"] and saved.get("files") == stat_signature(path)
 
 
 def read_attrs(ref: ArtifactRef) -> dict:
