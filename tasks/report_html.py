@@ -444,11 +444,11 @@ def write_report(run: Mapping[str, Any], config: PlanConfig, summary: Mapping[st
 def _report_digest(run: Mapping[str, Any], config: PlanConfig, summary: Mapping[str, Any],
                    refs: Mapping[str, Any]) -> str:
     """Digest of everything the report is made from: the run, the settings, the summary, the artifacts
-    (their references and the run's lineage) and this module's code.  The run's start time and the
-    stages it found cached are left out: the report shows neither, and they differ between a plan
-    and its fully cached rerun."""
+    (their references and the run's lineage) and this module's code.  The run's start time, the
+    folders it created and the stages it found cached are left out: the report shows none of them,
+    and they differ between a plan and its fully cached rerun."""
     lineage = Path(run["run_dir"]) / "lineage.json"
-    run = {k: v for k, v in run.items() if k != "started"}
+    run = {k: v for k, v in run.items() if k not in ("started", "created")}
     summary = {k: v for k, v in summary.items() if k != "cached_stages"}
     payload = json.dumps({"run": run, "config": config.model_dump(mode="json"), "summary": summary, "refs": refs,
                           "lineage": lineage.read_text() if lineage.is_file() else None,

@@ -27,8 +27,11 @@ def test_the_report_is_written_once_for_the_same_inputs(tmp_path, monkeypatch):
     monkeypatch.setattr(report_html, "write_report", fake_write_report)
     run, config, refs = _run(tmp_path), PlanConfig(), {"part": {"stage": "part", "hash": "cd" * 32}}
     write = report_html.write_report_task.fn
-    for started in (1.0, 2.0):  # every run has its own start time, which the report does not show
-        write({**run, "started": started}, config, {"selected_count": 12}, refs)
+    # every run has its own start time, the first the folders it created, a rerun the stages it found
+    # cached: the report shows none of them
+    for started, created, cached in ((1.0, [run["run_dir"]], []), (2.0, [], ["part"])):
+        write({**run, "started": started, "created": created}, config, {"selected_count": 12, "cached_stages": cached},
+              refs)
     assert written == [12]  # the rerun found the report made from the same inputs
     write(run, config, {"selected_count": 13}, refs)  # a figure changed
     write(run, config.model_copy(update={"seed": 1}), {"selected_count": 13}, refs)  # a setting changed
