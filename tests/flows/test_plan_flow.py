@@ -1,4 +1,5 @@
-"""End to end: a plan in a new process, a cached rerun, a partial rerun, lineage, bad input."""
+"""End to end: a plan in a new process, a cached rerun (from the plan's record, then through the flow), a
+damaged artifact, a partial rerun, lineage, bad input."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from flows.cli import CACHED_LINE
 from tests.flows.conftest import SMALL_PLAN, plan_toml, run_cli
 from tests.flows.prefect_server import comparable_summary
 
@@ -83,9 +85,21 @@ def test_plan_then_cached_rerun_in_a_new_process(tmp_path, demo_part, prefect_se
 
     _covers_every_measurable_sample(run_dir, lineage, summary)
     first_summary = comparable_summary(run_dir)
+    plan = ["plan", str(demo_part), "--out", str(out), "--config", str(fast)]
 
-    # a fully cached rerun: every stage of the plan read from the cache, nothing recomputed, the same summary
-    second = run_cli(["plan", str(demo_part), "--out", str(out), "--config", str(fast)], state, api_url=prefect_server)
+    # a fully cached rerun without a server of the user's: answered from the plan's record, no flow run
+    files = _file_times(out)
+    answered, prefect_imported = _rerun_without_a_server(plan, tmp_path)
+    assert answered.returncode == 0 and not prefect_imported, answered.stderr[-3000:]
+    *said, last = answered.stderr.splitlines()  # what the first run said before planning, then that nothing runs
+    assert last == CACHED_LINE and said[-1].startswith("estimate:") and set(said) <= set(first.stderr.splitlines())
+    summary_fast = json.loads((run_dir / "summary.json").read_text())
+    assert summary_fast["cached_stages"] == list(summary["stage_seconds"]) and comparable_summary(run_dir) == first_summary
+    assert {p: t for p, t in _file_times(out).items() if p.name != "summary.json"} == {
+        p: t for p, t in files.items() if p.name != "summary.json"}  # nothing computed, written or removed
+
+    # the same rerun through the flow: every stage of the plan read from the cache, nothing recomputed, the same summary
+    second = run_cli(plan, state, api_url=prefect_server)
     assert second.returncode == 0, second.stderr[-3000:]
     states2 = _states(second.stderr + second.stdout)
     stages = set(summary["stage_seconds"])
@@ -93,7 +107,10 @@ def test_plan_then_cached_rerun_in_a_new_process(tmp_path, demo_part, prefect_se
     summary2 = json.loads((run_dir / "summary.json").read_text())
     assert set(summary2["cached_stages"]) == stages
     assert comparable_summary(run_dir) == first_summary
+    assert summary2 == summary_fast  # the record's answer is the flow's
+    assert _without_wall_time(answered.stdout) == _without_wall_time(second.stdout)
     _table_and_audit_agree_with_the_summary(second.stdout, run_dir, summary2, state, prefect_server)
+    _a_damaged_artifact_goes_to_the_flow(plan, run_dir, tmp_path, first_summary)
 
     # a camera change that leaves the footprint and the refinement (so the candidates) alone reruns visibility onwards only
     cfg = tmp_path / "c.toml"
@@ -103,6 +120,54 @@ def test_plan_then_cached_rerun_in_a_new_process(tmp_path, demo_part, prefect_se
     states3 = _states(third.stderr + third.stdout)
     assert all(states3.get(s) == {"Cached"} for s in ["part", "samples", "seeds", "poses", "validity"]), states3
     assert all(states3.get(s) == {"Completed"} for s in ["visibility_chunk", "visibility", "select_greedy"]), states3
+
+
+def _file_times(out: Path) -> dict[Path, int]:
+    """Every file under ``out`` but Prefect's and the server's, with its modification time."""
+    return {p: p.stat().st_mtime_ns for p in out.rglob("*")
+            if p.is_file() and not {"prefect-home", "server", "results", "plans"} & set(p.parts)}
+
+
+def _without_wall_time(table: str) -> str:
+    return "\n".join(line for line in table.splitlines() if not line.startswith("wall time"))
+
+
+def _rerun_without_a_server(args: list[str], tmp_path: Path):
+    """``viewplan ARGS`` as a user runs it (no ``PREFECT_API_URL``, Prefect's console level not set), in a new
+    process: (its result, whether it imported Prefect)."""
+    import os
+    import subprocess
+    import sys
+
+    from tests.flows.conftest import ROOT
+    from tests.flows.test_cli_errors import CONSOLE
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_")}
+    env.update(PREFECT_HOME=str(tmp_path / "prefect" / "home"), PREFECT_LOCAL_STORAGE_PATH=str(tmp_path / "prefect" / "results"),
+               PREFECT_SERVER_ANALYTICS_ENABLED="false", PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS="180")
+    marker = tmp_path / "marker.json"
+    marker.unlink(missing_ok=True)
+    proc = subprocess.run([sys.executable, "-c", CONSOLE.replace("{patch}", ""), str(marker), *args], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=600)
+    return proc, json.loads(marker.read_text())["prefect"] if marker.exists() else None
+
+
+def _a_damaged_artifact_goes_to_the_flow(plan: list[str], run_dir: Path, tmp_path: Path, first_summary: dict) -> None:
+    """A byte of the tour's artifact changed: the record is not served; the plan's flow (a private server)
+    recomputes the tour, the same, and records the plan again."""
+    from tasks import store
+
+    lineage = json.loads((run_dir / "lineage.json").read_text())["artifacts"]
+    tour = next(a for a in lineage if a["task"] == "tour")
+    chunk = next(p for p in sorted((run_dir / tour["path"]).rglob("*")) if p.is_file() and p.name != "zarr.json")
+    chunk.write_bytes(bytes(b ^ 1 for b in chunk.read_bytes()))
+    flowed, prefect_imported = _rerun_without_a_server(plan, tmp_path)
+    assert flowed.returncode == 0 and prefect_imported, flowed.stderr[-3000:]
+    assert CACHED_LINE not in flowed.stderr
+    ref = {"stage": "tour", "key": tour["key"], "path": str(run_dir / tour["path"]), "hash": tour["content_hash"]}
+    assert store.verify_artifact(ref, deep=True) and comparable_summary(run_dir) == first_summary
+    again, prefect_imported = _rerun_without_a_server(plan, tmp_path)
+    assert again.returncode == 0 and not prefect_imported and CACHED_LINE in again.stderr, again.stderr[-3000:]
 
 
 def _covers_every_measurable_sample(run_dir: Path, lineage: dict, summary: dict) -> None:
