@@ -86,7 +86,11 @@ def test_plans_into_one_folder_share_its_server_and_a_stop_ends_it(tmp_path, dem
         assert first.returncode == 0, first.stdout[-2000:] + first.stderr[-2000:]
         state = json.loads((db / STATE_NAME).read_text())
         assert server_healthy(state["api_url"])  # the plan ended, its server did not
-        second = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+        # another plan of the part (the same command would be answered from its record, with no flow run)
+        other = tmp_path / "other.toml"
+        other.write_text(plan_toml(SMALL_PLAN, {"tour": {"iterations": 41}}))
+        second = subprocess.run([*command[:command.index("--config") + 1], str(other), *command[command.index("--out"):]],
+                                cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
         assert second.returncode == 0, second.stdout[-2000:] + second.stderr[-2000:]
         assert json.loads((db / STATE_NAME).read_text()) == state  # the same keeper and port
         assert not list((db / "leases").iterdir())  # both plans let it go

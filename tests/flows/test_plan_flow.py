@@ -275,3 +275,25 @@ def test_toolpath_of_a_run_validates_against_its_schema(tmp_path, prefect_harnes
     pngs = sorted((Path(summary["run_dir"]) / "masks").glob("stop*_vp*.png"))
     assert len(pngs) == summary["masks"] == summary["selected_count"]
     assert (Path(summary["run_dir"]) / "toolpath.csv").is_file()
+
+
+@pytest.mark.parametrize("env, options, skips", [
+    ({}, [], True),
+    ({}, ["--quiet"], True),
+    ({}, ["--verbose"], False),  # Prefect's own lines asked for: the flow runs to print them
+    ({}, ["--viewer", "9876"], False),  # the flow streams every cached stage
+    ({"PREFECT_API_URL": "http://127.0.0.1:4200/api"}, [], False),  # the user's server: the run goes into its UI
+    ({"PREFECT_LOGGING_LEVEL": "INFO"}, [], False),  # a script reading the task states from the log
+    ({"PREFECT_LOGGING_LEVEL": "INFO"}, ["--quiet"], True),
+    ({"PREFECT_LOGGING_LEVEL": "WARNING"}, [], True),
+    ({"PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL": "DEBUG", "PREFECT_LOGGING_LEVEL": "ERROR"}, [], False),
+])
+def test_a_cached_plan_is_answered_without_its_flow_only_where_nothing_asks_for_the_flow(monkeypatch, env, options, skips):
+    import flows.cli as cli
+
+    for name in ("PREFECT_API_URL", "PREFECT_LOGGING_LEVEL", "PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL"):
+        monkeypatch.delenv(name, raising=False)
+    for name, value in env.items():
+        monkeypatch.setenv(name, value)
+    args = cli.build_parser().parse_args(["plan", "part.stl", *options])
+    assert cli._may_skip_the_flow(args) is skips

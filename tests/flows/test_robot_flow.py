@@ -1,4 +1,5 @@
-"""End to end with a robot cell: the demo part planned for a UR5e through the Prefect flow, then cached."""
+"""End to end with a robot cell: the demo part planned for a UR5e through the Prefect flow, then cached (through
+the flow, then from the plan's record)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,8 @@ import numpy as np
 import pytest
 
 from tests.flows.conftest import run_cli
-from tests.flows.test_plan_flow import FAST_SELECTION, _states
+from flows.cli import CACHED_LINE
+from tests.flows.test_plan_flow import FAST_SELECTION, _rerun_without_a_server, _states, _without_wall_time
 
 ROBOT_STAGES = ["reach", "reach_topup", "visibility", "select_greedy", "selection", "tour", "robot_tour", "setups",
                 "toolpath", "masks", "setup_toolpath", "setup_masks", "setup_views"]
@@ -111,6 +113,16 @@ def test_robot_plan_then_cached_rerun(tmp_path, demo_part, prefect_server):
     states2 = _states(second.stderr + second.stdout)
     assert not {s: states2.get(s) for s in ROBOT_STAGES if states2.get(s) != {"Cached"}}
     assert json.loads((run_dir / "summary.json").read_text())["robot"]["cycle_time_s"] == robot["cycle_time_s"]
+
+    # once more without a server of the user's: the arm's plan of several setups answered from its record,
+    # with the flow's table and summary.json
+    flowed = (run_dir / "summary.json").read_bytes()
+    third, prefect_imported = _rerun_without_a_server(
+        ["plan", str(demo_part), "--out", str(out), "--config", str(plain), "--robot", "ur5e"], tmp_path)
+    assert third.returncode == 0 and not prefect_imported, third.stderr[-3000:]
+    assert CACHED_LINE in third.stderr and "robot cycle time" in third.stdout
+    assert _without_wall_time(third.stdout) == _without_wall_time(second.stdout)
+    assert (run_dir / "summary.json").read_bytes() == flowed
 
 
 def _check_setups(robot: dict, summary: dict, demo_part: Path, cfg: Path, jsonschema, schema) -> None:
