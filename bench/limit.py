@@ -23,8 +23,9 @@ From the run folder's lineage (each artifact's start and end, its inputs) it pri
   the last ends (the report, the recording, the server's stop);
 * the critical path: from the artifact that ends last back to the first, each step the
   input that ended last (what that stage waited on), with its start, end and wait;
-* then the same command again (a fully cached rerun), and both wall times beside the
-  targets: the bunny cold <= 25 s and cached <= 5 s, CTC-01 from STEP cold <= 75 s.
+* then the same command again (a fully cached rerun: answered from the plan's record, with no
+  flow run, `tasks.plan_record`), and both wall times beside the targets: the bunny cold <= 25 s
+  and cached <= 5 s, CTC-01 from STEP cold <= 75 s.
 
 Kernel rates are measured in this process, with the machine as busy as it is: print
 ``uptime`` beside them.  Ratios near 1 mean the stage is at the machine's limit.
@@ -346,7 +347,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             seconds, run_dir = plan_once(part.resolve(), out / part.stem)
             _report(run_dir, seconds, start)
-            # the same command again: it finds the folder's server (kept by default) and every stage cached
+            # the same command again: every stage cached, answered from the plan's record without a flow run
             timed.append((part.name, seconds, plan_once(part.resolve(), out / part.stem)[0]))
         finally:
             stop_kept_server(out / part.stem / ".viewplan" / "server")  # not left running after the benchmark
