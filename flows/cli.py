@@ -280,6 +280,9 @@ def _cached_plan(part: str, args: argparse.Namespace) -> dict | None:
 
     check_part_file(part)
     config = _load_config(args)
+    from flows.kept_server import keep_seconds
+
+    keep_seconds()  # refused as the plan's server would refuse it, though no server is needed
     try:
         key, _ = _plan_key(part, config, args.out)
     except OSError:  # the flow's own checks name what is wrong with the file
@@ -303,8 +306,8 @@ def _record_plan(part: str, args: argparse.Namespace, before: dict, summary: dic
         key, sha256 = _plan_key(part, before["config"], args.out)
         if key == before["key"] and sha256 == before["sha256"] == summary.get("part_sha256"):
             write_plan_record(args.out, key, summary, before["lines"])
-    except OSError:  # a record is an answer saved for later; without it the next run runs its flow
-        discard_plan_record(args.out, before["key"])
+    except (OSError, ValueError, KeyError, TypeError):  # a record is an answer saved for later: without it,
+        discard_plan_record(args.out, before["key"])  # the next run runs its flow
 
 
 def _run_plan(part: str, args: argparse.Namespace) -> int:
