@@ -134,19 +134,27 @@ def _stable_argsort(values: np.ndarray) -> np.ndarray:  # pragma: no cover - com
     n = values.size
     top = np.uint64(1) << np.uint64(63)
     keys = (values + 0.0).view(np.uint64)  # a new array: -0.0 + 0.0 is +0.0
+    order = np.empty(n, np.int64)
     for i in range(n):
         k = keys[i]
         keys[i] = ~k if k & top else k | top
-    order = np.arange(n)
+        order[i] = i
     keys_out = np.empty(n, np.uint64)
     order_out = np.empty(n, np.int64)
     mask = np.uint64(0x7FF)
+    count = np.empty(2049, np.int64)
+    # loops rather than ``count.max()`` or ``np.arange``: each numpy function is a compile of its own
     for p in range(6):
         shift = np.uint64(11 * p)
-        count = np.zeros(2049, np.int64)
+        for d in range(2049):
+            count[d] = 0
         for i in range(n):
             count[np.int64((keys[i] >> shift) & mask) + 1] += 1
-        if count.max() == n:  # every key has this digit: the order stays
+        single = False  # every key has this digit: the order stays
+        for d in range(2049):
+            if count[d] == n:
+                single = True
+        if single:
             continue
         for d in range(2048):
             count[d + 1] += count[d]
@@ -177,7 +185,15 @@ def _knapsack_into(u: np.ndarray, rows: np.ndarray, row_area: np.ndarray, need: 
     for i in range(r):
         total += row_area[order[i]]
         cum[i] = total
-    full = np.searchsorted(cum, need)
+    # np.searchsorted(cum, need) (side "left": the first cum[i] >= need), by bisection
+    lo, hi = 0, r
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if cum[mid] < need:
+            lo = mid + 1
+        else:
+            hi = mid
+    full = lo
     for i in range(full):
         y[rows[order[i]]] = 1.0
     if full < r:
