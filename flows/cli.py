@@ -104,6 +104,15 @@ def _arm_kernels(robot) -> dict[str, bool]:
     return {"robot": True, "urdf": True, "numeric_ik": resolve_model(robot).family == "chain"}
 
 
+def _warm_choice(args: argparse.Namespace) -> dict[str, bool]:
+    """Whether the warm-up compiles the set cover's search (`viewplan.warmup.COVER_SEARCH_KERNELS`): for a plan
+    estimated at `viewplan.warmup.COVER_SEARCH_MIN_CANDIDATES` candidates or more, or with no estimate."""
+    from viewplan.warmup import COVER_SEARCH_MIN_CANDIDATES
+
+    estimate = getattr(args, "plan_estimate", None)
+    return {"cover_search": estimate is None or estimate.candidates >= COVER_SEARCH_MIN_CANDIDATES}
+
+
 def preflight(part: str, args: argparse.Namespace):
     """Refuse, before any planning, what can be refused without it; returns the configuration.
 
@@ -113,7 +122,8 @@ def preflight(part: str, args: argparse.Namespace):
     corrupt or truncated data, NaN/inf coordinates, an open mesh without
     ``--repair``, implausible units), then the plan's size (`viewplan.estimate`: refused
     above ``execution.memory_gb`` or ``execution.max_rays``; within them, the estimate is
-    one line on stderr unless ``--quiet``).  Imports neither Prefect nor the tasks.
+    one line on stderr unless ``--quiet``; it is left in ``args.plan_estimate`` for the warm-up's
+    choice of kernels).  Imports neither Prefect nor the tasks.
 
     Raises
     ------
@@ -151,6 +161,7 @@ def preflight(part: str, args: argparse.Namespace):
     from viewplan.estimate import check_plan_size
 
     estimate = check_plan_size(loaded.mesh, config)  # the size guard: refuses above the budget
+    args.plan_estimate = estimate
     if not quiet:
         print(estimate.describe(), file=sys.stderr, flush=True)
     return config
@@ -176,7 +187,7 @@ def _invoke(part: str, args: argparse.Namespace, flow_name: str) -> tuple[dict, 
     _load_config(args)  # a configuration error is answered before any server starts
     with PlanRuntime(args.out, quiet=getattr(args, "quiet", False)) as runtime:
         config = preflight(part, args)
-        runtime.warm(**_arm_kernels(config.robot))
+        runtime.warm(**_arm_kernels(config.robot), **_warm_choice(args))
         configure_environment(args.out)
         live_options(args, runtime.environ)
         from flows.log_filter import install_log_filters

@@ -40,7 +40,7 @@ import time
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
-__all__ = ["DEFAULT_PLAN_KERNELS", "ROBOT_KERNELS", "URDF_KERNELS", "NUMERIC_IK_KERNELS", "WarmReport", "kernel_signature", "load_kernels", "plan_kernels",
+__all__ = ["DEFAULT_PLAN_KERNELS", "COVER_SEARCH_KERNELS", "COVER_SEARCH_MIN_CANDIDATES", "ROBOT_KERNELS", "URDF_KERNELS", "NUMERIC_IK_KERNELS", "WarmReport", "compile_listed", "kernel_signature", "load_kernels", "plan_kernels",
            "warm_kernels"]
 
 _C1F, _C2F, _C3F = "float64[::1]", "float64[:, ::1]", "float64[:, :, ::1]"
@@ -106,6 +106,18 @@ DEFAULT_PLAN_KERNELS: tuple[tuple[str, str, str], ...] = (
      f"{_C1I}, {_C1I}, {_C1I}, {_C1I}, {_C1I}, int32[::1], {_C1I}, int64, int64, int64, int64, {_C1I}"),
 )
 
+#: the kernels of `DEFAULT_PLAN_KERNELS` that only a set cover the reductions leave open calls: the lower
+#: bound's Lagrangian and the exact cover's local search (9.5 CPU s of compiling on an empty cache).  The
+#: demo part's cover is solved by the reductions alone and calls none of them; the bunny's calls all four.
+#: The command line leaves them out of the warm-up of a plan estimated below `COVER_SEARCH_MIN_CANDIDATES`.
+COVER_SEARCH_KERNELS: tuple[tuple[str, str, str], ...] = tuple(
+    k for k in DEFAULT_PLAN_KERNELS if (k[0], k[1]) in {
+        ("viewplan.selection.lagrangian", "_climb"), ("viewplan.selection.lagrangian", "_dual_value"),
+        ("viewplan.selection.localsearch", "_neighbour_lists"), ("viewplan.selection.localsearch", "_rwls")})
+#: the estimated candidates (`viewplan.estimate.PlanEstimate.candidates`, an upper estimate) from which the
+#: warm-up includes `COVER_SEARCH_KERNELS`: the demo part is estimated at about 3,000, the bunny at 9,800
+COVER_SEARCH_MIN_CANDIDATES = 5_000
+
 #: the kernels a plan with an arm (``robot.model`` other than ``"none"``) adds: the forward
 #: kinematics of the reach stage (about 6 s to compile with an empty cache; the bunny's first
 #: UR5e plan after an install spent 10.4 s in reach, against 1.8 s warm) and the stop-to-stop
@@ -134,22 +146,26 @@ _ROBOT_AFTER = {"_dh_chain": "_candidates", "_ik_kernel": "_candidates", "_posed
                 "_min_pair_times": "_deposit"}
 
 
-def plan_kernels(*, robot: bool = False, urdf: bool = False, numeric_ik: bool = False) -> tuple[tuple[str, str, str], ...]:
+def plan_kernels(*, robot: bool = False, urdf: bool = False, numeric_ik: bool = False,
+                 cover_search: bool = True) -> tuple[tuple[str, str, str], ...]:
     """The kernels of a plan in the order its stages call them; with ``robot`` the arm's inserted,
-    with ``urdf`` (an arm from its URDF) `URDF_KERNELS` too, with ``numeric_ik`` `NUMERIC_IK_KERNELS`.
+    with ``urdf`` (an arm from its URDF) `URDF_KERNELS` too, with ``numeric_ik`` `NUMERIC_IK_KERNELS`;
+    without ``cover_search``, none of `COVER_SEARCH_KERNELS` (a stage that calls one compiles it then).
 
     In stage order, because a stage that calls a kernel the warm-up has not reached yet waits
     for numba's compiler lock while the warm-up compiles the kernels before it: with the arm's
     kernels at the end, the bunny's first UR5e reach after an install took 14.2 s.
     """
+    default = DEFAULT_PLAN_KERNELS if cover_search else tuple(
+        k for k in DEFAULT_PLAN_KERNELS if k not in COVER_SEARCH_KERNELS)
     if not robot:
-        return DEFAULT_PLAN_KERNELS
+        return default
     arm = ROBOT_KERNELS[:1] + (NUMERIC_IK_KERNELS if numeric_ik else ()) + (URDF_KERNELS if urdf else ()) + ROBOT_KERNELS[1:]
     after: dict[str, list[tuple[str, str, str]]] = {}
     for module, name, types in arm:
         after.setdefault(_ROBOT_AFTER[name], []).append((module, name, types))
     out: list[tuple[str, str, str]] = []
-    for entry in DEFAULT_PLAN_KERNELS:
+    for entry in default:
         out.append(entry)
         out.extend(after.get(entry[1], ()))
     return tuple(out)
@@ -226,3 +242,35 @@ def warm_kernels(
             loaded += 1
     return WarmReport(loaded, compiled, time.perf_counter() - t0)
 
+
+
+def compile_listed(kernels: Sequence[tuple[str, str, str]], *, on_done: Callable[[int, bool], None]) -> None:
+    """Load or compile ``kernels`` (module, kernel, argument types) in order into numba's on-disk cache.
+
+    The body of the warm-up's child process (``python -m viewplan.warmup``): ``on_done(i, compiled)``
+    follows the i-th kernel, once it is in the cache (``compiled``: it was not there before).
+    """
+    for i, (dispatcher, signature) in enumerate(load_kernels(kernels)):
+        misses = sum(dispatcher.stats.cache_misses.values())
+        dispatcher.compile(signature)
+        on_done(i, sum(dispatcher.stats.cache_misses.values()) > misses)
+
+
+def _main(argv: Sequence[str]) -> int:
+    """``python -m viewplan.warmup KERNELS_JSON``: `compile_listed`, one line ``i compiled`` a kernel on stdout.
+
+    Not niced: a plan that waits for a kernel waits for this process, which a busy machine would
+    then starve (tried here at nice 10 with a load of 6: the demo's first stage waited 169 s).
+    """
+    import json
+    import sys
+
+    kernels = [tuple(k) for k in json.loads(argv[0])]
+    compile_listed(kernels, on_done=lambda i, compiled: print(i, int(compiled), flush=True, file=sys.stdout))
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    raise SystemExit(_main(sys.argv[1:]))
