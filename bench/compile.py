@@ -103,6 +103,15 @@ def format_compile_table(compiled: list[tuple[str, str, float]], loaded: list[tu
     rows.append("-" * 64)
     rows.append(f"{f'all {len(compiled)} kernels of the warm-up list':<44} {sum(c for *_, c in compiled):>10.2f} "
                 f"{1000 * sum(ld for *_, ld in loaded):>8.1f}")
+    from viewplan.warmup import COVER_SEARCH_KERNELS
+
+    search = {(m, n) for m, n, _ in COVER_SEARCH_KERNELS}
+    picked = [(c, ld) for (m, n, c), (_, _, ld) in zip(compiled, loaded) if (m, n) in search]
+    if picked:
+        rows.append(f"{f'  of which the {len(picked)} of the set cover search':<44} {sum(c for c, _ in picked):>10.2f} "
+                    f"{1000 * sum(ld for _, ld in picked):>8.1f}")
+        rows.append("  (left out of the warm-up of a plan estimated below "
+                    "viewplan.warmup.COVER_SEARCH_MIN_CANDIDATES candidates)")
     return "\n".join(rows)
 
 

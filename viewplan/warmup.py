@@ -1,12 +1,15 @@
 """Compile ahead: the numba kernels of a default plan, compiled before the plan reaches them.
 
 A fresh install has an empty numba cache, and the first plan compiles its kernels
-as it meets them (27 kernels with their callees: tens of
+as it meets them (30 kernels with their callees: tens of
 seconds of silence, most of it in the first stages).  `warm_kernels` compiles them
 in pipeline order (the exact cover's local search last, see `DEFAULT_PLAN_KERNELS`)
 for the argument types the stages pass,
-so that the command line can do it in a background thread while its Prefect
-server starts.
+so that the command line can do it while its Prefect server starts: a background
+thread from the first kernel, and a child process (``python -m viewplan.warmup``,
+`compile_listed`) from the last into the on-disk cache, on the other core, until they
+meet (`flows.runtime.warm_kernels_in_background`).  A plan estimated small leaves out
+`COVER_SEARCH_KERNELS`, which only a set cover its reductions leave open calls.
 
 Nothing is run: ``Dispatcher.compile(types)`` loads a kernel from numba's on-disk
 cache (every kernel here has ``cache=True``; the cache is ``NUMBA_CACHE_DIR``, else
@@ -16,7 +19,8 @@ load it in milliseconds.  No result can change.  A kernel the plan calls while i
 is being warmed waits for numba's compiler lock and then finds it compiled; one
 it calls first it compiles itself, and warming then finds it done: no kernel is
 compiled twice in one process (a worker process started before its kernel was
-saved compiles its own).  The signatures are given as tuples of numba types, as a call
+saved compiles its own, and so does the plan's process for a kernel it calls while
+the child is compiling it).  The signatures are given as tuples of numba types, as a call
 gives them, since numba's cache index is keyed by the signature as passed.
 
 What a first run compiles is kept small by how the kernels are written (``python -m
