@@ -204,112 +204,47 @@ WARM_JOIN_S = 300.0
 
 
 
-def _start_warm_child(kernels) -> Any:
-    """``python -m viewplan.warmup`` compiling ``kernels`` in the order given into numba's on-disk cache
-    (this process's environment, so its ``NUMBA_CACHE_DIR``), one line on its stdout a kernel; None if
-    it cannot start."""
-    import json
-    import subprocess
-
-    try:
-        return subprocess.Popen([sys.executable, "-m", "viewplan.warmup", json.dumps([list(k) for k in kernels])],
-                                stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    except OSError:
-        return None
-
-
 def warm_kernels_in_background(*, quiet: bool = False, robot: bool = False, urdf: bool = False, numeric_ik: bool = False,
                                cover_search: bool = True):
-    """Compile the default plan's numba kernels from both ends of their list: a daemon thread here from
-    the first, a child process from the last (`viewplan.warmup`); the thread.
+    """Compile the default plan's numba kernels in a daemon thread (`viewplan.warmup`); the thread.
 
-    The kernels are in stage order.  The thread compiles them from the first, as the first
-    stages need them; the child compiles from the last into numba's on-disk cache, on the
-    other core (numba's compiler is Python and holds the interpreter's lock, so a second
-    thread here would take turns with the first and with the plan).  Where they meet the
-    thread waits for the kernel the child is on, loads the rest from the cache (milliseconds)
-    and ends the child: no kernel is compiled twice, unless a stage calls one the child is
-    still compiling.  A kernel the plan calls while the thread compiles another waits for
-    numba's compiler lock.  What the child does not do (it could not start or failed) the
-    thread compiles itself.  When a kernel is not in numba's cache, `WARM_LINE` goes to stderr
-    once, unless ``quiet``.  With ``robot`` (a plan with an arm) the arm's kernels
-    (`viewplan.warmup.ROBOT_KERNELS`) are warmed where their stages run, with ``urdf`` and
-    ``numeric_ik`` those of an arm from its URDF and of the numerical IK; without
-    ``cover_search``, not the lower bound's and the exact cover's search
-    (`viewplan.warmup.COVER_SEARCH_KERNELS`).  Warming runs nothing, so it changes no result; a
-    failure of it costs only the time it would have saved.  None: nothing to warm.
+    It overlaps the Prefect server's start, Prefect's imports and the first stages;
+    the plan finds its kernels compiled (or waits on numba's compiler lock for the
+    one being compiled).  A thread rather than a child process: on two cores (tried
+    here once) a child made the flow 19 s faster and the server's start 23 s slower.  Tried
+    again with the list split, the thread from its first kernel and a child process from its
+    last into numba's on-disk cache (loaded here, milliseconds each, where they met), against
+    this thread with all 30 kernels: on the demo with an empty cache the child took 11-13 of
+    its 26 kernels and the plan's process spent 30-36 CPU s less, but the wall time did not
+    improve (at loads of 3-6: 96 against 104 s, then 86 against 78 s, the server's start
+    slower by what the flow gained).  Holding numba's compiler lock while waiting for the child
+    blocks calls of kernels already compiled, and a child at nice 10 starved on a busy machine.  When a kernel is
+    not in numba's cache, `WARM_LINE` goes to stderr once, unless ``quiet``.  With ``robot``
+    (a plan with an arm) the arm's kernels (`viewplan.warmup.ROBOT_KERNELS`) are warmed where their stages run,
+    with ``urdf`` and ``numeric_ik`` those of an arm from its URDF and of the numerical IK; without
+    ``cover_search``, not the lower bound's and the exact cover's search (`viewplan.warmup.COVER_SEARCH_KERNELS`).
+    Warming runs nothing, so it changes no result; a failure of it costs only the
+    time it would have saved.  None: nothing to warm.
     """
-    import queue
     import threading
 
-    from viewplan.warmup import load_kernels, plan_kernels
+    from viewplan.warmup import load_kernels, plan_kernels, warm_kernels
 
-    listed = plan_kernels(robot=robot, urdf=urdf, numeric_ik=numeric_ik, cover_search=cover_search)
     try:
         # imported here: the flow imports these modules anyway, and one thread imports at a time
-        kernels = load_kernels(listed)
+        kernels = load_kernels(plan_kernels(robot=robot, urdf=urdf, numeric_ik=numeric_ik, cover_search=cover_search))
     except (ImportError, AttributeError):
         return None
-    n = len(kernels)
-    child = _start_warm_child(listed[::-1])
-    reports: queue.Queue = queue.Queue()  # (index in `kernels`, compiled) from the child; None at its end
-    said = threading.Event()
-    stopping = threading.Event()
 
     def say() -> None:
-        if not quiet and not said.is_set():
-            said.set()
+        if not quiet:
             print(WARM_LINE, file=sys.stderr, flush=True)
 
-    def read() -> None:
-        try:
-            for line in child.stdout:
-                j, compiled = (int(x) for x in line.split())
-                reports.put((n - 1 - j, bool(compiled)))
-        finally:
-            reports.put(None)
-
-    def compile_here(index: int) -> None:
-        dispatcher, signature = kernels[index]
-        misses = sum(dispatcher.stats.cache_misses.values())
-        dispatcher.compile(signature)
-        if sum(dispatcher.stats.cache_misses.values()) > misses:
-            say()
+    stopping = threading.Event()
 
     def warm() -> None:
-        low, alive = n, child is not None  # the child has done kernels[low:]
-
-        def take(block: bool) -> None:
-            nonlocal low, alive
-            try:
-                report = reports.get(block=block)
-            except queue.Empty:
-                return
-            if report is None:
-                alive = False
-                return
-            low = min(low, report[0])
-            if report[1]:
-                say()
-
         try:
-            i = 0
-            while i < low and not stopping.is_set():
-                while alive and not reports.empty():
-                    take(False)
-                if i >= low:
-                    break
-                if alive and i == low - 1:
-                    take(True)  # the child is compiling this one
-                    continue
-                compile_here(i)
-                i += 1
-            if child is not None and child.poll() is None:
-                child.terminate()
-            for index in range(i, n):  # the child's, from the cache
-                if stopping.is_set():
-                    break
-                compile_here(index)
+            warm_kernels(kernels, on_compile=say, stop=stopping.is_set)
         except Exception:  # noqa: BLE001 (the plan compiles what is left itself)
             pass
 
@@ -317,12 +252,8 @@ def warm_kernels_in_background(*, quiet: bool = False, robot: bool = False, urdf
         # at exit (a plan that failed early, too): no new kernel, and the one compiling finishes before the
         # interpreter shuts down (LLVM compiling through the shutdown aborts the process, exit -6)
         stopping.set()
-        if child is not None and child.poll() is None:
-            child.terminate()
         thread.join(WARM_JOIN_S)
 
-    if child is not None:
-        threading.Thread(target=read, name="viewplan-warm-child", daemon=True).start()
     thread = threading.Thread(target=warm, name="viewplan-warm-kernels", daemon=True)
     thread.start()
     atexit.register(finish)

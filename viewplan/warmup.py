@@ -5,11 +5,9 @@ as it meets them (30 kernels with their callees: tens of
 seconds of silence, most of it in the first stages).  `warm_kernels` compiles them
 in pipeline order (the exact cover's local search last, see `DEFAULT_PLAN_KERNELS`)
 for the argument types the stages pass,
-so that the command line can do it while its Prefect server starts: a background
-thread from the first kernel, and a child process (``python -m viewplan.warmup``,
-`compile_listed`) from the last into the on-disk cache, on the other core, until they
-meet (`flows.runtime.warm_kernels_in_background`).  A plan estimated small leaves out
-`COVER_SEARCH_KERNELS`, which only a set cover its reductions leave open calls.
+so that the command line can do it in a background thread while its Prefect
+server starts.  A plan estimated small leaves out `COVER_SEARCH_KERNELS`, which only
+a set cover its reductions leave open calls.
 
 Nothing is run: ``Dispatcher.compile(types)`` loads a kernel from numba's on-disk
 cache (every kernel here has ``cache=True``; the cache is ``NUMBA_CACHE_DIR``, else
@@ -19,8 +17,7 @@ load it in milliseconds.  No result can change.  A kernel the plan calls while i
 is being warmed waits for numba's compiler lock and then finds it compiled; one
 it calls first it compiles itself, and warming then finds it done: no kernel is
 compiled twice in one process (a worker process started before its kernel was
-saved compiles its own, and so does the plan's process for a kernel it calls while
-the child is compiling it).  The signatures are given as tuples of numba types, as a call
+saved compiles its own).  The signatures are given as tuples of numba types, as a call
 gives them, since numba's cache index is keyed by the signature as passed.
 
 What a first run compiles is kept small by how the kernels are written (``python -m
@@ -44,7 +41,7 @@ import time
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
-__all__ = ["DEFAULT_PLAN_KERNELS", "COVER_SEARCH_KERNELS", "COVER_SEARCH_MIN_CANDIDATES", "ROBOT_KERNELS", "URDF_KERNELS", "NUMERIC_IK_KERNELS", "WarmReport", "compile_listed", "kernel_signature", "load_kernels", "plan_kernels",
+__all__ = ["DEFAULT_PLAN_KERNELS", "COVER_SEARCH_KERNELS", "COVER_SEARCH_MIN_CANDIDATES", "ROBOT_KERNELS", "URDF_KERNELS", "NUMERIC_IK_KERNELS", "WarmReport", "kernel_signature", "load_kernels", "plan_kernels",
            "warm_kernels"]
 
 _C1F, _C2F, _C3F = "float64[::1]", "float64[:, ::1]", "float64[:, :, ::1]"
@@ -247,34 +244,3 @@ def warm_kernels(
     return WarmReport(loaded, compiled, time.perf_counter() - t0)
 
 
-
-def compile_listed(kernels: Sequence[tuple[str, str, str]], *, on_done: Callable[[int, bool], None]) -> None:
-    """Load or compile ``kernels`` (module, kernel, argument types) in order into numba's on-disk cache.
-
-    The body of the warm-up's child process (``python -m viewplan.warmup``): ``on_done(i, compiled)``
-    follows the i-th kernel, once it is in the cache (``compiled``: it was not there before).
-    """
-    for i, (dispatcher, signature) in enumerate(load_kernels(kernels)):
-        misses = sum(dispatcher.stats.cache_misses.values())
-        dispatcher.compile(signature)
-        on_done(i, sum(dispatcher.stats.cache_misses.values()) > misses)
-
-
-def _main(argv: Sequence[str]) -> int:
-    """``python -m viewplan.warmup KERNELS_JSON``: `compile_listed`, one line ``i compiled`` a kernel on stdout.
-
-    Not niced: a plan that waits for a kernel waits for this process, which a busy machine would
-    then starve (tried here at nice 10 with a load of 6: the demo's first stage waited 169 s).
-    """
-    import json
-    import sys
-
-    kernels = [tuple(k) for k in json.loads(argv[0])]
-    compile_listed(kernels, on_done=lambda i, compiled: print(i, int(compiled), flush=True, file=sys.stdout))
-    return 0
-
-
-if __name__ == "__main__":
-    import sys
-
-    raise SystemExit(_main(sys.argv[1:]))

@@ -118,30 +118,6 @@ def test_an_arm_from_its_urdf_calls_its_kernels_with_the_listed_types():
         assert signature in before[name]
 
 
-def test_the_child_compiles_the_listed_kernels_into_the_cache_it_is_given(tmp_path):
-    """``python -m viewplan.warmup`` (the warm-up's child process): one line ``index compiled`` a kernel, in
-    the order given, each in the on-disk cache once reported; a second run finds them there."""
-    import json
-    import os
-    import subprocess
-    import sys
-
-    from bench.compile import cache_signatures
-
-    listed = [k for k in DEFAULT_PLAN_KERNELS if k[1] in ("_cell_table", "_dual_value")][::-1]
-    env = {**{k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}, "NUMBA_CACHE_DIR": str(tmp_path)}
-    root = Path(__file__).resolve().parents[2]
-
-    def run() -> list[str]:
-        out = subprocess.run([sys.executable, "-m", "viewplan.warmup", json.dumps([list(k) for k in listed])], cwd=root,
-                             env=env, capture_output=True, text=True, check=True)
-        return out.stdout.split("\n")[:-1]
-
-    assert run() == ["0 1", "1 1"]
-    assert {"lagrangian._dual_value", "samples._cell_table"} <= set(cache_signatures(tmp_path))
-    assert run() == ["0 0", "1 0"]
-
-
 def test_a_small_plan_leaves_the_set_cover_search_to_its_stages():
     from viewplan.warmup import COVER_SEARCH_KERNELS, plan_kernels
 
