@@ -204,16 +204,25 @@ WARM_JOIN_S = 300.0
 
 
 
-def warm_kernels_in_background(*, quiet: bool = False, robot: bool = False, urdf: bool = False, numeric_ik: bool = False):
+def warm_kernels_in_background(*, quiet: bool = False, robot: bool = False, urdf: bool = False, numeric_ik: bool = False,
+                               cover_search: bool = True):
     """Compile the default plan's numba kernels in a daemon thread (`viewplan.warmup`); the thread.
 
     It overlaps the Prefect server's start, Prefect's imports and the first stages;
     the plan finds its kernels compiled (or waits on numba's compiler lock for the
     one being compiled).  A thread rather than a child process: on two cores (tried
-    here once) a child made the flow 19 s faster and the server's start 23 s slower.  When a kernel is
+    here once) a child made the flow 19 s faster and the server's start 23 s slower.  Tried
+    again with the list split, the thread from its first kernel and a child process from its
+    last into numba's on-disk cache (loaded here, milliseconds each, where they met), against
+    this thread with all 30 kernels: on the demo with an empty cache the child took 11-13 of
+    its 26 kernels and the plan's process spent 30-36 CPU s less, but the wall time did not
+    improve (at loads of 3-6: 96 against 104 s, then 86 against 78 s, the server's start
+    slower by what the flow gained).  Holding numba's compiler lock while waiting for the child
+    blocks calls of kernels already compiled, and a child at nice 10 starved on a busy machine.  When a kernel is
     not in numba's cache, `WARM_LINE` goes to stderr once, unless ``quiet``.  With ``robot``
     (a plan with an arm) the arm's kernels (`viewplan.warmup.ROBOT_KERNELS`) are warmed where their stages run,
-    with ``urdf`` and ``numeric_ik`` those of an arm from its URDF and of the numerical IK.
+    with ``urdf`` and ``numeric_ik`` those of an arm from its URDF and of the numerical IK; without
+    ``cover_search``, not the lower bound's and the exact cover's search (`viewplan.warmup.COVER_SEARCH_KERNELS`).
     Warming runs nothing, so it changes no result; a failure of it costs only the
     time it would have saved.  None: nothing to warm.
     """
@@ -223,7 +232,7 @@ def warm_kernels_in_background(*, quiet: bool = False, robot: bool = False, urdf
 
     try:
         # imported here: the flow imports these modules anyway, and one thread imports at a time
-        kernels = load_kernels(plan_kernels(robot=robot, urdf=urdf, numeric_ik=numeric_ik))
+        kernels = load_kernels(plan_kernels(robot=robot, urdf=urdf, numeric_ik=numeric_ik, cover_search=cover_search))
     except (ImportError, AttributeError):
         return None
 
@@ -433,9 +442,10 @@ class PlanRuntime:
         self._stack.enter_context(on_interrupt(self.server))
         return self
 
-    def warm(self, *, robot: bool = False, urdf: bool = False, numeric_ik: bool = False) -> None:
+    def warm(self, *, robot: bool = False, urdf: bool = False, numeric_ik: bool = False, cover_search: bool = True) -> None:
         """The input is accepted: compile the plan's kernels beside the server's start."""
-        warm_kernels_in_background(quiet=self.quiet, robot=robot, urdf=urdf, numeric_ik=numeric_ik)
+        warm_kernels_in_background(quiet=self.quiet, robot=robot, urdf=urdf, numeric_ik=numeric_ik,
+                                   cover_search=cover_search)
 
     @contextlib.contextmanager
     def flow_run(self) -> Iterator[None]:

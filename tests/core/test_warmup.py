@@ -116,3 +116,12 @@ def test_an_arm_from_its_urdf_calls_its_kernels_with_the_listed_types():
         name = dispatcher.py_func.__name__
         assert set(dispatcher.signatures) - before[name] == set(), f"{name} compiled a signature not listed"
         assert signature in before[name]
+
+
+def test_a_small_plan_leaves_the_set_cover_search_to_its_stages():
+    from viewplan.warmup import COVER_SEARCH_KERNELS, plan_kernels
+
+    assert [n for _, n, _ in COVER_SEARCH_KERNELS] == ["_climb", "_dual_value", "_neighbour_lists", "_rwls"]
+    small = plan_kernels(cover_search=False)
+    assert small == tuple(k for k in DEFAULT_PLAN_KERNELS if k not in COVER_SEARCH_KERNELS)
+    assert [k for k in plan_kernels(robot=True, cover_search=False) if k in COVER_SEARCH_KERNELS] == []
