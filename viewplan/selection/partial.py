@@ -115,10 +115,17 @@ def select_partial_cover(
     )
 
 
-def greedy_order_of(measurable: sp.csc_array, element_area: np.ndarray, pool_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Method 1's order over a pool: (q,) viewpoint indices and (q,) area covered after each pick (mm^2)."""
+def greedy_order_of(measurable: sp.csc_array, element_area: np.ndarray, pool_index: np.ndarray,
+                    on_pick: Callable[[int], None] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Method 1's order over a pool: (q,) viewpoint indices and (q,) area covered after each pick (mm^2).
+
+    A pool of every viewpoint in order is the matrix itself (no copy of its columns).  ``on_pick(done)``
+    is called after each pick (for a progress line; nothing here depends on it).
+    """
     pool = np.asarray(pool_index, dtype=np.int64)
-    sub = select_greedy(measurable[:, pool], element_area)
+    every = pool.size == measurable.shape[1] and np.array_equal(pool, np.arange(pool.size))
+    picked = None if on_pick is None else (lambda step, _values: on_pick(step + 1))  # select_greedy's steps count from 0
+    sub = select_greedy(measurable if every else measurable[:, pool], element_area, on_iteration=picked)
     return pool[sub.selected_index], np.cumsum(sub.trace["area_added"])
 
 
@@ -414,7 +421,8 @@ def coverage_curve(
     bound_iterations : subgradient iterations per target
     on_progress : callable(done), optional
         Called with the work done in bound iterations (`curve_progress_total` in all): each pool's
-        greedy order once made (`ORDER_ITERATIONS` in proportion to its size), then per target each
+        greedy order once made (`ORDER_ITERATIONS` in proportion to its size; the order of every
+        viewpoint also pick by pick, out of as many as ``pools["greedy"]`` has), then per target each
         pool's partial cover (`TRY_ITERATIONS`), the bound's set-up (`BOUND_SETUP_ITERATIONS`) and
         each bound iteration of the budget, and after each target (a bound that ends before its
         budget counts it whole); the bounds take most of the curve's time (for a progress line;
@@ -434,9 +442,13 @@ def coverage_curve(
     area = np.asarray(element_area, dtype=np.float64)
     named = _curve_pools(m.shape[1], pools, plan_index)
     orders = {}
+    picks = len(pools.get("greedy", ()))  # Method 1's cover: as many picks as the order of every viewpoint makes
     for n, idx in named.items():  # each pool's order, once
-        orders[n] = greedy_order_of(m, area, idx)
-        spent += _order_units(idx.size, m.shape[1])
+        units = _order_units(idx.size, m.shape[1])
+        counted = (None if on_progress is None or n != "greedy" or picks == 0
+                   else (lambda done, base=spent, u=units: on_progress(base + u * min(done, picks) / picks)))
+        orders[n] = greedy_order_of(m, area, idx, on_pick=counted)
+        spent += units
         if on_progress is not None:
             on_progress(spent)
     for t in sorted({_check_target(x) for x in targets}, reverse=True):

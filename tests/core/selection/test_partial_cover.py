@@ -90,7 +90,9 @@ def test_the_curves_progress_counts_its_bound_iterations_and_changes_nothing():
     total = curve_progress_total(m.shape[1], {"greedy": greedy}, greedy, CURVE_TARGETS, 40)
     steps = ORDER_ITERATIONS * (1 + greedy.size / m.shape[1]) + len(CURVE_TARGETS) * (2 * TRY_ITERATIONS + BOUND_SETUP_ITERATIONS)
     assert total == 40 + (len(CURVE_TARGETS) - 1) * 12 + math.ceil(steps)
-    assert seen[0] == pytest.approx(ORDER_ITERATIONS)  # the first pool's order counts once made
+    # the order of every viewpoint counts pick by pick (as many as Method 1's cover has), ORDER_ITERATIONS once made
+    before = [x for x in seen if x < ORDER_ITERATIONS - 1e-9]
+    assert len(before) == greedy.size - 1 and seen[len(before)] == pytest.approx(ORDER_ITERATIONS)
     assert seen == sorted(seen) and seen[-1] <= total and total - seen[-1] < 1  # the orders' share, rounded up
     assert len(seen) > len(CURVE_TARGETS) + 2  # finer than per target
     for a, b in zip(plain, counted):
