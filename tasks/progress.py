@@ -54,7 +54,7 @@ QUIET_ENV = "VIEWPLAN_QUIET"
 RECORD_NAME = ".viewplan/progress.jsonl"
 
 #: seconds between two records of one stage (the first counted update and the last are always kept)
-RECORD_INTERVAL_S = 0.2
+RECORD_INTERVAL_S = 0.1
 
 _log = logging.getLogger("viewplan.progress")
 _PRINT_LOCK = threading.Lock()
@@ -397,8 +397,9 @@ class Progress:
 
 
 #: seconds between two looks at a running stage's work (`Progress.polling`, `gather`): short enough that a
-#: stage of a few seconds has its second counted update, and so its rate, within a tenth of its run
-POLL_INTERVAL_S = 0.2
+#: stage of a few seconds has its second counted update, and so its rate, within a tenth of its run (at
+#: 0.2 s the bunny's 3.7 s of masks, whose chunks count from 0.3 s on, had none at 0.37 s)
+POLL_INTERVAL_S = 0.1
 
 #: what the running mapped tasks of this process have done of their chunks: (run folder, stage, chunk start) -> units
 _PARTIAL: dict[tuple[str, str, int], float] = {}
