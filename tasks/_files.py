@@ -16,7 +16,7 @@ import uuid
 from pathlib import Path
 from typing import Any, Mapping
 
-__all__ = ["hash_bytes", "hash_file", "file_hash", "cell_file_hashes", "artifacts_dir", "stat_signature", "record_stat",
+__all__ = ["hash_bytes", "hash_file", "file_hash", "tree_digest", "cell_file_hashes", "artifacts_dir", "stat_signature", "record_stat",
            "unchanged_since_verified", "atomic_write_bytes", "atomic_write_text"]
 
 
@@ -30,6 +30,21 @@ def hash_file(path: str | Path) -> str:
     with open(path, "rb") as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):
             h.update(block)
+    return h.hexdigest()
+
+
+def tree_digest(root: Path, folders: tuple[str, ...], *, suffix: str = "") -> str:
+    """sha256 (hex) of viewplan's version and every file under ``root/<folder>`` whose name ends with
+    ``suffix`` (its path relative to ``root`` and its bytes), ``__pycache__`` left out, in path order."""
+    import viewplan
+
+    h = hashlib.sha256(viewplan.__version__.encode())
+    for folder in folders:
+        paths = [Path(d) / f for d, _dirs, files in os.walk(root / folder) for f in files
+                 if f.endswith(suffix) and "__pycache__" not in Path(d).relative_to(root).parts]
+        for path in sorted(paths):
+            h.update(path.relative_to(root).as_posix().encode() + b"\0")
+            h.update(path.read_bytes())
     return h.hexdigest()
 
 

@@ -27,7 +27,6 @@ again.  Reading a record imports neither numpy, Zarr nor Prefect.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from dataclasses import dataclass
@@ -35,7 +34,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import viewplan
-from tasks._files import (artifacts_dir, atomic_write_bytes, atomic_write_text, cell_file_hashes, hash_bytes,
+from tasks._files import (artifacts_dir, atomic_write_bytes, atomic_write_text, cell_file_hashes, hash_bytes, tree_digest,
                           unchanged_since_verified)
 
 __all__ = ["CachedPlan", "RECORD_VERSION", "code_digest", "plan_key", "record_path", "write_plan_record",
@@ -56,14 +55,7 @@ _ROOT = Path(__file__).resolve().parents[1]
 
 def code_digest(root: Path = _ROOT) -> str:
     """sha256 of every file of `CODE_FOLDERS` under ``root`` (its path and bytes), ``__pycache__`` left out."""
-    h = hashlib.sha256(viewplan.__version__.encode())
-    for folder in CODE_FOLDERS:
-        paths = [Path(d) / f for d, dirs, files in os.walk(root / folder) for f in files
-                 if "__pycache__" not in Path(d).relative_to(root).parts]
-        for path in sorted(paths):
-            h.update(path.relative_to(root).as_posix().encode() + b"\0")
-            h.update(path.read_bytes())
-    return h.hexdigest()
+    return tree_digest(root, CODE_FOLDERS)
 
 
 def plan_key(part: Path, part_sha256: str, config: Any, out_dir: str | Path, *, code: str | None = None) -> str:

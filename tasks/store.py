@@ -31,7 +31,7 @@ import numpy as np
 import zarr
 
 import viewplan
-from tasks._files import (artifacts_dir, hash_bytes, hash_file, record_stat, stat_signature,
+from tasks._files import (artifacts_dir, hash_bytes, hash_file, record_stat, stat_signature, tree_digest,
                           unchanged_since_verified)
 
 __all__ = [
@@ -68,12 +68,7 @@ def code_version() -> str:
 
     Any change to the code that computes or stores artifacts invalidates the cache.
     """
-    h = hashlib.sha256(viewplan.__version__.encode())
-    for folder in ("viewplan", "tasks"):
-        for path in sorted((_ROOT / folder).rglob("*.py")):
-            h.update(path.relative_to(_ROOT).as_posix().encode())
-            h.update(path.read_bytes())
-    return f"{viewplan.__version__}+{h.hexdigest()[:12]}"
+    return f"{viewplan.__version__}+{tree_digest(_ROOT, ('viewplan', 'tasks'), suffix='.py')[:12]}"
 
 
 @dataclass(frozen=True)
