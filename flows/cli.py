@@ -36,10 +36,10 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from flows.runtime import (CONSOLE_LEVEL_ENV, EXIT_FAILED, configure_environment, console_level, environment_failure,
-                           live_options, quit_now)
+                           exit_without_teardown, live_options, quit_now)
 from viewplan._text import one_line
 
-__all__ = ["main", "build_parser", "configure_environment", "preflight", "DESCRIPTION"]
+__all__ = ["main", "entry", "build_parser", "configure_environment", "preflight", "DESCRIPTION"]
 
 EXIT_INPUT = 2
 
@@ -617,5 +617,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_FAILED
 
 
+def entry() -> None:
+    """The ``viewplan`` console script (and ``python -m flows.cli``): `main`, then its status as the process's,
+    without the interpreter's teardown (`flows.runtime.exit_without_teardown`)."""
+    exit_without_teardown(main())
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    entry()

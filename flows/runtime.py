@@ -46,8 +46,8 @@ from typing import Any, Iterator
 
 __all__ = [
     "EXIT_FAILED", "INTERRUPT_LINE", "SERVER_GRACE_S", "SERVER_STOP_S", "WARM_LINE", "PlanRuntime",
-    "configure_environment", "environment_failure", "live_options", "on_interrupt", "prefect_api", "quit_now",
-    "server_lost", "server_watchdog", "warm_kernels_in_background",
+    "configure_environment", "environment_failure", "exit_without_teardown", "live_options", "on_interrupt",
+    "prefect_api", "quit_now", "server_lost", "server_watchdog", "warm_kernels_in_background",
 ]
 
 #: exit status of a plan that failed for a reason of the machine (a full disk, a lost server) or a bug
@@ -319,6 +319,30 @@ def quit_now(message: str, code: int) -> None:
     (artifacts and results are written before a stage ends; a kill at any point resumes)."""
     print(message, file=sys.stderr, flush=True)
     sys.stdout.flush()
+    os._exit(code)
+
+
+def exit_without_teardown(code: int) -> None:
+    """End the process with ``code`` once everything it started is finished, without the interpreter's teardown.
+
+    The other (non-daemon) threads are joined and the exit handlers run (Prefect's log and event
+    workers drain, Rerun flushes its streams, logging closes its files), as in a normal exit;
+    what is skipped is the teardown after them, every module's and extension's objects freed one
+    by one: 1.3-1.4 s after a plan, for nothing, since the process ends.  Every file the command
+    writes is closed (atomic writes) before its function returns.
+    """
+    import atexit
+    import threading
+
+    for thread in threading.enumerate():
+        if thread is not threading.main_thread() and not thread.daemon:
+            thread.join()
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: nothing more can reach it
+            pass
     os._exit(code)
 
 
