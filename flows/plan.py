@@ -348,13 +348,14 @@ def _plan_prepared(run: dict, config: PlanConfig) -> dict:
     # made, beside the curve's end: submitted with the selection they held one of the two workers for most
     # of the distance rows, and beside the curve and the views the three shared two cores
     plot_selection_task(run["run_dir"], refs["part"], refs["visibility"], methods, config.seed)
-    if "lower_bound" in refs:
-        refs["lower_bound"] = refs["lower_bound"].result()
-    refs["coverage_curve"] = curve[0].result()
+    # the plan's files need the tool path and the masks only: written while the curve ends
     tours = [refs["robot_tour"], *refs.get("setup_tour", [])] if refs.get("robot_tour") is not None else None
     programs = {"robot": config.robot.model_dump(), "part_path": run["part_path"]} if tours else None
     outputs = [{"toolpath": t, "masks": m} for t, m in zip(refs.get("setup_toolpath", []), refs.get("setup_masks", []))]
     exports = export_files_task(run["run_dir"], refs["toolpath"], refs["masks"], tours, programs, outputs)
+    if "lower_bound" in refs:
+        refs["lower_bound"] = refs["lower_bound"].result()
+    refs["coverage_curve"] = curve[0].result()
     recording = record_run_task(run["run_dir"], refs)
     summary = write_run_files(run, config, refs, recording, exports)
     # one document for the customer and the auditor, linked from the Prefect run
