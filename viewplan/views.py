@@ -25,6 +25,11 @@ __all__ = ["VIEW_MAX_PX", "BACKGROUND_RGB", "TINT_RGB", "OUTLINE_RGB", "SIX_DIRE
 
 #: a view's longer side at most this many pixels (a step over the mask's pixels above it)
 VIEW_MAX_PX = 256
+
+#: the rays of one cast, at most (whole stops' views: 16 stops of 256 x 256): Open3D spreads a cast over
+#: its threads, and one stop's rays alone leave them idle for much of each call
+CAST_RAYS = 1 << 20
+
 #: colour of pixels whose ray misses the part (grey: not the mask's)
 BACKGROUND_RGB = (32, 32, 32)
 #: colour blended into the shading where the mask is 1
@@ -97,17 +102,22 @@ def render_stop_views(
     d_cam /= np.linalg.norm(d_cam, axis=1, keepdims=True)
     normals = np.asarray(face_normals, dtype=np.float64)
     out = np.zeros((n, rows.size, cols.size, 3), dtype=np.uint8)
-    for i in range(n):
-        d = d_cam @ poses[i, :3, :3].T
-        origin = np.broadcast_to(poses[i, :3, 3], d.shape)
-        t_hit, face = scene.cast(origin, d)
-        hit = face >= 0
-        shade = np.zeros(d.shape[0])
-        shade[hit] = np.abs(np.einsum("ij,ij->i", normals[face[hit]], d[hit]))
-        sub = masks[i][np.ix_(rows, cols)]
-        out[i] = _colour(shade.reshape(rows.size, cols.size), hit.reshape(rows.size, cols.size), sub)
-        if on_progress is not None:
-            on_progress(i + 1)
+    per_cast = max(1, CAST_RAYS // max(d_cam.shape[0], 1))
+    for first in range(0, n, per_cast):
+        # several stops' rays in one cast (each ray's hit is its own, whatever the batch)
+        batch = range(first, min(n, first + per_cast))
+        d_all = [d_cam @ poses[i, :3, :3].T for i in batch]
+        origins = np.concatenate([np.broadcast_to(poses[i, :3, 3], d.shape) for i, d in zip(batch, d_all)])
+        _, faces = scene.cast(origins, np.concatenate(d_all))
+        for j, (i, d) in enumerate(zip(batch, d_all)):
+            face = faces[j * d.shape[0]:(j + 1) * d.shape[0]]
+            hit = face >= 0
+            shade = np.zeros(d.shape[0])
+            shade[hit] = np.abs(np.einsum("ij,ij->i", normals[face[hit]], d[hit]))
+            sub = masks[i][np.ix_(rows, cols)]
+            out[i] = _colour(shade.reshape(rows.size, cols.size), hit.reshape(rows.size, cols.size), sub)
+            if on_progress is not None:
+                on_progress(i + 1)
     return out
 
 

@@ -49,3 +49,28 @@ def test_views_refuse_masks_that_do_not_match_the_intrinsics():
     with pytest.raises(ValueError, match="intrinsics"):
         render_stop_views(PartScene(box), _looking_down()[None], np.zeros((1, 10, 10), bool),
                           camera_intrinsics(60.0, 45.0, 12, 10), box.face_normals)
+
+
+def test_several_stops_cast_together_give_the_views_of_one_stop_per_cast(monkeypatch):
+    import viewplan.views as views
+
+    box = trimesh.creation.box((20.0, 20.0, 20.0)).subdivide()
+    top = np.flatnonzero(box.face_normals[:, 2] > 0.9)
+    w, h = 64, 48
+    poses = []
+    for i, x in enumerate(np.linspace(-4.0, 4.0, 7)):  # seven stops, each its own view
+        p = _looking_down(25.0 + i)
+        p[0, 3] = x
+        poses.append(p)
+    poses = np.stack(poses)
+    masks = np.stack([render_mask(box, p, top, fov_h_deg=60.0, fov_v_deg=45.0, width_px=w, height_px=h, sigma_px=1.0)
+                      for p in poses])
+    intr = camera_intrinsics(60.0, 45.0, w, h)
+    done: list[int] = []
+    together = render_stop_views(PartScene(box), poses, masks, intr, box.face_normals, on_progress=done.append)
+    assert views.CAST_RAYS >= 7 * w * h and done == list(range(1, 8))  # one cast held them all
+    monkeypatch.setattr(views, "CAST_RAYS", 3 * w * h)  # three stops a cast, then the rest
+    np.testing.assert_array_equal(render_stop_views(PartScene(box), poses, masks, intr, box.face_normals), together)
+    monkeypatch.setattr(views, "CAST_RAYS", 1)  # one stop a cast
+    np.testing.assert_array_equal(render_stop_views(PartScene(box), poses, masks, intr, box.face_normals), together)
+    assert len({together[i].tobytes() for i in range(7)}) == 7
