@@ -25,6 +25,7 @@ from PIL import Image
 from prefect import task
 
 from tasks import store
+from tasks._files import encoded
 from tasks.programs import part_name_of, remove_unchosen, resolved_formats, write_setup_programs
 from tasks.report import atomic_write_bytes, atomic_write_text
 from viewplan.robot.config import RobotConfig
@@ -158,6 +159,13 @@ def _masks_written(folder: Path, masks: Mapping[str, Any]) -> list[str] | None:
     return names
 
 
+def _mask_png(mask: np.ndarray) -> bytes:
+    """One mask's PNG: (h, w) bool -> 8-bit grey, 255 where measurable."""
+    buf = io.BytesIO()
+    Image.fromarray((mask.astype(np.uint8) * 255)).save(buf, format="PNG", optimize=False)
+    return buf.getvalue()
+
+
 def _write_masks(folder: Path, masks: Mapping[str, Any]) -> list[str]:
     """One PNG per mask of a ``masks`` (or ``setup_masks``) artifact and ``intrinsics.json``; the file names.
 
@@ -172,11 +180,9 @@ def _write_masks(folder: Path, masks: Mapping[str, Any]) -> list[str]:
     a = store.read_artifact(masks, ["masks", "viewpoint_id", "stop"])
     attrs = store.read_attrs(masks)["attrs"]
     names = []
-    for m, vid, stop in zip(a["masks"], a["viewpoint_id"], a["stop"]):
-        buf = io.BytesIO()
-        Image.fromarray((m.astype(np.uint8) * 255)).save(buf, format="PNG", optimize=False)
+    for png, vid, stop in zip(encoded(_mask_png, a["masks"]), a["viewpoint_id"], a["stop"]):
         name = mask_png_name(int(stop), int(vid))
-        atomic_write_bytes(folder / name, buf.getvalue(), skip_unchanged=True)
+        atomic_write_bytes(folder / name, png, skip_unchanged=True)
         names.append(name)
     _remove_masks(folder, set(names))
     atomic_write_text(

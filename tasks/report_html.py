@@ -33,6 +33,7 @@ import numpy as np
 from prefect import task
 
 from tasks import store
+from tasks._files import encoded
 from tasks._io import load_mesh, load_reduced, load_scene
 from tasks._prefect import stage_code_version
 from tasks.curve import curve_table_lines
@@ -242,10 +243,10 @@ def _write_view_pngs(folder: Path, views_ref: Mapping[str, Any], views: np.ndarr
         return
     record.unlink(missing_ok=True)
     wanted = set()
-    for img, name in zip(views, names):
+    for name, png in zip(names, encoded(_png, views)):
         wanted.add(name)
         tmp = folder / f".{name}.tmp"
-        tmp.write_bytes(_png(img))
+        tmp.write_bytes(png)
         tmp.replace(folder / name)
     for old in folder.glob("stop*_vp*.png"):
         if old.name not in wanted:
@@ -267,9 +268,15 @@ def _stops_html(masks_ref: Mapping[str, Any] | None, views_ref: Mapping[str, Any
         _write_view_pngs(run_dir / folder / "views", views_ref, views, m["viewpoint_id"])
     prefix = f"{folder}/" if folder else ""
     cells = []
-    for stop, (mask, vid) in enumerate(zip(m["masks"], m["viewpoint_id"])):
-        view = _img(_thumb(views[stop], jpeg=True), f"view of stop {stop}", lazy=True) if views is not None else ""
-        mk = _img(_thumb(mask.astype(np.uint8) * 255, jpeg=False), f"mask of stop {stop}", lazy=True)
+
+    def thumbs(stop: int) -> tuple[str | None, str]:  # a stop's view and mask, each a data URI
+        view = _thumb(views[stop], jpeg=True) if views is not None else None
+        return view, _thumb(m["masks"][stop].astype(np.uint8) * 255, jpeg=False)
+
+    pairs = encoded(thumbs, range(len(m["masks"])))
+    for stop, (vid, (view_uri, mask_uri)) in enumerate(zip(m["viewpoint_id"], pairs)):
+        view = _img(view_uri, f"view of stop {stop}", lazy=True) if view_uri is not None else ""
+        mk = _img(mask_uri, f"mask of stop {stop}", lazy=True)
         cells.append(f'<div class="stop">{view}{mk}<br>stop {stop} · viewpoint {int(vid)}<br>'
                      f'<code>{prefix}masks/{mask_png_name(stop, int(vid))}</code></div>')
     order = "tour order" if not folder else "its program's order"

@@ -44,3 +44,35 @@ def test_a_rerun_from_the_same_masks_encodes_nothing_and_a_change_writes_them_ag
     encoded.clear()
     export._write_masks(folder, other)
     assert len(encoded) == 3 and (folder / names[0]).read_bytes() != before[names[0]][0]
+
+
+def test_masks_encoded_on_threads_are_the_files_of_one_thread(tmp_path, monkeypatch):
+    from tasks import _files
+
+    rng = np.random.default_rng(3)
+    m = rng.random((9, 24, 32)) > 0.5
+    ref = store.write_artifact(tmp_path, "masks", "t", {"masks": m, "viewpoint_id": np.arange(9) * 5,
+                                                        "stop": np.arange(9)},
+                               attrs={"intrinsics": {"fx": 10.0, "fy": 10.0, "cx": 16.0, "cy": 12.0}})
+    monkeypatch.setattr(_files, "ENCODE_THREADS", 3)
+    names = export._write_masks(tmp_path / "threads", ref)
+    monkeypatch.setattr(_files, "ENCODE_THREADS", 1)
+    assert export._write_masks(tmp_path / "one", ref) == names
+    for name in names:  # each stop's own mask under its own name, in stop order
+        assert (tmp_path / "threads" / name).read_bytes() == (tmp_path / "one" / name).read_bytes()
+    assert len({(tmp_path / "one" / n).read_bytes() for n in names}) == 9
+
+
+def test_encoded_keeps_the_items_order_whatever_finishes_first(monkeypatch):
+    import time
+
+    from tasks import _files
+
+    monkeypatch.setattr(_files, "ENCODE_THREADS", 4)
+
+    def slow_first(i: int) -> int:
+        time.sleep(0.05 if i == 0 else 0.0)
+        return i * i
+
+    assert list(_files.encoded(slow_first, range(12))) == [i * i for i in range(12)]
+    assert list(_files.encoded(slow_first, [])) == []
