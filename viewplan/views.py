@@ -13,8 +13,6 @@ Glossary: n stops, h x w mask pixels, hv x wv view pixels.
 from __future__ import annotations
 
 import math
-import threading
-from concurrent.futures import ThreadPoolExecutor
 from typing import Callable
 
 import numpy as np
@@ -31,9 +29,6 @@ VIEW_MAX_PX = 256
 #: the rays of one cast, at most (whole stops' views: 16 stops of 256 x 256): Open3D spreads a cast over
 #: its threads, and one stop's rays alone leave them idle for much of each call
 CAST_RAYS = 1 << 20
-
-#: batches of stops rendered side by side: a batch's colouring (NumPy, SciPy) overlaps the next one's cast
-VIEW_THREADS = 2
 
 #: colour of pixels whose ray misses the part (grey: not the mask's)
 BACKGROUND_RGB = (32, 32, 32)
@@ -108,10 +103,7 @@ def render_stop_views(
     normals = np.asarray(face_normals, dtype=np.float64)
     out = np.zeros((n, rows.size, cols.size, 3), dtype=np.uint8)
     per_cast = max(1, CAST_RAYS // max(d_cam.shape[0], 1))
-    done = [0]
-    lock = threading.Lock()
-
-    def render(first: int) -> None:
+    for first in range(0, n, per_cast):
         # several stops' rays in one cast (each ray's hit is its own, whatever the batch)
         batch = range(first, min(n, first + per_cast))
         d_all = [d_cam @ poses[i, :3, :3].T for i in batch]
@@ -125,17 +117,7 @@ def render_stop_views(
             sub = masks[i][np.ix_(rows, cols)]
             out[i] = _colour(shade.reshape(rows.size, cols.size), hit.reshape(rows.size, cols.size), sub)
             if on_progress is not None:
-                with lock:
-                    done[0] += 1
-                    on_progress(done[0])
-
-    starts = range(0, n, per_cast)
-    if VIEW_THREADS > 1 and len(starts) > 1:
-        with ThreadPoolExecutor(VIEW_THREADS, thread_name_prefix="views") as pool:
-            list(pool.map(render, starts))  # each batch writes its own stops of `out`
-    else:
-        for first in starts:
-            render(first)
+                on_progress(i + 1)
     return out
 
 

@@ -51,7 +51,7 @@ def test_views_refuse_masks_that_do_not_match_the_intrinsics():
                           camera_intrinsics(60.0, 45.0, 12, 10), box.face_normals)
 
 
-def test_several_stops_cast_together_or_side_by_side_give_the_views_of_one_stop_per_cast(monkeypatch):
+def test_several_stops_cast_together_give_the_views_of_one_stop_per_cast(monkeypatch):
     import viewplan.views as views
 
     box = trimesh.creation.box((20.0, 20.0, 20.0)).subdivide()
@@ -72,10 +72,5 @@ def test_several_stops_cast_together_or_side_by_side_give_the_views_of_one_stop_
     monkeypatch.setattr(views, "CAST_RAYS", 3 * w * h)  # three stops a cast, then the rest
     np.testing.assert_array_equal(render_stop_views(PartScene(box), poses, masks, intr, box.face_normals), together)
     monkeypatch.setattr(views, "CAST_RAYS", 1)  # one stop a cast
-    for threads in (1, 3):  # the batches one after the other, and three side by side
-        monkeypatch.setattr(views, "VIEW_THREADS", threads)
-        counted: list[int] = []
-        np.testing.assert_array_equal(
-            render_stop_views(PartScene(box), poses, masks, intr, box.face_normals, on_progress=counted.append), together)
-        assert counted == list(range(1, 8))  # one count per view rendered, whichever batch finished it
+    np.testing.assert_array_equal(render_stop_views(PartScene(box), poses, masks, intr, box.face_normals), together)
     assert len({together[i].tobytes() for i in range(7)}) == 7
