@@ -325,18 +325,23 @@ def quit_now(message: str, code: int) -> None:
 def exit_without_teardown(code: int) -> None:
     """End the process with ``code`` once everything it started is finished, without the interpreter's teardown.
 
-    The other (non-daemon) threads are joined and the exit handlers run (Prefect's log and event
-    workers drain, Rerun flushes its streams, logging closes its files), as in a normal exit;
-    what is skipped is the teardown after them, every module's and extension's objects freed one
-    by one: 1.3-1.4 s after a plan, for nothing, since the process ends.  Every file the command
-    writes is closed (atomic writes) before its function returns.
+    What a normal exit does first is done here in its order: the threading module's own shutdown
+    (thread pools told to stop, every non-daemon thread joined: CPython's ``threading._shutdown``),
+    then the exit handlers (Prefect's log and event workers drain, Rerun flushes its streams,
+    logging closes its files).  What is skipped is the teardown after them, every module's and
+    extension's objects freed one by one: 1.3-1.4 s after a plan, for nothing, since the process
+    ends.  Every file the command writes is closed (atomic writes) before its function returns.
     """
     import atexit
     import threading
 
-    for thread in threading.enumerate():
-        if thread is not threading.main_thread() and not thread.daemon:
-            thread.join()
+    shutdown = getattr(threading, "_shutdown", None)
+    if shutdown is not None:
+        shutdown()
+    else:  # another Python: join what a normal exit would wait for
+        for thread in threading.enumerate():
+            if thread is not threading.main_thread() and not thread.daemon:
+                thread.join()
     atexit._run_exitfuncs()
     for stream in (sys.stdout, sys.stderr):
         try:
