@@ -35,7 +35,6 @@ LONG_S = 3.0
 LINE_STAGE = {
     "visibility_chunks": "visibility_chunk", "top_up_visibility_chunks": "visibility_chunk",
     "arm_alternatives_visibility_chunks": "visibility_chunk", "masks": "mask_chunk", "annealing": "select_annealing",
-    "masks_assembled": "masks",
 }
 
 __all__ = ["LONG_S", "eta_at_tenth", "lines_of", "measure_part", "format_rows", "main"]

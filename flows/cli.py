@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import sys
 import time
@@ -252,9 +253,6 @@ def _write_error_log(args: argparse.Namespace, argv: Sequence[str], exc: BaseExc
 CACHED_LINE = ("every stage read from the cache: this plan's artifacts and files are in its run folder as its "
                "last run left them (no flow run)")
 
-_LEVELS = {"DEBUG": 10, "INFO": 20, "WARNING": 30, "ERROR": 40, "CRITICAL": 50}
-
-
 def _may_skip_the_flow(args: argparse.Namespace) -> bool:
     """Whether a fully cached plan may be answered from its record (`tasks.plan_record`) instead of a flow run.
 
@@ -267,7 +265,7 @@ def _may_skip_the_flow(args: argparse.Namespace) -> bool:
         return False
     level = (console_level(quiet=getattr(args, "quiet", False), verbose=getattr(args, "verbose", False))
              or os.environ.get(CONSOLE_LEVEL_ENV) or os.environ.get("PREFECT_LOGGING_LEVEL") or "WARNING")
-    return _LEVELS.get(str(level).strip().upper(), 0) >= _LEVELS["WARNING"]
+    return logging.getLevelNamesMapping().get(str(level).strip().upper(), 0) >= logging.WARNING
 
 
 def _plan_key(part: str, config: Any, out: str) -> tuple[str, str]:

@@ -1,4 +1,5 @@
-"""The run folder's files without numpy, Zarr or Prefect: hashes, stat signatures, atomic writes.
+"""The run folder's files without numpy, Zarr or Prefect: hashes, stat signatures, atomic writes, and
+the encoding of its images on threads (`encoded`).
 
 What the store (`tasks.store`), the cache policy (`tasks._prefect`) and the run's files
 (`tasks.report`) share, kept here so that the command line can check a finished plan's

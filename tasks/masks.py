@@ -59,7 +59,7 @@ def assemble_masks_task(
     fov_h_deg: float, fov_v_deg: float,
 ) -> dict:
     """All masks in tour order: ``masks`` (n, h, w) bool (one chunk per stop), ``viewpoint_id`` (n,)."""
-    with Stopwatch() as sw, Progress("masks assembled", len(chunks), unit="chunks", stage="masks_assembled",
+    with Stopwatch() as sw, Progress("masks assembled", len(chunks), unit="chunks", stage="masks",
                                      run_dir=run_dir) as bar:
         parts = []
         for i, c in enumerate(chunks):

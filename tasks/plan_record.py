@@ -33,7 +33,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
-import viewplan
 from tasks._files import (artifacts_dir, atomic_write_bytes, atomic_write_text, cell_file_hashes, hash_bytes, tree_digest,
                           unchanged_since_verified)
 
