@@ -102,9 +102,9 @@ DEFAULT_PLAN_KERNELS: tuple[tuple[str, str, str], ...] = (
     # exact cover: the row-weighting local search, last although its stage runs before the distance
     # rows: it runs only where the heuristic cover is above the bound (not on the demo part), and the
     # kernels after it in stage order are needed by every plan
-    ("viewplan.selection.localsearch", "_neighbour_lists", f"{_C1I}, {_C1I}, {_C1I}, {_C1I}, {_C1I}"),
+    ("viewplan.selection.localsearch", "_neighbour_lists", f"{_C1I}, int32[::1], {_C1I}, int32[::1], {_C1I}"),
     ("viewplan.selection.localsearch", "_rwls",
-     f"{_C1I}, {_C1I}, {_C1I}, {_C1I}, {_C1I}, int32[::1], {_C1I}, int64, int64, int64, int64, {_C1I}"),
+     f"{_C1I}, int32[::1], {_C1I}, int32[::1], {_C1I}, int32[::1], {_C1I}, int64, int64, int64, int64, {_C1I}"),
 )
 
 #: the kernels of `DEFAULT_PLAN_KERNELS` that only a set cover the reductions leave open calls: the lower

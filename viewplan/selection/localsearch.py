@@ -39,13 +39,17 @@ def _xorshift(state):
 
 
 @numba.njit(cache=True, nogil=True)
-def _add(j, col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncovered_pos, uncovered, n_unc):
+def _add(j, col_ptr, col_idx, row_ptr, row_idx, cover, held, in_s, score, w, uncovered_pos, uncovered, n_unc):
+    """Column ``j`` into the cover: (n_unc, work).  ``held`` (r,) is the sum of the indices of the cover's
+    columns on each row (a row held once names its one column); the work counts every entry of a row whose
+    state changes (the rows' scan the search's work limit is defined by), whether or not it is read."""
     in_s[j] = True
     loss = 0
     work = col_ptr[j + 1] - col_ptr[j]
     for t in range(col_ptr[j], col_ptr[j + 1]):
         i = col_idx[t]
         cover[i] += 1
+        held[i] += j
         if cover[i] == 1:
             # row newly covered: it no longer adds gain to anyone
             work += row_ptr[i + 1] - row_ptr[i]
@@ -63,23 +67,21 @@ def _add(j, col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncovered
         elif cover[i] == 2:
             # its former single coverer no longer loses it when removed
             work += row_ptr[i + 1] - row_ptr[i]
-            for q in range(row_ptr[i], row_ptr[i + 1]):
-                k = row_idx[q]
-                if k != j and in_s[k]:
-                    score[k] += w[i]
-                    break
+            score[held[i] - j] += w[i]
     score[j] = -loss
     return n_unc, work
 
 
 @numba.njit(cache=True, nogil=True)
-def _remove(j, col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncovered_pos, uncovered, n_unc):
+def _remove(j, col_ptr, col_idx, row_ptr, row_idx, cover, held, in_s, score, w, uncovered_pos, uncovered, n_unc):
+    """Column ``j`` out of the cover: (n_unc, work), as `_add`."""
     in_s[j] = False
     gain = 0
     work = col_ptr[j + 1] - col_ptr[j]
     for t in range(col_ptr[j], col_ptr[j + 1]):
         i = col_idx[t]
         cover[i] -= 1
+        held[i] -= j
         if cover[i] == 0:
             work += row_ptr[i + 1] - row_ptr[i]
             for q in range(row_ptr[i], row_ptr[i + 1]):
@@ -91,12 +93,9 @@ def _remove(j, col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncove
             n_unc += 1
             gain += w[i]
         elif cover[i] == 1:
+            # its one remaining coverer now loses it when removed
             work += row_ptr[i + 1] - row_ptr[i]
-            for q in range(row_ptr[i], row_ptr[i + 1]):
-                k = row_idx[q]
-                if in_s[k]:
-                    score[k] -= w[i]
-                    break
+            score[held[i]] -= w[i]
     score[j] = gain
     return n_unc, work
 
@@ -190,11 +189,12 @@ def _touch_neighbours(j, nb_ptr, nb_idx, can_add):
 
 @numba.njit(cache=True, nogil=True)
 def _start_state(col_ptr, col_idx, row_ptr, row_idx, start):
-    """Search state with the columns of ``start`` in the cover: (cover (r,), in_s (c,), score (c,),
-    w (r,), uncovered_pos (r,), uncovered (r,), n_unc); adding the start counts no work."""
+    """Search state with the columns of ``start`` in the cover: (cover (r,), held (r,), in_s (c,),
+    score (c,), w (r,), uncovered_pos (r,), uncovered (r,), n_unc); adding the start counts no work."""
     r = row_ptr.shape[0] - 1
     c = col_ptr.shape[0] - 1
     cover = np.zeros(r, dtype=np.int64)
+    held = np.zeros(r, dtype=np.int64)
     in_s = np.zeros(c, dtype=np.bool_)
     score = np.zeros(c, dtype=np.int64)
     w = np.ones(r, dtype=np.int64)
@@ -205,8 +205,8 @@ def _start_state(col_ptr, col_idx, row_ptr, row_idx, start):
     for j in range(c):
         score[j] = col_ptr[j + 1] - col_ptr[j]
     for a in range(start.shape[0]):
-        n_unc, dw = _add(start[a], col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncovered_pos, uncovered, n_unc)
-    return cover, in_s, score, w, uncovered_pos, uncovered, n_unc
+        n_unc, dw = _add(start[a], col_ptr, col_idx, row_ptr, row_idx, cover, held, in_s, score, w, uncovered_pos, uncovered, n_unc)
+    return cover, held, in_s, score, w, uncovered_pos, uncovered, n_unc
 
 
 @numba.njit(cache=True, nogil=True)
@@ -220,14 +220,27 @@ def _seed_state(seed):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _cheapest(in_s, score, stamp, tabu):
+def _cheapest(members, n_members, score, stamp, tabu):
     """The cover's column (other than ``tabu``) whose removal loses the least weight, ties to the
-    one unchanged for longest, then the lowest index; -1 if there is none."""
+    one unchanged for longest, then the lowest index; -1 if there is none.  ``members[:n_members]``
+    are the cover's columns, in any order (the order is total: any order picks the same)."""
     pick = np.int64(-1)  # not the literal -1: the callees it reaches would compile for it too
-    for j in range(in_s.shape[0]):
-        if in_s[j] and j != tabu and (pick < 0 or score[j] > score[pick] or (score[j] == score[pick] and stamp[j] < stamp[pick])):
+    for a in range(n_members):
+        j = members[a]
+        if j != tabu and (pick < 0 or score[j] > score[pick] or (score[j] == score[pick] and (
+                stamp[j] < stamp[pick] or (stamp[j] == stamp[pick] and j < pick)))):
             pick = j
     return pick
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _leave(j, members, member_pos, n_members):
+    """``j`` out of the cover's column list (the last one takes its place): the list's new length."""
+    p = member_pos[j]
+    last = members[n_members - 1]
+    members[p] = last
+    member_pos[last] = p
+    return n_members - 1
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -267,9 +280,15 @@ def _rwls(col_ptr, col_idx, row_ptr, row_idx, nb_ptr, nb_idx, start, steps, work
     """The search (see `improve_cover`); ``progress`` (3,) int64 gets, at every step, the steps begun,
     the step of the best cover so far and the work spent (read by a progress line, never here)."""
     c = col_ptr.shape[0] - 1
-    cover, in_s, score, w, uncovered_pos, uncovered, n_unc = _start_state(col_ptr, col_idx, row_ptr, row_idx, start)
+    cover, held, in_s, score, w, uncovered_pos, uncovered, n_unc = _start_state(col_ptr, col_idx, row_ptr, row_idx, start)
     stamp = np.zeros(c, dtype=np.int64)
     can_add = np.ones(c, dtype=np.bool_)
+    members = np.flatnonzero(in_s)  # the cover's columns (`_cheapest` walks them, not all c)
+    n_members = members.shape[0]
+    members = np.concatenate((members, np.zeros(c - n_members, dtype=members.dtype)))
+    member_pos = np.zeros(c, dtype=members.dtype)
+    for a in range(n_members):
+        member_pos[members[a]] = a
     work = 0
     state = _seed_state(seed)
     best = np.flatnonzero(in_s)
@@ -287,10 +306,11 @@ def _rwls(col_ptr, col_idx, row_ptr, row_idx, nb_ptr, nb_idx, start, steps, work
             if size < best.shape[0] or best_found == 0:
                 best = np.flatnonzero(in_s)
                 best_found = step
-            pick = _cheapest(in_s, score, stamp, -1)
+            pick = _cheapest(members, n_members, score, stamp, -1)
             if pick < 0:
                 break
-            n_unc, dw = _remove(pick, col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncovered_pos, uncovered, n_unc)
+            n_members = _leave(pick, members, member_pos, n_members)
+            n_unc, dw = _remove(pick, col_ptr, col_idx, row_ptr, row_idx, cover, held, in_s, score, w, uncovered_pos, uncovered, n_unc)
             work += dw + c + _touch_neighbours(pick, nb_ptr, nb_idx, can_add)
             can_add[pick] = False
             stamp[pick] = step
@@ -298,9 +318,10 @@ def _rwls(col_ptr, col_idx, row_ptr, row_idx, nb_ptr, nb_idx, start, steps, work
         if n_unc == 0:
             break
         # drop the cheapest column (not the one just added)
-        pick = _cheapest(in_s, score, stamp, tabu)
+        pick = _cheapest(members, n_members, score, stamp, tabu)
         if pick >= 0:
-            n_unc, dw = _remove(pick, col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncovered_pos, uncovered, n_unc)
+            n_members = _leave(pick, members, member_pos, n_members)
+            n_unc, dw = _remove(pick, col_ptr, col_idx, row_ptr, row_idx, cover, held, in_s, score, w, uncovered_pos, uncovered, n_unc)
             work += dw + c + _touch_neighbours(pick, nb_ptr, nb_idx, can_add)
             can_add[pick] = False
             stamp[pick] = step
@@ -308,8 +329,11 @@ def _rwls(col_ptr, col_idx, row_ptr, row_idx, nb_ptr, nb_idx, start, steps, work
         # repair one random uncovered row with its best allowed column
         i = uncovered[int(_xorshift(state) % np.uint64(n_unc))]
         add = _repair_column(i, row_ptr, row_idx, can_add, score, stamp)
-        n_unc, dw = _add(add, col_ptr, col_idx, row_ptr, row_idx, cover, in_s, score, w, uncovered_pos, uncovered, n_unc)
+        n_unc, dw = _add(add, col_ptr, col_idx, row_ptr, row_idx, cover, held, in_s, score, w, uncovered_pos, uncovered, n_unc)
         work += dw + (row_ptr[i + 1] - row_ptr[i]) + _touch_neighbours(add, nb_ptr, nb_idx, can_add)
+        members[n_members] = add
+        member_pos[add] = n_members
+        n_members += 1
         stamp[add] = step
         tabu = add
         size += 1
@@ -399,8 +423,10 @@ def improve_cover(
         raise ValueError(f"start leaves {int((~covered).sum())} rows uncovered")
     if r == 0 or steps <= 0:
         return LocalSearchResult(start, int(start.size), int(steps), 0)
-    col_ptr, col_idx = a.indptr.astype(np.int64), a.indices.astype(np.int64)
-    row_ptr, row_idx = csr.indptr.astype(np.int64), csr.indices.astype(np.int64)
+    # the entries' indices in 32 bits (half the memory the steps stream through; indices < 2^31 in any
+    # instance that fits in memory), the pointers in 64
+    col_ptr, col_idx = a.indptr.astype(np.int64), a.indices.astype(np.int32)
+    row_ptr, row_idx = csr.indptr.astype(np.int64), csr.indices.astype(np.int32)
     progress = np.zeros(4, dtype=np.int64) if progress is None else progress
     scanned = progress[3:4] if progress.size >= 4 else np.zeros(1, dtype=np.int64)
     nb_ptr, nb_idx = _neighbour_lists(col_ptr, col_idx, row_ptr, row_idx, scanned)

@@ -126,3 +126,120 @@ def test_the_exact_covers_progress_counter_counts_the_greedy_picks_and_changes_n
     assert counter[4] == picks > 0  # the warm start's greedy picks (on the reduced rows), counted as it made them
     assert counter[5] == reduce_set_cover(a).matrix.shape[0]  # and the rows they cover: all
     assert counter[0] == counted.info["local_search_steps"] > 0
+
+
+def _plain_search(a: sp.csc_array, start: np.ndarray, steps: int, seed: int) -> tuple[list[int], int, int, int]:
+    """The search as its paper states it, in plain Python: every removal's cheapest column found by
+    scanning all columns, every row's remaining coverer by scanning its row (the reference the
+    compiled search's bookkeeping must reproduce step for step)."""
+    csr = sp.csr_array(a)
+    csr.sort_indices()
+    r, c = a.shape
+    cols = [list(a.indices[a.indptr[j]:a.indptr[j + 1]]) for j in range(c)]
+    rows = [list(csr.indices[csr.indptr[i]:csr.indptr[i + 1]]) for i in range(r)]
+    nbs = [sorted({k for i in cols[j] for k in rows[i]} - {j}) for j in range(c)]
+    cover, w, in_s = [0] * r, [1] * r, [False] * c
+    score = [len(cols[j]) for j in range(c)]
+    uncovered, pos = list(range(r)), list(range(r))
+    mask = (1 << 64) - 1
+
+    def add(j):
+        in_s[j], loss, work = True, 0, len(cols[j])
+        for i in cols[j]:
+            cover[i] += 1
+            if cover[i] == 1:
+                work += len(rows[i])
+                for k in rows[i]:
+                    if k != j:
+                        score[k] -= w[i]
+                p, last = pos[i], uncovered[-1]
+                uncovered[p], pos[last] = last, p
+                uncovered.pop()
+                pos[i] = -1
+                loss += w[i]
+            elif cover[i] == 2:
+                work += len(rows[i])
+                score[next(k for k in rows[i] if k != j and in_s[k])] += w[i]
+        score[j] = -loss
+        return work
+
+    def remove(j):
+        in_s[j], gain, work = False, 0, len(cols[j])
+        for i in cols[j]:
+            cover[i] -= 1
+            if cover[i] == 0:
+                work += len(rows[i])
+                for k in rows[i]:
+                    if k != j:
+                        score[k] += w[i]
+                pos[i] = len(uncovered)
+                uncovered.append(i)
+                gain += w[i]
+            elif cover[i] == 1:
+                work += len(rows[i])
+                score[next(k for k in rows[i] if in_s[k])] -= w[i]
+        score[j] = gain
+        return work
+
+    def cheapest(tabu):
+        best = -1
+        for j in range(c):
+            if in_s[j] and j != tabu and (best < 0 or (score[j], -stamp[j]) > (score[best], -stamp[best])):
+                best = j
+        return best
+
+    for j in start:
+        add(int(j))
+    stamp, can_add, work = [0] * c, [True] * c, 0
+    state = (seed * 2654435761 + 0x9E3779B97F4A7C15) & mask or 1
+    best, best_found, size, tabu, done = [j for j in range(c) if in_s[j]], 0, len(start), -1, 0
+
+    def drop(pick, step):
+        nonlocal work, size
+        work += remove(pick) + c + len(nbs[pick])
+        for k in nbs[pick]:
+            can_add[k] = True
+        can_add[pick], stamp[pick] = False, step
+        size -= 1
+
+    for step in range(1, steps + 1):
+        if step - best_found > steps:
+            break
+        done = step
+        while not uncovered:
+            if size < len(best) or best_found == 0:
+                best, best_found = [j for j in range(c) if in_s[j]], step
+            drop(cheapest(-1), step)
+        pick = cheapest(tabu)
+        if pick >= 0:
+            drop(pick, step)
+        for shift, left in ((13, True), (7, False), (17, True)):
+            state ^= (state << shift) & mask if left else state >> shift
+        i = uncovered[state % len(uncovered)]
+        allowed = [k for k in rows[i] if can_add[k]] or rows[i]
+        pick = allowed[0]
+        for k in allowed[1:]:
+            if (score[k], -stamp[k]) > (score[pick], -stamp[pick]):
+                pick = k
+        work += add(pick) + len(rows[i]) + len(nbs[pick])
+        for k in nbs[pick]:
+            can_add[k] = True
+        stamp[pick], tabu, size = step, pick, size + 1
+        for e in uncovered:
+            w[e] += 1
+            work += len(rows[e])
+            for k in rows[e]:
+                score[k] += 1
+    if not uncovered and size < len(best):
+        best, best_found = [j for j in range(c) if in_s[j]], done
+    return best, best_found, done, work
+
+
+@pytest.mark.parametrize("seed", [0, 5])
+def test_the_compiled_search_takes_the_plain_searchs_every_step(seed):
+    a = _random_cover(seed, rows=120, cols=40, density=0.08)
+    start = np.union1d(_repair(a, _greedy_cover(a)), np.arange(0, 40, 4))  # a cover with columns to spare
+    best, found, done, work = _plain_search(a, start, 400, seed)
+    res = improve_cover(a, start, steps=400, seed=seed)
+    assert len(best) < start.size  # the instance lets the search improve, so the comparison means something
+    assert (res.cover.tolist(), res.best_step, res.steps, res.work) == (sorted(best), found, done, work)
