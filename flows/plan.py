@@ -81,8 +81,12 @@ def unit_check(config: PlanConfig) -> dict:
     return {"footprint_mm": config.footprint_mm(), "units_given": "units" in config.mesh.model_fields_set}
 
 
-def plan_viewpoints(run: dict, config: PlanConfig) -> dict:
-    """Wire the viewpoint-generation and selection stages; returns the artifact refs by stage."""
+def plan_viewpoints(run: dict, config: PlanConfig, after_part: Callable[[dict], None] | None = None) -> dict:
+    """Wire the viewpoint-generation and selection stages; returns the artifact refs by stage.
+
+    ``after_part`` is called with the ``part`` artifact once the coverage samples are submitted: a
+    stage that needs the part only is submitted there and runs on the other worker beside them.
+    """
     run_dir = run["run_dir"]
     cam = config.camera
     mesh = {**config.mesh.model_dump(), "max_edge_mm_resolved": config.resolved_max_edge_mm(),
@@ -95,6 +99,8 @@ def plan_viewpoints(run: dict, config: PlanConfig) -> dict:
     spacing = config.sample_spacing_mm()
     pending = (sample_coverage_task.submit(run_dir, part, spacing, config.curved_sample_spacing_mm(),
                                            config.coverage.turn_deg, config.seed) if spacing is not None else None)
+    if after_part is not None:
+        after_part(part)
     samples = sample_surface_task(run_dir, part, sampling.rule, sampling.seed_fraction, config.candidate_spacing(), config.seed)
     seeds = select_seeds_task(run_dir, part, samples, sampling.rule)
     poses = compute_poses_task(run_dir, part, seeds, cam.scan_distance_mm)
@@ -328,8 +334,11 @@ def plan_part(part: str, config: PlanConfig = PlanConfig(), out_dir: str = "runs
 
 def _plan_prepared(run: dict, config: PlanConfig) -> dict:
     """The body of `plan_part` once its run folder is prepared."""
-    refs = plan_viewpoints(run, config)
-    grid = submit_grid(run["run_dir"], refs["part"], config)
+    # the occupancy grid needs the part only: on the second worker beside the coverage samples, which
+    # run on one core (the candidates beside them take a second of the other)
+    grids = []
+    refs = plan_viewpoints(run, config, after_part=lambda part: grids.append(submit_grid(run["run_dir"], part, config)))
+    grid = grids[0]
     refs.update(plan_selection(run["run_dir"], refs, config))
     refs["diagnosis"] = refs["diagnosis"].result()
     refs["tour_selection"] = refs["select_" + refs["selection"]["meta"]["method"]]
