@@ -51,8 +51,9 @@ _C1B, _C3B = "boolean[::1]", "boolean[:, :, ::1]"
 #: (module, kernel, argument types) of every kernel a default plan calls from Python, in
 #: the order of its stages; their callees (``_los``, ``_reverse``, ...) compile with them
 DEFAULT_PLAN_KERNELS: tuple[tuple[str, str, str], ...] = (
-    # samples: the dense points tied to space (candidates and coverage samples alike)
+    # samples: the dense points tied to space (candidates and coverage samples alike), sorted by node and priority
     ("viewplan.coverage.lattice", "_band", f"{_C3F}, {_C2F}, float64, uint64, int64, {_C1F}, float64, float64, {_C1F}"),
+    ("viewplan._sort", "radix_order", "uint64[::1]"),
     ("viewplan.coverage.lattice", "_project", f"uint64[::1], {_C1I}, {_C3F}, float64, uint64"),
     # samples: candidate points (sample_candidate_points, thin_faces)
     ("viewplan.coverage.candidate_points", "_cell_keys", f"{_C2F}, {_C1F}, float64, {_C1I}"),
@@ -195,12 +196,12 @@ def load_kernels(kernels: Sequence[tuple[str, str, str]] = DEFAULT_PLAN_KERNELS)
     Done apart from the compiling, so that a caller can import in its own thread
     (two threads importing one package at once can see it half initialised).
     """
-    from viewplan import masks
+    from viewplan import _sort, masks
     from viewplan.coverage import candidate_points, lattice, reduction, samples, visibility
     from viewplan.ordering import distances, tour
     from viewplan.selection import exact, lagrangian, localsearch, partial
 
-    modules = {m.__name__: m for m in (lattice, candidate_points, samples, visibility, reduction, exact, lagrangian,
+    modules = {m.__name__: m for m in (_sort, lattice, candidate_points, samples, visibility, reduction, exact, lagrangian,
                                        localsearch, partial, distances, tour, masks)}
     if any(module.startswith("viewplan.robot.") for module, _, _ in kernels):
         from viewplan.robot import kinematics, numeric_ik, ordering, self_collision

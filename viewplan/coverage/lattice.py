@@ -38,6 +38,8 @@ import numba
 import numpy as np
 import trimesh
 
+from viewplan._sort import stable_argsort
+
 __all__ = ["lattice_points", "lattice_spacing_mm", "spatial_order"]
 
 #: the lattice's integer coordinates are packed in 21 bits each (with the side bit: 64 bits)
@@ -353,11 +355,11 @@ def lattice_points(
         del keys, dist, face
         cap *= 2
     used = np.flatnonzero(keys != _EMPTY)
-    order = used[np.argsort(keys[used], kind="stable")]  # the nodes' order: independent of the faces'
+    order = used[stable_argsort(keys[used])]  # the nodes' order: independent of the faces'
     keys, face = keys[order], face[order]
     del dist
     points, prio = _project(keys, face, tri, h, salt)
-    visit = np.argsort(prio, kind="stable").astype(np.int64)  # ties (improbable) by node
+    visit = stable_argsort(prio)  # ties (improbable) by node
     share[0] = hi
     return points, face, visit
 
@@ -387,4 +389,4 @@ def spatial_order(points: np.ndarray, cell_mm: float, *, seed: int | None = 0) -
     if not (math.isfinite(cell_mm) and cell_mm > 0):
         raise ValueError(f"cell_mm must be positive, got {cell_mm}")
     prio = _cell_priority(pts, float(cell_mm), _salt(seed, 0x7417))
-    return np.argsort(prio, kind="stable").astype(np.int64)
+    return stable_argsort(prio)

@@ -57,6 +57,7 @@ import scipy.sparse as sp
 import trimesh
 from scipy.spatial import cKDTree
 
+from viewplan._sort import stable_argsort
 from viewplan.coverage.lattice import lattice_points
 
 __all__ = [
@@ -361,7 +362,7 @@ def _thin(points: np.ndarray, normals: np.ndarray, spacing: float, visit: np.nda
     used = table_cell >= 0
     cell_key[table_cell[used]] = table_key[used]
     del table_key, table_cell, used
-    order = np.argsort(cell_key, kind="stable")
+    order = stable_argsort(cell_key)
     rank = np.empty(cells, dtype=np.int64)
     rank[order] = np.arange(cells)
     cell_of = rank[cell_of]
@@ -471,7 +472,7 @@ def _adaptive_samples(points, d_normal, spacing, curved, turn_deg, visit, report
     rank = np.empty(points.shape[0], dtype=np.int64)
     rank[visit] = np.arange(points.shape[0])
     fine_mask, fine_owner = _thin(points[region], d_normal[region], float(curved),
-                                  np.argsort(rank[region], kind="stable"))
+                                  stable_argsort(rank[region]))
     report(_STEP_END_SHARE["curved"])
     owner = owner.copy()
     owner[region] = region[fine_owner]

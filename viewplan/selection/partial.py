@@ -31,6 +31,7 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 
+from viewplan._sort import radix_order
 from viewplan.selection.greedy import SelectionResult, as_measurable, coverage_counts, select_greedy
 
 __all__ = ["CURVE_TARGETS", "CurvePoint", "curve_bound_iterations", "curve_progress_total", "select_partial_cover", "greedy_order_of", "bound_partial_cover", "coverage_curve"]
@@ -131,8 +132,7 @@ def greedy_order_of(measurable: sp.csc_array, element_area: np.ndarray, pool_ind
 
 @numba.njit(cache=True, nogil=True)
 def _stable_argsort(values: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
-    """``np.argsort(values, kind="stable")`` of (n,) float64 without NaN, by a 6-pass LSD radix sort
-    (11 bits a pass: the counts stay in the cache).
+    """``np.argsort(values, kind="stable")`` of (n,) float64 without NaN, by `viewplan._sort.radix_order`.
 
     Each float's bits are mapped to a uint64 of the same order (-0.0 to +0.0 first, as a
     comparison sort sees them equal); a radix sort is stable, so equal values keep their index
@@ -141,39 +141,10 @@ def _stable_argsort(values: np.ndarray) -> np.ndarray:  # pragma: no cover - com
     n = values.size
     top = np.uint64(1) << np.uint64(63)
     keys = (values + 0.0).view(np.uint64)  # a new array: -0.0 + 0.0 is +0.0
-    order = np.empty(n, np.int64)
     for i in range(n):
         k = keys[i]
         keys[i] = ~k if k & top else k | top
-        order[i] = i
-    keys_out = np.empty(n, np.uint64)
-    order_out = np.empty(n, np.int64)
-    mask = np.uint64(0x7FF)
-    count = np.empty(2049, np.int64)
-    # loops rather than ``count.max()`` or ``np.arange``: each numpy function is a compile of its own
-    for p in range(6):
-        shift = np.uint64(11 * p)
-        for d in range(2049):
-            count[d] = 0
-        for i in range(n):
-            count[np.int64((keys[i] >> shift) & mask) + 1] += 1
-        single = False  # every key has this digit: the order stays
-        for d in range(2049):
-            if count[d] == n:
-                single = True
-        if single:
-            continue
-        for d in range(2048):
-            count[d + 1] += count[d]
-        for i in range(n):
-            d = np.int64((keys[i] >> shift) & mask)
-            at = count[d]
-            keys_out[at] = keys[i]
-            order_out[at] = order[i]
-            count[d] = at + 1
-        keys, keys_out = keys_out, keys
-        order, order_out = order_out, order
-    return order
+    return radix_order(keys)
 
 
 @numba.njit(cache=True, nogil=True)
