@@ -35,6 +35,7 @@ import numba
 import numpy as np
 import trimesh
 
+from viewplan._sort import stable_argsort
 from viewplan.coverage.lattice import lattice_points, spatial_order
 
 __all__ = ["SurfaceSpacing", "footprint_side_mm", "surface_spacing_for", "sample_candidate_points", "thin_faces", "thin_points"]
@@ -345,7 +346,7 @@ def _sample_at(
     radius = flat / 2.0
     origin, cell, dims = _grid(points, radius)
     keys = _cell_keys(points, origin, cell, dims)
-    order = np.argsort(keys, kind="stable")
+    order = stable_argsort(keys)
     share[0] = at[2]
     crease = min(float(spacing.crease_deg), _OTHER_SIDE_DEG)
     turn = _max_turn(points, normals, order, keys[order], dims, min(radius, cell), math.cos(math.radians(crease)),

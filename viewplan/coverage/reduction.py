@@ -37,6 +37,8 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 
+from viewplan._sort import stable_argsort
+
 __all__ = [
     "concat_ranges",
     "quantize_area",
@@ -204,7 +206,7 @@ class SignatureAccumulator:
         inverse[order] = np.cumsum(new) - 1
         # number the groups by their lowest face (measured is increasing, so first is that face's position)
         rank = np.empty(first.size, dtype=np.int64)
-        rank[np.argsort(first, kind="stable")] = np.arange(first.size)
+        rank[stable_argsort(first)] = np.arange(first.size)
         face_element[measured] = rank[inverse].astype(np.int32)
         representative = measured[np.sort(first)]
         return face_element, representative
@@ -257,7 +259,7 @@ class ReducedProblem:
         """CSR of element -> faces: ``indptr`` (e+1,), ``faces`` (measurable f,) int64, increasing per element."""
         measured = np.flatnonzero(self.face_element >= 0)
         elem = self.face_element[measured].astype(np.int64)
-        order = np.argsort(elem, kind="stable")
+        order = stable_argsort(elem)
         indptr = np.zeros(self.matrix.shape[0] + 1, dtype=np.int64)
         np.cumsum(np.bincount(elem, minlength=self.matrix.shape[0]), out=indptr[1:])
         return indptr, measured[order]

@@ -28,6 +28,7 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 
+from viewplan._sort import stable_argsort
 from viewplan.constants import tol
 from viewplan.geometry.raycast import PartScene
 
@@ -295,7 +296,7 @@ def _morton_order(points: np.ndarray) -> np.ndarray:
     for bit in range(10):
         for axis in range(3):
             code |= ((q[:, axis] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(3 * bit + axis)
-    return np.argsort(code, kind="stable")
+    return stable_argsort(code)
 
 
 def build_face_blocks(
