@@ -78,6 +78,7 @@ DEFAULT_PLAN_KERNELS: tuple[tuple[str, str, str], ...] = (
     # diagnosis: the criteria of the faces nobody covers
     ("viewplan.coverage.visibility", "_codes_kernel", f"{_C2F}, {_C3F}, {_C2F}, {_C2F}, {_C1F}"),
     # lower bound and exact cover: the set-cover reductions
+    ("viewplan.selection.exact", "_first_rows", f"{_C1I}, {_C1I}"),
     ("viewplan.selection.exact", "_rarest_lengths", f"{_C1I}, {_C1I}, {_C1I}"),
     ("viewplan.selection.exact", "_superset_rows_part",
      f"{_C1I}, {_C1I}, {_C1I}, {_C1I}, {_C1I}, {_C1B}, int64, int64, {_C1B}, {_C1I}, {_C1I}"),

@@ -197,17 +197,55 @@ def _dominated_columns(a_ptr, a_idx, b_ptr, b_idx):
     return dominator
 
 
+@numba.njit(cache=True, nogil=True)
+def _first_rows(ptr, idx):  # pragma: no cover - compiled
+    """(r,) bool: True at the first row of each group of rows whose stored indices are equal, in order.
+
+    Rows are hashed into an open-addressing table of at least 2r slots; a row whose hash meets a
+    kept row's is compared with it entry by entry, so equal hashes of different rows never merge.
+    """
+    r = ptr.shape[0] - 1
+    cap = 2
+    while cap < 2 * r:
+        cap *= 2
+    mask = np.uint64(cap - 1)
+    table = np.empty(cap, np.int64)
+    for s in range(cap):
+        table[s] = -1
+    hashes = np.empty(r, np.uint64)
+    keep = np.zeros(r, np.bool_)
+    for i in range(r):
+        h = np.uint64(0xCBF29CE484222325) ^ np.uint64(ptr[i + 1] - ptr[i])
+        for q in range(ptr[i], ptr[i + 1]):
+            h = (h ^ np.uint64(idx[q])) * np.uint64(0x100000001B3)
+        h ^= h >> np.uint64(31)
+        h *= np.uint64(0x9E3779B97F4A7C15)
+        h ^= h >> np.uint64(29)
+        hashes[i] = h
+        slot = h & mask
+        while True:
+            j = table[slot]
+            if j < 0:
+                table[slot] = i
+                keep[i] = True
+                break
+            if hashes[j] == h and ptr[j + 1] - ptr[j] == ptr[i + 1] - ptr[i]:
+                same = True
+                for t in range(ptr[i + 1] - ptr[i]):
+                    if idx[ptr[i] + t] != idx[ptr[j] + t]:
+                        same = False
+                        break
+                if same:
+                    break
+            slot = (slot + np.uint64(1)) & mask
+    return keep
+
+
 def _unique_rows(a: sp.csr_array) -> np.ndarray:
-    """Index of the first row of each group of identical rows (ascending)."""
-    seen: dict[bytes, int] = {}
-    keep = []
-    ptr, idx = a.indptr, a.indices
-    for i in range(a.shape[0]):
-        key = idx[ptr[i] : ptr[i + 1]].tobytes()
-        if key not in seen:
-            seen[key] = i
-            keep.append(i)
-    return np.asarray(keep, dtype=np.int64)
+    """Index of the first row of each group of identical rows (ascending): rows are equal when their
+    stored indices are, in order (`_first_rows`)."""
+    keep = _first_rows(a.indptr.astype(np.int64), a.indices.astype(np.int64))
+    return np.flatnonzero(keep).astype(np.int64)
 
 
 @dataclass

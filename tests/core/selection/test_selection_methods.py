@@ -354,3 +354,22 @@ def test_remove_redundant_keeps_coverage():
     assert prob.missing_q(kept) == 0
     for j in kept:  # every kept viewpoint is needed
         assert prob.missing_q(np.setdiff1d(kept, [j])) > 0 or area[m[:, [j]].toarray().ravel()].sum() == 0
+
+
+def test_duplicate_rows_are_found_as_the_plain_rule_finds_them():
+    """The compiled duplicate-row pass keeps the first of each group of equal rows, as a dict of
+    each row's stored indices does (empty rows, repeated rows, rows of one length)."""
+    from viewplan.selection.exact import _unique_rows
+
+    rng = np.random.default_rng(5)
+    for trial in range(60):
+        r, c = int(rng.integers(0, 300)), int(rng.integers(1, 12))
+        dense = rng.random((r, c)) < rng.uniform(0.0, 0.6)
+        if r > 4:
+            dense[rng.integers(0, r, r // 3)] = dense[rng.integers(0, r, r // 3)]
+        a = sp.csr_array(dense)
+        a.sort_indices()
+        first: dict[bytes, int] = {}
+        for i in range(r):
+            first.setdefault(a.indices[a.indptr[i]:a.indptr[i + 1]].tobytes(), i)
+        assert _unique_rows(a).tolist() == sorted(first.values()), trial
