@@ -1,4 +1,5 @@
-"""A stable argsort of 64-bit keys, compiled: the same permutation as ``np.argsort(kind="stable")``.
+"""A stable argsort of 64-bit keys, compiled: the same permutation as ``np.argsort(kind="stable")``,
+for integer keys (`stable_argsort`) and, inside compiled code, float keys (`float_order`).
 
 NumPy's stable argsort of integers wider than 16 bits is a merge sort (n log n comparisons); the
 samples' lattice sorts 8 M node keys and priorities on CTC-01 this way, about 0.6 s a sort.  An LSD
@@ -13,7 +14,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["stable_argsort", "radix_order"]
+__all__ = ["stable_argsort", "radix_order", "float_order"]
 
 #: the sign bit: flipping it orders int64 keys as uint64
 _SIGN = np.uint64(1) << np.uint64(63)
@@ -59,6 +60,21 @@ def radix_order(keys: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
         keys, keys_out = keys_out, keys
         order, order_out = order_out, order
     return order
+
+
+@numba.njit(cache=True, nogil=True)
+def float_order(values: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
+    """``np.argsort(values, kind="stable")`` of (n,) float64 without NaN, (n,) int64, by `radix_order`.
+
+    Each float's bits are mapped to a uint64 of the same order (-0.0 to +0.0 first, as a
+    comparison sort sees them equal); ``values`` is not changed.
+    """
+    n = values.size
+    keys = (values + 0.0).view(np.uint64)  # a new array: -0.0 + 0.0 is +0.0
+    for i in range(n):
+        k = keys[i]
+        keys[i] = ~k if k & _SIGN else k | _SIGN
+    return radix_order(keys)
 
 
 def stable_argsort(values: np.ndarray) -> np.ndarray:

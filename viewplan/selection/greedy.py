@@ -53,7 +53,7 @@ def as_measurable(measurable: sp.sparray | sp.spmatrix) -> sp.csc_array:
     """Return the matrix as a canonical (f, p) bool CSC array (sorted, no duplicates).
 
     One already so is returned as it is (its flag is scipy's, kept on the object: a caller that
-    passes one matrix to many calls checks its 6.5 M entries once, not once a call)."""
+    passes one matrix to many calls has its entries' order checked once, not once a call)."""
     if isinstance(measurable, sp.csc_array) and measurable.dtype == np.bool_ and measurable.has_canonical_format:
         return measurable
     m = sp.csc_array(measurable, dtype=bool)

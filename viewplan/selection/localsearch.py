@@ -283,12 +283,14 @@ def _rwls(col_ptr, col_idx, row_ptr, row_idx, nb_ptr, nb_idx, start, steps, work
     cover, held, in_s, score, w, uncovered_pos, uncovered, n_unc = _start_state(col_ptr, col_idx, row_ptr, row_idx, start)
     stamp = np.zeros(c, dtype=np.int64)
     can_add = np.ones(c, dtype=np.bool_)
-    members = np.flatnonzero(in_s)  # the cover's columns (`_cheapest` walks them, not all c)
-    n_members = members.shape[0]
-    members = np.concatenate((members, np.zeros(c - n_members, dtype=members.dtype)))
-    member_pos = np.zeros(c, dtype=members.dtype)
-    for a in range(n_members):
-        member_pos[members[a]] = a
+    members = np.zeros(c, dtype=np.int64)  # the cover's columns first (`_cheapest` walks them, not all c)
+    member_pos = np.zeros(c, dtype=np.int64)
+    n_members = 0
+    for j in range(c):
+        if in_s[j]:
+            members[n_members] = j
+            member_pos[j] = n_members
+            n_members += 1
     work = 0
     state = _seed_state(seed)
     best = np.flatnonzero(in_s)

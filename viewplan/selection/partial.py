@@ -31,7 +31,7 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 
-from viewplan._sort import radix_order
+from viewplan._sort import float_order
 from viewplan.selection.greedy import SelectionResult, as_measurable, coverage_counts, select_greedy
 
 __all__ = ["CURVE_TARGETS", "CurvePoint", "curve_bound_iterations", "curve_progress_total", "select_partial_cover", "greedy_order_of", "bound_partial_cover", "coverage_curve"]
@@ -131,23 +131,6 @@ def greedy_order_of(measurable: sp.csc_array, element_area: np.ndarray, pool_ind
 
 
 @numba.njit(cache=True, nogil=True)
-def _stable_argsort(values: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
-    """``np.argsort(values, kind="stable")`` of (n,) float64 without NaN, by `viewplan._sort.radix_order`.
-
-    Each float's bits are mapped to a uint64 of the same order (-0.0 to +0.0 first, as a
-    comparison sort sees them equal); a radix sort is stable, so equal values keep their index
-    order: the same permutation, in a few passes over the data instead of n log n comparisons.
-    """
-    n = values.size
-    top = np.uint64(1) << np.uint64(63)
-    keys = (values + 0.0).view(np.uint64)  # a new array: -0.0 + 0.0 is +0.0
-    for i in range(n):
-        k = keys[i]
-        keys[i] = ~k if k & top else k | top
-    return radix_order(keys)
-
-
-@numba.njit(cache=True, nogil=True)
 def _knapsack_into(u: np.ndarray, rows: np.ndarray, row_area: np.ndarray, need: float,
                    y: np.ndarray) -> None:  # pragma: no cover - compiled
     """`_knapsack`'s y into ``y`` (zeros on entry): the rows by ``u / a`` ascending (stable), whole
@@ -157,7 +140,7 @@ def _knapsack_into(u: np.ndarray, rows: np.ndarray, row_area: np.ndarray, need: 
     ratio = np.empty(r)
     for i in range(r):
         ratio[i] = u[rows[i]] / row_area[i]
-    order = _stable_argsort(ratio)
+    order = float_order(ratio)
     cum = np.empty(r)
     total = 0.0
     for i in range(r):

@@ -121,7 +121,7 @@ def _knapsack_reference(u, area, need):
 
 
 def test_the_radix_argsort_is_numpys_stable_argsort():
-    from viewplan.selection.partial import _stable_argsort
+    from viewplan._sort import float_order as _stable_argsort
 
     rng = np.random.default_rng(7)
     for trial in range(60):
