@@ -30,6 +30,7 @@ import numpy as np
 import scipy.ndimage as ndi
 import trimesh
 
+from viewplan._fma import fma
 from viewplan._open3d import o3d
 from viewplan.geometry.grid import mesh_scene
 
@@ -258,14 +259,42 @@ def _mask_jobs(
     return jobs
 
 
-def _batch_rays(batch: Sequence[tuple[int, np.ndarray, np.ndarray]], intr: dict, poses: np.ndarray, w: int) -> np.ndarray:
-    """(r, 6) float32 rays (origin, direction; part frame) of a call's jobs' candidate pixels, in job order."""
+@nb.njit(nogil=True, cache=True)
+def _rays_into(table, pix, rot, origin, rays, at):  # pragma: no cover - compiled
+    """``rays[at + k] = (origin, rot @ table[pix[k]])`` as float32, for each k.
+
+    Each direction is summed as numpy's ``table[pix] @ rot.T`` sums it on x86-64, where OpenBLAS's
+    double-precision kernels (Haswell and later) start from the first term's product and fuse each
+    further term in (the same float64 values on 18 M products measured here); float32 is the
+    nearest, as numpy's assignment rounds.  Compiled, without numpy's temporaries, and without the
+    GIL: beside another chunk's cast, not after it.
+    """
+    for k in range(pix.size):
+        x, y, z = table[pix[k], 0], table[pix[k], 1], table[pix[k], 2]
+        row = at + k
+        for a in range(3):
+            rays[row, a] = origin[a]
+            rays[row, 3 + a] = fma(z, rot[a, 2], fma(y, rot[a, 1], x * rot[a, 0]))
+
+
+def _pixel_table(intr: dict) -> np.ndarray:
+    """(h w, 3) float: `pixel_rays` of every pixel, by flat index (row-major)."""
+    h, w = int(intr["height"]), int(intr["width"])
+    flat = np.arange(h * w)
+    return pixel_rays(intr, flat // w, flat % w)
+
+
+def _batch_rays(batch: Sequence[tuple[int, np.ndarray, np.ndarray]], table: np.ndarray, poses: np.ndarray) -> np.ndarray:
+    """(r, 6) float32 rays (origin, direction; part frame) of a call's jobs' candidate pixels, in job order.
+
+    ``table`` is `_pixel_table`; each job's directions are its pixels' `pixel_rays` turned by its pose.
+    """
     rays = np.empty((sum(len(p) for _i, p, _x in batch), 6), dtype=np.float32)
     at = 0
     for i, pix, _idx in batch:
-        d = pixel_rays(intr, pix // w, pix % w) @ poses[i][:3, :3].T  # (p, 3) part frame
-        rays[at : at + len(pix), :3] = poses[i][:3, 3]
-        rays[at : at + len(pix), 3:] = d
+        pose = poses[i]
+        _rays_into(table, np.ascontiguousarray(pix, dtype=np.int64), np.ascontiguousarray(pose[:3, :3]),
+                   np.ascontiguousarray(pose[:3, 3]), rays, np.int64(at))
         at += len(pix)
     return rays
 
@@ -344,6 +373,7 @@ def render_masks(
                       on_pose=None if on_progress is None else (lambda i: report(_PIXELS_SHARE * i)))
     rays_in_all, rays_cast = max(sum(len(pix) for _i, pix, _x in jobs), 1), 0
 
+    table = _pixel_table(intr) if jobs else None
     lookup = np.zeros((n_faces if n_faces is not None else 0) + 1, dtype=bool)
     raw_flat = raw.reshape(k, h * w)  # a view: writes land in raw
     out = np.empty_like(raw)
@@ -355,7 +385,7 @@ def render_masks(
         nonlocal lookup, rays_cast
         if not batch:
             return
-        rays = _batch_rays(batch, intr, poses, w)
+        rays = _batch_rays(batch, table, poses)
         hit = scene.cast_rays(o3d.core.Tensor(rays))["primitive_ids"].numpy().astype(np.int64)
         told(rays_cast + _CAST_SHARE * len(rays))
         at = 0

@@ -98,6 +98,7 @@ DEFAULT_PLAN_KERNELS: tuple[tuple[str, str, str], ...] = (
     ("viewplan.ordering.tour", "_deposit", f"{_C2F}, {_C2I}, {_C1F}, float64, boolean"),
     # masks
     ("viewplan.masks", "_cover", f"{_C3F}, int64, int64, float64"),
+    ("viewplan.masks", "_rays_into", f"{_C2F}, {_C1I}, {_C2F}, {_C1F}, float32[:, ::1], int64"),
     # coverage curve: the partial covers' Lagrangian bounds
     ("viewplan.selection.partial", "_subgradient_products", f"{_C1I}, {_C1I}, {_C1F}, {_C1F}, {_C1F}"),
     ("viewplan.selection.partial", "_knapsack_into", f"{_C1F}, {_C1I}, {_C1F}, float64, {_C1F}"),

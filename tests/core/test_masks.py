@@ -121,3 +121,28 @@ def test_errors():
         render_masks(mesh, np.eye(4)[None], [], fov_h_deg=FOV_H, fov_v_deg=FOV_V)
     with pytest.raises(ValueError, match="outside"):
         render_mask(mesh, np.eye(4), np.array([999]), fov_h_deg=FOV_H, fov_v_deg=FOV_V, width_px=8, height_px=8)
+
+
+def test_the_compiled_rays_are_numpys_product_rounded_to_float32():
+    """The rays of a call: each pixel's `pixel_rays` turned by its pose as numpy's ``@`` turns it, in float32."""
+    from viewplan.masks import _batch_rays, _pixel_table
+
+    rng = np.random.default_rng(5)
+    intr = camera_intrinsics(62.0, 47.0, 160, 120)
+    table = _pixel_table(intr)
+    rows, cols = np.divmod(np.arange(160 * 120), 160)
+    assert np.array_equal(table, pixel_rays(intr, rows, cols))
+    poses = np.tile(np.eye(4), (6, 1, 1))
+    for i in range(6):
+        q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        poses[i, :3, :3], poses[i, :3, 3] = q, rng.normal(scale=80.0, size=3)
+    batch = [(i, np.sort(rng.choice(table.shape[0], int(rng.integers(1, 6000)), replace=False)), np.zeros(1, np.int64))
+             for i in (4, 0, 5, 2)]
+    rays = _batch_rays(batch, table, poses)
+    at = 0
+    for i, pix, _ in batch:
+        d = table[pix] @ poses[i, :3, :3].T
+        assert np.array_equal(rays[at:at + len(pix), 3:], d.astype(np.float32)), i
+        assert np.array_equal(rays[at:at + len(pix), :3], np.broadcast_to(poses[i, :3, 3].astype(np.float32), (len(pix), 3)))
+        at += len(pix)
+    assert at == rays.shape[0]
