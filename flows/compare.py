@@ -15,7 +15,7 @@ from pathlib import Path
 from prefect import flow
 from prefect.task_runners import ThreadPoolTaskRunner
 
-from flows.plan import plan_viewpoints, record_stages, task_runner_for
+from flows.plan import one_blas_thread, plan_viewpoints, record_stages, task_runner_for
 from tasks.compare import format_compare_table, write_compare_task
 from tasks.plots import plot_selection_task
 from tasks.segments import record_run_task
@@ -41,6 +41,7 @@ def compare_part(part: str, config: PlanConfig = PlanConfig(), out_dir: str = "r
     out_dir : folder holding one run folder per part
     """
     record_stages()
+    one_blas_thread()
     run = prepare_run(part, out_dir, config_digest(config))
     with discarded_if_refused(run):
         return _compare_prepared(run, config)

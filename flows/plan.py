@@ -44,13 +44,26 @@ from viewplan.ordering.stops import stop_count
 from viewplan.coverage.visibility import ViewCriteria
 
 __all__ = ["plan_part", "plan_viewpoints", "robot_section", "plan_selection", "plan_ordering", "task_runner_for", "plan_part_for",
-           "record_stages"]
+           "record_stages", "one_blas_thread"]
 
 
 def record_stages() -> None:
     """Every stage this process runs writes its recording segment when it finishes or is found
     cached (`tasks.segments` as a stage listener; Dask workers get the same from their plugin)."""
     add_stage_listener(segments)
+
+
+def one_blas_thread() -> None:
+    """numpy's and scipy's BLAS (OpenBLAS) on one thread in this process.
+
+    The plan runs its stages on workers of its own (two threads, or Dask's processes, whose nannies
+    set the same), and Open3D spreads each cast over the cores: OpenBLAS's threads beside them spin
+    between products and take the cores the other stages need (the bunny's plan 8 s faster with
+    one, the same bytes). One thread also makes a product's sums independent of the machine's cores.
+    """
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1, user_api="blas")
 
 
 def robot_section(config: PlanConfig, refs: dict) -> dict:
@@ -327,6 +340,7 @@ def plan_part(part: str, config: PlanConfig = PlanConfig(), out_dir: str = "runs
     out_dir : folder holding one run folder per part
     """
     record_stages()
+    one_blas_thread()
     run = prepare_run(part, out_dir, config_digest(config))
     with discarded_if_refused(run):
         return _plan_prepared(run, config)
