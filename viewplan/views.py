@@ -15,8 +15,8 @@ from __future__ import annotations
 import math
 from typing import Callable
 
+import numba as nb
 import numpy as np
-import scipy.ndimage as ndi
 
 from viewplan.masks import pixel_rays
 
@@ -46,19 +46,51 @@ def view_step(width_px: int, height_px: int, max_px: int = VIEW_MAX_PX) -> int:
 
 
 def _colour(shade: np.ndarray, hit: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """(hv, wv) shading in [0, 1], hits and mask -> (hv, wv, 3) uint8."""
-    grey = np.where(hit, 70.0 + 170.0 * shade, 0.0)
-    rgb = np.repeat(grey[..., None], 3, axis=2)
-    rgb[~hit] = BACKGROUND_RGB
-    tint = np.asarray(TINT_RGB, dtype=np.float64)
-    rgb[mask] = (1.0 - _TINT_SHARE) * rgb[mask] + _TINT_SHARE * tint
-    edge = mask & ~ndi.binary_erosion(mask, border_value=0)
-    rgb[edge] = OUTLINE_RGB
-    out = np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
-    # the tint is never grey: keep green above red in every masked pixel, whatever the shading
-    inside = mask & ~edge
-    out[inside, 1] = np.maximum(out[inside, 1], out[inside, 0].astype(np.int16) + 1).clip(0, 255).astype(np.uint8)
+    """(hv, wv) shading in [0, 1], hits and mask -> (hv, wv, 3) uint8 (`_colour_into`)."""
+    out = np.empty(shade.shape + (3,), dtype=np.uint8)
+    _colour_into(np.ascontiguousarray(shade, dtype=np.float64), np.ascontiguousarray(hit, dtype=bool),
+                 np.ascontiguousarray(mask, dtype=bool), _COLOURS, _TINT_WEIGHTS, out)
     return out
+
+
+#: (4, 3) float: the background, the tint, the outline and the tint's share times the tint
+_COLOURS = np.array([BACKGROUND_RGB, TINT_RGB, OUTLINE_RGB, tuple(_TINT_SHARE * np.asarray(TINT_RGB, dtype=np.float64))],
+                    dtype=np.float64)
+#: the shading's weight in a masked pixel, and the tint's
+_TINT_WEIGHTS = np.array([1.0 - _TINT_SHARE, _TINT_SHARE])
+
+
+@nb.njit(nogil=True, cache=True)
+def _colour_into(shade, hit, mask, colours, weights, out):  # pragma: no cover - compiled
+    """One view's pixels: the grey of a hit ``70 + 170 shade`` (black where the ray misses, then the
+    background colour), blended with the tint where the mask is 1 (``(1 - share) grey + share tint``),
+    the outline (mask pixels with one of their four neighbours outside the mask or the image, as
+    scipy's binary erosion with ``border_value=0`` finds them) in its colour, rounded half to even and
+    clipped to 0-255, and in the tint's inside green kept above red.  The same operations in the same
+    order as numpy's array expressions: the same bytes."""
+    h, w = shade.shape
+    for r in range(h):
+        for c in range(w):
+            m = mask[r, c]
+            edge = False
+            if m:
+                edge = (r == 0 or c == 0 or r == h - 1 or c == w - 1 or not mask[r - 1, c] or not mask[r + 1, c]
+                        or not mask[r, c - 1] or not mask[r, c + 1])
+            for k in range(3):
+                if not hit[r, c]:
+                    v = colours[0, k]
+                else:
+                    v = 70.0 + 170.0 * shade[r, c]
+                if m:
+                    v = weights[0] * v + colours[3, k]
+                if edge:
+                    v = colours[2, k]
+                v = np.rint(v)
+                out[r, c, k] = np.uint8(min(max(v, 0.0), 255.0))
+            if m and not edge:
+                g = np.int16(out[r, c, 0]) + np.int16(1)
+                if np.int16(out[r, c, 1]) < g:
+                    out[r, c, 1] = np.uint8(min(max(g, 0), 255))
 
 
 def render_stop_views(

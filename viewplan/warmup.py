@@ -99,6 +99,8 @@ DEFAULT_PLAN_KERNELS: tuple[tuple[str, str, str], ...] = (
     # masks
     ("viewplan.masks", "_cover", f"{_C3F}, int64, int64, float64"),
     ("viewplan.masks", "_rays_into", f"{_C2F}, {_C1I}, {_C2F}, {_C1F}, float32[:, ::1], int64"),
+    # the stops' views
+    ("viewplan.views", "_colour_into", f"{_C2F}, boolean[:, ::1], boolean[:, ::1], {_C2F}, {_C1F}, uint8[:, :, ::1]"),
     # coverage curve: the partial covers' Lagrangian bounds
     ("viewplan.selection.partial", "_subgradient_products", f"{_C1I}, {_C1I}, {_C1F}, {_C1F}, {_C1F}"),
     ("viewplan.selection.partial", "_knapsack_into", f"{_C1F}, {_C1I}, {_C1F}, float64, {_C1F}"),
@@ -198,13 +200,13 @@ def load_kernels(kernels: Sequence[tuple[str, str, str]] = DEFAULT_PLAN_KERNELS)
     Done apart from the compiling, so that a caller can import in its own thread
     (two threads importing one package at once can see it half initialised).
     """
-    from viewplan import _sort, masks
+    from viewplan import _sort, masks, views
     from viewplan.coverage import candidate_points, lattice, reduction, samples, visibility
     from viewplan.ordering import distances, tour
     from viewplan.selection import exact, lagrangian, localsearch, partial
 
     modules = {m.__name__: m for m in (_sort, lattice, candidate_points, samples, visibility, reduction, exact, lagrangian,
-                                       localsearch, partial, distances, tour, masks)}
+                                       localsearch, partial, distances, tour, masks, views)}
     if any(module.startswith("viewplan.robot.") for module, _, _ in kernels):
         from viewplan.robot import kinematics, numeric_ik, ordering, self_collision
 

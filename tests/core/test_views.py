@@ -74,3 +74,36 @@ def test_several_stops_cast_together_give_the_views_of_one_stop_per_cast(monkeyp
     monkeypatch.setattr(views, "CAST_RAYS", 1)  # one stop a cast
     np.testing.assert_array_equal(render_stop_views(PartScene(box), poses, masks, intr, box.face_normals), together)
     assert len({together[i].tobytes() for i in range(7)}) == 7
+
+
+def _colour_numpy(shade, hit, mask):
+    """The views' colouring as numpy array expressions (what the compiled kernel replaced)."""
+    import scipy.ndimage as ndi
+
+    from viewplan.views import _TINT_SHARE, BACKGROUND_RGB, OUTLINE_RGB, TINT_RGB
+
+    grey = np.where(hit, 70.0 + 170.0 * shade, 0.0)
+    rgb = np.repeat(grey[..., None], 3, axis=2)
+    rgb[~hit] = BACKGROUND_RGB
+    rgb[mask] = (1.0 - _TINT_SHARE) * rgb[mask] + _TINT_SHARE * np.asarray(TINT_RGB, dtype=np.float64)
+    edge = mask & ~ndi.binary_erosion(mask, border_value=0)
+    rgb[edge] = OUTLINE_RGB
+    out = np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
+    inside = mask & ~edge
+    out[inside, 1] = np.maximum(out[inside, 1], out[inside, 0].astype(np.int16) + 1).clip(0, 255).astype(np.uint8)
+    return out
+
+
+def test_the_compiled_colouring_gives_numpys_bytes():
+    from viewplan.views import _colour
+
+    rng = np.random.default_rng(3)
+    for trial in range(40):
+        h, w = (int(v) for v in rng.integers(1, 40, 2))
+        shade = rng.random((h, w))
+        shade[rng.random((h, w)) < 0.1] = rng.choice([0.0, 1.0, 0.5, 1 / 3])  # exact halves and ends
+        hit = rng.random((h, w)) < 0.8
+        mask = rng.random((h, w)) < (0.9 if trial % 2 else 0.4)  # blobs touching the image's border
+        if trial % 5 == 0:
+            mask[:] = True
+        assert np.array_equal(_colour(shade, hit, mask), _colour_numpy(shade, hit, mask)), trial
