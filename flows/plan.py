@@ -58,8 +58,8 @@ def one_blas_thread() -> None:
 
     The plan runs its stages on workers of its own (two threads, or Dask's processes, whose nannies
     set the same), and Open3D spreads each cast over the cores: OpenBLAS's threads beside them spin
-    between products and take the cores the other stages need (the bunny's plan 8 s faster with
-    one, the same bytes). One thread also makes a product's sums independent of the machine's cores.
+    between products and take the cores the other stages need (the outputs are the same bytes with
+    one). One thread also makes a product's sums independent of the machine's cores.
     """
     from threadpoolctl import threadpool_limits
 

@@ -56,7 +56,7 @@ def _colour(shade: np.ndarray, hit: np.ndarray, mask: np.ndarray) -> np.ndarray:
 #: (4, 3) float: the background, the tint, the outline and the tint's share times the tint
 _COLOURS = np.array([BACKGROUND_RGB, TINT_RGB, OUTLINE_RGB, tuple(_TINT_SHARE * np.asarray(TINT_RGB, dtype=np.float64))],
                     dtype=np.float64)
-#: the shading's weight in a masked pixel, and the tint's
+#: the shading's weight in a masked pixel (the kernel's), and the tint's (in `_COLOURS`' last row, times the tint)
 _TINT_WEIGHTS = np.array([1.0 - _TINT_SHARE, _TINT_SHARE])
 
 
