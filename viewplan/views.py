@@ -49,19 +49,17 @@ def _colour(shade: np.ndarray, hit: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """(hv, wv) shading in [0, 1], hits and mask -> (hv, wv, 3) uint8 (`_colour_into`)."""
     out = np.empty(shade.shape + (3,), dtype=np.uint8)
     _colour_into(np.ascontiguousarray(shade, dtype=np.float64), np.ascontiguousarray(hit, dtype=bool),
-                 np.ascontiguousarray(mask, dtype=bool), _COLOURS, _TINT_WEIGHTS, out)
+                 np.ascontiguousarray(mask, dtype=bool), _COLOURS, 1.0 - _TINT_SHARE, out)
     return out
 
 
-#: (4, 3) float: the background, the tint, the outline and the tint's share times the tint
-_COLOURS = np.array([BACKGROUND_RGB, TINT_RGB, OUTLINE_RGB, tuple(_TINT_SHARE * np.asarray(TINT_RGB, dtype=np.float64))],
+#: (3, 3) float: the background, the outline, and the tint's share times the tint (a masked pixel's tint term)
+_COLOURS = np.array([BACKGROUND_RGB, OUTLINE_RGB, tuple(_TINT_SHARE * np.asarray(TINT_RGB, dtype=np.float64))],
                     dtype=np.float64)
-#: the shading's weight in a masked pixel (the kernel's), and the tint's (in `_COLOURS`' last row, times the tint)
-_TINT_WEIGHTS = np.array([1.0 - _TINT_SHARE, _TINT_SHARE])
 
 
 @nb.njit(nogil=True, cache=True)
-def _colour_into(shade, hit, mask, colours, weights, out):  # pragma: no cover - compiled
+def _colour_into(shade, hit, mask, colours, shade_share, out):  # pragma: no cover - compiled
     """One view's pixels: the grey of a hit ``70 + 170 shade`` (black where the ray misses, then the
     background colour), blended with the tint where the mask is 1 (``(1 - share) grey + share tint``),
     the outline (mask pixels with one of their four neighbours outside the mask or the image, as
@@ -82,9 +80,9 @@ def _colour_into(shade, hit, mask, colours, weights, out):  # pragma: no cover -
                 else:
                     v = 70.0 + 170.0 * shade[r, c]
                 if m:
-                    v = weights[0] * v + colours[3, k]
+                    v = shade_share * v + colours[2, k]
                 if edge:
-                    v = colours[2, k]
+                    v = colours[1, k]
                 v = np.rint(v)
                 out[r, c, k] = np.uint8(min(max(v, 0.0), 255.0))
             if m and not edge:

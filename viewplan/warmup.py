@@ -100,7 +100,7 @@ DEFAULT_PLAN_KERNELS: tuple[tuple[str, str, str], ...] = (
     ("viewplan.masks", "_cover", f"{_C3F}, int64, int64, float64"),
     ("viewplan.masks", "_rays_into", f"{_C2F}, {_C1I}, {_C2F}, {_C1F}, float32[:, ::1], int64"),
     # the stops' views
-    ("viewplan.views", "_colour_into", f"{_C2F}, boolean[:, ::1], boolean[:, ::1], {_C2F}, {_C1F}, uint8[:, :, ::1]"),
+    ("viewplan.views", "_colour_into", f"{_C2F}, boolean[:, ::1], boolean[:, ::1], {_C2F}, float64, uint8[:, :, ::1]"),
     # coverage curve: the partial covers' Lagrangian bounds
     ("viewplan.selection.partial", "_subgradient_products", f"{_C1I}, {_C1I}, {_C1F}, {_C1F}, {_C1F}"),
     ("viewplan.selection.partial", "_knapsack_into", f"{_C1F}, {_C1I}, {_C1F}, float64, {_C1F}"),
