@@ -12,6 +12,7 @@ from tasks._io import Stopwatch, load_mesh, load_scene
 from tasks._prefect import current_key, stage_task
 from tasks.progress import Progress
 from viewplan.geometry.grid import OccupancyGrid, build_occupancy_grid
+from viewplan.ordering.distances import grid_room
 
 __all__ = ["build_grid_task", "load_grid"]
 
@@ -59,9 +60,22 @@ def build_grid_task(run_dir: str, part: dict, points_per_axis: int, margin_mm: f
         )
         bar.finish()
     n = int(points_per_axis)
-    return store.write_artifact(
+    ref = store.write_artifact(
         run_dir, "grid", current_key(), {"occupied": grid.occupied},
         attrs={"origin_mm": grid.origin_mm.tolist(), "spacing_mm": grid.spacing_mm.tolist(), "clearance_mm": clearance_mm,
                "occupied": int(grid.occupied.sum()), **sw.attrs()},
         chunks={"occupied": (min(n, 64), min(n, 64), min(n, 64))},
     )
+    _keep(ref, grid)
+    return ref
+
+
+def _keep(ref: store.ArtifactRef, grid: OccupancyGrid) -> None:
+    """Keep the grid just built as the one `load_grid` gives for ``ref`` in this process, with its
+    sight lines' room (`viewplan.ordering.distances.grid_room`) made: off the distance rows' path,
+    which needs both (0.4 s for 200 points per axis).  A process that did not build it reads it."""
+    with _GRIDS_LOCK:
+        _GRIDS[(str(ref["path"]), str(ref["hash"]))] = grid
+        while len(_GRIDS) > _GRIDS_MAX:
+            _GRIDS.popitem(last=False)
+    grid_room(grid)

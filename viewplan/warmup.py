@@ -46,7 +46,7 @@ __all__ = ["DEFAULT_PLAN_KERNELS", "COVER_SEARCH_KERNELS", "COVER_SEARCH_MIN_CAN
 
 _C1F, _C2F, _C3F = "float64[::1]", "float64[:, ::1]", "float64[:, :, ::1]"
 _C1I, _C2I = "int64[::1]", "int64[:, ::1]"
-_C1B, _C3B = "boolean[::1]", "boolean[:, :, ::1]"
+_C1B, _C3B, _C3U = "boolean[::1]", "boolean[:, :, ::1]", "uint8[:, :, ::1]"
 
 #: (module, kernel, argument types) of every kernel a default plan calls from Python, in
 #: the order of its stages; their callees (``_los``, ``_reverse``, ...) compile with them
@@ -87,9 +87,9 @@ DEFAULT_PLAN_KERNELS: tuple[tuple[str, str, str], ...] = (
     ("viewplan.selection.lagrangian", "_climb", f"{_C1F}, {_C1F}, float64, int64, int64, {_C1I}, {_C1I}, {_C1I}"),
     ("viewplan.selection.lagrangian", "_dual_value", f"{_C1F}, {_C1I}, {_C1I}"),
     # distance rows: straight legs and detours through the occupancy grid
-    ("viewplan.ordering.distances", "_los_batch", f"{_C3B}, {_C1F}, {_C1F}, float64, {_C2F}, {_C2F}"),
+    ("viewplan.ordering.distances", "_los_batch", f"{_C3U}, {_C1F}, {_C1F}, float64, {_C2F}, {_C2F}"),
     ("viewplan.ordering.distances", "_detour_paths",
-     f"float32[:, :, ::1], int64, {_C1F}, {_C3B}, {_C1F}, {_C1F}, float64, {_C1F}, {_C1F}, {_C2F}, {_C2F}, "
+     f"float32[:, :, ::1], int64, {_C1F}, {_C3U}, {_C1F}, {_C1F}, float64, {_C1F}, {_C1F}, {_C2F}, {_C2F}, "
      f"{_C2I}, int64, int64, int64, float64"),
     # tour: ant colony, 2-opt / Or-opt local search
     ("viewplan.ordering.tour", "_construct", f"{_C2F}, {_C2F}, {_C2I}, {_C1I}, {_C2F}"),

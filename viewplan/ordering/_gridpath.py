@@ -2,7 +2,9 @@
 
 Shared by the tour's distance matrix (`viewplan.ordering.distances`) and the local re-planning of
 a leg (`viewplan.ordering.replan`).  A segment is *clear* when every sample of it (at most
-``step`` apart) has a free nearest grid point.
+``step`` apart) has a free nearest grid point.  The sight-line kernels read the grid as its room
+(`free_room`: each point's distance to the nearest occupied one), which lets a walk step over the
+samples it proves free; a room of 1 at every free point is the plain walk.
 
 Glossary: w waypoints of one polyline.
 """
@@ -13,9 +15,10 @@ import math
 
 import numba as nb
 import numpy as np
+import scipy.ndimage as ndi
 
 #: the kernels and parameters its two users take (private to viewplan.ordering)
-__all__ = ["PULL_SWEEPS", "PULL_BISECTIONS", "REFINE_ROUNDS", "SPLIT_TURN_DEG", "_los", "_los_batch", "_descend", "_taut", "_pull"]
+__all__ = ["PULL_SWEEPS", "PULL_BISECTIONS", "REFINE_ROUNDS", "SPLIT_TURN_DEG", "free_room", "_los", "_los_batch", "_descend", "_taut", "_pull"]
 
 #: corner-pulling sweeps and bisection steps per corner after string pulling
 PULL_SWEEPS = 2
@@ -25,10 +28,35 @@ REFINE_ROUNDS = 2
 SPLIT_TURN_DEG = 10.0
 
 
+def free_room(occupied: np.ndarray) -> np.ndarray:
+    """(nx, ny, nz) uint8: each grid point's chessboard distance (in grid points) to the nearest occupied
+    point or the grid's outside, capped at 255; 0 where occupied.
+
+    Every point within ``room - 1`` of a point (max norm over the indices) is free and inside the
+    grid: `_los` steps over the samples that stay within it without reading them.
+    """
+    occupied = np.asarray(occupied, dtype=bool)
+    if occupied.ndim != 3:
+        raise ValueError(f"the occupancy must be a 3-D array, got shape {occupied.shape}")
+    if occupied.all():
+        return np.zeros(occupied.shape, dtype=np.uint8)
+    inside = np.pad(~occupied, 1, constant_values=False)  # the outside counts as occupied
+    room = ndi.distance_transform_cdt(inside, metric="chessboard")[1:-1, 1:-1, 1:-1]
+    return np.ascontiguousarray(np.minimum(room, 255).astype(np.uint8))
+
+
 @nb.njit(nogil=True, cache=True)
-def _los(occ, origin, spacing, step, a, b):
-    """True when every sample of segment a-b (<= step apart) has a free nearest grid point."""
-    nx, ny, nz = occ.shape
+def _los(room, origin, spacing, step, a, b):
+    """True when every sample of segment a-b (<= step apart) has a free nearest grid point.
+
+    ``room`` is `free_room` of the occupancy.  The samples are those of a plain walk from a to b,
+    at the same parameters.  A sample (within 1/2 of its grid point i on every axis) whose point
+    has room r >= 2 proves free the samples after it that stay within ``r - 1`` of it (their
+    nearest points are within r - 1 of i): those are not read.  A margin of 1e-6 grid points
+    covers the rounding of their coordinates (about 1e-13), so the answer is the plain walk's,
+    exactly.
+    """
+    nx, ny, nz = room.shape
     d0 = b[0] - a[0]
     d1 = b[1] - a[1]
     d2 = b[2] - a[2]
@@ -36,23 +64,31 @@ def _los(occ, origin, spacing, step, a, b):
     n = int(math.ceil(length / step))
     if n < 1:
         n = 1
-    for s in range(n + 1):
+    # samples per grid point moved along the axis that moves most (0: one point, every sample on it)
+    per = max(abs(d0) / spacing[0], abs(d1) / spacing[1], abs(d2) / spacing[2]) / n
+    gap = 1.0 / per if per > 0.0 else float(n + 1)
+    s = 0
+    while s <= n:
         t = s / n
         i = int(math.floor((a[0] + t * d0 - origin[0]) / spacing[0] + 0.5))
         j = int(math.floor((a[1] + t * d1 - origin[1]) / spacing[1] + 0.5))
         k = int(math.floor((a[2] + t * d2 - origin[2]) / spacing[2] + 0.5))
         if i < 0 or j < 0 or k < 0 or i >= nx or j >= ny or k >= nz:
             return False
-        if occ[i, j, k]:
+        r = room[i, j, k]
+        if r == 0:
             return False
+        s += 1
+        if r >= 2:
+            s += int(min((r - 1.0 - 1e-6) * gap, float(n + 1)))
     return True
 
 
 @nb.njit(nogil=True, cache=True)
-def _los_batch(occ, origin, spacing, step, a, b):
+def _los_batch(room, origin, spacing, step, a, b):
     out = np.empty(a.shape[0], dtype=np.bool_)
     for m in range(a.shape[0]):
-        out[m] = _los(occ, origin, spacing, step, a[m], b[m])
+        out[m] = _los(room, origin, spacing, step, a[m], b[m])
     return out
 
 
@@ -111,7 +147,7 @@ def _descend(field, cspacing, start):
 
 
 @nb.njit(nogil=True, cache=True)
-def _taut(v, protect, occ, origin, spacing, step, sweeps, bisections):
+def _taut(v, protect, room, origin, spacing, step, sweeps, bisections):
     """Pull each interior vertex towards its neighbours' chord while both segments stay clear.
 
     Vertices flagged in ``protect`` stay put during the first sweep (fresh midpoints,
@@ -132,7 +168,7 @@ def _taut(v, protect, occ, origin, spacing, step, sweeps, bisections):
                 continue
             p = v[prev]
             nxt = v[i + 1]
-            if _los(occ, origin, spacing, step, p, nxt):
+            if _los(room, origin, spacing, step, p, nxt):
                 alive[i] = False
                 moved = True
                 continue
@@ -151,7 +187,7 @@ def _taut(v, protect, occ, origin, spacing, step, sweeps, bisections):
                 mid = 0.5 * (lo + hi)
                 for a in range(3):
                     x[a] = v[i, a] + mid * (target[a] - v[i, a])
-                if _los(occ, origin, spacing, step, p, x) and _los(occ, origin, spacing, step, x, nxt):
+                if _los(room, origin, spacing, step, p, x) and _los(room, origin, spacing, step, x, nxt):
                     lo = mid
                 else:
                     hi = mid
@@ -170,7 +206,7 @@ def _taut(v, protect, occ, origin, spacing, step, sweeps, bisections):
                     mid = 0.5 * (lo + hi)
                     for a in range(3):
                         x[a] = v[i, a] + mid * (anchor[a] - v[i, a])
-                    if _los(occ, origin, spacing, step, x, other):
+                    if _los(room, origin, spacing, step, x, other):
                         lo = mid
                     else:
                         hi = mid
@@ -199,7 +235,7 @@ def _rows_where(v, keep):
 
 
 @nb.njit(nogil=True, cache=True)
-def _pull(chain, occ, origin, spacing, step, sweeps, bisections, rounds, cos_split):
+def _pull(chain, room, origin, spacing, step, sweeps, bisections, rounds, cos_split):
     """Shorten a polyline by line of sight on the fine grid; endpoints stay.
 
     Greedy string pulling keeps a vertex only where the sight line from the last kept
@@ -217,7 +253,7 @@ def _pull(chain, occ, origin, spacing, step, sweeps, bisections, rounds, cos_spl
     anchor = 0
     k = 1
     while k < m - 1:
-        if _los(occ, origin, spacing, step, chain[anchor], chain[k + 1]):
+        if _los(room, origin, spacing, step, chain[anchor], chain[k + 1]):
             k += 1
         else:
             keep[k] = True
@@ -225,7 +261,7 @@ def _pull(chain, occ, origin, spacing, step, sweeps, bisections, rounds, cos_spl
             k = anchor + 1
     keep[m - 1] = True
     v = _rows_where(chain, keep)
-    v = _taut(v, np.zeros(v.shape[0], dtype=np.bool_), occ, origin, spacing, step, sweeps, bisections)
+    v = _taut(v, np.zeros(v.shape[0], dtype=np.bool_), room, origin, spacing, step, sweeps, bisections)
     e0, e1 = np.empty(3), np.empty(3)
     for _round in range(rounds):
         if v.shape[0] <= 2:
@@ -260,5 +296,5 @@ def _pull(chain, occ, origin, spacing, step, sweeps, bisections, rounds, cos_spl
                 q += 1
         for a in range(3):
             w[q, a] = v[v.shape[0] - 1, a]
-        v = _taut(w, fresh, occ, origin, spacing, step, sweeps, bisections)
+        v = _taut(w, fresh, room, origin, spacing, step, sweeps, bisections)
     return v

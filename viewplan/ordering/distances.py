@@ -9,7 +9,8 @@ A leg from viewpoint a to b is
   position's row): one dijkstra3d ``euclidean_distance_field`` per source on a
   stride-s subsample of the grid (conservatively eroded so every coarse edge is clear on
   the fine grid) gives the whole row; for each blocked target the grid path is read off
-  the field by steepest descent, then shortened by line of sight on the fine grid
+  the field by steepest descent, then shortened by line of sight on the fine grid (each sight
+  line's walk steps over the samples the grid's room, `grid_room`, proves free)
   (greedy string pulling; then sweeps that pull each corner towards its neighbours'
   chord or slide it along a segment while the segments stay clear; then the segments
   at sharp corners are split and pulled again, so the polyline can wrap a curved
@@ -56,7 +57,7 @@ from viewplan._open3d import o3d
 from viewplan.geometry.grid import OccupancyGrid, mesh_scene
 # the kernels and the string pulling's parameters (warmup compiles _los_batch from here)
 from viewplan.ordering._gridpath import (  # noqa: F401
-    PULL_BISECTIONS, PULL_SWEEPS, REFINE_ROUNDS, SPLIT_TURN_DEG, _descend, _los, _los_batch, _pull, _taut,
+    PULL_BISECTIONS, PULL_SWEEPS, REFINE_ROUNDS, SPLIT_TURN_DEG, _descend, _los, _los_batch, _pull, _taut, free_room,
 )
 from viewplan.ordering.replan import LOCAL_ATTEMPTS, LOCAL_SPACING_FRACTION, replan_leg
 
@@ -70,6 +71,7 @@ __all__ = [
     "polyline_length",
     "segments_clear",
     "field_stride_for",
+    "grid_room",
     "LegClearance",
     "clearance_tolerance_mm",
     "leg_clearance_bounds",
@@ -104,7 +106,7 @@ REROUTE_MARGIN_FRACTION = 0.1
 
 
 @nb.njit(nogil=True, cache=True)
-def _detour_paths(field, stride, cspacing, occ, origin, spacing, step, src_xyz, src_entry, tgt_xyz, tgt_entry, tgt_coarse, sweeps, bisections, rounds, cos_split):
+def _detour_paths(field, stride, cspacing, room, origin, spacing, step, src_xyz, src_entry, tgt_xyz, tgt_entry, tgt_coarse, sweeps, bisections, rounds, cos_split):
     """Polylines from one source to many targets through the source's coarse field.
 
     Returns lengths (t,), vertices (V, 3) and offsets (t + 1,) into them; an
@@ -136,7 +138,7 @@ def _detour_paths(field, stride, cspacing, occ, origin, spacing, step, src_xyz, 
             node = cpath[k - 1 - q]
             for a in range(3):
                 chain[q + 1, a] = origin[a] + node[a] * stride * spacing[a]
-        pulled = _pull(chain, occ, origin, spacing, step, sweeps, bisections, rounds, cos_split)
+        pulled = _pull(chain, room, origin, spacing, step, sweeps, bisections, rounds, cos_split)
         tail = 0
         for a in range(3):
             if tgt_xyz[t, a] != tgt_entry[t, a]:
@@ -202,6 +204,21 @@ def _coarse_free(grid: OccupancyGrid, stride: int) -> np.ndarray:
     return per_grid[stride]
 
 
+_ROOM_CACHE: "weakref.WeakKeyDictionary[OccupancyGrid, np.ndarray]" = weakref.WeakKeyDictionary()
+_ROOM_LOCK = threading.Lock()
+
+
+def grid_room(grid: OccupancyGrid) -> np.ndarray:
+    """`free_room` of the grid's occupancy (what the line-of-sight kernels read), made once per grid
+    object in a process (grids are immutable; a thread asking while another makes it waits)."""
+    with _ROOM_LOCK:
+        room = _ROOM_CACHE.get(grid)
+        if room is None:
+            room = free_room(grid.occupied)
+            _ROOM_CACHE[grid] = room
+        return room
+
+
 class _Context:
     """Arrays shared by every source of the viewpoints: fine and coarse grid, entries, scene
     (one per grid, viewpoints, scene and stride in a process: `_context`)."""
@@ -209,7 +226,7 @@ class _Context:
     def __init__(self, grid: OccupancyGrid, positions: np.ndarray, scene, stride: int | None):
         self.grid = grid
         self.scene = scene
-        self.occ = np.ascontiguousarray(grid.occupied)
+        self.room = grid_room(grid)
         self.origin = np.asarray(grid.origin_mm, dtype=np.float64)
         self.spacing = np.asarray(grid.spacing_mm, dtype=np.float64)
         self.step = LOS_STEP_FRACTION * float(self.spacing.min())
@@ -237,7 +254,7 @@ class _Context:
 
     def straight_clear(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """(m,) bool: segments a-b clear on the grid and not crossing the mesh."""
-        clear = _los_batch(self.occ, self.origin, self.spacing, self.step, a, b)
+        clear = _los_batch(self.room, self.origin, self.spacing, self.step, a, b)
         if clear.any():
             idx = np.flatnonzero(clear)
             clear[idx] = ~_segments_hit_mesh(self.scene, a[idx], b[idx])
@@ -253,7 +270,7 @@ class _Context:
             np.ascontiguousarray(field, dtype=np.float32),
             self.stride,
             self.cspacing,
-            self.occ,
+            self.room,
             self.origin,
             self.spacing,
             self.step,
@@ -344,7 +361,7 @@ def segments_clear(
         raise ValueError(f"a and b must have one shape, got {a.shape} and {b.shape}")
     scene = _as_scene(mesh_scene_or_mesh)
     step = LOS_STEP_FRACTION * float(grid.spacing_mm.min())
-    clear = _los_batch(np.ascontiguousarray(grid.occupied), grid.origin_mm, grid.spacing_mm, step, a, b)
+    clear = _los_batch(grid_room(grid), grid.origin_mm, grid.spacing_mm, step, a, b)
     if clear.any():
         idx = np.flatnonzero(clear)
         clear[idx] = ~_segments_hit_mesh(scene, a[idx], b[idx])

@@ -190,7 +190,8 @@ def _grid_path(free: np.ndarray, origin: np.ndarray, h: float, p0: np.ndarray, p
     chain = np.ascontiguousarray(chain[keep])
     if len(chain) < 2:
         return np.vstack([p0, p1])
-    return _pull(chain, occ, origin, spacing, LOCAL_LOS_FRACTION * h, PULL_SWEEPS, PULL_BISECTIONS, REFINE_ROUNDS,
+    # room 1 at every free point: the plain sight-line walk (`free_room` would cost more than it saves here)
+    return _pull(chain, np.ascontiguousarray(free, dtype=np.uint8), origin, spacing, LOCAL_LOS_FRACTION * h, PULL_SWEEPS, PULL_BISECTIONS, REFINE_ROUNDS,
                  math.cos(math.radians(SPLIT_TURN_DEG)))
 
 
