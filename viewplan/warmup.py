@@ -67,6 +67,8 @@ DEFAULT_PLAN_KERNELS: tuple[tuple[str, str, str], ...] = (
     ("viewplan.coverage.samples", "_neighbour_lists", f"{_C1I}, {_C1I}, {_C2I}"),
     ("viewplan.coverage.samples", "_thin_and_assign",
      f"{_C2F}, {_C2F}, float64, {_C1F}, {_C2I}, {_C1I}, {_C1I}, int32[::1], uint8[::1]"),
+    # occupancy grid (beside the coverage samples): the grid points nearest the surface lattice
+    ("viewplan.geometry.grid", "_mark_lattice", f"{_C3F}, {_C1I}, int64, int64, {_C1F}, {_C1F}, {_C3B}"),
     # visibility chunks: candidate (pose, face) pairs before the ray casts
     ("viewplan.coverage.visibility", "_candidates",
      f"{_C2F}, {_C3F}, {_C2F}, {_C2F}, {_C1F}, {_C1I}, {_C2F}, {_C1F}, {_C1I}, {_C2F}, {_C1F}, int64"),
@@ -202,10 +204,11 @@ def load_kernels(kernels: Sequence[tuple[str, str, str]] = DEFAULT_PLAN_KERNELS)
     """
     from viewplan import _sort, masks, views
     from viewplan.coverage import candidate_points, lattice, reduction, samples, visibility
+    from viewplan.geometry import grid
     from viewplan.ordering import distances, tour
     from viewplan.selection import exact, lagrangian, localsearch, partial
 
-    modules = {m.__name__: m for m in (_sort, lattice, candidate_points, samples, visibility, reduction, exact, lagrangian,
+    modules = {m.__name__: m for m in (_sort, lattice, candidate_points, samples, grid, visibility, reduction, exact, lagrangian,
                                        localsearch, partial, distances, tour, masks, views)}
     if any(module.startswith("viewplan.robot.") for module, _, _ in kernels):
         from viewplan.robot import kinematics, numeric_ik, ordering, self_collision

@@ -26,6 +26,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
+import numba
 import numpy as np
 import scipy.ndimage as ndi
 import trimesh
@@ -38,8 +39,8 @@ __all__ = ["OccupancyGrid", "build_occupancy_grid", "mesh_scene"]
 INSIDE_RAYS = 5
 #: surface lattice step as a fraction of the smallest grid spacing
 SURFACE_STEP_FRACTION = 0.5
-#: lattice points generated per batch when marking the surface
-LATTICE_BATCH_POINTS = 2_000_000
+#: lattice points marked per call of the marking kernel (the progress moves between calls)
+LATTICE_BATCH_POINTS = 20_000_000
 #: members of a non-band component whose occupancy is queried (majority vote)
 COMPONENT_PROBES = 7
 
@@ -246,14 +247,38 @@ def _lattice_points(mesh: trimesh.Trimesh, step_mm: float) -> tuple[np.ndarray, 
     return k_face, (k_face + 1) * (k_face + 2) // 2
 
 
+@numba.njit(nogil=True, cache=True)
+def _mark_lattice(tri, k_face, first, last, lo, spacing, marked):  # pragma: no cover - compiled
+    """Mark in ``marked`` (nx, ny, nz) the grid point nearest each lattice point of faces ``first`` to
+    ``last - 1`` (rounded half to even, clipped to the grid), as `_surface_marks` defines them:
+    numpy's expression ``((t0 + u (t1 - t0) + w (t2 - t0)) - lo) / spacing`` per coordinate, in its order."""
+    nx, ny, nz = marked.shape
+    for f in range(first, last):
+        k = k_face[f]
+        x0, y0, z0 = tri[f, 0, 0], tri[f, 0, 1], tri[f, 0, 2]
+        ax, ay, az = tri[f, 1, 0] - x0, tri[f, 1, 1] - y0, tri[f, 1, 2] - z0
+        bx, by, bz = tri[f, 2, 0] - x0, tri[f, 2, 1] - y0, tri[f, 2, 2] - z0
+        for i in range(k + 1):
+            u = i / k
+            px, py, pz = x0 + u * ax, y0 + u * ay, z0 + u * az
+            for j in range(k + 1 - i):
+                w = j / k
+                ix = int(np.rint(((px + w * bx) - lo[0]) / spacing[0]))
+                iy = int(np.rint(((py + w * by) - lo[1]) / spacing[1]))
+                iz = int(np.rint(((pz + w * bz) - lo[2]) / spacing[2]))
+                marked[min(max(ix, 0), nx - 1), min(max(iy, 0), ny - 1), min(max(iz, 0), nz - 1)] = True
+
+
 def _surface_marks(mesh: trimesh.Trimesh, step_mm: float, lo: np.ndarray, spacing: np.ndarray, shape: np.ndarray,
                    on_points: Callable[[int], None] | None = None) -> np.ndarray:
     """Grid points nearest a lattice on every face such that any surface point is within
     ``step_mm`` of a lattice point.
 
     Each triangle gets the barycentric lattice with k = ceil(longest edge / step)
-    divisions per edge (its sub-triangles have edges <= step).  Processed in batches so
-    large faces do not exhaust memory.
+    divisions per edge (its sub-triangles have edges <= step): the points
+    ``t0 + (i / k) (t1 - t0) + (j / k) (t2 - t0)``, i + j <= k, each marking its nearest grid
+    point (rounded half to even, clipped to the grid) in a compiled kernel, faces in batches of
+    about `LATTICE_BATCH_POINTS` points.
 
     ``on_points(n)`` is told the lattice points made so far after each batch (for a progress
     line; nothing here depends on it).
@@ -261,29 +286,23 @@ def _surface_marks(mesh: trimesh.Trimesh, step_mm: float, lo: np.ndarray, spacin
     Returns
     -------
     (s, 3) int64
-        Unique grid indices.
+        Unique grid indices, in the order of their flat index.
     """
-    tri = np.asarray(mesh.triangles, dtype=np.float64)  # (f, 3, 3)
-    k_face, _ = _lattice_points(mesh, step_mm)
+    tri = np.ascontiguousarray(mesh.triangles, dtype=np.float64)  # (f, 3, 3)
+    k_face, points = _lattice_points(mesh, step_mm)
     dims = tuple(int(x) for x in shape)
-    marks = []
-    made = 0
-    for k in np.unique(k_face):
-        i, j = np.meshgrid(np.arange(k + 1), np.arange(k + 1), indexing="ij")
-        keep = (i + j) <= k
-        u = (i[keep] / k)[None, :, None]  # (1, l, 1)
-        w = (j[keep] / k)[None, :, None]
-        faces_k = np.flatnonzero(k_face == k)
-        per_batch = max(1, LATTICE_BATCH_POINTS // u.shape[1])
-        for b in range(0, len(faces_k), per_batch):
-            t = tri[faces_k[b : b + per_batch]]  # (g, 3, 3)
-            pts = (t[:, None, 0] + u * (t[:, None, 1] - t[:, None, 0]) + w * (t[:, None, 2] - t[:, None, 0])).reshape(-1, 3)
-            idx = np.clip(np.rint((pts - lo) / spacing).astype(np.int64), 0, shape - 1)
-            marks.append(np.unique(np.ravel_multi_index(idx.T, dims)))
-            made += len(pts)
-            if on_points is not None:
-                on_points(made)
-    flat = np.unique(np.concatenate(marks)) if marks else np.zeros(0, dtype=np.int64)
+    marked = np.zeros(dims, dtype=bool)
+    lo = np.ascontiguousarray(lo, dtype=np.float64)
+    spacing = np.ascontiguousarray(spacing, dtype=np.float64)
+    made = np.cumsum(points)
+    first = 0
+    while first < len(k_face):
+        last = max(first + 1, int(np.searchsorted(made, made[first] - points[first] + LATTICE_BATCH_POINTS, side="right")))
+        _mark_lattice(tri, k_face, first, last, lo, spacing, marked)
+        if on_points is not None:
+            on_points(int(made[last - 1]))
+        first = last
+    flat = np.flatnonzero(marked)
     return np.stack(np.unravel_index(flat, dims), axis=1).astype(np.int64)
 
 
@@ -383,10 +402,10 @@ def _components_inside(
 
 #: seconds per unit of each step of `build_occupancy_grid` (surface lattice points made, cells of the
 #: band's crop, band points decided, cells of the crop labelled), measured on the bunny and CTC-01 at
-#: 200^3, the lattice's in default plans (CTC-01's lattice took 0.86-0.93 of its grid's time, beside
-#: the cover's stages, where 250e-9 gave it 0.69; the bunny's is 0.03-0.05 either way): the part's own
-#: sizes times these are its estimated work, only for its progress, never for a result
-_STEP_COST_S = {"lattice": 500e-9, "band": 300e-9, "occupied": 5e-6, "components": 100e-9}
+#: 200^3 (the lattice, compiled: CTC-01's 143 M points in 1.3 s of its grid's 4.3 s alone, where
+#: 250e-9 gave it 0.69 of the estimate and 50e-9 gives about 0.3; the bunny's share is small either
+#: way): the part's own sizes times these are its estimated work, only for its progress, never for a result
+_STEP_COST_S = {"lattice": 50e-9, "band": 300e-9, "occupied": 5e-6, "components": 100e-9}
 #: band points per marked grid point (about 9 on the bunny, 7 on CTC-01): the band's size before it is made
 _BAND_PER_MARK = 8.0
 

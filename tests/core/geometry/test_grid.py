@@ -99,3 +99,43 @@ def test_progress_shares_follow_the_parts_own_work(monkeypatch):
     assert np.array_equal(plain.occupied, reported.occupied)  # progress changes nothing
     # more than the three step ends: the marks report per batch, each share in (0, 1], never backwards
     assert len(shares) > 3 and 0.0 < shares[0] and all(a <= b <= 1.0 for a, b in zip(shares, shares[1:]))
+
+
+def _numpy_marks(mesh, step_mm, lo, spacing, shape):
+    """The surface marks as numpy computes them, every lattice point at once (the reference)."""
+    tri = np.asarray(mesh.triangles, dtype=np.float64)
+    edges = np.linalg.norm(tri[:, [1, 2, 0]] - tri, axis=2)
+    k_face = np.maximum(np.ceil(edges.max(axis=1) / step_mm), 1).astype(np.int64)
+    marks = []
+    for k in np.unique(k_face):
+        i, j = np.meshgrid(np.arange(k + 1), np.arange(k + 1), indexing="ij")
+        keep = (i + j) <= k
+        u, w = (i[keep] / k)[None, :, None], (j[keep] / k)[None, :, None]
+        t = tri[k_face == k]
+        pts = (t[:, None, 0] + u * (t[:, None, 1] - t[:, None, 0]) + w * (t[:, None, 2] - t[:, None, 0])).reshape(-1, 3)
+        idx = np.clip(np.rint((pts - lo) / spacing).astype(np.int64), 0, shape - 1)
+        marks.append(np.ravel_multi_index(idx.T, tuple(shape)))
+    flat = np.unique(np.concatenate(marks))
+    return np.stack(np.unravel_index(flat, tuple(shape)), axis=1)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_compiled_surface_marks_are_numpys(seed, monkeypatch):
+    import viewplan.geometry.grid as grid_module
+
+    rng = np.random.default_rng(seed)
+    mesh = trimesh.creation.icosphere(subdivisions=2, radius=float(rng.uniform(5, 40)))
+    mesh.vertices += rng.normal(scale=0.5, size=mesh.vertices.shape)
+    sliver = trimesh.Trimesh([[0, 0, 0], [60, 0.3, 0], [30, 0.2, 0.05]], [[0, 1, 2]])  # long and thin, past the grid
+    mesh = trimesh.util.concatenate([mesh, sliver])
+    lo = mesh.bounds[0] + rng.uniform(0, 3, 3)  # some lattice points fall outside the grid: clipped
+    spacing = rng.uniform(0.3, 2.0, 3)
+    shape = np.array([int(x) for x in rng.integers(20, 60, 3)])
+    step = 0.5 * float(spacing.min())
+    if seed == 0:  # a box's lattice points on integers, exactly half-way between grid points (half to even)
+        mesh = trimesh.util.concatenate([trimesh.creation.box(extents=(8.0, 6.0, 4.0)), sliver])
+        lo, spacing, step = np.full(3, -6.5), np.ones(3), 0.5
+    monkeypatch.setattr(grid_module, "LATTICE_BATCH_POINTS", 5_000)  # many kernel calls, faces split across them
+    got = grid_module._surface_marks(mesh, step, lo, spacing, shape)
+    assert np.array_equal(got, _numpy_marks(mesh, step, lo, spacing, shape))
+    assert got.dtype == np.int64 and len(got) > 100
