@@ -52,7 +52,8 @@ _C1B, _C3B, _C3U = "boolean[::1]", "boolean[:, :, ::1]", "uint8[:, :, ::1]"
 #: the order of its stages; their callees (``_los``, ``_reverse``, ...) compile with them
 DEFAULT_PLAN_KERNELS: tuple[tuple[str, str, str], ...] = (
     # samples: the dense points tied to space (candidates and coverage samples alike), sorted by node and priority
-    ("viewplan.coverage.lattice", "_band", f"{_C3F}, {_C2F}, float64, uint64, int64, {_C1F}, float64, float64, {_C1F}"),
+    ("viewplan.coverage.lattice", "_band",
+     f"{_C3F}, {_C2F}, float64, uint64, int64, {_C1F}, float64, float64, {_C1F}, int64, int64"),
     ("viewplan._sort", "radix_order", "uint64[::1]"),
     ("viewplan.coverage.lattice", "_project", f"uint64[::1], {_C1I}, {_C3F}, float64, uint64"),
     # samples: candidate points (sample_candidate_points, thin_faces)

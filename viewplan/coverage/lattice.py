@@ -164,13 +164,16 @@ def _row_span(t, u, v, lo, hi):
 
 
 @numba.njit(cache=True, nogil=True)
-def _band(tri, normals, h, salt, cap, area_done, share_lo, share_span, share):
-    """Nodes within h/2 of the faces: per (node, side) the closest face and its distance.
+def _band(tri, normals, h, salt, cap, area_done, share_lo, share_span, share, x_lo, x_hi):
+    """Nodes within h/2 of the faces, those with a first lattice index in [``x_lo``, ``x_hi``): per
+    (node, side) the closest face and its distance.
 
     Returns (keys, dist, face, filled); ``filled`` < 0 if the table of ``cap``
     slots (a power of two) reached its load limit (call again with more).  After face f,
     ``share[0]`` is ``share_lo + share_span * area_done[f]`` (``area_done`` (f,): the share of
-    the area in faces 0..f), for a progress line that reads it; nothing here does.
+    the area in faces 0..f), for a progress line that reads it; nothing here does.  A node's
+    result depends on the faces only (visited in their order), not on the index range: two
+    calls on two ranges give the nodes of one call on both.
     """
     keys = np.full(cap, _EMPTY, dtype=np.uint64)
     dist = np.empty(cap, dtype=np.float64)
@@ -190,6 +193,11 @@ def _band(tri, normals, h, salt, cap, area_done, share_lo, share_span, share):
         for ax in range(3):
             lo_c[ax] = int(math.floor((min(t[0, ax], t[1, ax], t[2, ax]) - r) / h))
             hi_c[ax] = int(math.floor((max(t[0, ax], t[1, ax], t[2, ax]) + r) / h))
+        lo_c[0] = max(lo_c[0], x_lo)
+        hi_c[0] = min(hi_c[0], x_hi - 1)
+        if lo_c[0] > hi_c[0]:
+            share[0] = share_lo + share_span * area_done[f]
+            continue
         # walk columns along the normal's dominant axis: only the cells near the face's plane
         w = 0
         if abs(n[1]) > abs(n[w]):
@@ -300,6 +308,57 @@ def _salt(seed: int | None, stream: int) -> np.uint64:
 _BAND_SHARE = 0.68
 
 
+#: lattice points asked for from which the band is found on two threads, each for the nodes on
+#: one side of a plane x = const (the faces' area split in two): same nodes, same faces
+BAND_SPLIT_MIN_COUNT = 200_000
+_HALF_SHARE = 0.6
+
+
+def _band_table(tri, normals, h, salt, count, area_done, share, share_lo, share_span, x_lo, x_hi):
+    """The band's used keys (unsorted) and their faces for the nodes with a first index in [x_lo, x_hi),
+    in a table sized for ``count`` points (doubled until it holds them)."""
+    cap = 1 << max(10, math.ceil(math.log2(_SLOTS_PER_POINT * count / _MAX_LOAD + 1)))
+    while True:
+        keys, dist, face, filled = _band(tri, normals, h, salt, cap, area_done, share_lo, share_span, share, x_lo, x_hi)
+        if filled >= 0:
+            break
+        del keys, dist, face
+        cap *= 2
+    del dist
+    used = np.flatnonzero(keys != _EMPTY)
+    return keys[used], face[used]
+
+
+def _band_nodes(tri, normals, h, salt, count, area_done, share, share_lo, share_span):
+    """(d,) keys of the band's (node, side) pairs in key order and (d,) the face of each.
+
+    Above `BAND_SPLIT_MIN_COUNT` points on two threads (the kernel drops Python's lock), split at
+    the lattice index below which half of the faces' area lies (by centroid): the halves hold
+    disjoint nodes, and sorted by key they are the one call's, so the same arrays.
+    """
+    full = (np.iinfo(np.int64).min, np.iinfo(np.int64).max)
+    if count < BAND_SPLIT_MIN_COUNT:
+        parts = [_band_table(tri, normals, h, salt, count, area_done, share, share_lo, share_span, *full)]
+    else:
+        from concurrent.futures import ThreadPoolExecutor
+
+        weight = np.diff(np.r_[0.0, area_done])  # the faces' area shares
+        x = tri[:, :, 0].mean(axis=1)
+        by_x = np.argsort(x, kind="stable")
+        mid = by_x[min(int(np.searchsorted(np.cumsum(weight[by_x]), 0.5)), by_x.size - 1)]
+        cut = int(math.floor(x[mid] / h))
+        # each half's table for 0.6 of the points (the split by centroid is not exact); the first half
+        # alone writes the progress's share (two writers would move it back and forth)
+        halves = ((full[0], cut, share), (cut, full[1], np.zeros(1)))
+        with ThreadPoolExecutor(2, thread_name_prefix="lattice-band") as pool:
+            parts = list(pool.map(lambda r: _band_table(tri, normals, h, salt, int(_HALF_SHARE * count), area_done, r[2],
+                                                        share_lo, share_span, r[0], r[1]), halves))
+    keys = np.concatenate([p[0] for p in parts]) if len(parts) > 1 else parts[0][0]
+    face = np.concatenate([p[1] for p in parts]) if len(parts) > 1 else parts[0][1]
+    order = stable_argsort(keys)  # the nodes' order: independent of the faces' and of the split
+    return keys[order], face[order]
+
+
 def lattice_points(
     mesh: trimesh.Trimesh, count: int, *, seed: int | None = 0, stream: int = 0,
     share: np.ndarray | None = None, share_range: tuple[float, float] = (0.0, 1.0),
@@ -344,20 +403,10 @@ def lattice_points(
                          f"of {h:.4g} mm (ask for fewer points or move the part near its origin)")
     normals = np.require(mesh.face_normals, dtype=np.float64, requirements=("C", "W"))
     salt = _salt(seed, stream)
-    cap = 1 << max(10, math.ceil(math.log2(_SLOTS_PER_POINT * count / _MAX_LOAD + 1)))
     share = np.zeros(1) if share is None else share
     lo, hi = (float(x) for x in share_range)
     area_done = np.cumsum(np.asarray(mesh.area_faces, dtype=np.float64)) / area  # (f,)
-    while True:
-        keys, dist, face, filled = _band(tri, normals, h, salt, cap, area_done, lo, _BAND_SHARE * (hi - lo), share)
-        if filled >= 0:
-            break
-        del keys, dist, face
-        cap *= 2
-    used = np.flatnonzero(keys != _EMPTY)
-    order = used[stable_argsort(keys[used])]  # the nodes' order: independent of the faces'
-    keys, face = keys[order], face[order]
-    del dist
+    keys, face = _band_nodes(tri, normals, h, salt, count, area_done, share, lo, _BAND_SHARE * (hi - lo))
     points, prio = _project(keys, face, tri, h, salt)
     visit = stable_argsort(prio)  # ties (improbable) by node
     share[0] = hi

@@ -139,3 +139,22 @@ def test_the_samplings_write_their_share_of_work_from_the_band_on_without_changi
         sh = np.zeros(1)
         sample(sh)
         assert sh[0] == 1.0  # the whole estimated work, at the end
+
+
+@pytest.mark.parametrize("shape", ["sphere", "walls"])
+def test_the_band_found_on_two_threads_gives_the_one_threads_points(shape, monkeypatch):
+    import viewplan.coverage.lattice as lattice_module
+
+    if shape == "sphere":
+        mesh = trimesh.creation.icosphere(subdivisions=3, radius=20.0)
+    else:  # two walls thinner than the band, the split plane between and through them
+        mesh = trimesh.util.concatenate([trimesh.creation.box(extents=(0.05, 30.0, 20.0)),
+                                         trimesh.creation.box(extents=(40.0, 0.05, 20.0))])
+    monkeypatch.setattr(lattice_module, "BAND_SPLIT_MIN_COUNT", 10**12)
+    one = lattice_points(mesh, 30_000, seed=4)
+    monkeypatch.setattr(lattice_module, "BAND_SPLIT_MIN_COUNT", 0)
+    monkeypatch.setattr(lattice_module, "_HALF_SHARE", 0.05)  # the halves' tables grow as they fill
+    two = lattice_points(mesh, 30_000, seed=4)
+    assert len(one[0]) > 20_000
+    for a, b in zip(one, two):
+        assert np.array_equal(a, b)
