@@ -130,61 +130,48 @@ def _max_turn(points, normals, order, keys_sorted, dims, radius, cos_other, shar
     """Largest angle (rad) between each point's normal and its neighbours' within ``radius``.
 
     Points are bucketed in cells of side >= radius (``order`` sorts them by cell,
-    ``keys_sorted`` are the cells in that order); the ranges of a cell's 27 neighbour cells
-    are found once, for all its points.  ``share[0]`` goes from ``share_lo`` by
+    ``keys_sorted`` are the cells in that order).  ``share[0]`` goes from ``share_lo`` by
     ``share_span`` as the points are done (a progress line reads it; nothing here does).
     """
     n = points.shape[0]
     r2 = radius * radius
     out = np.zeros(n)
     ny, nz = dims[1], dims[2]
-    first = np.empty(27, dtype=np.int64)  # the neighbour cells' ranges in the sorted order
-    stop = np.empty(27, dtype=np.int64)
-    cells = 0
-    current = -1
     for a in range(n):
         i = order[a]
         k = keys_sorted[a]
-        if k != current:
-            current = k
-            ix = k // (ny * nz)
-            iy = (k // nz) % ny
-            iz = k % nz
-            cells = 0
-            for dx in range(-1, 2):
-                jx = ix + dx
-                if jx < 0 or jx >= dims[0]:
-                    continue
-                for dy in range(-1, 2):
-                    jy = iy + dy
-                    if jy < 0 or jy >= ny:
-                        continue
-                    for dz in range(-1, 2):
-                        jz = iz + dz
-                        if jz < 0 or jz >= nz:
-                            continue
-                        c = (jx * ny + jy) * nz + jz
-                        lo = np.searchsorted(keys_sorted, c)
-                        hi = lo
-                        while hi < n and keys_sorted[hi] == c:
-                            hi += 1
-                        first[cells] = lo
-                        stop[cells] = hi
-                        cells += 1
+        ix = k // (ny * nz)
+        iy = (k // nz) % ny
+        iz = k % nz
         lowest = 1.0
-        for q in range(cells):
-            for b in range(first[q], stop[q]):
-                j = order[b]
-                d0 = points[j, 0] - points[i, 0]
-                d1 = points[j, 1] - points[i, 1]
-                d2 = points[j, 2] - points[i, 2]
-                if d0 * d0 + d1 * d1 + d2 * d2 > r2:
+        for dx in range(-1, 2):
+            jx = ix + dx
+            if jx < 0 or jx >= dims[0]:
+                continue
+            for dy in range(-1, 2):
+                jy = iy + dy
+                if jy < 0 or jy >= ny:
                     continue
-                cs = normals[i, 0] * normals[j, 0] + normals[i, 1] * normals[j, 1] + normals[i, 2] * normals[j, 2]
-                if cs < cos_other:
-                    continue
-                if cs < lowest:
-                    lowest = cs
+                for dz in range(-1, 2):
+                    jz = iz + dz
+                    if jz < 0 or jz >= nz:
+                        continue
+                    c = (jx * ny + jy) * nz + jz
+                    lo = np.searchsorted(keys_sorted, c)
+                    b = lo
+                    while b < n and keys_sorted[b] == c:
+                        j = order[b]
+                        b += 1
+                        d0 = points[j, 0] - points[i, 0]
+                        d1 = points[j, 1] - points[i, 1]
+                        d2 = points[j, 2] - points[i, 2]
+                        if d0 * d0 + d1 * d1 + d2 * d2 > r2:
+                            continue
+                        cs = normals[i, 0] * normals[j, 0] + normals[i, 1] * normals[j, 1] + normals[i, 2] * normals[j, 2]
+                        if cs < cos_other:
+                            continue
+                        if cs < lowest:
+                            lowest = cs
         out[i] = math.acos(min(1.0, max(-1.0, lowest)))
         share[0] = share_lo + share_span * (a + 1) / n
     return out
