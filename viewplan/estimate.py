@@ -82,8 +82,9 @@ _CANDIDATES_PER_CURVED_CELL = 1.0
 _SEEN_FOOTPRINT_FRACTION = 0.45
 #: what every plan holds whatever the part (the demo part's whole plan peaks at 0.64 GiB)
 _BASE_GIB = 0.45
-#: occupancy grid and two distance fields in flight, bytes per grid point
-_GRID_BYTES_PER_VOXEL = 24
+#: occupancy grid, its sight lines' room (one byte, about ten while it is made) and two distance
+#: fields in flight, bytes per grid point
+_GRID_BYTES_PER_VOXEL = 26
 #: per refined face over the whole plan (4.7 M-face part: about 8.6 GB peak, 0.6 GB of it the recording)
 _BYTES_PER_FACE = 1300
 #: per ray of a batch in flight (Open3D's inputs and outputs, candidate indices, the sort key)
