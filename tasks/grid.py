@@ -41,10 +41,15 @@ def load_grid(grid: store.ArtifactRef) -> OccupancyGrid:
             spacing_mm=np.asarray(attrs["spacing_mm"]),
             clearance_mm=attrs["clearance_mm"],
         )
-        _GRIDS[key] = g
-        while len(_GRIDS) > _GRIDS_MAX:
-            _GRIDS.popitem(last=False)
+        _remember(key, g)
         return g
+
+
+def _remember(key: tuple[str, str], grid: OccupancyGrid) -> None:
+    """Hold ``grid`` under ``key`` (path, content hash), the oldest let go past `_GRIDS_MAX`; under `_GRIDS_LOCK`."""
+    _GRIDS[key] = grid
+    while len(_GRIDS) > _GRIDS_MAX:
+        _GRIDS.popitem(last=False)
 
 
 @stage_task("grid")
@@ -75,7 +80,5 @@ def _keep(ref: store.ArtifactRef, grid: OccupancyGrid) -> None:
     sight lines' room (`viewplan.ordering.distances.grid_room`) made: off the distance rows' path,
     which needs both (0.4 s for 200 points per axis).  A process that did not build it reads it."""
     with _GRIDS_LOCK:
-        _GRIDS[(str(ref["path"]), str(ref["hash"]))] = grid
-        while len(_GRIDS) > _GRIDS_MAX:
-            _GRIDS.popitem(last=False)
+        _remember((str(ref["path"]), str(ref["hash"])), grid)
     grid_room(grid)

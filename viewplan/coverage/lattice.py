@@ -353,8 +353,7 @@ def _band_nodes(tri, normals, h, salt, count, area_done, share, share_lo, share_
         with ThreadPoolExecutor(2, thread_name_prefix="lattice-band") as pool:
             parts = list(pool.map(lambda r: _band_table(tri, normals, h, salt, int(_HALF_SHARE * count), area_done, r[2],
                                                         share_lo, share_span, r[0], r[1]), halves))
-    keys = np.concatenate([p[0] for p in parts]) if len(parts) > 1 else parts[0][0]
-    face = np.concatenate([p[1] for p in parts]) if len(parts) > 1 else parts[0][1]
+    keys, face = (np.concatenate(a) for a in zip(*parts))
     order = stable_argsort(keys)  # the nodes' order: independent of the faces' and of the split
     return keys[order], face[order]
 

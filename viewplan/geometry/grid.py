@@ -289,15 +289,15 @@ def _surface_marks(mesh: trimesh.Trimesh, step_mm: float, lo: np.ndarray, spacin
         Unique grid indices, in the order of their flat index.
     """
     tri = np.ascontiguousarray(mesh.triangles, dtype=np.float64)  # (f, 3, 3)
-    k_face, points = _lattice_points(mesh, step_mm)
+    k_face, per_face = _lattice_points(mesh, step_mm)
     dims = tuple(int(x) for x in shape)
     marked = np.zeros(dims, dtype=bool)
     lo = np.ascontiguousarray(lo, dtype=np.float64)
     spacing = np.ascontiguousarray(spacing, dtype=np.float64)
-    made = np.cumsum(points)
+    made = np.cumsum(per_face)  # lattice points in faces 0..f
     first = 0
     while first < len(k_face):
-        last = max(first + 1, int(np.searchsorted(made, made[first] - points[first] + LATTICE_BATCH_POINTS, side="right")))
+        last = max(first + 1, int(np.searchsorted(made, made[first] - per_face[first] + LATTICE_BATCH_POINTS, side="right")))
         _mark_lattice(tri, k_face, first, last, lo, spacing, marked)
         if on_points is not None:
             on_points(int(made[last - 1]))
